@@ -1,0 +1,211 @@
+"""Contact forces: broad phase query, narrow phase, PFC linear contact law, walls, gravity.
+
+One thread per grain gathers the forces acting on it (no atomics on grain forces). A pair is
+evaluated by both of its grains in canonical order (lower index first), so both compute bitwise
+the same contact and tangential history; each keeps its own copy of the history in its row of
+the contact table. Only wall reactions are summed with atomics (a few walls per world).
+"""
+import warp as wp
+
+from .narrow_phase import polyhedron_contact, wall_contact
+from .precision import quat, scalar, vec3
+from .tables import GrainTable, ShapeTable, WallTable, WorldTable
+
+PI = wp.constant(scalar(3.141592653589793))
+
+
+@wp.func
+def linear_contact_force(
+    depth: scalar,
+    normal: vec3,
+    point: vec3,
+    x_a: vec3,
+    v_a: vec3,
+    w_a: vec3,
+    x_b: vec3,
+    v_b: vec3,
+    w_b: vec3,
+    kn: scalar,
+    ks: scalar,
+    friction: scalar,
+    cn: scalar,
+    cs: scalar,
+    shear_old: vec3,
+    dt: scalar,
+):
+    """PFC linear model with dashpots: (force on B in N, new elastic shear force on B).
+
+    Normal: kn * overlap + cn * overlap rate, never tensile. Shear: the elastic shear force is
+    kept across steps, turned into the current tangent plane with its length kept, incremented
+    by -ks * v_t * dt and capped at friction * kn * overlap; the shear dashpot acts only while
+    the contact sticks (PFC's default).
+    """
+    v_rel = (v_b + wp.cross(w_b, point - x_b)) - (v_a + wp.cross(w_a, point - x_a))
+    v_n = wp.dot(v_rel, normal)
+    v_t = v_rel - v_n * normal
+    f_n = wp.max(kn * depth - cn * v_n, scalar(0.0))
+    shear = shear_old - wp.dot(shear_old, normal) * normal
+    old_len = wp.length(shear_old)
+    new_len = wp.length(shear)
+    if new_len > scalar(0.0):
+        shear = shear * (old_len / new_len)
+    shear = shear - ks * dt * v_t
+    limit = friction * kn * depth
+    shear_len = wp.length(shear)
+    damping = -cs * v_t
+    if shear_len > limit:
+        damping = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
+        if shear_len > scalar(0.0):
+            shear = shear * (limit / shear_len)
+    return f_n * normal + shear + damping, shear
+
+
+@wp.kernel
+def contact_forces(
+    # Model:
+    shapes: ShapeTable,
+    grains: GrainTable,
+    worlds: WorldTable,
+    walls: WallTable,
+    grid: wp.uint64,
+    max_bound_radius: scalar,
+    # Data in:
+    pos_in: wp.array(dtype=vec3),
+    quat_in: wp.array(dtype=quat),
+    vel_in: wp.array(dtype=vec3),
+    omega_in: wp.array(dtype=vec3),
+    partner_in: wp.array2d(dtype=wp.int32),
+    shear_in: wp.array2d(dtype=vec3),
+    partner_count_in: wp.array(dtype=wp.int32),
+    # Data in and out:
+    wall_shear: wp.array2d(dtype=vec3),
+    # Data out:
+    force_out: wp.array(dtype=vec3),
+    torque_out: wp.array(dtype=vec3),
+    partner_out: wp.array2d(dtype=wp.int32),
+    shear_out: wp.array2d(dtype=vec3),
+    partner_count_out: wp.array(dtype=wp.int32),
+    max_force_out: wp.array(dtype=scalar),
+    max_force_point_out: wp.array(dtype=vec3),
+    max_force_normal_out: wp.array(dtype=vec3),
+    wall_force_out: wp.array2d(dtype=vec3),
+    overflow_out: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    world = grains.world[i]
+    mat = worlds.material[world]
+    dt = worlds.dt[world]
+    x_i = pos_in[i]
+    q_i = quat_in[i]
+    v_i = vel_in[i]
+    w_i = omega_in[i]
+    m_i = grains.mass[i] * mat.density_scale
+    r_i = grains.bound_radius[i]
+    R_i = grains.equiv_radius[i]
+    zero = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
+
+    # Density scaling makes grains heavier, not only slower: weight scales with it too.
+    force = m_i * worlds.gravity[world]
+    torque = zero
+    max_force = scalar(0.0)
+    max_point = x_i
+    max_normal = zero
+    capacity = partner_out.shape[1]
+    n_old = partner_count_in[i]
+    n_new = int(0)
+
+    for j in wp.hash_grid_query(grid, x_i, r_i + max_bound_radius, world):
+        if j == i:
+            continue
+        x_j = pos_in[j]
+        r_j = grains.bound_radius[j]
+        if wp.length_sq(x_j - x_i) >= (r_i + r_j) * (r_i + r_j):
+            continue
+        a = wp.min(i, j)
+        b = wp.max(i, j)
+        depth, normal, point = polyhedron_contact(
+            shapes,
+            grains.shape[a],
+            grains.scale[a],
+            grains.bound_radius[a],
+            pos_in[a],
+            quat_in[a],
+            grains.shape[b],
+            grains.scale[b],
+            grains.bound_radius[b],
+            pos_in[b],
+            quat_in[b],
+        )
+        if depth <= scalar(0.0):
+            continue
+        shear_old = zero
+        for k in range(n_old):
+            if partner_in[i, k] == j:
+                shear_old = shear_in[i, k]
+        R_a = grains.equiv_radius[a]
+        R_b = grains.equiv_radius[b]
+        r_bar = wp.min(R_a, R_b)
+        kn = PI * r_bar * r_bar * mat.pp_modulus / (R_a + R_b)
+        ks = kn / mat.stiffness_ratio
+        m_a = grains.mass[a] * mat.density_scale
+        m_b = grains.mass[b] * mat.density_scale
+        m_c = m_a * m_b / (m_a + m_b)
+        cn = scalar(2.0) * mat.damping_ratio * wp.sqrt(m_c * kn)
+        cs = scalar(2.0) * mat.damping_ratio * wp.sqrt(m_c * ks)
+        f_b, shear = linear_contact_force(
+            depth, normal, point,
+            pos_in[a], vel_in[a], omega_in[a],
+            pos_in[b], vel_in[b], omega_in[b],
+            kn, ks, mat.pp_friction, cn, cs, shear_old, dt,
+        )
+        f_i = f_b
+        if i == a:
+            f_i = -f_b
+        force += f_i
+        torque += wp.cross(point - x_i, f_i)
+        f_len = wp.length(f_b)
+        if f_len > max_force:
+            max_force = f_len
+            max_point = point
+            max_normal = normal
+        if n_new < capacity:
+            partner_out[i, n_new] = j
+            shear_out[i, n_new] = shear
+            n_new += 1
+        else:
+            wp.atomic_add(overflow_out, 0, 1)
+    partner_count_out[i] = n_new
+
+    for w in range(worlds.wall_count[world]):
+        depth, normal, point = wall_contact(
+            shapes, grains.shape[i], grains.scale[i], r_i, x_i, q_i,
+            walls.kind[world, w], walls.point[world, w], walls.normal[world, w],
+            walls.radius[world, w],
+        )
+        shear = zero
+        if depth > scalar(0.0):
+            kn = PI * R_i * mat.pw_modulus
+            ks = kn / mat.stiffness_ratio
+            cn = scalar(2.0) * mat.damping_ratio * wp.sqrt(m_i * kn)
+            cs = scalar(2.0) * mat.damping_ratio * wp.sqrt(m_i * ks)
+            f_wall, shear = linear_contact_force(
+                depth, normal, point,
+                x_i, v_i, w_i,
+                point, walls.velocity[world, w], zero,
+                kn, ks, mat.pw_friction, cn, cs, wall_shear[i, w], dt,
+            )
+            force -= f_wall
+            torque += wp.cross(point - x_i, -f_wall)
+            wp.atomic_add(wall_force_out, world, w, f_wall)
+            f_len = wp.length(f_wall)
+            if f_len > max_force:
+                max_force = f_len
+                max_point = point
+                max_normal = normal
+        wall_shear[i, w] = shear
+
+    force_out[i] = force
+    torque_out[i] = torque
+    max_force_out[i] = max_force
+    max_force_point_out[i] = max_point
+    max_force_normal_out[i] = max_normal

@@ -1,0 +1,83 @@
+"""Time integration of rigid grains.
+
+Translation: symplectic Euler (leapfrog). Rotation: the world-frame angular momentum L is the
+state (so torque-free motion conserves it to round-off); the angular velocity is
+omega = R I^-1 R^T L, and the orientation is advanced by the exact rotation of the midpoint
+angular velocity (second order, keeps the quaternion unit).
+"""
+import warp as wp
+
+from .precision import quat, scalar, vec3
+from .tables import GrainTable, WorldTable
+
+
+@wp.func
+def angular_velocity(q: quat, angular_momentum: vec3, inertia: vec3):
+    """World-frame omega of a body with principal moments ``inertia`` at orientation q."""
+    l_body = wp.quat_rotate_inv(q, angular_momentum)
+    w_body = vec3(l_body[0] / inertia[0], l_body[1] / inertia[1], l_body[2] / inertia[2])
+    return wp.quat_rotate(q, w_body)
+
+
+@wp.func
+def rotate_by(q: quat, omega: vec3, h: scalar):
+    """Orientation after turning at world-frame ``omega`` for time ``h``."""
+    speed = wp.length(omega)
+    result = q
+    if speed > scalar(0.0):
+        turn = wp.quat_from_axis_angle(omega / speed, speed * h)
+        result = wp.normalize(turn * q)
+    return result
+
+
+@wp.func
+def local_damping(f: vec3, v: vec3, alpha: scalar):
+    """PFC local damping: each component reduced by alpha |f| against the velocity's sign."""
+    out = f
+    for c in range(3):
+        out[c] = f[c] - alpha * wp.abs(f[c]) * wp.sign(v[c])
+    return out
+
+
+@wp.kernel
+def integrate(
+    # Model:
+    grains: GrainTable,
+    worlds: WorldTable,
+    # Data in:
+    force_in: wp.array(dtype=vec3),
+    torque_in: wp.array(dtype=vec3),
+    # Data in and out:
+    pos: wp.array(dtype=vec3),
+    vel: wp.array(dtype=vec3),
+    orientation: wp.array(dtype=quat),
+    angular_momentum: wp.array(dtype=vec3),
+    # Data out:
+    omega_out: wp.array(dtype=vec3),
+    world_kinetic_out: wp.array(dtype=scalar),
+):
+    i = wp.tid()
+    world = grains.world[i]
+    mat = worlds.material[world]
+    dt = worlds.dt[world]
+    mass = grains.mass[i] * mat.density_scale
+    inertia = grains.inertia[i] * mat.density_scale
+    f = force_in[i]
+    t = torque_in[i]
+    if mat.local_damping > scalar(0.0):
+        f = local_damping(f, vel[i], mat.local_damping)
+        t = local_damping(t, omega_out[i], mat.local_damping)
+    v = vel[i] + f * (dt / mass)
+    vel[i] = v
+    pos[i] = pos[i] + v * dt
+    ang = angular_momentum[i] + t * dt
+    angular_momentum[i] = ang
+    q = orientation[i]
+    w_start = angular_velocity(q, ang, inertia)
+    w_mid = angular_velocity(rotate_by(q, w_start, scalar(0.5) * dt), ang, inertia)
+    q_new = rotate_by(q, w_mid, dt)
+    orientation[i] = q_new
+    w_new = angular_velocity(q_new, ang, inertia)
+    omega_out[i] = w_new
+    kinetic = scalar(0.5) * (grains.mass[i] * wp.dot(v, v) + wp.dot(w_new, ang) / mat.density_scale)
+    wp.atomic_add(world_kinetic_out, world, kinetic)

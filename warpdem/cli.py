@@ -1,0 +1,78 @@
+"""Command line: ``warpdem run SCENARIO --out DIR [--device cpu|cuda]``."""
+from __future__ import annotations
+
+import argparse
+import sys
+
+
+def _progress_bar(scenario):
+    """A tqdm bar over the slowest world's loading progress (stress / target)."""
+    from tqdm import tqdm
+
+    targets = [w.loading.target_stress_MPa for w in scenario.worlds]
+    bar = tqdm(total=100, unit="%", desc="depositing", mininterval=1.0, bar_format="{desc} |{bar}| {n:.0f}% [{elapsed}<{remaining}]")
+
+    def update(sim, states):
+        if any(s.phase == "deposit" for s in states):
+            bar.set_description(f"depositing (t = {sim.data.time.numpy().max() * 1e3:.1f} ms)", refresh=False)
+            bar.update(0)
+            return
+        stress = sim.last_report.stress_Pa / 1e6
+        fractions = [1.0 if s.phase == "done" else min(stress[w] / targets[w], 1.0) for w, s in enumerate(states)]
+        bar.set_description(f"loading, stress {', '.join(f'{x:.1f}' for x in stress)} MPa", refresh=False)
+        bar.update(max(100.0 * min(fractions) - bar.n, 0.0))
+
+    return bar, update
+
+
+def cmd_run(args) -> int:
+    from .api import run_scenario
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    bar, update = (None, None) if args.quiet else _progress_bar(scenario)
+    try:
+        result = run_scenario(scenario, device=args.device, out_dir=args.out, progress=update)
+    finally:
+        if bar is not None:
+            bar.close()
+    for w, name in enumerate(result.world_names):
+        c = result.world(w)
+        status = result.info["worlds"][w]["status"]
+        if len(c["stress_MPa"]):
+            print(
+                f"{name}: {status}; porosity {c['porosity_percent'][0]:.2f} % at {c['stress_MPa'][0]:.2f} MPa"
+                f" -> {c['porosity_percent'][-1]:.2f} % at {c['stress_MPa'][-1]:.2f} MPa"
+            )
+        else:
+            print(f"{name}: {status}; no level recorded")
+    print(f"wrote {args.out}/curves.csv and run.json ({result.info['wall_time_s']:.1f} s)")
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(prog="warpdem", description="Polyhedral DEM compaction of sand on NVIDIA Warp")
+    sub = parser.add_subparsers(dest="command", required=True)
+    run = sub.add_parser("run", help="deposit and load the samples of a scenario file")
+    run.add_argument("scenario", help="scenario TOML file (see scenarios/)")
+    run.add_argument("--out", required=True, help="run directory to write (curves.csv, run.json)")
+    run.add_argument("--device", default="auto", help="cpu, cuda, cuda:N or auto (default: cuda if present)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=cmd_run)
+    args = parser.parse_args(argv)
+
+    from .compaction import CompactionError
+    from .scenario import ScenarioError
+
+    try:
+        return args.func(args)
+    except (ScenarioError, CompactionError, ValueError) as exc:
+        print(f"warpdem: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("warpdem: interrupted; no partial output was written", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,197 @@
+"""The paper's workflow per world: gravity deposition to rest, then uniaxial loading by the
+platen at a set velocity, recording at the initial stress and every ``record_every_MPa`` up to
+the target.
+
+Porosity follows the paper's Eq. 7: P = (1 - Vp / (S (H0 - dH))) * 100, with H0 the platen
+height at the initial stress (0.1 MPa), Vp the solid volume and S the bottom area.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .scenario import Scenario
+from .simulation import IntervalReport, Simulation
+
+CURVE_COLUMNS = (
+    "world",
+    "stress_MPa",
+    "axial_strain",
+    "porosity_percent",
+    "void_ratio",
+    "particle_count",
+    "platen_stress_MPa",
+    "bottom_stress_MPa",
+    "platen_height_mm",
+    "platen_displacement_mm",
+    "time_s",
+    "step",
+)
+
+DEPOSIT, LOAD, DONE = "deposit", "load", "done"
+
+
+@dataclass
+class WorldProgress:
+    phase: str = DEPOSIT
+    fall_time_s: float = 0.0
+    deposition_time_s: float = float("nan")
+    deposition_at_rest: bool = False
+    initial_height_m: float | None = None  # H0
+    next_level: int = 0
+    load_start_time_s: float = 0.0
+    status: str = "running"
+
+
+@dataclass
+class CompactionResult:
+    """Curves as numpy columns (one row per world and recorded level) and run facts."""
+
+    curves: dict[str, np.ndarray]
+    world_names: list[str]
+    info: dict = field(default_factory=dict)
+
+    def world(self, index: int) -> dict[str, np.ndarray]:
+        """The curve columns of one world."""
+        keep = self.curves["world"] == index
+        return {k: v[keep] for k, v in self.curves.items()}
+
+
+class CompactionError(RuntimeError):
+    pass
+
+
+def record_levels(world) -> np.ndarray:
+    """Stresses (Pa) to record: the initial stress, multiples of the interval, the target."""
+    ld = world.loading
+    step = ld.record_every_MPa
+    k = np.arange(1, int(math.floor(ld.target_stress_MPa / step + 1e-9)) + 1) * step
+    levels = np.unique(np.concatenate([[ld.initial_stress_MPa], k[k > ld.initial_stress_MPa], [ld.target_stress_MPa]]))
+    return levels * 1e6
+
+
+def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> CompactionResult:
+    """Deposit and load every world of ``sim`` (built from ``scenario``) to its target stress.
+
+    ``progress(sim, states)`` is called after every check with the list of WorldProgress.
+    """
+    model = sim.model
+    worlds = scenario.worlds
+    check = scenario.run.check_interval
+    n_worlds = model.n_worlds
+    rows = model.grain_rows
+    solid_volume = np.bincount(rows.world, weights=rows.volume, minlength=n_worlds)
+    counts = np.bincount(rows.world, minlength=n_worlds)
+    area = np.array([c.bottom_area_m2 for c in model.containers])
+    levels = [record_levels(w) for w in worlds]
+    states = [WorldProgress() for _ in worlds]
+    curve_rows: list[tuple] = []
+
+    top = _grain_tops(sim)
+    for w, world in enumerate(worlds):
+        g_eff = world.deposition.gravity_m_s2 * world.deposition.gravity_scale
+        sim.set_gravity(w, (0.0, 0.0, -g_eff))
+        sim.set_platen(w, height_m=max(model.containers[w].height_m, top[w]) + 4.0 * model.max_bound_radius, velocity_m_s=0.0)
+        states[w].fall_time_s = math.sqrt(2.0 * top[w] / g_eff) if g_eff > 0 else 0.0
+
+    sim.report()
+    while any(s.phase != DONE for s in states):
+        sim.step(check)
+        if sim.contact_overflow():
+            sim.grow_contact_slots()
+        rep = sim.report()
+        for w, (world, st) in enumerate(zip(worlds, states)):
+            if st.phase == DEPOSIT:
+                _deposition_check(sim, w, world, st, rep, rows.mass)
+            elif st.phase == LOAD:
+                _loading_check(sim, w, world, st, rep, levels[w], solid_volume[w], area[w], counts[w], curve_rows)
+        if progress is not None:
+            progress(sim, states)
+
+    curves = {name: np.array([r[i] for r in curve_rows]) for i, name in enumerate(CURVE_COLUMNS)}
+    if curve_rows:
+        curves["world"] = curves["world"].astype(int)
+        curves["particle_count"] = curves["particle_count"].astype(int)
+        curves["step"] = curves["step"].astype(int)
+    info = {
+        "steps": int(sim.data.step),
+        "dt_s": [float(x) for x in sim.dt],
+        "worlds": [
+            {
+                "name": world.name,
+                "status": st.status,
+                "deposition_time_s": st.deposition_time_s,
+                "deposition_at_rest": st.deposition_at_rest,
+                "initial_height_mm": None if st.initial_height_m is None else st.initial_height_m * 1e3,
+                "density_scale": world.loading.density_scale,
+                "deposition_gravity_scale": world.deposition.gravity_scale,
+            }
+            for world, st in zip(worlds, states)
+        ],
+    }
+    return CompactionResult(curves=curves, world_names=[w.name for w in worlds], info=info)
+
+
+def _grain_tops(sim: Simulation) -> np.ndarray:
+    """Height of the highest grain point of every world (m)."""
+    rows = sim.model.grain_rows
+    z = sim.positions()[:, 2] + rows.bound_radius
+    top = np.zeros(sim.model.n_worlds)
+    np.maximum.at(top, rows.world, z)
+    return top
+
+
+def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, mass) -> None:
+    dep = world.deposition
+    in_world = sim.model.grain_rows.world == w
+    v_rms = math.sqrt(2.0 * rep.kinetic_energy_J[w] / mass[in_world].sum())
+    at_rest = rep.time_s[w] >= st.fall_time_s and v_rms < dep.rest_velocity_m_s
+    if not (at_rest or rep.time_s[w] >= dep.max_time_s):
+        return
+    st.deposition_at_rest = at_rest
+    st.deposition_time_s = float(rep.time_s[w])
+    sim.set_gravity(w, (0.0, 0.0, -dep.gravity_m_s2))
+    top = _grain_tops(sim)[w]
+    sim.set_platen(w, height_m=top + 0.1 * sim.model.max_bound_radius, velocity_m_s=-world.loading.platen_velocity_m_s)
+    st.load_start_time_s = float(rep.time_s[w])
+    st.phase = LOAD
+
+
+def _loading_check(sim, w, world, st, rep, levels, solid_volume, area, count, curve_rows) -> None:
+    stress = rep.stress_Pa[w]
+    height = rep.platen_height_m[w]
+    if height <= 0.0:
+        raise CompactionError(f"world {world.name!r}: the platen reached the bottom plate")
+    while st.next_level < len(levels) and stress >= levels[st.next_level]:
+        if st.initial_height_m is None:
+            st.initial_height_m = height
+        h0 = st.initial_height_m
+        porosity = (1.0 - solid_volume / (area * height)) * 100.0
+        curve_rows.append(
+            (
+                w,
+                stress / 1e6,
+                (h0 - height) / h0,
+                porosity,
+                porosity / (100.0 - porosity),
+                int(count),
+                rep.platen_stress_Pa[w] / 1e6,
+                rep.bottom_stress_Pa[w] / 1e6,
+                height * 1e3,
+                (h0 - height) * 1e3,
+                float(rep.time_s[w]),
+                int(sim.data.step),
+            )
+        )
+        st.next_level += 1
+    if st.next_level >= len(levels):
+        st.status = "reached target"
+    elif rep.time_s[w] - st.load_start_time_s > world.loading.max_time_s:
+        st.status = f"stopped at {stress / 1e6:.3g} MPa: loading time limit"
+    else:
+        return
+    sim.set_platen(w, velocity_m_s=0.0)
+    sim.freeze(w)
+    st.phase = DONE

@@ -1,0 +1,103 @@
+"""Run directories: curves.csv and run.json, written atomically.
+
+Each file is written to a temporary name in the target directory and renamed into place, so an
+interrupted run never leaves a half-written file: the reader sees the old file or the new one.
+"""
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import platform
+import tempfile
+from datetime import datetime, timezone
+from pathlib import Path
+
+import numpy as np
+
+from .compaction import CURVE_COLUMNS, CompactionResult
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", newline="") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+
+
+def curves_csv(result: CompactionResult) -> str:
+    """One row per world and recorded level, in CURVE_COLUMNS order (more columns may follow)."""
+    columns = list(CURVE_COLUMNS) + [k for k in result.curves if k not in CURVE_COLUMNS]
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(columns)
+    n = len(result.curves["world"])
+    for i in range(n):
+        writer.writerow([_fmt(result.curves[c][i]) for c in columns])
+    return buf.getvalue()
+
+
+def _fmt(value) -> str:
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    return f"{float(value):.10g}"
+
+
+def read_curves(path) -> dict[str, np.ndarray]:
+    """curves.csv back as numpy columns (``world``, ``particle_count``, ``step`` as integers)."""
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    if not rows:
+        return {c: np.array([]) for c in CURVE_COLUMNS}
+    out = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    for k in ("world", "particle_count", "step"):
+        if k in out:
+            out[k] = out[k].astype(int)
+    return out
+
+
+def software_versions() -> dict[str, str]:
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in ("warpdem", "warp-lang", "numpy", "trimesh", "manifold3d"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    out["python"] = platform.python_version()
+    return out
+
+
+def write_run(out_dir, result: CompactionResult, scenario, device: str, wall_time_s: float) -> None:
+    """Write ``curves.csv`` and ``run.json`` into ``out_dir``."""
+    out_dir = Path(out_dir)
+    run = {
+        "scenario_path": str(scenario.path),
+        "scenario": scenario.raw,
+        "software": software_versions(),
+        "device": device,
+        "host": platform.node(),
+        "finished_utc": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+        "wall_time_s": wall_time_s,
+        "world_names": result.world_names,
+        **result.info,
+    }
+    atomic_write_text(out_dir / "curves.csv", curves_csv(result))
+    atomic_write_text(out_dir / "run.json", json.dumps(run, indent=2, default=_json_default) + "\n")
+
+
+def _json_default(value):
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    raise TypeError(f"not JSON serialisable: {type(value).__name__}")

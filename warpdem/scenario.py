@@ -1,0 +1,254 @@
+"""Scenario files (TOML): schema, defaults (the paper's Table 1), validation with line numbers.
+
+A scenario has the sections below; every field with a unit carries it in its name. Optional
+``[[world]]`` tables make several samples of one state: each may set ``name``, ``seed`` and
+override any field of the sample sections, e.g.::
+
+    [[world]]
+    name = "mu03"
+    seed = 2
+    contact.friction = 0.3
+
+Errors name the file, the line and the field: ``cup.toml:12: [grains] count: must be >= 1``.
+"""
+from __future__ import annotations
+
+import copy
+import re
+import tomllib
+from dataclasses import dataclass
+from pathlib import Path
+from types import SimpleNamespace
+
+
+class ScenarioError(ValueError):
+    """A scenario that cannot be run; the message names file, line and field."""
+
+
+@dataclass(frozen=True)
+class Field:
+    kind: type
+    default: object = None  # None: required
+    low: float | None = None  # inclusive lower bound
+    high: float | None = None  # inclusive upper bound
+    positive: bool = False  # strictly greater than 0
+    choices: tuple = ()
+    doc: str = ""
+
+
+SCHEMA: dict[str, dict[str, Field]] = {
+    "run": {
+        "name": Field(str, "sample", doc="run name"),
+        "seed": Field(int, 1, low=0, doc="random seed of the packing"),
+        "check_interval": Field(int, 100, low=1, doc="steps between host checks (records, breakage)"),
+        "dt_safety": Field(float, 0.2, positive=True, high=1.0, doc="time step as a fraction of the critical one"),
+        "contact_slots": Field(int, 24, low=4, doc="contacts kept per grain (grows if exceeded)"),
+    },
+    "container": {
+        "kind": Field(str, "cylinder", choices=("cylinder", "box")),
+        "diameter_mm": Field(float, 10.0, positive=True, doc="cylinder inner diameter"),
+        "size_x_mm": Field(float, 10.0, positive=True, doc="box inner size along x"),
+        "size_y_mm": Field(float, 10.0, positive=True, doc="box inner size along y"),
+        "height_mm": Field(float, 7.0, positive=True, doc="container height (platen start if no grain is higher)"),
+    },
+    "grains": {
+        "count": Field(int, None, low=1),
+        "diameter_min_mm": Field(float, 0.6, positive=True),
+        "diameter_max_mm": Field(float, 0.71, positive=True),
+        "distribution": Field(str, "uniform", choices=("uniform", "gaussian")),
+        "diameter_mean_mm": Field(float, 0.0, low=0.0, doc="gaussian mean (0: centre of the range)"),
+        "diameter_std_mm": Field(float, 0.0, low=0.0, doc="gaussian std (0: a sixth of the range)"),
+        "shape": Field(str, "sphere", choices=("sphere",)),
+        "sphere_subdivisions": Field(int, 1, low=0, high=3, doc="icosphere level: 1 -> 42 vertices"),
+        "edge_points": Field(int, 0, low=0, high=4, doc="extra contact points per edge"),
+        "density_kg_m3": Field(float, 2650.0, positive=True),
+        "lattice_gap": Field(float, 0.15, low=0.0, high=2.0, doc="initial gap between grains, fraction of their size"),
+    },
+    "contact": {
+        "particle_modulus_GPa": Field(float, 1.0, positive=True),
+        "wall_modulus_GPa": Field(float, 1.1, positive=True),
+        "stiffness_ratio": Field(float, 2.0, positive=True, doc="kn / ks"),
+        "friction": Field(float, 0.5, low=0.0),
+        "wall_friction": Field(float, 0.0, low=0.0),
+        "damping_ratio": Field(float, 0.5, low=0.0, high=1.0, doc="critical damping ratio of the dashpots"),
+        "local_damping": Field(float, 0.0, low=0.0, high=1.0, doc="PFC local damping (0 = off)"),
+    },
+    "deposition": {
+        "gravity_m_s2": Field(float, 9.81, low=0.0),
+        "gravity_scale": Field(float, 1.0, positive=True, doc="gravity factor while depositing (1 = physical)"),
+        "rest_velocity_m_s": Field(float, 0.005, positive=True, doc="rms grain speed below which the deposit is at rest"),
+        "max_time_s": Field(float, 0.5, positive=True),
+    },
+    "loading": {
+        "platen_velocity_m_s": Field(float, 0.05, positive=True),
+        "initial_stress_MPa": Field(float, 0.1, positive=True, doc="stress of the initial state (H0)"),
+        "target_stress_MPa": Field(float, 40.0, positive=True),
+        "record_every_MPa": Field(float, 5.0, positive=True),
+        "density_scale": Field(float, 1.0, positive=True, doc="inertial mass factor (1 = physical)"),
+        "max_time_s": Field(float, 1.0, positive=True, doc="give up loading after this time"),
+    },
+}
+WORLD_SECTIONS = ("container", "grains", "contact", "deposition", "loading")
+
+
+@dataclass
+class WorldConfig:
+    """One sample: the scenario's sections with this world's overrides applied."""
+
+    name: str
+    seed: int
+    container: SimpleNamespace
+    grains: SimpleNamespace
+    contact: SimpleNamespace
+    deposition: SimpleNamespace
+    loading: SimpleNamespace
+
+
+@dataclass
+class Scenario:
+    path: str
+    raw: dict  # the file as parsed, for run.json
+    run: SimpleNamespace
+    worlds: list[WorldConfig]
+
+
+def load_scenario(path) -> Scenario:
+    """Read and validate a scenario file."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise ScenarioError(f"{path}: cannot read scenario: {exc.strerror}") from None
+    return parse_scenario(text, str(path))
+
+
+def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    where = _Locator(text, path)
+    for section in raw:
+        if section != "world" and section not in SCHEMA:
+            raise ScenarioError(f"{where(section)}: unknown section [{section}] (known: {', '.join(SCHEMA)}, world)")
+    base = {s: _section(raw.get(s, {}), s, fields, where, require=True) for s, fields in SCHEMA.items()}
+    world_tables = raw.get("world", [{}])
+    if not isinstance(world_tables, list) or not world_tables:
+        raise ScenarioError(f"{where('world')}: [[world]] must be an array of tables")
+    worlds = []
+    run_name = base["run"]["name"]
+    for index, table in enumerate(world_tables):
+        default_name = run_name if len(world_tables) == 1 else f"{run_name}-{index + 1}"
+        worlds.append(_world(table, index, base, where, default_name))
+    names = [w.name for w in worlds]
+    if len(set(names)) != len(names):
+        raise ScenarioError(f"{path}: world names must be unique, got {names}")
+    return Scenario(path=path, raw=raw, run=SimpleNamespace(**base["run"]), worlds=worlds)
+
+
+def _world(table: dict, index: int, base: dict, where, default_name: str) -> WorldConfig:
+    merged = copy.deepcopy({s: base[s] for s in WORLD_SECTIONS})
+    for key, value in table.items():
+        if key in ("name", "seed"):
+            continue
+        if key not in WORLD_SECTIONS:
+            raise ScenarioError(f"{where(key, world=index)}: [[world]] {key}: unknown (may set name, seed, {', '.join(WORLD_SECTIONS)})")
+        if not isinstance(value, dict):
+            raise ScenarioError(f"{where(key, world=index)}: [[world]] {key}: must be a table of fields")
+        merged[key].update(_section(value, key, SCHEMA[key], where, require=False, world=index))
+    for section in WORLD_SECTIONS:
+        _check_section(merged[section], section, where, world=index if table else None)
+    name = table.get("name", default_name)
+    seed = table.get("seed", base["run"]["seed"] + index)
+    if not isinstance(name, str):
+        raise ScenarioError(f"{where('name', world=index)}: [[world]] name: must be a string")
+    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
+        raise ScenarioError(f"{where('seed', world=index)}: [[world]] seed: must be an integer >= 0")
+    return WorldConfig(name=name, seed=seed, **{s: SimpleNamespace(**merged[s]) for s in WORLD_SECTIONS})
+
+
+def _section(table, section: str, fields: dict[str, Field], where, require: bool, world: int | None = None) -> dict:
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where(section)}: [{section}] must be a table")
+    out = {}
+    for key, value in table.items():
+        if key not in fields:
+            raise ScenarioError(
+                f"{where(key, section, world)}: [{section}] {key}: unknown field (known: {', '.join(fields)})"
+            )
+        out[key] = _value(value, fields[key], f"{where(key, section, world)}: [{section}] {key}")
+    if require:
+        for key, f in fields.items():
+            if key not in out:
+                if f.default is None and section != "grains":
+                    raise ScenarioError(f"{where(section)}: [{section}] {key}: required")
+                out[key] = f.default
+    return out
+
+
+def _value(value, f: Field, label: str):
+    if f.kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    if not isinstance(value, f.kind) or isinstance(value, bool):
+        raise ScenarioError(f"{label}: must be {f.kind.__name__}, got {value!r}")
+    if f.choices and value not in f.choices:
+        raise ScenarioError(f"{label}: must be one of {', '.join(map(str, f.choices))}, got {value!r}")
+    if f.kind in (int, float):
+        if value != value:
+            raise ScenarioError(f"{label}: must be a number, got nan")
+        if f.positive and not value > 0:
+            raise ScenarioError(f"{label}: must be > 0, got {value!r}")
+        if f.low is not None and value < f.low:
+            raise ScenarioError(f"{label}: must be >= {f.low}, got {value!r}")
+        if f.high is not None and value > f.high:
+            raise ScenarioError(f"{label}: must be <= {f.high}, got {value!r}")
+    return value
+
+
+def _check_section(values: dict, section: str, where, world: int | None) -> None:
+    """Checks across fields of one sample."""
+    if section == "grains":
+        if values["count"] is None:
+            raise ScenarioError(f"{where('count', 'grains', world)}: [grains] count: required")
+        if values["diameter_max_mm"] < values["diameter_min_mm"]:
+            raise ScenarioError(
+                f"{where('diameter_max_mm', 'grains', world)}: [grains] diameter_max_mm: must be >= diameter_min_mm"
+            )
+    if section == "loading" and values["initial_stress_MPa"] >= values["target_stress_MPa"]:
+        raise ScenarioError(
+            f"{where('target_stress_MPa', 'loading', world)}: [loading] target_stress_MPa: must exceed initial_stress_MPa"
+        )
+
+
+class _Locator:
+    """Finds the line of a key (or section header) in the TOML text, for error messages."""
+
+    def __init__(self, text: str, path: str):
+        self.lines = text.splitlines()
+        self.path = path
+
+    def __call__(self, key: str, section: str | None = None, world: int | None = None) -> str:
+        line = self._find(key, section, world)
+        return f"{self.path}:{line}" if line else self.path
+
+    def _find(self, key, section, world):
+        current, world_seen = None, -1
+        key_re = re.compile(rf"^\s*(?:{re.escape(section)}\.)?{re.escape(key)}\s*=" if section else rf"^\s*{re.escape(key)}\s*=")
+        for number, line in enumerate(self.lines, start=1):
+            stripped = line.strip()
+            header = re.match(r"^\[\[?\s*([A-Za-z0-9_.]+)\s*\]\]?", stripped)
+            if header:
+                current = header.group(1)
+                if stripped.startswith("[[") and current == "world":
+                    world_seen += 1
+                if section is None and current == key:
+                    return number
+                continue
+            in_scope = (
+                (world is None and current == section)
+                or (world is not None and world_seen == world and current in ("world", f"world.{section}"))
+                or (section is None and world is not None and world_seen == world)
+            )
+            if in_scope and key_re.match(line):
+                return number
+        return None

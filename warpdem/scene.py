@@ -1,0 +1,247 @@
+"""Scene building: worlds (container, material), shapes and grains; validated, then finalised.
+
+    builder = SceneBuilder()
+    sphere = builder.add_shape(sphere_shape())
+    w = builder.add_world(Container("cylinder", height_m=7e-3, diameter_m=10e-3), MaterialParams())
+    builder.add_grains(w, sphere, scale_m=diameters, pos=..., quat=...)
+    model, data = builder.finalize(device="cpu")
+
+Every world sits at its own origin with the bottom plate at z = 0; worlds never interact.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+import warp as wp
+
+from warpdem.kernels.precision import scalar, vec3
+from warpdem.kernels.tables import WALL_CYLINDER, WALL_PLANE, GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
+
+from .shapes import Shape
+from .types import Container, GrainRows, MaterialParams, Model, allocate_data
+
+# Wall rows of every world: the bottom plate and the platen first, then the side walls.
+BOTTOM_WALL = 0
+PLATEN_WALL = 1
+MAX_WALLS = 6
+
+
+@dataclass
+class _WorldSpec:
+    container: Container
+    material: MaterialParams
+    density_kg_m3: float
+    gravity: np.ndarray
+    grains: list = field(default_factory=list)  # chunks of (shape, scale, pos, quat, vel, omega)
+
+
+class SceneBuilder:
+    def __init__(self):
+        self._shapes: list[Shape] = []
+        self._worlds: list[_WorldSpec] = []
+
+    def add_shape(self, shape: Shape) -> int:
+        """Register a shape; returns its index."""
+        self._shapes.append(shape)
+        return len(self._shapes) - 1
+
+    def shape(self, index: int) -> Shape:
+        return self._shapes[index]
+
+    def add_world(
+        self,
+        container: Container,
+        material: MaterialParams,
+        density_kg_m3: float = 2650.0,
+        gravity_m_s2=(0.0, 0.0, -9.81),
+    ) -> int:
+        if container.kind not in ("cylinder", "box"):
+            raise ValueError(f"container kind must be 'cylinder' or 'box', not {container.kind!r}")
+        if container.bottom_area_m2 <= 0.0 or container.height_m <= 0.0:
+            raise ValueError("container: diameter (or sizes) and height must be positive")
+        if density_kg_m3 <= 0.0:
+            raise ValueError("density must be positive")
+        self._worlds.append(_WorldSpec(container, material, density_kg_m3, np.asarray(gravity_m_s2, dtype=np.float64)))
+        return len(self._worlds) - 1
+
+    def add_grains(self, world: int, shape: int, scale_m, pos, quat=None, vel=None, omega=None) -> None:
+        """Add grains of one shape to a world; ``scale_m`` (N,) metres per shape unit, ``pos`` (N, 3),
+        ``quat`` (N, 4) as (x, y, z, w), ``vel`` and ``omega`` (N, 3)."""
+        pos = np.atleast_2d(np.asarray(pos, dtype=np.float64))
+        n = len(pos)
+        scale = np.broadcast_to(np.asarray(scale_m, dtype=np.float64), (n,)).copy()
+        if not 0 <= shape < len(self._shapes):
+            raise ValueError(f"unknown shape index {shape}")
+        if np.any(scale <= 0.0):
+            raise ValueError("grain scale must be positive")
+        q = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)) if quat is None else np.asarray(quat, dtype=np.float64).reshape(n, 4)
+        q = q / np.linalg.norm(q, axis=1, keepdims=True)
+        v = np.zeros((n, 3)) if vel is None else np.asarray(vel, dtype=np.float64).reshape(n, 3)
+        w = np.zeros((n, 3)) if omega is None else np.asarray(omega, dtype=np.float64).reshape(n, 3)
+        self._worlds[world].grains.append((np.full(n, shape), scale, pos, q, v, w))
+
+    def finalize(self, device: str | None = None, capacity: int | None = None, contact_slots: int = 24):
+        """Upload everything to ``device``; returns (Model, Data)."""
+        if not self._worlds:
+            raise ValueError("a scene needs at least one world")
+        device = str(wp.get_device(device))
+        columns = [[] for _ in range(6)]
+        world_of = []
+        for w, spec in enumerate(self._worlds):
+            for chunk in spec.grains:
+                for c, values in zip(columns, chunk):
+                    c.append(values)
+                world_of.append(np.full(len(chunk[0]), w, dtype=np.int32))
+        if not world_of:
+            raise ValueError("a scene needs at least one grain")
+        shape_idx, scale, pos, orientation, vel, omega = (np.concatenate(c) for c in columns)
+        world = np.concatenate(world_of)
+        n = len(world)
+        capacity = max(capacity or n, n)
+        rows = _grain_rows(self._shapes, self._worlds, world, shape_idx.astype(np.int32), scale)
+        model = Model(
+            device=device,
+            shapes=list(self._shapes),
+            shape_table=_shape_table(self._shapes, device),
+            grain_rows=rows,
+            grain_table=grain_table(rows, capacity, device),
+            world_table=_world_table(self._worlds, device),
+            wall_table=_wall_table(self._worlds, device),
+            platen_table=_platen_table(self._worlds, device),
+            containers=[s.container for s in self._worlds],
+            materials=[s.material for s in self._worlds],
+            max_bound_radius=float(rows.bound_radius.max()),
+            n_grains=n,
+            capacity=capacity,
+        )
+        data = allocate_data(model, pos, orientation, vel, omega, contact_slots, MAX_WALLS)
+        return model, data
+
+
+def _grain_rows(shapes, worlds, world, shape_idx, scale) -> GrainRows:
+    vol = np.array([s.volume for s in shapes])[shape_idx] * scale**3
+    density = np.array([w.density_kg_m3 for w in worlds])[world]
+    inertia = np.array([s.inertia for s in shapes])[shape_idx] * (density * scale**5)[:, None]
+    bound = np.array([s.bound_radius for s in shapes])[shape_idx] * scale
+    return GrainRows(
+        world=world,
+        shape=shape_idx,
+        scale=scale,
+        mass=vol * density,
+        inertia=inertia,
+        bound_radius=bound,
+        equiv_radius=(3.0 * vol / (4.0 * np.pi)) ** (1.0 / 3.0),
+        volume=vol,
+    )
+
+
+def _padded(values: np.ndarray, capacity: int) -> np.ndarray:
+    out = np.zeros((capacity,) + values.shape[1:], dtype=values.dtype)
+    out[: len(values)] = values
+    return out
+
+
+def grain_table(rows: GrainRows, capacity: int, device: str) -> GrainTable:
+    t = GrainTable()
+    t.world = wp.array(_padded(rows.world.astype(np.int32), capacity), dtype=wp.int32, device=device)
+    t.shape = wp.array(_padded(rows.shape.astype(np.int32), capacity), dtype=wp.int32, device=device)
+    t.scale = wp.array(_padded(rows.scale, capacity), dtype=scalar, device=device)
+    t.mass = wp.array(_padded(rows.mass, capacity), dtype=scalar, device=device)
+    t.inertia = wp.array(_padded(rows.inertia, capacity), dtype=vec3, device=device)
+    t.bound_radius = wp.array(_padded(rows.bound_radius, capacity), dtype=scalar, device=device)
+    t.equiv_radius = wp.array(_padded(rows.equiv_radius, capacity), dtype=scalar, device=device)
+    return t
+
+
+def _csr(parts):
+    counts = np.array([len(p) for p in parts], dtype=np.int32)
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)
+    return starts, counts, np.concatenate(parts)
+
+
+def _shape_table(shapes: list[Shape], device: str) -> ShapeTable:
+    t = ShapeTable()
+    p_start, p_count, points = _csr([s.points for s in shapes])
+    q_start, q_count, normals = _csr([s.plane_normals for s in shapes])
+    offsets = np.concatenate([s.plane_offsets for s in shapes])
+    t.point_start = wp.array(p_start, dtype=wp.int32, device=device)
+    t.point_count = wp.array(p_count, dtype=wp.int32, device=device)
+    t.points = wp.array(points, dtype=vec3, device=device)
+    t.plane_start = wp.array(q_start, dtype=wp.int32, device=device)
+    t.plane_count = wp.array(q_count, dtype=wp.int32, device=device)
+    t.plane_normal = wp.array(normals, dtype=vec3, device=device)
+    t.plane_offset = wp.array(offsets, dtype=scalar, device=device)
+    return t
+
+
+def material_struct(p: MaterialParams) -> Material:
+    m = Material()
+    m.pp_modulus = p.pp_modulus_Pa
+    m.pw_modulus = p.pw_modulus_Pa
+    m.stiffness_ratio = p.stiffness_ratio
+    m.pp_friction = p.pp_friction
+    m.pw_friction = p.pw_friction
+    m.damping_ratio = p.damping_ratio
+    m.local_damping = p.local_damping
+    m.density_scale = p.density_scale
+    return m
+
+
+def _world_table(worlds: list[_WorldSpec], device: str) -> WorldTable:
+    t = WorldTable()
+    t.material = wp.array([material_struct(w.material) for w in worlds], dtype=Material, device=device)
+    t.dt = wp.zeros(len(worlds), dtype=scalar, device=device)
+    t.gravity = wp.array(np.array([w.gravity for w in worlds]), dtype=vec3, device=device)
+    t.wall_count = wp.array([len(_walls_of(w.container)) for w in worlds], dtype=wp.int32, device=device)
+    return t
+
+
+def _walls_of(c: Container) -> list[tuple[int, tuple, tuple, float]]:
+    """(kind, point, inward normal, radius) of a container's walls, bottom and platen first."""
+    walls = [
+        (WALL_PLANE, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0.0),
+        (WALL_PLANE, (0.0, 0.0, c.height_m), (0.0, 0.0, -1.0), 0.0),
+    ]
+    if c.kind == "cylinder":
+        walls.append((WALL_CYLINDER, (0.0, 0.0, 0.0), (0.0, 0.0, 1.0), 0.5 * c.diameter_m))
+    else:
+        hx, hy = 0.5 * c.size_x_m, 0.5 * c.size_y_m
+        walls += [
+            (WALL_PLANE, (-hx, 0.0, 0.0), (1.0, 0.0, 0.0), 0.0),
+            (WALL_PLANE, (hx, 0.0, 0.0), (-1.0, 0.0, 0.0), 0.0),
+            (WALL_PLANE, (0.0, -hy, 0.0), (0.0, 1.0, 0.0), 0.0),
+            (WALL_PLANE, (0.0, hy, 0.0), (0.0, -1.0, 0.0), 0.0),
+        ]
+    return walls
+
+
+def _wall_table(worlds: list[_WorldSpec], device: str) -> WallTable:
+    nw = len(worlds)
+    kind = np.zeros((nw, MAX_WALLS), dtype=np.int32)
+    point = np.zeros((nw, MAX_WALLS, 3))
+    normal = np.zeros((nw, MAX_WALLS, 3))
+    radius = np.zeros((nw, MAX_WALLS))
+    for w, spec in enumerate(worlds):
+        for k, (kd, p, nrm, r) in enumerate(_walls_of(spec.container)):
+            kind[w, k], point[w, k], normal[w, k], radius[w, k] = kd, p, nrm, r
+    t = WallTable()
+    t.kind = wp.array(kind, dtype=wp.int32, device=device)
+    t.point = wp.array(point, dtype=vec3, device=device)
+    t.normal = wp.array(normal, dtype=vec3, device=device)
+    t.radius = wp.array(radius, dtype=scalar, device=device)
+    t.velocity = wp.zeros((nw, MAX_WALLS), dtype=vec3, device=device)
+    return t
+
+
+def _platen_table(worlds: list[_WorldSpec], device: str) -> PlatenTable:
+    nw = len(worlds)
+    t = PlatenTable()
+    t.wall = wp.full(nw, PLATEN_WALL, dtype=wp.int32, device=device)
+    t.bottom_wall = wp.full(nw, BOTTOM_WALL, dtype=wp.int32, device=device)
+    t.area = wp.array([w.container.bottom_area_m2 for w in worlds], dtype=scalar, device=device)
+    t.servo_on = wp.zeros(nw, dtype=wp.int32, device=device)
+    t.servo_target = wp.zeros(nw, dtype=scalar, device=device)
+    t.servo_gain = wp.zeros(nw, dtype=scalar, device=device)
+    t.servo_max_speed = wp.zeros(nw, dtype=scalar, device=device)
+    return t

@@ -1,0 +1,235 @@
+"""The stepping loop: one small host function per kernel, and the per-world controls.
+
+A step is: hash-grid build -> contact forces (narrow phase, contact law, walls, gravity) ->
+integration -> end of step (wall reactions, platen, clocks). Each world has its own time step
+(its own grains set it), so batching worlds does not change any world's trajectory.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from warpdem.kernels import forces, integrate, platen
+from warpdem.kernels.tables import Material
+
+from .scene import BOTTOM_WALL, PLATEN_WALL
+from .types import Data, MaterialParams, Model
+
+
+@dataclass
+class IntervalReport:
+    """Per-world means over the steps since the last report (SI), and the state at its end."""
+
+    platen_stress_Pa: np.ndarray
+    bottom_stress_Pa: np.ndarray
+    kinetic_energy_J: np.ndarray  # at the last step
+    platen_height_m: np.ndarray
+    time_s: np.ndarray
+    steps: int
+
+    @property
+    def stress_Pa(self) -> np.ndarray:
+        """Vertical stress: mean of the platen and bottom-plate reactions over the bottom area."""
+        return 0.5 * (self.platen_stress_Pa + self.bottom_stress_Pa)
+
+
+def stable_time_step(model: Model, safety: float) -> np.ndarray:
+    """Per-world time step (s): safety * min over its grains of sqrt(m / k) and the rotational
+    sqrt(I_min / (k r_bound^2)), with k the stiffest contact a grain can have (a wall, or an equal
+    grain), masses and inertias density-scaled."""
+    g = model.grain_rows
+    modulus_pp = np.array([m.pp_modulus_Pa for m in model.materials])[g.world]
+    modulus_pw = np.array([m.pw_modulus_Pa for m in model.materials])[g.world]
+    scale = np.array([m.density_scale for m in model.materials])[g.world]
+    k = np.pi * g.equiv_radius * np.maximum(modulus_pw, 0.5 * modulus_pp)
+    t_trans = np.sqrt(g.mass * scale / k)
+    t_rot = np.sqrt(g.inertia.min(axis=1) * scale / (k * g.bound_radius**2))
+    per_grain = safety * np.minimum(t_trans, t_rot)
+    dt = np.full(model.n_worlds, np.inf)
+    np.minimum.at(dt, g.world, per_grain)
+    return dt
+
+
+class Simulation:
+    """Steps a Model/Data pair; per-world controls for gravity, platen and freezing."""
+
+    def __init__(self, model: Model, data: Data, dt_safety: float = 0.2):
+        self.model = model
+        self.data = data
+        self.dt_safety = dt_safety
+        self.dt = stable_time_step(model, dt_safety)
+        self._frozen = np.zeros(model.n_worlds, dtype=bool)
+        self._upload_dt()
+        self._gravity = model.world_table.gravity.numpy()
+        self._grid_points = data.pos[: model.n_grains]
+        self._cell = 2.0 * model.max_bound_radius
+        self.last_report: IntervalReport | None = None
+
+    # ---- stepping -------------------------------------------------------------------------
+    def step(self, n: int = 1) -> None:
+        m, d = self.model, self.data
+        with wp.ScopedDevice(m.device):
+            for _ in range(n):
+                read, write = d.contacts[d.step % 2], d.contacts[(d.step + 1) % 2]
+                d.grid.build(self._grid_points, self._cell)
+                _launch_contact_forces(m, d, read, write)
+                _launch_integrate(m, d)
+                _launch_end_step(m, d)
+                d.step += 1
+
+    def report(self) -> IntervalReport:
+        """Means since the last report; resets the sums."""
+        d, m = self.data, self.model
+        samples = np.maximum(d.sample_count.numpy(), 1)
+        area = np.array([c.bottom_area_m2 for c in m.containers])
+        rep = IntervalReport(
+            platen_stress_Pa=d.platen_force_sum.numpy() / samples / area,
+            bottom_stress_Pa=d.bottom_force_sum.numpy() / samples / area,
+            kinetic_energy_J=d.kinetic_last.numpy().copy(),
+            platen_height_m=self.platen_height(),
+            time_s=d.time.numpy().copy(),
+            steps=int(d.sample_count.numpy().max()),
+        )
+        d.platen_force_sum.zero_()
+        d.bottom_force_sum.zero_()
+        d.sample_count.zero_()
+        self.last_report = rep
+        return rep
+
+    # ---- controls -------------------------------------------------------------------------
+    def set_gravity(self, world: int, gravity_m_s2) -> None:
+        self._gravity[world] = gravity_m_s2
+        self.model.world_table.gravity.assign(self._gravity)
+
+    def platen_height(self) -> np.ndarray:
+        return self.model.wall_table.point.numpy()[:, PLATEN_WALL, 2].copy()
+
+    def set_platen(self, world: int, height_m: float | None = None, velocity_m_s: float | None = None) -> None:
+        """Place the platen (height above the bottom plate) and/or set its vertical velocity."""
+        walls = self.model.wall_table
+        if height_m is not None:
+            point = walls.point.numpy()
+            point[world, PLATEN_WALL, 2] = height_m
+            walls.point.assign(point)
+        if velocity_m_s is not None:
+            vel = walls.velocity.numpy()
+            vel[world, PLATEN_WALL] = (0.0, 0.0, velocity_m_s)
+            walls.velocity.assign(vel)
+
+    def set_servo(self, world: int, target_stress_Pa: float | None, max_speed_m_s: float = 0.05) -> None:
+        """Hold the platen stress at a target (None switches the servo off and stops the platen).
+
+        The gain moves the platen by half the overlap change that would remove the stress error
+        in one step, estimated from the wall stiffness of the grains under the platen.
+        """
+        p = self.model.platen_table
+        on, target, gain, vmax = (a.numpy() for a in (p.servo_on, p.servo_target, p.servo_gain, p.servo_max_speed))
+        if target_stress_Pa is None:
+            on[world] = 0
+            self.set_platen(world, velocity_m_s=0.0)
+        else:
+            g = self.model.grain_rows
+            in_world = g.world == world
+            top = self.data.pos.numpy()[: self.model.n_grains, 2][in_world] + g.bound_radius[in_world]
+            touching = max(int(np.sum(top >= self.platen_height()[world] - g.bound_radius[in_world].max())), 1)
+            kn = np.pi * np.median(g.equiv_radius[in_world]) * self.model.materials[world].pw_modulus_Pa
+            on[world], target[world], vmax[world] = 1, target_stress_Pa, max_speed_m_s
+            gain[world] = 0.5 * self.model.containers[world].bottom_area_m2 / (kn * touching * self.dt[world])
+        for arr, values in zip((p.servo_on, p.servo_target, p.servo_gain, p.servo_max_speed), (on, target, gain, vmax)):
+            arr.assign(values)
+
+    def set_material(self, world: int, material: MaterialParams) -> None:
+        """Change a world's contact law between steps (the time step is recomputed)."""
+        from .scene import material_struct
+
+        self.model.materials[world] = material
+        self.model.world_table.material = wp.array(
+            [material_struct(m) for m in self.model.materials], dtype=Material, device=self.model.device
+        )
+        self.dt = stable_time_step(self.model, self.dt_safety)
+        self._upload_dt()
+
+    def freeze(self, world: int) -> None:
+        """Stop a world's clock (time step 0): its grains and platen stay exactly where they are."""
+        self._frozen[world] = True
+        self._upload_dt()
+
+    def _upload_dt(self) -> None:
+        self.model.world_table.dt.assign(np.where(self._frozen, 0.0, self.dt))
+
+    # ---- state as numpy -------------------------------------------------------------------
+    def positions(self) -> np.ndarray:
+        return self.data.pos.numpy()[: self.model.n_grains].copy()
+
+    def orientations(self) -> np.ndarray:
+        return self.data.quat.numpy()[: self.model.n_grains].copy()
+
+    def velocities(self) -> np.ndarray:
+        return self.data.vel.numpy()[: self.model.n_grains].copy()
+
+    def angular_velocities(self) -> np.ndarray:
+        return self.data.omega.numpy()[: self.model.n_grains].copy()
+
+    def angular_momenta(self) -> np.ndarray:
+        return self.data.angular_momentum.numpy()[: self.model.n_grains].copy()
+
+    def wall_forces(self) -> np.ndarray:
+        """Force of the grains on each wall (N), [world, wall, xyz], of the last step."""
+        return self.data.wall_force_last.numpy()
+
+    def contact_overflow(self) -> int:
+        """Contacts found since the last growth that did not fit a grain's contact list."""
+        return int(self.data.overflow.numpy()[0])
+
+    def grow_contact_slots(self) -> None:
+        """Double the contacts kept per grain, keeping every stored history."""
+        d = self.data
+        for table in d.contacts:
+            partner, shear = table.partner.numpy(), table.shear.numpy()
+            slots = partner.shape[1]
+            wider = np.full((partner.shape[0], 2 * slots), -1, dtype=np.int32)
+            wider[:, :slots] = partner
+            wide_shear = np.zeros((shear.shape[0], 2 * slots, 3))
+            wide_shear[:, :slots] = shear
+            table.partner = wp.array(wider, dtype=wp.int32, device=self.model.device)
+            table.shear = wp.array(wide_shear, dtype=table.shear.dtype, device=self.model.device)
+        d.overflow.zero_()
+
+
+def _launch_contact_forces(m: Model, d: Data, read, write) -> None:
+    wp.launch(
+        forces.contact_forces,
+        dim=m.n_grains,
+        inputs=[
+            m.shape_table, m.grain_table, m.world_table, m.wall_table, d.grid.id, m.max_bound_radius,
+            d.pos, d.quat, d.vel, d.omega, read.partner, read.shear, read.count,
+            d.wall_shear,
+        ],
+        outputs=[
+            d.force, d.torque, write.partner, write.shear, write.count,
+            d.max_force, d.max_force_point, d.max_force_normal, d.wall_force, d.overflow,
+        ],
+    )
+
+
+def _launch_integrate(m: Model, d: Data) -> None:
+    wp.launch(
+        integrate.integrate,
+        dim=m.n_grains,
+        inputs=[m.grain_table, m.world_table, d.force, d.torque, d.pos, d.vel, d.quat, d.angular_momentum],
+        outputs=[d.omega, d.world_kinetic],
+    )
+
+
+def _launch_end_step(m: Model, d: Data) -> None:
+    wp.launch(
+        platen.end_step,
+        dim=m.n_worlds,
+        inputs=[m.world_table, m.platen_table, m.wall_table, d.wall_force, d.world_kinetic],
+        outputs=[d.platen_force_sum, d.bottom_force_sum, d.sample_count, d.kinetic_last, d.wall_force_last, d.time],
+    )
+
+
+__all__ = ["Simulation", "IntervalReport", "stable_time_step", "BOTTOM_WALL", "PLATEN_WALL"]

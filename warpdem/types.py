@@ -1,0 +1,201 @@
+"""What the kernels read (Model: static between breakage checks) and write (Data: dynamic).
+
+Both hold Warp arrays on one device. Per-grain rows ``[grain]`` run over ``n_grains`` active
+rows of arrays allocated with spare ``capacity`` (breakage appends fragments without
+reallocating each time); per-world rows are ``[world]`` and walls ``[world, wall]``.
+The host keeps numpy mirrors of the static grain table for measurements and for the breaker.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from warpdem.kernels.precision import quat, scalar, vec3
+from warpdem.kernels.tables import GrainTable, PlatenTable, ShapeTable, WallTable, WorldTable
+
+from .shapes import Shape
+
+
+@dataclass
+class MaterialParams:
+    """Contact law of a world (PFC linear model), SI units; defaults are the paper's Table 1."""
+
+    pp_modulus_Pa: float = 1.0e9
+    pw_modulus_Pa: float = 1.1e9
+    stiffness_ratio: float = 2.0
+    pp_friction: float = 0.5
+    pw_friction: float = 0.0
+    damping_ratio: float = 0.5
+    local_damping: float = 0.0
+    density_scale: float = 1.0
+
+
+@dataclass
+class Container:
+    """A container of one world: ``kind`` 'cylinder' (diameter_m) or 'box' (size_x_m, size_y_m).
+
+    ``height_m`` is where the platen rests before loading starts; the side walls are unbounded
+    in z, since the platen closes the sample from above.
+    """
+
+    kind: str
+    height_m: float
+    diameter_m: float = 0.0
+    size_x_m: float = 0.0
+    size_y_m: float = 0.0
+
+    @property
+    def bottom_area_m2(self) -> float:
+        if self.kind == "cylinder":
+            return float(np.pi * 0.25 * self.diameter_m**2)
+        return float(self.size_x_m * self.size_y_m)
+
+    def contains_xy(self, xy: np.ndarray, margin: np.ndarray) -> np.ndarray:
+        """Whether points (N, 2) lie inside the side walls by at least ``margin`` (N,)."""
+        if self.kind == "cylinder":
+            return np.hypot(xy[:, 0], xy[:, 1]) + margin <= 0.5 * self.diameter_m
+        half = np.array([0.5 * self.size_x_m, 0.5 * self.size_y_m])
+        return np.all(np.abs(xy) + margin[:, None] <= half, axis=1)
+
+
+@dataclass
+class GrainRows:
+    """Host mirror of the static grain table (numpy, SI)."""
+
+    world: np.ndarray
+    shape: np.ndarray
+    scale: np.ndarray
+    mass: np.ndarray
+    inertia: np.ndarray
+    bound_radius: np.ndarray
+    equiv_radius: np.ndarray
+    volume: np.ndarray
+
+
+@dataclass
+class Model:
+    device: str
+    shapes: list[Shape]
+    shape_table: ShapeTable
+    grain_rows: GrainRows
+    grain_table: GrainTable
+    world_table: WorldTable
+    wall_table: WallTable
+    platen_table: PlatenTable
+    containers: list[Container]
+    materials: list[MaterialParams]
+    max_bound_radius: float
+    n_grains: int
+    capacity: int
+
+    @property
+    def n_worlds(self) -> int:
+        return len(self.containers)
+
+
+@dataclass
+class ContactTable:
+    """Per-grain contact list with tangential history: partner ids and elastic shear forces."""
+
+    partner: wp.array
+    shear: wp.array
+    count: wp.array
+
+
+@dataclass
+class Data:
+    pos: wp.array
+    quat: wp.array
+    vel: wp.array
+    omega: wp.array
+    angular_momentum: wp.array
+    force: wp.array
+    torque: wp.array
+    contacts: list[ContactTable]  # [read, write], swapped every step
+    wall_shear: wp.array
+    max_force: wp.array
+    max_force_point: wp.array
+    max_force_normal: wp.array
+    wall_force: wp.array  # summed during a step, cleared at its end
+    wall_force_last: wp.array  # the last completed step's
+    world_kinetic: wp.array
+    kinetic_last: wp.array
+    platen_force_sum: wp.array
+    bottom_force_sum: wp.array
+    sample_count: wp.array
+    time: wp.array
+    overflow: wp.array
+    grid: wp.HashGrid
+    step: int = 0
+
+
+def contact_table(capacity: int, slots: int, device: str) -> ContactTable:
+    return ContactTable(
+        partner=wp.full((capacity, slots), -1, dtype=wp.int32, device=device),
+        shear=wp.zeros((capacity, slots), dtype=vec3, device=device),
+        count=wp.zeros(capacity, dtype=wp.int32, device=device),
+    )
+
+
+def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_walls: int) -> Data:
+    """Device state for ``model`` from initial numpy arrays of its ``n_grains`` grains."""
+    device, cap, nw = model.device, model.capacity, model.n_worlds
+
+    def grain_array(values, dtype, width):
+        full = np.zeros((cap, width) if width > 1 else cap, dtype=np.float64)
+        full[: len(values)] = values
+        return wp.array(full, dtype=dtype, device=device)
+
+    inertia = model.grain_rows.inertia * np.array([m.density_scale for m in model.materials])[model.grain_rows.world, None]
+    angular_momentum = _world_angular_momentum(orientation, omega, inertia)
+    n = model.n_grains
+    # The hash table is sized to the number of grains; cells wrap modulo its size.
+    dim = int(np.clip(np.ceil((2.0 * n) ** (1.0 / 3.0)), 8, 128))
+    return Data(
+        pos=grain_array(pos, vec3, 3),
+        quat=grain_array(orientation if len(orientation) else np.zeros((0, 4)), quat, 4),
+        vel=grain_array(vel, vec3, 3),
+        omega=grain_array(omega, vec3, 3),
+        angular_momentum=grain_array(angular_momentum, vec3, 3),
+        force=wp.zeros(cap, dtype=vec3, device=device),
+        torque=wp.zeros(cap, dtype=vec3, device=device),
+        contacts=[contact_table(cap, slots, device), contact_table(cap, slots, device)],
+        wall_shear=wp.zeros((cap, max_walls), dtype=vec3, device=device),
+        max_force=wp.zeros(cap, dtype=scalar, device=device),
+        max_force_point=wp.zeros(cap, dtype=vec3, device=device),
+        max_force_normal=wp.zeros(cap, dtype=vec3, device=device),
+        wall_force=wp.zeros((nw, max_walls), dtype=vec3, device=device),
+        wall_force_last=wp.zeros((nw, max_walls), dtype=vec3, device=device),
+        world_kinetic=wp.zeros(nw, dtype=scalar, device=device),
+        kinetic_last=wp.zeros(nw, dtype=scalar, device=device),
+        platen_force_sum=wp.zeros(nw, dtype=scalar, device=device),
+        bottom_force_sum=wp.zeros(nw, dtype=scalar, device=device),
+        sample_count=wp.zeros(nw, dtype=wp.int32, device=device),
+        time=wp.zeros(nw, dtype=scalar, device=device),
+        overflow=wp.zeros(1, dtype=wp.int32, device=device),
+        grid=wp.HashGrid(dim, dim, dim, device=device, dtype=scalar),
+    )
+
+
+def _world_angular_momentum(orientation: np.ndarray, omega: np.ndarray, inertia: np.ndarray) -> np.ndarray:
+    """L = R I R^T omega for quaternions (x, y, z, w) and principal moments (N, 3)."""
+    if len(orientation) == 0:
+        return np.zeros((0, 3))
+    rot = quat_to_matrix(orientation)
+    w_body = np.einsum("nji,nj->ni", rot, omega)
+    return np.einsum("nij,nj->ni", rot, w_body * inertia)
+
+
+def quat_to_matrix(q: np.ndarray) -> np.ndarray:
+    """Rotation matrices (N, 3, 3) of unit quaternions (N, 4) stored (x, y, z, w) as Warp does."""
+    x, y, z, w = q[:, 0], q[:, 1], q[:, 2], q[:, 3]
+    return np.stack(
+        [
+            np.stack([1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)], axis=-1),
+            np.stack([2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)], axis=-1),
+            np.stack([2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)], axis=-1),
+        ],
+        axis=-2,
+    )
