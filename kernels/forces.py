@@ -4,6 +4,10 @@ One thread per grain gathers the forces acting on it (no atomics on grain forces
 evaluated by both of its grains in canonical order (lower index first), so both compute bitwise
 the same contact and tangential history; each keeps its own copy of the history in its row of
 the contact table. Only wall reactions are summed with atomics (a few walls per world).
+
+A grain's pair forces are summed in increasing partner index, not in hash-grid order: the
+order of a floating-point sum changes its last bits, and DEM amplifies such differences, so a
+world must not depend on the grid's cell size or on the other worlds sharing the grid.
 """
 import warp as wp
 
@@ -85,6 +89,8 @@ def contact_forces(
     partner_out: wp.array2d(dtype=wp.int32),
     shear_out: wp.array2d(dtype=vec3),
     partner_count_out: wp.array(dtype=wp.int32),
+    contact_force_out: wp.array2d(dtype=vec3),
+    contact_torque_out: wp.array2d(dtype=vec3),
     max_force_out: wp.array(dtype=scalar),
     max_force_point_out: wp.array(dtype=vec3),
     max_force_normal_out: wp.array(dtype=vec3),
@@ -161,8 +167,7 @@ def contact_forces(
         f_i = f_b
         if i == a:
             f_i = -f_b
-        force += f_i
-        torque += wp.cross(point - x_i, f_i)
+        t_i = wp.cross(point - x_i, f_i)
         f_len = wp.length(f_b)
         if f_len > max_force:
             max_force = f_len
@@ -171,10 +176,29 @@ def contact_forces(
         if n_new < capacity:
             partner_out[i, n_new] = j
             shear_out[i, n_new] = shear
+            contact_force_out[i, n_new] = f_i
+            contact_torque_out[i, n_new] = t_i
             n_new += 1
         else:
+            # no room to keep its history: counted, and grown by the host before the next check
             wp.atomic_add(overflow_out, 0, 1)
+            force += f_i
+            torque += t_i
     partner_count_out[i] = n_new
+
+    # pair forces in increasing partner index (see the module docstring)
+    last = int(-1)
+    for r in range(n_new):
+        best = int(2147483647)
+        best_slot = int(0)
+        for k in range(n_new):
+            p = partner_out[i, k]
+            if p > last and p < best:
+                best = p
+                best_slot = k
+        force += contact_force_out[i, best_slot]
+        torque += contact_torque_out[i, best_slot]
+        last = best
 
     for w in range(worlds.wall_count[world]):
         depth, normal, point = wall_contact(

@@ -90,10 +90,12 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
     curve_rows: list[tuple] = []
 
     top = _grain_tops(sim)
+    largest = np.zeros(n_worlds)
+    np.maximum.at(largest, rows.world, rows.bound_radius)
     for w, world in enumerate(worlds):
         g_eff = world.deposition.gravity_m_s2 * world.deposition.gravity_scale
         sim.set_gravity(w, (0.0, 0.0, -g_eff))
-        sim.set_platen(w, height_m=max(model.containers[w].height_m, top[w]) + 4.0 * model.max_bound_radius, velocity_m_s=0.0)
+        sim.set_platen(w, height_m=max(model.containers[w].height_m, top[w]) + 4.0 * largest[w], velocity_m_s=0.0)
         states[w].fall_time_s = math.sqrt(2.0 * top[w] / g_eff) if g_eff > 0 else 0.0
 
     sim.report()
@@ -104,7 +106,7 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
         rep = sim.report()
         for w, (world, st) in enumerate(zip(worlds, states)):
             if st.phase == DEPOSIT:
-                _deposition_check(sim, w, world, st, rep, rows.mass)
+                _deposition_check(sim, w, world, st, rep, rows.mass, largest[w])
             elif st.phase == LOAD:
                 _loading_check(sim, w, world, st, rep, levels[w], solid_volume[w], area[w], counts[w], curve_rows)
         if progress is not None:
@@ -143,7 +145,7 @@ def _grain_tops(sim: Simulation) -> np.ndarray:
     return top
 
 
-def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, mass) -> None:
+def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, mass, largest_radius) -> None:
     dep = world.deposition
     in_world = sim.model.grain_rows.world == w
     v_rms = math.sqrt(2.0 * rep.kinetic_energy_J[w] / mass[in_world].sum())
@@ -154,7 +156,7 @@ def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, mas
     st.deposition_time_s = float(rep.time_s[w])
     sim.set_gravity(w, (0.0, 0.0, -dep.gravity_m_s2))
     top = _grain_tops(sim)[w]
-    sim.set_platen(w, height_m=top + 0.1 * sim.model.max_bound_radius, velocity_m_s=-world.loading.platen_velocity_m_s)
+    sim.set_platen(w, height_m=top + 0.1 * largest_radius, velocity_m_s=-world.loading.platen_velocity_m_s)
     st.load_start_time_s = float(rep.time_s[w])
     st.phase = LOAD
 

@@ -64,6 +64,7 @@ class Simulation:
         self._upload_dt()
         self._gravity = model.world_table.gravity.numpy()
         self._grid_points = data.pos[: model.n_grains]
+        self._grid_groups = model.grain_table.world[: model.n_grains]
         self._cell = 2.0 * model.max_bound_radius
         self.last_report: IntervalReport | None = None
 
@@ -73,7 +74,7 @@ class Simulation:
         with wp.ScopedDevice(m.device):
             for _ in range(n):
                 read, write = d.contacts[d.step % 2], d.contacts[(d.step + 1) % 2]
-                d.grid.build(self._grid_points, self._cell)
+                d.grid.build(self._grid_points, self._cell, groups=self._grid_groups)
                 _launch_contact_forces(m, d, read, write)
                 _launch_integrate(m, d)
                 _launch_end_step(m, d)
@@ -151,9 +152,16 @@ class Simulation:
         self.dt = stable_time_step(self.model, self.dt_safety)
         self._upload_dt()
 
-    def freeze(self, world: int) -> None:
-        """Stop a world's clock (time step 0): its grains and platen stay exactly where they are."""
-        self._frozen[world] = True
+    def set_time_step(self, world: int, dt_s: float) -> None:
+        """Impose a world's time step (s), e.g. for a free-flight test; breakage and material
+        changes recompute it from the stability criterion."""
+        self.dt[world] = dt_s
+        self._upload_dt()
+
+    def freeze(self, world: int, frozen: bool = True) -> None:
+        """Stop a world's clock (time step 0): its grains and platen stay exactly where they are.
+        ``frozen=False`` starts it again."""
+        self._frozen[world] = frozen
         self._upload_dt()
 
     def _upload_dt(self) -> None:
@@ -195,6 +203,8 @@ class Simulation:
             wide_shear[:, :slots] = shear
             table.partner = wp.array(wider, dtype=wp.int32, device=self.model.device)
             table.shear = wp.array(wide_shear, dtype=table.shear.dtype, device=self.model.device)
+        d.contact_force = wp.zeros(d.contacts[0].partner.shape, dtype=d.contact_force.dtype, device=self.model.device)
+        d.contact_torque = wp.zeros(d.contacts[0].partner.shape, dtype=d.contact_torque.dtype, device=self.model.device)
         d.overflow.zero_()
 
 
@@ -208,7 +218,7 @@ def _launch_contact_forces(m: Model, d: Data, read, write) -> None:
             d.wall_shear,
         ],
         outputs=[
-            d.force, d.torque, write.partner, write.shear, write.count,
+            d.force, d.torque, write.partner, write.shear, write.count, d.contact_force, d.contact_torque,
             d.max_force, d.max_force_point, d.max_force_normal, d.wall_force, d.overflow,
         ],
     )

@@ -115,6 +115,8 @@ class Data:
     torque: wp.array
     contacts: list[ContactTable]  # [read, write], swapped every step
     wall_shear: wp.array
+    contact_force: wp.array  # [grain, slot] force on the grain from that partner, N
+    contact_torque: wp.array  # [grain, slot] its torque about the grain's centroid, N m
     max_force: wp.array
     max_force_point: wp.array
     max_force_normal: wp.array
@@ -163,6 +165,8 @@ def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_wa
         torque=wp.zeros(cap, dtype=vec3, device=device),
         contacts=[contact_table(cap, slots, device), contact_table(cap, slots, device)],
         wall_shear=wp.zeros((cap, max_walls), dtype=vec3, device=device),
+        contact_force=wp.zeros((cap, slots), dtype=vec3, device=device),
+        contact_torque=wp.zeros((cap, slots), dtype=vec3, device=device),
         max_force=wp.zeros(cap, dtype=scalar, device=device),
         max_force_point=wp.zeros(cap, dtype=vec3, device=device),
         max_force_normal=wp.zeros(cap, dtype=vec3, device=device),

@@ -1,0 +1,78 @@
+"""Polyhedron-steps per second against grain count.
+
+A cubic lattice of 42-vertex icosphere grains (D = 0.65 mm, spacing 0.97 D so every grain
+touches its 6 neighbours), one world, no gravity, small random velocities; the platen and walls
+close the box. Times ``steps`` steps after a warm-up and prints one JSON line per size:
+grains, mean contacts per grain, seconds per step, polyhedron-steps per second.
+
+    python benchmarks/bench_steps.py --device cpu --sizes 1000 8000
+    python benchmarks/bench_steps.py --device cuda --sizes 1000 10000 100000 1000000
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+
+import numpy as np
+import warp as wp
+
+import warpdem  # noqa: F401
+from warpdem.packing import random_orientations
+from warpdem.scene import SceneBuilder
+from warpdem.shapes import sphere_shape
+from warpdem.simulation import Simulation
+from warpdem.types import Container, MaterialParams
+
+
+def lattice_sim(n_target: int, device: str, diameter=0.65e-3, seed=0) -> Simulation:
+    side = int(round(n_target ** (1.0 / 3.0)))
+    spacing = 0.97 * diameter
+    idx = np.stack(np.meshgrid(*(np.arange(side),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
+    pos = (idx - 0.5 * (side - 1)) * spacing
+    pos[:, 2] += 0.5 * side * spacing + 0.5 * diameter
+    rng = np.random.default_rng(seed)
+    b = SceneBuilder()
+    shape = b.add_shape(sphere_shape(1))
+    box = side * spacing + 0.05 * diameter
+    w = b.add_world(Container("box", height_m=box + diameter, size_x_m=box, size_y_m=box), MaterialParams(), gravity_m_s2=(0, 0, 0))
+    b.add_grains(w, shape, diameter, pos, random_orientations(len(pos), rng), rng.normal(scale=1e-3, size=pos.shape))
+    model, data = b.finalize(device)
+    return Simulation(model, data)
+
+
+def measure(n: int, device: str, steps: int) -> dict:
+    sim = lattice_sim(n, device)
+    sim.step(5)  # compile and warm up
+    wp.synchronize_device(device)
+    t0 = time.perf_counter()
+    sim.step(steps)
+    wp.synchronize_device(device)
+    seconds = (time.perf_counter() - t0) / steps
+    n_real = sim.model.n_grains
+    contacts = sim.data.contacts[sim.data.step % 2].count.numpy()[:n_real].mean()
+    return {
+        "grains": n_real,
+        "contacts_per_grain": round(float(contacts), 2),
+        "seconds_per_step": seconds,
+        "polyhedron_steps_per_s": n_real / seconds,
+    }
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--device", default="cpu")
+    p.add_argument("--sizes", type=int, nargs="+", default=[1000, 8000])
+    p.add_argument("--steps", type=int, default=0, help="steps to time (default: about 2e6 grain-steps, 20..500)")
+    args = p.parse_args()
+    wp.init()
+    dev = wp.get_device(args.device)
+    print(json.dumps({"device": str(dev), "name": dev.name, "host": platform.node(), "warp": wp.config.version}))
+    for n in args.sizes:
+        steps = args.steps or int(np.clip(2e6 / n, 20, 500))
+        print(json.dumps({"device": str(dev), **measure(n, args.device, steps), "steps": steps}), flush=True)
+
+
+if __name__ == "__main__":
+    main()

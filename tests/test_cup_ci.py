@@ -1,0 +1,71 @@
+"""The CI-sized cup test end to end through the CLI (CPU, about a minute)."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from warpdem.api import run_scenario
+from warpdem.compaction import CURVE_COLUMNS
+from warpdem.results import read_curves, write_run
+from warpdem.scenario import load_scenario
+
+SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "cup_ci.toml"
+
+
+@pytest.fixture(scope="module")
+def cup_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("cup_ci")
+    scenario = load_scenario(SCENARIO)
+    result = run_scenario(scenario, device="cpu")
+    write_run(out, result, scenario, "cpu", result.info["wall_time_s"])
+    return out, result, scenario
+
+
+def test_run_directory(cup_run):
+    out, result, _ = cup_run
+    curves = read_curves(out / "curves.csv")
+    assert list(curves)[: len(CURVE_COLUMNS)] == list(CURVE_COLUMNS)
+    assert curves["stress_MPa"][0] >= 0.1 and curves["stress_MPa"][-1] >= 10.0
+    assert np.all(curves["particle_count"] == 200)
+    run = json.loads((out / "run.json").read_text())
+    for key in ("scenario", "software", "device", "steps", "dt_s", "wall_time_s"):
+        assert key in run
+    assert run["worlds"][0]["status"] == "reached target"
+    assert not list(out.glob(".*"))  # no temporary files left
+
+
+def test_no_grain_leaves_the_cup(cup_run):
+    _, result, scenario = cup_run
+    sim = result.simulation
+    pos = sim.positions()
+    radius = 0.5 * scenario.worlds[0].container.diameter_mm * 1e-3
+    assert np.all(np.isfinite(pos))
+    assert np.all(np.hypot(pos[:, 0], pos[:, 1]) < radius)
+    assert np.all(pos[:, 2] > 0.0)
+    assert np.all(pos[:, 2] < sim.platen_height()[0])
+
+
+def test_porosity_falls_with_stress(cup_run):
+    _, result, _ = cup_run
+    c = result.world(0)
+    assert np.all(np.diff(c["stress_MPa"]) > 0)
+    assert np.all(np.diff(c["porosity_percent"]) < 0)
+    assert 30.0 < c["porosity_percent"][0] < 60.0
+    # Eq. 7 and e = P / (100 - P) are consistent
+    np.testing.assert_allclose(c["void_ratio"], c["porosity_percent"] / (100.0 - c["porosity_percent"]), rtol=1e-12)
+
+
+def test_platen_and_bottom_stress_agree_at_equilibrium(cup_run):
+    """With the platen held, the sample relaxes: platen and bottom-plate stresses then agree
+    within 1 % (no wall friction; the grains' weight is 5e-4 of the stress)."""
+    _, result, _ = cup_run
+    sim = result.simulation
+    sim.freeze(0, frozen=False)
+    sim.set_platen(0, velocity_m_s=0.0)
+    sim.step(3000)
+    sim.report()
+    sim.step(1000)
+    rep = sim.report()
+    assert rep.platen_stress_Pa[0] > 5e6
+    assert rep.bottom_stress_Pa[0] == pytest.approx(rep.platen_stress_Pa[0], rel=0.01)

@@ -1,0 +1,55 @@
+"""Free rigid-body motion of a non-spherical grain (CPU)."""
+import numpy as np
+import pytest
+
+from helpers import make_sim
+from warpdem.shapes import box_shape, sphere_shape
+from warpdem.types import quat_to_matrix
+
+
+def _rotational_energy(sim):
+    w, L = sim.angular_velocities()[0], sim.angular_momenta()[0]
+    return 0.5 * w @ L
+
+
+def test_tumbling_grain_conserves_angular_momentum_and_energy():
+    """A 1 x 2 x 3 mm block spun near its unstable intermediate axis tumbles in free flight:
+    angular momentum is kept to round-off (1e-12) and kinetic energy within 1e-4 over 30 turns
+    at 400 steps a turn."""
+    block = box_shape([1.0, 2.0, 3.0])
+    omega0 = np.array([2.0, 100.0, 2.0])  # rad/s, mostly about the intermediate axis
+    sim = make_sim([(block, 1e-3, (0, 0, 0.5), None, (0.01, 0, 0), omega0)])
+    period = 2 * np.pi / np.linalg.norm(omega0)
+    sim.set_time_step(0, period / 400)
+    L0 = sim.angular_momenta()[0].copy()
+    E0 = _rotational_energy(sim)
+    flips_seen = set()
+    for _ in range(60):
+        sim.step(200)
+        flips_seen.add(np.sign(sim.angular_velocities()[0] @ quat_to_matrix(sim.orientations())[0][:, 1]))
+    assert np.allclose(sim.angular_momenta()[0], L0, rtol=1e-12, atol=1e-12 * np.linalg.norm(L0))
+    assert _rotational_energy(sim) == pytest.approx(E0, rel=1e-4)
+    assert flips_seen == {-1.0, 1.0}  # it really tumbled: the spin axis turned over
+    assert np.linalg.norm(sim.orientations()[0]) == pytest.approx(1.0, abs=1e-12)
+    # free flight: the centroid moves at constant velocity
+    assert sim.velocities()[0] == pytest.approx([0.01, 0, 0], abs=1e-15)
+
+
+def test_sphere_shape_mass_properties():
+    """The tessellated sphere has the volume of its equivalent sphere and an isotropic inertia
+    within 1 % of the solid sphere's (2/5 m r^2) at the same volume."""
+    s = sphere_shape(1)
+    assert s.volume == pytest.approx(np.pi / 6.0, rel=1e-12)
+    assert len(s.vertices) == 42 and len(s.plane_normals) == 80
+    r = 0.5
+    solid = 0.4 * s.volume * r**2
+    assert s.inertia == pytest.approx([solid] * 3, rel=0.01)
+    # every vertex is inside or on every face plane
+    assert np.all(s.vertices @ s.plane_normals.T <= s.plane_offsets + 1e-12)
+
+
+def test_box_shape_planes_are_merged():
+    b = box_shape([1.0, 2.0, 3.0])
+    assert len(b.plane_normals) == 6
+    assert b.volume == pytest.approx(6.0)
+    assert sorted(b.inertia) == pytest.approx(sorted([(4 + 9) / 2, (1 + 9) / 2, (1 + 4) / 2]))

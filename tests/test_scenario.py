@@ -1,0 +1,62 @@
+"""Scenario validation: clear errors naming file, line and field; nothing written on failure."""
+import pytest
+
+from warpdem.cli import main
+from warpdem.scenario import ScenarioError, load_scenario, parse_scenario
+
+GOOD = """[run]
+name = "t"
+
+[grains]
+count = 10
+"""
+
+
+def test_defaults_are_the_papers_table_1():
+    s = parse_scenario(GOOD)
+    w = s.worlds[0]
+    assert (w.contact.particle_modulus_GPa, w.contact.wall_modulus_GPa) == (1.0, 1.1)
+    assert (w.contact.stiffness_ratio, w.contact.friction, w.contact.wall_friction, w.contact.damping_ratio) == (2.0, 0.5, 0.0, 0.5)
+    assert w.grains.density_kg_m3 == 2650.0
+    assert w.loading.platen_velocity_m_s == 0.05 and w.loading.initial_stress_MPa == 0.1
+
+
+@pytest.mark.parametrize(
+    "text, line, words",
+    [
+        (GOOD + "frction = 0.3\n", 6, "[grains] frction: unknown field"),
+        (GOOD.replace("count = 10", "count = -3"), 5, "[grains] count: must be >= 1"),
+        (GOOD.replace("count = 10", 'count = "many"'), 5, "[grains] count: must be int"),
+        (GOOD + "\n[contact]\nfriction = nan\n", 8, "[contact] friction: must be a number"),
+        (GOOD + "\n[[world]]\ncontact.friction = -1\n", 8, "[contact] friction: must be >= 0"),
+        (GOOD + "\n[loading]\ntarget_stress_MPa = 0.05\n", 8, "must exceed initial_stress_MPa"),
+    ],
+)
+def test_errors_name_the_line_and_field(tmp_path, text, line, words):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path)
+    assert f"bad.toml:{line}:" in str(err.value)
+    assert words in str(err.value)
+
+
+def test_unknown_section_and_bad_toml(tmp_path):
+    path = tmp_path / "bad.toml"
+    path.write_text(GOOD + "[contacts]\nfriction = 0.3\n")
+    with pytest.raises(ScenarioError, match=r"bad.toml:6: unknown section \[contacts\]"):
+        load_scenario(path)
+    path.write_text("[run\nname = 1\n")
+    with pytest.raises(ScenarioError, match="not valid TOML"):
+        load_scenario(path)
+
+
+def test_cli_reports_error_without_traceback_and_writes_nothing(tmp_path, capsys):
+    path = tmp_path / "bad.toml"
+    path.write_text(GOOD.replace("count = 10", "count = 0"))
+    out = tmp_path / "run"
+    assert main(["run", str(path), "--out", str(out), "--device", "cpu", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "bad.toml:5: [grains] count: must be >= 1" in err
+    assert "Traceback" not in err
+    assert not out.exists()

@@ -1,0 +1,70 @@
+"""Several samples in one state, and reproducibility (CPU)."""
+import numpy as np
+
+from warpdem.api import run_scenario
+from warpdem.scenario import parse_scenario
+
+BASE = """
+[run]
+name = "tiny"
+check_interval = 100
+[container]
+kind = "cylinder"
+diameter_mm = 3.0
+[grains]
+count = 40
+sphere_subdivisions = 0
+lattice_gap = 0.05
+[deposition]
+gravity_scale = 20.0
+rest_velocity_m_s = 0.02
+[loading]
+platen_velocity_m_s = 0.25
+target_stress_MPa = 1.0
+record_every_MPa = 0.5
+density_scale = 100.0
+"""
+WORLD_A = """
+[[world]]
+name = "a"
+seed = 3
+"""
+WORLD_B = """
+[[world]]
+name = "b"
+seed = 4
+container.diameter_mm = 3.3
+contact.friction = 0.3
+grains.diameter_max_mm = 0.65
+"""
+
+
+def _run(text):
+    result = run_scenario(parse_scenario(text), device="cpu")
+    return result, result.simulation
+
+
+def test_two_worlds_in_one_state_match_each_run_alone():
+    """Different seeds, containers, grain sizes and friction in one state give, per world, the
+    same curves and final grain positions as each world run alone (to 1e-12 relative: the
+    pair sums run in the same order, the time steps are per world)."""
+    both, sim_both = _run(BASE + WORLD_A + WORLD_B)
+    rows = sim_both.model.grain_rows
+    for w, text in enumerate((WORLD_A, WORLD_B)):
+        alone, sim_alone = _run(BASE + text)
+        combined = both.world(w)
+        single = alone.world(0)
+        assert len(single["stress_MPa"]) >= 3
+        for column in ("stress_MPa", "porosity_percent", "axial_strain", "platen_height_mm"):
+            np.testing.assert_allclose(combined[column], single[column], rtol=1e-12, err_msg=column)
+        np.testing.assert_allclose(sim_both.positions()[rows.world == w], sim_alone.positions(), rtol=1e-12, atol=1e-15)
+    # and the worlds really differ
+    assert not np.allclose(both.world(0)["porosity_percent"][:3], both.world(1)["porosity_percent"][:3])
+
+
+def test_same_seed_same_result():
+    first, sim1 = _run(BASE + WORLD_A)
+    second, sim2 = _run(BASE + WORLD_A)
+    for column, values in first.curves.items():
+        np.testing.assert_array_equal(values, second.curves[column], err_msg=column)
+    np.testing.assert_array_equal(sim1.positions(), sim2.positions())
