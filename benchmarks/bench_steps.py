@@ -51,7 +51,8 @@ def measure(n: int, device: str, steps: int) -> dict:
     wp.synchronize_device(device)
     seconds = (time.perf_counter() - t0) / steps
     n_real = sim.model.n_grains
-    contacts = sim.data.contacts[sim.data.step % 2].count.numpy()[:n_real].mean()
+    partners = sim.data.contacts[sim.data.step % 2].partner.numpy()[:n_real]
+    contacts = (partners >= 0).sum(axis=1).mean()
     return {
         "grains": n_real,
         "contacts_per_grain": round(float(contacts), 2),

@@ -1,9 +1,14 @@
-"""Contact forces: broad phase query, narrow phase, PFC linear contact law, walls, gravity.
+"""Contact forces in three launches: candidates, pair contacts, per-grain sums.
 
-One thread per grain gathers the forces acting on it (no atomics on grain forces). A pair is
-evaluated by both of its grains in canonical order (lower index first), so both compute bitwise
-the same contact and tangential history; each keeps its own copy of the history in its row of
-the contact table. Only wall reactions are summed with atomics (a few walls per world).
+1. ``find_candidates`` (one thread per grain): hash-grid query, bounding-sphere test; the
+   candidates go into the grain's row of the contact table being written.
+2. ``pair_contacts`` (one thread per grain and candidate slot): narrow phase and PFC linear law
+   with the tangential history found in the grain's row of the previous table. A pair is
+   evaluated by both of its grains in canonical order (lower index first), so both compute
+   bitwise the same contact and history; each keeps its own copy in its row.
+3. ``sum_forces`` (one thread per grain): gravity, pair forces, walls, the largest contact force.
+No atomics on grain forces; only wall reactions are summed with atomics (a few walls per world).
+Spreading the pair work over (grain, slot) threads keeps a GPU busy at a few thousand grains.
 
 A grain's pair forces are summed in increasing partner index, not in hash-grid order: the
 order of a floating-point sum changes its last bits, and DEM amplifies such differences, so a
@@ -13,7 +18,7 @@ import warp as wp
 
 from .narrow_phase import polyhedron_contact, wall_contact
 from .precision import quat, scalar, vec3
-from .tables import GrainTable, ShapeTable, WallTable, WorldTable
+from .tables import GrainTable, Material, ShapeTable, WallTable, WorldTable
 
 PI = wp.constant(scalar(3.141592653589793))
 
@@ -64,15 +69,55 @@ def linear_contact_force(
     return f_n * normal + shear + damping, shear
 
 
+@wp.func
+def shear_stiffness_and_dashpots(kn: scalar, mat: Material, contact_mass: scalar):
+    """(ks, cn, cs) of a contact: ks = kn / ratio, c = 2 beta sqrt(m_c k)."""
+    ks = kn / mat.stiffness_ratio
+    cn = scalar(2.0) * mat.damping_ratio * wp.sqrt(contact_mass * kn)
+    cs = scalar(2.0) * mat.damping_ratio * wp.sqrt(contact_mass * ks)
+    return ks, cn, cs
+
+
 @wp.kernel
-def contact_forces(
+def find_candidates(
+    # Model:
+    grains: GrainTable,
+    grid: wp.uint64,
+    max_bound_radius: scalar,
+    # Data in:
+    pos_in: wp.array(dtype=vec3),
+    # Data out:
+    partner_out: wp.array2d(dtype=wp.int32),
+    partner_count_out: wp.array(dtype=wp.int32),
+    overflow_out: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    world = grains.world[i]
+    x_i = pos_in[i]
+    r_i = grains.bound_radius[i]
+    capacity = partner_out.shape[1]
+    n = int(0)
+    for j in wp.hash_grid_query(grid, x_i, r_i + max_bound_radius, world):
+        if j == i:
+            continue
+        r_j = grains.bound_radius[j]
+        if wp.length_sq(pos_in[j] - x_i) >= (r_i + r_j) * (r_i + r_j):
+            continue
+        if n < capacity:
+            partner_out[i, n] = j
+            n += 1
+        else:
+            # the host widens the table at the next check
+            wp.atomic_add(overflow_out, 0, 1)
+    partner_count_out[i] = n
+
+
+@wp.kernel
+def pair_contacts(
     # Model:
     shapes: ShapeTable,
     grains: GrainTable,
     worlds: WorldTable,
-    walls: WallTable,
-    grid: wp.uint64,
-    max_bound_radius: scalar,
     # Data in:
     pos_in: wp.array(dtype=vec3),
     quat_in: wp.array(dtype=quat),
@@ -81,142 +126,139 @@ def contact_forces(
     partner_in: wp.array2d(dtype=wp.int32),
     shear_in: wp.array2d(dtype=vec3),
     partner_count_in: wp.array(dtype=wp.int32),
+    candidate_count: wp.array(dtype=wp.int32),
+    # Data in and out: candidate ids in, partner ids (-1: no contact) out
+    partner_out: wp.array2d(dtype=wp.int32),
+    # Data out:
+    shear_out: wp.array2d(dtype=vec3),
+    contact_force_out: wp.array2d(dtype=vec3),
+    contact_torque_out: wp.array2d(dtype=vec3),
+    contact_point_out: wp.array2d(dtype=vec3),
+):
+    i, k = wp.tid()
+    if k >= candidate_count[i]:
+        return
+    j = partner_out[i, k]
+    a = wp.min(i, j)
+    b = wp.max(i, j)
+    depth, normal, point = polyhedron_contact(
+        shapes,
+        grains.shape[a], grains.scale[a], grains.bound_radius[a], pos_in[a], quat_in[a],
+        grains.shape[b], grains.scale[b], grains.bound_radius[b], pos_in[b], quat_in[b],
+    )
+    zero = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
+    if depth <= scalar(0.0):
+        partner_out[i, k] = -1
+        shear_out[i, k] = zero
+        contact_force_out[i, k] = zero
+        contact_torque_out[i, k] = zero
+        return
+    world = grains.world[i]
+    mat = worlds.material[world]
+    shear_old = zero
+    for m in range(partner_count_in[i]):
+        if partner_in[i, m] == j:
+            shear_old = shear_in[i, m]
+    R_a = grains.equiv_radius[a]
+    R_b = grains.equiv_radius[b]
+    r_bar = wp.min(R_a, R_b)
+    kn = PI * r_bar * r_bar * mat.pp_modulus / (R_a + R_b)
+    m_a = grains.mass[a] * mat.density_scale
+    m_b = grains.mass[b] * mat.density_scale
+    ks, cn, cs = shear_stiffness_and_dashpots(kn, mat, m_a * m_b / (m_a + m_b))
+    f_b, shear = linear_contact_force(
+        depth, normal, point,
+        pos_in[a], vel_in[a], omega_in[a],
+        pos_in[b], vel_in[b], omega_in[b],
+        kn, ks, mat.pp_friction, cn, cs, shear_old, worlds.dt[world],
+    )
+    f_i = f_b
+    if i == a:
+        f_i = -f_b
+    shear_out[i, k] = shear
+    contact_force_out[i, k] = f_i
+    contact_torque_out[i, k] = wp.cross(point - pos_in[i], f_i)
+    contact_point_out[i, k] = point
+
+
+@wp.kernel
+def sum_forces(
+    # Model:
+    shapes: ShapeTable,
+    grains: GrainTable,
+    worlds: WorldTable,
+    walls: WallTable,
+    # Data in:
+    pos_in: wp.array(dtype=vec3),
+    quat_in: wp.array(dtype=quat),
+    vel_in: wp.array(dtype=vec3),
+    omega_in: wp.array(dtype=vec3),
+    partner_in: wp.array2d(dtype=wp.int32),
+    partner_count_in: wp.array(dtype=wp.int32),
+    contact_force_in: wp.array2d(dtype=vec3),
+    contact_torque_in: wp.array2d(dtype=vec3),
+    contact_point_in: wp.array2d(dtype=vec3),
     # Data in and out:
     wall_shear: wp.array2d(dtype=vec3),
     # Data out:
     force_out: wp.array(dtype=vec3),
     torque_out: wp.array(dtype=vec3),
-    partner_out: wp.array2d(dtype=wp.int32),
-    shear_out: wp.array2d(dtype=vec3),
-    partner_count_out: wp.array(dtype=wp.int32),
-    contact_force_out: wp.array2d(dtype=vec3),
-    contact_torque_out: wp.array2d(dtype=vec3),
     max_force_out: wp.array(dtype=scalar),
     max_force_point_out: wp.array(dtype=vec3),
-    max_force_normal_out: wp.array(dtype=vec3),
+    max_force_direction_out: wp.array(dtype=vec3),
     wall_force_out: wp.array2d(dtype=vec3),
-    overflow_out: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
     world = grains.world[i]
     mat = worlds.material[world]
-    dt = worlds.dt[world]
     x_i = pos_in[i]
-    q_i = quat_in[i]
-    v_i = vel_in[i]
-    w_i = omega_in[i]
-    m_i = grains.mass[i] * mat.density_scale
-    r_i = grains.bound_radius[i]
-    R_i = grains.equiv_radius[i]
     zero = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
-
+    m_i = grains.mass[i] * mat.density_scale
     # Density scaling makes grains heavier, not only slower: weight scales with it too.
     force = m_i * worlds.gravity[world]
     torque = zero
     max_force = scalar(0.0)
     max_point = x_i
-    max_normal = zero
-    capacity = partner_out.shape[1]
-    n_old = partner_count_in[i]
-    n_new = int(0)
-
-    for j in wp.hash_grid_query(grid, x_i, r_i + max_bound_radius, world):
-        if j == i:
-            continue
-        x_j = pos_in[j]
-        r_j = grains.bound_radius[j]
-        if wp.length_sq(x_j - x_i) >= (r_i + r_j) * (r_i + r_j):
-            continue
-        a = wp.min(i, j)
-        b = wp.max(i, j)
-        depth, normal, point = polyhedron_contact(
-            shapes,
-            grains.shape[a],
-            grains.scale[a],
-            grains.bound_radius[a],
-            pos_in[a],
-            quat_in[a],
-            grains.shape[b],
-            grains.scale[b],
-            grains.bound_radius[b],
-            pos_in[b],
-            quat_in[b],
-        )
-        if depth <= scalar(0.0):
-            continue
-        shear_old = zero
-        for k in range(n_old):
-            if partner_in[i, k] == j:
-                shear_old = shear_in[i, k]
-        R_a = grains.equiv_radius[a]
-        R_b = grains.equiv_radius[b]
-        r_bar = wp.min(R_a, R_b)
-        kn = PI * r_bar * r_bar * mat.pp_modulus / (R_a + R_b)
-        ks = kn / mat.stiffness_ratio
-        m_a = grains.mass[a] * mat.density_scale
-        m_b = grains.mass[b] * mat.density_scale
-        m_c = m_a * m_b / (m_a + m_b)
-        cn = scalar(2.0) * mat.damping_ratio * wp.sqrt(m_c * kn)
-        cs = scalar(2.0) * mat.damping_ratio * wp.sqrt(m_c * ks)
-        f_b, shear = linear_contact_force(
-            depth, normal, point,
-            pos_in[a], vel_in[a], omega_in[a],
-            pos_in[b], vel_in[b], omega_in[b],
-            kn, ks, mat.pp_friction, cn, cs, shear_old, dt,
-        )
-        f_i = f_b
-        if i == a:
-            f_i = -f_b
-        t_i = wp.cross(point - x_i, f_i)
-        f_len = wp.length(f_b)
-        if f_len > max_force:
-            max_force = f_len
-            max_point = point
-            max_normal = normal
-        if n_new < capacity:
-            partner_out[i, n_new] = j
-            shear_out[i, n_new] = shear
-            contact_force_out[i, n_new] = f_i
-            contact_torque_out[i, n_new] = t_i
-            n_new += 1
-        else:
-            # no room to keep its history: counted, and grown by the host before the next check
-            wp.atomic_add(overflow_out, 0, 1)
-            force += f_i
-            torque += t_i
-    partner_count_out[i] = n_new
+    max_direction = zero
 
     # pair forces in increasing partner index (see the module docstring)
+    n = partner_count_in[i]
     last = int(-1)
-    for r in range(n_new):
+    for r in range(n):
         best = int(2147483647)
-        best_slot = int(0)
-        for k in range(n_new):
-            p = partner_out[i, k]
+        best_slot = int(-1)
+        for k in range(n):
+            p = partner_in[i, k]
             if p > last and p < best:
                 best = p
                 best_slot = k
-        force += contact_force_out[i, best_slot]
-        torque += contact_torque_out[i, best_slot]
+        if best_slot < 0:
+            break
+        f = contact_force_in[i, best_slot]
+        force += f
+        torque += contact_torque_in[i, best_slot]
+        f_len = wp.length(f)
+        if f_len > max_force:
+            max_force = f_len
+            max_point = contact_point_in[i, best_slot]
+            max_direction = f / f_len
         last = best
 
+    R_i = grains.equiv_radius[i]
     for w in range(worlds.wall_count[world]):
         depth, normal, point = wall_contact(
-            shapes, grains.shape[i], grains.scale[i], r_i, x_i, q_i,
-            walls.kind[world, w], walls.point[world, w], walls.normal[world, w],
-            walls.radius[world, w],
+            shapes, grains.shape[i], grains.scale[i], grains.bound_radius[i], x_i, quat_in[i],
+            walls.kind[world, w], walls.point[world, w], walls.normal[world, w], walls.radius[world, w],
         )
         shear = zero
         if depth > scalar(0.0):
             kn = PI * R_i * mat.pw_modulus
-            ks = kn / mat.stiffness_ratio
-            cn = scalar(2.0) * mat.damping_ratio * wp.sqrt(m_i * kn)
-            cs = scalar(2.0) * mat.damping_ratio * wp.sqrt(m_i * ks)
+            ks, cn, cs = shear_stiffness_and_dashpots(kn, mat, m_i)
             f_wall, shear = linear_contact_force(
                 depth, normal, point,
-                x_i, v_i, w_i,
+                x_i, vel_in[i], omega_in[i],
                 point, walls.velocity[world, w], zero,
-                kn, ks, mat.pw_friction, cn, cs, wall_shear[i, w], dt,
+                kn, ks, mat.pw_friction, cn, cs, wall_shear[i, w], worlds.dt[world],
             )
             force -= f_wall
             torque += wp.cross(point - x_i, -f_wall)
@@ -225,11 +267,11 @@ def contact_forces(
             if f_len > max_force:
                 max_force = f_len
                 max_point = point
-                max_normal = normal
+                max_direction = -f_wall / f_len
         wall_shear[i, w] = shear
 
     force_out[i] = force
     torque_out[i] = torque
     max_force_out[i] = max_force
     max_force_point_out[i] = max_point
-    max_force_normal_out[i] = max_normal
+    max_force_direction_out[i] = max_direction

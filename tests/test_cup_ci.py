@@ -69,3 +69,17 @@ def test_platen_and_bottom_stress_agree_at_equilibrium(cup_run):
     rep = sim.report()
     assert rep.platen_stress_Pa[0] > 5e6
     assert rep.bottom_stress_Pa[0] == pytest.approx(rep.platen_stress_Pa[0], rel=0.01)
+
+
+def test_servo_holds_a_stress(cup_run):
+    """The servo platen brings the sample to 5 MPa from 10 MPa and holds it within 2 %."""
+    _, result, _ = cup_run
+    sim = result.simulation
+    sim.freeze(0, frozen=False)
+    sim.set_servo(0, 5e6, max_speed_m_s=0.05)
+    sim.step(4000)
+    sim.report()
+    sim.step(1000)
+    rep = sim.report()
+    sim.set_servo(0, None)
+    assert rep.platen_stress_Pa[0] == pytest.approx(5e6, rel=0.02)

@@ -53,3 +53,28 @@ def test_box_shape_planes_are_merged():
     assert len(b.plane_normals) == 6
     assert b.volume == pytest.approx(6.0)
     assert sorted(b.inertia) == pytest.approx(sorted([(4 + 9) / 2, (1 + 9) / 2, (1 + 4) / 2]))
+
+
+def test_appended_grains_grow_storage_and_join_the_run():
+    """Grains appended mid-run (as breakage will) grow the buffers geometrically, keep every
+    existing grain's state bitwise, and then fall and land like any other grain."""
+    from warpdem.shapes import sphere_shape
+
+    cube = box_shape([1, 1, 1])
+    sim = make_sim([(cube, 1e-3, (0, 0, 0.5e-3 + 1e-7), None, (0, 0, 0), (0, 0, 0))], gravity=(0, 0, -981.0), dt_safety=0.2)
+    sim.step(100)
+    before = sim.positions().copy(), sim.velocities().copy()
+    (sphere,) = sim.add_shapes([sphere_shape(1)])
+    capacities = []
+    for k in range(5):
+        sim.add_grains(0, sphere, 0.5e-3, [(2e-3 * (k + 1), 0, 0.3e-3)], [(0, 0, 0, 1)])
+        capacities.append(sim.model.capacity)
+    assert sim.model.n_grains == 6
+    assert capacities == sorted(capacities) and len(set(capacities)) < 5  # not a reallocation per append
+    np.testing.assert_array_equal(sim.positions()[:1], before[0])
+    np.testing.assert_array_equal(sim.velocities()[:1], before[1])
+    sim.step(30000)
+    z = sim.positions()[1:, 2]
+    # resting on the floor: centre at about the bounding-sphere radius above it, at rest
+    assert np.all(z > 0.2e-3) and np.all(z < 0.27e-3)
+    assert np.abs(sim.velocities()[1:]).max() < 1e-4

@@ -1,5 +1,6 @@
 """Several samples in one state, and reproducibility (CPU)."""
 import numpy as np
+import pytest
 
 from warpdem.api import run_scenario
 from warpdem.scenario import parse_scenario
@@ -33,7 +34,9 @@ WORLD_B = """
 [[world]]
 name = "b"
 seed = 4
-container.diameter_mm = 3.3
+container.kind = "box"
+container.size_x_mm = 3.0
+container.size_y_mm = 2.6
 contact.friction = 0.3
 grains.diameter_max_mm = 0.65
 """
@@ -44,19 +47,24 @@ def _run(text):
     return result, result.simulation
 
 
-def test_two_worlds_in_one_state_match_each_run_alone():
-    """Different seeds, containers, grain sizes and friction in one state give, per world, the
+@pytest.fixture(scope="module")
+def combined():
+    return _run(BASE + WORLD_A + WORLD_B)
+
+
+def test_two_worlds_in_one_state_match_each_run_alone(combined):
+    """Different seeds, containers (cylinder, box), grain sizes and friction in one state give, per world, the
     same curves and final grain positions as each world run alone (to 1e-12 relative: the
     pair sums run in the same order, the time steps are per world)."""
-    both, sim_both = _run(BASE + WORLD_A + WORLD_B)
+    both, sim_both = combined
     rows = sim_both.model.grain_rows
     for w, text in enumerate((WORLD_A, WORLD_B)):
         alone, sim_alone = _run(BASE + text)
-        combined = both.world(w)
+        in_both = both.world(w)
         single = alone.world(0)
         assert len(single["stress_MPa"]) >= 3
         for column in ("stress_MPa", "porosity_percent", "axial_strain", "platen_height_mm"):
-            np.testing.assert_allclose(combined[column], single[column], rtol=1e-12, err_msg=column)
+            np.testing.assert_allclose(in_both[column], single[column], rtol=1e-12, err_msg=column)
         np.testing.assert_allclose(sim_both.positions()[rows.world == w], sim_alone.positions(), rtol=1e-12, atol=1e-15)
     # and the worlds really differ
     assert not np.allclose(both.world(0)["porosity_percent"][:3], both.world(1)["porosity_percent"][:3])
@@ -68,3 +76,12 @@ def test_same_seed_same_result():
     for column, values in first.curves.items():
         np.testing.assert_array_equal(values, second.curves[column], err_msg=column)
     np.testing.assert_array_equal(sim1.positions(), sim2.positions())
+
+
+def test_grains_stay_in_their_containers(combined):
+    _, sim = combined
+    pos, rows = sim.positions(), sim.model.grain_rows
+    a, b = pos[rows.world == 0], pos[rows.world == 1]
+    assert np.all(np.hypot(a[:, 0], a[:, 1]) < 1.5e-3)
+    assert np.all(np.abs(b[:, 0]) < 1.5e-3) and np.all(np.abs(b[:, 1]) < 1.3e-3)
+    assert np.all(pos[:, 2] > 0) and np.all(pos[:, 2] < sim.platen_height()[rows.world])

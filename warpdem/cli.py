@@ -36,6 +36,12 @@ def cmd_run(args) -> int:
     finally:
         if bar is not None:
             bar.close()
+    for world in scenario.worlds:
+        if world.loading.density_scale != 1.0 or world.deposition.gravity_scale != 1.0:
+            print(
+                f"note: {world.name}: density scaling x{world.loading.density_scale:g},"
+                f" deposition gravity x{world.deposition.gravity_scale:g} (recorded in run.json)"
+            )
     for w, name in enumerate(result.world_names):
         c = result.world(w)
         status = result.info["worlds"][w]["status"]

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from .compaction import CURVE_COLUMNS, CompactionResult
+from .scenario import WORLD_SECTIONS
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -77,12 +78,24 @@ def software_versions() -> dict[str, str]:
     return out
 
 
+def resolved_scenario(scenario) -> dict:
+    """Every field of every world, defaults filled in, as the run used them."""
+    return {
+        "run": vars(scenario.run),
+        "worlds": [
+            {"name": w.name, "seed": w.seed, **{s: vars(getattr(w, s)) for s in WORLD_SECTIONS}}
+            for w in scenario.worlds
+        ],
+    }
+
+
 def write_run(out_dir, result: CompactionResult, scenario, device: str, wall_time_s: float) -> None:
     """Write ``curves.csv`` and ``run.json`` into ``out_dir``."""
     out_dir = Path(out_dir)
     run = {
         "scenario_path": str(scenario.path),
         "scenario": scenario.raw,
+        "resolved": resolved_scenario(scenario),
         "software": software_versions(),
         "device": device,
         "host": platform.node(),

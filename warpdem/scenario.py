@@ -42,7 +42,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "seed": Field(int, 1, low=0, doc="random seed of the packing"),
         "check_interval": Field(int, 100, low=1, doc="steps between host checks (records, breakage)"),
         "dt_safety": Field(float, 0.2, positive=True, high=1.0, doc="time step as a fraction of the critical one"),
-        "contact_slots": Field(int, 24, low=4, doc="contacts kept per grain (grows if exceeded)"),
+        "contact_slots": Field(int, 32, low=4, doc="candidate neighbours kept per grain (grows if exceeded)"),
     },
     "container": {
         "kind": Field(str, "cylinder", choices=("cylinder", "box")),

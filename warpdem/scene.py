@@ -81,7 +81,7 @@ class SceneBuilder:
         w = np.zeros((n, 3)) if omega is None else np.asarray(omega, dtype=np.float64).reshape(n, 3)
         self._worlds[world].grains.append((np.full(n, shape), scale, pos, q, v, w))
 
-    def finalize(self, device: str | None = None, capacity: int | None = None, contact_slots: int = 24):
+    def finalize(self, device: str | None = None, capacity: int | None = None, contact_slots: int = 32):
         """Upload everything to ``device``; returns (Model, Data)."""
         if not self._worlds:
             raise ValueError("a scene needs at least one world")
@@ -99,11 +99,12 @@ class SceneBuilder:
         world = np.concatenate(world_of)
         n = len(world)
         capacity = max(capacity or n, n)
-        rows = _grain_rows(self._shapes, self._worlds, world, shape_idx.astype(np.int32), scale)
+        density = np.array([w.density_kg_m3 for w in self._worlds])[world]
+        rows = grain_rows(self._shapes, world, shape_idx.astype(np.int32), scale, density)
         model = Model(
             device=device,
             shapes=list(self._shapes),
-            shape_table=_shape_table(self._shapes, device),
+            shape_table=shape_table(self._shapes, device),
             grain_rows=rows,
             grain_table=grain_table(rows, capacity, device),
             world_table=_world_table(self._worlds, device),
@@ -111,6 +112,7 @@ class SceneBuilder:
             platen_table=_platen_table(self._worlds, device),
             containers=[s.container for s in self._worlds],
             materials=[s.material for s in self._worlds],
+            densities=[s.density_kg_m3 for s in self._worlds],
             max_bound_radius=float(rows.bound_radius.max()),
             n_grains=n,
             capacity=capacity,
@@ -119,9 +121,9 @@ class SceneBuilder:
         return model, data
 
 
-def _grain_rows(shapes, worlds, world, shape_idx, scale) -> GrainRows:
+def grain_rows(shapes, world, shape_idx, scale, density) -> GrainRows:
+    """Host grain table rows from shapes, scales (m per unit) and densities (kg/m^3)."""
     vol = np.array([s.volume for s in shapes])[shape_idx] * scale**3
-    density = np.array([w.density_kg_m3 for w in worlds])[world]
     inertia = np.array([s.inertia for s in shapes])[shape_idx] * (density * scale**5)[:, None]
     bound = np.array([s.bound_radius for s in shapes])[shape_idx] * scale
     return GrainRows(
@@ -160,7 +162,7 @@ def _csr(parts):
     return starts, counts, np.concatenate(parts)
 
 
-def _shape_table(shapes: list[Shape], device: str) -> ShapeTable:
+def shape_table(shapes: list[Shape], device: str) -> ShapeTable:
     t = ShapeTable()
     p_start, p_count, points = _csr([s.points for s in shapes])
     q_start, q_count, normals = _csr([s.plane_normals for s in shapes])

@@ -15,7 +15,8 @@ from warpdem.kernels import forces, integrate, platen
 from warpdem.kernels.tables import Material
 
 from .scene import BOTTOM_WALL, PLATEN_WALL
-from .types import Data, MaterialParams, Model
+from .scene import grain_rows, grain_table, shape_table
+from .types import GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, grown, world_angular_momentum
 
 
 @dataclass
@@ -63,9 +64,7 @@ class Simulation:
         self._frozen = np.zeros(model.n_worlds, dtype=bool)
         self._upload_dt()
         self._gravity = model.world_table.gravity.numpy()
-        self._grid_points = data.pos[: model.n_grains]
-        self._grid_groups = model.grain_table.world[: model.n_grains]
-        self._cell = 2.0 * model.max_bound_radius
+        self._refresh_views()
         self.last_report: IntervalReport | None = None
 
     # ---- stepping -------------------------------------------------------------------------
@@ -167,6 +166,71 @@ class Simulation:
     def _upload_dt(self) -> None:
         self.model.world_table.dt.assign(np.where(self._frozen, 0.0, self.dt))
 
+    # ---- adding grains (breakage appends fragments) ----------------------------------------
+    def add_shapes(self, shapes) -> list[int]:
+        """Register new shapes on the device; returns their indices."""
+        m = self.model
+        first = len(m.shapes)
+        m.shapes.extend(shapes)
+        m.shape_table = shape_table(m.shapes, m.device)
+        return list(range(first, len(m.shapes)))
+
+    def add_grains(self, world: int, shape, scale_m, pos, quat, vel=None, omega=None) -> np.ndarray:
+        """Append grains to a world between steps; returns their row indices.
+
+        ``shape`` is one shape index or one per grain; ``scale_m``, ``pos`` (N, 3), ``quat``
+        (N, 4) as (x, y, z, w), ``vel`` and ``omega`` (N, 3) world frame. Storage grows by half
+        again when full, so repeated appends do not reallocate every time.
+        """
+        m, d = self.model, self.data
+        pos = np.atleast_2d(np.asarray(pos, dtype=np.float64))
+        k = len(pos)
+        quat = np.asarray(quat, dtype=np.float64).reshape(k, 4)
+        vel = np.zeros((k, 3)) if vel is None else np.asarray(vel, dtype=np.float64).reshape(k, 3)
+        omega = np.zeros((k, 3)) if omega is None else np.asarray(omega, dtype=np.float64).reshape(k, 3)
+        shape = np.broadcast_to(np.asarray(shape, dtype=np.int32), (k,))
+        scale = np.broadcast_to(np.asarray(scale_m, dtype=np.float64), (k,))
+        if not 0 <= world < m.n_worlds:
+            raise ValueError(f"unknown world {world}")
+        if np.any(shape < 0) or np.any(shape >= len(m.shapes)) or np.any(scale <= 0.0):
+            raise ValueError("add_grains: unknown shape index or non-positive scale")
+        start, end = m.n_grains, m.n_grains + k
+        if end > m.capacity:
+            self._grow(max(end, m.capacity + m.capacity // 2 + 1))
+        new_rows = grain_rows(m.shapes, np.full(k, world, dtype=np.int32), shape, scale, m.densities[world])
+        m.grain_rows = GrainRows(**{f: np.concatenate([getattr(m.grain_rows, f), getattr(new_rows, f)]) for f in vars(new_rows)})
+        m.n_grains = end
+        m.max_bound_radius = float(m.grain_rows.bound_radius.max())
+        m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
+        inertia = new_rows.inertia * m.materials[world].density_scale
+        for name, values in (
+            ("pos", pos), ("quat", quat / np.linalg.norm(quat, axis=1, keepdims=True)), ("vel", vel), ("omega", omega),
+            ("angular_momentum", world_angular_momentum(quat, omega, inertia)),
+        ):
+            getattr(d, name)[start:end].assign(values)
+        for table in d.contacts:
+            table.count[start:end].zero_()
+        self._refresh_views()
+        self.dt = stable_time_step(m, self.dt_safety)
+        self._upload_dt()
+        return np.arange(start, end)
+
+    def _grow(self, capacity: int) -> None:
+        m, d = self.model, self.data
+        for name in GRAIN_ROW_FIELDS:
+            setattr(d, name, grown(getattr(d, name), capacity))
+        for table in d.contacts:
+            table.partner = grown(table.partner, capacity, fill=-1)
+            table.shear = grown(table.shear, capacity)
+            table.count = grown(table.count, capacity)
+        m.capacity = capacity
+
+    def _refresh_views(self) -> None:
+        n = self.model.n_grains
+        self._grid_points = self.data.pos[:n]
+        self._grid_groups = self.model.grain_table.world[:n]
+        self._cell = 2.0 * self.model.max_bound_radius
+
     # ---- state as numpy -------------------------------------------------------------------
     def positions(self) -> np.ndarray:
         return self.data.pos.numpy()[: self.model.n_grains].copy()
@@ -203,24 +267,36 @@ class Simulation:
             wide_shear[:, :slots] = shear
             table.partner = wp.array(wider, dtype=wp.int32, device=self.model.device)
             table.shear = wp.array(wide_shear, dtype=table.shear.dtype, device=self.model.device)
-        d.contact_force = wp.zeros(d.contacts[0].partner.shape, dtype=d.contact_force.dtype, device=self.model.device)
-        d.contact_torque = wp.zeros(d.contacts[0].partner.shape, dtype=d.contact_torque.dtype, device=self.model.device)
+        for name in ("contact_force", "contact_torque", "contact_point"):
+            setattr(d, name, wp.zeros(d.contacts[0].partner.shape, dtype=getattr(d, name).dtype, device=self.model.device))
         d.overflow.zero_()
 
 
 def _launch_contact_forces(m: Model, d: Data, read, write) -> None:
+    n, slots = m.n_grains, write.partner.shape[1]
     wp.launch(
-        forces.contact_forces,
-        dim=m.n_grains,
+        forces.find_candidates,
+        dim=n,
+        inputs=[m.grain_table, d.grid.id, m.max_bound_radius, d.pos],
+        outputs=[write.partner, write.count, d.overflow],
+    )
+    wp.launch(
+        forces.pair_contacts,
+        dim=(n, slots),
         inputs=[
-            m.shape_table, m.grain_table, m.world_table, m.wall_table, d.grid.id, m.max_bound_radius,
-            d.pos, d.quat, d.vel, d.omega, read.partner, read.shear, read.count,
-            d.wall_shear,
+            m.shape_table, m.grain_table, m.world_table, d.pos, d.quat, d.vel, d.omega,
+            read.partner, read.shear, read.count, write.count, write.partner,
         ],
-        outputs=[
-            d.force, d.torque, write.partner, write.shear, write.count, d.contact_force, d.contact_torque,
-            d.max_force, d.max_force_point, d.max_force_normal, d.wall_force, d.overflow,
+        outputs=[write.shear, d.contact_force, d.contact_torque, d.contact_point],
+    )
+    wp.launch(
+        forces.sum_forces,
+        dim=n,
+        inputs=[
+            m.shape_table, m.grain_table, m.world_table, m.wall_table, d.pos, d.quat, d.vel, d.omega,
+            write.partner, write.count, d.contact_force, d.contact_torque, d.contact_point, d.wall_shear,
         ],
+        outputs=[d.force, d.torque, d.max_force, d.max_force_point, d.max_force_direction, d.wall_force],
     )
 
 

@@ -86,6 +86,7 @@ class Model:
     platen_table: PlatenTable
     containers: list[Container]
     materials: list[MaterialParams]
+    densities: list[float]  # kg/m^3 per world
     max_bound_radius: float
     n_grains: int
     capacity: int
@@ -117,9 +118,10 @@ class Data:
     wall_shear: wp.array
     contact_force: wp.array  # [grain, slot] force on the grain from that partner, N
     contact_torque: wp.array  # [grain, slot] its torque about the grain's centroid, N m
+    contact_point: wp.array  # [grain, slot] contact point, m
     max_force: wp.array
     max_force_point: wp.array
-    max_force_normal: wp.array
+    max_force_direction: wp.array  # unit direction of the largest contact force on the grain
     wall_force: wp.array  # summed during a step, cleared at its end
     wall_force_last: wp.array  # the last completed step's
     world_kinetic: wp.array
@@ -131,6 +133,21 @@ class Data:
     overflow: wp.array
     grid: wp.HashGrid
     step: int = 0
+
+
+# Data fields with one row per grain (grown together with the grain table).
+GRAIN_ROW_FIELDS = (
+    "pos", "quat", "vel", "omega", "angular_momentum", "force", "torque", "wall_shear",
+    "contact_force", "contact_torque", "contact_point", "max_force", "max_force_point", "max_force_direction",
+)
+
+
+def grown(array: wp.array, capacity: int, fill=0) -> wp.array:
+    """A copy of ``array`` with ``capacity`` rows; new rows hold ``fill``."""
+    old = array.numpy()
+    new = np.full((capacity,) + old.shape[1:], fill, dtype=old.dtype)
+    new[: len(old)] = old
+    return wp.array(new, dtype=array.dtype, device=array.device)
 
 
 def contact_table(capacity: int, slots: int, device: str) -> ContactTable:
@@ -151,7 +168,7 @@ def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_wa
         return wp.array(full, dtype=dtype, device=device)
 
     inertia = model.grain_rows.inertia * np.array([m.density_scale for m in model.materials])[model.grain_rows.world, None]
-    angular_momentum = _world_angular_momentum(orientation, omega, inertia)
+    angular_momentum = world_angular_momentum(orientation, omega, inertia)
     n = model.n_grains
     # The hash table is sized to the number of grains; cells wrap modulo its size.
     dim = int(np.clip(np.ceil((2.0 * n) ** (1.0 / 3.0)), 8, 128))
@@ -167,9 +184,10 @@ def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_wa
         wall_shear=wp.zeros((cap, max_walls), dtype=vec3, device=device),
         contact_force=wp.zeros((cap, slots), dtype=vec3, device=device),
         contact_torque=wp.zeros((cap, slots), dtype=vec3, device=device),
+        contact_point=wp.zeros((cap, slots), dtype=vec3, device=device),
         max_force=wp.zeros(cap, dtype=scalar, device=device),
         max_force_point=wp.zeros(cap, dtype=vec3, device=device),
-        max_force_normal=wp.zeros(cap, dtype=vec3, device=device),
+        max_force_direction=wp.zeros(cap, dtype=vec3, device=device),
         wall_force=wp.zeros((nw, max_walls), dtype=vec3, device=device),
         wall_force_last=wp.zeros((nw, max_walls), dtype=vec3, device=device),
         world_kinetic=wp.zeros(nw, dtype=scalar, device=device),
@@ -183,7 +201,7 @@ def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_wa
     )
 
 
-def _world_angular_momentum(orientation: np.ndarray, omega: np.ndarray, inertia: np.ndarray) -> np.ndarray:
+def world_angular_momentum(orientation: np.ndarray, omega: np.ndarray, inertia: np.ndarray) -> np.ndarray:
     """L = R I R^T omega for quaternions (x, y, z, w) and principal moments (N, 3)."""
     if len(orientation) == 0:
         return np.zeros((0, 3))
