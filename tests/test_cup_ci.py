@@ -26,8 +26,8 @@ def test_run_directory(cup_run):
     out, result, _ = cup_run
     curves = read_curves(out / "curves.csv")
     assert list(curves)[: len(CURVE_COLUMNS)] == list(CURVE_COLUMNS)
-    assert curves["stress_MPa"][0] >= 0.1 and curves["stress_MPa"][-1] >= 10.0
-    assert np.all(curves["particle_count"] == 200)
+    assert curves["stress_MPa"][0] >= 0.1 and curves["stress_MPa"][-1] >= 20.0
+    assert curves["particle_count"][0] == 200
     run = json.loads((out / "run.json").read_text())
     for key in ("scenario", "software", "device", "steps", "dt_s", "wall_time_s"):
         assert key in run
@@ -56,6 +56,24 @@ def test_porosity_falls_with_stress(cup_run):
     np.testing.assert_allclose(c["void_ratio"], c["porosity_percent"] / (100.0 - c["porosity_percent"]), rtol=1e-12)
 
 
+def test_breakage_in_the_cup(cup_run):
+    """Breakage as the paper calibrates it (55 MPa, m = 3): grains break once the stress passes
+    about 10 MPa, the particle count rises, solid volume stays the same to 1e-9, no NaN."""
+    _, result, _ = cup_run
+    c = result.world(0)
+    sim = result.simulation
+    rows = sim.model.grain_rows
+    assert np.all(np.diff(c["particle_count"]) >= 0) and c["particle_count"][-1] > 200
+    assert c["particle_count"][-1] == sim.model.n_grains == 200 + result.info["breakage_events"]
+    first_break = c["stress_MPa"][np.argmax(c["particle_count"] > 200)]
+    assert 7.5 < first_break <= 20.0
+    assert 0 < c["broken_percent"][-1] < 100
+    assert rows.generation.max() >= 1
+    assert abs(rows.volume.sum() - result.info["solid_volume_m3"][0]) / result.info["solid_volume_m3"][0] < 1e-9
+    for name in ("positions", "velocities", "angular_velocities", "orientations"):
+        assert np.all(np.isfinite(getattr(sim, name)()))
+
+
 def test_platen_and_bottom_stress_agree_at_equilibrium(cup_run):
     """With the platen held, the sample relaxes: platen and bottom-plate stresses then agree
     within 1 % (no wall friction; the grains' weight is 5e-4 of the stress)."""
@@ -72,14 +90,15 @@ def test_platen_and_bottom_stress_agree_at_equilibrium(cup_run):
 
 
 def test_servo_holds_a_stress(cup_run):
-    """The servo platen brings the sample to 5 MPa from 10 MPa and holds it within 2 %."""
+    """The servo platen unloads the sample from 20 MPa to 10 MPa and holds it within 5 %
+    (the servo acts on the instantaneous platen force, which is noisy)."""
     _, result, _ = cup_run
     sim = result.simulation
     sim.freeze(0, frozen=False)
-    sim.set_servo(0, 5e6, max_speed_m_s=0.05)
-    sim.step(4000)
+    sim.set_servo(0, 10e6, max_speed_m_s=0.2)
+    sim.step(8000)
     sim.report()
-    sim.step(1000)
+    sim.step(2000)
     rep = sim.report()
     sim.set_servo(0, None)
-    assert rep.platen_stress_Pa[0] == pytest.approx(5e6, rel=0.02)
+    assert rep.platen_stress_Pa[0] == pytest.approx(10e6, rel=0.05)

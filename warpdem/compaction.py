@@ -12,6 +12,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .breakage import Breaker
+from .sample import breakage_of
 from .scenario import Scenario
 from .simulation import IntervalReport, Simulation
 
@@ -22,6 +24,7 @@ CURVE_COLUMNS = (
     "porosity_percent",
     "void_ratio",
     "particle_count",
+    "broken_percent",
     "platen_stress_MPa",
     "bottom_stress_MPa",
     "platen_height_mm",
@@ -98,12 +101,15 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
         sim.set_platen(w, height_m=max(model.containers[w].height_m, top[w]) + 4.0 * largest[w], velocity_m_s=0.0)
         states[w].fall_time_s = math.sqrt(2.0 * top[w] / g_eff) if g_eff > 0 else 0.0
 
+    breaker = Breaker([breakage_of(w) for w in worlds], seed=scenario.run.seed)
     sim.report()
     while any(s.phase != DONE for s in states):
         sim.step(check)
         if sim.contact_overflow():
             sim.grow_contact_slots()
         rep = sim.report()
+        if any(s.phase == LOAD for s in states):
+            breaker.check(sim, worlds=[w for w, s in enumerate(states) if s.phase == LOAD])
         for w, (world, st) in enumerate(zip(worlds, states)):
             if st.phase == DEPOSIT:
                 _deposition_check(sim, w, world, st, rep, rows.mass, largest[w])
@@ -119,6 +125,9 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
         curves["step"] = curves["step"].astype(int)
     info = {
         "steps": int(sim.data.step),
+        "solid_volume_m3": [float(v) for v in solid_volume],
+        "breakage_events": len(breaker.events),
+        "breakage_refused": breaker.refused,
         "dt_s": [float(x) for x in sim.dt],
         "worlds": [
             {
@@ -161,7 +170,7 @@ def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, mas
     st.phase = LOAD
 
 
-def _loading_check(sim, w, world, st, rep, levels, solid_volume, area, count, curve_rows) -> None:
+def _loading_check(sim, w, world, st, rep, levels, solid_volume, area, original_count, curve_rows) -> None:
     stress = rep.stress_Pa[w]
     height = rep.platen_height_m[w]
     if height <= 0.0:
@@ -171,6 +180,9 @@ def _loading_check(sim, w, world, st, rep, levels, solid_volume, area, count, cu
             st.initial_height_m = height
         h0 = st.initial_height_m
         porosity = (1.0 - solid_volume / (area * height)) * 100.0
+        g = sim.model.grain_rows
+        in_world = g.world == w
+        broken_originals = len(np.unique(g.original[in_world & (g.generation > 0)]))
         curve_rows.append(
             (
                 w,
@@ -178,7 +190,8 @@ def _loading_check(sim, w, world, st, rep, levels, solid_volume, area, count, cu
                 (h0 - height) / h0,
                 porosity,
                 porosity / (100.0 - porosity),
-                int(count),
+                int(in_world.sum()),
+                100.0 * broken_originals / original_count,
                 rep.platen_stress_Pa[w] / 1e6,
                 rep.bottom_stress_Pa[w] / 1e6,
                 height * 1e3,

@@ -3,6 +3,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .breakage import BreakageParams
 from .packing import draw_diameters, lattice_positions, random_orientations
 from .scenario import Scenario, ScenarioError, WorldConfig
 from .scene import SceneBuilder
@@ -29,6 +30,19 @@ def material_of(world: WorldConfig) -> MaterialParams:
         damping_ratio=c.damping_ratio,
         local_damping=c.local_damping,
         density_scale=world.loading.density_scale,
+    )
+
+
+def breakage_of(world: WorldConfig) -> BreakageParams:
+    b = world.breakage
+    return BreakageParams(
+        enabled=b.enabled,
+        sigma_lim0_Pa=b.sigma_lim0_MPa * 1e6,
+        weibull_modulus=b.weibull_modulus,
+        reference_diameter_m=b.reference_diameter_mm * MM,
+        min_fragment_diameter_m=b.min_fragment_diameter_mm * MM,
+        plane=b.plane,
+        max_tries=b.max_tries,
     )
 
 

@@ -87,8 +87,17 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "density_scale": Field(float, 1.0, positive=True, doc="inertial mass factor (1 = physical)"),
         "max_time_s": Field(float, 1.0, positive=True, doc="give up loading after this time"),
     },
+    "breakage": {
+        "enabled": Field(bool, False, doc="cut grains whose contact-force stress exceeds their strength"),
+        "sigma_lim0_MPa": Field(float, 55.0, positive=True, doc="strength of a grain of the reference size"),
+        "weibull_modulus": Field(float, 3.0, positive=True, doc="m of the size effect (D/D0)^(-3/m)"),
+        "reference_diameter_mm": Field(float, 0.6, positive=True, doc="D0"),
+        "min_fragment_diameter_mm": Field(float, 0.15, positive=True, doc="no fragment smaller; smaller grains do not break"),
+        "plane": Field(str, "random", choices=("random", "force"), doc="cut plane orientation: random, or containing the force"),
+        "max_tries": Field(int, 20, low=1, doc="planes drawn before a grain is left whole at this check"),
+    },
 }
-WORLD_SECTIONS = ("container", "grains", "contact", "deposition", "loading")
+WORLD_SECTIONS = ("container", "grains", "contact", "deposition", "loading", "breakage")
 
 
 @dataclass
@@ -102,6 +111,7 @@ class WorldConfig:
     contact: SimpleNamespace
     deposition: SimpleNamespace
     loading: SimpleNamespace
+    breakage: SimpleNamespace
 
 
 @dataclass
@@ -189,11 +199,11 @@ def _section(table, section: str, fields: dict[str, Field], where, require: bool
 def _value(value, f: Field, label: str):
     if f.kind is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
-    if not isinstance(value, f.kind) or isinstance(value, bool):
+    if not isinstance(value, f.kind) or (isinstance(value, bool) and f.kind is not bool):
         raise ScenarioError(f"{label}: must be {f.kind.__name__}, got {value!r}")
     if f.choices and value not in f.choices:
         raise ScenarioError(f"{label}: must be one of {', '.join(map(str, f.choices))}, got {value!r}")
-    if f.kind in (int, float):
+    if f.kind in (int, float) and not isinstance(value, bool):
         if value != value:
             raise ScenarioError(f"{label}: must be a number, got nan")
         if f.positive and not value > 0:

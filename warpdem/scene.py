@@ -121,11 +121,15 @@ class SceneBuilder:
         return model, data
 
 
-def grain_rows(shapes, world, shape_idx, scale, density) -> GrainRows:
-    """Host grain table rows from shapes, scales (m per unit) and densities (kg/m^3)."""
+def grain_rows(shapes, world, shape_idx, scale, density, first_uid: int = 0, lineage=None) -> GrainRows:
+    """Host grain table rows from shapes, scales (m per unit) and densities (kg/m^3).
+
+    New rows get unique ids from ``first_uid``; ``lineage`` (original, parent, generation)
+    defaults to original grains (each its own original, no parent, generation 0)."""
     vol = np.array([s.volume for s in shapes])[shape_idx] * scale**3
     inertia = np.array([s.inertia for s in shapes])[shape_idx] * (density * scale**5)[:, None]
     bound = np.array([s.bound_radius for s in shapes])[shape_idx] * scale
+    uid = first_uid + np.arange(len(shape_idx), dtype=np.int64)
     return GrainRows(
         world=world,
         shape=shape_idx,
@@ -135,6 +139,10 @@ def grain_rows(shapes, world, shape_idx, scale, density) -> GrainRows:
         bound_radius=bound,
         equiv_radius=(3.0 * vol / (4.0 * np.pi)) ** (1.0 / 3.0),
         volume=vol,
+        uid=uid,
+        original=uid.copy() if lineage is None else np.asarray(lineage[0], dtype=np.int64),
+        parent=np.full(len(uid), -1, dtype=np.int64) if lineage is None else np.asarray(lineage[1], dtype=np.int64),
+        generation=np.zeros(len(uid), dtype=np.int64) if lineage is None else np.asarray(lineage[2], dtype=np.int64),
     )
 
 

@@ -29,6 +29,13 @@ class Shape:
         return float(np.sqrt((self.points**2).sum(axis=1).max()))
 
     @property
+    def lever_arms(self) -> np.ndarray:
+        """(3,) largest distance of a sample point from each principal axis (shape units): the
+        lever arm of a contact force about that axis."""
+        p = self.points
+        return np.sqrt(np.array([(p[:, 1] ** 2 + p[:, 2] ** 2).max(), (p[:, 0] ** 2 + p[:, 2] ** 2).max(), (p[:, 0] ** 2 + p[:, 1] ** 2).max()]))
+
+    @property
     def equivalent_diameter(self) -> float:
         """Diameter of the sphere of equal volume (shape units)."""
         return float((6.0 * self.volume / np.pi) ** (1.0 / 3.0))
@@ -53,6 +60,12 @@ def convex_shape(points: np.ndarray, edge_points: int = 0) -> Shape:
     ``edge_points`` adds that many evenly spaced points inside every hull edge to the contact
     sample points, so that edge-edge contacts are caught sooner.
     """
+    return principal_shape(points, edge_points)[0]
+
+
+def principal_shape(points: np.ndarray, edge_points: int = 0) -> tuple[Shape, np.ndarray, np.ndarray]:
+    """(shape, centroid, axes) of the convex hull of ``points``: a point p of the input frame is
+    ``(p - centroid) @ axes`` in the shape's principal frame (``axes`` columns are its axes)."""
     hull = trimesh.Trimesh(np.asarray(points, dtype=np.float64)).convex_hull
     if hull.volume <= 0.0:
         raise ValueError("grain shape: the points span no volume (fewer than 4 or coplanar)")
@@ -75,7 +88,7 @@ def convex_shape(points: np.ndarray, edge_points: int = 0) -> Shape:
         t = np.arange(1, edge_points + 1) / (edge_points + 1)
         a, b = vertices[edges[:, 0]], vertices[edges[:, 1]]
         samples.append((a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]).reshape(-1, 3))
-    return Shape(
+    shape = Shape(
         vertices=vertices,
         faces=np.asarray(mesh.faces, dtype=np.int64),
         plane_normals=normals,
@@ -84,6 +97,7 @@ def convex_shape(points: np.ndarray, edge_points: int = 0) -> Shape:
         volume=float(mesh.volume),
         inertia=np.asarray(moments, dtype=np.float64),
     )
+    return shape, np.asarray(center, dtype=np.float64), axes
 
 
 def _face_planes(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:

@@ -37,16 +37,17 @@ class IntervalReport:
 
 
 def stable_time_step(model: Model, safety: float) -> np.ndarray:
-    """Per-world time step (s): safety * min over its grains of sqrt(m / k) and the rotational
-    sqrt(I_min / (k r_bound^2)), with k the stiffest contact a grain can have (a wall, or an equal
-    grain), masses and inertias density-scaled."""
+    """Per-world time step (s): safety * min over its grains of sqrt(m / k) and, about each
+    principal axis, sqrt(I / (k r^2)) with r the largest lever arm about that axis; k is the
+    stiffest contact a grain can have (a wall, or an equal grain); density-scaled masses."""
     g = model.grain_rows
     modulus_pp = np.array([m.pp_modulus_Pa for m in model.materials])[g.world]
     modulus_pw = np.array([m.pw_modulus_Pa for m in model.materials])[g.world]
     scale = np.array([m.density_scale for m in model.materials])[g.world]
     k = np.pi * g.equiv_radius * np.maximum(modulus_pw, 0.5 * modulus_pp)
     t_trans = np.sqrt(g.mass * scale / k)
-    t_rot = np.sqrt(g.inertia.min(axis=1) * scale / (k * g.bound_radius**2))
+    arms = np.array([s.lever_arms for s in model.shapes])[g.shape] * g.scale[:, None]
+    t_rot = np.sqrt((g.inertia * scale[:, None] / (k[:, None] * arms**2)).min(axis=1))
     per_grain = safety * np.minimum(t_trans, t_rot)
     dt = np.full(model.n_worlds, np.inf)
     np.minimum.at(dt, g.world, per_grain)
@@ -175,12 +176,13 @@ class Simulation:
         m.shape_table = shape_table(m.shapes, m.device)
         return list(range(first, len(m.shapes)))
 
-    def add_grains(self, world: int, shape, scale_m, pos, quat, vel=None, omega=None) -> np.ndarray:
+    def add_grains(self, world: int, shape, scale_m, pos, quat, vel=None, omega=None, lineage=None) -> np.ndarray:
         """Append grains to a world between steps; returns their row indices.
 
         ``shape`` is one shape index or one per grain; ``scale_m``, ``pos`` (N, 3), ``quat``
-        (N, 4) as (x, y, z, w), ``vel`` and ``omega`` (N, 3) world frame. Storage grows by half
-        again when full, so repeated appends do not reallocate every time.
+        (N, 4) as (x, y, z, w), ``vel`` and ``omega`` (N, 3) world frame; ``lineage``
+        (original ids, parent ids, generations) for fragments. Storage grows by half again when
+        full, so repeated appends do not reallocate every time.
         """
         m, d = self.model, self.data
         pos = np.atleast_2d(np.asarray(pos, dtype=np.float64))
@@ -197,7 +199,10 @@ class Simulation:
         start, end = m.n_grains, m.n_grains + k
         if end > m.capacity:
             self._grow(max(end, m.capacity + m.capacity // 2 + 1))
-        new_rows = grain_rows(m.shapes, np.full(k, world, dtype=np.int32), shape, scale, m.densities[world])
+        new_rows = grain_rows(
+            m.shapes, np.full(k, world, dtype=np.int32), shape, scale, m.densities[world],
+            first_uid=int(m.grain_rows.uid.max()) + 1, lineage=lineage,
+        )
         m.grain_rows = GrainRows(**{f: np.concatenate([getattr(m.grain_rows, f), getattr(new_rows, f)]) for f in vars(new_rows)})
         m.n_grains = end
         m.max_bound_radius = float(m.grain_rows.bound_radius.max())
@@ -214,6 +219,48 @@ class Simulation:
         self.dt = stable_time_step(m, self.dt_safety)
         self._upload_dt()
         return np.arange(start, end)
+
+    def replace_grains(self, rows, shape, scale_m, pos, quat, vel, omega, lineage) -> None:
+        """Put new bodies (e.g. a fragment in its parent's place) into existing rows.
+
+        The tangential history of every contact that involves these rows is dropped: a contact
+        with a new body starts from zero shear, as in PFC when a ball is replaced.
+        """
+        m, d = self.model, self.data
+        rows = np.asarray(rows, dtype=np.int64)
+        k = len(rows)
+        g = m.grain_rows
+        world = g.world[rows]
+        density = np.array(m.densities)[world]
+        new = grain_rows(m.shapes, world, np.broadcast_to(np.asarray(shape, dtype=np.int32), (k,)),
+                         np.broadcast_to(np.asarray(scale_m, dtype=np.float64), (k,)), density,
+                         first_uid=int(g.uid.max()) + 1, lineage=lineage)
+        for f in vars(new):
+            getattr(g, f)[rows] = getattr(new, f)
+        m.max_bound_radius = float(g.bound_radius.max())
+        m.grain_table = grain_table(g, m.capacity, m.device)
+        quat = np.asarray(quat, dtype=np.float64).reshape(k, 4)
+        scales = np.array([mat.density_scale for mat in m.materials])[world]
+        values = {
+            "pos": pos, "quat": quat, "vel": vel, "omega": omega,
+            "angular_momentum": world_angular_momentum(quat, np.asarray(omega).reshape(k, 3), new.inertia * scales[:, None]),
+        }
+        for name, v in values.items():
+            arr = getattr(d, name).numpy()
+            arr[rows] = v
+            getattr(d, name).assign(arr)
+        wall_shear = d.wall_shear.numpy()
+        wall_shear[rows] = 0.0
+        d.wall_shear.assign(wall_shear)
+        for table in d.contacts:
+            partner, count = table.partner.numpy(), table.count.numpy()
+            count[rows] = 0
+            partner[np.isin(partner, rows)] = -1
+            table.partner.assign(partner)
+            table.count.assign(count)
+        self._refresh_views()
+        self.dt = stable_time_step(m, self.dt_safety)
+        self._upload_dt()
 
     def _grow(self, capacity: int) -> None:
         m, d = self.model, self.data

@@ -72,6 +72,11 @@ class GrainRows:
     bound_radius: np.ndarray
     equiv_radius: np.ndarray
     volume: np.ndarray
+    # lineage: unique id, id of the original grain, id of the parent (-1), cuts since the original
+    uid: np.ndarray
+    original: np.ndarray
+    parent: np.ndarray
+    generation: np.ndarray
 
 
 @dataclass

@@ -1,0 +1,101 @@
+"""Breakage by cutting: exact geometry, conservation, criterion (CPU, host geometry in float64)."""
+import numpy as np
+import pytest
+import trimesh
+
+from warpdem.breakage import (
+    breakage_threshold_Pa,
+    contact_force_stress_Pa,
+    cut,
+    fragment_states,
+    plane_normal_containing,
+    random_unit_vectors,
+)
+from warpdem.shapes import sphere_shape
+from warpdem.types import quat_to_matrix
+
+D = 0.65e-3
+RHO = 2650.0
+
+
+def _random_cuts(rng, cuts):
+    """Cut the largest piece again and again through random interior points."""
+    pieces = [sphere_shape(1).scaled_to_diameter(D)]
+    for _ in range(cuts):
+        pieces.sort(key=lambda s: s.volume)
+        shape = pieces.pop()
+        for _attempt in range(50):
+            point = shape.vertices.mean(axis=0) + 0.3 * rng.uniform(-1, 1, 3) * np.ptp(shape.vertices, axis=0)
+            result = cut(shape, 1.0, point, random_unit_vectors(1, rng)[0], min_diameter_m=0.05e-3)
+            if result is not None:
+                break
+        assert result is not None
+        pieces += [f.shape for f in result]
+    return pieces
+
+
+def test_volume_and_mass_conserved_through_many_cuts(rng):
+    """40 successive cuts: total volume equals the grain's to 1e-9 relative; every piece is a
+    closed convex mesh with positive volume."""
+    original = sphere_shape(1).scaled_to_diameter(D).volume
+    pieces = _random_cuts(rng, 40)
+    assert len(pieces) == 41
+    total = sum(p.volume for p in pieces)
+    assert abs(total - original) / original < 1e-9
+    assert abs(RHO * total - RHO * original) / (RHO * original) < 1e-9
+    for p in pieces:
+        mesh = trimesh.Trimesh(p.vertices, p.faces, process=False)
+        assert mesh.is_watertight and mesh.is_convex and mesh.volume > 0
+        # principal frame: centroid at the origin, diagonal inertia
+        assert np.allclose(mesh.center_mass, 0.0, atol=1e-12)
+        tensor = mesh.moment_inertia
+        assert np.abs(tensor - np.diag(np.diag(tensor))).max() < 1e-9 * np.trace(tensor)
+
+
+def test_cut_of_moving_spinning_grain_conserves_momentum(rng):
+    """Linear and angular momentum (about the origin) of the fragments equal the parent's to
+    1e-12 relative."""
+    shape = sphere_shape(1).scaled_to_diameter(D)
+    pos, vel, omega = np.array([1e-3, -2e-3, 3e-3]), np.array([0.02, -0.01, 0.05]), np.array([300.0, -120.0, 80.0])
+    quat = np.array([0.3, -0.2, 0.5, 0.7])
+    quat /= np.linalg.norm(quat)
+    rot = quat_to_matrix(quat[None])[0]
+    m = RHO * shape.volume
+    L_parent = rot @ np.diag(RHO * shape.inertia) @ rot.T @ omega + m * np.cross(pos, vel)
+    fragments = cut(shape, 1.0, np.array([0.05e-3, 0.02e-3, -0.03e-3]), np.array([0.2, 0.9, 0.3]), 0.1e-3)
+    p_pos, p_quat, p_vel, p_omega, masses, inertias = fragment_states(pos, quat, vel, omega, list(fragments), RHO)
+    assert masses.sum() == pytest.approx(m, rel=1e-12)
+    np.testing.assert_allclose((masses[:, None] * p_vel).sum(axis=0), m * vel, rtol=1e-12)
+    L = np.zeros(3)
+    for c, q, v, w, mf, inert in zip(p_pos, p_quat, p_vel, p_omega, masses, inertias):
+        r = quat_to_matrix(q[None])[0]
+        L += r @ np.diag(inert) @ r.T @ w + mf * np.cross(c, v)
+    np.testing.assert_allclose(L, L_parent, rtol=1e-12, atol=1e-12 * np.linalg.norm(L_parent))
+    # the fragments fill the parent: their centroids are the parent's, mass-weighted
+    np.testing.assert_allclose((masses[:, None] * p_pos).sum(axis=0) / m, pos, rtol=0, atol=1e-15)
+
+
+def test_slivers_and_missed_planes_are_refused():
+    shape = sphere_shape(1).scaled_to_diameter(D)
+    tip = shape.vertices[np.argmax(shape.vertices[:, 2])]
+    assert cut(shape, 1.0, tip - [0, 0, 1e-6], [0, 0, 1], min_diameter_m=0.15e-3) is None  # sliver
+    assert cut(shape, 1.0, [0, 0, 2 * D], [0, 0, 1], min_diameter_m=0.15e-3) is None  # misses
+
+
+def test_plane_can_contain_the_force_direction(rng):
+    d = np.array([0.3, -0.4, 0.86])
+    n = plane_normal_containing(d, rng)
+    assert abs(n @ d) < 1e-12 and np.linalg.norm(n) == pytest.approx(1.0)
+
+
+def test_criterion_threshold_and_size_effect():
+    """sigma_lim = 55 MPa at D0 = 0.6 mm; (D/D0)^(-3/m): m = 3 halves it at twice the size."""
+    assert breakage_threshold_Pa(0.6e-3, 55e6, 3.0) == pytest.approx(55e6)
+    assert breakage_threshold_Pa(1.2e-3, 55e6, 3.0) == pytest.approx(27.5e6)
+    d = np.array([0.3e-3, 0.6e-3, 0.9e-3])
+    for m in (1.0, 2.0, 5.0):
+        np.testing.assert_allclose(breakage_threshold_Pa(d, 55e6, m), 55e6 * (d / 0.6e-3) ** (-3.0 / m))
+    limit = breakage_threshold_Pa(0.65e-3, 55e6, 3.0)
+    force_at_limit = limit * 0.65e-3**2
+    assert contact_force_stress_Pa(force_at_limit * (1 - 1e-9), 0.65e-3) < limit
+    assert contact_force_stress_Pa(force_at_limit * (1 + 1e-9), 0.65e-3) > limit

@@ -1,0 +1,216 @@
+"""Grain breakage by cutting (the paper's section 2.1-2.2): criterion, plane cut, fragments.
+
+Criterion (Eq. 4-5): a grain of equivalent diameter D breaks when its largest contact force
+F_max gives sigma = F_max / D^2 above sigma_lim = sigma_lim0 (D / D0)^(-3/m).
+Cut: a plane through the point of that contact, of random orientation (or containing the force
+direction), splits the convex polyhedron exactly (manifold3d); each fragment gets its exact
+volume, centroid and inertia, its principal frame, and the parent's rigid-body velocity at its
+centroid, so mass, momentum and angular momentum are those of the parent.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from manifold3d import Manifold
+
+from .shapes import Shape, principal_shape
+from .types import quat_to_matrix
+
+REFERENCE_DIAMETER_M = 0.6e-3  # D0 of the paper
+
+
+def breakage_threshold_Pa(diameter_m, sigma_lim0_Pa: float, weibull_modulus: float, reference_diameter_m: float = REFERENCE_DIAMETER_M):
+    """sigma_lim = sigma_lim0 (D / D0)^(-3/m) (Eq. 5), Pa."""
+    return sigma_lim0_Pa * (np.asarray(diameter_m) / reference_diameter_m) ** (-3.0 / weibull_modulus)
+
+
+def contact_force_stress_Pa(max_force_N, diameter_m):
+    """sigma = F_max / D^2 (Eq. 4), Pa."""
+    return np.asarray(max_force_N) / np.asarray(diameter_m) ** 2
+
+
+@dataclass(frozen=True)
+class Fragment:
+    """One piece of a cut grain, relative to the parent's body frame (metres).
+
+    A point p of the fragment's principal frame is at ``centroid + axes @ p`` in the parent's
+    body frame; ``shape`` is in metres (scale 1).
+    """
+
+    shape: Shape
+    centroid: np.ndarray  # (3,) in the parent's body frame, m
+    axes: np.ndarray  # (3, 3) columns: fragment axes in the parent's body frame
+
+
+def _manifold(shape: Shape, scale: float) -> Manifold:
+    # The grain is convex: manifold3d's own hull of its vertices is the grain, and is a valid
+    # manifold even where qhull's triangulation has near-degenerate faces.
+    solid = Manifold.hull_points(np.ascontiguousarray(shape.vertices * scale, dtype=np.float64))
+    if solid.is_empty():
+        raise ValueError(f"grain shape spans no volume ({solid.status()})")
+    return solid
+
+
+def cut(shape: Shape, scale: float, point: np.ndarray, normal: np.ndarray, min_diameter_m: float) -> tuple[Fragment, Fragment] | None:
+    """Split a grain (``shape`` at ``scale`` m per unit) by the plane through ``point`` with
+    ``normal`` (both in its body frame, m). None if the plane misses the grain or a piece would
+    be smaller than ``min_diameter_m`` (equivalent diameter): slivers are never made."""
+    normal = np.asarray(normal, dtype=np.float64)
+    normal = normal / np.linalg.norm(normal)
+    offset = float(normal @ np.asarray(point, dtype=np.float64))
+    pieces = _manifold(shape, scale).split_by_plane(normal.tolist(), offset)
+    fragments = []
+    for piece in pieces:
+        if piece.is_empty() or (6.0 * piece.volume() / np.pi) ** (1.0 / 3.0) < min_diameter_m:
+            return None
+        mesh = piece.to_mesh64()
+        vertices = np.asarray(mesh.vert_properties)[:, :3].copy()
+        frag_shape, centroid, axes = principal_shape(vertices)
+        fragments.append(Fragment(frag_shape, centroid, axes))
+    return fragments[0], fragments[1]
+
+
+def random_unit_vectors(count: int, rng: np.random.Generator) -> np.ndarray:
+    v = rng.normal(size=(count, 3))
+    return v / np.linalg.norm(v, axis=1, keepdims=True)
+
+
+def plane_normal_containing(direction: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """A random unit normal perpendicular to ``direction``: the plane contains the direction."""
+    d = direction / np.linalg.norm(direction)
+    v = random_unit_vectors(1, rng)[0]
+    n = v - (v @ d) * d
+    return n / np.linalg.norm(n)
+
+
+def fragment_states(pos, quat, vel, omega, fragments: list[Fragment], density: float):
+    """World-frame state of fragments of a parent at ``pos``, ``quat`` (x, y, z, w) moving at
+    ``vel`` and ``omega``: (positions, quaternions, velocities, omegas, masses, inertias).
+
+    Every fragment moves with the parent's rigid motion: v = v_parent + omega x (c - x_parent),
+    same omega; with exact centroids and inertias this conserves linear and angular momentum.
+    """
+    rot = quat_to_matrix(np.asarray(quat, dtype=np.float64)[None])[0]
+    out_pos, out_quat, out_vel, out_omega = [], [], [], []
+    for f in fragments:
+        c = pos + rot @ f.centroid
+        out_pos.append(c)
+        out_quat.append(matrix_to_quat(rot @ f.axes))
+        out_vel.append(vel + np.cross(omega, c - pos))
+        out_omega.append(np.array(omega, dtype=np.float64))
+    masses = np.array([density * f.shape.volume for f in fragments])
+    inertias = np.array([density * f.shape.inertia for f in fragments])
+    return np.array(out_pos), np.array(out_quat), np.array(out_vel), np.array(out_omega), masses, inertias
+
+
+def matrix_to_quat(r: np.ndarray) -> np.ndarray:
+    """Unit quaternion (x, y, z, w) of a rotation matrix."""
+    from scipy.spatial.transform import Rotation
+
+    return Rotation.from_matrix(r).as_quat()
+
+
+@dataclass
+class BreakageParams:
+    """Breakage law of one world (SI)."""
+
+    enabled: bool = False
+    sigma_lim0_Pa: float = 55e6
+    weibull_modulus: float = 3.0
+    reference_diameter_m: float = REFERENCE_DIAMETER_M
+    min_fragment_diameter_m: float = 0.15e-3
+    plane: str = "random"  # "random" (paper) or "force": the plane contains the force direction
+    max_tries: int = 20
+
+
+@dataclass
+class BreakageEvent:
+    row: int
+    new_row: int
+    world: int
+    stress_Pa: float
+    threshold_Pa: float
+
+
+class Breaker:
+    """Host-side breaker: run between kernel launches every check interval.
+
+    Reads each grain's largest contact force and its point from the device, cuts every grain
+    over its threshold (several per check; a fragment can break again at a later check), puts
+    one fragment in its parent's row and appends the other.
+    """
+
+    def __init__(self, params: list[BreakageParams], seed: int = 0):
+        self.params = params
+        self.rng = np.random.default_rng(seed)
+        self.events: list[BreakageEvent] = []
+        self.refused = 0  # candidates left whole because every plane tried made a sliver
+
+    def check(self, sim, worlds=None) -> list[BreakageEvent]:
+        """Break every grain over its threshold in ``worlds`` (default: all)."""
+        m, d = sim.model, sim.data
+        n = m.n_grains
+        g = m.grain_rows
+        active = np.array([p.enabled and (worlds is None or w in worlds) for w, p in enumerate(self.params)])
+        enabled = active[g.world]
+        if not enabled.any():
+            return []
+        diameter = 2.0 * g.equiv_radius
+        force = d.max_force.numpy()[:n]
+        sigma0 = np.array([p.sigma_lim0_Pa for p in self.params])[g.world]
+        weibull = np.array([p.weibull_modulus for p in self.params])[g.world]
+        d0 = np.array([p.reference_diameter_m for p in self.params])[g.world]
+        d_min = np.array([p.min_fragment_diameter_m for p in self.params])[g.world]
+        stress = contact_force_stress_Pa(force, diameter)
+        threshold = breakage_threshold_Pa(diameter, sigma0, weibull, d0)
+        # a grain below the minimum fragment size never breaks (both pieces would be smaller)
+        rows = np.flatnonzero(enabled & (stress > threshold) & (diameter >= 2.0 * d_min))
+        if len(rows) == 0:
+            return []
+        pos, quat = d.pos.numpy()[rows], d.quat.numpy()[rows]
+        vel, omega = d.vel.numpy()[rows], d.omega.numpy()[rows]
+        point, direction = d.max_force_point.numpy()[rows], d.max_force_direction.numpy()[rows]
+        cuts = []
+        for k, row in enumerate(rows):
+            fragments = self._cut_one(m.shapes[g.shape[row]], g.scale[row], pos[k], quat[k], point[k], direction[k], self.params[g.world[row]])
+            if fragments is None:
+                self.refused += 1
+                continue
+            cuts.append((k, row, fragments))
+        if not cuts:
+            return []
+        shape_ids = np.array(sim.add_shapes([f.shape for _, _, pair in cuts for f in pair])).reshape(-1, 2)
+        states = [fragment_states(pos[k], quat[k], vel[k], omega[k], list(pair), m.densities[g.world[row]]) for k, row, pair in cuts]
+        parents = np.array([row for _, row, _ in cuts])
+        worlds = g.world[parents].copy()
+        lineage = (g.original[parents].copy(), g.uid[parents].copy(), g.generation[parents] + 1)
+        first, second = ([np.array([st[i][j] for st in states]) for i in range(4)] for j in (0, 1))
+        # one fragment takes its parent's row, the other is appended to the parent's world
+        sim.replace_grains(parents, shape_ids[:, 0], 1.0, *first, lineage)
+        new_rows = np.empty(len(parents), dtype=np.int64)
+        for world in np.unique(worlds):
+            sel = worlds == world
+            new_rows[sel] = sim.add_grains(
+                int(world), shape_ids[sel, 1], 1.0, *(a[sel] for a in second), tuple(x[sel] for x in lineage)
+            )
+        events = [
+            BreakageEvent(int(r), int(nr), int(w), float(stress[r]), float(threshold[r]))
+            for r, nr, w in zip(parents, new_rows, worlds)
+        ]
+        self.events += events
+        return events
+
+    def _cut_one(self, shape, scale, pos, quat, point, direction, p: BreakageParams):
+        rot = quat_to_matrix(quat[None])[0]
+        point_body = rot.T @ (point - pos)
+        direction_body = rot.T @ direction
+        for _ in range(p.max_tries):
+            if p.plane == "force" and np.linalg.norm(direction_body) > 0:
+                normal = plane_normal_containing(direction_body, self.rng)
+            else:
+                normal = random_unit_vectors(1, self.rng)[0]
+            fragments = cut(shape, scale, point_body, normal, p.min_fragment_diameter_m)
+            if fragments is not None:
+                return fragments
+        return None
