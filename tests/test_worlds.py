@@ -85,3 +85,20 @@ def test_grains_stay_in_their_containers(combined):
     assert np.all(np.hypot(a[:, 0], a[:, 1]) < 1.5e-3)
     assert np.all(np.abs(b[:, 0]) < 1.5e-3) and np.all(np.abs(b[:, 1]) < 1.3e-3)
     assert np.all(pos[:, 2] > 0) and np.all(pos[:, 2] < sim.platen_height()[rows.world])
+
+
+def test_breakage_in_one_world_while_another_deposits():
+    """Two worlds with weak grains (2 MPa at D0) and different deposition times: the one that
+    loads first breaks grains while the other is still depositing; each world keeps its own
+    solid volume to 1e-9 and its fragments."""
+    weak = "\n[breakage]\nenabled = true\nsigma_lim0_MPa = 2.0\nmin_fragment_diameter_mm = 0.2\n"
+    slow = WORLD_B + "deposition.rest_velocity_m_s = 0.005\n"
+    result, sim = _run(BASE + weak + WORLD_A + slow)
+    rows = sim.model.grain_rows
+    info = result.info["worlds"]
+    assert info[0]["deposition_time_s"] != info[1]["deposition_time_s"]
+    for w in (0, 1):
+        c = result.world(w)
+        assert c["particle_count"][-1] > 40
+        assert abs(rows.volume[rows.world == w].sum() - result.info["solid_volume_m3"][w]) < 1e-9 * result.info["solid_volume_m3"][w]
+        assert np.all(rows.original[rows.world == w] >= 0)

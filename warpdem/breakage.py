@@ -66,7 +66,7 @@ def cut(shape: Shape, scale: float, point: np.ndarray, normal: np.ndarray, min_d
             return None
         mesh = piece.to_mesh64()
         vertices = np.asarray(mesh.vert_properties)[:, :3].copy()
-        frag_shape, centroid, axes = principal_shape(vertices)
+        frag_shape, centroid, axes = principal_shape(vertices, faces=np.asarray(mesh.tri_verts).copy())
         fragments.append(Fragment(frag_shape, centroid, axes))
     return fragments[0], fragments[1]
 

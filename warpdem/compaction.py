@@ -112,7 +112,7 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
             breaker.check(sim, worlds=[w for w, s in enumerate(states) if s.phase == LOAD])
         for w, (world, st) in enumerate(zip(worlds, states)):
             if st.phase == DEPOSIT:
-                _deposition_check(sim, w, world, st, rep, rows.mass, largest[w])
+                _deposition_check(sim, w, world, st, rep, largest[w])
             elif st.phase == LOAD:
                 _loading_check(sim, w, world, st, rep, levels[w], solid_volume[w], area[w], counts[w], curve_rows)
         if progress is not None:
@@ -154,10 +154,11 @@ def _grain_tops(sim: Simulation) -> np.ndarray:
     return top
 
 
-def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, mass, largest_radius) -> None:
+def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, largest_radius) -> None:
     dep = world.deposition
-    in_world = sim.model.grain_rows.world == w
-    v_rms = math.sqrt(2.0 * rep.kinetic_energy_J[w] / mass[in_world].sum())
+    # the grain table of a world still depositing may have grown through another world's breakage
+    g = sim.model.grain_rows
+    v_rms = math.sqrt(2.0 * rep.kinetic_energy_J[w] / g.mass[g.world == w].sum())
     at_rest = rep.time_s[w] >= st.fall_time_s and v_rms < dep.rest_velocity_m_s
     if not (at_rest or rep.time_s[w] >= dep.max_time_s):
         return

@@ -63,10 +63,17 @@ def convex_shape(points: np.ndarray, edge_points: int = 0) -> Shape:
     return principal_shape(points, edge_points)[0]
 
 
-def principal_shape(points: np.ndarray, edge_points: int = 0) -> tuple[Shape, np.ndarray, np.ndarray]:
+def principal_shape(points: np.ndarray, edge_points: int = 0, faces: np.ndarray | None = None) -> tuple[Shape, np.ndarray, np.ndarray]:
     """(shape, centroid, axes) of the convex hull of ``points``: a point p of the input frame is
-    ``(p - centroid) @ axes`` in the shape's principal frame (``axes`` columns are its axes)."""
-    hull = trimesh.Trimesh(np.asarray(points, dtype=np.float64)).convex_hull
+    ``(p - centroid) @ axes`` in the shape's principal frame (``axes`` columns are its axes).
+
+    ``faces`` (outward triangles of a closed convex mesh on ``points``, e.g. manifold3d's output)
+    are used as they are: no new hull, so volume and inertia are exactly those of that mesh."""
+    points = np.asarray(points, dtype=np.float64)
+    if faces is None:
+        hull = trimesh.Trimesh(points).convex_hull
+    else:
+        hull = trimesh.Trimesh(points, np.asarray(faces, dtype=np.int64), process=False)
     if hull.volume <= 0.0:
         raise ValueError("grain shape: the points span no volume (fewer than 4 or coplanar)")
     center = hull.center_mass
