@@ -28,6 +28,15 @@ def test_run_directory(cup_run):
     assert list(curves)[: len(CURVE_COLUMNS)] == list(CURVE_COLUMNS)
     assert curves["stress_MPa"][0] >= 0.1 and curves["stress_MPa"][-1] >= 20.0
     assert curves["particle_count"][0] == 200
+    psd = read_curves(out / "psd.csv")
+    assert list(psd) == ["world", "stress_MPa", "diameter_mm", "percent_finer"]
+    for stress in np.unique(psd["stress_MPa"]):
+        finer = psd["percent_finer"][psd["stress_MPa"] == stress]
+        assert np.all(np.diff(finer) >= 0) and finer[-1] == 100.0
+    generations = read_curves(out / "generations.csv")
+    assert list(generations) == ["world", "stress_MPa", "generation", "count"]
+    last = generations["stress_MPa"] == generations["stress_MPa"].max()
+    assert generations["count"][last].sum() == curves["particle_count"][-1]
     run = json.loads((out / "run.json").read_text())
     for key in ("scenario", "software", "device", "steps", "dt_s", "wall_time_s"):
         assert key in run
@@ -68,6 +77,8 @@ def test_breakage_in_the_cup(cup_run):
     first_break = c["stress_MPa"][np.argmax(c["particle_count"] > 200)]
     assert 7.5 < first_break <= 20.0
     assert 0 < c["broken_percent"][-1] < 100
+    assert c["relative_breakage"][0] == 0.0 and 0 < c["relative_breakage"][-1] < 0.5
+    assert np.all(np.diff(c["relative_breakage"]) >= -1e-12)
     assert rows.generation.max() >= 1
     assert abs(rows.volume.sum() - result.info["solid_volume_m3"][0]) / result.info["solid_volume_m3"][0] < 1e-9
     for name in ("positions", "velocities", "angular_velocities", "orientations"):

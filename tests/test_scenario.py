@@ -60,3 +60,16 @@ def test_cli_reports_error_without_traceback_and_writes_nothing(tmp_path, capsys
     assert "bad.toml:5: [grains] count: must be >= 1" in err
     assert "Traceback" not in err
     assert not out.exists()
+
+
+def test_every_shipped_scenario_parses():
+    from pathlib import Path
+
+    files = sorted((Path(__file__).resolve().parents[1] / "scenarios").glob("*.toml"))
+    assert len(files) >= 4
+    for path in files:
+        scenario = load_scenario(path)
+        assert scenario.worlds
+    groups = {p.stem: load_scenario(p) for p in files if p.stem.startswith("group_")}
+    assert [w.breakage.sigma_lim0_MPa for w in groups["group_A"].worlds] == [50.0, 52.5, 55.0, 57.5, 60.0]
+    assert [w.breakage.weibull_modulus for w in groups["group_B"].worlds] == [1.0, 2.0, 3.0, 4.0, 5.0]

@@ -13,9 +13,14 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .breakage import Breaker
+from .measure import breakage_potential, generation_counts, percent_finer, relative_breakage
 from .sample import breakage_of
 from .scenario import Scenario
 from .simulation import IntervalReport, Simulation
+
+PSD_COLUMNS = ("world", "stress_MPa", "diameter_mm", "percent_finer")
+GENERATION_COLUMNS = ("world", "stress_MPa", "generation", "count")
+PSD_SIZES = 16  # sieve sizes per record, log-spaced from the cut-off to the largest grain
 
 CURVE_COLUMNS = (
     "world",
@@ -25,6 +30,7 @@ CURVE_COLUMNS = (
     "void_ratio",
     "particle_count",
     "broken_percent",
+    "relative_breakage",
     "platen_stress_MPa",
     "bottom_stress_MPa",
     "platen_height_mm",
@@ -55,6 +61,8 @@ class CompactionResult:
     curves: dict[str, np.ndarray]
     world_names: list[str]
     info: dict = field(default_factory=dict)
+    psd: dict[str, np.ndarray] = field(default_factory=dict)
+    generations: dict[str, np.ndarray] = field(default_factory=dict)
 
     def world(self, index: int) -> dict[str, np.ndarray]:
         """The curve columns of one world."""
@@ -90,7 +98,7 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
     area = np.array([c.bottom_area_m2 for c in model.containers])
     levels = [record_levels(w) for w in worlds]
     states = [WorldProgress() for _ in worlds]
-    curve_rows: list[tuple] = []
+    tables = _Tables(sim, worlds)
 
     top = _grain_tops(sim)
     largest = np.zeros(n_worlds)
@@ -114,15 +122,11 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
             if st.phase == DEPOSIT:
                 _deposition_check(sim, w, world, st, rep, largest[w])
             elif st.phase == LOAD:
-                _loading_check(sim, w, world, st, rep, levels[w], solid_volume[w], area[w], counts[w], curve_rows)
+                _loading_check(sim, w, world, st, rep, levels[w], solid_volume[w], area[w], counts[w], tables)
         if progress is not None:
             progress(sim, states)
 
-    curves = {name: np.array([r[i] for r in curve_rows]) for i, name in enumerate(CURVE_COLUMNS)}
-    if curve_rows:
-        curves["world"] = curves["world"].astype(int)
-        curves["particle_count"] = curves["particle_count"].astype(int)
-        curves["step"] = curves["step"].astype(int)
+    curves = _columns(tables.curves, CURVE_COLUMNS, ("world", "particle_count", "step"))
     info = {
         "steps": int(sim.data.step),
         "solid_volume_m3": [float(v) for v in solid_volume],
@@ -142,7 +146,49 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
             for world, st in zip(worlds, states)
         ],
     }
-    return CompactionResult(curves=curves, world_names=[w.name for w in worlds], info=info)
+    return CompactionResult(
+        curves=curves,
+        world_names=[w.name for w in worlds],
+        info=info,
+        psd=_columns(tables.psd, PSD_COLUMNS, ("world",)),
+        generations=_columns(tables.generations, GENERATION_COLUMNS, ("world", "generation", "count")),
+    )
+
+
+class _Tables:
+    """Rows recorded at each level: curves, PSD and generations, per world."""
+
+    def __init__(self, sim: Simulation, worlds):
+        g = sim.model.grain_rows
+        self.curves: list[tuple] = []
+        self.psd: list[tuple] = []
+        self.generations: list[tuple] = []
+        self.cutoff = [w.breakage.min_fragment_diameter_mm * 1e-3 for w in worlds]
+        self.sizes, self.initial_potential = [], []
+        for w, cutoff in enumerate(self.cutoff):
+            d, m = 2.0 * g.equiv_radius[g.world == w], g.mass[g.world == w]
+            self.sizes.append(np.geomspace(cutoff, d.max(), PSD_SIZES))
+            self.initial_potential.append(breakage_potential(d, m, cutoff))
+
+    def record(self, sim: Simulation, w: int, values: dict) -> None:
+        """One level of world ``w``: ``values`` holds every curve column but relative_breakage."""
+        g = sim.model.grain_rows
+        in_world = g.world == w
+        d, m = 2.0 * g.equiv_radius[in_world], g.mass[in_world]
+        values["relative_breakage"] = relative_breakage(self.initial_potential[w], d, m, self.cutoff[w])
+        self.curves.append(tuple(values[c] for c in CURVE_COLUMNS))
+        stress_MPa = values["stress_MPa"]
+        for size, finer in zip(self.sizes[w], percent_finer(d, m, self.sizes[w])):
+            self.psd.append((w, stress_MPa, size * 1e3, finer))
+        for gen, n in zip(*generation_counts(g.generation[in_world])):
+            self.generations.append((w, stress_MPa, int(gen), int(n)))
+
+
+def _columns(rows: list[tuple], names, integer) -> dict[str, np.ndarray]:
+    cols = {name: np.array([r[i] for r in rows]) for i, name in enumerate(names)}
+    for name in integer:
+        cols[name] = cols[name].astype(int)
+    return cols
 
 
 def _grain_tops(sim: Simulation) -> np.ndarray:
@@ -171,7 +217,7 @@ def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, lar
     st.phase = LOAD
 
 
-def _loading_check(sim, w, world, st, rep, levels, solid_volume, area, original_count, curve_rows) -> None:
+def _loading_check(sim, w, world, st, rep, levels, solid_volume, area, original_count, tables: _Tables) -> None:
     stress = rep.stress_Pa[w]
     height = rep.platen_height_m[w]
     if height <= 0.0:
@@ -184,22 +230,24 @@ def _loading_check(sim, w, world, st, rep, levels, solid_volume, area, original_
         g = sim.model.grain_rows
         in_world = g.world == w
         broken_originals = len(np.unique(g.original[in_world & (g.generation > 0)]))
-        curve_rows.append(
-            (
-                w,
-                stress / 1e6,
-                (h0 - height) / h0,
-                porosity,
-                porosity / (100.0 - porosity),
-                int(in_world.sum()),
-                100.0 * broken_originals / original_count,
-                rep.platen_stress_Pa[w] / 1e6,
-                rep.bottom_stress_Pa[w] / 1e6,
-                height * 1e3,
-                (h0 - height) * 1e3,
-                float(rep.time_s[w]),
-                int(sim.data.step),
-            )
+        tables.record(
+            sim,
+            w,
+            {
+                "world": w,
+                "stress_MPa": stress / 1e6,
+                "axial_strain": (h0 - height) / h0,
+                "porosity_percent": porosity,
+                "void_ratio": porosity / (100.0 - porosity),
+                "particle_count": int(in_world.sum()),
+                "broken_percent": 100.0 * broken_originals / original_count,
+                "platen_stress_MPa": rep.platen_stress_Pa[w] / 1e6,
+                "bottom_stress_MPa": rep.bottom_stress_Pa[w] / 1e6,
+                "platen_height_mm": height * 1e3,
+                "platen_displacement_mm": (h0 - height) * 1e3,
+                "time_s": float(rep.time_s[w]),
+                "step": int(sim.data.step),
+            },
         )
         st.next_level += 1
     if st.next_level >= len(levels):

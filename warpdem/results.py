@@ -1,4 +1,4 @@
-"""Run directories: curves.csv and run.json, written atomically.
+"""Run directories: curves.csv, psd.csv, generations.csv and run.json, written atomically.
 
 Each file is written to a temporary name in the target directory and renamed into place, so an
 interrupted run never leaves a half-written file: the reader sees the old file or the new one.
@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .compaction import CURVE_COLUMNS, CompactionResult
+from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PSD_COLUMNS, CompactionResult
 from .scenario import WORLD_SECTIONS
 
 
@@ -34,15 +34,14 @@ def atomic_write_text(path: Path, text: str) -> None:
         raise
 
 
-def curves_csv(result: CompactionResult) -> str:
-    """One row per world and recorded level, in CURVE_COLUMNS order (more columns may follow)."""
-    columns = list(CURVE_COLUMNS) + [k for k in result.curves if k not in CURVE_COLUMNS]
+def table_csv(table: dict[str, np.ndarray], order) -> str:
+    """Tidy CSV of numpy columns: ``order`` first, any other columns after."""
+    columns = list(order) + [k for k in table if k not in order]
     buf = io.StringIO()
     writer = csv.writer(buf, lineterminator="\n")
     writer.writerow(columns)
-    n = len(result.curves["world"])
-    for i in range(n):
-        writer.writerow([_fmt(result.curves[c][i]) for c in columns])
+    for i in range(len(table[columns[0]])):
+        writer.writerow([_fmt(table[c][i]) for c in columns])
     return buf.getvalue()
 
 
@@ -53,13 +52,13 @@ def _fmt(value) -> str:
 
 
 def read_curves(path) -> dict[str, np.ndarray]:
-    """curves.csv back as numpy columns (``world``, ``particle_count``, ``step`` as integers)."""
+    """A run's CSV (curves, psd, generations) back as numpy columns; counts as integers."""
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     if not rows:
         return {c: np.array([]) for c in CURVE_COLUMNS}
     out = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
-    for k in ("world", "particle_count", "step"):
+    for k in ("world", "particle_count", "step", "generation", "count"):
         if k in out:
             out[k] = out[k].astype(int)
     return out
@@ -90,7 +89,7 @@ def resolved_scenario(scenario) -> dict:
 
 
 def write_run(out_dir, result: CompactionResult, scenario, device: str, wall_time_s: float) -> None:
-    """Write ``curves.csv`` and ``run.json`` into ``out_dir``."""
+    """Write ``curves.csv``, ``psd.csv``, ``generations.csv`` and ``run.json`` into ``out_dir``."""
     out_dir = Path(out_dir)
     run = {
         "scenario_path": str(scenario.path),
@@ -104,7 +103,9 @@ def write_run(out_dir, result: CompactionResult, scenario, device: str, wall_tim
         "world_names": result.world_names,
         **result.info,
     }
-    atomic_write_text(out_dir / "curves.csv", curves_csv(result))
+    atomic_write_text(out_dir / "curves.csv", table_csv(result.curves, CURVE_COLUMNS))
+    atomic_write_text(out_dir / "psd.csv", table_csv(result.psd, PSD_COLUMNS))
+    atomic_write_text(out_dir / "generations.csv", table_csv(result.generations, GENERATION_COLUMNS))
     atomic_write_text(out_dir / "run.json", json.dumps(run, indent=2, default=_json_default) + "\n")
 
 

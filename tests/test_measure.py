@@ -1,0 +1,46 @@
+"""PSD, Hardin relative breakage and generations against hand-computed values."""
+import numpy as np
+import pytest
+
+from warpdem.measure import breakage_potential, generation_counts, percent_finer, relative_breakage
+
+MM = 1e-3
+
+
+def test_percent_finer():
+    d = np.array([0.2, 0.4, 0.6]) * MM
+    m = np.array([1.0, 2.0, 1.0])
+    np.testing.assert_allclose(percent_finer(d, m, np.array([0.1, 0.2, 0.5, 0.6, 1.0]) * MM), [0, 25, 75, 100, 100])
+
+
+def test_relative_breakage_zero_for_unchanged_psd(rng):
+    d = rng.uniform(0.6, 0.71, 500) * MM
+    m = 2650 * np.pi / 6 * d**3
+    b0 = breakage_potential(d, m, 0.15 * MM)
+    assert relative_breakage(b0, d, m, 0.15 * MM) == 0.0
+    assert relative_breakage(b0, d[::-1], m[::-1], 0.15 * MM) == pytest.approx(0.0, abs=1e-15)
+
+
+def test_relative_breakage_hand_computed():
+    """One 1 mm grain split into two halves of equal mass whose diameter is 0.5 mm (cut-off
+    0.15 mm): Bp0 = log10(1/0.15), Bp = log10(0.5/0.15), Br = 1 - Bp/Bp0 = 0.36536."""
+    b0 = breakage_potential(np.array([1.0 * MM]), np.array([1.0]), 0.15 * MM)
+    assert b0 == pytest.approx(np.log10(1 / 0.15))
+    br = relative_breakage(b0, np.array([0.5, 0.5]) * MM, np.array([0.5, 0.5]), 0.15 * MM)
+    assert br == pytest.approx(1 - np.log10(0.5 / 0.15) / np.log10(1 / 0.15), rel=1e-12)
+    assert br == pytest.approx(0.36536, abs=1e-5)
+
+
+def test_breakage_potential_is_the_area_on_the_log_plot(rng):
+    """The closed form equals a direct numerical integration of (100 - % finer) over log10 d."""
+    d = np.exp(rng.normal(np.log(0.5e-3), 0.4, 300))
+    m = rng.uniform(0.5, 1.5, 300)
+    cutoff = 0.15e-3
+    logd = np.linspace(np.log10(cutoff), np.log10(d.max()) + 0.01, 200001)
+    area = np.trapezoid(1.0 - percent_finer(d, m, 10**logd) / 100.0, logd)
+    assert breakage_potential(d, m, cutoff) == pytest.approx(area, rel=1e-4)
+
+
+def test_generation_counts():
+    g, n = generation_counts(np.array([0, 0, 1, 2, 1, 0, 3]))
+    assert g.tolist() == [0, 1, 2, 3] and n.tolist() == [3, 2, 1, 1]

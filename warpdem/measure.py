@@ -1,0 +1,36 @@
+"""Measurements of a packing at a recorded stress: PSD, Hardin's relative breakage, generations.
+
+Plain functions on arrays: equivalent diameters (m), masses (kg), generations.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+
+def percent_finer(diameters_m: np.ndarray, masses_kg: np.ndarray, sizes_m: np.ndarray) -> np.ndarray:
+    """Cumulative PSD: mass % of grains with equivalent diameter <= each size."""
+    order = np.argsort(diameters_m)
+    d, cum = diameters_m[order], np.cumsum(masses_kg[order])
+    idx = np.searchsorted(d, sizes_m, side="right")
+    finer = np.where(idx > 0, cum[np.maximum(idx - 1, 0)], 0.0)
+    return 100.0 * finer / cum[-1]
+
+
+def breakage_potential(diameters_m: np.ndarray, masses_kg: np.ndarray, cutoff_m: float) -> float:
+    """Hardin's breakage potential: the area between the PSD curve and 100 % finer, on the
+    (log10 d, fraction finer) plane, from the cut-off size up. For a PSD made of grains this
+    integral is exact: sum of mass fraction x log10(D / cutoff) over grains above the cut-off."""
+    fraction = masses_kg / masses_kg.sum()
+    return float(np.sum(fraction * np.maximum(np.log10(diameters_m / cutoff_m), 0.0)))
+
+
+def relative_breakage(initial_potential: float, diameters_m: np.ndarray, masses_kg: np.ndarray, cutoff_m: float) -> float:
+    """Hardin's Br = Bt / Bp: the area lost between the initial and current PSD over the initial
+    breakage potential (0: unchanged, 1: everything below the cut-off)."""
+    return 1.0 - breakage_potential(diameters_m, masses_kg, cutoff_m) / initial_potential
+
+
+def generation_counts(generations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(generation, number of grains) for every generation present, 0 = never cut."""
+    values, counts = np.unique(generations, return_counts=True)
+    return values, counts
