@@ -9,6 +9,7 @@ centroid, so mass, momentum and angular momentum are those of the parent.
 """
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -146,9 +147,17 @@ class Breaker:
         self.rng = np.random.default_rng(seed)
         self.events: list[BreakageEvent] = []
         self.refused = 0  # candidates left whole because every plane tried made a sliver
+        self.seconds = 0.0  # wall time spent in checks, downloads and uploads included
 
     def check(self, sim, worlds=None) -> list[BreakageEvent]:
         """Break every grain over its threshold in ``worlds`` (default: all)."""
+        start = time.perf_counter()
+        try:
+            return self._check(sim, worlds)
+        finally:
+            self.seconds += time.perf_counter() - start
+
+    def _check(self, sim, worlds) -> list[BreakageEvent]:
         m, d = sim.model, sim.data
         n = m.n_grains
         g = m.grain_rows

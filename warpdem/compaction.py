@@ -132,6 +132,7 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
         "solid_volume_m3": [float(v) for v in solid_volume],
         "breakage_events": len(breaker.events),
         "breakage_refused": breaker.refused,
+        "breaker_wall_time_s": breaker.seconds,
         "dt_s": [float(x) for x in sim.dt],
         "worlds": [
             {
