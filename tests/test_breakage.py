@@ -99,3 +99,16 @@ def test_criterion_threshold_and_size_effect():
     force_at_limit = limit * 0.65e-3**2
     assert contact_force_stress_Pa(force_at_limit * (1 - 1e-9), 0.65e-3) < limit
     assert contact_force_stress_Pa(force_at_limit * (1 + 1e-9), 0.65e-3) > limit
+
+
+def test_weibull_strengths_follow_the_survival_law(rng):
+    """Random strengths: the share of 20,000 equal grains surviving a stress sigma matches
+    exp(-(D/D0)^3 (sigma/sigma0)^m) within 3 standard errors, at three stresses."""
+    from warpdem.breakage import weibull_threshold_Pa
+
+    n, d, sigma0, m = 20000, 0.65e-3, 55e6, 3.0
+    strengths = weibull_threshold_Pa(np.full(n, d), sigma0, m, 1.0 - rng.uniform(size=n))
+    for sigma in (30e6, 50e6, 70e6):
+        expected = np.exp(-((d / 0.6e-3) ** 3) * (sigma / sigma0) ** m)
+        observed = np.mean(strengths > sigma)
+        assert abs(observed - expected) < 3 * np.sqrt(expected * (1 - expected) / n)

@@ -90,9 +90,9 @@ def test_grains_stay_in_their_containers(combined):
 def test_breakage_in_one_world_while_another_deposits():
     """Two worlds with weak grains (2 MPa at D0) and different deposition times: the one that
     loads first breaks grains while the other is still depositing; each world keeps its own
-    solid volume to 1e-9 and its fragments."""
+    solid volume to 1e-9 and its fragments (the second with Weibull-random strengths)."""
     weak = "\n[breakage]\nenabled = true\nsigma_lim0_MPa = 2.0\nmin_fragment_diameter_mm = 0.2\n"
-    slow = WORLD_B + "deposition.rest_velocity_m_s = 0.005\n"
+    slow = WORLD_B + 'deposition.rest_velocity_m_s = 0.005\nbreakage.strength = "weibull"\n'
     result, sim = _run(BASE + weak + WORLD_A + slow)
     rows = sim.model.grain_rows
     info = result.info["worlds"]

@@ -26,6 +26,13 @@ def breakage_threshold_Pa(diameter_m, sigma_lim0_Pa: float, weibull_modulus: flo
     return sigma_lim0_Pa * (np.asarray(diameter_m) / reference_diameter_m) ** (-3.0 / weibull_modulus)
 
 
+def weibull_threshold_Pa(diameter_m, sigma_lim0_Pa: float, weibull_modulus: float, uniform, reference_diameter_m: float = REFERENCE_DIAMETER_M):
+    """Strength of grains drawn from the Weibull law: the survival probability of a grain of size
+    D under stress sigma is exp(-(D/D0)^3 (sigma/sigma_lim0)^m); ``uniform`` (0, 1] are the draws.
+    Its (D/D0)^(-3/m) scaling is Eq. 5's; sigma_lim0 is the strength at survival 1/e."""
+    return breakage_threshold_Pa(diameter_m, sigma_lim0_Pa, weibull_modulus, reference_diameter_m) * (-np.log(uniform)) ** (1.0 / weibull_modulus)
+
+
 def contact_force_stress_Pa(max_force_N, diameter_m):
     """sigma = F_max / D^2 (Eq. 4), Pa."""
     return np.asarray(max_force_N) / np.asarray(diameter_m) ** 2
@@ -123,6 +130,7 @@ class BreakageParams:
     min_fragment_diameter_m: float = 0.15e-3
     plane: str = "random"  # "random" (paper) or "force": the plane contains the force direction
     max_tries: int = 20
+    strength: str = "deterministic"  # or "weibull": a random strength per grain (and per fragment)
 
 
 @dataclass
@@ -148,6 +156,7 @@ class Breaker:
         self.events: list[BreakageEvent] = []
         self.refused = 0  # candidates left whole because every plane tried made a sliver
         self.seconds = 0.0  # wall time spent in checks, downloads and uploads included
+        self.uniform = np.zeros(0)  # per-row Weibull draws; a fragment gets a new one
 
     def check(self, sim, worlds=None) -> list[BreakageEvent]:
         """Break every grain over its threshold in ``worlds`` (default: all)."""
@@ -173,6 +182,10 @@ class Breaker:
         d_min = np.array([p.min_fragment_diameter_m for p in self.params])[g.world]
         stress = contact_force_stress_Pa(force, diameter)
         threshold = breakage_threshold_Pa(diameter, sigma0, weibull, d0)
+        if len(self.uniform) < n:
+            self.uniform = np.concatenate([self.uniform, 1.0 - self.rng.uniform(size=n - len(self.uniform))])
+        random = np.array([p.strength == "weibull" for p in self.params])[g.world]
+        threshold = np.where(random, weibull_threshold_Pa(diameter, sigma0, weibull, self.uniform[:n], d0), threshold)
         # a grain below the minimum fragment size never breaks (both pieces would be smaller)
         rows = np.flatnonzero(enabled & (stress > threshold) & (diameter >= 2.0 * d_min))
         if len(rows) == 0:
@@ -203,6 +216,9 @@ class Breaker:
             new_rows[sel] = sim.add_grains(
                 int(world), shape_ids[sel, 1], 1.0, *(a[sel] for a in second), tuple(x[sel] for x in lineage)
             )
+        changed = np.concatenate([parents, new_rows])
+        self.uniform = np.concatenate([self.uniform, np.ones(max(0, sim.model.n_grains - len(self.uniform)))])
+        self.uniform[changed] = 1.0 - self.rng.uniform(size=len(changed))
         events = [
             BreakageEvent(int(r), int(nr), int(w), float(stress[r]), float(threshold[r]))
             for r, nr, w in zip(parents, new_rows, worlds)

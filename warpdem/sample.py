@@ -43,6 +43,7 @@ def breakage_of(world: WorldConfig) -> BreakageParams:
         min_fragment_diameter_m=b.min_fragment_diameter_mm * MM,
         plane=b.plane,
         max_tries=b.max_tries,
+        strength=b.strength,
     )
 
 

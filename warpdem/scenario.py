@@ -95,6 +95,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "min_fragment_diameter_mm": Field(float, 0.15, positive=True, doc="no fragment smaller; smaller grains do not break"),
         "plane": Field(str, "random", choices=("random", "force"), doc="cut plane orientation: random, or containing the force"),
         "max_tries": Field(int, 20, low=1, doc="planes drawn before a grain is left whole at this check"),
+        "strength": Field(str, "deterministic", choices=("deterministic", "weibull"), doc="Eq. 5 threshold, or Weibull-random per grain"),
     },
 }
 WORLD_SECTIONS = ("container", "grains", "contact", "deposition", "loading", "breakage")
