@@ -205,14 +205,14 @@ class Breaker:
         shape_ids = np.array(sim.add_shapes([f.shape for _, _, pair in cuts for f in pair])).reshape(-1, 2)
         states = [fragment_states(pos[k], quat[k], vel[k], omega[k], list(pair), m.densities[g.world[row]]) for k, row, pair in cuts]
         parents = np.array([row for _, row, _ in cuts])
-        worlds = g.world[parents].copy()
+        parent_worlds = g.world[parents].copy()
         lineage = (g.original[parents].copy(), g.uid[parents].copy(), g.generation[parents] + 1)
         first, second = ([np.array([st[i][j] for st in states]) for i in range(4)] for j in (0, 1))
         # one fragment takes its parent's row, the other is appended to the parent's world
         sim.replace_grains(parents, shape_ids[:, 0], 1.0, *first, lineage)
         new_rows = np.empty(len(parents), dtype=np.int64)
-        for world in np.unique(worlds):
-            sel = worlds == world
+        for world in np.unique(parent_worlds):
+            sel = parent_worlds == world
             new_rows[sel] = sim.add_grains(
                 int(world), shape_ids[sel, 1], 1.0, *(a[sel] for a in second), tuple(x[sel] for x in lineage)
             )
@@ -221,7 +221,7 @@ class Breaker:
         self.uniform[changed] = 1.0 - self.rng.uniform(size=len(changed))
         events = [
             BreakageEvent(int(r), int(nr), int(w), float(stress[r]), float(threshold[r]))
-            for r, nr, w in zip(parents, new_rows, worlds)
+            for r, nr, w in zip(parents, new_rows, parent_worlds)
         ]
         self.events += events
         return events

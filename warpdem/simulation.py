@@ -205,19 +205,16 @@ class Simulation:
         )
         m.grain_rows = GrainRows(**{f: np.concatenate([getattr(m.grain_rows, f), getattr(new_rows, f)]) for f in vars(new_rows)})
         m.n_grains = end
-        m.max_bound_radius = float(m.grain_rows.bound_radius.max())
-        m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
+        quat = quat / np.linalg.norm(quat, axis=1, keepdims=True)
         inertia = new_rows.inertia * m.materials[world].density_scale
         for name, values in (
-            ("pos", pos), ("quat", quat / np.linalg.norm(quat, axis=1, keepdims=True)), ("vel", vel), ("omega", omega),
+            ("pos", pos), ("quat", quat), ("vel", vel), ("omega", omega),
             ("angular_momentum", world_angular_momentum(quat, omega, inertia)),
         ):
             getattr(d, name)[start:end].assign(values)
         for table in d.contacts:
             table.count[start:end].zero_()
-        self._refresh_views()
-        self.dt = stable_time_step(m, self.dt_safety)
-        self._upload_dt()
+        self._grains_changed()
         return np.arange(start, end)
 
     def replace_grains(self, rows, shape, scale_m, pos, quat, vel, omega, lineage) -> None:
@@ -237,9 +234,8 @@ class Simulation:
                          first_uid=int(g.uid.max()) + 1, lineage=lineage)
         for f in vars(new):
             getattr(g, f)[rows] = getattr(new, f)
-        m.max_bound_radius = float(g.bound_radius.max())
-        m.grain_table = grain_table(g, m.capacity, m.device)
         quat = np.asarray(quat, dtype=np.float64).reshape(k, 4)
+        quat = quat / np.linalg.norm(quat, axis=1, keepdims=True)
         scales = np.array([mat.density_scale for mat in m.materials])[world]
         values = {
             "pos": pos, "quat": quat, "vel": vel, "omega": omega,
@@ -258,6 +254,13 @@ class Simulation:
             partner[np.isin(partner, rows)] = -1
             table.partner.assign(partner)
             table.count.assign(count)
+        self._grains_changed()
+
+    def _grains_changed(self) -> None:
+        """After the host grain table changed: upload it, and update the grid and time step."""
+        m = self.model
+        m.max_bound_radius = float(m.grain_rows.bound_radius.max())
+        m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
         self._refresh_views()
         self.dt = stable_time_step(m, self.dt_safety)
         self._upload_dt()
