@@ -21,6 +21,7 @@ def main() -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--device", default="auto")
     p.add_argument("--every", type=int, default=20000)
+    p.add_argument("--set", action="append", default=[], help="scenario override section.field=value (repeatable)")
     args = p.parse_args()
     start = time.perf_counter()
     last = [0]
@@ -35,8 +36,8 @@ def main() -> None:
         )
         print(f"step {sim.data.step}: {worlds}; wall {time.perf_counter() - start:.1f} s", flush=True)
 
-    result = run_scenario(load_scenario(args.scenario), device=args.device, out_dir=args.out, progress=log)
-    print(json.dumps({"wall_time_s": result.info["wall_time_s"], "steps": result.info["steps"], "worlds": result.info["worlds"]}, default=str))
+    result = run_scenario(load_scenario(args.scenario, args.set), device=args.device, out_dir=args.out, progress=log)
+    print(json.dumps({"wall_time_s": result.info["wall_time_s"], "steps": result.info["steps"], "breakage_events": result.info["breakage_events"], "breaker_wall_time_s": result.info["breaker_wall_time_s"], "dt_s": result.info["dt_s"], "worlds": result.info["worlds"]}, default=str))
 
 
 if __name__ == "__main__":

@@ -6,7 +6,8 @@
    with the tangential history found in the grain's row of the previous table. A pair is
    evaluated by both of its grains in canonical order (lower index first), so both compute
    bitwise the same contact and history; each keeps its own copy in its row.
-3. ``sum_forces`` (one thread per grain): gravity, pair forces, walls, the largest contact force.
+3. ``sum_forces`` (one thread per grain): gravity, pair forces, walls, the largest contact force
+   and the grain's average stress tensor.
 No atomics on grain forces; only wall reactions are summed with atomics (a few walls per world).
 Spreading the pair work over (grain, slot) threads keeps a GPU busy at a few thousand grains.
 
@@ -17,7 +18,7 @@ world must not depend on the grid's cell size or on the other worlds sharing the
 import warp as wp
 
 from .narrow_phase import polyhedron_contact, wall_contact
-from .precision import quat, scalar, vec3
+from .precision import mat33, quat, scalar, vec3
 from .tables import GrainTable, Material, ShapeTable, WallTable, WorldTable
 
 PI = wp.constant(scalar(3.141592653589793))
@@ -206,6 +207,7 @@ def sum_forces(
     max_force_out: wp.array(dtype=scalar),
     max_force_point_out: wp.array(dtype=vec3),
     max_force_direction_out: wp.array(dtype=vec3),
+    stress_out: wp.array(dtype=mat33),
     wall_force_out: wp.array2d(dtype=vec3),
 ):
     i = wp.tid()
@@ -220,6 +222,7 @@ def sum_forces(
     max_force = scalar(0.0)
     max_point = x_i
     max_direction = zero
+    moment = mat33()  # sum of (contact point - centroid) (x) force, N m
 
     # pair forces in increasing partner index (see the module docstring)
     n = partner_count_in[i]
@@ -237,6 +240,7 @@ def sum_forces(
         f = contact_force_in[i, best_slot]
         force += f
         torque += contact_torque_in[i, best_slot]
+        moment += wp.outer(contact_point_in[i, best_slot] - x_i, f)
         f_len = wp.length(f)
         if f_len > max_force:
             max_force = f_len
@@ -262,6 +266,7 @@ def sum_forces(
             )
             force -= f_wall
             torque += wp.cross(point - x_i, -f_wall)
+            moment -= wp.outer(point - x_i, f_wall)
             wp.atomic_add(wall_force_out, world, w, f_wall)
             f_len = wp.length(f_wall)
             if f_len > max_force:
@@ -275,3 +280,6 @@ def sum_forces(
     max_force_out[i] = max_force
     max_force_point_out[i] = max_point
     max_force_direction_out[i] = max_direction
+    # Love-Weber average stress, compression positive: -(1/V) sym(sum r (x) f)
+    volume = scalar(4.0) / scalar(3.0) * PI * R_i * R_i * R_i
+    stress_out[i] = (moment + wp.transpose(moment)) * (scalar(-0.5) / volume)

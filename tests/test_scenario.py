@@ -73,3 +73,27 @@ def test_every_shipped_scenario_parses():
     groups = {p.stem: load_scenario(p) for p in files if p.stem.startswith("group_")}
     assert [w.breakage.sigma_lim0_MPa for w in groups["group_A"].worlds] == [50.0, 52.5, 55.0, 57.5, 60.0]
     assert [w.breakage.weibull_modulus for w in groups["group_B"].worlds] == [1.0, 2.0, 3.0, 4.0, 5.0]
+
+
+def test_overrides_replace_base_fields_and_worlds_still_override():
+    text = GOOD + "\n[[world]]\nname = 'a'\n\n[[world]]\nname = 'b'\nloading.density_scale = 5.0\n"
+    s = parse_scenario(text, overrides=["loading.density_scale=100", 'breakage.plane="force"', "run.seed=9"])
+    assert [w.loading.density_scale for w in s.worlds] == [100.0, 5.0]
+    assert s.worlds[0].breakage.plane == "force" and s.run.seed == 9
+    assert s.overrides == ("loading.density_scale=100", 'breakage.plane="force"', "run.seed=9")
+
+
+@pytest.mark.parametrize(
+    "override, words",
+    [
+        ("loading.density_scale", "expected section.field=value"),
+        ("load.density_scale=2", "unknown section 'load'"),
+        ("loading.densty_scale=2", "[loading] densty_scale: unknown field"),
+        ("loading.density_scale=-2", "[loading] density_scale: must be > 0"),
+        ("breakage.plane=force", "is not a TOML value"),
+    ],
+)
+def test_bad_overrides_name_the_override(override, words):
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario(GOOD, overrides=[override])
+    assert f"--set {override}" in str(err.value) and words in str(err.value)

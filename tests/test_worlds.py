@@ -102,3 +102,12 @@ def test_breakage_in_one_world_while_another_deposits():
         assert c["particle_count"][-1] > 40
         assert abs(rows.volume[rows.world == w].sum() - result.info["solid_volume_m3"][w]) < 1e-9 * result.info["solid_volume_m3"][w]
         assert np.all(rows.original[rows.world == w] >= 0)
+
+
+def test_wall_time_limit_stops_every_world_and_keeps_the_run(tmp_path):
+    """A run that hits ``[run] max_wall_time_s`` ends each world where it stands, says so in the
+    status, and still writes a complete run directory."""
+    scenario = parse_scenario(BASE + WORLD_A + WORLD_B, overrides=["run.max_wall_time_s=1e-6"])
+    result = run_scenario(scenario, device="cpu", out_dir=tmp_path / "run")
+    assert [w["status"] for w in result.info["worlds"]] == ["stopped while depositing: wall time limit of 1e-06 s"] * 2
+    assert (tmp_path / "run" / "run.json").exists() and (tmp_path / "run" / "curves.csv").exists()

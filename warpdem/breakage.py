@@ -1,7 +1,9 @@
 """Grain breakage by cutting (the paper's section 2.1-2.2): criterion, plane cut, fragments.
 
 Criterion (Eq. 4-5): a grain of equivalent diameter D breaks when its largest contact force
-F_max gives sigma = F_max / D^2 above sigma_lim = sigma_lim0 (D / D0)^(-3/m).
+F_max gives sigma = F_max / D^2 above sigma_lim = sigma_lim0 (D / D0)^(-3/m). Options (Eq. 1-3)
+take sigma from the principal stresses of the grain's average stress tensor instead: the
+largest, the mean, or the octahedral shear stress.
 Cut: a plane through the point of that contact, of random orientation (or containing the force
 direction), splits the convex polyhedron exactly (manifold3d); each fragment gets its exact
 volume, centroid and inertia, its principal frame, and the parent's rigid-body velocity at its
@@ -36,6 +38,36 @@ def weibull_threshold_Pa(diameter_m, sigma_lim0_Pa: float, weibull_modulus: floa
 def contact_force_stress_Pa(max_force_N, diameter_m):
     """sigma = F_max / D^2 (Eq. 4), Pa."""
     return np.asarray(max_force_N) / np.asarray(diameter_m) ** 2
+
+
+# criterion name -> the paper's equation
+CRITERIA = {"contact_force": 4, "max_principal": 1, "mean_principal": 2, "octahedral_shear": 3}
+
+
+def principal_stress_Pa(stress_tensor_Pa, criterion: str):
+    """sigma of Eq. 1-3 from average stress tensors (N, 3, 3), compression positive, Pa:
+    max_principal sigma_1, mean_principal (s1 + s2 + s3) / 3, octahedral_shear
+    sqrt((s1 - s2)^2 + (s2 - s3)^2 + (s1 - s3)^2) / 3."""
+    s3, s2, s1 = np.moveaxis(np.linalg.eigvalsh(np.asarray(stress_tensor_Pa)), -1, 0)
+    if criterion == "max_principal":
+        return s1
+    if criterion == "mean_principal":
+        return (s1 + s2 + s3) / 3.0
+    if criterion == "octahedral_shear":
+        return np.sqrt((s1 - s2) ** 2 + (s2 - s3) ** 2 + (s1 - s3) ** 2) / 3.0
+    raise ValueError(f"criterion must be one of {', '.join(CRITERIA)}, not {criterion!r}")
+
+
+def particle_stress_Pa(criteria, max_force_N, diameter_m, stress_tensor_Pa=None):
+    """Each grain's sigma under its own criterion (``criteria``: one name per grain), Pa.
+    ``stress_tensor_Pa`` is needed only where a criterion other than contact_force is used."""
+    criteria = np.asarray(criteria)
+    sigma = contact_force_stress_Pa(max_force_N, diameter_m)
+    for name in set(criteria.tolist()) - {"contact_force"}:
+        sel = criteria == name
+        sigma = np.where(sel, 0.0, sigma)
+        sigma[sel] = principal_stress_Pa(stress_tensor_Pa[sel], name)
+    return sigma
 
 
 @dataclass(frozen=True)
@@ -131,6 +163,7 @@ class BreakageParams:
     plane: str = "random"  # "random" (paper) or "force": the plane contains the force direction
     max_tries: int = 20
     strength: str = "deterministic"  # or "weibull": a random strength per grain (and per fragment)
+    criterion: str = "contact_force"  # Eq. 4 (paper); or max_principal, mean_principal, octahedral_shear (Eq. 1-3)
 
 
 @dataclass
@@ -180,7 +213,9 @@ class Breaker:
         weibull = np.array([p.weibull_modulus for p in self.params])[g.world]
         d0 = np.array([p.reference_diameter_m for p in self.params])[g.world]
         d_min = np.array([p.min_fragment_diameter_m for p in self.params])[g.world]
-        stress = contact_force_stress_Pa(force, diameter)
+        criteria = np.array([p.criterion for p in self.params])[g.world]
+        tensor = d.grain_stress.numpy()[:n] if np.any(enabled & (criteria != "contact_force")) else None
+        stress = particle_stress_Pa(criteria, force, diameter, tensor)
         threshold = breakage_threshold_Pa(diameter, sigma0, weibull, d0)
         if len(self.uniform) < n:
             self.uniform = np.concatenate([self.uniform, 1.0 - self.rng.uniform(size=n - len(self.uniform))])

@@ -29,7 +29,7 @@ def cmd_run(args) -> int:
     from .api import run_scenario
     from .scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
+    scenario = load_scenario(args.scenario, args.set)
     bar, update = (None, None) if args.quiet else _progress_bar(scenario)
     try:
         result = run_scenario(scenario, device=args.device, out_dir=args.out, progress=update)
@@ -64,6 +64,13 @@ def main(argv=None) -> int:
     run.add_argument("--out", required=True, help="run directory to write (curves.csv, run.json)")
     run.add_argument("--device", default="auto", help="cpu, cuda, cuda:N or auto (default: cuda if present)")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.add_argument(
+        "--set",
+        action="append",
+        default=[],
+        metavar="SECTION.FIELD=VALUE",
+        help="override a scenario field, e.g. --set loading.density_scale=100 (repeatable; recorded in run.json)",
+    )
     run.set_defaults(func=cmd_run)
     args = parser.parse_args(argv)
 

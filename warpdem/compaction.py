@@ -8,6 +8,7 @@ height at the initial stress (0.1 MPa), Vp the solid volume and S the bottom are
 from __future__ import annotations
 
 import math
+import time
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -111,7 +112,12 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
 
     breaker = Breaker([breakage_of(w) for w in worlds], seed=scenario.run.seed)
     sim.report()
+    start = time.perf_counter()
+    wall_limit = scenario.run.max_wall_time_s
     while any(s.phase != DONE for s in states):
+        if wall_limit > 0 and time.perf_counter() - start > wall_limit:
+            _stop_all(sim, states, f"wall time limit of {wall_limit:g} s")
+            break
         sim.step(check)
         if sim.contact_overflow():
             sim.grow_contact_slots()
@@ -199,6 +205,19 @@ def _grain_tops(sim: Simulation) -> np.ndarray:
     top = np.zeros(sim.model.n_worlds)
     np.maximum.at(top, rows.world, z)
     return top
+
+
+def _stop_all(sim: Simulation, states: list[WorldProgress], why: str) -> None:
+    """End every unfinished world where it stands; what it recorded so far is kept."""
+    stress = sim.last_report.stress_Pa
+    for w, st in enumerate(states):
+        if st.phase == DONE:
+            continue
+        where = "while depositing" if st.phase == DEPOSIT else f"at {stress[w] / 1e6:.3g} MPa"
+        st.status = f"stopped {where}: {why}"
+        sim.set_platen(w, velocity_m_s=0.0)
+        sim.freeze(w)
+        st.phase = DONE
 
 
 def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, largest_radius) -> None:

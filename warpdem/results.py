@@ -94,6 +94,7 @@ def write_run(out_dir, result: CompactionResult, scenario, device: str, wall_tim
     run = {
         "scenario_path": str(scenario.path),
         "scenario": scenario.raw,
+        "overrides": list(scenario.overrides),
         "resolved": resolved_scenario(scenario),
         "software": software_versions(),
         "device": device,

@@ -44,6 +44,7 @@ def breakage_of(world: WorldConfig) -> BreakageParams:
         plane=b.plane,
         max_tries=b.max_tries,
         strength=b.strength,
+        criterion=b.criterion,
     )
 
 

@@ -10,6 +10,9 @@ override any field of the sample sections, e.g.::
     contact.friction = 0.3
 
 Errors name the file, the line and the field: ``cup.toml:12: [grains] count: must be >= 1``.
+
+Overrides (``warpdem run ... --set loading.density_scale=100``) replace a field of a base
+section before validation; the worlds' own overrides still apply on top.
 """
 from __future__ import annotations
 
@@ -43,6 +46,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "check_interval": Field(int, 100, low=1, doc="steps between host checks (records, breakage)"),
         "dt_safety": Field(float, 0.2, positive=True, high=1.0, doc="time step as a fraction of the critical one"),
         "contact_slots": Field(int, 32, low=4, doc="candidate neighbours kept per grain (grows if exceeded)"),
+        "max_wall_time_s": Field(float, 0.0, low=0.0, doc="stop every world after this wall time, keeping its records (0 = no limit)"),
     },
     "container": {
         "kind": Field(str, "cylinder", choices=("cylinder", "box")),
@@ -96,6 +100,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "plane": Field(str, "random", choices=("random", "force"), doc="cut plane orientation: random, or containing the force"),
         "max_tries": Field(int, 20, low=1, doc="planes drawn before a grain is left whole at this check"),
         "strength": Field(str, "deterministic", choices=("deterministic", "weibull"), doc="Eq. 5 threshold, or Weibull-random per grain"),
+        "criterion": Field(
+            str, "contact_force", choices=("contact_force", "max_principal", "mean_principal", "octahedral_shear"),
+            doc="grain stress: F_max / D^2 (Eq. 4, paper), or from the principal stresses of its average stress tensor (Eq. 1-3)",
+        ),
     },
 }
 WORLD_SECTIONS = ("container", "grains", "contact", "deposition", "loading", "breakage")
@@ -121,23 +129,49 @@ class Scenario:
     raw: dict  # the file as parsed, for run.json
     run: SimpleNamespace
     worlds: list[WorldConfig]
+    overrides: tuple[str, ...] = ()  # the --set strings applied to the file
 
 
-def load_scenario(path) -> Scenario:
-    """Read and validate a scenario file."""
+def load_scenario(path, overrides: list[str] = ()) -> Scenario:
+    """Read and validate a scenario file; ``overrides`` are ``section.field=value`` strings."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read scenario: {exc.strerror}") from None
-    return parse_scenario(text, str(path))
+    return parse_scenario(text, str(path), overrides)
 
 
-def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
+def parse_override(text: str) -> tuple[str, str, object]:
+    """``"loading.density_scale=100"`` -> ("loading", "density_scale", 100.0), validated.
+
+    The value is read as TOML (``true``, ``"force"``, ``2.5``)."""
+    label = f"--set {text}"
+    key, sep, value_text = text.partition("=")
+    section, dot, name = key.strip().partition(".")
+    if not sep or not dot:
+        raise ScenarioError(f"{label}: expected section.field=value, e.g. loading.density_scale=100")
+    if section not in SCHEMA:
+        raise ScenarioError(f"{label}: unknown section {section!r} (known: {', '.join(SCHEMA)})")
+    if name not in SCHEMA[section]:
+        raise ScenarioError(f"{label}: [{section}] {name}: unknown field (known: {', '.join(SCHEMA[section])})")
+    try:
+        value = tomllib.loads(f"v = {value_text.strip()}")["v"]
+    except tomllib.TOMLDecodeError:
+        raise ScenarioError(f"{label}: value {value_text.strip()!r} is not a TOML value (quote strings)") from None
+    return section, name, _value(value, SCHEMA[section][name], f"{label}: [{section}] {name}")
+
+
+def parse_scenario(text: str, path: str = "<scenario>", overrides: list[str] = ()) -> Scenario:
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    for section, name, value in map(parse_override, overrides):
+        table = raw.setdefault(section, {})
+        if not isinstance(table, dict):
+            raise ScenarioError(f"{path}: [{section}] must be a table to take --set {section}.{name}")
+        table[name] = value
     where = _Locator(text, path)
     for section in raw:
         if section != "world" and section not in SCHEMA:
@@ -154,7 +188,7 @@ def parse_scenario(text: str, path: str = "<scenario>") -> Scenario:
     names = [w.name for w in worlds]
     if len(set(names)) != len(names):
         raise ScenarioError(f"{path}: world names must be unique, got {names}")
-    return Scenario(path=path, raw=raw, run=SimpleNamespace(**base["run"]), worlds=worlds)
+    return Scenario(path=path, raw=raw, run=SimpleNamespace(**base["run"]), worlds=worlds, overrides=tuple(overrides))
 
 
 def _world(table: dict, index: int, base: dict, where, default_name: str) -> WorldConfig:

@@ -297,6 +297,11 @@ class Simulation:
     def angular_momenta(self) -> np.ndarray:
         return self.data.angular_momentum.numpy()[: self.model.n_grains].copy()
 
+    def grain_stresses(self) -> np.ndarray:
+        """Average stress tensor of every grain (Pa, compression positive), (n, 3, 3), of the
+        last step: -(1/V) sym(sum over its contacts of (point - centroid) (x) force)."""
+        return self.data.grain_stress.numpy()[: self.model.n_grains].copy()
+
     def wall_forces(self) -> np.ndarray:
         """Force of the grains on each wall (N), [world, wall, xyz], of the last step."""
         return self.data.wall_force_last.numpy()
@@ -346,7 +351,7 @@ def _launch_contact_forces(m: Model, d: Data, read, write) -> None:
             m.shape_table, m.grain_table, m.world_table, m.wall_table, d.pos, d.quat, d.vel, d.omega,
             write.partner, write.count, d.contact_force, d.contact_torque, d.contact_point, d.wall_shear,
         ],
-        outputs=[d.force, d.torque, d.max_force, d.max_force_point, d.max_force_direction, d.wall_force],
+        outputs=[d.force, d.torque, d.max_force, d.max_force_point, d.max_force_direction, d.grain_stress, d.wall_force],
     )
 
 

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from warpdem.kernels.precision import quat, scalar, vec3
+from warpdem.kernels.precision import mat33, quat, scalar, vec3
 from warpdem.kernels.tables import GrainTable, PlatenTable, ShapeTable, WallTable, WorldTable
 
 from .shapes import Shape
@@ -127,6 +127,7 @@ class Data:
     max_force: wp.array
     max_force_point: wp.array
     max_force_direction: wp.array  # unit direction of the largest contact force on the grain
+    grain_stress: wp.array  # average stress tensor of the grain (Love-Weber), compression positive, Pa
     wall_force: wp.array  # summed during a step, cleared at its end
     wall_force_last: wp.array  # the last completed step's
     world_kinetic: wp.array
@@ -144,6 +145,7 @@ class Data:
 GRAIN_ROW_FIELDS = (
     "pos", "quat", "vel", "omega", "angular_momentum", "force", "torque", "wall_shear",
     "contact_force", "contact_torque", "contact_point", "max_force", "max_force_point", "max_force_direction",
+    "grain_stress",
 )
 
 
@@ -193,6 +195,7 @@ def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_wa
         max_force=wp.zeros(cap, dtype=scalar, device=device),
         max_force_point=wp.zeros(cap, dtype=vec3, device=device),
         max_force_direction=wp.zeros(cap, dtype=vec3, device=device),
+        grain_stress=wp.zeros(cap, dtype=mat33, device=device),
         wall_force=wp.zeros((nw, max_walls), dtype=vec3, device=device),
         wall_force_last=wp.zeros((nw, max_walls), dtype=vec3, device=device),
         world_kinetic=wp.zeros(nw, dtype=scalar, device=device),
