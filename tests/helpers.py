@@ -17,3 +17,26 @@ def make_sim(grains, material=None, gravity=(0.0, 0.0, 0.0), container=OPEN_BOX,
         b.add_grains(w, idx, scale, [pos], None if quat is None else [quat], [vel], [omega])
     model, data = b.finalize("cpu")
     return Simulation(model, data, dt_safety)
+
+
+# 40 coarse icospheres in a 3 mm cup, deposited under 20 g and loaded fast to 1 MPa: about 20 s on one core.
+TINY_CUP = """
+[run]
+name = "tiny"
+check_interval = 100
+[container]
+kind = "cylinder"
+diameter_mm = 3.0
+[grains]
+count = 40
+sphere_subdivisions = 0
+lattice_gap = 0.05
+[deposition]
+gravity_scale = 20.0
+rest_velocity_m_s = 0.02
+[loading]
+platen_velocity_m_s = 0.25
+target_stress_MPa = 1.0
+record_every_MPa = 0.5
+density_scale = 100.0
+"""

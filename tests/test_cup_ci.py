@@ -44,6 +44,20 @@ def test_run_directory(cup_run):
     assert not list(out.glob(".*"))  # no temporary files left
 
 
+def test_figures_of_the_run(cup_run, capsys):
+    """``warpdem plot DIR`` draws the compaction, PSD and generation figures as PNG files; a
+    directory that is not a run gets a one-line error."""
+    from warpdem.cli import main
+
+    out, _, _ = cup_run
+    assert main(["plot", str(out)]) == 0
+    for name in ("compaction.png", "psd.png", "generations.png"):
+        assert (out / name).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert not list(out.glob(".*"))
+    assert main(["plot", str(out / "nothing")]) == 2
+    assert "not a run directory" in capsys.readouterr().err
+
+
 def test_no_grain_leaves_the_cup(cup_run):
     _, result, scenario = cup_run
     sim = result.simulation

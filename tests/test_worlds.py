@@ -2,29 +2,10 @@
 import numpy as np
 import pytest
 
+from helpers import TINY_CUP as BASE
 from warpdem.api import run_scenario
 from warpdem.scenario import parse_scenario
 
-BASE = """
-[run]
-name = "tiny"
-check_interval = 100
-[container]
-kind = "cylinder"
-diameter_mm = 3.0
-[grains]
-count = 40
-sphere_subdivisions = 0
-lattice_gap = 0.05
-[deposition]
-gravity_scale = 20.0
-rest_velocity_m_s = 0.02
-[loading]
-platen_velocity_m_s = 0.25
-target_stress_MPa = 1.0
-record_every_MPa = 0.5
-density_scale = 100.0
-"""
 WORLD_A = """
 [[world]]
 name = "a"

@@ -8,6 +8,13 @@ Cut: a plane through the point of that contact, of random orientation (or contai
 direction), splits the convex polyhedron exactly (manifold3d); each fragment gets its exact
 volume, centroid and inertia, its principal frame, and the parent's rigid-body velocity at its
 centroid, so mass, momentum and angular momentum are those of the parent.
+
+Replacement (the method the paper improves on, e.g. Ciantia et al. 2015): the parent is
+replaced by 2, 3 or 4 equal copies of its shape (spheres for sphere grains) whose bounding
+spheres are mutually tangent and inscribed in the parent's insphere, so that no new overlap is
+created; the solid volume they leave out (at least 75, 70 and 64 %) is lost, as in the
+replacement schemes that avoid overlaps. It exists to compare the two methods in one
+engine (paper Fig. 10), not as the recommended model.
 """
 from __future__ import annotations
 
@@ -151,6 +158,33 @@ def matrix_to_quat(r: np.ndarray) -> np.ndarray:
     return Rotation.from_matrix(r).as_quat()
 
 
+# child radius / parent radius for n mutually tangent spheres inscribed in a sphere
+INSCRIBED_RATIO = {2: 0.5, 3: 1.0 / (1.0 + 2.0 / np.sqrt(3.0)), 4: 1.0 / (1.0 + np.sqrt(1.5))}
+
+
+def inscribed_offsets(count: int, axis: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """Centres (count, 3) of ``count`` equal tangent spheres inscribed in a unit sphere (radius
+    ``INSCRIBED_RATIO[count]``): a pair along
+    ``axis``, a triangle or a tetrahedron with one centre on ``axis``; turned about it at random."""
+    ratio = INSCRIBED_RATIO[count]
+    if count == 2:
+        local = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, -1.0]])
+    elif count == 3:
+        angles = 2.0 * np.pi * np.arange(3) / 3.0
+        local = np.stack([np.cos(angles), np.sin(angles), np.zeros(3)], axis=1)
+        local = local[:, [2, 0, 1]]  # the triangle's first centre on the axis
+    else:
+        local = np.array([[0.0, 0.0, 3.0], [np.sqrt(8.0), 0.0, -1.0], [-np.sqrt(2.0), np.sqrt(6.0), -1.0], [-np.sqrt(2.0), -np.sqrt(6.0), -1.0]]) / 3.0
+    e3 = axis / np.linalg.norm(axis)
+    helper = np.array([1.0, 0.0, 0.0]) if abs(e3[0]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(e3, helper)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(e3, e1)
+    turn = rng.uniform(0.0, 2.0 * np.pi)
+    e1, e2 = np.cos(turn) * e1 + np.sin(turn) * e2, -np.sin(turn) * e1 + np.cos(turn) * e2
+    return (1.0 - ratio) * local @ np.stack([e1, e2, e3])
+
+
 @dataclass
 class BreakageParams:
     """Breakage law of one world (SI)."""
@@ -164,12 +198,16 @@ class BreakageParams:
     max_tries: int = 20
     strength: str = "deterministic"  # or "weibull": a random strength per grain (and per fragment)
     criterion: str = "contact_force"  # Eq. 4 (paper); or max_principal, mean_principal, octahedral_shear (Eq. 1-3)
+    method: str = "cut"  # "cut" (paper) or "replace": inscribed spheres, solid volume lost
+    replacement_spheres: int = 2
 
 
 @dataclass
 class BreakageEvent:
+    """One grain broken: its row (now holding a piece) and the rows appended for the others."""
+
     row: int
-    new_row: int
+    new_rows: tuple[int, ...]
     world: int
     stress_Pa: float
     threshold_Pa: float
@@ -225,6 +263,16 @@ class Breaker:
         rows = np.flatnonzero(enabled & (stress > threshold) & (diameter >= 2.0 * d_min))
         if len(rows) == 0:
             return []
+        replace = np.array([p.method == "replace" for p in self.params])[g.world[rows]]
+        events = self._replace(sim, rows[replace], stress, threshold) if replace.any() else []
+        if not replace.all():
+            events += self._cut(sim, rows[~replace], stress, threshold)
+        self.events += events
+        return events
+
+    def _cut(self, sim, rows, stress, threshold) -> list[BreakageEvent]:
+        m, d = sim.model, sim.data
+        g = m.grain_rows
         pos, quat = d.pos.numpy()[rows], d.quat.numpy()[rows]
         vel, omega = d.vel.numpy()[rows], d.omega.numpy()[rows]
         point, direction = d.max_force_point.numpy()[rows], d.max_force_direction.numpy()[rows]
@@ -251,15 +299,66 @@ class Breaker:
             new_rows[sel] = sim.add_grains(
                 int(world), shape_ids[sel, 1], 1.0, *(a[sel] for a in second), tuple(x[sel] for x in lineage)
             )
-        changed = np.concatenate([parents, new_rows])
-        self.uniform = np.concatenate([self.uniform, np.ones(max(0, sim.model.n_grains - len(self.uniform)))])
-        self.uniform[changed] = 1.0 - self.rng.uniform(size=len(changed))
-        events = [
-            BreakageEvent(int(r), int(nr), int(w), float(stress[r]), float(threshold[r]))
+        self._new_strengths(sim, np.concatenate([parents, new_rows]))
+        return [
+            BreakageEvent(int(r), (int(nr),), int(w), float(stress[r]), float(threshold[r]))
             for r, nr, w in zip(parents, new_rows, parent_worlds)
         ]
-        self.events += events
-        return events
+
+    def _replace(self, sim, rows, stress, threshold) -> list[BreakageEvent]:
+        """Each parent becomes ``replacement_spheres`` inscribed spheres of its shape family
+        (same template shape, smaller scale) moving with its rigid motion."""
+        m, d = sim.model, sim.data
+        g = m.grain_rows
+        counts = np.array([self.params[w].replacement_spheres for w in g.world[rows]])
+        ratio = np.array([INSCRIBED_RATIO[c] for c in counts])
+        d_min = np.array([self.params[w].min_fragment_diameter_m for w in g.world[rows]])
+        shapes = [m.shapes[i] for i in g.shape[rows]]
+        inner = g.scale[rows] * np.array([s.plane_offsets.min() for s in shapes])  # insphere radius, m
+        child_scale = ratio * inner / np.array([s.bound_radius for s in shapes])
+        keep = child_scale * np.array([s.equivalent_diameter for s in shapes]) >= d_min
+        self.refused += int((~keep).sum())
+        rows, counts, inner, child_scale = rows[keep], counts[keep], inner[keep], child_scale[keep]
+        if len(rows) == 0:
+            return []
+        pos, vel, omega = d.pos.numpy()[rows], d.vel.numpy()[rows], d.omega.numpy()[rows]
+        direction = d.max_force_direction.numpy()[rows]
+        children = []  # (parent k, child index, centre)
+        for k, row in enumerate(rows):
+            p = self.params[g.world[row]]
+            if p.plane == "force" and np.linalg.norm(direction[k]) > 0:
+                axis = plane_normal_containing(direction[k], self.rng)  # the pieces separate across the force
+            else:
+                axis = random_unit_vectors(1, self.rng)[0]
+            centres = pos[k] + inner[k] * inscribed_offsets(counts[k], axis, self.rng)
+            children += [(k, j, c) for j, c in enumerate(centres)]
+        k_of = np.array([k for k, _, _ in children])
+        centre = np.array([c for _, _, c in children])
+        child_vel = vel[k_of] + np.cross(omega[k_of], centre - pos[k_of])
+        orientation = d.quat.numpy()[rows][k_of]
+        scale = child_scale[k_of]
+        shape = g.shape[rows][k_of]
+        lineage = (g.original[rows][k_of], g.uid[rows][k_of], g.generation[rows][k_of] + 1)
+        first = np.array([j == 0 for _, j, _ in children])
+        parent_worlds = g.world[rows].copy()
+        child_worlds = parent_worlds[k_of]
+        sim.replace_grains(rows, shape[first], scale[first], centre[first], orientation[first], child_vel[first],
+                           omega[k_of][first], tuple(x[first] for x in lineage))
+        appended = np.full(len(children), -1)
+        for world in np.unique(child_worlds[~first]):
+            sel = ~first & (child_worlds == world)
+            appended[sel] = sim.add_grains(int(world), shape[sel], scale[sel], centre[sel], orientation[sel], child_vel[sel],
+                                           omega[k_of][sel], tuple(x[sel] for x in lineage))
+        self._new_strengths(sim, np.concatenate([rows, appended[~first]]))
+        return [
+            BreakageEvent(int(r), tuple(int(x) for x in appended[(k_of == k) & ~first]), int(w), float(stress[r]), float(threshold[r]))
+            for k, (r, w) in enumerate(zip(rows, parent_worlds))
+        ]
+
+    def _new_strengths(self, sim, changed_rows) -> None:
+        """New bodies draw new Weibull strengths (used where strength = "weibull")."""
+        self.uniform = np.concatenate([self.uniform, np.ones(max(0, sim.model.n_grains - len(self.uniform)))])
+        self.uniform[changed_rows] = 1.0 - self.rng.uniform(size=len(changed_rows))
 
     def _cut_one(self, shape, scale, pos, quat, point, direction, p: BreakageParams):
         rot = quat_to_matrix(quat[None])[0]

@@ -1,4 +1,4 @@
-"""Command line: ``warpdem run SCENARIO --out DIR [--device cpu|cuda]``."""
+"""Command line: ``warpdem run SCENARIO --out DIR [--device cpu|cuda]`` and ``warpdem plot DIR``."""
 from __future__ import annotations
 
 import argparse
@@ -52,7 +52,26 @@ def cmd_run(args) -> int:
             )
         else:
             print(f"{name}: {status}; no level recorded")
-    print(f"wrote {args.out}/curves.csv and run.json ({result.info['wall_time_s']:.1f} s)")
+    print(f"wrote {args.out}/curves.csv, psd.csv, generations.csv and run.json ({result.info['wall_time_s']:.1f} s)")
+    if not args.no_plots:
+        _plot(args.out)
+    return 0
+
+
+def _plot(run_dir) -> None:
+    from .plots import plot_run
+
+    paths = plot_run(run_dir)
+    print(f"wrote {', '.join(str(p) for p in paths)}")
+
+
+def cmd_plot(args) -> int:
+    from pathlib import Path
+
+    run_dir = Path(args.run_dir)
+    if not (run_dir / "curves.csv").is_file():
+        raise ValueError(f"{run_dir}: not a run directory (no curves.csv); make one with 'warpdem run'")
+    _plot(run_dir)
     return 0
 
 
@@ -71,7 +90,11 @@ def main(argv=None) -> int:
         metavar="SECTION.FIELD=VALUE",
         help="override a scenario field, e.g. --set loading.density_scale=100 (repeatable; recorded in run.json)",
     )
+    run.add_argument("--no-plots", action="store_true", help="write the tables only (plot later with 'warpdem plot DIR')")
     run.set_defaults(func=cmd_run)
+    plot = sub.add_parser("plot", help="draw the figures of a run directory (compaction, PSD, generations)")
+    plot.add_argument("run_dir", help="directory written by 'warpdem run'")
+    plot.set_defaults(func=cmd_plot)
     args = parser.parse_args(argv)
 
     from .compaction import CompactionError

@@ -3,7 +3,8 @@ platen at a set velocity, recording at the initial stress and every ``record_eve
 the target.
 
 Porosity follows the paper's Eq. 7: P = (1 - Vp / (S (H0 - dH))) * 100, with H0 the platen
-height at the initial stress (0.1 MPa), Vp the solid volume and S the bottom area.
+height at the initial stress (0.1 MPa), Vp the solid volume and S the bottom area. Vp is summed
+at each record: constant under cutting, it falls under sphere replacement.
 """
 from __future__ import annotations
 
@@ -128,7 +129,7 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
             if st.phase == DEPOSIT:
                 _deposition_check(sim, w, world, st, rep, largest[w])
             elif st.phase == LOAD:
-                _loading_check(sim, w, world, st, rep, levels[w], solid_volume[w], area[w], counts[w], tables)
+                _loading_check(sim, w, world, st, rep, levels[w], area[w], counts[w], tables)
         if progress is not None:
             progress(sim, states)
 
@@ -136,6 +137,7 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
     info = {
         "steps": int(sim.data.step),
         "solid_volume_m3": [float(v) for v in solid_volume],
+        "final_solid_volume_m3": [float(v) for v in np.bincount(sim.model.grain_rows.world, weights=sim.model.grain_rows.volume, minlength=n_worlds)],
         "breakage_events": len(breaker.events),
         "breakage_refused": breaker.refused,
         "breaker_wall_time_s": breaker.seconds,
@@ -237,7 +239,7 @@ def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, lar
     st.phase = LOAD
 
 
-def _loading_check(sim, w, world, st, rep, levels, solid_volume, area, original_count, tables: _Tables) -> None:
+def _loading_check(sim, w, world, st, rep, levels, area, original_count, tables: _Tables) -> None:
     stress = rep.stress_Pa[w]
     height = rep.platen_height_m[w]
     if height <= 0.0:
@@ -246,9 +248,9 @@ def _loading_check(sim, w, world, st, rep, levels, solid_volume, area, original_
         if st.initial_height_m is None:
             st.initial_height_m = height
         h0 = st.initial_height_m
-        porosity = (1.0 - solid_volume / (area * height)) * 100.0
         g = sim.model.grain_rows
         in_world = g.world == w
+        porosity = (1.0 - g.volume[in_world].sum() / (area * height)) * 100.0
         broken_originals = len(np.unique(g.original[in_world & (g.generation > 0)]))
         tables.record(
             sim,

@@ -54,9 +54,10 @@ def _fmt(value) -> str:
 def read_curves(path) -> dict[str, np.ndarray]:
     """A run's CSV (curves, psd, generations) back as numpy columns; counts as integers."""
     with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
+        reader = csv.DictReader(f)
+        rows = list(reader)
     if not rows:
-        return {c: np.array([]) for c in CURVE_COLUMNS}
+        return {c: np.array([]) for c in reader.fieldnames or ()}
     out = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
     for k in ("world", "particle_count", "step", "generation", "count"):
         if k in out:

@@ -45,6 +45,8 @@ def breakage_of(world: WorldConfig) -> BreakageParams:
         max_tries=b.max_tries,
         strength=b.strength,
         criterion=b.criterion,
+        method=b.method,
+        replacement_spheres=b.replacement_spheres,
     )
 
 

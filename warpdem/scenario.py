@@ -100,6 +100,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "plane": Field(str, "random", choices=("random", "force"), doc="cut plane orientation: random, or containing the force"),
         "max_tries": Field(int, 20, low=1, doc="planes drawn before a grain is left whole at this check"),
         "strength": Field(str, "deterministic", choices=("deterministic", "weibull"), doc="Eq. 5 threshold, or Weibull-random per grain"),
+        "method": Field(str, "cut", choices=("cut", "replace"), doc="cut by a plane (paper), or replace by inscribed spheres (volume lost)"),
+        "replacement_spheres": Field(int, 2, low=2, high=4, doc="spheres a grain is replaced by (method = replace)"),
         "criterion": Field(
             str, "contact_force", choices=("contact_force", "max_principal", "mean_principal", "octahedral_shear"),
             doc="grain stress: F_max / D^2 (Eq. 4, paper), or from the principal stresses of its average stress tensor (Eq. 1-3)",

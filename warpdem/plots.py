@@ -1,0 +1,134 @@
+"""Figures of a run directory, from its CSV files (so any run, CPU or GPU, can be plotted later).
+
+``plot_run(DIR)`` writes into DIR:
+
+- ``compaction.png``: porosity, void ratio (against log stress, the compression-curve view),
+  particle count and relative breakage against vertical stress, one line per world (paper
+  Fig. 4-7 for the calibration groups);
+- ``psd.png``: mass % finer against equivalent diameter at every recorded stress, a panel per
+  world (paper Fig. 15);
+- ``generations.png``: grains by breakage generation at the last recorded stress (paper Fig. 14).
+"""
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from .results import read_curves
+
+MAX_PSD_PANELS = 10
+
+
+def plot_run(run_dir) -> list[Path]:
+    """Write the run's figures next to its CSV files; returns their paths."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    run_dir = Path(run_dir)
+    curves = read_curves(run_dir / "curves.csv")
+    names = _world_names(run_dir, curves)
+    written = []
+    with plt.rc_context({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}):
+        written.append(_save(_compaction_figure(plt, curves, names), run_dir / "compaction.png"))
+        if (run_dir / "psd.csv").exists():
+            written.append(_save(_psd_figure(plt, read_curves(run_dir / "psd.csv"), names), run_dir / "psd.png"))
+        if (run_dir / "generations.csv").exists():
+            written.append(_save(_generation_figure(plt, read_curves(run_dir / "generations.csv"), names), run_dir / "generations.png"))
+    return written
+
+
+def _world_names(run_dir: Path, curves) -> list[str]:
+    run = run_dir / "run.json"
+    if run.exists():
+        return json.loads(run.read_text())["world_names"]
+    count = int(curves["world"].max()) + 1 if len(curves["world"]) else 0
+    return [f"world {w}" for w in range(count)]
+
+
+def _compaction_figure(plt, curves, names):
+    fig, axes = plt.subplots(2, 2, figsize=(9, 7), constrained_layout=True)
+    panels = [
+        (axes[0, 0], "porosity_percent", "porosity (%)", "linear"),
+        (axes[0, 1], "void_ratio", "void ratio e", "log"),
+        (axes[1, 0], "particle_count", "particle count", "linear"),
+        (axes[1, 1], "relative_breakage", "relative breakage Br (Hardin)", "linear"),
+    ]
+    for ax, column, label, xscale in panels:
+        for w, name in enumerate(names):
+            sel = curves["world"] == w
+            if sel.any():
+                ax.plot(curves["stress_MPa"][sel], curves[column][sel], marker="o", markersize=3, label=name)
+        ax.set_xscale(xscale)
+        ax.set_xlabel("vertical stress (MPa)" + (", log scale" if xscale == "log" else ""))
+        ax.set_ylabel(label)
+    axes[0, 0].legend(fontsize=7)
+    fig.suptitle("Compaction: porosity, void ratio, particle count and breakage against stress")
+    return fig
+
+
+def _psd_figure(plt, psd, names):
+    worlds = [w for w in range(len(names)) if np.any(psd["world"] == w)][:MAX_PSD_PANELS]
+    cols = min(len(worlds), 5) or 1
+    rows = (len(worlds) + cols - 1) // cols or 1
+    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.8 * rows), squeeze=False, constrained_layout=True, sharey=True)
+    cmap = plt.get_cmap("viridis")
+    for ax in axes.flat[len(worlds):]:
+        ax.set_visible(False)
+    for ax, w in zip(axes.flat, worlds):
+        sel = psd["world"] == w
+        stresses = np.unique(psd["stress_MPa"][sel])
+        for i, stress in enumerate(stresses):
+            at = sel & (psd["stress_MPa"] == stress)
+            colour = cmap(i / max(len(stresses) - 1, 1))
+            ax.plot(psd["diameter_mm"][at], psd["percent_finer"][at], color=colour, label=f"{stress:.1f} MPa")
+        ax.set_xscale("log")
+        ax.set_title(names[w], fontsize=9)
+        ax.set_xlabel("equivalent diameter (mm)")
+        ax.set_ylabel("mass % finer")
+    axes.flat[0].legend(fontsize=6)
+    fig.suptitle("Particle size distribution at each recorded stress")
+    return fig
+
+
+def _generation_figure(plt, generations, names):
+    fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
+    worlds = [w for w in range(len(names)) if np.any(generations["world"] == w)]
+    top = int(generations["generation"].max()) if len(generations["generation"]) else 0
+    width = 0.8 / max(len(worlds), 1)
+    for i, w in enumerate(worlds):
+        sel = generations["world"] == w
+        last = sel & (generations["stress_MPa"] == generations["stress_MPa"][sel].max())
+        counts = np.zeros(top + 1)
+        counts[generations["generation"][last].astype(int)] = generations["count"][last]
+        ax.bar(np.arange(top + 1) + (i - (len(worlds) - 1) / 2) * width, counts, width,
+               label=f"{names[w]} ({generations['stress_MPa'][last][0]:.1f} MPa)")
+    ax.set_yscale("log")
+    ax.set_xticks(np.arange(top + 1))
+    ax.set_xlabel("breakage generation (cuts since the original grain; 0 = unbroken)")
+    ax.set_ylabel("particle count")
+    ax.legend(fontsize=7)
+    ax.set_title("Particles by breakage generation at the last recorded stress")
+    return fig
+
+
+def _save(fig, path: Path) -> Path:
+    """Write a figure atomically: a failure leaves no half-written image behind."""
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
+    os.close(fd)
+    try:
+        fig.savefig(tmp, dpi=150)
+        os.replace(tmp, path)
+    finally:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        fig.clf()
+        import matplotlib.pyplot as plt
+
+        plt.close(fig)
+    return path
