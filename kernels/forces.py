@@ -79,6 +79,25 @@ def shear_stiffness_and_dashpots(kn: scalar, mat: Material, contact_mass: scalar
     return ks, cn, cs
 
 
+@wp.func
+def rolling_moment(roll_old: vec3, normal: vec3, w_a: vec3, w_b: vec3, kr: scalar, limit: scalar, dt: scalar):
+    """PFC rrlinear rolling resistance: the new elastic moment on A (N m).
+
+    The moment is kept across steps, turned into the current contact plane with its length
+    kept, incremented by -kr times the relative bending rotation of A against B over the step
+    (the twist about the normal is free), and capped at ``limit`` = mu_r * rbar * Fn."""
+    moment = roll_old - wp.dot(roll_old, normal) * normal
+    new_len = wp.length(moment)
+    if new_len > scalar(0.0):
+        moment = moment * (wp.length(roll_old) / new_len)
+    bend = (w_a - w_b) - wp.dot(w_a - w_b, normal) * normal
+    moment = moment - kr * dt * bend
+    length = wp.length(moment)
+    if length > limit and length > scalar(0.0):
+        moment = moment * (limit / length)
+    return moment
+
+
 @wp.kernel
 def find_candidates(
     # Model:
@@ -126,12 +145,14 @@ def pair_contacts(
     omega_in: wp.array(dtype=vec3),
     partner_in: wp.array2d(dtype=wp.int32),
     shear_in: wp.array2d(dtype=vec3),
+    roll_in: wp.array2d(dtype=vec3),
     partner_count_in: wp.array(dtype=wp.int32),
     candidate_count: wp.array(dtype=wp.int32),
     # Data in and out: candidate ids in, partner ids (-1: no contact) out
     partner_out: wp.array2d(dtype=wp.int32),
     # Data out:
     shear_out: wp.array2d(dtype=vec3),
+    roll_out: wp.array2d(dtype=vec3),
     contact_force_out: wp.array2d(dtype=vec3),
     contact_torque_out: wp.array2d(dtype=vec3),
     contact_point_out: wp.array2d(dtype=vec3),
@@ -151,15 +172,18 @@ def pair_contacts(
     if depth <= scalar(0.0):
         partner_out[i, k] = -1
         shear_out[i, k] = zero
+        roll_out[i, k] = zero
         contact_force_out[i, k] = zero
         contact_torque_out[i, k] = zero
         return
     world = grains.world[i]
     mat = worlds.material[world]
     shear_old = zero
+    roll_old = zero  # moment on a, the lower index
     for m in range(partner_count_in[i]):
         if partner_in[i, m] == j:
             shear_old = shear_in[i, m]
+            roll_old = roll_in[i, m]
     R_a = grains.equiv_radius[a]
     R_b = grains.equiv_radius[b]
     r_bar = wp.min(R_a, R_b)
@@ -173,12 +197,21 @@ def pair_contacts(
         pos_in[b], vel_in[b], omega_in[b],
         kn, ks, mat.pp_friction, cn, cs, shear_old, worlds.dt[world],
     )
+    roll = zero
+    if mat.rolling_friction > scalar(0.0):
+        r_roll = R_a * R_b / (R_a + R_b)
+        f_n = wp.max(wp.dot(f_b, normal), scalar(0.0))
+        roll = rolling_moment(roll_old, normal, omega_in[a], omega_in[b], ks * r_roll * r_roll,
+                              mat.rolling_friction * r_roll * f_n, worlds.dt[world])
     f_i = f_b
+    m_i = -roll
     if i == a:
         f_i = -f_b
+        m_i = roll
     shear_out[i, k] = shear
+    roll_out[i, k] = roll
     contact_force_out[i, k] = f_i
-    contact_torque_out[i, k] = wp.cross(point - pos_in[i], f_i)
+    contact_torque_out[i, k] = wp.cross(point - pos_in[i], f_i) + m_i
     contact_point_out[i, k] = point
 
 
@@ -201,6 +234,7 @@ def sum_forces(
     contact_point_in: wp.array2d(dtype=vec3),
     # Data in and out:
     wall_shear: wp.array2d(dtype=vec3),
+    wall_roll: wp.array2d(dtype=vec3),
     # Data out:
     force_out: wp.array(dtype=vec3),
     torque_out: wp.array(dtype=vec3),
@@ -255,6 +289,7 @@ def sum_forces(
             walls.kind[world, w], walls.point[world, w], walls.normal[world, w], walls.radius[world, w],
         )
         shear = zero
+        roll = zero
         if depth > scalar(0.0):
             kn = PI * R_i * mat.pw_modulus
             ks, cn, cs = shear_stiffness_and_dashpots(kn, mat, m_i)
@@ -266,6 +301,11 @@ def sum_forces(
             )
             force -= f_wall
             torque += wp.cross(point - x_i, -f_wall)
+            if mat.rolling_friction > scalar(0.0):
+                f_n = wp.max(wp.dot(f_wall, normal), scalar(0.0))
+                roll = rolling_moment(wall_roll[i, w], normal, omega_in[i], zero, ks * R_i * R_i,
+                                      mat.rolling_friction * R_i * f_n, worlds.dt[world])
+                torque += roll
             moment -= wp.outer(point - x_i, f_wall)
             wp.atomic_add(wall_force_out, world, w, f_wall)
             f_len = wp.length(f_wall)
@@ -274,6 +314,7 @@ def sum_forces(
                 max_point = point
                 max_direction = -f_wall / f_len
         wall_shear[i, w] = shear
+        wall_roll[i, w] = roll
 
     force_out[i] = force
     torque_out[i] = torque

@@ -23,6 +23,7 @@ class Material:
     stiffness_ratio: scalar  # kn / ks
     pp_friction: scalar  # Coulomb coefficient particle-particle
     pw_friction: scalar  # Coulomb coefficient particle-wall
+    rolling_friction: scalar  # rolling resistance coefficient mu_r (PFC rrlinear; 0 = off)
     damping_ratio: scalar  # critical damping ratio beta of the normal and shear dashpots
     local_damping: scalar  # PFC local damping coefficient alpha (0 = off)
     density_scale: scalar  # inertial mass factor (1 = physical)

@@ -98,3 +98,30 @@ def test_tensor_criteria_break_just_over_the_threshold(criterion):
         assert sim.model.n_grains == 3
         assert sim.model.grain_rows.volume.sum() == pytest.approx(before, rel=1e-12)
         return
+
+
+def test_static_fatigue_breaks_a_held_grain_after_charles_time():
+    """The upper cube held at 80 % of its strength (n = 5, t_ref = 1 ms) breaks after
+    t_ref (1 - r) / r^n = 0.61 ms of sample time, to one check interval; without fatigue it
+    never does."""
+    ratio, n, t_ref = 0.8, 5.0, 1e-3
+    for fatigue in (True, False):
+        sim = _column()
+        diameter = 2.0 * sim.model.grain_rows.equiv_radius[1]
+        sigma = sim.data.max_force.numpy()[1] / diameter**2
+        sigma_lim0 = sigma / ratio / breakage_threshold_Pa(diameter, 1.0, 3.0)
+        params = BreakageParams(enabled=True, sigma_lim0_Pa=sigma_lim0, min_fragment_diameter_m=0.05 * MM,
+                                fatigue_time_s=t_ref if fatigue else 0.0, fatigue_exponent=n)
+        breaker = Breaker([params], seed=1)
+        start = sim.data.time.numpy()[0]
+        breaker.check(sim)
+        expected = t_ref * (1 - ratio) / ratio**n
+        while not breaker.events and sim.data.time.numpy()[0] - start < 2 * expected:
+            sim.step(100)
+            breaker.check(sim)
+        if fatigue:
+            interval = 100 * sim.dt[0]
+            assert [e.row for e in breaker.events] == [1]
+            assert expected <= sim.data.time.numpy()[0] - start < expected + interval + 1e-12
+        else:
+            assert breaker.events == []

@@ -9,6 +9,12 @@ direction), splits the convex polyhedron exactly (manifold3d); each fragment get
 volume, centroid and inertia, its principal frame, and the parent's rigid-body velocity at its
 centroid, so mass, momentum and angular momentum are those of the parent.
 
+Static fatigue (optional): a grain under stress accumulates damage at the rate
+d(omega)/dt = (sigma / sigma_lim)^n / t_ref (Charles' law of subcritical crack growth) and breaks
+once sigma > sigma_lim (1 - omega): under a constant stress ratio r = sigma / sigma_lim < 1 it
+fails after t = t_ref (1 - r) / r^n. Damage is integrated at every check over the sample time
+since the previous one; a fragment starts undamaged.
+
 Replacement (the method the paper improves on, e.g. Ciantia et al. 2015): the parent is
 replaced by 2, 3 or 4 equal copies of its shape (spheres for sphere grains) whose bounding
 spheres are mutually tangent and inscribed in the parent's insphere, so that no new overlap is
@@ -199,6 +205,8 @@ class BreakageParams:
     strength: str = "deterministic"  # or "weibull": a random strength per grain (and per fragment)
     criterion: str = "contact_force"  # Eq. 4 (paper); or max_principal, mean_principal, octahedral_shear (Eq. 1-3)
     method: str = "cut"  # "cut" (paper) or "replace": inscribed spheres, solid volume lost
+    fatigue_time_s: float = 0.0  # t_ref of static fatigue (0 = off)
+    fatigue_exponent: float = 20.0  # n of Charles' law
     replacement_spheres: int = 2
 
 
@@ -228,6 +236,8 @@ class Breaker:
         self.refused = 0  # candidates left whole because every plane tried made a sliver
         self.seconds = 0.0  # wall time spent in checks, downloads and uploads included
         self.uniform = np.zeros(0)  # per-row Weibull draws; a fragment gets a new one
+        self.damage = np.zeros(0)  # per-row static-fatigue damage omega in [0, 1)
+        self.last_time = None  # sample time of each world at the previous check, s
 
     def check(self, sim, worlds=None) -> list[BreakageEvent]:
         """Break every grain over its threshold in ``worlds`` (default: all)."""
@@ -259,6 +269,7 @@ class Breaker:
             self.uniform = np.concatenate([self.uniform, 1.0 - self.rng.uniform(size=n - len(self.uniform))])
         random = np.array([p.strength == "weibull" for p in self.params])[g.world]
         threshold = np.where(random, weibull_threshold_Pa(diameter, sigma0, weibull, self.uniform[:n], d0), threshold)
+        threshold = threshold * (1.0 - self._fatigue(sim, enabled, stress / threshold))
         # a grain below the minimum fragment size never breaks (both pieces would be smaller)
         rows = np.flatnonzero(enabled & (stress > threshold) & (diameter >= 2.0 * d_min))
         if len(rows) == 0:
@@ -269,6 +280,22 @@ class Breaker:
             events += self._cut(sim, rows[~replace], stress, threshold)
         self.events += events
         return events
+
+    def _fatigue(self, sim, enabled, ratio) -> np.ndarray:
+        """Advance every grain's damage over the sample time since the last check; returns it."""
+        g = sim.model.grain_rows
+        n = sim.model.n_grains
+        now = sim.data.time.numpy().copy()
+        elapsed = np.zeros_like(now) if self.last_time is None else now - self.last_time
+        self.last_time = now
+        self.damage = np.concatenate([self.damage, np.zeros(max(0, n - len(self.damage)))])
+        t_ref = np.array([p.fatigue_time_s for p in self.params])[g.world]
+        on = enabled & (t_ref > 0)
+        if on.any():
+            exponent = np.array([p.fatigue_exponent for p in self.params])[g.world[on]]
+            rate = np.clip(ratio[on], 0.0, 1.0) ** exponent / t_ref[on]
+            self.damage[on] = np.minimum(self.damage[on] + rate * elapsed[g.world[on]], 1.0)
+        return self.damage[:n]
 
     def _cut(self, sim, rows, stress, threshold) -> list[BreakageEvent]:
         m, d = sim.model, sim.data
@@ -356,9 +383,13 @@ class Breaker:
         ]
 
     def _new_strengths(self, sim, changed_rows) -> None:
-        """New bodies draw new Weibull strengths (used where strength = "weibull")."""
-        self.uniform = np.concatenate([self.uniform, np.ones(max(0, sim.model.n_grains - len(self.uniform)))])
+        """New bodies draw new Weibull strengths (used where strength = "weibull") and start
+        undamaged."""
+        extra = max(0, sim.model.n_grains - len(self.uniform))
+        self.uniform = np.concatenate([self.uniform, np.ones(extra)])
+        self.damage = np.concatenate([self.damage, np.zeros(max(0, sim.model.n_grains - len(self.damage)))])
         self.uniform[changed_rows] = 1.0 - self.rng.uniform(size=len(changed_rows))
+        self.damage[changed_rows] = 0.0
 
     def _cut_one(self, shape, scale, pos, quat, point, direction, p: BreakageParams):
         rot = quat_to_matrix(quat[None])[0]

@@ -1,4 +1,5 @@
-"""Command line: ``warpdem run SCENARIO --out DIR [--device cpu|cuda]`` and ``warpdem plot DIR``."""
+"""Command line: ``warpdem run SCENARIO --out DIR``, ``warpdem plot DIR`` and
+``warpdem compare DIR MEASUREMENTS.csv --out REPORT``."""
 from __future__ import annotations
 
 import argparse
@@ -75,6 +76,28 @@ def cmd_plot(args) -> int:
     return 0
 
 
+def cmd_compare(args) -> int:
+    from .compare import ModelCurves, compare, report_text, write_report
+    from .measurements import load_measurements
+
+    model = ModelCurves.from_run_dir(args.run_dir)
+    data = load_measurements(args.measurements)
+    worlds = None
+    if args.world:
+        unknown = [n for n in args.world if n not in model.world_names]
+        if unknown:
+            raise ValueError(f"--world {', '.join(unknown)}: not in this run (worlds: {', '.join(model.world_names)})")
+        worlds = [model.world_names.index(n) for n in args.world]
+    ranges = [float(x) for x in args.ranges.split(",")]
+    if any(b <= a for a, b in zip(ranges, ranges[1:])):
+        raise ValueError(f"--ranges {args.ranges}: stress edges must increase")
+    comparison = compare(model, data, worlds, ranges)
+    paths = write_report(args.out, comparison, model)
+    print(report_text(comparison), end="")
+    print(f"wrote {', '.join(str(p) for p in paths)}")
+    return 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="warpdem", description="Polyhedral DEM compaction of sand on NVIDIA Warp")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -95,14 +118,23 @@ def main(argv=None) -> int:
     plot = sub.add_parser("plot", help="draw the figures of a run directory (compaction, PSD, generations)")
     plot.add_argument("run_dir", help="directory written by 'warpdem run'")
     plot.set_defaults(func=cmd_plot)
+    cmp = sub.add_parser("compare", help="compare a run with measurements: residuals, z-scores, misfit, where it fails")
+    cmp.add_argument("run_dir", help="directory written by 'warpdem run'")
+    cmp.add_argument("measurements", help="tidy CSV: observable,stress_MPa,diameter_mm,value,sigma,source")
+    cmp.add_argument("--out", required=True, help="report directory (comparison.csv, summary.csv, report.md, compare.png)")
+    cmp.add_argument("--world", action="append", help="world(s) to use (default: all, as replicas); repeatable")
+    cmp.add_argument("--ranges", default="0,8,30", help="stress range edges in MPa for the summary (default: the paper's stages 0,8,30)")
+    cmp.set_defaults(func=cmd_compare)
     args = parser.parse_args(argv)
 
     from .compaction import CompactionError
+    from .compare import CompareError
+    from .measurements import MeasurementError
     from .scenario import ScenarioError
 
     try:
         return args.func(args)
-    except (ScenarioError, CompactionError, ValueError) as exc:
+    except (ScenarioError, CompactionError, MeasurementError, CompareError, ValueError) as exc:
         print(f"warpdem: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

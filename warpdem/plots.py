@@ -132,3 +132,51 @@ def _save(fig, path: Path) -> Path:
 
         plt.close(fig)
     return path
+
+
+def plot_comparison(model, comparison, path) -> Path:
+    """Model (mean of its worlds, with their spread) against the measurements with error bars:
+    a panel per observable against stress; the PSD a panel per measured stress."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pts = comparison.points
+    worlds = [model.world_names.index(n) for n in comparison.worlds]
+    panels = [(name, None) for name in np.unique(pts["observable"]) if name != "psd_percent_finer"]
+    psd = pts["observable"] == "psd_percent_finer"
+    panels += [("psd_percent_finer", s) for s in np.unique(pts["stress_MPa"][psd])]
+    cols = min(len(panels), 3) or 1
+    rows = (len(panels) + cols - 1) // cols or 1
+    with plt.rc_context({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}):
+        fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.0 * rows), squeeze=False, constrained_layout=True)
+        for ax in axes.flat[len(panels):]:
+            ax.set_visible(False)
+        for ax, (name, stress) in zip(axes.flat, panels):
+            sel = pts["observable"] == name
+            if stress is None:
+                lo, hi = pts["stress_MPa"][sel].min(), pts["stress_MPa"][sel].max()
+                x = np.linspace(lo, hi, 100)
+                curve = model.values(name, x, np.full_like(x, np.nan), worlds)
+                xdata, xlabel = pts["stress_MPa"][sel], "vertical stress (MPa)"
+            else:
+                sel &= pts["stress_MPa"] == stress
+                d = pts["diameter_mm"][sel]
+                x = np.geomspace(d.min(), d.max(), 100)
+                curve = model.values(name, np.full_like(x, stress), x, worlds)
+                xdata, xlabel = d, "equivalent diameter (mm)"
+                ax.set_xscale("log")
+            mean = curve.mean(axis=0)
+            ax.plot(x, mean, color="C0", label="model")
+            if len(worlds) > 1:
+                spread = curve.std(axis=0, ddof=1)
+                ax.fill_between(x, mean - spread, mean + spread, color="C0", alpha=0.2, label="model scatter")
+            failing = np.abs(pts["z"][sel]) > 2.0
+            ax.errorbar(xdata[~failing], pts["measured"][sel][~failing], yerr=pts["sigma"][sel][~failing], fmt="o", ms=3, color="k", label="measured")
+            ax.errorbar(xdata[failing], pts["measured"][sel][failing], yerr=pts["sigma"][sel][failing], fmt="o", ms=3, color="C3", label="|z| > 2")
+            ax.set_xlabel(xlabel)
+            ax.set_title(name if stress is None else f"{name} at {stress:g} MPa", fontsize=9)
+        axes.flat[0].legend(fontsize=7)
+        fig.suptitle(f"Model against measurements: chi2/n = {comparison.chi2_per_point:.3g} over {comparison.n} points")
+        return _save(fig, Path(path))

@@ -46,6 +46,8 @@ def table_csv(table: dict[str, np.ndarray], order) -> str:
 
 
 def _fmt(value) -> str:
+    if isinstance(value, (str, np.str_)):
+        return str(value)
     if isinstance(value, (int, np.integer)):
         return str(int(value))
     return f"{float(value):.10g}"

@@ -27,6 +27,7 @@ def material_of(world: WorldConfig) -> MaterialParams:
         stiffness_ratio=c.stiffness_ratio,
         pp_friction=c.friction,
         pw_friction=c.wall_friction,
+        rolling_friction=c.rolling_friction,
         damping_ratio=c.damping_ratio,
         local_damping=c.local_damping,
         density_scale=world.loading.density_scale,
@@ -47,6 +48,8 @@ def breakage_of(world: WorldConfig) -> BreakageParams:
         criterion=b.criterion,
         method=b.method,
         replacement_spheres=b.replacement_spheres,
+        fatigue_time_s=b.fatigue_time_s,
+        fatigue_exponent=b.fatigue_exponent,
     )
 
 

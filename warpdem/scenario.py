@@ -74,6 +74,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "stiffness_ratio": Field(float, 2.0, positive=True, doc="kn / ks"),
         "friction": Field(float, 0.5, low=0.0),
         "wall_friction": Field(float, 0.0, low=0.0),
+        "rolling_friction": Field(float, 0.0, low=0.0, doc="rolling resistance mu_r (PFC rrlinear; a proxy for grain angularity), 0 = off"),
         "damping_ratio": Field(float, 0.5, low=0.0, high=1.0, doc="critical damping ratio of the dashpots"),
         "local_damping": Field(float, 0.0, low=0.0, high=1.0, doc="PFC local damping (0 = off)"),
     },
@@ -102,6 +103,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "strength": Field(str, "deterministic", choices=("deterministic", "weibull"), doc="Eq. 5 threshold, or Weibull-random per grain"),
         "method": Field(str, "cut", choices=("cut", "replace"), doc="cut by a plane (paper), or replace by inscribed spheres (volume lost)"),
         "replacement_spheres": Field(int, 2, low=2, high=4, doc="spheres a grain is replaced by (method = replace)"),
+        "fatigue_time_s": Field(float, 0.0, low=0.0, doc="static fatigue t_ref: damage rate (sigma/sigma_lim)^n / t_ref (0 = off)"),
+        "fatigue_exponent": Field(float, 20.0, positive=True, doc="n of the static-fatigue law (Charles)"),
         "criterion": Field(
             str, "contact_force", choices=("contact_force", "max_principal", "mean_principal", "octahedral_shear"),
             doc="grain stress: F_max / D^2 (Eq. 4, paper), or from the principal stresses of its average stress tensor (Eq. 1-3)",

@@ -192,6 +192,7 @@ def material_struct(p: MaterialParams) -> Material:
     m.stiffness_ratio = p.stiffness_ratio
     m.pp_friction = p.pp_friction
     m.pw_friction = p.pw_friction
+    m.rolling_friction = p.rolling_friction
     m.damping_ratio = p.damping_ratio
     m.local_damping = p.local_damping
     m.density_scale = p.density_scale

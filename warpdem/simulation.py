@@ -245,9 +245,10 @@ class Simulation:
             arr = getattr(d, name).numpy()
             arr[rows] = v
             getattr(d, name).assign(arr)
-        wall_shear = d.wall_shear.numpy()
-        wall_shear[rows] = 0.0
-        d.wall_shear.assign(wall_shear)
+        for history in (d.wall_shear, d.wall_roll):
+            values = history.numpy()
+            values[rows] = 0.0
+            history.assign(values)
         for table in d.contacts:
             partner, count = table.partner.numpy(), table.count.numpy()
             count[rows] = 0
@@ -272,6 +273,7 @@ class Simulation:
         for table in d.contacts:
             table.partner = grown(table.partner, capacity, fill=-1)
             table.shear = grown(table.shear, capacity)
+            table.roll = grown(table.roll, capacity)
             table.count = grown(table.count, capacity)
         m.capacity = capacity
 
@@ -314,14 +316,16 @@ class Simulation:
         """Double the contacts kept per grain, keeping every stored history."""
         d = self.data
         for table in d.contacts:
-            partner, shear = table.partner.numpy(), table.shear.numpy()
+            partner = table.partner.numpy()
             slots = partner.shape[1]
             wider = np.full((partner.shape[0], 2 * slots), -1, dtype=np.int32)
             wider[:, :slots] = partner
-            wide_shear = np.zeros((shear.shape[0], 2 * slots, 3))
-            wide_shear[:, :slots] = shear
             table.partner = wp.array(wider, dtype=wp.int32, device=self.model.device)
-            table.shear = wp.array(wide_shear, dtype=table.shear.dtype, device=self.model.device)
+            for name in ("shear", "roll"):
+                history = getattr(table, name).numpy()
+                wide = np.zeros((history.shape[0], 2 * slots, 3))
+                wide[:, :slots] = history
+                setattr(table, name, wp.array(wide, dtype=getattr(table, name).dtype, device=self.model.device))
         for name in ("contact_force", "contact_torque", "contact_point"):
             setattr(d, name, wp.zeros(d.contacts[0].partner.shape, dtype=getattr(d, name).dtype, device=self.model.device))
         d.overflow.zero_()
@@ -340,16 +344,16 @@ def _launch_contact_forces(m: Model, d: Data, read, write) -> None:
         dim=(n, slots),
         inputs=[
             m.shape_table, m.grain_table, m.world_table, d.pos, d.quat, d.vel, d.omega,
-            read.partner, read.shear, read.count, write.count, write.partner,
+            read.partner, read.shear, read.roll, read.count, write.count, write.partner,
         ],
-        outputs=[write.shear, d.contact_force, d.contact_torque, d.contact_point],
+        outputs=[write.shear, write.roll, d.contact_force, d.contact_torque, d.contact_point],
     )
     wp.launch(
         forces.sum_forces,
         dim=n,
         inputs=[
             m.shape_table, m.grain_table, m.world_table, m.wall_table, d.pos, d.quat, d.vel, d.omega,
-            write.partner, write.count, d.contact_force, d.contact_torque, d.contact_point, d.wall_shear,
+            write.partner, write.count, d.contact_force, d.contact_torque, d.contact_point, d.wall_shear, d.wall_roll,
         ],
         outputs=[d.force, d.torque, d.max_force, d.max_force_point, d.max_force_direction, d.grain_stress, d.wall_force],
     )

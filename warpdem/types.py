@@ -27,6 +27,7 @@ class MaterialParams:
     stiffness_ratio: float = 2.0
     pp_friction: float = 0.5
     pw_friction: float = 0.0
+    rolling_friction: float = 0.0  # mu_r of the rolling resistance (PFC rrlinear), both contact kinds
     damping_ratio: float = 0.5
     local_damping: float = 0.0
     density_scale: float = 1.0
@@ -103,10 +104,11 @@ class Model:
 
 @dataclass
 class ContactTable:
-    """Per-grain contact list with tangential history: partner ids and elastic shear forces."""
+    """Per-grain contact list with its history: partner ids, elastic shear forces and rolling moments."""
 
     partner: wp.array
     shear: wp.array
+    roll: wp.array  # elastic rolling-resistance moment on the grain, N m
     count: wp.array
 
 
@@ -121,6 +123,7 @@ class Data:
     torque: wp.array
     contacts: list[ContactTable]  # [read, write], swapped every step
     wall_shear: wp.array
+    wall_roll: wp.array  # [grain, wall] elastic rolling moment on the grain, N m
     contact_force: wp.array  # [grain, slot] force on the grain from that partner, N
     contact_torque: wp.array  # [grain, slot] its torque about the grain's centroid, N m
     contact_point: wp.array  # [grain, slot] contact point, m
@@ -143,7 +146,7 @@ class Data:
 
 # Data fields with one row per grain (grown together with the grain table).
 GRAIN_ROW_FIELDS = (
-    "pos", "quat", "vel", "omega", "angular_momentum", "force", "torque", "wall_shear",
+    "pos", "quat", "vel", "omega", "angular_momentum", "force", "torque", "wall_shear", "wall_roll",
     "contact_force", "contact_torque", "contact_point", "max_force", "max_force_point", "max_force_direction",
     "grain_stress",
 )
@@ -161,6 +164,7 @@ def contact_table(capacity: int, slots: int, device: str) -> ContactTable:
     return ContactTable(
         partner=wp.full((capacity, slots), -1, dtype=wp.int32, device=device),
         shear=wp.zeros((capacity, slots), dtype=vec3, device=device),
+        roll=wp.zeros((capacity, slots), dtype=vec3, device=device),
         count=wp.zeros(capacity, dtype=wp.int32, device=device),
     )
 
@@ -189,6 +193,7 @@ def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_wa
         torque=wp.zeros(cap, dtype=vec3, device=device),
         contacts=[contact_table(cap, slots, device), contact_table(cap, slots, device)],
         wall_shear=wp.zeros((cap, max_walls), dtype=vec3, device=device),
+        wall_roll=wp.zeros((cap, max_walls), dtype=vec3, device=device),
         contact_force=wp.zeros((cap, slots), dtype=vec3, device=device),
         contact_torque=wp.zeros((cap, slots), dtype=vec3, device=device),
         contact_point=wp.zeros((cap, slots), dtype=vec3, device=device),

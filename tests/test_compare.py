@@ -1,0 +1,135 @@
+"""Measurement files and the model-against-data comparison (no simulation: a synthetic run)."""
+import json
+
+import numpy as np
+import pytest
+
+from warpdem.cli import main
+from warpdem.compare import ModelCurves, compare
+from warpdem.measurements import MeasurementError, load_measurements, parse_measurements
+from warpdem.results import atomic_write_text, table_csv
+
+HEADER = "observable,stress_MPa,diameter_mm,value,sigma,source\n"
+LEVELS = np.array([0.1, 5.0, 10.0, 15.0, 20.0])
+SIZES = np.geomspace(0.15, 0.7, 6)
+
+
+def _porosity(stress, shift=0.0):
+    return 40.0 - 0.4 * stress + shift
+
+
+def _psd(stress, d):
+    return np.clip(100.0 * (d / 0.7) ** (8.0 - 0.2 * stress), 0.0, 100.0)
+
+
+def synthetic_model(shifts=(0.0,)) -> ModelCurves:
+    """Worlds recorded at LEVELS: porosity linear in stress (offset per world), a PSD getting finer."""
+    curves = {k: [] for k in ("world", "stress_MPa", "porosity_percent", "void_ratio", "axial_strain", "particle_count", "broken_percent", "relative_breakage")}
+    psd = {k: [] for k in ("world", "stress_MPa", "diameter_mm", "percent_finer")}
+    for w, shift in enumerate(shifts):
+        for s in LEVELS:
+            p = _porosity(s, shift)
+            for k, v in zip(curves, (w, s, p, p / (100 - p), 0.01 * s, 200 + 2 * s, 0.5 * s, 0.01 * s)):
+                curves[k].append(v)
+            for d in SIZES:
+                for k, v in zip(psd, (w, s, d, _psd(s, d))):
+                    psd[k].append(v)
+    as_arrays = lambda t: {k: np.array(v) for k, v in t.items()}  # noqa: E731
+    return ModelCurves(as_arrays(curves), as_arrays(psd), [f"w{w}" for w in range(len(shifts))])
+
+
+def _rows(stresses, values, sigma, observable="porosity"):
+    return "".join(f"{observable},{s},,{v},{sigma},lab\n" for s, v in zip(stresses, values))
+
+
+def test_model_against_its_own_curves_has_no_misfit():
+    stress = np.array([2.5, 7.0, 12.0, 18.0])
+    psd = "".join(f"psd_percent_finer,12.5,{d},{_psd(12.5, d)},1.0,lab\n" for d in SIZES[1:-1])
+    data = parse_measurements(HEADER + _rows(stress, _porosity(stress), 0.3) + psd)
+    c = compare(synthetic_model(), data)
+    assert c.n == len(data)
+    # linear in stress: interpolation is exact; the PSD is interpolated between levels 10 and 15
+    assert np.abs(c.points["z"][c.points["observable"] == "porosity"]).max() < 1e-9
+    assert np.abs(c.points["z"]).max() < 3.0
+    assert not c.failures[:1] or c.failures[0]["observable"] == "psd_percent_finer"
+
+
+def test_offset_above_8_MPa_is_found_with_its_sign_and_range():
+    """Data 1.5 % below the model from 10 MPa on (sigma 0.3): z = +5 there, the failure is
+    reported as 'model too high' over 10-20 MPa, and the 8-30 MPa range carries the misfit."""
+    stress = np.array([1.0, 3.0, 5.0, 10.0, 12.0, 16.0, 20.0])
+    measured = _porosity(stress) - np.where(stress >= 10, 1.5, 0.0)
+    c = compare(synthetic_model(), parse_measurements(HEADER + _rows(stress, measured, 0.3)))
+    assert c.failures == [{"observable": "porosity", "stress_from_MPa": 10.0, "stress_to_MPa": 20.0, "points": 4,
+                           "mean_z": pytest.approx(5.0), "model": "too high"}]
+    by_range = {r["stress_range"]: r for r in c.summary}
+    assert by_range["0-8 MPa"]["chi2"] == pytest.approx(0.0, abs=1e-12)
+    assert by_range["8-30 MPa"]["chi2_per_point"] == pytest.approx(25.0)
+    assert by_range["all"]["n"] == 7 and c.chi2 == pytest.approx(100.0)
+    assert not c.at_noise_level()
+
+
+def test_replica_scatter_widens_the_error():
+    """Three replica worlds 0.4 % apart: model = their mean, model_sigma = their std (0.4), so
+    a 0.5 % residual with sigma 0.3 gives z = 0.5 / sqrt(0.3^2 + 0.4^2) = 1."""
+    data = parse_measurements(HEADER + _rows([5.0], [_porosity(5.0) - 0.5], 0.3))
+    c = compare(synthetic_model((-0.4, 0.0, 0.4)), data)
+    assert c.points["model_sigma"][0] == pytest.approx(0.4)
+    assert c.points["z"][0] == pytest.approx(1.0)
+
+
+def test_points_outside_the_recorded_stresses_are_listed_not_compared():
+    data = parse_measurements(HEADER + _rows([5.0, 35.0], [_porosity(5.0), 20.0], 0.3))
+    c = compare(synthetic_model(), data)
+    assert c.n == 1 and c.outside == [3]
+
+
+@pytest.mark.parametrize(
+    "body, words",
+    [
+        ("porosty,5,,30,0.5,lab\n", "2: observable: unknown 'porosty'"),
+        ("porosity,5,,nan,0.5,lab\n", "2: value: must be finite"),
+        ("porosity,5,,30,-0.5,lab\n", "2: sigma: must be > 0, got -0.5"),
+        ("porosity,5,,30,0.5,lab\nporosity,abc,,30,0.5,lab\n", "3: stress_MPa: must be a number, got 'abc'"),
+        ("porosity,5,0.3,30,0.5,lab\n", "2: diameter_mm: only psd_percent_finer rows take a diameter"),
+        ("psd_percent_finer,5,,30,0.5,lab\n", "2: diameter_mm: must be a number"),
+        ("porosity,5,,130,0.5,lab\n", "2: value: porosity is a percentage"),
+        ("psd_percent_finer,5,0.2,30,1,lab\npsd_percent_finer,5,0.4,20,1,lab\n", "3: value: psd_percent_finer must not fall with diameter"),
+    ],
+)
+def test_bad_measurement_files_name_the_line(tmp_path, body, words):
+    path = tmp_path / "lab.csv"
+    path.write_text(HEADER + body)
+    with pytest.raises(MeasurementError) as err:
+        load_measurements(path)
+    assert f"lab.csv:{words}" in str(err.value)
+
+
+def test_bad_header_and_empty_file():
+    with pytest.raises(MeasurementError, match="1: missing column"):
+        parse_measurements("observable,stress_MPa,value\nporosity,1,30\n", "x.csv")
+    with pytest.raises(MeasurementError, match="no measurement rows"):
+        parse_measurements(HEADER, "x.csv")
+
+
+def _run_dir(tmp_path, model: ModelCurves):
+    run = tmp_path / "run"
+    run.mkdir()
+    atomic_write_text(run / "curves.csv", table_csv(model.curves, list(model.curves)))
+    atomic_write_text(run / "psd.csv", table_csv(model.psd, list(model.psd)))
+    atomic_write_text(run / "run.json", json.dumps({"world_names": model.world_names}))
+    return run
+
+
+def test_cli_writes_the_report(tmp_path, capsys):
+    model = synthetic_model((0.0, 0.2))
+    stress = np.array([1.0, 6.0, 11.0, 16.0])
+    (tmp_path / "lab.csv").write_text(HEADER + _rows(stress, _porosity(stress) + [0, 0, 3, 3], 0.3))
+    out = tmp_path / "report"
+    assert main(["compare", str(_run_dir(tmp_path, model)), str(tmp_path / "lab.csv"), "--out", str(out)]) == 0
+    text = capsys.readouterr().out
+    assert "porosity: 11-16 MPa: model too low" in text
+    for name in ("comparison.csv", "summary.csv", "report.md", "compare.png"):
+        assert (out / name).stat().st_size > 0
+    assert main(["compare", str(tmp_path / "run"), str(tmp_path / "lab.csv"), "--out", str(out), "--world", "w7"]) == 2
+    assert "--world w7: not in this run" in capsys.readouterr().err

@@ -1,0 +1,275 @@
+"""Model against measurements: residuals, z-scores, misfit per observable and stress range, and
+where the model fails.
+
+At every measured point the model is interpolated linearly in stress between its recorded
+levels (and, for the PSD, linearly in log diameter between its sieve sizes). Several worlds of
+one run can be replicas (same parameters, different packing seeds): their mean is the model
+and their standard deviation its own scatter, combined with the measurement's sigma,
+
+    z = (model - measured) / sqrt(sigma^2 + model_sigma^2),   chi2 = sum z^2.
+
+"Where it fails" lists the runs of consecutive points (in stress, and in size for the PSD)
+with |z| > 2, with the sign: the model too high or too low.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy import stats
+
+from .measurements import Measurements
+from .results import read_curves
+
+DEFAULT_RANGES_MPA = (0.0, 8.0, 30.0)  # the paper's stages: rearrangement, weak, strong breakage
+FAIL_Z = 2.0
+
+# observable -> (curves.csv column, factor to the observable's unit)
+CURVE_OBSERVABLES = {
+    "porosity": ("porosity_percent", 1.0),
+    "void_ratio": ("void_ratio", 1.0),
+    "axial_strain": ("axial_strain", 1.0),
+    "particle_count": ("particle_count", 1.0),
+    "broken_fraction": ("broken_percent", 0.01),
+    "relative_breakage": ("relative_breakage", 1.0),
+}
+PORE_OBSERVABLES = ("pore_count", "throat_count", "mean_pore_radius_mm", "mean_throat_radius_mm", "permeability_m2")
+
+
+class CompareError(ValueError):
+    pass
+
+
+@dataclass
+class ModelCurves:
+    """What a run recorded, per world: curves, PSD and (when present) pore tables."""
+
+    curves: dict[str, np.ndarray]
+    psd: dict[str, np.ndarray]
+    world_names: list[str]
+    pores: dict[str, np.ndarray] | None = None
+
+    @classmethod
+    def from_run_dir(cls, run_dir) -> ModelCurves:
+        run_dir = Path(run_dir)
+        if not (run_dir / "curves.csv").is_file():
+            raise CompareError(f"{run_dir}: not a run directory (no curves.csv)")
+        names = json.loads((run_dir / "run.json").read_text())["world_names"]
+        pores = read_curves(run_dir / "pores.csv") if (run_dir / "pores.csv").is_file() else None
+        return cls(read_curves(run_dir / "curves.csv"), read_curves(run_dir / "psd.csv"), names, pores)
+
+    @classmethod
+    def from_result(cls, result) -> ModelCurves:
+        return cls(result.curves, result.psd, list(result.world_names), getattr(result, "pores", None))
+
+    def values(self, observable: str, stress_MPa: np.ndarray, diameter_mm: np.ndarray, worlds) -> np.ndarray:
+        """Model values (len(worlds), n points); nan outside a world's recorded stresses."""
+        out = np.full((len(worlds), len(stress_MPa)), np.nan)
+        for i, w in enumerate(worlds):
+            if observable in CURVE_OBSERVABLES:
+                column, factor = CURVE_OBSERVABLES[observable]
+                out[i] = _interp_stress(self.curves, w, column, stress_MPa) * factor
+            elif observable == "psd_percent_finer":
+                out[i] = self._psd(w, stress_MPa, diameter_mm)
+            elif self.pores is not None and observable in self.pores:
+                out[i] = _interp_stress(self.pores, w, observable, stress_MPa)
+            else:
+                raise CompareError(f"observable {observable!r} needs the pore analysis (pores.csv), which this run does not have")
+        return out
+
+    def _psd(self, world: int, stress_MPa, diameter_mm) -> np.ndarray:
+        sel = self.psd["world"] == world
+        levels = np.unique(self.psd["stress_MPa"][sel])
+        if len(levels) == 0:
+            return np.full(len(stress_MPa), np.nan)
+        # % finer of every recorded level at each measured size, then across stress
+        at_size = np.array([
+            np.interp(np.log(diameter_mm), np.log(self.psd["diameter_mm"][sel & (self.psd["stress_MPa"] == s)]),
+                      self.psd["percent_finer"][sel & (self.psd["stress_MPa"] == s)], left=0.0, right=100.0)
+            for s in levels
+        ])
+        out = np.array([np.interp(s, levels, at_size[:, j]) for j, s in enumerate(stress_MPa)])
+        out[(stress_MPa < levels[0]) | (stress_MPa > levels[-1])] = np.nan
+        return out
+
+
+def _interp_stress(table, world: int, column: str, stress_MPa) -> np.ndarray:
+    sel = table["world"] == world
+    x, y = table["stress_MPa"][sel], table[column][sel].astype(float)
+    if len(x) == 0:
+        return np.full(len(stress_MPa), np.nan)
+    order = np.argsort(x)
+    x, y = x[order], y[order]
+    out = np.interp(stress_MPa, x, y)
+    out[(stress_MPa < x[0]) | (stress_MPa > x[-1])] = np.nan
+    return out
+
+
+@dataclass
+class Comparison:
+    """Every measured point with the model beside it, and the misfit summaries."""
+
+    points: dict[str, np.ndarray]  # observable, stress_MPa, diameter_mm, measured, sigma, model, model_sigma, residual, z, line, source
+    summary: list[dict]  # per observable and stress range
+    failures: list[dict]  # runs of |z| > 2
+    outside: list[int] = field(default_factory=list)  # CSV lines outside the model's stress range
+    ranges_MPa: tuple = DEFAULT_RANGES_MPA
+    worlds: list[str] = field(default_factory=list)
+
+    @property
+    def chi2(self) -> float:
+        return float(np.sum(self.points["z"] ** 2))
+
+    @property
+    def n(self) -> int:
+        return len(self.points["z"])
+
+    @property
+    def chi2_per_point(self) -> float:
+        return self.chi2 / self.n if self.n else float("nan")
+
+    def noise_band(self, level: float = 0.95) -> tuple[float, float]:
+        """Range of chi2/n expected from noise alone at ``level`` (chi-square with n dof)."""
+        lo, hi = stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], self.n)
+        return lo / self.n, hi / self.n
+
+    def at_noise_level(self, level: float = 0.95) -> bool:
+        return self.chi2_per_point <= self.noise_band(level)[1]
+
+
+def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFAULT_RANGES_MPA) -> Comparison:
+    """Residuals and misfit of ``model`` (its ``worlds``, indices; default all, as replicas)."""
+    worlds = list(range(len(model.world_names))) if worlds is None else list(worlds)
+    if not worlds:
+        raise CompareError("no model world to compare")
+    mean = np.full(len(data), np.nan)
+    spread = np.zeros(len(data))
+    for name in np.unique(data.observable):
+        rows = np.flatnonzero(data.observable == name)
+        values = model.values(name, data.stress_MPa[rows], data.diameter_mm[rows], worlds)
+        mean[rows] = values.mean(axis=0)
+        spread[rows] = values.std(axis=0, ddof=1) if len(worlds) > 1 else 0.0
+    inside = np.isfinite(mean)
+    kept = data.select(inside)
+    mean, spread = mean[inside], spread[inside]
+    residual = mean - kept.value
+    z = residual / np.sqrt(kept.sigma**2 + spread**2)
+    points = {
+        "observable": kept.observable, "stress_MPa": kept.stress_MPa, "diameter_mm": kept.diameter_mm,
+        "measured": kept.value, "sigma": kept.sigma, "model": mean, "model_sigma": spread,
+        "residual": residual, "z": z, "line": kept.line, "source": kept.source,
+    }
+    return Comparison(
+        points=points,
+        summary=_summary(points, ranges_MPa),
+        failures=_failures(points),
+        outside=[int(x) for x in data.line[~inside]],
+        ranges_MPa=tuple(ranges_MPa),
+        worlds=[model.world_names[w] for w in worlds],
+    )
+
+
+def stress_ranges(stress_MPa: np.ndarray, ranges_MPa) -> tuple[np.ndarray, list[str]]:
+    """Index of each stress's range (edges ``ranges_MPa``, the last open) and the range labels."""
+    edges = np.asarray(ranges_MPa, dtype=float)
+    labels = [f"{edges[i]:g}-{edges[i + 1]:g} MPa" for i in range(len(edges) - 1)] + [f">= {edges[-1]:g} MPa"]
+    return np.clip(np.searchsorted(edges, stress_MPa, side="right") - 1, 0, len(edges) - 1), labels
+
+
+def _summary(points, ranges_MPa) -> list[dict]:
+    index, labels = stress_ranges(points["stress_MPa"], ranges_MPa)
+    rows = []
+    for name in np.unique(points["observable"]):
+        of_name = points["observable"] == name
+        for label, sel in [("all", of_name)] + [(labels[i], of_name & (index == i)) for i in range(len(labels))]:
+            if not sel.any():
+                continue
+            z = points["z"][sel]
+            rows.append({
+                "observable": str(name), "stress_range": label, "n": int(sel.sum()),
+                "chi2": float(np.sum(z**2)), "chi2_per_point": float(np.mean(z**2)),
+                "mean_z": float(np.mean(z)), "max_abs_z": float(np.max(np.abs(z))),
+            })
+    return rows
+
+
+def _failures(points) -> list[dict]:
+    """Consecutive points (by stress, then size) of one observable with |z| > 2 and one sign."""
+    out = []
+    for name in np.unique(points["observable"]):
+        rows = np.flatnonzero(points["observable"] == name)
+        rows = rows[np.lexsort((points["diameter_mm"][rows], points["stress_MPa"][rows]))]
+        run: list[int] = []
+        for r in list(rows) + [-1]:
+            z = points["z"][r] if r >= 0 else 0.0
+            failing = abs(z) > FAIL_Z
+            if run and (not failing or np.sign(z) != np.sign(points["z"][run[0]])):
+                out.append(_failure(points, name, run))
+                run = []
+            if failing:
+                run.append(r)
+    return out
+
+
+def _failure(points, name, run) -> dict:
+    stress, d, z = points["stress_MPa"][run], points["diameter_mm"][run], points["z"][run]
+    item = {
+        "observable": str(name), "stress_from_MPa": float(stress.min()), "stress_to_MPa": float(stress.max()),
+        "points": len(run), "mean_z": float(z.mean()), "model": "too high" if z.mean() > 0 else "too low",
+    }
+    if np.isfinite(d).any():
+        item["diameter_from_mm"], item["diameter_to_mm"] = float(np.nanmin(d)), float(np.nanmax(d))
+    return item
+
+
+POINT_COLUMNS = ("observable", "stress_MPa", "diameter_mm", "measured", "sigma", "model", "model_sigma", "residual", "z", "line", "source")
+SUMMARY_COLUMNS = ("observable", "stress_range", "n", "chi2", "chi2_per_point", "mean_z", "max_abs_z")
+
+
+def report_text(c: Comparison, title: str = "Model against measurements") -> str:
+    """The comparison as Markdown: totals, the table per observable and stress range, failures."""
+    lo, hi = c.noise_band()
+    lines = [
+        f"# {title}", "",
+        f"Model worlds: {', '.join(c.worlds)}" + (" (replicas: their spread is the model's scatter)" if len(c.worlds) > 1 else ""),
+        f"Points compared: {c.n}; chi2 = {c.chi2:.4g}; chi2 per point = {c.chi2_per_point:.3g} "
+        f"(noise alone: {lo:.2f}-{hi:.2f} at 95 %) -> "
+        + ("consistent with the measurement noise." if c.at_noise_level() else "the model misses the data beyond its noise."),
+        "",
+        "| observable | stress range | n | chi2/n | mean z | max abs z |",
+        "|---|---|---|---|---|---|",
+    ]
+    lines += [
+        f"| {r['observable']} | {r['stress_range']} | {r['n']} | {r['chi2_per_point']:.3g} | {r['mean_z']:+.2f} | {r['max_abs_z']:.2f} |"
+        for r in c.summary
+    ]
+    lines += ["", "## Where the model fails (|z| > 2)", ""]
+    if not c.failures:
+        lines.append("Nowhere: every point is within 2 sigma.")
+    for f in c.failures:
+        sizes = f", sizes {f['diameter_from_mm']:.3g}-{f['diameter_to_mm']:.3g} mm" if "diameter_from_mm" in f else ""
+        lines.append(
+            f"- {f['observable']}: {f['stress_from_MPa']:.3g}-{f['stress_to_MPa']:.3g} MPa{sizes}: model {f['model']} "
+            f"({f['points']} points, mean z {f['mean_z']:+.2f})"
+        )
+    if c.outside:
+        lines += ["", f"Outside the model's recorded stresses (not compared): CSV lines {', '.join(map(str, c.outside))}."]
+    return "\n".join(lines) + "\n"
+
+
+def write_report(out_dir, c: Comparison, model: ModelCurves) -> list[Path]:
+    """``comparison.csv`` (every point), ``summary.csv``, ``report.md`` and ``compare.png``."""
+    from .plots import plot_comparison
+    from .results import atomic_write_text, table_csv
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    summary = {k: np.array([r[k] for r in c.summary]) for k in SUMMARY_COLUMNS}
+    paths = [out_dir / "comparison.csv", out_dir / "summary.csv", out_dir / "report.md"]
+    atomic_write_text(paths[0], table_csv(c.points, POINT_COLUMNS))
+    atomic_write_text(paths[1], table_csv(summary, SUMMARY_COLUMNS))
+    atomic_write_text(paths[2], report_text(c))
+    paths.append(plot_comparison(model, c, out_dir / "compare.png"))
+    return paths

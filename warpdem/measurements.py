@@ -1,0 +1,158 @@
+"""Measurements to compare the model with: a tidy CSV, one row per measured value.
+
+Columns (any order, all present): ``observable,stress_MPa,diameter_mm,value,sigma,source``.
+``diameter_mm`` is set only on ``psd_percent_finer`` rows (the sieve size) and empty elsewhere;
+``sigma`` is the one-standard-deviation uncertainty of ``value`` (> 0), in its units;
+``source`` names the lab, sample or paper the row comes from (free text).
+
+Observables and their units are in ``OBSERVABLES``. Errors name the file, the line and the
+column: ``lab.csv:7: sigma: must be > 0, got -0.2``.
+"""
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+COLUMNS = ("observable", "stress_MPa", "diameter_mm", "value", "sigma", "source")
+
+# observable -> unit of value and sigma
+OBSERVABLES = {
+    "porosity": "%",
+    "void_ratio": "-",
+    "axial_strain": "-",
+    "particle_count": "-",
+    "broken_fraction": "-",
+    "psd_percent_finer": "% by mass",
+    "relative_breakage": "-",
+    "pore_count": "-",
+    "throat_count": "-",
+    "mean_pore_radius_mm": "mm",
+    "mean_throat_radius_mm": "mm",
+    "permeability_m2": "m^2",
+}
+BOUNDED_PERCENT = ("porosity", "psd_percent_finer")
+FRACTIONS = ("broken_fraction", "relative_breakage", "axial_strain")
+
+
+class MeasurementError(ValueError):
+    """A measurement file that cannot be used; the message names file, line and column."""
+
+
+@dataclass
+class Measurements:
+    """Measured values as numpy columns (one entry per CSV row), and where they came from."""
+
+    path: str
+    observable: np.ndarray  # str
+    stress_MPa: np.ndarray
+    diameter_mm: np.ndarray  # nan except on psd rows
+    value: np.ndarray
+    sigma: np.ndarray
+    source: np.ndarray  # str
+    line: np.ndarray  # CSV line of each row, for reports
+
+    def __len__(self) -> int:
+        return len(self.value)
+
+    def select(self, keep: np.ndarray) -> Measurements:
+        return Measurements(self.path, *(getattr(self, f)[keep] for f in _ARRAYS))
+
+
+_ARRAYS = ("observable", "stress_MPa", "diameter_mm", "value", "sigma", "source", "line")
+
+
+def load_measurements(path) -> Measurements:
+    """Read and check a measurement CSV."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise MeasurementError(f"{path}: cannot read measurements: {exc.strerror}") from None
+    return parse_measurements(text, str(path))
+
+
+def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
+    reader = csv.DictReader(text.splitlines())
+    header = [h.strip() for h in (reader.fieldnames or [])]
+    missing = [c for c in COLUMNS if c not in header]
+    if missing:
+        raise MeasurementError(f"{path}:1: missing column(s) {', '.join(missing)} (need {','.join(COLUMNS)})")
+    unknown = [c for c in header if c not in COLUMNS]
+    if unknown:
+        raise MeasurementError(f"{path}:1: unknown column(s) {', '.join(unknown)} (need {','.join(COLUMNS)})")
+    rows = {f: [] for f in _ARRAYS}
+    for line, raw in enumerate(reader, start=2):
+        row = {k.strip(): (v or "").strip() for k, v in raw.items() if k is not None}
+        if not any(row.values()):
+            continue
+        where = f"{path}:{line}"
+        name = row["observable"]
+        if name not in OBSERVABLES:
+            raise MeasurementError(f"{where}: observable: unknown {name!r} (known: {', '.join(OBSERVABLES)})")
+        stress = _number(row, "stress_MPa", where)
+        if stress < 0:
+            raise MeasurementError(f"{where}: stress_MPa: must be >= 0, got {stress:g}")
+        value = _number(row, "value", where)
+        sigma = _number(row, "sigma", where)
+        if not sigma > 0:
+            raise MeasurementError(f"{where}: sigma: must be > 0, got {sigma:g}")
+        if name == "psd_percent_finer":
+            diameter = _number(row, "diameter_mm", where)
+            if not diameter > 0:
+                raise MeasurementError(f"{where}: diameter_mm: must be > 0 on a psd_percent_finer row, got {diameter:g}")
+        elif row["diameter_mm"]:
+            raise MeasurementError(f"{where}: diameter_mm: only psd_percent_finer rows take a diameter")
+        else:
+            diameter = math.nan
+        if name in BOUNDED_PERCENT and not 0.0 <= value <= 100.0:
+            raise MeasurementError(f"{where}: value: {name} is a percentage, got {value:g}")
+        if name in FRACTIONS and not 0.0 <= value <= 1.0:
+            raise MeasurementError(f"{where}: value: {name} is a fraction in [0, 1], got {value:g}")
+        for field, v in zip(_ARRAYS, (name, stress, diameter, value, sigma, row["source"], line)):
+            rows[field].append(v)
+    if not rows["value"]:
+        raise MeasurementError(f"{path}: no measurement rows")
+    m = Measurements(
+        path,
+        np.array(rows["observable"]),
+        np.array(rows["stress_MPa"], dtype=float),
+        np.array(rows["diameter_mm"], dtype=float),
+        np.array(rows["value"], dtype=float),
+        np.array(rows["sigma"], dtype=float),
+        np.array(rows["source"]),
+        np.array(rows["line"]),
+    )
+    _check_psd_monotonic(m)
+    return m
+
+
+def _number(row: dict, column: str, where: str) -> float:
+    text = row[column]
+    try:
+        value = float(text)
+    except ValueError:
+        raise MeasurementError(f"{where}: {column}: must be a number, got {text!r}") from None
+    if not math.isfinite(value):
+        raise MeasurementError(f"{where}: {column}: must be finite, got {text}")
+    return value
+
+
+def _check_psd_monotonic(m: Measurements) -> None:
+    """Within one source and stress, % finer may not fall as the sieve size grows."""
+    psd = np.flatnonzero(m.observable == "psd_percent_finer")
+    keys = {(m.source[i], m.stress_MPa[i]) for i in psd}
+    for source, stress in sorted(keys):
+        rows = psd[(m.source[psd] == source) & (m.stress_MPa[psd] == stress)]
+        rows = rows[np.argsort(m.diameter_mm[rows], kind="stable")]
+        falls = np.flatnonzero(np.diff(m.value[rows]) < 0)
+        if len(falls):
+            a, b = rows[falls[0]], rows[falls[0] + 1]
+            raise MeasurementError(
+                f"{m.path}:{m.line[b]}: value: psd_percent_finer must not fall with diameter "
+                f"({m.value[a]:g} % at {m.diameter_mm[a]:g} mm on line {m.line[a]}, {m.value[b]:g} % at "
+                f"{m.diameter_mm[b]:g} mm), source {source!r}, {stress:g} MPa"
+            )
