@@ -1,5 +1,6 @@
-"""Command line: ``warpdem run SCENARIO --out DIR``, ``warpdem plot DIR`` and
-``warpdem compare DIR MEASUREMENTS.csv --out REPORT``."""
+"""Command line: ``warpdem run SCENARIO --out DIR``, ``warpdem plot DIR``,
+``warpdem compare DIR DATA.csv --out REPORT``, ``warpdem diagnose SCENARIO DATA.csv --out REPORT``
+and ``warpdem calibrate SCENARIO DATA.csv --effect NAME --out REPORT``."""
 from __future__ import annotations
 
 import argparse
@@ -98,6 +99,122 @@ def cmd_compare(args) -> int:
     return 0
 
 
+def _priors(items) -> dict:
+    out = {}
+    for item in items or ():
+        name, sep, rng = item.partition("=")
+        low, colon, high = rng.partition(":")
+        try:
+            if not sep or not colon:
+                raise ValueError
+            out[name.strip()] = (float(low), float(high))
+        except ValueError:
+            raise ValueError(f"--prior {item}: expected FIELD=LOW:HIGH, e.g. contact.wall_friction=0:0.3") from None
+    return out
+
+
+class _Workers:
+    """The Dask client of --scheduler, or of a LocalCluster of --workers processes (none for 1)."""
+
+    def __init__(self, args):
+        import os
+
+        self.client = None
+        if args.scheduler:
+            from distributed import Client
+
+            self.client = Client(args.scheduler)
+            return
+        workers = args.workers or (os.cpu_count() if args.device == "cpu" else 1)
+        if workers > 1:
+            from .batch import local_client
+
+            self.client = local_client(workers)
+
+    def __enter__(self):
+        return self.client
+
+    def __exit__(self, *exc):
+        if self.client is not None:
+            cluster = getattr(self.client, "cluster", None)
+            self.client.close()
+            if cluster is not None:
+                cluster.close()
+
+
+def _study_inputs(args):
+    import json
+    from pathlib import Path
+
+    from .effects import EFFECTS, with_priors
+    from .measurements import load_measurements
+    from .scenario import load_scenario
+
+    scenario = load_scenario(args.scenario, args.set)
+    data = load_measurements(args.measurements)
+    effects = with_priors(EFFECTS, _priors(args.prior))
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    return scenario, data, effects, out, json
+
+
+def cmd_diagnose(args) -> int:
+    from .diagnose import diagnose, diagnosis_report, run_design
+    from .plots import plot_diagnosis
+    from .results import atomic_write_text
+
+    scenario, data, effects, out, json = _study_inputs(args)
+    with _Workers(args) as client:
+        design = run_design(scenario, effects, replicas=args.replicas, points=args.points, device=args.device, client=client)
+    d = diagnose(scenario, data, design)
+    text = diagnosis_report(d)
+    rows = [{k: v for k, v in vars(s).items() if k != "signature"} for s in d.scores]
+    atomic_write_text(out / "diagnosis.md", text)
+    atomic_write_text(out / "diagnosis.json", json.dumps({"verdict": d.verdict, "missing": d.missing, "scores": rows,
+                                                          "baseline_chi2_per_point": d.baseline.chi2_per_point}, indent=2) + "\n")
+    plot_diagnosis(d, out / "diagnosis.png")
+    print(text, end="")
+    print(f"wrote {out}/diagnosis.md, diagnosis.json, diagnosis.png")
+    return 0
+
+
+def cmd_calibrate(args) -> int:
+    from .diagnose import calibrate, calibration_report, run_design
+    from .plots import plot_calibration
+    from .results import atomic_write_text
+
+    scenario, data, effects, out, json = _study_inputs(args)
+    if args.effect not in effects:
+        raise ValueError(f"--effect {args.effect}: unknown (catalogue: {', '.join(effects)})")
+    with _Workers(args) as client:
+        design = run_design(scenario, effects, names=[args.effect], replicas=args.replicas, points=args.points,
+                            device=args.device, client=client)
+        c = calibrate(scenario, data, args.effect, design, replicas=args.replicas, device=args.device, client=client)
+    text = calibration_report(c)
+    atomic_write_text(out / "calibration.md", text)
+    atomic_write_text(out / "calibration.json", json.dumps({
+        "effect": c.effect, "values": c.values, "sigma": c.sigma, "prior_values": c.prior_values,
+        "chi2_per_point": {"before": c.before.chi2_per_point, "at_prior": c.at_prior.chi2_per_point, "after": c.after.chi2_per_point},
+        "history": c.history}, indent=2) + "\n")
+    plot_calibration(c, out / "calibration.png")
+    print(text, end="")
+    print(f"wrote {out}/calibration.md, calibration.json, calibration.png")
+    return 0
+
+
+def _study_arguments(p) -> None:
+    p.add_argument("scenario", help="scenario TOML file: its first world is the model")
+    p.add_argument("measurements", help="tidy CSV: observable,stress_MPa,diameter_mm,value,sigma,source")
+    p.add_argument("--out", required=True, help="report directory")
+    p.add_argument("--replicas", type=int, default=3, help="packing seeds for the model's own scatter (default 3)")
+    p.add_argument("--points", type=int, default=5, help="design points per effect (default 5)")
+    p.add_argument("--prior", action="append", metavar="FIELD=LOW:HIGH", help="replace an effect's prior range (repeatable)")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE", help="override a scenario field")
+    p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
+    p.add_argument("--workers", type=int, default=0, help="Dask LocalCluster processes (default: CPU cores on cpu, 1 on cuda)")
+    p.add_argument("--scheduler", help="address of an existing Dask scheduler to run on instead")
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="warpdem", description="Polyhedral DEM compaction of sand on NVIDIA Warp")
     sub = parser.add_subparsers(dest="command", required=True)
@@ -125,6 +242,13 @@ def main(argv=None) -> int:
     cmp.add_argument("--world", action="append", help="world(s) to use (default: all, as replicas); repeatable")
     cmp.add_argument("--ranges", default="0,8,30", help="stress range edges in MPa for the summary (default: the paper's stages 0,8,30)")
     cmp.set_defaults(func=cmd_compare)
+    diag = sub.add_parser("diagnose", help="rank the effects that are off by how much of the misfit each removes")
+    _study_arguments(diag)
+    diag.set_defaults(func=cmd_diagnose)
+    cal = sub.add_parser("calibrate", help="fit one effect's parameters to measurements")
+    _study_arguments(cal)
+    cal.add_argument("--effect", required=True, help="effect to fit (see warpdem/effects.py)")
+    cal.set_defaults(func=cmd_calibrate)
     args = parser.parse_args(argv)
 
     from .compaction import CompactionError

@@ -180,3 +180,57 @@ def plot_comparison(model, comparison, path) -> Path:
         axes.flat[0].legend(fontsize=7)
         fig.suptitle(f"Model against measurements: chi2/n = {comparison.chi2_per_point:.3g} over {comparison.n} points")
         return _save(fig, Path(path))
+
+
+def plot_diagnosis(diagnosis, path) -> Path:
+    """The residual the model needs, (data - model) / sigma at each compared point, against the
+    whitened signature of each scored effect at its best fit."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    b = diagnosis.baseline.points
+    need = (b["measured"] - b["model"]) / np.sqrt(b["sigma"] ** 2 + b["model_sigma"] ** 2)
+    order = np.lexsort((b["diameter_mm"], b["stress_MPa"], b["observable"]))
+    scored = [s for s in diagnosis.scores if s.status == "scored"]
+    with plt.rc_context({"font.size": 8}):
+        fig, axes = plt.subplots(max(len(scored), 1), 1, figsize=(9, 1.9 * max(len(scored), 1) + 0.6), squeeze=False,
+                                 sharex=True, constrained_layout=True)
+        for ax, score in zip(axes[:, 0], scored):
+            ax.bar(np.arange(len(order)), need[order], color="0.7", label="needed: (data - model) / sigma")
+            ax.plot(np.arange(len(order)), score.signature[order], "o-", ms=2, color="C3", label=f"{score.effect} at best fit")
+            ax.set_title(f"{score.effect}: cosine {score.signature_cosine:+.2f}, delta-BIC {score.delta_bic:+.1f}", fontsize=8)
+            ax.axhline(0.0, color="k", lw=0.5)
+        ax = axes[-1, 0]
+        names = b["observable"][order]
+        starts = [i for i in range(len(names)) if i == 0 or names[i] != names[i - 1]]
+        ax.set_xticks(starts, [names[i] for i in starts], rotation=20, ha="right")
+        axes[0, 0].legend(fontsize=7, loc="upper right")
+        fig.suptitle(diagnosis.verdict[:110] + ("..." if len(diagnosis.verdict) > 110 else ""), fontsize=8)
+        return _save(fig, Path(path))
+
+
+def plot_calibration(calibration, path) -> Path:
+    """The misfit falling through the fit (emulated chi2/n per evaluation), with the real runs
+    before, at the prior centre and after the fit."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with plt.rc_context({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}):
+        fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+        ax.plot(np.arange(1, len(calibration.history) + 1), calibration.history, "o-", ms=3, label="fit (emulator)")
+        for value, label, colour in ((calibration.before.chi2_per_point, "before (effect off)", "C3"),
+                                     (calibration.at_prior.chi2_per_point, "at the prior centre", "C1"),
+                                     (calibration.after.chi2_per_point, "after the fit (model run)", "C2")):
+            ax.axhline(value, color=colour, ls="--", label=f"{label}: {value:.3g}")
+        lo, hi = calibration.after.noise_band()
+        ax.axhspan(lo, hi, color="0.85", label="noise alone (95 %)")
+        ax.set_yscale("log")
+        ax.set_xlabel("evaluation of the fit")
+        ax.set_ylabel("chi2 per point")
+        ax.set_title(f"Calibration of {calibration.effect}")
+        ax.legend(fontsize=7)
+        return _save(fig, Path(path))

@@ -302,3 +302,18 @@ class _Locator:
             if in_scope and key_re.match(line):
                 return number
         return None
+
+
+def derive_world(world: WorldConfig, name: str, seed: int, overrides: dict | None = None) -> WorldConfig:
+    """A copy of ``world`` named ``name`` with packing ``seed`` and ``{"section.field": value}``
+    overrides, checked like a scenario file's fields."""
+    sections = {s: dict(vars(getattr(world, s))) for s in WORLD_SECTIONS}
+    for dotted, value in (overrides or {}).items():
+        section, _, field = dotted.partition(".")
+        if section not in WORLD_SECTIONS or field not in SCHEMA[section]:
+            raise ScenarioError(f"{dotted}: not a sample field (sections: {', '.join(WORLD_SECTIONS)})")
+        sections[section][field] = _value(value, SCHEMA[section][field], f"{name}: [{section}] {field}")
+    where = _Locator("", f"world {name!r}")
+    for section in WORLD_SECTIONS:
+        _check_section(sections[section], section, where, None)
+    return WorldConfig(name=name, seed=seed, **{s: SimpleNamespace(**sections[s]) for s in WORLD_SECTIONS})

@@ -1,0 +1,103 @@
+"""Diagnosis and calibration against hidden effects, on an analytic stand-in for the DEM.
+
+The stand-in gives each effect of the catalogue its expected signature (wall friction: porosity
+up at every stress; rolling resistance: porosity up at low stress; breakage: particle count and
+broken fraction up, porosity down, past a strength; static fatigue: breakage earlier) plus a
+packing-seed scatter, so the statistics of diagnose/calibrate are tested with a known truth in
+seconds. The same workflow drives the DEM through ``batch.run_variants``.
+"""
+import numpy as np
+import pytest
+
+from warpdem.compare import ModelCurves
+from warpdem.diagnose import calibrate, diagnose, diagnosis_report, run_design
+from warpdem.effects import EFFECTS, with_priors
+from warpdem.scenario import parse_scenario
+from warpdem.synthetic import synthetic_measurements
+
+LEVELS = np.concatenate([[0.1], np.arange(0.5, 10.01, 0.5)])
+PRIORS = with_priors(EFFECTS, {"breakage.sigma_lim0_MPa": (2.0, 8.0)})
+SIGMA = {"porosity": 0.3, "particle_count": 2.0, "broken_fraction": 0.02}
+STRONG = "[grains]\ncount = 100\n[breakage]\nenabled = true\nsigma_lim0_MPa = 5.0\n"
+NO_BREAKAGE = "[grains]\ncount = 100\n"
+
+
+def analytic_model(scenario, worlds, device="cpu", client=None) -> ModelCurves:
+    curves = {k: [] for k in ("world", "stress_MPa", "porosity_percent", "particle_count", "broken_percent")}
+    for w, world in enumerate(worlds):
+        scatter = np.random.default_rng(1000 + world.seed).normal(0.0, 0.2, len(LEVELS))
+        porosity = 42.0 - 3.0 * np.log1p(LEVELS) + scatter
+        porosity += 5.0 * world.contact.wall_friction + 8.0 * world.contact.rolling_friction * np.exp(-LEVELS / 2.0)
+        count, broken = np.full(len(LEVELS), 100.0), np.zeros(len(LEVELS))
+        b = world.breakage
+        if b.enabled:
+            strength = b.sigma_lim0_MPa * (b.weibull_modulus / 3.0) ** 0.3
+            if b.fatigue_time_s > 0:
+                strength *= 1.0 - 0.1 * np.log10(0.1 / b.fatigue_time_s)
+            excess = np.maximum(LEVELS - strength, 0.0)
+            count += 20.0 * excess
+            broken = np.minimum(8.0 * excess, 100.0)
+            porosity -= 0.8 * excess
+        for k, v in zip(curves, (np.full(len(LEVELS), w), LEVELS, porosity, count, broken)):
+            curves[k].append(v)
+    table = {k: np.concatenate(v) for k, v in curves.items()}
+    psd = {k: np.array([]) for k in ("world", "stress_MPa", "diameter_mm", "percent_finer")}
+    return ModelCurves(table, psd, [w.name for w in worlds])
+
+
+def _measure(base_text, hidden: dict, seed=77):
+    """Measurements of the stand-in with ``hidden`` overrides, a packing seed of its own, noise."""
+    from warpdem.scenario import derive_world
+
+    scenario = parse_scenario(base_text)
+    world = derive_world(scenario.worlds[0], "truth", seed, hidden)
+    model = analytic_model(scenario, [world])
+    return scenario, synthetic_measurements(model, 0, LEVELS[1:], SIGMA, seed=seed)
+
+
+CASES = [
+    ("wall_friction", STRONG, {"contact.wall_friction": 0.35}),
+    ("rolling_resistance", STRONG, {"contact.rolling_friction": 0.3}),
+    ("static_fatigue", STRONG, {"breakage.fatigue_time_s": 3e-3}),
+    ("breakage", NO_BREAKAGE, {"breakage.enabled": True, "breakage.sigma_lim0_MPa": 4.0, "breakage.weibull_modulus": 3.0}),
+]
+
+
+def _effective_strength(values):
+    """What the stand-in (like a cup of near-monosize grains) can see of sigma_lim0 and m."""
+    return values["breakage.sigma_lim0_MPa"] * (values["breakage.weibull_modulus"] / 3.0) ** 0.3
+
+
+@pytest.mark.parametrize("effect, base, hidden", CASES, ids=[c[0] for c in CASES])
+def test_hidden_effect_is_ranked_first_recovered_and_fitted_to_noise(effect, base, hidden):
+    """Measured with one effect on, handed over with it off: the effect is ranked first with a
+    clear delta-BIC and a matching signature; its fitted value is within 3 sigma of the truth
+    with sigma under 20 % of it (breakage: the effective strength within 5 %, as sigma_lim0 and m
+    trade off); the fitted model's misfit is inside the noise band and the fit history falls."""
+    scenario, data = _measure(base, hidden)
+    design = run_design(scenario, PRIORS, replicas=4, points=7, runner=analytic_model)
+    d = diagnose(scenario, data, design)
+    report = diagnosis_report(d)
+    assert d.missing == effect, report
+    assert d.scores[0].delta_bic < -10 and d.scores[0].signature_cosine > 0.6, report
+    fit = calibrate(scenario, data, effect, design, replicas=4, runner=analytic_model)
+    if effect == "breakage":
+        assert _effective_strength(fit.values) == pytest.approx(_effective_strength(hidden), rel=0.05), fit.values
+    else:
+        (field, true), = [(f, v) for f, v in hidden.items()]
+        assert abs(fit.values[field] - true) < 3 * fit.sigma[field] and fit.sigma[field] < 0.2 * true, (fit.values, fit.sigma)
+    assert fit.before.chi2_per_point > 1.5 and fit.after.at_noise_level(), (fit.before.chi2_per_point, fit.after.chi2_per_point)
+    assert fit.history[-1] < fit.history[0]
+
+
+def test_no_hidden_effect_needs_no_effect():
+    scenario, data = _measure(STRONG, {})
+    d = diagnose(scenario, data, run_design(scenario, PRIORS, replicas=4, points=7, runner=analytic_model))
+    assert d.missing is None and d.verdict.startswith("No effect needed"), diagnosis_report(d)
+
+
+def test_fatigue_is_not_tried_without_breakage():
+    scenario, data = _measure(NO_BREAKAGE, {"contact.wall_friction": 0.3})
+    d = diagnose(scenario, data, run_design(scenario, PRIORS, replicas=3, points=5, runner=analytic_model))
+    skipped = {s.effect: s.status for s in d.scores if s.status != "scored"}
+    assert skipped == {"static_fatigue": "not tried: needs breakage on"}

@@ -1,0 +1,60 @@
+"""Many model variants at once: worlds of one state on a device, and states spread over Dask
+workers (processes of a LocalCluster, or an existing cluster's machines).
+
+A variant is a ``WorldConfig``; ``run_variants`` groups them into states of at most
+``worlds_per_state`` worlds, runs each state to the end of its compaction protocol and returns
+the recorded curves of every variant, in order, as one ``ModelCurves``.
+"""
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+
+from .compare import ModelCurves
+from .scenario import Scenario
+
+
+def run_state(scenario: Scenario, worlds, device: str = "cpu") -> ModelCurves:
+    """Run ``worlds`` (WorldConfigs) as the worlds of one state; their curves."""
+    from .api import run_scenario
+
+    result = run_scenario(dataclasses.replace(scenario, worlds=list(worlds)), device=device)
+    return ModelCurves.from_result(result)
+
+
+def run_variants(scenario: Scenario, worlds, device: str = "cpu", client=None, worlds_per_state: int | None = None) -> ModelCurves:
+    """Every variant's curves. Without ``client`` all run as one state here; with a Dask
+    ``distributed.Client`` the states (``worlds_per_state`` worlds each, default: one state
+    per worker) run on its workers."""
+    worlds = list(worlds)
+    if client is None:
+        return run_state(scenario, worlds, device)
+    if worlds_per_state is None:
+        workers = max(len(client.scheduler_info()["workers"]), 1)
+        worlds_per_state = -(-len(worlds) // workers)
+    groups = [worlds[i : i + worlds_per_state] for i in range(0, len(worlds), worlds_per_state)]
+    futures = client.map(run_state, [scenario] * len(groups), groups, [device] * len(groups), pure=False)
+    return merge(client.gather(futures))
+
+
+def merge(parts: list[ModelCurves]) -> ModelCurves:
+    """One ModelCurves from states run apart: world indices renumbered in order."""
+    offset = 0
+    curves, psd, names = [], [], []
+    for part in parts:
+        curves.append({**part.curves, "world": part.curves["world"] + offset})
+        psd.append({**part.psd, "world": part.psd["world"] + offset})
+        names += part.world_names
+        offset += len(part.world_names)
+    join = lambda tables: {k: np.concatenate([t[k] for t in tables]) for k in tables[0]}  # noqa: E731
+    return ModelCurves(join(curves), join(psd), names)
+
+
+def local_client(workers: int):
+    """A Dask LocalCluster of ``workers`` single-threaded processes (Warp's CPU kernels use one
+    thread each) and its client."""
+    from distributed import Client, LocalCluster
+
+    cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
+    return Client(cluster)

@@ -1,0 +1,297 @@
+"""Which physical effect is missing, and what value it takes: diagnose and calibrate.
+
+The model is the scenario's first world. Its own scatter comes from ``replicas`` runs with
+different packing seeds; residuals are whitened by sqrt(sigma^2 + model_sigma^2) (see
+``compare``). Baseline misfit chi2_0 over n points.
+
+diagnose: for every catalogued effect that is off (and whose prerequisites are on), the model
+runs across the effect's prior at a small design (``points`` values for one parameter, a Latin
+hypercube for two), all as worlds of one state, spread over Dask workers when a client is
+given. Design runs share the baseline's packing seed (common random numbers), so their
+differences are the effect's and not the packing's. An emulator (thin-plate radial basis
+functions through the design, per measured point) is fitted to the data with a bounded
+least-squares solver; the effect is scored by
+
+- the misfit it removes, 100 (chi2_0 - chi2_e) / chi2_0;
+- delta-BIC = chi2_e - chi2_0 + p ln n, charging for its p parameters;
+- how well its signature (whitened change of every observable from the baseline) lines up with
+  the residual (data - model): the cosine between the two vectors.
+
+Effects are ranked by delta-BIC. "No effect needed" when chi2_0 / n is inside the chi-square
+95 % band of pure noise, or no effect improves BIC by at least ``CLEAR_MARGIN``.
+
+calibrate: the same emulator fit for one effect, then the model is run at the fitted values
+and at the prior's centre (with replicas) to report the real misfit before, at the prior and
+after, with the fitted values and their 1-sigma uncertainty from the fit's Jacobian.
+"""
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import optimize, stats
+from scipy.interpolate import RBFInterpolator
+
+from .batch import run_variants
+from .compare import Comparison, ModelCurves, compare, stress_ranges
+from .effects import EFFECTS, Effect
+from .measurements import Measurements
+from .scenario import Scenario, derive_world
+
+CLEAR_MARGIN = 10.0  # delta-BIC below -10: "very strong" evidence (Kass & Raftery)
+
+
+@dataclass
+class Design:
+    """Baseline replicas and each effect's design runs, with their curves."""
+
+    model: ModelCurves
+    replicas: list[int]  # world indices of the baseline replicas
+    points: dict[str, tuple[np.ndarray, list[int]]]  # effect -> (unit design (P, p), world indices)
+    effects: dict[str, Effect]
+
+
+@dataclass
+class EffectScore:
+    effect: str
+    status: str  # "scored" or why it was not
+    best: dict = field(default_factory=dict)  # field -> value at the emulator's best fit
+    chi2: float = math.nan
+    chi2_per_point: float = math.nan
+    removed_percent: float = math.nan
+    delta_bic: float = math.nan
+    signature_cosine: float = math.nan
+    where: str = ""
+    acts_on: str = ""
+    signature: np.ndarray | None = None  # whitened change of every compared point at the best fit
+
+
+@dataclass
+class Diagnosis:
+    baseline: Comparison
+    scores: list[EffectScore]  # ranked, scored first
+    verdict: str
+    missing: str | None  # the effect named by the verdict, or None
+    design: Design
+
+
+@dataclass
+class Calibration:
+    effect: str
+    values: dict  # field -> fitted value
+    sigma: dict  # field -> 1-sigma uncertainty
+    before: Comparison
+    at_prior: Comparison
+    after: Comparison
+    prior_values: dict
+    history: list[float]  # emulated chi2 / n at each evaluation of the fit
+
+
+def run_design(scenario: Scenario, effects: dict[str, Effect] | None = None, names=None, replicas: int = 3,
+               points: int = 5, device: str = "cpu", client=None, seed: int = 0, runner=run_variants) -> Design:
+    """Baseline replicas plus design runs of the named (default: every applicable) effects.
+
+    ``runner(scenario, worlds, device=, client=)`` runs WorldConfigs and returns their curves
+    (default ``batch.run_variants``; tests pass an analytic stand-in)."""
+    effects = EFFECTS if effects is None else effects
+    base = scenario.worlds[0]
+    names = applicable(base, effects) if names is None else list(names)
+    worlds = [derive_world(base, f"baseline-{k}", base.seed + k) for k in range(replicas)]
+    layout = {}
+    for name in names:
+        effect = effects[name]
+        unit = _unit_design(len(effect.parameters), points, seed)
+        first = len(worlds)
+        for i, u in enumerate(unit):
+            values = [p.from_unit(x) for p, x in zip(effect.parameters, u)]
+            worlds.append(derive_world(base, f"{name}-{i}", base.seed, effect.overrides(values)))
+        layout[name] = (unit, list(range(first, len(worlds))))
+    model = runner(scenario, worlds, device=device, client=client)
+    return Design(model, list(range(replicas)), layout, effects)
+
+
+def applicable(base, effects: dict[str, Effect]) -> list[str]:
+    """Effects that are off in ``base`` and whose prerequisites are on."""
+    return [n for n, e in effects.items() if not e.is_on(base) and all(effects[r].is_on(base) for r in e.requires)]
+
+
+def diagnose(scenario: Scenario, data: Measurements, design: Design | None = None, **design_args) -> Diagnosis:
+    """Rank the effects that are off by how much of the misfit each removes (see module doc)."""
+    design = design or run_design(scenario, **design_args)
+    base = scenario.worlds[0]
+    baseline = compare(design.model, data, design.replicas)
+    fit = _Fit(design, data, baseline)
+    scores = []
+    for name, effect in design.effects.items():
+        if name not in design.points:
+            why = "on already" if effect.is_on(base) else f"needs {', '.join(effect.requires)} on"
+            scores.append(EffectScore(name, f"not tried: {why}", acts_on=effect.acts_on))
+            continue
+        scores.append(fit.score(name))
+    scored = sorted((s for s in scores if s.status == "scored"), key=lambda s: s.delta_bic)
+    scores = scored + [s for s in scores if s.status != "scored"]
+    verdict, missing = _verdict(baseline, scored)
+    return Diagnosis(baseline, scores, verdict, missing, design)
+
+
+def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Design | None = None, replicas: int = 3,
+              device: str = "cpu", client=None, runner=run_variants, **design_args) -> Calibration:
+    """Fit ``effect``'s parameters to ``data``; run the model at the fit and at the prior centre."""
+    if design is None or effect not in design.points:
+        design = run_design(scenario, names=[effect], replicas=replicas, device=device, client=client, runner=runner, **design_args)
+    e = design.effects[effect]
+    baseline = compare(design.model, data, design.replicas)
+    fit = _Fit(design, data, baseline)
+    u_best, u_sigma, history = fit.least_squares(effect)
+    values = {p.field: float(p.from_unit(u)) for p, u in zip(e.parameters, u_best)}
+    sigma = {p.field: float(_value_sigma(p, u, s)) for p, u, s in zip(e.parameters, u_best, u_sigma)}
+    prior = {p.field: p.centre for p in e.parameters}
+    base = scenario.worlds[0]
+    worlds = [derive_world(base, f"{tag}-{k}", base.seed + k, e.overrides(list(v.values())))
+              for tag, v in (("prior", prior), ("fit", values)) for k in range(replicas)]
+    runs = runner(scenario, worlds, device=device, client=client)
+    at_prior = compare(runs, data, range(replicas))
+    after = compare(runs, data, range(replicas, 2 * replicas))
+    return Calibration(effect, values, sigma, baseline, at_prior, after, prior, history)
+
+
+class _Fit:
+    """Emulator fits of each effect's design against the data, on the baseline's points."""
+
+    def __init__(self, design: Design, data: Measurements, baseline: Comparison):
+        self.design, self.baseline = design, baseline
+        p = baseline.points
+        self.measured = p["measured"]
+        self.scale = np.sqrt(p["sigma"] ** 2 + p["model_sigma"] ** 2)
+        self.model0 = p["model"]
+        self.n = len(self.measured)
+        self._where = (p["observable"], p["stress_MPa"], p["diameter_mm"])
+
+    def _emulator(self, name: str):
+        unit, worlds = self.design.points[name]
+        obs, stress, diameter = self._where
+        values = np.zeros((len(worlds), self.n))
+        for o in np.unique(obs):
+            sel = obs == o
+            values[:, sel] = self.design.model.values(o, stress[sel], diameter[sel], worlds)
+        # a design run that stopped short has no value at a point: use the baseline there
+        values = np.where(np.isfinite(values), values, self.model0)
+        return RBFInterpolator(unit, values, kernel="thin_plate_spline", degree=1), unit, values
+
+    def least_squares(self, name: str):
+        """Best unit parameters, their 1-sigma, and the emulated chi2/n of every evaluation."""
+        emulator, unit, values = self._emulator(name)
+        history = []
+
+        def residual(u):
+            z = (emulator(np.atleast_2d(u))[0] - self.measured) / self.scale
+            history.append(float(z @ z) / self.n)
+            return z
+
+        design_chi2 = [float(np.sum(((v - self.measured) / self.scale) ** 2)) for v in values]
+        start = np.clip(unit[int(np.argmin(design_chi2))], 1e-6, 1 - 1e-6)
+        sol = optimize.least_squares(residual, start, bounds=(0.0, 1.0), x_scale=0.1)
+        jtj = sol.jac.T @ sol.jac
+        sigma = np.sqrt(np.diag(np.linalg.pinv(jtj))) * math.sqrt(max(2 * sol.cost / max(self.n - len(start), 1), 1.0))
+        return sol.x, sigma, history
+
+    def score(self, name: str) -> EffectScore:
+        effect = self.design.effects[name]
+        emulator, _, _ = self._emulator(name)
+        u, _, _ = self.least_squares(name)
+        model = emulator(np.atleast_2d(u))[0]
+        z = (model - self.measured) / self.scale
+        chi2, chi2_0 = float(z @ z), self.baseline.chi2
+        signature = (model - self.model0) / self.scale
+        need = (self.measured - self.model0) / self.scale
+        norm = np.linalg.norm(signature) * np.linalg.norm(need)
+        return EffectScore(
+            name, "scored",
+            best={p.field: float(p.from_unit(x)) for p, x in zip(effect.parameters, u)},
+            chi2=chi2, chi2_per_point=chi2 / self.n,
+            removed_percent=100.0 * (chi2_0 - chi2) / chi2_0 if chi2_0 > 0 else 0.0,
+            delta_bic=chi2 - chi2_0 + len(effect.parameters) * math.log(self.n),
+            signature_cosine=float(signature @ need / norm) if norm > 0 else 0.0,
+            where=self._strongest(signature),
+            acts_on=effect.acts_on,
+            signature=signature,
+        )
+
+    def _strongest(self, signature: np.ndarray) -> str:
+        """The observable and stress range where the signature is largest."""
+        obs, stress, _ = self._where
+        index, labels = stress_ranges(stress, self.baseline.ranges_MPa)
+        best, where = 0.0, ""
+        for o in np.unique(obs):
+            for i, label in enumerate(labels):
+                sel = (obs == o) & (index == i)
+                weight = float(np.sum(signature[sel] ** 2))
+                if weight > best:
+                    best, where = weight, f"{o}, {label}"
+        return where
+
+
+def _unit_design(dims: int, points: int, seed: int) -> np.ndarray:
+    """Design in the unit cube: a grid with both ends in 1-D, a Latin hypercube in more."""
+    if dims == 1:
+        return np.linspace(0.0, 1.0, points)[:, None]
+    return stats.qmc.LatinHypercube(d=dims, seed=seed).random(points)
+
+
+def _value_sigma(p, u: float, u_sigma: float) -> float:
+    if p.log:
+        return float(p.from_unit(u) * math.log(p.high / p.low) * u_sigma)
+    return float((p.high - p.low) * u_sigma)
+
+
+def _verdict(baseline: Comparison, scored: list[EffectScore]) -> tuple[str, str | None]:
+    lo, hi = baseline.noise_band()
+    if baseline.chi2_per_point <= hi:
+        return (f"No effect needed: chi2/n = {baseline.chi2_per_point:.2f} is within the noise band "
+                f"({lo:.2f}-{hi:.2f}) of the {baseline.n} points."), None
+    if not scored or scored[0].delta_bic > -CLEAR_MARGIN:
+        return (f"No effect in the catalogue improves the fit by a clear margin (best delta-BIC "
+                f"{scored[0].delta_bic:+.1f}); the misfit (chi2/n = {baseline.chi2_per_point:.2f}) has another cause."
+                if scored else "No effect could be tried."), None
+    top = scored[0]
+    return (f"Missing effect: {top.effect}. It removes {top.removed_percent:.0f} % of the misfit "
+            f"(chi2/n {baseline.chi2_per_point:.2f} -> {top.chi2_per_point:.2f}, delta-BIC {top.delta_bic:+.1f}), "
+            f"its signature matches the residual (cosine {top.signature_cosine:.2f}), strongest in {top.where}."), top.effect
+
+
+def diagnosis_report(d: Diagnosis) -> str:
+    """The ranking as Markdown: verdict, then one row per effect."""
+    b = d.baseline
+    lo, hi = b.noise_band()
+    lines = [
+        "# Diagnosis: which effect is missing", "",
+        f"Baseline (effects as in the scenario, {len(d.design.replicas)} replicas): chi2/n = {b.chi2_per_point:.3g} "
+        f"over {b.n} points (noise alone: {lo:.2f}-{hi:.2f}).", "",
+        f"**{d.verdict}**", "",
+        "| rank | effect | best values | chi2/n | misfit removed | delta-BIC | signature match | strongest in | acts on |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for rank, sc in enumerate(d.scores, start=1):
+        if sc.status != "scored":
+            lines.append(f"| - | {sc.effect} | {sc.status} | | | | | | {sc.acts_on} |")
+            continue
+        best = ", ".join(f"{k} = {v:.3g}" for k, v in sc.best.items())
+        lines.append(
+            f"| {rank} | {sc.effect} | {best} | {sc.chi2_per_point:.3g} | {sc.removed_percent:.0f} % | "
+            f"{sc.delta_bic:+.1f} | {sc.signature_cosine:+.2f} | {sc.where} | {sc.acts_on} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def calibration_report(c: Calibration) -> str:
+    fitted = ", ".join(f"{k} = {v:.4g} +- {c.sigma[k]:.2g}" for k, v in c.values.items())
+    prior = ", ".join(f"{k} = {v:.4g}" for k, v in c.prior_values.items())
+    lo, hi = c.after.noise_band()
+    rows = [("before (effect off)", c.before), (f"effect at the prior centre ({prior})", c.at_prior), (f"after the fit ({fitted})", c.after)]
+    lines = [f"# Calibration of {c.effect}", "", f"Fitted: {fitted} (1 sigma).", "",
+             "| model | chi2/n | points |", "|---|---|---|"]
+    lines += [f"| {label} | {cmp.chi2_per_point:.3g} | {cmp.n} |" for label, cmp in rows]
+    lines += ["", f"Noise alone gives chi2/n in {lo:.2f}-{hi:.2f} (95 %): the fitted model is "
+              + ("at the noise level." if c.after.at_noise_level() else "still above the noise level.")]
+    return "\n".join(lines) + "\n"
