@@ -248,8 +248,11 @@ def _value_sigma(p, u: float, u_sigma: float) -> float:
 def _verdict(baseline: Comparison, scored: list[EffectScore]) -> tuple[str, str | None]:
     lo, hi = baseline.noise_band()
     if baseline.chi2_per_point <= hi:
+        best = (f" The best candidate, {scored[0].effect}, would take it to {scored[0].chi2_per_point:.2f}"
+                f" (delta-BIC {scored[0].delta_bic:+.1f}), but the data do not demand it: more precise or more"
+                f" measurements, or less model scatter (larger samples, more replicas), would decide.") if scored else ""
         return (f"No effect needed: chi2/n = {baseline.chi2_per_point:.2f} is within the noise band "
-                f"({lo:.2f}-{hi:.2f}) of the {baseline.n} points."), None
+                f"({lo:.2f}-{hi:.2f}) of the {baseline.n} points.{best}"), None
     if not scored or scored[0].delta_bic > -CLEAR_MARGIN:
         return (f"No effect in the catalogue improves the fit by a clear margin (best delta-BIC "
                 f"{scored[0].delta_bic:+.1f}); the misfit (chi2/n = {baseline.chi2_per_point:.2f}) has another cause."
