@@ -4,7 +4,8 @@
         --seed 77 --out examples/hidden_wall_friction.csv
 
 runs the scenario's first world with the overrides and packing seed ``--seed`` and writes the
-tidy CSV of porosity, axial strain and particle count at every recorded stress but the first,
+tidy CSV of porosity, axial strain, particle count and the bottom-plate to platen stress ratio
+at every recorded stress but the first,
 with the noise of ``warpdem.synthetic.DEFAULT_SIGMA``.
 """
 from __future__ import annotations
@@ -33,7 +34,7 @@ def main() -> None:
     result = run_scenario(dataclasses.replace(scenario, worlds=[world]), device=args.device)
     model = ModelCurves.from_result(result)
     stresses = result.world(0)["stress_MPa"][1:]
-    sigma = {k: DEFAULT_SIGMA[k] for k in ("porosity", "axial_strain", "particle_count")}
+    sigma = {k: DEFAULT_SIGMA[k] for k in ("porosity", "axial_strain", "particle_count", "bottom_to_platen_stress_ratio")}
     data = synthetic_measurements(model, 0, stresses, sigma, seed=args.seed, source=f"model with {', '.join(args.set) or 'nothing'} hidden")
     atomic_write_text(args.out, measurements_csv(data))
     print(f"wrote {args.out}: {len(data)} values")

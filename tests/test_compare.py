@@ -24,12 +24,13 @@ def _psd(stress, d):
 
 def synthetic_model(shifts=(0.0,)) -> ModelCurves:
     """Worlds recorded at LEVELS: porosity linear in stress (offset per world), a PSD getting finer."""
-    curves = {k: [] for k in ("world", "stress_MPa", "porosity_percent", "void_ratio", "axial_strain", "particle_count", "broken_percent", "relative_breakage")}
+    curves = {k: [] for k in ("world", "stress_MPa", "porosity_percent", "void_ratio", "axial_strain", "particle_count",
+                              "broken_percent", "relative_breakage", "bottom_stress_MPa", "platen_stress_MPa")}
     psd = {k: [] for k in ("world", "stress_MPa", "diameter_mm", "percent_finer")}
     for w, shift in enumerate(shifts):
         for s in LEVELS:
             p = _porosity(s, shift)
-            for k, v in zip(curves, (w, s, p, p / (100 - p), 0.01 * s, 200 + 2 * s, 0.5 * s, 0.01 * s)):
+            for k, v in zip(curves, (w, s, p, p / (100 - p), 0.01 * s, 200 + 2 * s, 0.5 * s, 0.01 * s, 0.9 * s, 1.1 * s)):
                 curves[k].append(v)
             for d in SIZES:
                 for k, v in zip(psd, (w, s, d, _psd(s, d))):
@@ -133,3 +134,11 @@ def test_cli_writes_the_report(tmp_path, capsys):
         assert (out / name).stat().st_size > 0
     assert main(["compare", str(tmp_path / "run"), str(tmp_path / "lab.csv"), "--out", str(out), "--world", "w7"]) == 2
     assert "--world w7: not in this run" in capsys.readouterr().err
+
+
+def test_derived_observables_broken_fraction_and_stress_ratio():
+    """broken_fraction is broken_percent / 100; the bottom-to-platen stress ratio is the ratio
+    of the two reactions (0.9 / 1.1 in the synthetic run)."""
+    body = "broken_fraction,10,,0.05,0.01,lab\nbottom_to_platen_stress_ratio,10,,0.8181818182,0.01,lab\n"
+    c = compare(synthetic_model(), parse_measurements(HEADER + body))
+    np.testing.assert_allclose(c.points["model"], [0.05, 0.9 / 1.1], rtol=1e-9)

@@ -26,14 +26,15 @@ from .results import read_curves
 DEFAULT_RANGES_MPA = (0.0, 8.0, 30.0)  # the paper's stages: rearrangement, weak, strong breakage
 FAIL_Z = 2.0
 
-# observable -> (curves.csv column, factor to the observable's unit)
+# observable -> its values from the curves.csv columns
 CURVE_OBSERVABLES = {
-    "porosity": ("porosity_percent", 1.0),
-    "void_ratio": ("void_ratio", 1.0),
-    "axial_strain": ("axial_strain", 1.0),
-    "particle_count": ("particle_count", 1.0),
-    "broken_fraction": ("broken_percent", 0.01),
-    "relative_breakage": ("relative_breakage", 1.0),
+    "porosity": lambda t: t["porosity_percent"],
+    "void_ratio": lambda t: t["void_ratio"],
+    "axial_strain": lambda t: t["axial_strain"],
+    "particle_count": lambda t: t["particle_count"],
+    "broken_fraction": lambda t: 0.01 * t["broken_percent"],
+    "relative_breakage": lambda t: t["relative_breakage"],
+    "bottom_to_platen_stress_ratio": lambda t: t["bottom_stress_MPa"] / t["platen_stress_MPa"],
 }
 PORE_OBSERVABLES = ("pore_count", "throat_count", "mean_pore_radius_mm", "mean_throat_radius_mm", "permeability_m2")
 
@@ -69,8 +70,9 @@ class ModelCurves:
         out = np.full((len(worlds), len(stress_MPa)), np.nan)
         for i, w in enumerate(worlds):
             if observable in CURVE_OBSERVABLES:
-                column, factor = CURVE_OBSERVABLES[observable]
-                out[i] = _interp_stress(self.curves, w, column, stress_MPa) * factor
+                table = {"world": self.curves["world"], "stress_MPa": self.curves["stress_MPa"],
+                         observable: CURVE_OBSERVABLES[observable](self.curves)}
+                out[i] = _interp_stress(table, w, observable, stress_MPa)
             elif observable == "psd_percent_finer":
                 out[i] = self._psd(w, stress_MPa, diameter_mm)
             elif self.pores is not None and observable in self.pores:

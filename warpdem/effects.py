@@ -8,8 +8,9 @@ it does to which observables (its expected signature):
   Raises particle count, broken fraction, relative breakage and the fines of the PSD, and lowers
   porosity, mostly above about 8 MPa (paper: 10-15 MPa onset in the cup).
 - ``wall_friction`` (force kernel, particle-wall Coulomb): the side wall carries part of the
-  load (Janssen), so the bottom plate sees less than the platen; at a given mean stress the
-  sample is less compacted: porosity and void ratio higher, axial strain lower, at all stresses.
+  load (Janssen), so the bottom plate sees less than the platen (the bottom-to-platen stress
+  ratio falls below 1, the effect's own mark); at a given mean stress the sample is less
+  compacted: porosity and void ratio higher, axial strain lower, at all stresses.
 - ``rolling_resistance`` (force kernel, PFC rrlinear, a proxy for grain angularity): grains roll
   less, so they rearrange less: higher porosity at low stress (rearrangement stage, < 8 MPa),
   smaller difference once breakage dominates.
@@ -83,7 +84,7 @@ EFFECTS: dict[str, Effect] = {
         "wall_friction",
         (Parameter("contact.wall_friction", 0.0, 0.6, "-"),),
         off={"contact.wall_friction": 0.0},
-        acts_on="porosity and void ratio up, axial strain down, at every stress (load carried by the wall)",
+        acts_on="bottom-to-platen stress ratio down; porosity and void ratio up, axial strain down, at every stress (load carried by the wall)",
     ),
     "rolling_resistance": Effect(
         "rolling_resistance",

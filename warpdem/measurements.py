@@ -28,6 +28,7 @@ OBSERVABLES = {
     "broken_fraction": "-",
     "psd_percent_finer": "% by mass",
     "relative_breakage": "-",
+    "bottom_to_platen_stress_ratio": "-",  # load cells under the sample and on the piston
     "pore_count": "-",
     "throat_count": "-",
     "mean_pore_radius_mm": "mm",

@@ -17,6 +17,7 @@ DEFAULT_SIGMA = {
     "broken_fraction": 0.02,
     "relative_breakage": 0.005,
     "psd_percent_finer": 1.0,
+    "bottom_to_platen_stress_ratio": 0.02,
 }
 
 
