@@ -33,9 +33,13 @@ def run_variants(scenario: Scenario, worlds, device: str = "cpu", client=None, w
     if worlds_per_state is None:
         workers = max(len(client.scheduler_info()["workers"]), 1)
         worlds_per_state = -(-len(worlds) // workers)
-    groups = [worlds[i : i + worlds_per_state] for i in range(0, len(worlds), worlds_per_state)]
-    futures = client.map(run_state, [scenario] * len(groups), groups, [device] * len(groups), pure=False)
-    return merge(client.gather(futures))
+    states = -(-len(worlds) // worlds_per_state)
+    # Dealt round-robin: neighbouring variants (one effect's design) cost alike, and a state
+    # runs until its slowest world is done, so spreading each family evens out the states.
+    groups = [list(range(len(worlds)))[k::states] for k in range(states)]
+    futures = client.map(run_state, [scenario] * states, [[worlds[i] for i in g] for g in groups], [device] * states, pure=False)
+    merged = merge(client.gather(futures))
+    return reorder(merged, [i for g in groups for i in g])
 
 
 def merge(parts: list[ModelCurves]) -> ModelCurves:
@@ -49,6 +53,14 @@ def merge(parts: list[ModelCurves]) -> ModelCurves:
         offset += len(part.world_names)
     join = lambda tables: {k: np.concatenate([t[k] for t in tables]) for k in tables[0]}  # noqa: E731
     return ModelCurves(join(curves), join(psd), names)
+
+
+def reorder(model: ModelCurves, order: list[int]) -> ModelCurves:
+    """``model``'s world k is variant ``order[k]``: renumber the worlds back to variant order."""
+    position = np.argsort(order)  # the world holding each variant
+    curves = {**model.curves, "world": np.asarray(order)[model.curves["world"]]}
+    psd = {**model.psd, "world": np.asarray(order)[model.psd["world"]]}
+    return ModelCurves(curves, psd, [model.world_names[k] for k in position])
 
 
 def local_client(workers: int):
