@@ -68,10 +68,11 @@ class ModelCurves:
     def values(self, observable: str, stress_MPa: np.ndarray, diameter_mm: np.ndarray, worlds) -> np.ndarray:
         """Model values (len(worlds), n points); nan outside a world's recorded stresses."""
         out = np.full((len(worlds), len(stress_MPa)), np.nan)
+        if observable in CURVE_OBSERVABLES:
+            table = {"world": self.curves["world"], "stress_MPa": self.curves["stress_MPa"],
+                     observable: CURVE_OBSERVABLES[observable](self.curves)}
         for i, w in enumerate(worlds):
             if observable in CURVE_OBSERVABLES:
-                table = {"world": self.curves["world"], "stress_MPa": self.curves["stress_MPa"],
-                         observable: CURVE_OBSERVABLES[observable](self.curves)}
                 out[i] = _interp_stress(table, w, observable, stress_MPa)
             elif observable == "psd_percent_finer":
                 out[i] = self._psd(w, stress_MPa, diameter_mm)

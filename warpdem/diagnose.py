@@ -143,7 +143,7 @@ def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Desig
     e = design.effects[effect]
     baseline = compare(design.model, data, design.replicas)
     fit = _Fit(design, data, baseline)
-    u_best, u_sigma, history = fit.least_squares(effect)
+    u_best, u_sigma, history, _ = fit.least_squares(effect)
     values = {p.field: float(p.from_unit(u)) for p, u in zip(e.parameters, u_best)}
     sigma = {p.field: float(_value_sigma(p, u, s)) for p, u, s in zip(e.parameters, u_best, u_sigma)}
     prior = {p.field: p.centre for p in e.parameters}
@@ -180,7 +180,8 @@ class _Fit:
         return RBFInterpolator(unit, values, kernel="thin_plate_spline", degree=1), unit, values
 
     def least_squares(self, name: str):
-        """Best unit parameters, their 1-sigma, and the emulated chi2/n of every evaluation."""
+        """Best unit parameters, their 1-sigma, the emulated chi2/n of every evaluation, and
+        the emulator."""
         emulator, unit, values = self._emulator(name)
         history = []
 
@@ -194,12 +195,11 @@ class _Fit:
         sol = optimize.least_squares(residual, start, bounds=(0.0, 1.0), x_scale=0.1)
         jtj = sol.jac.T @ sol.jac
         sigma = np.sqrt(np.diag(np.linalg.pinv(jtj))) * math.sqrt(max(2 * sol.cost / max(self.n - len(start), 1), 1.0))
-        return sol.x, sigma, history
+        return sol.x, sigma, history, emulator
 
     def score(self, name: str) -> EffectScore:
         effect = self.design.effects[name]
-        emulator, _, _ = self._emulator(name)
-        u, _, _ = self.least_squares(name)
+        u, _, _, emulator = self.least_squares(name)
         model = emulator(np.atleast_2d(u))[0]
         z = (model - self.measured) / self.scale
         chi2, chi2_0 = float(z @ z), self.baseline.chi2

@@ -7,7 +7,7 @@ from __future__ import annotations
 import numpy as np
 
 from .compare import ModelCurves
-from .measurements import Measurements
+from .measurements import FRACTIONS, Measurements
 
 # 1-sigma noise per observable, in its unit: typical of oedometer tests and sieving
 DEFAULT_SIGMA = {
@@ -37,7 +37,7 @@ def synthetic_measurements(model: ModelCurves, world: int, stresses_MPa, sigma: 
             continue
         v = model.values(name, stresses, np.full(len(stresses), np.nan), [world])[0]
         v = v + rng.normal(0.0, s, len(v))
-        if name in ("broken_fraction", "relative_breakage", "axial_strain"):
+        if name in FRACTIONS:
             v = np.clip(v, 0.0, 1.0)
         names += [name] * len(v)
         stress += list(stresses)
