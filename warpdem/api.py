@@ -1,11 +1,12 @@
 """Thin public entry points: pick a device, run a scenario, write a run directory."""
 from __future__ import annotations
 
+import dataclasses
 import time
 
 import warp as wp
 
-from .compaction import CompactionResult, run_compaction
+from .compaction import CompactionResult, Deposit, deposition_groups, run_compaction
 from .results import write_run
 from .sample import build_simulation
 from .scenario import Scenario, load_scenario
@@ -36,11 +37,25 @@ def run_scenario(scenario: Scenario | str, device: str | None = None, out_dir=No
         scenario = load_scenario(scenario)
     device = resolve_device(device)
     start = time.perf_counter()
+    deposits = _shared_deposits(scenario, device, progress, start)
     sim = build_simulation(scenario, device)
-    result = run_compaction(sim, scenario, progress)
+    result = run_compaction(sim, scenario, progress, deposits, started_at=start)
     wall = time.perf_counter() - start
     result.info["wall_time_s"] = wall
     result.simulation = sim
     if out_dir is not None:
         write_run(out_dir, result, scenario, str(wp.get_device(device)), wall)
     return result
+
+
+def _shared_deposits(scenario: Scenario, device: str, progress, started_at: float) -> dict[int, Deposit]:
+    """When some worlds share a deposition: deposit the first world of every group (a state of
+    those alone, so that loading then starts everywhere at once); world index -> its Deposit."""
+    groups = deposition_groups(scenario.worlds)
+    if len(groups) == len(scenario.worlds):
+        return {}
+    first = dataclasses.replace(scenario, worlds=[dataclasses.replace(scenario.worlds[g[0]], contact=scenario.worlds[g[0]].deposition_contact)
+                                                  for g in groups])
+    made = run_compaction(build_simulation(first, device), first, progress, deposit_only=True, started_at=started_at).deposits
+    # a deposit the wall time limit cut short is not shared: its worlds stop in the next stage
+    return {w: made[k] for k, g in enumerate(groups) if made[k] is not None for w in g}

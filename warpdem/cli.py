@@ -164,6 +164,12 @@ def cmd_diagnose(args) -> int:
     from .results import atomic_write_text
 
     scenario, data, effects, out, json = _study_inputs(args)
+    if args.effects:
+        names = [n.strip() for n in args.effects.split(",") if n.strip()]
+        unknown = [n for n in names if n not in effects]
+        if unknown:
+            raise ValueError(f"--effects {args.effects}: unknown {', '.join(unknown)} (catalogue: {', '.join(effects)})")
+        effects = {n: effects[n] for n in names}
     with _Workers(args) as client:
         design = run_design(scenario, effects, replicas=args.replicas, points=args.points, device=args.device, client=client)
     d = diagnose(scenario, data, design)
@@ -244,6 +250,7 @@ def main(argv=None) -> int:
     cmp.set_defaults(func=cmd_compare)
     diag = sub.add_parser("diagnose", help="rank the effects that are off by how much of the misfit each removes")
     _study_arguments(diag)
+    diag.add_argument("--effects", help="comma-separated effects to consider (default: the whole catalogue)")
     diag.set_defaults(func=cmd_diagnose)
     cal = sub.add_parser("calibrate", help="fit one effect's parameters to measurements")
     _study_arguments(cal)

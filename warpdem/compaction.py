@@ -5,6 +5,10 @@ the target.
 Porosity follows the paper's Eq. 7: P = (1 - Vp / (S (H0 - dH))) * 100, with H0 the platen
 height at the initial stress (0.1 MPa), Vp the solid volume and S the bottom area. Vp is summed
 at each record: constant under cutting, it falls under sphere replacement.
+
+Worlds that would deposit alike can share one deposition (``[deposition] share``, see
+``deposition_groups``): the first of them deposits alone, and each loads its own copy of the
+deposit.
 """
 from __future__ import annotations
 
@@ -18,7 +22,7 @@ from .breakage import Breaker
 from .measure import breakage_potential, generation_counts, percent_finer, relative_breakage
 from .sample import breakage_of
 from .scenario import Scenario
-from .simulation import IntervalReport, Simulation
+from .simulation import IntervalReport, Simulation, WorldGrainState
 
 PSD_COLUMNS = ("world", "stress_MPa", "diameter_mm", "percent_finer")
 GENERATION_COLUMNS = ("world", "stress_MPa", "generation", "count")
@@ -54,6 +58,18 @@ class WorldProgress:
     next_level: int = 0
     load_start_time_s: float = 0.0
     status: str = "running"
+    deposited_as: str | None = None  # the world whose deposit this one loads, if not its own
+    deposit: Deposit | None = None  # kept at the end of deposition (deposit_only runs)
+
+
+@dataclass
+class Deposit:
+    """A world's grains at the end of its deposition, for other worlds to load."""
+
+    world_name: str
+    grains: WorldGrainState
+    time_s: float
+    at_rest: bool
 
 
 @dataclass
@@ -65,6 +81,7 @@ class CompactionResult:
     info: dict = field(default_factory=dict)
     psd: dict[str, np.ndarray] = field(default_factory=dict)
     generations: dict[str, np.ndarray] = field(default_factory=dict)
+    deposits: list[Deposit | None] = field(default_factory=list)  # per world, of deposit_only runs
 
     def world(self, index: int) -> dict[str, np.ndarray]:
         """The curve columns of one world."""
@@ -85,10 +102,15 @@ def record_levels(world) -> np.ndarray:
     return levels * 1e6
 
 
-def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> CompactionResult:
+def run_compaction(sim: Simulation, scenario: Scenario, progress=None, deposits: dict[int, Deposit] | None = None,
+                   deposit_only: bool = False, started_at: float | None = None) -> CompactionResult:
     """Deposit and load every world of ``sim`` (built from ``scenario``) to its target stress.
 
     ``progress(sim, states)`` is called after every check with the list of WorldProgress.
+    ``deposits``: world index -> Deposit made elsewhere, which that world loads instead of
+    depositing. ``deposit_only``: stop each world at the end of its deposition and return its
+    Deposit in ``result.deposits``. ``started_at`` (``time.perf_counter()``): when the run's wall
+    time limit started counting (default: now).
     """
     model = sim.model
     worlds = scenario.worlds
@@ -111,9 +133,14 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
         sim.set_platen(w, height_m=max(model.containers[w].height_m, top[w]) + 4.0 * largest[w], velocity_m_s=0.0)
         states[w].fall_time_s = math.sqrt(2.0 * top[w] / g_eff) if g_eff > 0 else 0.0
 
+    for w, deposit in (deposits or {}).items():
+        sim.set_world_grain_state(w, deposit.grains)
+        states[w].deposited_as = deposit.world_name
+        _start_loading(sim, w, worlds[w], states[w], deposit.time_s, deposit.at_rest, largest[w])
+
     breaker = Breaker([breakage_of(w) for w in worlds], seed=scenario.run.seed)
     sim.report()
-    start = time.perf_counter()
+    start = time.perf_counter() if started_at is None else started_at
     wall_limit = scenario.run.max_wall_time_s
     while any(s.phase != DONE for s in states):
         if wall_limit > 0 and time.perf_counter() - start > wall_limit:
@@ -127,7 +154,7 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
             breaker.check(sim, worlds=[w for w, s in enumerate(states) if s.phase == LOAD])
         for w, (world, st) in enumerate(zip(worlds, states)):
             if st.phase == DEPOSIT:
-                _deposition_check(sim, w, world, st, rep, largest[w])
+                _deposition_check(sim, w, world, st, rep, largest[w], deposit_only)
             elif st.phase == LOAD:
                 _loading_check(sim, w, world, st, rep, levels[w], area[w], counts[w], tables)
         if progress is not None:
@@ -148,6 +175,7 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
                 "status": st.status,
                 "deposition_time_s": st.deposition_time_s,
                 "deposition_at_rest": st.deposition_at_rest,
+                "deposited_as": st.deposited_as,
                 "initial_height_mm": None if st.initial_height_m is None else st.initial_height_m * 1e3,
                 "density_scale": world.loading.density_scale,
                 "deposition_gravity_scale": world.deposition.gravity_scale,
@@ -161,6 +189,7 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None) -> Compac
         info=info,
         psd=_columns(tables.psd, PSD_COLUMNS, ("world",)),
         generations=_columns(tables.generations, GENERATION_COLUMNS, ("world", "generation", "count")),
+        deposits=[st.deposit for st in states],
     )
 
 
@@ -222,7 +251,7 @@ def _stop_all(sim: Simulation, states: list[WorldProgress], why: str) -> None:
         st.phase = DONE
 
 
-def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, largest_radius) -> None:
+def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, largest_radius, deposit_only: bool) -> None:
     dep = world.deposition
     # the grain table of a world still depositing may have grown through another world's breakage
     g = sim.model.grain_rows
@@ -230,13 +259,53 @@ def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, lar
     at_rest = rep.time_s[w] >= st.fall_time_s and v_rms < dep.rest_velocity_m_s
     if not (at_rest or rep.time_s[w] >= dep.max_time_s):
         return
+    if deposit_only:
+        st.deposit = Deposit(world.name, sim.world_grain_state(w), float(rep.time_s[w]), at_rest)
+        st.deposition_at_rest, st.deposition_time_s = at_rest, float(rep.time_s[w])
+        st.status, st.phase = "deposited", DONE
+        sim.freeze(w)
+        return
+    _start_loading(sim, w, world, st, float(rep.time_s[w]), at_rest, largest_radius)
+
+
+def _start_loading(sim, w, world, st: WorldProgress, time_s: float, at_rest: bool, largest_radius) -> None:
+    """End of deposition: physical gravity, and the platen just above the highest grain moving
+    down at the loading velocity."""
     st.deposition_at_rest = at_rest
-    st.deposition_time_s = float(rep.time_s[w])
-    sim.set_gravity(w, (0.0, 0.0, -dep.gravity_m_s2))
+    st.deposition_time_s = time_s
+    sim.set_gravity(w, (0.0, 0.0, -world.deposition.gravity_m_s2))
     top = _grain_tops(sim)[w]
     sim.set_platen(w, height_m=top + 0.1 * largest_radius, velocity_m_s=-world.loading.platen_velocity_m_s)
-    st.load_start_time_s = float(rep.time_s[w])
+    st.load_start_time_s = time_s
     st.phase = LOAD
+
+
+def deposition_groups(worlds) -> list[list[int]]:
+    """Indices of the worlds that share a deposition, in groups; the first of a group deposits.
+
+    ``[deposition] share`` says which worlds may share:
+
+    - ``none``: every world deposits itself;
+    - ``identical``: worlds that would deposit exactly alike (same packing seed, container,
+      grains, deposition and contact sections, and density scale; breakage acts only in
+      loading): the same result for less work;
+    - ``packing``: as ``identical``, but a variant made by ``derive_world`` deposits with the
+      contact law of the world it was derived from (``WorldConfig.deposition_contact``), and its
+      own contact and breakage properties act from the start of loading. This is PFC's practice
+      of preparing one specimen and assigning the test's properties to it; it gives the
+      variants of one sample common random numbers (see ``diagnose``).
+    """
+    def section(ns):
+        return tuple(sorted((k, v) for k, v in vars(ns).items() if k != "share"))
+
+    groups: dict[tuple, list[int]] = {}
+    for w, world in enumerate(worlds):
+        mode = world.deposition.share
+        key = ("none", w) if mode == "none" else (
+            mode, world.seed, section(world.container), section(world.grains), section(world.deposition),
+            world.loading.density_scale, section(world.deposition_contact))
+        groups.setdefault(key, []).append(w)
+    return list(groups.values())
 
 
 def _loading_check(sim, w, world, st, rep, levels, area, original_count, tables: _Tables) -> None:

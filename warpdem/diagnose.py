@@ -7,8 +7,9 @@ different packing seeds; residuals are whitened by sqrt(sigma^2 + model_sigma^2)
 diagnose: for every catalogued effect that is off (and whose prerequisites are on), the model
 runs across the effect's prior at a small design (``points`` values for one parameter, a Latin
 hypercube for two), all as worlds of one state, spread over Dask workers when a client is
-given. Design runs share the baseline's packing seed (common random numbers), so their
-differences are the effect's and not the packing's. An emulator (thin-plate radial basis
+given. Design runs share the packing seed of the first baseline replica (common random
+numbers): their differences from it are the effect's and not the packing's, and are added to
+the replicas' mean. An emulator (thin-plate radial basis
 functions through the design, per measured point) is fitted to the data with a bounded
 least-squares solver; the effect is scored by
 
@@ -20,7 +21,8 @@ least-squares solver; the effect is scored by
 Effects are ranked by delta-BIC. "No effect needed" when chi2_0 / n is inside the chi-square
 95 % band of pure noise, or no effect improves BIC by at least ``CLEAR_MARGIN``.
 
-calibrate: the same emulator fit for one effect, then the model is run at the fitted values
+calibrate: the same emulator fit for one effect, refined by running the model at the fit and
+adding that run to the design (``refine`` rounds); then the model is run at the fitted values
 and at the prior's centre (with replicas) to report the real misfit before, at the prior and
 after, with the fitted values and their 1-sigma uncertainty from the fit's Jacobian.
 """
@@ -33,7 +35,7 @@ import numpy as np
 from scipy import optimize, stats
 from scipy.interpolate import RBFInterpolator
 
-from .batch import run_variants
+from .batch import merge, run_variants
 from .compare import Comparison, ModelCurves, compare, stress_ranges
 from .effects import EFFECTS, Effect
 from .measurements import Measurements
@@ -136,18 +138,31 @@ def diagnose(scenario: Scenario, data: Measurements, design: Design | None = Non
 
 
 def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Design | None = None, replicas: int = 3,
-              device: str = "cpu", client=None, runner=run_variants, **design_args) -> Calibration:
-    """Fit ``effect``'s parameters to ``data``; run the model at the fit and at the prior centre."""
+              device: str = "cpu", client=None, runner=run_variants, refine: int = 2, **design_args) -> Calibration:
+    """Fit ``effect``'s parameters to ``data``; run the model at the fit and at the prior centre.
+
+    ``refine`` rounds of sequential design: the model is run at the fitted values (on the
+    design's packing), the run joins the design, and the emulator is fitted again, so the fit
+    does not rest on interpolation between design points far from it."""
     if design is None or effect not in design.points:
         design = run_design(scenario, names=[effect], replicas=replicas, device=device, client=client, runner=runner, **design_args)
     e = design.effects[effect]
+    base = scenario.worlds[0]
     baseline = compare(design.model, data, design.replicas)
     fit = _Fit(design, data, baseline)
     u_best, u_sigma, history, _ = fit.least_squares(effect)
+    for k in range(refine):
+        if np.min(np.linalg.norm(design.points[effect][0] - u_best, axis=1)) < 1e-3:
+            break  # the fit sits on a design run already: nothing to learn, and the RBF needs distinct points
+        values = [p.from_unit(u) for p, u in zip(e.parameters, u_best)]
+        run = runner(scenario, [derive_world(base, f"{effect}-refine-{k}", base.seed, e.overrides(values))], device=device, client=client)
+        design = _with_design_point(design, effect, u_best, run)
+        fit = _Fit(design, data, baseline)
+        u_best, u_sigma, more, _ = fit.least_squares(effect)
+        history += more
     values = {p.field: float(p.from_unit(u)) for p, u in zip(e.parameters, u_best)}
     sigma = {p.field: float(_value_sigma(p, u, s)) for p, u, s in zip(e.parameters, u_best, u_sigma)}
     prior = {p.field: p.centre for p in e.parameters}
-    base = scenario.worlds[0]
     worlds = [derive_world(base, f"{tag}-{k}", base.seed + k, e.overrides(list(v.values())))
               for tag, v in (("prior", prior), ("fit", values)) for k in range(replicas)]
     runs = runner(scenario, worlds, device=device, client=client)
@@ -171,12 +186,17 @@ class _Fit:
     def _emulator(self, name: str):
         unit, worlds = self.design.points[name]
         obs, stress, diameter = self._where
-        values = np.zeros((len(worlds), self.n))
+        # baseline replica 0 shares the design runs' packing (common random numbers): the
+        # difference is the effect's alone, and added to the replicas' mean it is the model
+        # with the effect, free of that one packing's scatter
+        same_packing = self.design.replicas[0]
+        values = np.zeros((len(worlds) + 1, self.n))
         for o in np.unique(obs):
             sel = obs == o
-            values[:, sel] = self.design.model.values(o, stress[sel], diameter[sel], worlds)
-        # a design run that stopped short has no value at a point: use the baseline there
-        values = np.where(np.isfinite(values), values, self.model0)
+            values[:, sel] = self.design.model.values(o, stress[sel], diameter[sel], [same_packing, *worlds])
+        change = values[1:] - values[0]
+        # a design run that stopped short has no value at a point: no change there
+        values = self.model0 + np.where(np.isfinite(change), change, 0.0)
         return RBFInterpolator(unit, values, kernel="thin_plate_spline", degree=1), unit, values
 
     def least_squares(self, name: str):
@@ -230,6 +250,14 @@ class _Fit:
                 if weight > best:
                     best, where = weight, f"{o}, {label}"
         return where
+
+
+def _with_design_point(design: Design, effect: str, unit_point: np.ndarray, run: ModelCurves) -> Design:
+    """``design`` with the one-world ``run`` at ``unit_point`` added to ``effect``'s points."""
+    unit, worlds = design.points[effect]
+    index = len(design.model.world_names)
+    points = {**design.points, effect: (np.vstack([unit, np.atleast_2d(unit_point)]), [*worlds, index])}
+    return Design(merge([design.model, run]), design.replicas, points, design.effects)
 
 
 def _unit_design(dims: int, points: int, seed: int) -> np.ndarray:

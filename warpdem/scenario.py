@@ -83,6 +83,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "gravity_scale": Field(float, 1.0, positive=True, doc="gravity factor while depositing (1 = physical)"),
         "rest_velocity_m_s": Field(float, 0.005, positive=True, doc="rms grain speed below which the deposit is at rest"),
         "max_time_s": Field(float, 0.5, positive=True),
+        "share": Field(
+            str, "identical", choices=("none", "identical", "packing"),
+            doc="worlds that deposit once and each load a copy: none; identical (would deposit alike); packing (as identical, deposited with the contact law of the world a variant was derived from)",
+        ),
     },
     "loading": {
         "platen_velocity_m_s": Field(float, 0.05, positive=True),
@@ -126,6 +130,16 @@ class WorldConfig:
     deposition: SimpleNamespace
     loading: SimpleNamespace
     breakage: SimpleNamespace
+    # the contact law of the world this one was derived from (derive_world): with
+    # [deposition] share = "packing" the world is deposited with it, as that world was
+    prepared_contact: SimpleNamespace | None = None
+
+    @property
+    def deposition_contact(self) -> SimpleNamespace:
+        """The contact law the world deposits with (see ``[deposition] share``)."""
+        if self.deposition.share == "packing" and self.prepared_contact is not None:
+            return self.prepared_contact
+        return self.contact
 
 
 @dataclass
@@ -306,7 +320,8 @@ class _Locator:
 
 def derive_world(world: WorldConfig, name: str, seed: int, overrides: dict | None = None) -> WorldConfig:
     """A copy of ``world`` named ``name`` with packing ``seed`` and ``{"section.field": value}``
-    overrides, checked like a scenario file's fields."""
+    overrides, checked like a scenario file's fields. It remembers ``world``'s contact law as
+    the one it is prepared with under ``[deposition] share = "packing"``."""
     sections = {s: dict(vars(getattr(world, s))) for s in WORLD_SECTIONS}
     for dotted, value in (overrides or {}).items():
         section, _, field = dotted.partition(".")
@@ -316,4 +331,5 @@ def derive_world(world: WorldConfig, name: str, seed: int, overrides: dict | Non
     where = _Locator("", f"world {name!r}")
     for section in WORLD_SECTIONS:
         _check_section(sections[section], section, where, None)
-    return WorldConfig(name=name, seed=seed, **{s: SimpleNamespace(**sections[s]) for s in WORLD_SECTIONS})
+    prepared = world.prepared_contact if world.prepared_contact is not None else SimpleNamespace(**vars(world.contact))
+    return WorldConfig(name=name, seed=seed, **{s: SimpleNamespace(**sections[s]) for s in WORLD_SECTIONS}, prepared_contact=prepared)

@@ -20,6 +20,27 @@ from .types import GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, gro
 
 
 @dataclass
+class WorldGrainState:
+    """Everything that carries one world's grains from step to step, detached from its
+    Simulation: per-grain arrays in the world's grain order, contact partners as indices within
+    the world (-1: none), and the world's clock. ``Simulation.set_world_grain_state`` puts it
+    into a world of another Simulation with the same grains, which then steps on bitwise as
+    this one would have."""
+
+    shape: np.ndarray
+    scale_m: np.ndarray
+    arrays: dict[str, np.ndarray]  # pos, quat, vel, omega, angular_momentum, wall_shear, wall_roll
+    partner: np.ndarray  # [grain, slot] partner index within the world
+    shear: np.ndarray
+    roll: np.ndarray
+    count: np.ndarray
+    time_s: float
+
+
+GRAIN_STATE_ARRAYS = ("pos", "quat", "vel", "omega", "angular_momentum", "wall_shear", "wall_roll")
+
+
+@dataclass
 class IntervalReport:
     """Per-world means over the steps since the last report (SI), and the state at its end."""
 
@@ -308,6 +329,51 @@ class Simulation:
         """Force of the grains on each wall (N), [world, wall, xyz], of the last step."""
         return self.data.wall_force_last.numpy()
 
+    def world_grain_state(self, world: int) -> WorldGrainState:
+        """A copy of world ``world``'s grain state (see WorldGrainState)."""
+        m, d = self.model, self.data
+        rows = np.flatnonzero(m.grain_rows.world == world)
+        local = np.full(m.capacity, -1, dtype=np.int64)
+        local[rows] = np.arange(len(rows))
+        current = d.contacts[d.step % 2]  # the table the last step wrote and the next one reads
+        partner = current.partner.numpy()[rows]
+        return WorldGrainState(
+            shape=m.grain_rows.shape[rows].copy(), scale_m=m.grain_rows.scale[rows].copy(),
+            arrays={name: getattr(d, name).numpy()[rows].copy() for name in GRAIN_STATE_ARRAYS},
+            partner=np.where(partner >= 0, local[np.maximum(partner, 0)], -1),
+            shear=current.shear.numpy()[rows], roll=current.roll.numpy()[rows], count=current.count.numpy()[rows],
+            time_s=float(d.time.numpy()[world]),
+        )
+
+    def set_world_grain_state(self, world: int, state: WorldGrainState) -> None:
+        """Make world ``world`` continue from ``state``, taken from a world with the same grains
+        (shapes and sizes, in the same order) in this or another Simulation."""
+        m, d = self.model, self.data
+        rows = np.flatnonzero(m.grain_rows.world == world)
+        g = m.grain_rows
+        if len(rows) != len(state.shape) or np.any(g.shape[rows] != state.shape) or not np.allclose(g.scale[rows], state.scale_m, rtol=1e-12, atol=0.0):
+            raise ValueError(f"world {world}: its grains differ from those of the state to set (count, shapes or sizes)")
+        while d.contacts[0].partner.shape[1] < state.partner.shape[1]:
+            self.grow_contact_slots()
+        for name, values in state.arrays.items():
+            array = getattr(d, name).numpy()
+            array[rows] = values
+            getattr(d, name).assign(array)
+        slots = state.partner.shape[1]
+        current = d.contacts[d.step % 2]
+        for name, values in (("partner", np.where(state.partner >= 0, rows[np.maximum(state.partner, 0)], -1)),
+                             ("shear", state.shear), ("roll", state.roll)):
+            array = getattr(current, name).numpy()
+            array[rows] = -1 if name == "partner" else 0.0
+            array[rows, :slots] = values
+            getattr(current, name).assign(array)
+        count = current.count.numpy()
+        count[rows] = state.count
+        current.count.assign(count)
+        clock = d.time.numpy()
+        clock[world] = state.time_s
+        d.time.assign(clock)
+
     def contact_overflow(self) -> int:
         """Contacts found since the last growth that did not fit a grain's contact list."""
         return int(self.data.overflow.numpy()[0])
@@ -377,4 +443,4 @@ def _launch_end_step(m: Model, d: Data) -> None:
     )
 
 
-__all__ = ["Simulation", "IntervalReport", "stable_time_step", "BOTTOM_WALL", "PLATEN_WALL"]
+__all__ = ["Simulation", "IntervalReport", "WorldGrainState", "stable_time_step", "BOTTOM_WALL", "PLATEN_WALL"]
