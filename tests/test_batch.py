@@ -3,7 +3,7 @@ import numpy as np
 import pytest
 
 from helpers import TINY_CUP
-from warpdem.batch import local_client, run_variants
+from warpdem.batch import close_client, local_client, run_variants
 from warpdem.scenario import derive_world, parse_scenario
 
 
@@ -19,9 +19,7 @@ def test_dask_workers_match_one_state():
     try:
         spread = run_variants(scenario, worlds, client=client)
     finally:
-        cluster = client.cluster
-        client.close()
-        cluster.close()
+        close_client(client)
     assert spread.world_names == alone.world_names == [w.name for w in worlds]
     for k in range(5):
         a, b = alone.curves["world"] == k, spread.curves["world"] == k

@@ -70,3 +70,11 @@ def local_client(workers: int):
 
     cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None)
     return Client(cluster)
+
+
+def close_client(client) -> None:
+    """Close ``client`` and, if it started one, its LocalCluster (an existing cluster stays up)."""
+    cluster = getattr(client, "cluster", None)
+    client.close()
+    if cluster is not None:
+        cluster.close()

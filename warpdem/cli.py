@@ -136,10 +136,9 @@ class _Workers:
 
     def __exit__(self, *exc):
         if self.client is not None:
-            cluster = getattr(self.client, "cluster", None)
-            self.client.close()
-            if cluster is not None:
-                cluster.close()
+            from .batch import close_client
+
+            close_client(self.client)
 
 
 def _study_inputs(args):
@@ -158,6 +157,12 @@ def _study_inputs(args):
     return scenario, data, effects, out, json
 
 
+def _check_effects(names, effects, label: str) -> None:
+    unknown = [n for n in names if n not in effects]
+    if unknown:
+        raise ValueError(f"{label}: unknown {', '.join(unknown)} (catalogue: {', '.join(effects)})")
+
+
 def cmd_diagnose(args) -> int:
     from .diagnose import diagnose, diagnosis_report, run_design
     from .plots import plot_diagnosis
@@ -166,9 +171,7 @@ def cmd_diagnose(args) -> int:
     scenario, data, effects, out, json = _study_inputs(args)
     if args.effects:
         names = [n.strip() for n in args.effects.split(",") if n.strip()]
-        unknown = [n for n in names if n not in effects]
-        if unknown:
-            raise ValueError(f"--effects {args.effects}: unknown {', '.join(unknown)} (catalogue: {', '.join(effects)})")
+        _check_effects(names, effects, f"--effects {args.effects}")
         effects = {n: effects[n] for n in names}
     with _Workers(args) as client:
         design = run_design(scenario, effects, replicas=args.replicas, points=args.points, device=args.device, client=client)
@@ -190,8 +193,7 @@ def cmd_calibrate(args) -> int:
     from .results import atomic_write_text
 
     scenario, data, effects, out, json = _study_inputs(args)
-    if args.effect not in effects:
-        raise ValueError(f"--effect {args.effect}: unknown (catalogue: {', '.join(effects)})")
+    _check_effects([args.effect], effects, f"--effect {args.effect}")
     with _Workers(args) as client:
         design = run_design(scenario, effects, names=[args.effect], replicas=args.replicas, points=args.points,
                             device=args.device, client=client)

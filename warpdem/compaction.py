@@ -67,8 +67,7 @@ class Deposit:
     """A world's grains at the end of its deposition, for other worlds to load."""
 
     world_name: str
-    grains: WorldGrainState
-    time_s: float
+    grains: WorldGrainState  # its clock, grains.time_s, is when deposition ended
     at_rest: bool
 
 
@@ -136,7 +135,7 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None, deposits:
     for w, deposit in (deposits or {}).items():
         sim.set_world_grain_state(w, deposit.grains)
         states[w].deposited_as = deposit.world_name
-        _start_loading(sim, w, worlds[w], states[w], deposit.time_s, deposit.at_rest, largest[w])
+        _start_loading(sim, w, worlds[w], states[w], deposit.grains.time_s, deposit.at_rest, largest[w])
 
     breaker = Breaker([breakage_of(w) for w in worlds], seed=scenario.run.seed)
     sim.report()
@@ -260,7 +259,7 @@ def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, lar
     if not (at_rest or rep.time_s[w] >= dep.max_time_s):
         return
     if deposit_only:
-        st.deposit = Deposit(world.name, sim.world_grain_state(w), float(rep.time_s[w]), at_rest)
+        st.deposit = Deposit(world.name, sim.world_grain_state(w), at_rest)
         st.deposition_at_rest, st.deposition_time_s = at_rest, float(rep.time_s[w])
         st.status, st.phase = "deposited", DONE
         sim.freeze(w)

@@ -263,13 +263,9 @@ class Simulation:
             "angular_momentum": world_angular_momentum(quat, np.asarray(omega).reshape(k, 3), new.inertia * scales[:, None]),
         }
         for name, v in values.items():
-            arr = getattr(d, name).numpy()
-            arr[rows] = v
-            getattr(d, name).assign(arr)
+            _assign_rows(getattr(d, name), rows, v)
         for history in (d.wall_shear, d.wall_roll):
-            values = history.numpy()
-            values[rows] = 0.0
-            history.assign(values)
+            _assign_rows(history, rows, 0.0)
         for table in d.contacts:
             partner, count = table.partner.numpy(), table.count.numpy()
             count[rows] = 0
@@ -337,9 +333,9 @@ class Simulation:
         local[rows] = np.arange(len(rows))
         current = d.contacts[d.step % 2]  # the table the last step wrote and the next one reads
         partner = current.partner.numpy()[rows]
-        return WorldGrainState(
-            shape=m.grain_rows.shape[rows].copy(), scale_m=m.grain_rows.scale[rows].copy(),
-            arrays={name: getattr(d, name).numpy()[rows].copy() for name in GRAIN_STATE_ARRAYS},
+        return WorldGrainState(  # indexing by rows copies
+            shape=m.grain_rows.shape[rows], scale_m=m.grain_rows.scale[rows],
+            arrays={name: getattr(d, name).numpy()[rows] for name in GRAIN_STATE_ARRAYS},
             partner=np.where(partner >= 0, local[np.maximum(partner, 0)], -1),
             shear=current.shear.numpy()[rows], roll=current.roll.numpy()[rows], count=current.count.numpy()[rows],
             time_s=float(d.time.numpy()[world]),
@@ -356,23 +352,15 @@ class Simulation:
         while d.contacts[0].partner.shape[1] < state.partner.shape[1]:
             self.grow_contact_slots()
         for name, values in state.arrays.items():
-            array = getattr(d, name).numpy()
-            array[rows] = values
-            getattr(d, name).assign(array)
-        slots = state.partner.shape[1]
+            _assign_rows(getattr(d, name), rows, values)
         current = d.contacts[d.step % 2]
-        for name, values in (("partner", np.where(state.partner >= 0, rows[np.maximum(state.partner, 0)], -1)),
-                             ("shear", state.shear), ("roll", state.roll)):
-            array = getattr(current, name).numpy()
-            array[rows] = -1 if name == "partner" else 0.0
-            array[rows, :slots] = values
-            getattr(current, name).assign(array)
-        count = current.count.numpy()
-        count[rows] = state.count
-        current.count.assign(count)
-        clock = d.time.numpy()
-        clock[world] = state.time_s
-        d.time.assign(clock)
+        slots = current.partner.shape[1]
+        pad = ((0, 0), (0, slots - state.partner.shape[1]))  # this table may have more slots
+        _assign_rows(current.partner, rows, np.pad(np.where(state.partner >= 0, rows[np.maximum(state.partner, 0)], -1), pad, constant_values=-1))
+        _assign_rows(current.shear, rows, np.pad(state.shear, pad + ((0, 0),)))
+        _assign_rows(current.roll, rows, np.pad(state.roll, pad + ((0, 0),)))
+        _assign_rows(current.count, rows, state.count)
+        _assign_rows(d.time, [world], state.time_s)
 
     def contact_overflow(self) -> int:
         """Contacts found since the last growth that did not fit a grain's contact list."""
@@ -395,6 +383,13 @@ class Simulation:
         for name in ("contact_force", "contact_torque", "contact_point"):
             setattr(d, name, wp.zeros(d.contacts[0].partner.shape, dtype=getattr(d, name).dtype, device=self.model.device))
         d.overflow.zero_()
+
+
+def _assign_rows(array: wp.array, rows, values) -> None:
+    """``array[rows] = values`` for a Warp array, through a host copy."""
+    host = array.numpy()
+    host[rows] = values
+    array.assign(host)
 
 
 def _launch_contact_forces(m: Model, d: Data, read, write) -> None:
