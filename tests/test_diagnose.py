@@ -101,3 +101,12 @@ def test_fatigue_is_not_tried_without_breakage():
     d = diagnose(scenario, data, run_design(scenario, PRIORS, replicas=3, points=5, runner=analytic_model))
     skipped = {s.effect: s.status for s in d.scores if s.status != "scored"}
     assert skipped == {"static_fatigue": "not tried: needs breakage on"}
+
+
+def test_a_chosen_effect_may_need_one_left_out():
+    """diagnose over static fatigue alone (``--effects static_fatigue``): its prerequisite,
+    breakage, is on in the scenario though not among the chosen effects, so it is tried."""
+    scenario, data = _measure(STRONG, {"breakage.fatigue_time_s": 3e-3})
+    chosen = {"static_fatigue": PRIORS["static_fatigue"]}
+    d = diagnose(scenario, data, run_design(scenario, chosen, replicas=3, points=5, runner=analytic_model))
+    assert [s.effect for s in d.scores] == ["static_fatigue"] and d.missing == "static_fatigue", diagnosis_report(d)

@@ -114,8 +114,9 @@ def run_design(scenario: Scenario, effects: dict[str, Effect] | None = None, nam
 
 
 def applicable(base, effects: dict[str, Effect]) -> list[str]:
-    """Effects that are off in ``base`` and whose prerequisites are on."""
-    return [n for n, e in effects.items() if not e.is_on(base) and all(effects[r].is_on(base) for r in e.requires)]
+    """Effects that are off in ``base`` and whose prerequisites are on. A prerequisite need not
+    be among ``effects`` (a chosen few): whether it is on is looked up in the catalogue."""
+    return [n for n, e in effects.items() if not e.is_on(base) and all(EFFECTS[r].is_on(base) for r in e.requires)]
 
 
 def diagnose(scenario: Scenario, data: Measurements, design: Design | None = None, **design_args) -> Diagnosis:
