@@ -22,7 +22,7 @@ STRONG = "[grains]\ncount = 100\n[breakage]\nenabled = true\nsigma_lim0_MPa = 5.
 NO_BREAKAGE = "[grains]\ncount = 100\n"
 
 
-def analytic_model(scenario, worlds, device="cpu", client=None) -> ModelCurves:
+def analytic_model(scenario, worlds, device="cpu", client=None, deposits=None) -> ModelCurves:
     curves = {k: [] for k in ("world", "stress_MPa", "porosity_percent", "particle_count", "broken_percent")}
     for w, world in enumerate(worlds):
         scatter = np.random.default_rng(1000 + world.seed).normal(0.0, 0.2, len(LEVELS))

@@ -3,9 +3,12 @@ rolling resistance on (plus noise) are handed to diagnose and calibrate with bot
 
 The cup is CI-sized (40 grains, loaded to 5 MPa), so every variant loads one shared deposit
 (``[deposition] share = "packing"``): the variants and the measured "truth" differ only by the
-effect, and each costs only its loading (about 4 s). Breakage and static fatigue are left to
-the analytic stand-in (test_diagnose): in a 40-grain cup one break collapses the sample, and
-the response to the strength is not smooth enough for a 5-point design.
+effect, and each costs only its loading (about 4 s). The model's own scatter is that of
+perturbed replicas of the one packing (``scatter="perturbed"``): a 40-grain cup answers a change
+of 1e-4 in wall friction by up to several measurement sigmas at low stress, and the misfit must
+allow for that chaos. Breakage and static fatigue are left to the analytic stand-in
+(test_diagnose): in a 40-grain cup one break collapses the sample, and the response to the
+strength is not smooth enough for a 5-point design.
 """
 import numpy as np
 import pytest
@@ -23,6 +26,7 @@ CUP = (TINY_CUP.replace("platen_velocity_m_s = 0.25", "platen_velocity_m_s = 0.0
 EFFECTS_TRIED = {name: EFFECTS[name] for name in ("wall_friction", "rolling_resistance")}
 SIGMA = {"porosity": 0.3, "bottom_to_platen_stress_ratio": 0.02}
 STRESSES_MPA = np.arange(0.5, 5.01, 0.5)
+REPLICAS = 4
 HIDDEN = {"wall_friction": {"contact.wall_friction": 0.4}, "rolling_resistance": {"contact.rolling_friction": 0.35}}
 
 
@@ -33,10 +37,10 @@ def study():
     base = scenario.worlds[0]
     truths = [derive_world(base, f"truth-{name}", base.seed, values) for name, values in HIDDEN.items()]
 
-    def runner(scenario, worlds, device="cpu", client=None):
-        return run_variants(scenario, list(worlds) + truths, device=device)  # truths after the design
+    def runner(scenario, worlds, device="cpu", client=None, deposits=None):
+        return run_variants(scenario, list(worlds) + truths, device=device, deposits=deposits)  # truths after the design
 
-    design = run_design(scenario, EFFECTS_TRIED, replicas=1, points=5, runner=runner)
+    design = run_design(scenario, EFFECTS_TRIED, replicas=REPLICAS, points=5, runner=runner, scatter="perturbed")
     first_truth = len(design.model.world_names) - len(truths)
     data = {name: synthetic_measurements(design.model, first_truth + k, STRESSES_MPA, SIGMA, seed=11 + k)
             for k, name in enumerate(HIDDEN)}
@@ -47,22 +51,20 @@ def study():
 @pytest.mark.parametrize("effect", list(HIDDEN))
 def test_dem_hidden_effect_is_found_recovered_and_fitted(study, effect):
     """Ranked first with delta-BIC < -10 and a matching signature; calibrate's fitted value
-    within a tenth of the prior's width of the truth; the model re-run at the fit has under a
-    fifth of the misfit it had with the effect off.
-
-    Not asserted here: the misfit at the fit down to the noise band (the stand-in tests do).
-    A 40-grain cup answers a small change of a contact parameter chaotically, by about 1.5
-    measurement sigmas per point, so even a run next to the true value sits above the band."""
+    within 3 of its stated 1-sigma uncertainties of the truth, that uncertainty under a tenth of
+    the prior's width (a vague fit does not pass); the model re-run at the fit is at the noise
+    level (chi2/n below the chi-square 95 % band's top) and has under a fifth of the misfit it
+    had with the effect off."""
     scenario, design, data = study
     d = diagnose(scenario, data[effect], design)
     report = diagnosis_report(d)
     assert d.missing == effect and d.scores[0].delta_bic < -10 and d.scores[0].signature_cosine > 0.6, report
-    fit = calibrate(scenario, data[effect], effect, design, replicas=1)
+    fit = calibrate(scenario, data[effect], effect, design, replicas=REPLICAS)
     text = report + calibration_report(fit)
     (field, true), = HIDDEN[effect].items()
     prior, = EFFECTS[effect].parameters
-    assert abs(fit.values[field] - true) < 0.1 * (prior.high - prior.low), text
-    assert fit.after.chi2_per_point < 0.2 * fit.before.chi2_per_point, text
+    assert abs(fit.values[field] - true) < 3 * fit.sigma[field] and fit.sigma[field] < 0.1 * (prior.high - prior.low), text
+    assert fit.after.at_noise_level() and fit.after.chi2_per_point < 0.2 * fit.before.chi2_per_point, text
 
 
 def test_dem_without_hidden_effect_needs_none(study):

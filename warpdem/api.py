@@ -6,7 +6,7 @@ import time
 
 import warp as wp
 
-from .compaction import CompactionResult, Deposit, deposition_groups, run_compaction
+from .compaction import CompactionResult, Deposit, DepositCache, deposition_groups, run_compaction
 from .results import write_run
 from .sample import build_simulation
 from .scenario import Scenario, load_scenario
@@ -27,17 +27,20 @@ def resolve_device(device: str | None) -> str:
     return device
 
 
-def run_scenario(scenario: Scenario | str, device: str | None = None, out_dir=None, progress=None) -> CompactionResult:
+def run_scenario(scenario: Scenario | str, device: str | None = None, out_dir=None, progress=None,
+                 deposits: DepositCache | None = None) -> CompactionResult:
     """Build, deposit and load every world of a scenario; optionally write ``out_dir``.
 
     ``progress(sim, states)`` is called after every check (see ``compaction.run_compaction``).
+    ``deposits``: a cache of deposits from earlier runs; worlds that may share a deposition
+    load a cached one, and the deposits this run makes are added to it.
     The result's ``curves`` are numpy columns; ``result.simulation`` is the final Simulation.
     """
     if not isinstance(scenario, Scenario):
         scenario = load_scenario(scenario)
     device = resolve_device(device)
     start = time.perf_counter()
-    deposits = _shared_deposits(scenario, device, progress, start)
+    deposits = _shared_deposits(scenario, device, progress, start, deposits)
     sim = build_simulation(scenario, device)
     result = run_compaction(sim, scenario, progress, deposits, started_at=start)
     wall = time.perf_counter() - start
@@ -48,14 +51,25 @@ def run_scenario(scenario: Scenario | str, device: str | None = None, out_dir=No
     return result
 
 
-def _shared_deposits(scenario: Scenario, device: str, progress, started_at: float) -> dict[int, Deposit]:
-    """When some worlds share a deposition: deposit the first world of every group (a state of
-    those alone, so that loading then starts everywhere at once); world index -> its Deposit."""
+def _shared_deposits(scenario: Scenario, device: str, progress, started_at: float,
+                     cache: DepositCache | None) -> dict[int, Deposit]:
+    """When some worlds share a deposition, or a cache is given: deposit the first world of
+    every group that the cache does not hold (a state of those alone, so that loading then
+    starts everywhere at once); world index -> its Deposit."""
     groups = deposition_groups(scenario.worlds)
-    if len(groups) == len(scenario.worlds):
+    if cache is None and len(groups) == len(scenario.worlds):
         return {}
-    first = dataclasses.replace(scenario, worlds=[dataclasses.replace(scenario.worlds[g[0]], contact=scenario.worlds[g[0]].deposition_contact)
-                                                  for g in groups])
-    made = run_compaction(build_simulation(first, device), first, progress, deposit_only=True, started_at=started_at).deposits
-    # a deposit the wall time limit cut short is not shared: its worlds stop in the next stage
-    return {w: made[k] for k, g in enumerate(groups) if made[k] is not None for w in g}
+    cache = DepositCache() if cache is None else cache
+    found = {k: cache.get(device, scenario.worlds[g[0]]) for k, g in enumerate(groups)}
+    todo = [k for k, d in found.items() if d is None]
+    if todo:
+        first = dataclasses.replace(scenario, worlds=[
+            dataclasses.replace(scenario.worlds[groups[k][0]], contact=scenario.worlds[groups[k][0]].deposition_contact) for k in todo])
+        made = run_compaction(build_simulation(first, device), first, progress, deposit_only=True, started_at=started_at).deposits
+        for k, deposit in zip(todo, made):
+            # a deposit the wall time limit cut short is neither shared nor kept: its worlds
+            # stop in the next stage
+            if deposit is not None:
+                found[k] = deposit
+                cache.put(device, scenario.worlds[groups[k][0]], deposit)
+    return {w: found[k] for k, g in enumerate(groups) if found[k] is not None for w in g}

@@ -11,25 +11,34 @@ import dataclasses
 
 import numpy as np
 
+from .compaction import DepositCache
 from .compare import ModelCurves
 from .scenario import Scenario
 
 
-def run_state(scenario: Scenario, worlds, device: str = "cpu") -> ModelCurves:
-    """Run ``worlds`` (WorldConfigs) as the worlds of one state; their curves."""
+def run_state(scenario: Scenario, worlds, device: str = "cpu", deposits: DepositCache | None = None) -> ModelCurves:
+    """Run ``worlds`` (WorldConfigs) as the worlds of one state; their curves. ``deposits``:
+    see ``api.run_scenario``."""
     from .api import run_scenario
 
-    result = run_scenario(dataclasses.replace(scenario, worlds=list(worlds)), device=device)
+    result = run_scenario(dataclasses.replace(scenario, worlds=list(worlds)), device=device, deposits=deposits)
     return ModelCurves.from_result(result)
 
 
-def run_variants(scenario: Scenario, worlds, device: str = "cpu", client=None, worlds_per_state: int | None = None) -> ModelCurves:
+def _run_state_remote(scenario: Scenario, worlds, device: str, deposits: DepositCache | None):
+    """``run_state`` on a Dask worker: the worker's copy of the cache comes back with the curves."""
+    return run_state(scenario, worlds, device, deposits), deposits
+
+
+def run_variants(scenario: Scenario, worlds, device: str = "cpu", client=None, worlds_per_state: int | None = None,
+                 deposits: DepositCache | None = None) -> ModelCurves:
     """Every variant's curves. Without ``client`` all run as one state here; with a Dask
     ``distributed.Client`` the states (``worlds_per_state`` worlds each, default: one state
-    per worker) run on its workers."""
+    per worker) run on its workers. ``deposits``: a cache of deposits, used and added to (see
+    ``api.run_scenario``)."""
     worlds = list(worlds)
     if client is None:
-        return run_state(scenario, worlds, device)
+        return run_state(scenario, worlds, device, deposits)
     if worlds_per_state is None:
         workers = max(len(client.scheduler_info()["workers"]), 1)
         worlds_per_state = -(-len(worlds) // workers)
@@ -37,8 +46,13 @@ def run_variants(scenario: Scenario, worlds, device: str = "cpu", client=None, w
     # Dealt round-robin: neighbouring variants (one effect's design) cost alike, and a state
     # runs until its slowest world is done, so spreading each family evens out the states.
     groups = [list(range(len(worlds)))[k::states] for k in range(states)]
-    futures = client.map(run_state, [scenario] * states, [[worlds[i] for i in g] for g in groups], [device] * states, pure=False)
-    merged = merge(client.gather(futures))
+    futures = client.map(_run_state_remote, [scenario] * states, [[worlds[i] for i in g] for g in groups],
+                         [device] * states, [deposits] * states, pure=False)
+    parts = client.gather(futures)
+    if deposits is not None:
+        for _, made in parts:
+            deposits.update(made)
+    merged = merge([curves for curves, _ in parts])
     return reorder(merged, [i for g in groups for i in g])
 
 

@@ -174,7 +174,8 @@ def cmd_diagnose(args) -> int:
         _check_effects(names, effects, f"--effects {args.effects}")
         effects = {n: effects[n] for n in names}
     with _Workers(args) as client:
-        design = run_design(scenario, effects, replicas=args.replicas, points=args.points, device=args.device, client=client)
+        design = run_design(scenario, effects, replicas=args.replicas, points=args.points, device=args.device, client=client,
+                            scatter=args.scatter)
     d = diagnose(scenario, data, design)
     text = diagnosis_report(d)
     rows = [{k: v for k, v in vars(s).items() if k != "signature"} for s in d.scores]
@@ -196,7 +197,7 @@ def cmd_calibrate(args) -> int:
     _check_effects([args.effect], effects, f"--effect {args.effect}")
     with _Workers(args) as client:
         design = run_design(scenario, effects, names=[args.effect], replicas=args.replicas, points=args.points,
-                            device=args.device, client=client)
+                            device=args.device, client=client, scatter=args.scatter)
         c = calibrate(scenario, data, args.effect, design, replicas=args.replicas, device=args.device, client=client)
     text = calibration_report(c)
     atomic_write_text(out / "calibration.md", text)
@@ -214,7 +215,11 @@ def _study_arguments(p) -> None:
     p.add_argument("scenario", help="scenario TOML file: its first world is the model")
     p.add_argument("measurements", help="tidy CSV: observable,stress_MPa,diameter_mm,value,sigma,source")
     p.add_argument("--out", required=True, help="report directory")
-    p.add_argument("--replicas", type=int, default=3, help="packing seeds for the model's own scatter (default 3)")
+    p.add_argument("--replicas", type=int, default=3, help="runs of the model for its own scatter (default 3)")
+    p.add_argument("--scatter", choices=("packing", "perturbed"), default="packing",
+                   help="how replicas differ: packing seeds (scatter between samples: measurements on a real sample), or "
+                        "one packing perturbed by 1e-6 of a grain radius (chaos alone: data made by the model on its packing); "
+                        "default packing")
     p.add_argument("--points", type=int, default=5, help="design points per effect (default 5)")
     p.add_argument("--prior", action="append", metavar="FIELD=LOW:HIGH", help="replace an effect's prior range (repeatable)")
     p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE", help="override a scenario field")

@@ -46,6 +46,9 @@ CURVE_COLUMNS = (
 )
 
 DEPOSIT, LOAD, DONE = "deposit", "load", "done"
+# A perturbed replica's grains move by this fraction of their radius: far below any overlap
+# (about 1e-3 of the radius under load), yet granular flow amplifies it to a different path.
+PERTURBATION = 1e-6
 
 
 @dataclass
@@ -269,7 +272,14 @@ def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, lar
 
 def _start_loading(sim, w, world, st: WorldProgress, time_s: float, at_rest: bool, largest_radius) -> None:
     """End of deposition: physical gravity, and the platen just above the highest grain moving
-    down at the loading velocity."""
+    down at the loading velocity; the grains displaced by PERTURBATION of their radius when the
+    world asks (``[loading] perturbation_seed``)."""
+    if world.loading.perturbation_seed:
+        rows = sim.model.grain_rows
+        radius = rows.bound_radius[rows.world == w]
+        direction = np.random.default_rng(world.loading.perturbation_seed).normal(size=(len(radius), 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        sim.displace(w, PERTURBATION * radius[:, None] * direction)
     st.deposition_at_rest = at_rest
     st.deposition_time_s = time_s
     sim.set_gravity(w, (0.0, 0.0, -world.deposition.gravity_m_s2))
@@ -279,10 +289,10 @@ def _start_loading(sim, w, world, st: WorldProgress, time_s: float, at_rest: boo
     st.phase = LOAD
 
 
-def deposition_groups(worlds) -> list[list[int]]:
-    """Indices of the worlds that share a deposition, in groups; the first of a group deposits.
+def deposition_key(world) -> tuple | None:
+    """What a world's deposition depends on, or None when it deposits itself (``share = none``).
 
-    ``[deposition] share`` says which worlds may share:
+    ``[deposition] share`` says which worlds may share a deposition:
 
     - ``none``: every world deposits itself;
     - ``identical``: worlds that would deposit exactly alike (same packing seed, container,
@@ -294,17 +304,45 @@ def deposition_groups(worlds) -> list[list[int]]:
       of preparing one specimen and assigning the test's properties to it; it gives the
       variants of one sample common random numbers (see ``diagnose``).
     """
+    mode = world.deposition.share
+    if mode == "none":
+        return None
+
     def section(ns):
         return tuple(sorted((k, v) for k, v in vars(ns).items() if k != "share"))
 
+    return (mode, world.seed, section(world.container), section(world.grains), section(world.deposition),
+            world.loading.density_scale, section(world.deposition_contact))
+
+
+def deposition_groups(worlds) -> list[list[int]]:
+    """Indices of the worlds that share a deposition (equal ``deposition_key``), in groups; the
+    first of a group deposits."""
     groups: dict[tuple, list[int]] = {}
     for w, world in enumerate(worlds):
-        mode = world.deposition.share
-        key = ("none", w) if mode == "none" else (
-            mode, world.seed, section(world.container), section(world.grains), section(world.deposition),
-            world.loading.density_scale, section(world.deposition_contact))
-        groups.setdefault(key, []).append(w)
+        key = deposition_key(world)
+        groups.setdefault(("none", w) if key is None else key, []).append(w)
     return list(groups.values())
+
+
+@dataclass
+class DepositCache:
+    """Deposits kept across runs, by device and ``deposition_key``: diagnose and calibrate load
+    one packing in many runs, and deposit it once. Plain data, so it travels to Dask workers."""
+
+    made: dict[tuple, Deposit] = field(default_factory=dict)
+
+    def get(self, device: str, world) -> Deposit | None:
+        key = deposition_key(world)
+        return None if key is None else self.made.get((device, key))
+
+    def put(self, device: str, world, deposit: Deposit) -> None:
+        key = deposition_key(world)
+        if key is not None:
+            self.made[(device, key)] = deposit
+
+    def update(self, other: DepositCache) -> None:
+        self.made.update(other.made)
 
 
 def _loading_check(sim, w, world, st, rep, levels, area, original_count, tables: _Tables) -> None:

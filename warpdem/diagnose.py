@@ -1,7 +1,9 @@
 """Which physical effect is missing, and what value it takes: diagnose and calibrate.
 
-The model is the scenario's first world. Its own scatter comes from ``replicas`` runs with
-different packing seeds; residuals are whitened by sqrt(sigma^2 + model_sigma^2) (see
+The model is the scenario's first world. Its own scatter comes from ``replicas`` runs that
+differ by packing seed (``scatter="packing"``, for measurements on another sample) or only by a
+perturbation of one packing (``"perturbed"``, for data the model made on its own packing: the
+chaos of granular flow); residuals are whitened by sqrt(sigma^2 + model_sigma^2) (see
 ``compare``). Baseline misfit chi2_0 over n points.
 
 diagnose: for every catalogued effect that is off (and whose prerequisites are on), the model
@@ -9,9 +11,9 @@ runs across the effect's prior at a small design (``points`` values for one para
 hypercube for two), all as worlds of one state, spread over Dask workers when a client is
 given. Design runs share the packing seed of the first baseline replica (common random
 numbers): their differences from it are the effect's and not the packing's, and are added to
-the replicas' mean. An emulator (thin-plate radial basis
-functions through the design, per measured point) is fitted to the data with a bounded
-least-squares solver; the effect is scored by
+the replicas' mean. An emulator (thin-plate radial basis functions through the design, per
+measured point, smoothed as far as leave-one-out prediction says the runs' own noise needs) is
+fitted to the data with a bounded least-squares solver; the effect is scored by
 
 - the misfit it removes, 100 (chi2_0 - chi2_e) / chi2_0;
 - delta-BIC = chi2_e - chi2_0 + p ln n, charging for its p parameters;
@@ -24,7 +26,8 @@ Effects are ranked by delta-BIC. "No effect needed" when chi2_0 / n is inside th
 calibrate: the same emulator fit for one effect, refined by running the model at the fit and
 adding that run to the design (``refine`` rounds); then the model is run at the fitted values
 and at the prior's centre (with replicas) to report the real misfit before, at the prior and
-after, with the fitted values and their 1-sigma uncertainty from the fit's Jacobian.
+after, with the fitted values and their 1-sigma uncertainty from the fit's Jacobian. Every run
+after the design loads the design's deposits (``Design.deposits``) instead of depositing again.
 """
 from __future__ import annotations
 
@@ -36,12 +39,20 @@ from scipy import optimize, stats
 from scipy.interpolate import RBFInterpolator
 
 from .batch import merge, run_variants
+from .compaction import DepositCache
 from .compare import Comparison, ModelCurves, compare, stress_ranges
 from .effects import EFFECTS, Effect
 from .measurements import Measurements
 from .scenario import Scenario, derive_world
 
 CLEAR_MARGIN = 10.0  # delta-BIC below -10: "very strong" evidence (Kass & Raftery)
+# How the model's replicas differ, i.e. which of its own scatter the misfit allows for:
+SCATTER = {
+    "packing": "packing seeds: the scatter between samples, for measurements on another sample",
+    "perturbed": "one packing, grains displaced by 1e-6 of their radius when loading starts: the chaos of "
+                 "granular flow alone, for measurements made by the model on its own packing",
+}
+SMOOTHING = (0.0, 1e-4, 1e-3, 1e-2, 1e-1, 1.0)  # emulator smoothing tried by leave-one-out
 
 
 @dataclass
@@ -52,6 +63,8 @@ class Design:
     replicas: list[int]  # world indices of the baseline replicas
     points: dict[str, tuple[np.ndarray, list[int]]]  # effect -> (unit design (P, p), world indices)
     effects: dict[str, Effect]
+    scatter: str = "packing"  # how the replicas differ: see SCATTER
+    deposits: DepositCache = field(default_factory=DepositCache)  # for later runs on the same packings
 
 
 @dataclass
@@ -91,15 +104,20 @@ class Calibration:
 
 
 def run_design(scenario: Scenario, effects: dict[str, Effect] | None = None, names=None, replicas: int = 3,
-               points: int = 5, device: str = "cpu", client=None, seed: int = 0, runner=run_variants) -> Design:
-    """Baseline replicas plus design runs of the named (default: every applicable) effects.
+               points: int = 5, device: str = "cpu", client=None, seed: int = 0, runner=run_variants,
+               scatter: str = "packing") -> Design:
+    """Baseline replicas (differing as ``scatter`` says, see SCATTER) plus design runs of the
+    named (default: every applicable) effects.
 
-    ``runner(scenario, worlds, device=, client=)`` runs WorldConfigs and returns their curves
-    (default ``batch.run_variants``; tests pass an analytic stand-in)."""
+    ``runner(scenario, worlds, device=, client=, deposits=)`` runs WorldConfigs and returns
+    their curves (default ``batch.run_variants``; tests pass an analytic stand-in); the design
+    keeps its deposit cache for calibrate's runs."""
     effects = EFFECTS if effects is None else effects
     base = scenario.worlds[0]
     names = applicable(base, effects) if names is None else list(names)
-    worlds = [derive_world(base, f"baseline-{k}", base.seed + k) for k in range(replicas)]
+    if scatter not in SCATTER:
+        raise ValueError(f"scatter must be one of {', '.join(SCATTER)}, not {scatter!r}")
+    worlds = _replicas(base, "baseline", {}, replicas, scatter)
     layout = {}
     for name in names:
         effect = effects[name]
@@ -109,8 +127,9 @@ def run_design(scenario: Scenario, effects: dict[str, Effect] | None = None, nam
             values = [p.from_unit(x) for p, x in zip(effect.parameters, u)]
             worlds.append(derive_world(base, f"{name}-{i}", base.seed, effect.overrides(values)))
         layout[name] = (unit, list(range(first, len(worlds))))
-    model = runner(scenario, worlds, device=device, client=client)
-    return Design(model, list(range(replicas)), layout, effects)
+    deposits = DepositCache()
+    model = runner(scenario, worlds, device=device, client=client, deposits=deposits)
+    return Design(model, list(range(replicas)), layout, effects, scatter, deposits)
 
 
 def applicable(base, effects: dict[str, Effect]) -> list[str]:
@@ -156,7 +175,8 @@ def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Desig
         if np.min(np.linalg.norm(design.points[effect][0] - u_best, axis=1)) < 1e-3:
             break  # the fit sits on a design run already: nothing to learn, and the RBF needs distinct points
         values = [p.from_unit(u) for p, u in zip(e.parameters, u_best)]
-        run = runner(scenario, [derive_world(base, f"{effect}-refine-{k}", base.seed, e.overrides(values))], device=device, client=client)
+        run = runner(scenario, [derive_world(base, f"{effect}-refine-{k}", base.seed, e.overrides(values))],
+                     device=device, client=client, deposits=design.deposits)
         design = _with_design_point(design, effect, u_best, run)
         fit = _Fit(design, data, baseline)
         u_best, u_sigma, more, _ = fit.least_squares(effect)
@@ -164,9 +184,9 @@ def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Desig
     values = {p.field: float(p.from_unit(u)) for p, u in zip(e.parameters, u_best)}
     sigma = {p.field: float(_value_sigma(p, u, s)) for p, u, s in zip(e.parameters, u_best, u_sigma)}
     prior = {p.field: p.centre for p in e.parameters}
-    worlds = [derive_world(base, f"{tag}-{k}", base.seed + k, e.overrides(list(v.values())))
-              for tag, v in (("prior", prior), ("fit", values)) for k in range(replicas)]
-    runs = runner(scenario, worlds, device=device, client=client)
+    worlds = [w for tag, v in (("prior", prior), ("fit", values))
+              for w in _replicas(base, tag, e.overrides(list(v.values())), replicas, design.scatter)]
+    runs = runner(scenario, worlds, device=device, client=client, deposits=design.deposits)
     at_prior = compare(runs, data, range(replicas))
     after = compare(runs, data, range(replicas, 2 * replicas))
     return Calibration(effect, values, sigma, baseline, at_prior, after, prior, history)
@@ -198,7 +218,7 @@ class _Fit:
         change = values[1:] - values[0]
         # a design run that stopped short has no value at a point: no change there
         values = self.model0 + np.where(np.isfinite(change), change, 0.0)
-        return RBFInterpolator(unit, values, kernel="thin_plate_spline", degree=1), unit, values
+        return _smooth_emulator(unit, values, self.scale), unit, values
 
     def least_squares(self, name: str):
         """Best unit parameters, their 1-sigma, the emulated chi2/n of every evaluation, and
@@ -258,7 +278,36 @@ def _with_design_point(design: Design, effect: str, unit_point: np.ndarray, run:
     unit, worlds = design.points[effect]
     index = len(design.model.world_names)
     points = {**design.points, effect: (np.vstack([unit, np.atleast_2d(unit_point)]), [*worlds, index])}
-    return Design(merge([design.model, run]), design.replicas, points, design.effects)
+    return Design(merge([design.model, run]), design.replicas, points, design.effects, design.scatter, design.deposits)
+
+
+def _replicas(base, tag: str, overrides: dict, count: int, scatter: str) -> list:
+    """``count`` replicas of ``base`` with ``overrides``; replica 0 is ``base``'s own packing."""
+    if scatter == "packing":
+        return [derive_world(base, f"{tag}-{k}", base.seed + k, overrides) for k in range(count)]
+    return [derive_world(base, f"{tag}-{k}", base.seed, {**overrides, "loading.perturbation_seed": k}) for k in range(count)]
+
+
+def _smooth_emulator(unit: np.ndarray, values: np.ndarray, scale: np.ndarray) -> RBFInterpolator:
+    """Thin-plate spline through the design (unit points (P, p) -> values (P, n)), smoothed by
+    the SMOOTHING value of least leave-one-out error (whitened by ``scale``). A DEM curve is
+    noisy in its parameters too (granular flow is chaotic): an interpolant would follow that
+    noise, put kinks at the design points and make the fit's Jacobian meaningless there."""
+    def rbf(keep, smoothing):
+        return RBFInterpolator(unit[keep], values[keep], kernel="thin_plate_spline", degree=1, smoothing=smoothing)
+
+    everything = np.ones(len(unit), dtype=bool)
+    if len(unit) <= unit.shape[1] + 2:  # leave-one-out needs points to spare beyond the linear part
+        return rbf(everything, 0.0)
+    errors = []
+    for smoothing in SMOOTHING:
+        error = 0.0
+        for i in range(len(unit)):
+            keep = everything.copy()
+            keep[i] = False
+            error += float(np.sum(((rbf(keep, smoothing)(unit[i:i + 1])[0] - values[i]) / scale) ** 2))
+        errors.append(error)
+    return rbf(everything, SMOOTHING[int(np.argmin(errors))])
 
 
 def _unit_design(dims: int, points: int, seed: int) -> np.ndarray:

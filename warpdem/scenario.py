@@ -95,6 +95,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "record_every_MPa": Field(float, 5.0, positive=True),
         "density_scale": Field(float, 1.0, positive=True, doc="inertial mass factor (1 = physical)"),
         "max_time_s": Field(float, 1.0, positive=True, doc="give up loading after this time"),
+        "perturbation_seed": Field(int, 0, low=0, doc="seed of a displacement of every grain by a millionth of its "
+                                   "radius when loading starts (0: none): replicas of one packing that differ by the chaos of granular flow alone"),
     },
     "breakage": {
         "enabled": Field(bool, False, doc="cut grains whose contact-force stress exceeds their strength"),

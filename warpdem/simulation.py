@@ -304,6 +304,12 @@ class Simulation:
     def positions(self) -> np.ndarray:
         return self.data.pos.numpy()[: self.model.n_grains].copy()
 
+    def displace(self, world: int, displacement_m: np.ndarray) -> None:
+        """Move the grains of ``world`` by ``displacement_m`` (one row per grain of the world, in
+        grain-table order); velocities and contact histories are kept."""
+        rows = np.flatnonzero(self.model.grain_rows.world == world)
+        _assign_rows(self.data.pos, rows, self.positions()[rows] + displacement_m)
+
     def orientations(self) -> np.ndarray:
         return self.data.quat.numpy()[: self.model.n_grains].copy()
 
