@@ -19,6 +19,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .breakage import Breaker
+from .pores import pore_network
+from .voxels import simulation_pore_image
 from .measure import breakage_potential, generation_counts, percent_finer, relative_breakage
 from .sample import breakage_of
 from .scenario import Scenario
@@ -26,6 +28,8 @@ from .simulation import IntervalReport, Simulation, WorldGrainState
 
 PSD_COLUMNS = ("world", "stress_MPa", "diameter_mm", "percent_finer")
 GENERATION_COLUMNS = ("world", "stress_MPa", "generation", "count")
+PORE_COLUMNS = ("world", "stress_MPa", "pore_count", "throat_count", "mean_pore_radius_mm", "mean_throat_radius_mm",
+                "permeability_m2", "voxel_size_mm")
 PSD_SIZES = 16  # sieve sizes per record, log-spaced from the cut-off to the largest grain
 
 CURVE_COLUMNS = (
@@ -83,6 +87,7 @@ class CompactionResult:
     info: dict = field(default_factory=dict)
     psd: dict[str, np.ndarray] = field(default_factory=dict)
     generations: dict[str, np.ndarray] = field(default_factory=dict)
+    pores: dict[str, np.ndarray] | None = None  # PORE_COLUMNS, when the run extracts pore networks
     deposits: list[Deposit | None] = field(default_factory=list)  # per world, of deposit_only runs
 
     def world(self, index: int) -> dict[str, np.ndarray]:
@@ -124,7 +129,7 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None, deposits:
     area = np.array([c.bottom_area_m2 for c in model.containers])
     levels = [record_levels(w) for w in worlds]
     states = [WorldProgress() for _ in worlds]
-    tables = _Tables(sim, worlds)
+    tables = _Tables(sim, worlds, scenario.run)
 
     top = _grain_tops(sim)
     largest = np.zeros(n_worlds)
@@ -191,18 +196,22 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None, deposits:
         info=info,
         psd=_columns(tables.psd, PSD_COLUMNS, ("world",)),
         generations=_columns(tables.generations, GENERATION_COLUMNS, ("world", "generation", "count")),
+        pores=_columns(tables.pores, PORE_COLUMNS, ("world", "pore_count", "throat_count")) if tables.voxel_m > 0 else None,
         deposits=[st.deposit for st in states],
     )
 
 
 class _Tables:
-    """Rows recorded at each level: curves, PSD and generations, per world."""
+    """Rows recorded at each level: curves, PSD, generations and (``run.pore_voxel_size_mm``)
+    the pore network, per world."""
 
-    def __init__(self, sim: Simulation, worlds):
+    def __init__(self, sim: Simulation, worlds, run):
         g = sim.model.grain_rows
         self.curves: list[tuple] = []
         self.psd: list[tuple] = []
         self.generations: list[tuple] = []
+        self.pores: list[tuple] = []
+        self.voxel_m, self.permeability = run.pore_voxel_size_mm * 1e-3, run.pore_permeability
         self.cutoff = [w.breakage.min_fragment_diameter_mm * 1e-3 for w in worlds]
         self.sizes, self.initial_potential = [], []
         for w, cutoff in enumerate(self.cutoff):
@@ -222,6 +231,10 @@ class _Tables:
             self.psd.append((w, stress_MPa, size * 1e3, finer))
         for gen, n in zip(*generation_counts(g.generation[in_world])):
             self.generations.append((w, stress_MPa, int(gen), int(n)))
+        if self.voxel_m > 0:
+            net = pore_network(simulation_pore_image(sim, w, self.voxel_m), self.permeability)
+            self.pores.append((w, stress_MPa, net.pore_count, net.throat_count, net.mean_pore_radius_m * 1e3,
+                               net.mean_throat_radius_m * 1e3, net.permeability_m2, self.voxel_m * 1e3))
 
 
 def _columns(rows: list[tuple], names, integer) -> dict[str, np.ndarray]:

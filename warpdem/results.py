@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PSD_COLUMNS, CompactionResult
+from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, CompactionResult
 from .scenario import WORLD_SECTIONS
 
 
@@ -92,7 +92,8 @@ def resolved_scenario(scenario) -> dict:
 
 
 def write_run(out_dir, result: CompactionResult, scenario, device: str, wall_time_s: float) -> None:
-    """Write ``curves.csv``, ``psd.csv``, ``generations.csv`` and ``run.json`` into ``out_dir``."""
+    """Write ``curves.csv``, ``psd.csv``, ``generations.csv``, ``pores.csv`` (when the run
+    extracted pore networks) and ``run.json`` into ``out_dir``."""
     out_dir = Path(out_dir)
     run = {
         "scenario_path": str(scenario.path),
@@ -110,6 +111,8 @@ def write_run(out_dir, result: CompactionResult, scenario, device: str, wall_tim
     atomic_write_text(out_dir / "curves.csv", table_csv(result.curves, CURVE_COLUMNS))
     atomic_write_text(out_dir / "psd.csv", table_csv(result.psd, PSD_COLUMNS))
     atomic_write_text(out_dir / "generations.csv", table_csv(result.generations, GENERATION_COLUMNS))
+    if result.pores is not None:
+        atomic_write_text(out_dir / "pores.csv", table_csv(result.pores, PORE_COLUMNS))
     atomic_write_text(out_dir / "run.json", json.dumps(run, indent=2, default=_json_default) + "\n")
 
 

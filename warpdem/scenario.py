@@ -47,6 +47,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "dt_safety": Field(float, 0.2, positive=True, high=1.0, doc="time step as a fraction of the critical one"),
         "contact_slots": Field(int, 32, low=4, doc="candidate neighbours kept per grain (grows if exceeded)"),
         "max_wall_time_s": Field(float, 0.0, low=0.0, doc="stop every world after this wall time, keeping its records (0 = no limit)"),
+        "pore_voxel_size_mm": Field(float, 0.0, low=0.0, doc="pore network (pores.csv) at every recorded level, voxelised at this size (0 = none)"),
+        "pore_permeability": Field(bool, True, doc="with the pore network, its Stokes permeability along z (the slow part)"),
     },
     "container": {
         "kind": Field(str, "cylinder", choices=("cylinder", "box")),

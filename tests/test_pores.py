@@ -1,0 +1,90 @@
+"""Pore network (PoreSpy SNOW2) and Stokes permeability (OpenPNM) on images of known pores."""
+import numpy as np
+
+from warpdem.pores import pore_network
+from warpdem.shapes import sphere_shape
+from warpdem.types import Container
+from warpdem.voxels import PoreImage, pore_image
+
+VOXEL_M = 1e-5
+
+
+def _image(pore):
+    return PoreImage(pore, np.ones(pore.shape, dtype=bool), VOXEL_M, np.zeros(3))
+
+
+def test_two_cavities_and_a_channel():
+    """Two spherical cavities of radius 12 voxels joined by a channel of radius 4: 2 pores of
+    equal-volume radius 12 voxels (within 5 %: each has half the channel too), 1 throat of
+    inscribed radius 4 voxels (within half a voxel)."""
+    i, j, k = np.indices((80, 40, 40))
+    pore = (((i - 20) ** 2 + (j - 20) ** 2 + (k - 20) ** 2 <= 144) | ((i - 60) ** 2 + (j - 20) ** 2 + (k - 20) ** 2 <= 144)
+            | (((j - 20) ** 2 + (k - 20) ** 2 <= 16) & (i > 20) & (i < 60)))
+    net = pore_network(_image(pore), permeability=False)
+    assert (net.pore_count, net.throat_count) == (2, 1)
+    assert abs(net.mean_pore_radius_m / (12 * VOXEL_M) - 1.0) < 0.05
+    assert abs(net.mean_throat_radius_m - 4 * VOXEL_M) < 0.5 * VOXEL_M
+
+
+def test_tube_permeability_follows_poiseuille():
+    """A straight tube of radius R along z through solid: K = pi R^4 / (8 A) (Poiseuille over
+    the image's cross-section A). The network model (pyramids and cuboids conduits) is within a
+    factor of 2.5 of it (it overestimates a uniform tube: one pore and its two half-conduits),
+    and its R^4 scaling holds within 15 % between R = 4 and 6 voxels."""
+    shape = (30, 30, 60)
+    i, j, _ = np.indices(shape)
+    k = {}
+    for radius in (4, 6):
+        net = pore_network(_image((i - 15) ** 2 + (j - 15) ** 2 <= radius**2))
+        poiseuille = np.pi * (radius * VOXEL_M) ** 4 / 8 / (shape[0] * shape[1] * VOXEL_M**2)
+        assert 1 / 2.5 < net.permeability_m2 / poiseuille < 2.5, (radius, net.permeability_m2, poiseuille)
+        k[radius] = net.permeability_m2
+    assert abs(k[6] / k[4] / 1.5**4 - 1.0) < 0.15, k
+
+
+def test_a_closed_cavity_does_not_conduct():
+    """Pores that reach neither face: counted, with zero permeability."""
+    i, j, k = np.indices((30, 30, 30))
+    net = pore_network(_image((i - 15) ** 2 + (j - 15) ** 2 + (k - 15) ** 2 <= 64))
+    assert net.pore_count == 1 and net.permeability_m2 == 0.0
+
+
+def test_packing_image_to_network():
+    """A voxelised simple cubic packing of 27 icospheres: the 8 cavities between them and the
+    ones along the walls make the pores; the pore space spans the sample, so K > 0, and below
+    the Kozeny-Carman bound for its porosity and grain size (K_KC = d^2 n^3 / (180 (1-n)^2))
+    times ten."""
+    shape = sphere_shape(1)
+    d = 1e-3
+    scale = d / (2.0 * shape.bound_radius)
+    centres = (np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3) + 0.5) * d
+    centres[:, :2] -= 1.5 * d
+    image = pore_image([shape], np.zeros(27, dtype=int), np.full(27, scale), centres, np.tile((0.0, 0.0, 0.0, 1.0), (27, 1)),
+                       Container("box", height_m=3 * d, size_x_m=3 * d, size_y_m=3 * d), 3 * d, d / 20)
+    net = pore_network(image)
+    n = image.porosity
+    assert net.pore_count >= 8 and net.throat_count >= net.pore_count - 1
+    assert 0.0 < net.permeability_m2 < 10 * d**2 * n**3 / (180 * (1 - n) ** 2), net.permeability_m2
+
+
+def test_a_run_writes_pores_csv_that_compare_reads(tmp_path):
+    """``run.pore_voxel_size_mm`` extracts the network at every recorded level: pores.csv has
+    the documented columns and a row per level, its permeability falls as the sample is
+    loaded (the pore space shrinks), and compare reads its observables."""
+    from helpers import TINY_CUP
+    from warpdem.api import run_scenario
+    from warpdem.compare import ModelCurves
+    from warpdem.results import read_curves
+    from warpdem.scenario import parse_scenario
+
+    scenario = parse_scenario(TINY_CUP.replace("check_interval = 100", "check_interval = 100\npore_voxel_size_mm = 0.06"))
+    result = run_scenario(scenario, device="cpu", out_dir=tmp_path)
+    pores = read_curves(tmp_path / "pores.csv")
+    header = (tmp_path / "pores.csv").read_text().splitlines()[0]
+    assert header == "world,stress_MPa,pore_count,throat_count,mean_pore_radius_mm,mean_throat_radius_mm,permeability_m2,voxel_size_mm"
+    np.testing.assert_allclose(pores["stress_MPa"], result.curves["stress_MPa"])
+    assert np.all(pores["pore_count"] > 0) and np.all(pores["voxel_size_mm"] == 0.06)
+    assert pores["permeability_m2"][-1] < pores["permeability_m2"][0]
+    model = ModelCurves.from_run_dir(tmp_path)
+    values = model.values("pore_count", pores["stress_MPa"], np.full(len(pores["stress_MPa"]), np.nan), [0])[0]
+    np.testing.assert_allclose(values, pores["pore_count"])

@@ -1,0 +1,52 @@
+"""Voxelising a packing against analytic volumes and porosities."""
+import numpy as np
+
+from warpdem.shapes import box_shape, sphere_shape
+from warpdem.types import Container, quat_to_matrix
+from warpdem.voxels import pore_image
+
+IDENTITY = (0.0, 0.0, 0.0, 1.0)
+
+
+def test_one_grain_has_its_volume_and_its_turned_extent():
+    """A 1 x 0.5 x 0.25 mm brick, turned, at 1/50 mm per voxel: solid volume equal to the
+    brick's within 1 %, and its height in z that of the turned brick (sum of |R_zi| e_i)
+    within two voxels."""
+    extents = np.array([1e-3, 0.5e-3, 0.25e-3])
+    shape = box_shape(extents * 1e3)
+    q = np.array([0.3, -0.2, 0.5, 0.8])
+    q /= np.linalg.norm(q)
+    voxel = 2e-5
+    image = pore_image([shape], [0], [1e-3], [[0.0, 0.0, 1e-3]], [q],
+                       Container("box", height_m=2e-3, size_x_m=2e-3, size_y_m=2e-3), 2e-3, voxel)
+    solid = image.sample & ~image.pore
+    assert abs(solid.sum() * voxel**3 / np.prod(extents) - 1.0) < 0.01
+    layers = np.flatnonzero(solid.any(axis=(0, 1)))
+    height = (layers[-1] - layers[0] + 1) * voxel
+    expected = np.abs(quat_to_matrix(q[None])[0][2]) @ extents
+    assert abs(height - expected) < 2 * voxel, (height, expected)
+
+
+def test_simple_cubic_packing_porosity():
+    """27 icospheres on a cubic lattice of their diameter in a box of 3 x 3 x 3 diameters:
+    porosity 1 - 27 V / (27 D^3) with V the polyhedron's volume, within 0.005 at D/20."""
+    shape = sphere_shape(1)
+    d = 1e-3
+    scale = d / (2.0 * shape.bound_radius)  # vertices touch the neighbours'
+    centres = (np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3) + 0.5) * d
+    centres[:, :2] -= 1.5 * d
+    image = pore_image([shape], np.zeros(27, dtype=int), np.full(27, scale), centres, np.tile(IDENTITY, (27, 1)),
+                       Container("box", height_m=3 * d, size_x_m=3 * d, size_y_m=3 * d), 3 * d, d / 20)
+    exact = 1.0 - shape.volume * scale**3 / d**3
+    assert image.sample.all()
+    assert abs(image.porosity - exact) < 0.005, (image.porosity, exact)
+
+
+def test_cylinder_sample_is_the_disc_below_the_platen():
+    """An empty 4 mm cylinder with the platen at 1 mm: the sample voxels' volume is the
+    cylinder's within 1 %, and every one of them is pore."""
+    image = pore_image([sphere_shape(0)], [], [], np.zeros((0, 3)), np.zeros((0, 4)),
+                       Container("cylinder", height_m=5e-3, diameter_m=4e-3), 1e-3, 4e-5)
+    volume = image.sample.sum() * image.voxel_size_m**3
+    assert abs(volume / (np.pi * 4e-6 * 1e-3) - 1.0) < 0.01
+    assert image.porosity == 1.0

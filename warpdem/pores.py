@@ -1,0 +1,104 @@
+"""Pore structure of a voxelised sample: the pore network (PoreSpy's SNOW2 watershed) and the
+absolute permeability along the loading axis (OpenPNM Stokes flow on that network).
+
+Radii, as the paper reports them: a pore's radius is that of the sphere of its region's
+volume (``pore.equivalent_diameter`` / 2), a throat's that of the largest sphere in its
+constriction (``throat.inscribed_diameter`` / 2). Permeability: boundary pores are added on
+the two z faces only (the platen and the bottom plate), the pressure drop is imposed between
+them, and K = Q mu L / (A dP) with L the image's height plus the two boundary layers and A
+the sample's cross-section (its voxels' mean area per layer).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph  # noqa: F401 - makes sparse.csgraph available
+
+from .voxels import PoreImage
+
+BOUNDARY_VOXELS = 3  # PoreSpy's default boundary layer on each flow face
+WATER_VISCOSITY_PA_S = 1.0e-3  # K depends on neither: they are needed to run the flow
+PRESSURE_DROP_PA = 1.0
+
+
+@dataclass
+class PoreNetwork:
+    """The network of one image, in SI units."""
+
+    pore_count: int  # pores of the sample (boundary pores not counted)
+    throat_count: int  # throats between those pores
+    mean_pore_radius_m: float
+    mean_throat_radius_m: float
+    permeability_m2: float  # along z; 0 when no pore path joins the two faces
+    voxel_size_m: float
+    network: dict  # the OpenPNM-format dict from SNOW2, boundary pores included
+
+
+def pore_network(image: PoreImage, permeability: bool = True) -> PoreNetwork:
+    """Extract the pore network of ``image`` and (``permeability``) its Stokes permeability."""
+    import porespy as ps
+
+    pore = image.pore
+    if not pore.any():
+        raise ValueError("pore_network: the image has no pore voxels")
+    snow = ps.networks.snow2(pore, voxel_size=image.voxel_size_m, boundary_width=[0, 0, BOUNDARY_VOXELS])
+    net = snow.network
+    low, high = _faces(net["pore.coords"], image)
+    inner = ~(low | high)
+    conns = net["throat.conns"]
+    between_inner = inner[conns[:, 0]] & inner[conns[:, 1]] if len(conns) else np.zeros(0, dtype=bool)
+    return PoreNetwork(
+        pore_count=int(inner.sum()),
+        throat_count=int(between_inner.sum()),
+        mean_pore_radius_m=float(np.mean(net["pore.equivalent_diameter"][inner]) / 2) if inner.any() else 0.0,
+        mean_throat_radius_m=float(np.mean(net["throat.inscribed_diameter"][between_inner]) / 2) if between_inner.any() else 0.0,
+        permeability_m2=_permeability(net, image) if permeability else float("nan"),
+        voxel_size_m=image.voxel_size_m,
+        network=net,
+    )
+
+
+def _faces(coords: np.ndarray, image: PoreImage) -> tuple[np.ndarray, np.ndarray]:
+    """Which pores are boundary pores at the bottom and at the top: their centres lie in the
+    added layers. (SNOW2's own zmin/zmax labels mark every pore when no pore reaches a face.)"""
+    z = coords[:, 2] / image.voxel_size_m
+    return z < BOUNDARY_VOXELS, z > BOUNDARY_VOXELS + image.pore.shape[2]
+
+
+def _permeability(net: dict, image: PoreImage) -> float:
+    """Stokes-flow permeability along z of the SNOW2 network ``net`` (m^2)."""
+    import openpnm as op
+
+    # only the clusters of pores joined to both faces carry flow; the rest would make the
+    # system singular
+    bottom, top = _faces(net["pore.coords"], image)
+    conns = net["throat.conns"]
+    count = len(net["pore.coords"])
+    graph = sparse.coo_matrix((np.ones(len(conns)), (conns[:, 0], conns[:, 1])), shape=(count, count))
+    _, cluster = sparse.csgraph.connected_components(graph, directed=False)
+    spanning = np.intersect1d(cluster[bottom], cluster[top])
+    if not spanning.size:
+        return 0.0
+    pn = op.io.network_from_porespy(net)
+    op.topotools.trim(network=pn, pores=np.flatnonzero(~np.isin(cluster, spanning)))
+    pn["pore.diameter"] = pn["pore.equivalent_diameter"]
+    pn["throat.diameter"] = pn["throat.inscribed_diameter"]
+    pn["throat.spacing"] = pn["throat.total_length"]
+    pn.add_model(propname="throat.hydraulic_size_factors", model=op.models.geometry.hydraulic_size_factors.pyramids_and_cuboids)
+    pn.regenerate_models()
+    bottom, top = _faces(pn["pore.coords"], image)
+    inlet, outlet = np.flatnonzero(top), np.flatnonzero(bottom)
+    water = op.phase.Phase(network=pn)
+    water["pore.viscosity"] = WATER_VISCOSITY_PA_S
+    water.add_model(propname="throat.hydraulic_conductance", model=op.models.physics.hydraulic_conductance.generic_hydraulic)
+    water.regenerate_models()
+    flow = op.algorithms.StokesFlow(network=pn, phase=water)
+    flow.set_value_BC(pores=inlet, values=PRESSURE_DROP_PA)
+    flow.set_value_BC(pores=outlet, values=0.0)
+    flow.run()
+    rate = float(abs(flow.rate(pores=inlet)[0]))
+    length = (image.pore.shape[2] + 2 * BOUNDARY_VOXELS) * image.voxel_size_m
+    area = image.sample.sum() / image.sample.shape[2] * image.voxel_size_m**2
+    return rate * WATER_VISCOSITY_PA_S * length / (area * PRESSURE_DROP_PA)

@@ -1,0 +1,100 @@
+"""The pore space of a packing as a voxel image: the input of the pore-network extraction.
+
+A voxel is solid when its centre lies inside a grain (every grain is a convex polyhedron, so
+"inside" is "behind all of its face planes"); it belongs to the sample when its centre lies
+inside the container and between the bottom plate (z = 0) and the platen. The image spans the
+sample's bounding box; voxels of the box outside the sample (the corners around a cylinder)
+are neither pore nor sample. The test runs on the device, one thread per voxel, over a hash
+grid of the grains.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import warp as wp
+
+from warpdem.kernels import voxels as kernels
+from warpdem.kernels.precision import quat, scalar, vec3
+
+from .scene import shape_table
+from .shapes import Shape
+from .types import Container
+
+
+@dataclass
+class PoreImage:
+    """A voxelised sample. Index ``[i, j, k]`` is the voxel of centre
+    ``origin_m + voxel_size_m * (i + 1/2, j + 1/2, k + 1/2)``; z is the loading axis."""
+
+    pore: np.ndarray  # bool: pore space of the sample
+    sample: np.ndarray  # bool: inside the container, below the platen (pore or solid)
+    voxel_size_m: float
+    origin_m: np.ndarray
+
+    @property
+    def porosity(self) -> float:
+        """Pore voxels over sample voxels (fraction)."""
+        return float(self.pore.sum() / self.sample.sum())
+
+
+def solid_voxels(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, origin_m, shape_voxels, voxel_size_m: float,
+                 device: str = "cpu") -> np.ndarray:
+    """Bool image (``shape_voxels``) of the voxel centres inside any grain.
+
+    ``shapes``: the templates; per grain ``shape_index``, ``scale_m`` (m per shape unit),
+    ``pos_m`` (N, 3) and ``orientation`` (N, 4) quaternions (x, y, z, w); ``origin_m``: the
+    image's lower corner."""
+    shape_index = np.asarray(shape_index, dtype=np.int32)
+    scale_m = np.asarray(scale_m, dtype=np.float64)
+    table = shape_table(shapes, device)
+    bound = np.array([s.bound_radius for s in shapes])[shape_index] * scale_m
+    solid = wp.zeros(tuple(int(n) for n in shape_voxels), dtype=wp.uint8, device=device)
+    if len(shape_index) == 0:
+        return solid.numpy().astype(bool)
+    points = wp.array(np.asarray(pos_m, dtype=np.float64), dtype=vec3, device=device)
+    # cells of the largest grain's diameter: a query of that radius visits only the 27 cells about the voxel
+    dim = int(np.clip(np.ceil((2.0 * len(bound)) ** (1.0 / 3.0)), 8, 128))
+    grid = wp.HashGrid(dim, dim, dim, device=device, dtype=scalar)
+    grid.build(points, float(2.0 * bound.max()))
+    wp.launch(
+        kernels.mark_solid,
+        dim=solid.shape,
+        inputs=[table.plane_start, table.plane_count, table.plane_normal, table.plane_offset,
+                grid.id, wp.array(shape_index, dtype=wp.int32, device=device), wp.array(scale_m, dtype=scalar, device=device),
+                wp.array(bound, dtype=scalar, device=device), float(bound.max()), points,
+                wp.array(np.asarray(orientation, dtype=np.float64), dtype=quat, device=device),
+                vec3(*(float(x) for x in origin_m)), float(voxel_size_m)],
+        outputs=[solid],
+        device=device,
+    )
+    return solid.numpy().astype(bool)
+
+
+def pore_image(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, container: Container, platen_height_m: float,
+               voxel_size_m: float, device: str = "cpu") -> PoreImage:
+    """The sample below the platen in ``container`` (centred on the z axis, bottom plate at
+    z = 0) voxelised at ``voxel_size_m``; grains as in ``solid_voxels``."""
+    if not voxel_size_m > 0:
+        raise ValueError(f"voxel_size_m must be > 0, got {voxel_size_m}")
+    if container.kind == "cylinder":
+        half_x = half_y = 0.5 * container.diameter_m
+    else:
+        half_x, half_y = 0.5 * container.size_x_m, 0.5 * container.size_y_m
+    counts = np.maximum(np.round(np.array([2 * half_x, 2 * half_y, platen_height_m]) / voxel_size_m).astype(int), 1)
+    origin = np.array([-0.5 * counts[0] * voxel_size_m, -0.5 * counts[1] * voxel_size_m, 0.0])
+    centres = [origin[a] + voxel_size_m * (np.arange(counts[a]) + 0.5) for a in range(3)]
+    x, y = np.meshgrid(centres[0], centres[1], indexing="ij")
+    in_plan = container.contains_xy(np.column_stack([x.ravel(), y.ravel()]), np.zeros(x.size)).reshape(x.shape)
+    sample = np.broadcast_to((in_plan[:, :, None] & (centres[2] <= platen_height_m)[None, None, :]), tuple(counts)).copy()
+    solid = solid_voxels(shapes, shape_index, scale_m, pos_m, orientation, origin, counts, voxel_size_m, device)
+    return PoreImage(pore=sample & ~solid, sample=sample, voxel_size_m=float(voxel_size_m), origin_m=origin)
+
+
+def simulation_pore_image(sim, world: int, voxel_size_m: float) -> PoreImage:
+    """``pore_image`` of one world of a Simulation, as it stands."""
+    m = sim.model
+    rows = m.grain_rows.world == world
+    return pore_image(m.shapes, m.grain_rows.shape[rows], m.grain_rows.scale[rows], sim.positions()[rows],
+                      sim.orientations()[rows], m.containers[world], float(sim.platen_height()[world]), voxel_size_m,
+                      m.device)
