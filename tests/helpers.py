@@ -40,3 +40,20 @@ target_stress_MPa = 1.0
 record_every_MPa = 0.5
 density_scale = 100.0
 """
+
+
+def simple_cubic_image(diameter_m: float, voxel_m: float):
+    """27 icospheres (42 vertices) on a cubic lattice of spacing ``diameter_m``, vertices touching
+    the neighbours', in a box of 3 x 3 x 3 spacings with the platen on top, voxelised; and the
+    polyhedron's volume (m^3)."""
+    from warpdem.shapes import sphere_shape
+    from warpdem.voxels import pore_image
+
+    shape = sphere_shape(1)
+    scale = diameter_m / (2.0 * shape.bound_radius)
+    centres = (np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3) + 0.5) * diameter_m
+    centres[:, :2] -= 1.5 * diameter_m
+    side = 3 * diameter_m
+    image = pore_image([shape], np.zeros(27, dtype=int), np.full(27, scale), centres, np.tile((0.0, 0.0, 0.0, 1.0), (27, 1)),
+                       Container("box", height_m=side, size_x_m=side, size_y_m=side), side, voxel_m)
+    return image, shape.volume * scale**3

@@ -32,7 +32,8 @@ HIDDEN = {"wall_friction": {"contact.wall_friction": 0.4}, "rolling_resistance":
 
 @pytest.fixture(scope="module")
 def study():
-    """The design (baseline and 5 values of each effect) and the truths, as one state."""
+    """The design (4 perturbed baseline replicas and 5 values of each effect) and the truths,
+    as one state."""
     scenario = parse_scenario(CUP)
     base = scenario.worlds[0]
     truths = [derive_world(base, f"truth-{name}", base.seed, values) for name, values in HIDDEN.items()]

@@ -1,10 +1,9 @@
 """Pore network (PoreSpy SNOW2) and Stokes permeability (OpenPNM) on images of known pores."""
 import numpy as np
 
+from helpers import simple_cubic_image
 from warpdem.pores import pore_network
-from warpdem.shapes import sphere_shape
-from warpdem.types import Container
-from warpdem.voxels import PoreImage, pore_image
+from warpdem.voxels import PoreImage
 
 VOXEL_M = 1e-5
 
@@ -54,13 +53,8 @@ def test_packing_image_to_network():
     ones along the walls make the pores; the pore space spans the sample, so K > 0, and below
     the Kozeny-Carman bound for its porosity and grain size (K_KC = d^2 n^3 / (180 (1-n)^2))
     times ten."""
-    shape = sphere_shape(1)
     d = 1e-3
-    scale = d / (2.0 * shape.bound_radius)
-    centres = (np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3) + 0.5) * d
-    centres[:, :2] -= 1.5 * d
-    image = pore_image([shape], np.zeros(27, dtype=int), np.full(27, scale), centres, np.tile((0.0, 0.0, 0.0, 1.0), (27, 1)),
-                       Container("box", height_m=3 * d, size_x_m=3 * d, size_y_m=3 * d), 3 * d, d / 20)
+    image, _ = simple_cubic_image(d, d / 20)
     net = pore_network(image)
     n = image.porosity
     assert net.pore_count >= 8 and net.throat_count >= net.pore_count - 1

@@ -1,11 +1,10 @@
 """Voxelising a packing against analytic volumes and porosities."""
 import numpy as np
 
+from helpers import simple_cubic_image
 from warpdem.shapes import box_shape, sphere_shape
 from warpdem.types import Container, quat_to_matrix
 from warpdem.voxels import pore_image
-
-IDENTITY = (0.0, 0.0, 0.0, 1.0)
 
 
 def test_one_grain_has_its_volume_and_its_turned_extent():
@@ -30,14 +29,9 @@ def test_one_grain_has_its_volume_and_its_turned_extent():
 def test_simple_cubic_packing_porosity():
     """27 icospheres on a cubic lattice of their diameter in a box of 3 x 3 x 3 diameters:
     porosity 1 - 27 V / (27 D^3) with V the polyhedron's volume, within 0.005 at D/20."""
-    shape = sphere_shape(1)
     d = 1e-3
-    scale = d / (2.0 * shape.bound_radius)  # vertices touch the neighbours'
-    centres = (np.stack(np.meshgrid(*[np.arange(3)] * 3, indexing="ij"), -1).reshape(-1, 3) + 0.5) * d
-    centres[:, :2] -= 1.5 * d
-    image = pore_image([shape], np.zeros(27, dtype=int), np.full(27, scale), centres, np.tile(IDENTITY, (27, 1)),
-                       Container("box", height_m=3 * d, size_x_m=3 * d, size_y_m=3 * d), 3 * d, d / 20)
-    exact = 1.0 - shape.volume * scale**3 / d**3
+    image, volume = simple_cubic_image(d, d / 20)
+    exact = 1.0 - volume / d**3
     assert image.sample.all()
     assert abs(image.porosity - exact) < 0.005, (image.porosity, exact)
 

@@ -19,12 +19,12 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .breakage import Breaker
-from .pores import pore_network
-from .voxels import simulation_pore_image
 from .measure import breakage_potential, generation_counts, percent_finer, relative_breakage
+from .pores import pore_network
 from .sample import breakage_of
 from .scenario import Scenario
 from .simulation import IntervalReport, Simulation, WorldGrainState
+from .voxels import simulation_pore_image
 
 PSD_COLUMNS = ("world", "stress_MPa", "diameter_mm", "percent_finer")
 GENERATION_COLUMNS = ("world", "stress_MPa", "generation", "count")

@@ -13,8 +13,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy import sparse
-from scipy.sparse import csgraph  # noqa: F401 - makes sparse.csgraph available
+from scipy.sparse import coo_matrix, csgraph
 
 from .voxels import PoreImage
 
@@ -54,7 +53,7 @@ def pore_network(image: PoreImage, permeability: bool = True) -> PoreNetwork:
         throat_count=int(between_inner.sum()),
         mean_pore_radius_m=float(np.mean(net["pore.equivalent_diameter"][inner]) / 2) if inner.any() else 0.0,
         mean_throat_radius_m=float(np.mean(net["throat.inscribed_diameter"][between_inner]) / 2) if between_inner.any() else 0.0,
-        permeability_m2=_permeability(net, image) if permeability else float("nan"),
+        permeability_m2=_permeability(net, image, low, high) if permeability else float("nan"),
         voxel_size_m=image.voxel_size_m,
         network=net,
     )
@@ -67,17 +66,17 @@ def _faces(coords: np.ndarray, image: PoreImage) -> tuple[np.ndarray, np.ndarray
     return z < BOUNDARY_VOXELS, z > BOUNDARY_VOXELS + image.pore.shape[2]
 
 
-def _permeability(net: dict, image: PoreImage) -> float:
-    """Stokes-flow permeability along z of the SNOW2 network ``net`` (m^2)."""
+def _permeability(net: dict, image: PoreImage, bottom: np.ndarray, top: np.ndarray) -> float:
+    """Stokes-flow permeability along z of the SNOW2 network ``net`` (m^2), whose boundary
+    pores at the two faces are ``bottom`` and ``top`` (bool per pore)."""
     import openpnm as op
 
     # only the clusters of pores joined to both faces carry flow; the rest would make the
     # system singular
-    bottom, top = _faces(net["pore.coords"], image)
     conns = net["throat.conns"]
     count = len(net["pore.coords"])
-    graph = sparse.coo_matrix((np.ones(len(conns)), (conns[:, 0], conns[:, 1])), shape=(count, count))
-    _, cluster = sparse.csgraph.connected_components(graph, directed=False)
+    graph = coo_matrix((np.ones(len(conns)), (conns[:, 0], conns[:, 1])), shape=(count, count))
+    _, cluster = csgraph.connected_components(graph, directed=False)
     spanning = np.intersect1d(cluster[bottom], cluster[top])
     if not spanning.size:
         return 0.0

@@ -86,7 +86,7 @@ def pore_image(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, co
     centres = [origin[a] + voxel_size_m * (np.arange(counts[a]) + 0.5) for a in range(3)]
     x, y = np.meshgrid(centres[0], centres[1], indexing="ij")
     in_plan = container.contains_xy(np.column_stack([x.ravel(), y.ravel()]), np.zeros(x.size)).reshape(x.shape)
-    sample = np.broadcast_to((in_plan[:, :, None] & (centres[2] <= platen_height_m)[None, None, :]), tuple(counts)).copy()
+    sample = np.repeat(in_plan[:, :, None], counts[2], axis=2)  # the layers end at the platen
     solid = solid_voxels(shapes, shape_index, scale_m, pos_m, orientation, origin, counts, voxel_size_m, device)
     return PoreImage(pore=sample & ~solid, sample=sample, voxel_size_m=float(voxel_size_m), origin_m=origin)
 
