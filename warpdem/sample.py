@@ -7,7 +7,7 @@ from .breakage import BreakageParams
 from .packing import draw_diameters, lattice_positions, random_orientations
 from .scenario import Scenario, ScenarioError, WorldConfig
 from .scene import SceneBuilder
-from .shapes import Shape, sphere_shape
+from .shapes import Shape, load_grain_mesh, sand_grain_shapes, sphere_shape
 from .simulation import Simulation
 from .types import Container, MaterialParams
 
@@ -53,22 +53,43 @@ def breakage_of(world: WorldConfig) -> BreakageParams:
     )
 
 
-def grain_template(world: WorldConfig) -> Shape:
-    """Shape of unit equivalent diameter used by every grain of the world."""
+def grain_templates(world: WorldConfig) -> list[Shape]:
+    """Shapes of unit equivalent diameter the world's grains take (each grain one, at random)."""
     g = world.grains
-    return sphere_shape(g.sphere_subdivisions, g.edge_points)
+    if g.shape == "irregular":
+        return sand_grain_shapes(g.shape_variants, np.random.default_rng(g.shape_seed), g.elongation, g.flatness, g.angularity, g.edge_points)
+    if g.shape == "mesh":
+        return [load_grain_mesh(path, g.edge_points) for path in g.mesh_files]
+    return [sphere_shape(g.sphere_subdivisions, g.edge_points)]
+
+
+def template_key(world: WorldConfig) -> tuple:
+    """The [grains] fields its templates depend on: worlds with equal keys share templates."""
+    g = world.grains
+    fields = {
+        "sphere": ("sphere_subdivisions",),
+        "irregular": ("elongation", "flatness", "angularity", "shape_variants", "shape_seed"),
+        "mesh": ("mesh_files",),
+    }[g.shape]
+    return (g.shape, g.edge_points) + tuple(getattr(g, f) for f in fields)
 
 
 def build_simulation(scenario: Scenario, device: str | None = None) -> Simulation:
     """Every world of the scenario as grains on a loose lattice in its container, at rest."""
     builder = SceneBuilder()
-    templates: dict[tuple, int] = {}
+    templates: dict[tuple, list[int]] = {}
     for world in scenario.worlds:
         g = world.grains
-        key = (g.shape, g.sphere_subdivisions, g.edge_points)
+        key = template_key(world)
         if key not in templates:
-            templates[key] = builder.add_shape(grain_template(world))
-        template = builder.shape(templates[key])
+            try:
+                shapes = grain_templates(world)
+            except ValueError as exc:  # e.g. a grain mesh file that cannot be used; the message names it
+                field = "mesh_files" if g.shape == "mesh" else "shape"
+                raise ScenarioError(f"{scenario.path}: world {world.name!r}: [grains] {field}: {exc}") from None
+            templates[key] = [builder.add_shape(s) for s in shapes]
+        shape_ids = templates[key]
+        bound_radius = max(builder.shape(i).bound_radius for i in shape_ids)
         rng = np.random.default_rng(world.seed)
         container = container_of(world)
         w = builder.add_world(container, material_of(world), g.density_kg_m3, (0.0, 0.0, -world.deposition.gravity_m_s2))
@@ -76,11 +97,18 @@ def build_simulation(scenario: Scenario, device: str | None = None) -> Simulatio
             g.count, rng, g.diameter_min_mm * MM, g.diameter_max_mm * MM, g.distribution,
             g.diameter_mean_mm * MM or None, g.diameter_std_mm * MM or None,
         )
-        spacing = 2.0 * template.bound_radius * g.diameter_max_mm * MM * (1.0 + g.lattice_gap)
+        # room for the largest grain of the bulkiest template in any orientation
+        spacing = 2.0 * bound_radius * g.diameter_max_mm * MM * (1.0 + g.lattice_gap)
         try:
             pos = lattice_positions(container, g.count, spacing, rng)
         except ValueError as exc:
             raise ScenarioError(f"{scenario.path}: world {world.name!r}: {exc}") from None
-        builder.add_grains(w, templates[key], diameters, pos, random_orientations(g.count, rng))
+        orientations = random_orientations(g.count, rng)
+        # drawn last: a seed gives the same sizes, places and orientations whatever the templates
+        template_of = rng.integers(len(shape_ids), size=g.count)
+        for k, shape_id in enumerate(shape_ids):
+            chosen = template_of == k
+            if chosen.any():
+                builder.add_grains(w, shape_id, diameters[chosen], pos[chosen], orientations[chosen])
     model, data = builder.finalize(device, contact_slots=scenario.run.contact_slots)
     return Simulation(model, data, scenario.run.dt_safety)

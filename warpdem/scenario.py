@@ -17,6 +17,8 @@ section before validation; the worlds' own overrides still apply on top.
 from __future__ import annotations
 
 import copy
+import glob
+import os
 import re
 import tomllib
 from dataclasses import dataclass
@@ -30,7 +32,7 @@ class ScenarioError(ValueError):
 
 @dataclass(frozen=True)
 class Field:
-    kind: type
+    kind: type  # tuple: a TOML list of strings
     default: object = None  # None: required
     low: float | None = None  # inclusive lower bound
     high: float | None = None  # inclusive upper bound
@@ -49,6 +51,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "max_wall_time_s": Field(float, 0.0, low=0.0, doc="stop every world after this wall time, keeping its records (0 = no limit)"),
         "pore_voxel_size_mm": Field(float, 0.0, low=0.0, doc="pore network (pores.csv) at every recorded level, voxelised at this size (0 = none)"),
         "pore_permeability": Field(bool, True, doc="with the pore network, its Stokes permeability along z (the slow part)"),
+        "rerun": Field(str, "off", choices=("off", "file", "live"),
+                       doc="rerun recording of grains, walls and series: DIR/run.rrd ('file'), and a live viewer ('live'); runs with an output directory"),
+        "snapshots": Field(bool, True, doc="an HDF5 snapshot at every recorded level in DIR/snapshots (runs with an output directory)"),
     },
     "container": {
         "kind": Field(str, "cylinder", choices=("cylinder", "box")),
@@ -64,8 +69,22 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "distribution": Field(str, "uniform", choices=("uniform", "gaussian")),
         "diameter_mean_mm": Field(float, 0.0, low=0.0, doc="gaussian mean (0: centre of the range)"),
         "diameter_std_mm": Field(float, 0.0, low=0.0, doc="gaussian std (0: a sixth of the range)"),
-        "shape": Field(str, "sphere", choices=("sphere",)),
+        "shape": Field(
+            str, "sphere", choices=("sphere", "irregular", "mesh"),
+            doc="grain templates of unit equivalent diameter, scaled to the drawn diameters: icosphere; irregular convex "
+                "sand grains (elongation, flatness, angularity); or the convex hulls of mesh_files",
+        ),
         "sphere_subdivisions": Field(int, 1, low=0, high=3, doc="icosphere level: 1 -> 42 vertices"),
+        "elongation": Field(float, 0.75, positive=True, high=1.0, doc="irregular: I/L, intermediate over long principal length (sand 0.7-0.8)"),
+        "flatness": Field(float, 0.7, positive=True, high=1.0, doc="irregular: S/I, short over intermediate principal length (sand 0.6-0.8)"),
+        "angularity": Field(float, 0.5, low=0.0, high=1.0, doc="irregular: 0 = rounded 60-vertex hull of ellipsoid points, 1 = about 20 vertices, sharp facets"),
+        "shape_variants": Field(int, 20, low=1, high=1000, doc="irregular: distinct templates; each grain takes one at random"),
+        "shape_seed": Field(int, 1, low=0, doc="irregular: seed of the templates (worlds with equal shape fields share them)"),
+        "mesh_files": Field(
+            tuple, (),
+            doc="mesh: grain surface files (STL, OBJ), paths or globs relative to the scenario file; each grain takes one at "
+                "random; closed meshes only, used as their convex hulls",
+        ),
         "edge_points": Field(int, 0, low=0, high=4, doc="extra contact points per edge"),
         "density_kg_m3": Field(float, 2650.0, positive=True),
         "lattice_gap": Field(float, 0.15, low=0.0, high=2.0, doc="initial gap between grains, fraction of their size"),
@@ -255,6 +274,10 @@ def _section(table, section: str, fields: dict[str, Field], where, require: bool
 
 
 def _value(value, f: Field, label: str):
+    if f.kind is tuple:  # a list of strings in TOML, kept as a tuple so that sections stay hashable
+        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+            raise ScenarioError(f"{label}: must be a list of strings, got {value!r}")
+        return tuple(value)
     if f.kind is float and isinstance(value, int) and not isinstance(value, bool):
         value = float(value)
     if not isinstance(value, f.kind) or (isinstance(value, bool) and f.kind is not bool):
@@ -282,10 +305,33 @@ def _check_section(values: dict, section: str, where, world: int | None) -> None
             raise ScenarioError(
                 f"{where('diameter_max_mm', 'grains', world)}: [grains] diameter_max_mm: must be >= diameter_min_mm"
             )
+        values["mesh_files"] = _mesh_files(values, where, world)
     if section == "loading" and values["initial_stress_MPa"] >= values["target_stress_MPa"]:
         raise ScenarioError(
             f"{where('target_stress_MPa', 'loading', world)}: [loading] target_stress_MPa: must exceed initial_stress_MPa"
         )
+
+
+def _mesh_files(values: dict, where, world: int | None) -> tuple[str, ...]:
+    """``[grains] mesh_files`` as absolute paths: each entry is relative to the scenario file's
+    folder and must name a file or be a glob matching some (expanded, sorted)."""
+    label = f"{where('mesh_files', 'grains', world)}: [grains] mesh_files"
+    patterns = values["mesh_files"]
+    if values["shape"] != "mesh":
+        if patterns:
+            raise ScenarioError(f"{label}: given, but shape is {values['shape']!r} (set shape = \"mesh\" to use them)")
+        return ()
+    if not patterns:
+        raise ScenarioError(f"{label}: required with shape = \"mesh\" (a list of STL/OBJ paths or globs)")
+    folder = Path(where.path).parent
+    files = []
+    for pattern in patterns:
+        found = sorted(glob.glob(str(folder / pattern)))
+        if not found:
+            what = "matches no file" if glob.has_magic(pattern) else "no such file"
+            raise ScenarioError(f"{label}: {pattern!r}: {what} (relative to {folder})")
+        files += [os.path.abspath(f) for f in found]
+    return tuple(files)
 
 
 class _Locator:

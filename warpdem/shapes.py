@@ -4,13 +4,19 @@ A ``Shape`` is stored in shape units; a grain made from it is scaled by metres p
 centroid is the origin and the body axes are the principal axes of inertia, so the inertia
 tensor is diagonal. Contact uses the face planes (merged where coplanar) and a set of sample
 points: the vertices, and optionally points along the edges (see ``narrow_phase``).
+
+Templates: icospheres, boxes, hulls of points, sand-like irregular grains of set elongation,
+flatness and angularity (``sand_grain_shape``), and hulls of grain mesh files such as CT
+grains (``load_grain_mesh``).
 """
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import trimesh
+from scipy.spatial import QhullError
 
 
 @dataclass(frozen=True)
@@ -131,3 +137,110 @@ def box_shape(extents) -> Shape:
     half = 0.5 * np.asarray(extents, dtype=np.float64)
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
     return convex_shape(corners * half)
+
+
+# Hull points of an irregular grain at angularity 0 and 1 (see sand_grain_shape), and how far
+# inside the ellipsoid a point may lie at angularity 1 (fraction of its radius): points drawn
+# inside are hidden by the hull, so a sharp grain has fewer vertices than points.
+SMOOTH_GRAIN_POINTS = 60
+SHARP_GRAIN_POINTS = 24
+SHARP_GRAIN_DEPARTURE = 0.3
+
+
+def sand_grain_shape(rng: np.random.Generator, elongation: float = 0.75, flatness: float = 0.7, angularity: float = 0.5, edge_points: int = 0) -> Shape:
+    """A convex sand-like grain of unit equivalent diameter: the hull of random points on an
+    ellipsoid, stretched so that its lengths along its principal axes of inertia are exactly
+    L : I : S = 1 : elongation : elongation * flatness.
+
+    - ``elongation`` I/L, intermediate over long length, in (0, 1]; ``flatness`` S/I, short
+      over intermediate, in (0, 1]. These are Zingg's (1935) ratios, whose classes split both
+      at 2/3 (Blott & Pye 2008 review them); natural sand grains mostly have I/L about 0.7-0.8
+      and S/I about 0.6-0.8. 1 and 1 give an irregular grain of equal principal lengths.
+    - ``angularity`` in [0, 1]: 0 puts 60 points on the ellipsoid (a rounded polyhedron of 60
+      vertices, about 114 face planes, faces meeting at shallow angles); 1 puts 24 points at
+      up to 30 % inside it, so that about 20 remain on the hull (about 36 planes), larger
+      facets meeting at sharper edges; 0.5 gives about 37 vertices. A geometric control, not
+      calibrated against a roundness chart.
+
+    The lengths are the extents of the hull along its principal axes: stretching a solid along
+    its principal axes keeps them principal, so the stretch sets the ratios exactly. Contact
+    cost grows with vertices times planes, hence the moderate point counts.
+    ``edge_points`` as in ``convex_shape``. The same ``rng`` state gives the same grain.
+    """
+    if not (0.0 < elongation <= 1.0 and 0.0 < flatness <= 1.0):
+        raise ValueError(f"elongation and flatness must be in (0, 1], got {elongation} and {flatness}")
+    if not 0.0 <= angularity <= 1.0:
+        raise ValueError(f"angularity must be in [0, 1], got {angularity}")
+    count = int(round(SMOOTH_GRAIN_POINTS - angularity * (SMOOTH_GRAIN_POINTS - SHARP_GRAIN_POINTS)))
+    directions = rng.normal(size=(count, 3))
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    radii = 1.0 - SHARP_GRAIN_DEPARTURE * angularity * rng.uniform(size=count)
+    lengths = np.array([1.0, elongation, elongation * flatness])
+    raw = convex_shape(directions * radii[:, None] * lengths)
+    extents = np.ptp(raw.vertices, axis=0)
+    target = np.empty(3)
+    target[np.argsort(extents)[::-1]] = lengths  # the longest principal extent becomes L, and so on
+    return convex_shape(raw.vertices * (target / extents), edge_points).scaled_to_diameter(1.0)
+
+
+def sand_grain_shapes(count: int, rng: np.random.Generator, elongation: float = 0.75, flatness: float = 0.7, angularity: float = 0.5, edge_points: int = 0) -> list[Shape]:
+    """``count`` distinct grains from ``sand_grain_shape``, drawn in turn from ``rng``."""
+    return [sand_grain_shape(rng, elongation, flatness, angularity, edge_points) for _ in range(count)]
+
+
+def axis_ratios(shape: Shape) -> tuple[float, float]:
+    """(elongation I/L, flatness S/I) of a shape: ratios of its extents along its principal axes
+    of inertia (its body axes), sorted long L, intermediate I, short S."""
+    long, intermediate, short = np.sort(np.ptp(shape.vertices, axis=0))[::-1]
+    return float(intermediate / long), float(short / intermediate)
+
+
+def read_grain_mesh(path) -> trimesh.Trimesh:
+    """A grain's closed surface mesh from a file trimesh reads (STL, OBJ, PLY, OFF), in the
+    file's units. ValueError naming the file if it is missing, holds no triangles, is not
+    closed, or encloses no volume.
+
+    A mesh that is not closed (open edges, or edges shared by more than two faces) is refused
+    rather than hulled: holes usually mean a broken segmentation of the CT scan, whose hull
+    could be a different grain. Repair it first (e.g. ``trimesh.repair.fill_holes``, MeshLab).
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise ValueError(f"{path}: no such grain mesh file")
+    try:
+        mesh = trimesh.load(path, force="mesh")
+    except Exception as exc:  # trimesh raises many kinds for unreadable or unsupported files
+        raise ValueError(f"{path}: cannot read a grain mesh: {exc}") from None
+    if not isinstance(mesh, trimesh.Trimesh) or len(mesh.faces) == 0:
+        raise ValueError(f"{path}: no triangles read (not an STL/OBJ/PLY/OFF mesh, or unreadable)")
+    # OBJ files may split vertices at texture or normal seams: only the geometry matters here
+    mesh.merge_vertices(merge_tex=True, merge_norm=True)
+    edge_uses = np.unique(mesh.edges_sorted, axis=0, return_counts=True)[1]  # faces per edge
+    open_edges, shared_edges = int((edge_uses == 1).sum()), int((edge_uses > 2).sum())
+    if open_edges or shared_edges:
+        raise ValueError(
+            f"{path}: the grain mesh is not closed ({open_edges} open edges, {shared_edges} edges of more than two faces); "
+            "a hole usually means a broken segmentation, so it is refused rather than replaced by its convex hull: repair it first"
+        )
+    size = float(np.ptp(mesh.vertices, axis=0).max())
+    try:
+        hull_volume = mesh.convex_hull.volume
+    except QhullError:  # fewer than 4 points, or all in one plane
+        hull_volume = 0.0
+    if hull_volume <= 1e-9 * size**3:
+        raise ValueError(f"{path}: the grain mesh encloses no volume (flat or degenerate)")
+    return mesh
+
+
+def load_grain_mesh(path, edge_points: int = 0) -> Shape:
+    """The convex hull of a grain's closed mesh file (see ``read_grain_mesh``) as a Shape of unit
+    equivalent diameter: the file's size and units do not matter, grains get their sizes from
+    the size distribution (equivalent diameter of the hull).
+
+    Grains are convex in this engine: a concave grain (a CT grain with dents) becomes its hull.
+    How much solid that adds is ``m.convex_hull.volume / abs(m.volume)`` for
+    ``m = read_grain_mesh(path)`` (1 for a convex grain). Contact cost grows with the hull's
+    vertices times planes: a fine CT mesh may have hundreds; decimate it first for big runs.
+    """
+    mesh = read_grain_mesh(path)
+    return convex_shape(mesh.convex_hull.vertices, edge_points).scaled_to_diameter(1.0)
