@@ -3,6 +3,7 @@
 # stage the package outside the checkout and run the named jobs, writing run directories to $OUT.
 #   bash benchmarks/gpu_groups.sh cup_ci group_A      (WALL=seconds caps each group run)
 # study_tiny, study_breakage, study_fatigue: hidden-effect studies (benchmarks/hidden_effect_study.py), timed.
+# coarse_sand: the paper's coarse-sand run and its pore networks (WALL caps the DEM part).
 # Groups A and B run with the CI cup's quasi-static scalings (density x100, deposition under 20 g),
 # given as overrides so the scenario files stay the paper's; run.json records them.
 set -e
@@ -35,6 +36,16 @@ for job in "$@"; do
         --hide static_fatigue:breakage.fatigue_time_s=3e-4 \
         --observable porosity=0.3 --observable particle_count=2 --observable broken_fraction=0.02 --stresses 2.5:20:2.5 \
         --effects static_fatigue,wall_friction --points 5 ;;
+    coarse_sand)
+      # the paper's coarse sand (1,580 irregular grains, with and without breakage, to 50 MPa) with the
+      # quasi-static scalings; then the pore networks of its snapshots at 0.05 mm (D/15) on the machine's
+      # cores; only the first and last snapshots come back (8 files at most)
+      python3 "$repo/benchmarks/run_timed.py" "$repo/scenarios/coarse_sand.toml" --out "$OUT/$job" --device cuda --every 20000 \
+        "${scaled[@]}" --set run.max_wall_time_s="$wall"
+      python3 -m warpdem.cli pores "$OUT/$job" --voxel-mm 0.05 --workers 14
+      snaps=("$OUT/$job"/snapshots/step_*.h5)
+      for s in "${snaps[@]:1:${#snaps[@]}-2}"; do rm "$s"; done
+      rm -f "$OUT/$job"/*.png ;;
     *) echo "unknown job $job" >&2; exit 2 ;;
   esac
 done

@@ -1,6 +1,5 @@
 """Variants spread over Dask workers give the same curves, in the same order, as one state."""
 import numpy as np
-import pytest
 
 from helpers import TINY_CUP
 from warpdem.batch import close_client, local_client, run_variants

@@ -29,8 +29,10 @@ def test_tube_permeability_follows_poiseuille():
     """A straight tube of radius R along z through solid: K = pi R^4 / (8 A) (Poiseuille over
     the image's cross-section A). The network model (pyramids and cuboids conduits) is within a
     factor of 2.5 of it (it overestimates a uniform tube: one pore and its two half-conduits),
-    and its R^4 scaling holds within 15 % between R = 4 and 6 voxels."""
-    shape = (30, 30, 60)
+    and its R^4 scaling holds within 15 % between R = 4 and 6 voxels. The image has an odd
+    number of voxels along every axis: PoreSpy's parallel watershed cropped such an image to
+    even sizes, losing the top layer and with it the flow (K came out 0)."""
+    shape = (31, 31, 61)
     i, j, _ = np.indices(shape)
     k = {}
     for radius in (4, 6):

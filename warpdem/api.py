@@ -6,10 +6,12 @@ import time
 
 import warp as wp
 
-from .compaction import CompactionResult, Deposit, DepositCache, deposition_groups, run_compaction
+from .compaction import Compaction, CompactionResult, Deposit, DepositCache, deposition_groups, run_compaction
 from .results import write_run
 from .sample import build_simulation
 from .scenario import Scenario, load_scenario
+from .live_view import open_run_log
+from .snapshot import SnapshotWriter
 
 
 def default_device() -> str:
@@ -42,13 +44,42 @@ def run_scenario(scenario: Scenario | str, device: str | None = None, out_dir=No
     start = time.perf_counter()
     deposits = _shared_deposits(scenario, device, progress, start, deposits)
     sim = build_simulation(scenario, device)
-    result = run_compaction(sim, scenario, progress, deposits, started_at=start)
+    result = run_with_outputs(Compaction(sim, scenario, deposits), out_dir, device, progress, start)
     wall = time.perf_counter() - start
     result.info["wall_time_s"] = wall
     result.simulation = sim
     if out_dir is not None:
         write_run(out_dir, result, scenario, str(wp.get_device(device)), wall)
     return result
+
+
+def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, started_at: float) -> CompactionResult:
+    """Run a compaction with what its run directory asks for: snapshots at every recorded level
+    and the rerun recording (``[run] snapshots``, ``[run] rerun``); neither without ``out_dir``."""
+    run = compaction.scenario.run
+    snapshots = SnapshotWriter(out_dir, str(wp.get_device(device))) if out_dir is not None and run.snapshots else None
+    rerun_log = open_run_log(run.rerun, out_dir, [w.name for w in compaction.scenario.worlds], run.name)
+    if rerun_log is not None:
+        rerun_log.rows_logged = len(compaction.tables.curves)  # a resumed run logs only its new levels
+    try:
+        return compaction.run(_chain(progress, rerun_log and rerun_log.check), started_at,
+                              _chain(snapshots, rerun_log and rerun_log.on_record))
+    finally:
+        if rerun_log is not None:
+            rerun_log.close()
+
+
+def _chain(*hooks):
+    """One callback calling each of ``hooks`` (None left out) in turn; None if there are none."""
+    hooks = [h for h in hooks if h]
+    if not hooks:
+        return None
+
+    def call(*args):
+        for hook in hooks:
+            hook(*args)
+
+    return call
 
 
 def _shared_deposits(scenario: Scenario, device: str, progress, started_at: float,

@@ -1,4 +1,4 @@
-"""Command line: ``warpdem run SCENARIO --out DIR``, ``warpdem plot DIR``,
+"""Command line: ``warpdem run SCENARIO --out DIR``, ``warpdem resume SNAPSHOT --out DIR``, ``warpdem plot DIR``,
 ``warpdem compare DIR DATA.csv --out REPORT``, ``warpdem diagnose SCENARIO DATA.csv --out REPORT``
 and ``warpdem calibrate SCENARIO DATA.csv --effect NAME --out REPORT``."""
 from __future__ import annotations
@@ -32,12 +32,32 @@ def cmd_run(args) -> int:
     from .scenario import load_scenario
 
     scenario = load_scenario(args.scenario, args.set)
+    return _run_and_summarise(scenario, args, lambda progress: run_scenario(scenario, device=args.device, out_dir=args.out,
+                                                                           progress=progress))
+
+
+def cmd_resume(args) -> int:
+    from .snapshot import read_snapshot, resume_run
+
+    scenario = read_snapshot(args.snapshot).scenario
+    return _run_and_summarise(scenario, args, lambda progress: resume_run(args.snapshot, args.out, args.device, progress))
+
+
+def _run_and_summarise(scenario, args, run) -> int:
+    """``run(progress)`` under a progress bar (unless --quiet), then the summary and figures."""
     bar, update = (None, None) if args.quiet else _progress_bar(scenario)
     try:
-        result = run_scenario(scenario, device=args.device, out_dir=args.out, progress=update)
+        result = run(update)
     finally:
         if bar is not None:
             bar.close()
+    _summarise(scenario, result, args.out)
+    if not args.no_plots:
+        _plot(args.out)
+    return 0
+
+
+def _summarise(scenario, result, out) -> None:
     for world in scenario.worlds:
         if world.loading.density_scale != 1.0 or world.deposition.gravity_scale != 1.0:
             print(
@@ -54,10 +74,7 @@ def cmd_run(args) -> int:
             )
         else:
             print(f"{name}: {status}; no level recorded")
-    print(f"wrote {args.out}/curves.csv, psd.csv, generations.csv and run.json ({result.info['wall_time_s']:.1f} s)")
-    if not args.no_plots:
-        _plot(args.out)
-    return 0
+    print(f"wrote {out}/curves.csv, psd.csv, generations.csv and run.json ({result.info['wall_time_s']:.1f} s)")
 
 
 def _plot(run_dir) -> None:
@@ -74,6 +91,65 @@ def cmd_plot(args) -> int:
     if not (run_dir / "curves.csv").is_file():
         raise ValueError(f"{run_dir}: not a run directory (no curves.csv); make one with 'warpdem run'")
     _plot(run_dir)
+    return 0
+
+
+def cmd_report(args) -> int:
+    from .report import main_report
+
+    return main_report(args.run_dirs, args.out, args.with_breakage, args.without_breakage)
+
+
+def cmd_view(args) -> int:
+    from .live_view import view_run
+
+    return view_run(args.run_dir, web=args.web)
+
+
+def cmd_pores(args) -> int:
+    from .pores import run_pores
+
+    if not args.voxel_mm > 0:
+        raise ValueError(f"--voxel-mm: must be > 0, got {args.voxel_mm}")
+    table = run_pores(args.run_dir, args.voxel_mm * 1e-3, not args.no_permeability, args.device, args.workers)
+    print(f"wrote {args.run_dir}/pores.csv: {len(table['world'])} rows at {args.voxel_mm:g} mm voxels")
+    return 0
+
+
+def _packing(source: str, world: str):
+    """The packing of one world of a snapshot file, or of a run directory's last snapshot."""
+    from pathlib import Path
+
+    from .snapshot import SnapshotError, list_snapshots, read_snapshot
+
+    path = Path(source)
+    if path.is_dir():
+        snapshots = list_snapshots(path)
+        if not snapshots:
+            raise SnapshotError(f"{path}: no snapshots in this directory (a run writes them with [run] snapshots = true)")
+        path = snapshots[-1]
+    snap = read_snapshot(path)
+    return snap.packing(int(world) if world.isdigit() else world)
+
+
+def cmd_export(args) -> int:
+    from .export import export_container, export_packing
+
+    packing = _packing(args.source, args.world)
+    written = [export_packing(packing, args.path, args.unit)]
+    if args.container:
+        written.append(export_container(packing, args.container, args.unit))
+    print(f"wrote {', '.join(map(str, written))} ({len(packing)} grains at {packing.stress_MPa:.3g} MPa, {args.unit})")
+    return 0
+
+
+def cmd_slice(args) -> int:
+    from .slices import save_slice_png
+
+    packing = _packing(args.source, args.world)
+    origin = args.origin_mm if args.origin_mm is not None else (0.0, 0.0, 0.5 * packing.platen_height_m * 1e3)
+    image = save_slice_png(packing, args.path, origin, args.normal, args.pixel_mm, args.extent_mm)
+    print(f"wrote {args.path}: slice porosity {image.porosity:.3f} at {packing.stress_MPa:.3g} MPa")
     return 0
 
 
@@ -245,9 +321,54 @@ def main(argv=None) -> int:
     )
     run.add_argument("--no-plots", action="store_true", help="write the tables only (plot later with 'warpdem plot DIR')")
     run.set_defaults(func=cmd_run)
+    res = sub.add_parser("resume", help="continue a run from one of its snapshots (DIR/snapshots/step_*.h5)")
+    res.add_argument("snapshot", help="HDF5 snapshot written by 'warpdem run'")
+    res.add_argument("--out", required=True, help="run directory to write (may be the snapshot's own)")
+    res.add_argument("--device", help="cpu or cuda (default: the device that wrote the snapshot)")
+    res.add_argument("--quiet", action="store_true", help="no progress bar")
+    res.add_argument("--no-plots", action="store_true", help="write the tables only")
+    res.set_defaults(func=cmd_resume)
     plot = sub.add_parser("plot", help="draw the figures of a run directory (compaction, PSD, generations)")
     plot.add_argument("run_dir", help="directory written by 'warpdem run'")
     plot.set_defaults(func=cmd_plot)
+    rep = sub.add_parser("report", help="paper figures of one run or a set of runs, and the with/without-breakage comparison")
+    rep.add_argument("run_dirs", nargs="+", metavar="RUN", help="directories written by 'warpdem run'")
+    rep.add_argument("--out", help="report directory (default RUN/report for one run; needed for several)")
+    rep.add_argument("--with", dest="with_breakage", action="append", default=[], metavar="RUN:WORLD",
+                     help="a world with breakage, compared with the --without at the same position (repeatable; WORLD = name or index;"
+                          " default: every pair of worlds that differ only in [breakage])")
+    rep.add_argument("--without", dest="without_breakage", action="append", default=[], metavar="RUN:WORLD")
+    rep.set_defaults(func=cmd_report)
+    view = sub.add_parser("view", help="open a run's rerun recording (DIR/run.rrd) in the rerun viewer")
+    view.add_argument("run_dir", help="directory written by 'warpdem run' with [run] rerun = \"file\" or \"live\"")
+    view.add_argument("--web", action="store_true", help="serve the web viewer (for a machine with no display)")
+    view.set_defaults(func=cmd_view)
+    pores = sub.add_parser("pores", help="pore networks of a run's snapshots after the run: DIR/pores.csv")
+    pores.add_argument("run_dir", help="directory written by 'warpdem run' (with snapshots)")
+    pores.add_argument("--voxel-mm", type=float, required=True, help="voxel edge in mm")
+    pores.add_argument("--no-permeability", action="store_true", help="skip the Stokes flow (the slow part)")
+    pores.add_argument("--device", default="cpu", help="device of the voxelisation (default cpu)")
+    pores.add_argument("--workers", type=int, default=1, help="snapshots extracted at once, in separate processes (default 1)")
+    pores.set_defaults(func=cmd_pores)
+    exp = sub.add_parser("export", help="STL or PLY of a packing (grains coloured by breakage generation)")
+    exp.add_argument("source", help="a snapshot (.h5) or a run directory (its last snapshot)")
+    exp.add_argument("path", help="output file, .stl or .ply")
+    exp.add_argument("--world", default="0", help="world name or index (default 0)")
+    exp.add_argument("--unit", default="mm", choices=("mm", "m", "um"), help="length unit of the file (default mm)")
+    exp.add_argument("--container", help="also write the sample boundary (wall, plate, platen) to this .stl/.ply")
+    exp.set_defaults(func=cmd_export)
+    slc = sub.add_parser("slice", help="2-D slice of a packing at any position and angle, as a PNG")
+    slc.add_argument("source", help="a snapshot (.h5) or a run directory (its last snapshot)")
+    slc.add_argument("path", help="output .png")
+    slc.add_argument("--origin-mm", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
+                     help="a point of the plane (default: the sample's centre)")
+    slc.add_argument("--normal", type=float, nargs=3, default=(1.0, 0.0, 0.0), metavar=("NX", "NY", "NZ"),
+                     help="plane normal (default 1 0 0: a vertical section through the axis)")
+    slc.add_argument("--pixel-mm", type=float, default=0.01, help="pixel size in mm (default 0.01)")
+    slc.add_argument("--extent-mm", type=float, nargs=4, metavar=("UMIN", "UMAX", "VMIN", "VMAX"),
+                     help="in-plane window (default: the plane's section of the sample)")
+    slc.add_argument("--world", default="0", help="world name or index (default 0)")
+    slc.set_defaults(func=cmd_slice)
     cmp = sub.add_parser("compare", help="compare a run with measurements: residuals, z-scores, misfit, where it fails")
     cmp.add_argument("run_dir", help="directory written by 'warpdem run'")
     cmp.add_argument("measurements", help="tidy CSV: observable,stress_MPa,diameter_mm,value,sigma,source")
@@ -272,11 +393,12 @@ def main(argv=None) -> int:
 
     try:
         return args.func(args)
-    except (ScenarioError, CompactionError, MeasurementError, CompareError, ValueError) as exc:
+    except (ScenarioError, CompactionError, MeasurementError, CompareError, ValueError, FileNotFoundError) as exc:
         print(f"warpdem: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("warpdem: interrupted; no partial output was written", file=sys.stderr)
+        print("warpdem: interrupted; no partial output was written (snapshots written so far are whole:"
+              " continue with 'warpdem resume DIR/snapshots/step_N.h5 --out DIR')", file=sys.stderr)
         return 130
 
 

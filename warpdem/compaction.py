@@ -110,95 +110,118 @@ def record_levels(world) -> np.ndarray:
 
 
 def run_compaction(sim: Simulation, scenario: Scenario, progress=None, deposits: dict[int, Deposit] | None = None,
-                   deposit_only: bool = False, started_at: float | None = None) -> CompactionResult:
+                   deposit_only: bool = False, started_at: float | None = None, on_record=None) -> CompactionResult:
     """Deposit and load every world of ``sim`` (built from ``scenario``) to its target stress.
 
     ``progress(sim, states)`` is called after every check with the list of WorldProgress.
     ``deposits``: world index -> Deposit made elsewhere, which that world loads instead of
     depositing. ``deposit_only``: stop each world at the end of its deposition and return its
     Deposit in ``result.deposits``. ``started_at`` (``time.perf_counter()``): when the run's wall
-    time limit started counting (default: now).
+    time limit started counting (default: now). ``on_record(compaction)`` is called at the end
+    of every check in which a world recorded a level (snapshots are written there).
     """
-    model = sim.model
-    worlds = scenario.worlds
-    check = scenario.run.check_interval
-    n_worlds = model.n_worlds
-    rows = model.grain_rows
-    solid_volume = np.bincount(rows.world, weights=rows.volume, minlength=n_worlds)
-    counts = np.bincount(rows.world, minlength=n_worlds)
-    area = np.array([c.bottom_area_m2 for c in model.containers])
-    levels = [record_levels(w) for w in worlds]
-    states = [WorldProgress() for _ in worlds]
-    tables = _Tables(sim, worlds, scenario.run)
+    return Compaction(sim, scenario, deposits, deposit_only).run(progress, started_at, on_record)
 
-    top = _grain_tops(sim)
-    largest = np.zeros(n_worlds)
-    np.maximum.at(largest, rows.world, rows.bound_radius)
-    for w, world in enumerate(worlds):
-        g_eff = world.deposition.gravity_m_s2 * world.deposition.gravity_scale
-        sim.set_gravity(w, (0.0, 0.0, -g_eff))
-        sim.set_platen(w, height_m=max(model.containers[w].height_m, top[w]) + 4.0 * largest[w], velocity_m_s=0.0)
-        states[w].fall_time_s = math.sqrt(2.0 * top[w] / g_eff) if g_eff > 0 else 0.0
 
-    for w, deposit in (deposits or {}).items():
-        sim.set_world_grain_state(w, deposit.grains)
-        states[w].deposited_as = deposit.world_name
-        _start_loading(sim, w, worlds[w], states[w], deposit.grains.time_s, deposit.at_rest, largest[w])
+class Compaction:
+    """The protocol's state between checks: the Simulation, each world's progress, the rows
+    recorded so far and the breaker. Everything a resumed run needs is here (see
+    ``snapshot``); ``run`` steps it to the end."""
 
-    breaker = Breaker([breakage_of(w) for w in worlds], seed=scenario.run.seed)
-    sim.report()
-    start = time.perf_counter() if started_at is None else started_at
-    wall_limit = scenario.run.max_wall_time_s
-    while any(s.phase != DONE for s in states):
-        if wall_limit > 0 and time.perf_counter() - start > wall_limit:
-            _stop_all(sim, states, f"wall time limit of {wall_limit:g} s")
-            break
-        sim.step(check)
-        if sim.contact_overflow():
-            sim.grow_contact_slots()
-        rep = sim.report()
-        if any(s.phase == LOAD for s in states):
-            breaker.check(sim, worlds=[w for w, s in enumerate(states) if s.phase == LOAD])
-        for w, (world, st) in enumerate(zip(worlds, states)):
-            if st.phase == DEPOSIT:
-                _deposition_check(sim, w, world, st, rep, largest[w], deposit_only)
-            elif st.phase == LOAD:
-                _loading_check(sim, w, world, st, rep, levels[w], area[w], counts[w], tables)
-        if progress is not None:
-            progress(sim, states)
+    def __init__(self, sim: Simulation, scenario: Scenario, deposits: dict[int, Deposit] | None = None,
+                 deposit_only: bool = False):
+        model = sim.model
+        self.sim, self.scenario, self.deposit_only = sim, scenario, deposit_only
+        worlds = scenario.worlds
+        n_worlds = model.n_worlds
+        rows = model.grain_rows
+        # of the grains as built: porosity uses the solid volume, broken_percent the count
+        self.solid_volume = np.bincount(rows.world, weights=rows.volume, minlength=n_worlds)
+        self.original_counts = np.bincount(rows.world, minlength=n_worlds)
+        self.largest_radius = np.zeros(n_worlds)
+        np.maximum.at(self.largest_radius, rows.world, rows.bound_radius)
+        self.states = [WorldProgress() for _ in worlds]
+        self.tables = _Tables(sim, worlds, scenario.run)
+        self.breaker = Breaker([breakage_of(w) for w in worlds], seed=scenario.run.seed)
 
-    curves = _columns(tables.curves, CURVE_COLUMNS, ("world", "particle_count", "step"))
-    info = {
-        "steps": int(sim.data.step),
-        "solid_volume_m3": [float(v) for v in solid_volume],
-        "final_solid_volume_m3": [float(v) for v in np.bincount(sim.model.grain_rows.world, weights=sim.model.grain_rows.volume, minlength=n_worlds)],
-        "breakage_events": len(breaker.events),
-        "breakage_refused": breaker.refused,
-        "breaker_wall_time_s": breaker.seconds,
-        "dt_s": [float(x) for x in sim.dt],
-        "worlds": [
-            {
-                "name": world.name,
-                "status": st.status,
-                "deposition_time_s": st.deposition_time_s,
-                "deposition_at_rest": st.deposition_at_rest,
-                "deposited_as": st.deposited_as,
-                "initial_height_mm": None if st.initial_height_m is None else st.initial_height_m * 1e3,
-                "density_scale": world.loading.density_scale,
-                "deposition_gravity_scale": world.deposition.gravity_scale,
-            }
-            for world, st in zip(worlds, states)
-        ],
-    }
-    return CompactionResult(
-        curves=curves,
-        world_names=[w.name for w in worlds],
-        info=info,
-        psd=_columns(tables.psd, PSD_COLUMNS, ("world",)),
-        generations=_columns(tables.generations, GENERATION_COLUMNS, ("world", "generation", "count")),
-        pores=_columns(tables.pores, PORE_COLUMNS, ("world", "pore_count", "throat_count")) if tables.voxel_m > 0 else None,
-        deposits=[st.deposit for st in states],
-    )
+        top = _grain_tops(sim)
+        for w, world in enumerate(worlds):
+            g_eff = world.deposition.gravity_m_s2 * world.deposition.gravity_scale
+            sim.set_gravity(w, (0.0, 0.0, -g_eff))
+            sim.set_platen(w, height_m=max(model.containers[w].height_m, top[w]) + 4.0 * self.largest_radius[w], velocity_m_s=0.0)
+            self.states[w].fall_time_s = math.sqrt(2.0 * top[w] / g_eff) if g_eff > 0 else 0.0
+        for w, deposit in (deposits or {}).items():
+            sim.set_world_grain_state(w, deposit.grains)
+            self.states[w].deposited_as = deposit.world_name
+            _start_loading(sim, w, worlds[w], self.states[w], deposit.grains.time_s, deposit.at_rest, self.largest_radius[w])
+        sim.report()
+
+    def run(self, progress=None, started_at: float | None = None, on_record=None) -> CompactionResult:
+        """Step every world to the end of its protocol (see ``run_compaction``)."""
+        sim, worlds, states, tables = self.sim, self.scenario.worlds, self.states, self.tables
+        area = np.array([c.bottom_area_m2 for c in sim.model.containers])
+        levels = [record_levels(w) for w in worlds]
+        check = self.scenario.run.check_interval
+        start = time.perf_counter() if started_at is None else started_at
+        wall_limit = self.scenario.run.max_wall_time_s
+        while any(s.phase != DONE for s in states):
+            if wall_limit > 0 and time.perf_counter() - start > wall_limit:
+                _stop_all(sim, states, f"wall time limit of {wall_limit:g} s")
+                break
+            sim.step(check)
+            if sim.contact_overflow():
+                sim.grow_contact_slots()
+            rep = sim.report()
+            if any(s.phase == LOAD for s in states):
+                self.breaker.check(sim, worlds=[w for w, s in enumerate(states) if s.phase == LOAD])
+            recorded = len(tables.curves)
+            for w, (world, st) in enumerate(zip(worlds, states)):
+                if st.phase == DEPOSIT:
+                    _deposition_check(sim, w, world, st, rep, self.largest_radius[w], self.deposit_only)
+                elif st.phase == LOAD:
+                    _loading_check(sim, w, world, st, rep, levels[w], area[w], self.original_counts[w], tables)
+            if progress is not None:
+                progress(sim, states)
+            if on_record is not None and len(tables.curves) > recorded:
+                on_record(self)
+        return self.result()
+
+    def result(self) -> CompactionResult:
+        """The curves and facts of the run so far."""
+        sim, tables, states, worlds = self.sim, self.tables, self.states, self.scenario.worlds
+        breaker = self.breaker
+        curves = _columns(tables.curves, CURVE_COLUMNS, ("world", "particle_count", "step"))
+        info = {
+            "steps": int(sim.data.step),
+            "solid_volume_m3": [float(v) for v in self.solid_volume],
+            "final_solid_volume_m3": [float(v) for v in np.bincount(sim.model.grain_rows.world, weights=sim.model.grain_rows.volume, minlength=sim.model.n_worlds)],
+            "breakage_events": len(breaker.events),
+            "breakage_refused": breaker.refused,
+            "breaker_wall_time_s": breaker.seconds,
+            "dt_s": [float(x) for x in sim.dt],
+            "worlds": [
+                {
+                    "name": world.name,
+                    "status": st.status,
+                    "deposition_time_s": st.deposition_time_s,
+                    "deposition_at_rest": st.deposition_at_rest,
+                    "deposited_as": st.deposited_as,
+                    "initial_height_mm": None if st.initial_height_m is None else st.initial_height_m * 1e3,
+                    "density_scale": world.loading.density_scale,
+                    "deposition_gravity_scale": world.deposition.gravity_scale,
+                }
+                for world, st in zip(worlds, states)
+            ],
+        }
+        return CompactionResult(
+            curves=curves,
+            world_names=[w.name for w in worlds],
+            info=info,
+            psd=_columns(tables.psd, PSD_COLUMNS, ("world",)),
+            generations=_columns(tables.generations, GENERATION_COLUMNS, ("world", "generation", "count")),
+            pores=_columns(tables.pores, PORE_COLUMNS, ("world", "pore_count", "throat_count")) if tables.voxel_m > 0 else None,
+            deposits=[st.deposit for st in states],
+        )
 
 
 class _Tables:

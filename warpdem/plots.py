@@ -12,15 +12,17 @@
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
-from .results import read_curves
+from .results import atomic_output, read_curves
 
 MAX_PSD_PANELS = 10
+# figures of ``warpdem report``, meant for a paper: larger type than the run's quick-look figures
+REPORT_STYLE = {"font.size": 10, "axes.titlesize": 10, "axes.labelsize": 10, "legend.fontsize": 8, "axes.grid": True,
+                "grid.alpha": 0.3, "lines.linewidth": 1.5}
+REPORT_DPI = 200
 
 
 def plot_run(run_dir) -> list[Path]:
@@ -35,11 +37,11 @@ def plot_run(run_dir) -> list[Path]:
     names = _world_names(run_dir, curves)
     written = []
     with plt.rc_context({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}):
-        written.append(_save(_compaction_figure(plt, curves, names), run_dir / "compaction.png"))
+        written.append(save_figure(_compaction_figure(plt, curves, names), run_dir / "compaction.png"))
         if (run_dir / "psd.csv").exists():
-            written.append(_save(_psd_figure(plt, read_curves(run_dir / "psd.csv"), names), run_dir / "psd.png"))
+            written.append(save_figure(_psd_figure(plt, read_curves(run_dir / "psd.csv"), names), run_dir / "psd.png"))
         if (run_dir / "generations.csv").exists():
-            written.append(_save(_generation_figure(plt, read_curves(run_dir / "generations.csv"), names), run_dir / "generations.png"))
+            written.append(save_figure(_generation_figure(plt, read_curves(run_dir / "generations.csv"), names), run_dir / "generations.png"))
     return written
 
 
@@ -64,7 +66,8 @@ def _compaction_figure(plt, curves, names):
             sel = curves["world"] == w
             if sel.any():
                 ax.plot(curves["stress_MPa"][sel], curves[column][sel], marker="o", markersize=3, label=name)
-        ax.set_xscale(xscale)
+        if xscale == "log":
+            plain_log_axis(ax)
         ax.set_xlabel("vertical stress (MPa)" + (", log scale" if xscale == "log" else ""))
         ax.set_ylabel(label)
     axes[0, 0].legend(fontsize=7)
@@ -74,21 +77,28 @@ def _compaction_figure(plt, curves, names):
 
 def _psd_figure(plt, psd, names):
     worlds = [w for w in range(len(names)) if np.any(psd["world"] == w)][:MAX_PSD_PANELS]
-    cols = min(len(worlds), 5) or 1
-    rows = (len(worlds) + cols - 1) // cols or 1
+    return psd_figure(plt, [(names[w], {k: v[psd["world"] == w] for k, v in psd.items()}) for w in worlds])
+
+
+def psd_figure(plt, panels):
+    """Mass % finer against equivalent diameter (log axis) at every recorded stress: a panel per
+    ``(title, psd.csv rows of one world)``, a colour per stress."""
+    cols = min(len(panels), 5) or 1
+    rows = (len(panels) + cols - 1) // cols or 1
     fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.8 * rows), squeeze=False, constrained_layout=True, sharey=True)
     cmap = plt.get_cmap("viridis")
-    for ax in axes.flat[len(worlds):]:
+    for ax in axes.flat[len(panels):]:
         ax.set_visible(False)
-    for ax, w in zip(axes.flat, worlds):
-        sel = psd["world"] == w
-        stresses = np.unique(psd["stress_MPa"][sel])
+    for ax, (title, psd) in zip(axes.flat, panels):
+        stresses = np.unique(psd["stress_MPa"])
         for i, stress in enumerate(stresses):
-            at = sel & (psd["stress_MPa"] == stress)
+            at = psd["stress_MPa"] == stress
+            # two levels passed in one check share a stress and a PSD: draw it once
+            diameter, first = np.unique(psd["diameter_mm"][at], return_index=True)
             colour = cmap(i / max(len(stresses) - 1, 1))
-            ax.plot(psd["diameter_mm"][at], psd["percent_finer"][at], color=colour, label=f"{stress:.1f} MPa")
-        ax.set_xscale("log")
-        ax.set_title(names[w], fontsize=9)
+            ax.plot(diameter, psd["percent_finer"][at][first], color=colour, label=f"{stress:.3g} MPa")
+        plain_log_axis(ax)
+        ax.set_title(title, fontsize=9)
         ax.set_xlabel("equivalent diameter (mm)")
         ax.set_ylabel("mass % finer")
     axes.flat[0].legend(fontsize=6)
@@ -117,21 +127,40 @@ def _generation_figure(plt, generations, names):
     return fig
 
 
-def _save(fig, path: Path) -> Path:
+def save_figure(fig, path: Path, dpi: int = 150) -> Path:
     """Write a figure atomically: a failure leaves no half-written image behind."""
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".png")
-    os.close(fd)
     try:
-        fig.savefig(tmp, dpi=150)
-        os.replace(tmp, path)
+        with atomic_output(path) as tmp:
+            fig.savefig(tmp, dpi=dpi, format=Path(path).suffix.lstrip(".") or "png")
     finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
         fig.clf()
         import matplotlib.pyplot as plt
 
         plt.close(fig)
     return path
+
+
+def plain_log_axis(ax, which: str = "x") -> None:
+    """A log scale on ``ax``'s ``which`` axis ("x" or "y") labelled 0.1, 0.2, 0.5, 1, 2, 5 ...
+    in plain numbers: stresses and grain sizes span one or two decades, where powers of ten
+    crowd the ticks."""
+    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+
+    getattr(ax, f"set_{which}scale")("log")
+    axis = getattr(ax, f"{which}axis")
+    axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    axis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+    axis.set_minor_formatter(NullFormatter())
+
+
+def world_colours(plt, count: int) -> list:
+    """``count`` distinct colours, one per world, in a fixed order (so a world keeps its colour
+    in every figure of a report)."""
+    if count <= 10:
+        return [plt.get_cmap("tab10")(i) for i in range(count)]
+    if count <= 20:
+        return [plt.get_cmap("tab20")(i) for i in range(count)]
+    return [plt.get_cmap("viridis")(i / (count - 1)) for i in range(count)]
 
 
 def plot_comparison(model, comparison, path) -> Path:
@@ -179,7 +208,7 @@ def plot_comparison(model, comparison, path) -> Path:
             ax.set_title(name if stress is None else f"{name} at {stress:g} MPa", fontsize=9)
         axes.flat[0].legend(fontsize=7)
         fig.suptitle(f"Model against measurements: chi2/n = {comparison.chi2_per_point:.3g} over {comparison.n} points")
-        return _save(fig, Path(path))
+        return save_figure(fig, Path(path))
 
 
 def plot_diagnosis(diagnosis, path) -> Path:
@@ -208,7 +237,7 @@ def plot_diagnosis(diagnosis, path) -> Path:
         ax.set_xticks(starts, [names[i] for i in starts], rotation=20, ha="right")
         axes[0, 0].legend(fontsize=7, loc="upper right")
         fig.suptitle(diagnosis.verdict[:110] + ("..." if len(diagnosis.verdict) > 110 else ""), fontsize=8)
-        return _save(fig, Path(path))
+        return save_figure(fig, Path(path))
 
 
 def plot_calibration(calibration, path) -> Path:
@@ -233,4 +262,4 @@ def plot_calibration(calibration, path) -> Path:
         ax.set_ylabel("chi2 per point")
         ax.set_title(f"Calibration of {calibration.effect}")
         ax.legend(fontsize=7)
-        return _save(fig, Path(path))
+        return save_figure(fig, Path(path))

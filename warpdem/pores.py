@@ -11,6 +11,7 @@ the sample's cross-section (its voxels' mean area per layer).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from scipy.sparse import coo_matrix, csgraph
@@ -42,7 +43,10 @@ def pore_network(image: PoreImage, permeability: bool = True) -> PoreNetwork:
     pore = image.pore
     if not pore.any():
         raise ValueError("pore_network: the image has no pore voxels")
-    snow = ps.networks.snow2(pore, voxel_size=image.voxel_size_m, boundary_width=[0, 0, BOUNDARY_VOXELS])
+    # serial watershed: PoreSpy's parallel one (its default, settings.divs = 2) crops every axis
+    # to a multiple of the divisions, which drops the top layer of an odd-height image, and with
+    # it every top boundary pore, so the permeability came out 0
+    snow = ps.networks.snow2(pore, voxel_size=image.voxel_size_m, boundary_width=[0, 0, BOUNDARY_VOXELS], parallel_kw=None)
     net = snow.network
     low, high = _faces(net["pore.coords"], image)
     inner = ~(low | high)
@@ -101,3 +105,49 @@ def _permeability(net: dict, image: PoreImage, bottom: np.ndarray, top: np.ndarr
     length = (image.pore.shape[2] + 2 * BOUNDARY_VOXELS) * image.voxel_size_m
     area = image.sample.sum() / image.sample.shape[2] * image.voxel_size_m**2
     return rate * WATER_VISCOSITY_PA_S * length / (area * PRESSURE_DROP_PA)
+
+
+def run_pores(run_dir, voxel_size_m: float, permeability: bool = True, device: str = "cpu",
+              workers: int = 1) -> dict[str, np.ndarray]:
+    """The pore network of every world at every level recorded in a run's snapshots, after the
+    run (for runs made without ``[run] pore_voxel_size_mm``, or to try another voxel size);
+    written to ``run_dir/pores.csv``. ``workers`` > 1 extracts that many snapshots at once in
+    separate processes. Returns the columns (``compaction.PORE_COLUMNS``)."""
+    # imported here: compaction, which snapshot needs, itself uses this module
+    from .compaction import PORE_COLUMNS
+    from .results import atomic_write_text, table_csv
+    from .snapshot import SnapshotError, list_snapshots
+
+    snapshots = list_snapshots(run_dir)
+    if not snapshots:
+        raise SnapshotError(f"{run_dir}: no snapshots (run with [run] snapshots = true and an output directory)")
+    jobs = [(str(path), voxel_size_m, permeability, device) for path in snapshots]
+    if workers > 1:
+        import multiprocessing
+        from concurrent.futures import ProcessPoolExecutor
+
+        # spawned, not forked: a forked Warp runtime is not safe to use
+        with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+            parts = list(pool.map(_snapshot_pores, *zip(*jobs)))
+    else:
+        parts = [_snapshot_pores(*job) for job in jobs]
+    rows = [row for part in parts for row in part]
+    columns = {name: np.array([r[i] for r in rows]) for i, name in enumerate(PORE_COLUMNS)}
+    atomic_write_text(Path(run_dir) / "pores.csv", table_csv(columns, PORE_COLUMNS))
+    return columns
+
+
+def _snapshot_pores(path: str, voxel_size_m: float, permeability: bool, device: str) -> list[tuple]:
+    """pores.csv rows of the levels one snapshot was written for, every world."""
+    from .snapshot import read_snapshot
+    from .voxels import packing_pore_image
+
+    snap = read_snapshot(path)
+    recorded = snap.curves["step"] == snap.step
+    rows = []
+    for w in np.unique(snap.curves["world"][recorded]):
+        net = pore_network(packing_pore_image(snap.packing(int(w)), voxel_size_m, device), permeability)
+        for stress in snap.curves["stress_MPa"][recorded & (snap.curves["world"] == w)]:
+            rows.append((int(w), float(stress), net.pore_count, net.throat_count, net.mean_pore_radius_m * 1e3,
+                         net.mean_throat_radius_m * 1e3, net.permeability_m2, voxel_size_m * 1e3))
+    return rows

@@ -11,6 +11,7 @@ import json
 import os
 import platform
 import tempfile
+from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 
@@ -21,17 +22,40 @@ from .scenario import WORLD_SECTIONS
 
 
 def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to a temporary file beside ``path`` and rename it into place."""
+    with atomic_output(path) as tmp:
+        tmp.write_bytes(data)
+
+
+@contextmanager
+def atomic_output(path):
+    """``with atomic_output(path) as tmp:`` write the file at ``tmp`` (beside ``path``); when the
+    block ends it is renamed to ``path`` with the usual permissions, and on any failure it is
+    removed, so a reader only ever finds the old file or the whole new one."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", dir=path.parent)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    os.close(fd)
     try:
-        with os.fdopen(fd, "w", newline="") as f:
-            f.write(text)
+        yield Path(tmp)
+        os.chmod(tmp, _FILE_MODE)  # mkstemp makes it private to its owner
         os.replace(tmp, path)
-    except BaseException:
+    finally:
         if os.path.exists(tmp):
             os.unlink(tmp)
-        raise
+
+
+def _file_mode() -> int:
+    umask = os.umask(0)
+    os.umask(umask)
+    return 0o666 & ~umask
+
+
+_FILE_MODE = _file_mode()
 
 
 def table_csv(table: dict[str, np.ndarray], order) -> str:

@@ -91,10 +91,14 @@ def pore_image(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, co
     return PoreImage(pore=sample & ~solid, sample=sample, voxel_size_m=float(voxel_size_m), origin_m=origin)
 
 
+def packing_pore_image(packing, voxel_size_m: float, device: str = "cpu") -> PoreImage:
+    """``pore_image`` of a ``geometry.Packing`` (from a Simulation or a snapshot)."""
+    return pore_image(packing.shapes, packing.shape_index, packing.scale_m, packing.pos_m, packing.orientation,
+                      packing.container, packing.platen_height_m, voxel_size_m, device)
+
+
 def simulation_pore_image(sim, world: int, voxel_size_m: float) -> PoreImage:
     """``pore_image`` of one world of a Simulation, as it stands."""
-    m = sim.model
-    rows = m.grain_rows.world == world
-    return pore_image(m.shapes, m.grain_rows.shape[rows], m.grain_rows.scale[rows], sim.positions()[rows],
-                      sim.orientations()[rows], m.containers[world], float(sim.platen_height()[world]), voxel_size_m,
-                      m.device)
+    from .geometry import packing_of
+
+    return packing_pore_image(packing_of(sim, world), voxel_size_m, sim.model.device)

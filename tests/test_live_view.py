@@ -1,0 +1,163 @@
+"""The rerun log of a run: what is written to run.rrd reads back as logged; view_run's errors."""
+import subprocess
+import sys
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from rerun.chunk import RrdReader
+
+from warpdem.compaction import CURVE_COLUMNS
+from warpdem.geometry import packing_of
+from warpdem.live_view import (GENERATION_COLOURS, PARTIAL_SUFFIX, RRD_NAME, RerunLog, grain_mesh, open_run_log,
+                               view_run)
+from warpdem.sample import build_simulation
+from warpdem.scenario import load_scenario
+
+WORLD = "tiny cup/A"  # a space and a slash: entity path parts must be escaped
+ENTITY = "tiny\\ cup\\/A"
+POROSITY = [45.0, 44.2, 43.1]
+STRESS = [0.1, 0.52, 1.04]
+
+
+@pytest.fixture(scope="module")
+def sim():
+    sim = build_simulation(load_scenario("examples/tiny_cup.toml"), "cpu")
+    sim.step(20)
+    sim.report()
+    return sim
+
+
+def rows_by_entity(path) -> dict[str, list[dict]]:
+    """Every temporal row of the recording, per entity path, as {column: value}."""
+    rows: dict[str, list[dict]] = {}
+    for chunk in RrdReader(path).store().stream():
+        if not chunk.is_static:
+            rows.setdefault(chunk.entity_path, []).extend(chunk.to_record_batch().to_pylist())
+    return rows
+
+
+def static_entities(path) -> set[str]:
+    return {chunk.entity_path for chunk in RrdReader(path).store().stream() if chunk.is_static}
+
+
+def level_values(level: int, sim) -> dict:
+    return {"stress_MPa": STRESS[level], "porosity_percent": POROSITY[level], "particle_count": 40,
+            "relative_breakage": 0.01 * level, "time_s": float(sim.data.time.numpy()[0]), "step": int(sim.data.step)}
+
+
+def test_recorded_levels_read_back(sim, tmp_path):
+    """Three levels (a grain 'breaks' before the last) and one check: the series hold the
+    logged values on the record and stress timelines, the mesh has every grain's vertices and
+    triangles and is re-sent whole only when the grains changed."""
+    generation = sim.model.grain_rows.generation
+    with RerunLog([WORLD], tmp_path / RRD_NAME) as log:
+        for level in range(3):
+            if level:
+                sim.step(10)
+                sim.report()
+            if level == 2:
+                generation[3] = 2  # the host mirror packing_of reads; restored below
+            log.record(sim, 0, level_values(level, sim))
+        log.check(sim, [SimpleNamespace(phase="load")])
+    try:
+        packing = packing_of(sim, 0)
+        expected = grain_mesh(packing)
+        reference = packing.mesh()
+    finally:
+        generation[3] = 0
+    assert not (tmp_path / (RRD_NAME + PARTIAL_SUFFIX)).exists()
+    # rerun's own loader (the viewer's) accepts the file
+    subprocess.run([sys.executable, "-m", "rerun", "rrd", "verify", str(tmp_path / RRD_NAME)], check=True, capture_output=True)
+    rows = rows_by_entity(tmp_path / RRD_NAME)
+
+    porosity = [r for r in rows[f"/series/porosity_percent/{ENTITY}"] if r.get("record") is not None]
+    assert [r["record"] for r in porosity] == [0, 1, 2]
+    assert [r["stress_kPa"] for r in porosity] == [100, 520, 1040]
+    np.testing.assert_allclose([r["Scalars:scalars"][0] for r in porosity], POROSITY, rtol=1e-12)
+    breakage = rows[f"/series/relative_breakage/{ENTITY}"]
+    np.testing.assert_allclose([r["Scalars:scalars"][0] for r in breakage], [0.0, 0.01, 0.02], rtol=1e-12)
+    # the check adds a stress row on sim_time / step only, at the report's stress
+    check = [r for r in rows[f"/series/stress_MPa/{ENTITY}"] if r.get("record") is None]
+    assert len(check) == 1 and check[0]["step"] == sim.data.step
+    assert check[0]["Scalars:scalars"][0] == pytest.approx(sim.last_report.stress_Pa[0] / 1e6)
+
+    grains = sorted(rows[f"/world/{ENTITY}/grains"], key=lambda r: r["record"])
+    n_vertices = sum(len(packing.shapes[s].vertices) for s in packing.shape_index)
+    n_faces = sum(len(packing.shapes[s].faces) for s in packing.shape_index)
+    assert [len(r["Mesh3D:vertex_positions"]) for r in grains] == [n_vertices] * 3
+    # triangles and colours at the first record and after the breakage, not in between
+    assert [r.get("Mesh3D:triangle_indices") is not None for r in grains] == [True, False, True]
+    # the last record against the trimesh-built mesh of the same state (positions are float32)
+    last = grains[-1]
+    assert len(last["Mesh3D:triangle_indices"]) == n_faces
+    np.testing.assert_array_equal(last["Mesh3D:triangle_indices"], reference.faces)
+    np.testing.assert_allclose(last["Mesh3D:vertex_positions"], reference.vertices, rtol=0, atol=1e-9)
+    colours = np.array(last["Mesh3D:vertex_colors"], dtype=np.uint32)
+    broken = expected.vertex_grain == 3
+    rgba = GENERATION_COLOURS.astype(np.uint32) @ np.array([1 << 24, 1 << 16, 1 << 8]) + 255
+    assert np.all(colours[broken] == rgba[2]) and np.all(colours[~broken] == rgba[0])
+    assert np.array_equal(np.array(last["Mesh3D:class_ids"])[broken], np.full(broken.sum(), 2))
+
+    assert {f"/world/{ENTITY}/container", f"/world/{ENTITY}/platen"} <= static_entities(tmp_path / RRD_NAME)
+    # the platen's outline is static at z = 0; its transform (float32) lifts it to the platen,
+    # which stands still here, at each record and at the check
+    lifts = [r["Transform3D:translation"][0] for r in rows[f"/world/{ENTITY}/platen"]]
+    np.testing.assert_allclose(lifts, [(0.0, 0.0, sim.platen_height()[0])] * 4, rtol=1e-7)
+
+
+@pytest.mark.filterwarnings("ignore:RRD file has no footer")
+def test_interrupted_log_leaves_only_the_partial_file(sim, tmp_path):
+    """Until close() the data sits in run.rrd.partial (readable without a footer); close()
+    moves it to run.rrd."""
+    log = RerunLog([WORLD], tmp_path / RRD_NAME)
+    log.record(sim, 0, level_values(0, sim))
+    log.rec.flush()
+    partial = tmp_path / (RRD_NAME + PARTIAL_SUFFIX)
+    assert partial.is_file() and not (tmp_path / RRD_NAME).exists()
+    assert any(c.entity_path == f"/world/{ENTITY}/grains" for c in RrdReader(partial).stream())
+    log.close()
+    assert (tmp_path / RRD_NAME).is_file() and not partial.exists()
+
+
+def test_run_log_modes(tmp_path):
+    """'off' and runs without a directory don't log; 'file' writes DIR/run.rrd."""
+    assert open_run_log("off", tmp_path, [WORLD]) is None
+    assert open_run_log("file", None, [WORLD]) is None
+    open_run_log("file", tmp_path, [WORLD]).close()
+    assert (tmp_path / RRD_NAME).is_file()
+    with pytest.raises(ValueError, match="one of off, file, live"):
+        open_run_log("on", tmp_path, [WORLD])
+
+
+def test_view_run_without_recording(tmp_path):
+    with pytest.raises(FileNotFoundError, match='rerun = "file"'):
+        view_run(tmp_path)
+    (tmp_path / (RRD_NAME + PARTIAL_SUFFIX)).write_bytes(b"")
+    with pytest.raises(FileNotFoundError, match="interrupted run"):
+        view_run(tmp_path)
+
+
+def test_view_run_opens_the_recording(tmp_path, monkeypatch):
+    """The viewer is this Python's rerun, on DIR/run.rrd (--web-viewer for a machine with no
+    display); its exit status is returned."""
+    (tmp_path / RRD_NAME).write_bytes(b"")
+    launched = []
+    monkeypatch.setattr("warpdem.live_view.subprocess.run", lambda command: launched.append(command) or SimpleNamespace(returncode=3))
+    assert view_run(tmp_path, web=True) == 3
+    assert launched[0][1:] == ["-m", "rerun", str(tmp_path / RRD_NAME), "--web-viewer"]
+
+
+def test_on_record_logs_each_new_level_once(sim, tmp_path):
+    """As run_compaction's on_record hook: two levels recorded in one check, then a third; the
+    rows already logged are not logged again."""
+    rows = [tuple({**dict.fromkeys(CURVE_COLUMNS, 0.0), "world": 0, **level_values(k, sim)}[c] for c in CURVE_COLUMNS)
+            for k in range(3)]
+    compaction = SimpleNamespace(sim=sim, tables=SimpleNamespace(curves=rows[:2]))
+    with RerunLog([WORLD], tmp_path / RRD_NAME) as log:
+        log.on_record(compaction)
+        compaction.tables.curves = rows
+        log.on_record(compaction)
+    porosity = sorted(rows_by_entity(tmp_path / RRD_NAME)[f"/series/porosity_percent/{ENTITY}"], key=lambda r: r["record"])
+    assert [r["record"] for r in porosity] == [0, 1, 2]
+    np.testing.assert_allclose([r["Scalars:scalars"][0] for r in porosity], POROSITY, rtol=1e-12)

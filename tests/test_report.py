@@ -1,0 +1,176 @@
+"""warpdem report (figures of a set of runs) and the paper's with/without-breakage difference
+rates (section 5.1): one real run of two worlds of one packing, breakage on and off, with pore
+extraction (about 30 s on one core); everything else on synthetic tables."""
+import csv
+import struct
+
+import numpy as np
+import pytest
+from helpers import TINY_CUP
+
+from warpdem.api import run_scenario
+from warpdem.compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PSD_COLUMNS
+from warpdem.difference import (PAPER_DIFFERENCE_RATES_PERCENT, DifferenceError, DifferencePair, difference_rates,
+                                difference_table)
+from warpdem.plots import plot_run
+from warpdem.report import ReportError, main_report, report
+from warpdem.results import atomic_write_text, table_csv
+from warpdem.rundir import RunDirError, load_run_dir
+from warpdem.scenario import parse_scenario
+
+# the tiny cup of tests/helpers.py, twice on one deposit (same seed), to 2 MPa: breakage on at a
+# low strength (so grains break at 1-2 MPa) and off; pore networks at a coarse 0.1 mm voxel
+PAIR = TINY_CUP + """
+[[world]]
+name = "with"
+seed = 1
+breakage = { enabled = true, sigma_lim0_MPa = 5.0 }
+[[world]]
+name = "without"
+seed = 1
+"""
+PAIR_SETTINGS = ["run.name=\"pair\"", "run.pore_voxel_size_mm=0.1", "loading.target_stress_MPa=2.0", "loading.record_every_MPa=1.0"]
+ALL_FIGURES = {"porosity.png", "particle_count.png", "generations.png", "psd.png", "relative_breakage.png", "pores.png",
+               "permeability.png", "breakage_comparison.png", "difference_rates.png"}
+
+
+@pytest.fixture(scope="module")
+def pair_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("runs") / "pair"
+    run_scenario(parse_scenario(PAIR, "pair.toml", PAIR_SETTINGS), device="cpu", out_dir=out)
+    return out
+
+
+def synthetic_run(path, stresses=(0.1, 5.0, 10.0)):
+    """A run directory of one world with every curve, PSD and generation column and no
+    run.json or pores.csv: what an older or hand-made run holds."""
+    n = len(stresses)
+    curves = {c: np.linspace(1.0, 2.0, n) for c in CURVE_COLUMNS}
+    curves.update(world=np.zeros(n, dtype=int), stress_MPa=np.array(stresses), particle_count=np.array([40, 44, 50]),
+                  step=np.arange(n))
+    sizes = np.geomspace(0.15, 0.7, 4)
+    psd = {"world": np.zeros(4 * n, dtype=int), "stress_MPa": np.repeat(stresses, 4), "diameter_mm": np.tile(sizes, n),
+           "percent_finer": np.tile([0.0, 10.0, 40.0, 100.0], n)}
+    generations = {"world": np.zeros(5, dtype=int), "stress_MPa": np.array([0.1, 5.0, 5.0, 10.0, 10.0]),
+                   "generation": np.array([0, 0, 1, 0, 2]), "count": np.array([40, 36, 8, 30, 20])}
+    atomic_write_text(path / "curves.csv", table_csv(curves, CURVE_COLUMNS))
+    atomic_write_text(path / "psd.csv", table_csv(psd, PSD_COLUMNS))
+    atomic_write_text(path / "generations.csv", table_csv(generations, GENERATION_COLUMNS))
+    return path
+
+
+def png_size(path) -> tuple[int, int]:
+    """(width, height) in pixels from a PNG's IHDR chunk; fails on anything that is not a PNG."""
+    head = path.read_bytes()[:24]
+    assert head[:8] == b"\x89PNG\r\n\x1a\n" and head[12:16] == b"IHDR", f"{path.name} is not a PNG"
+    return struct.unpack(">II", head[16:24])
+
+
+def test_difference_rate_by_hand():
+    # porosity 40 % with breakage, 38 % without: (40 - 38) / 40 = 5 %; pores 100 vs 95: 5 %;
+    # throats 200 vs 220: -10 %; a with-breakage value of 0 has no rate
+    with_breakage = {"stress_MPa": np.array([0.1, 50.0]), "porosity_percent": np.array([45.0, 40.0]),
+                     "pore_count": np.array([0, 100]), "throat_count": np.array([150, 200])}
+    without = {"stress_MPa": np.array([0.1, 50.0]), "porosity_percent": np.array([45.0, 38.0]),
+               "pore_count": np.array([10, 95]), "throat_count": np.array([150, 220])}
+    r = difference_rates(with_breakage, without)
+    assert r["stress_MPa"].tolist() == [0.1, 50.0]
+    assert r["porosity_difference_rate_percent"][1] == pytest.approx(5.0, rel=1e-12, abs=0)
+    assert r["pore_count_difference_rate_percent"][1] == pytest.approx(5.0, rel=1e-12, abs=0)
+    assert r["throat_count_difference_rate_percent"][1] == pytest.approx(-10.0, rel=1e-12, abs=0)
+    assert np.isnan(r["pore_count_difference_rate_percent"][0])
+    assert "mean_pore_radius_difference_rate_percent" not in r  # neither table has it
+    text = difference_table(DifferencePair("a/with", "b/without", r))
+    assert "at 50 MPa:" in text and "+5.00 %" in text and "-10.00 %" in text
+    assert "-4.63 %" in text and "+4.95 %" in text and "+8.74 %" in text  # the paper, signed as its text says
+    assert PAPER_DIFFERENCE_RATES_PERCENT == {"porosity": 4.63, "pore_count": 4.95, "throat_count": 8.74,
+                                              "mean_pore_radius": 2.78, "mean_throat_radius": 6.8}
+
+
+def test_difference_rates_match_levels_not_measured_stress():
+    # rows are matched on the nominal level: the measured stresses differ, the levels agree on 0.1 and 1
+    with_breakage = {"level_MPa": np.array([0.1, 0.5, 1.0]), "stress_MPa": np.array([0.17, 0.61, 1.13]),
+                     "porosity_percent": np.array([50.0, 48.0, 46.0])}
+    without = {"level_MPa": np.array([0.1, 1.0, 1.5]), "stress_MPa": np.array([0.16, 1.02, 1.6]),
+               "porosity_percent": np.array([50.0, 46.92, 45.0])}
+    r = difference_rates(with_breakage, without)
+    assert r["stress_MPa"].tolist() == [0.1, 1.0]
+    assert r["with_stress_MPa"].tolist() == [0.17, 1.13] and r["without_stress_MPa"].tolist() == [0.16, 1.02]
+    assert r["porosity_difference_rate_percent"][1] == pytest.approx(100.0 * (46.0 - 46.92) / 46.0, rel=1e-12)
+    with pytest.raises(DifferenceError, match="no stress level common"):
+        difference_rates({**with_breakage, "level_MPa": np.array([2.0, 3.0, 4.0])}, without)
+
+
+def test_report_of_a_real_pair(pair_run, tmp_path, capsys):
+    out = tmp_path / "report"
+    notes = []
+    paths = report([pair_run], out, notes=notes)
+    names = {p.name for p in paths}
+    assert names == ALL_FIGURES | {"difference_rates.csv", "difference_rates.md"}, notes
+    for name in ALL_FIGURES:
+        width, height = png_size(out / name)
+        assert width >= 600 and height >= 400 and (out / name).stat().st_size > 20_000, name
+    assert not [p for p in out.iterdir() if p.name.startswith(".")]  # no temporary file left
+    assert notes == []
+
+    # the pair is found from run.json (breakage on/off, same sample); its rates at the last level
+    # are those of the two worlds' last rows of curves.csv
+    run = load_run_dir(pair_run)
+    assert run.breakage_enabled == [True, False]
+    with open(out / "difference_rates.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    assert [r["stress_MPa"] for r in rows] == ["0.1", "1", "2"]
+    assert {(r["with_world"], r["without_world"]) for r in rows} == {("pair/with", "pair/without")}
+    w, wo = (run.world_table(run.world_index(name))["porosity_percent"][-1] for name in ("with", "without"))
+    assert float(rows[-1]["porosity_difference_rate_percent"]) == pytest.approx(100.0 * (w - wo) / w, rel=1e-9)
+
+    # the CLI entry: default output RUN/report, the table and the files printed
+    assert main_report([str(pair_run)], None) == 0
+    printed = capsys.readouterr().out
+    assert "This run against the paper" in printed and f"wrote {pair_run / 'report' / 'porosity.png'}" in printed
+
+    # plot_run (warpdem run, warpdem plot) still draws its three figures
+    assert {p.name for p in plot_run(pair_run)} == {"compaction.png", "psd.png", "generations.png"}
+
+
+def test_explicit_pair_and_skipped_figures(pair_run, tmp_path):
+    # a hand-made run (no run.json, no pores.csv) next to the real pair, the pair given explicitly
+    old = synthetic_run(tmp_path / "old")
+    notes = []
+    paths = report([old, pair_run], tmp_path / "out", pairs=[((pair_run, "with"), (pair_run, "1"))], notes=notes)
+    assert {p.name for p in paths} >= ALL_FIGURES
+    assert any("old: no pores.csv" in n for n in notes)
+
+    alone = []
+    paths = report([old], tmp_path / "alone", notes=alone)
+    assert {p.name for p in paths} == {"porosity.png", "particle_count.png", "generations.png", "psd.png",
+                                       "relative_breakage.png"}
+    assert any("no run has pores.csv" in n for n in alone)
+
+
+def test_bad_input_names_the_file(tmp_path, monkeypatch):
+    with pytest.raises(RunDirError, match=f"{tmp_path / 'nowhere'}: no such run directory"):
+        report([tmp_path / "nowhere"], tmp_path / "out")
+    (tmp_path / "empty").mkdir()
+    with pytest.raises(RunDirError, match=r"empty/curves\.csv: missing"):
+        main_report([str(tmp_path / "empty")], None)
+    run = synthetic_run(tmp_path / "run")
+    with pytest.raises(ReportError, match="--out DIR is needed"):
+        main_report([str(run), str(synthetic_run(tmp_path / "run2"))], None)
+    with pytest.raises(ReportError, match="go in pairs"):
+        main_report([str(run)], None, with_breakage=[f"{run}:0"])
+    with pytest.raises(RunDirError, match="no world 'sand'"):
+        main_report([str(run)], None, with_breakage=[f"{run}:sand"], without_breakage=[f"{run}:0"])
+
+    # a figure failing while it is written leaves no file, finished or not, behind
+    import matplotlib.figure
+
+    def broken_savefig(self, path, **kwargs):
+        with open(path, "wb") as f:
+            f.write(b"\x89PNG half")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", broken_savefig)
+    with pytest.raises(OSError, match="disk full"):
+        report([run], tmp_path / "failed")
+    assert list((tmp_path / "failed").iterdir()) == []

@@ -1,0 +1,96 @@
+"""HDF5 snapshots: written at every recorded level, read back as numpy arrays, atomic, and a run
+resumed from one continues exactly as the uninterrupted run (bitwise, on the CPU)."""
+import h5py
+import numpy as np
+import pytest
+
+import warpdem
+from warpdem import snapshot
+from warpdem.scenario import load_scenario
+from warpdem.snapshot import SnapshotError, list_snapshots, read_snapshot, resume_run
+
+# The tiny cup loaded fast with weak grains: several levels recorded and grains cut between
+# them, so the breaker's random state and the grown grain table are part of what is resumed.
+BREAKING = ["loading.platen_velocity_m_s=0.25", "loading.target_stress_MPa=1.5", "loading.record_every_MPa=0.5",
+            "breakage.enabled=true", "breakage.sigma_lim0_MPa=3", "breakage.min_fragment_diameter_mm=0.3"]
+
+
+@pytest.fixture(scope="module")
+def uninterrupted(tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    result = warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", BREAKING), device="cpu", out_dir=out)
+    return out, result
+
+
+def test_a_snapshot_at_every_recorded_level(uninterrupted):
+    out, result = uninterrupted
+    snaps = list_snapshots(out)
+    steps = np.unique(result.curves["step"])
+    assert [read_snapshot(p).step for p in snaps] == list(steps)
+    assert not list((out / "snapshots").glob(".*"))  # no temporary file left behind
+
+
+def test_snapshot_reads_back_as_arrays(uninterrupted):
+    out, result = uninterrupted
+    last = read_snapshot(list_snapshots(out)[-1])
+    sim = result.simulation
+    g = last.grains
+    assert last.world_names == result.world_names
+    np.testing.assert_array_equal(g["pos_m"], sim.positions())
+    np.testing.assert_array_equal(g["generation"], sim.model.grain_rows.generation)
+    assert g["generation"].max() >= 1, "the case should have broken grains"
+    # cutting conserves the solid volume: the snapshot's grains hold the volume the run started with
+    assert g["volume_m3"].sum() == pytest.approx(result.info["solid_volume_m3"][0], rel=1e-12)
+    packing = last.packing(0)
+    assert sum(m.volume for m in packing.meshes()) == pytest.approx(g["volume_m3"].sum(), rel=1e-9)
+    c = last.contacts
+    assert len(c["grain"]) == len(c["partner"]) == len(c["force_N"]) > 0
+    # Newton's third law through the stored contact list: forces of each pair sum to zero
+    force = {(i, j): f for i, j, f in zip(c["grain"], c["partner"], c["force_N"])}
+    pairs = [(i, j) for (i, j) in force if (j, i) in force]
+    assert pairs and max(np.abs(force[i, j] + force[j, i]).max() for i, j in pairs) <= 1e-9 * np.abs(c["force_N"]).max()
+    np.testing.assert_array_equal(last.curves["porosity_percent"], result.curves["porosity_percent"])
+    assert last.scenario.worlds[0].breakage.sigma_lim0_MPa == 3.0 and last.software["warpdem"]
+
+
+def test_resume_from_any_snapshot_continues_the_same_way(uninterrupted, tmp_path):
+    out, result = uninterrupted
+    snaps = list_snapshots(out)
+    assert len(snaps) >= 2
+    resumed = resume_run(snaps[0], tmp_path / "resumed", device="cpu")
+    for column, values in result.curves.items():
+        np.testing.assert_array_equal(resumed.curves[column], values, err_msg=column)
+    np.testing.assert_array_equal(resumed.simulation.positions(), result.simulation.positions())
+    np.testing.assert_array_equal(resumed.simulation.model.grain_rows.uid, result.simulation.model.grain_rows.uid)
+    assert resumed.info["breakage_events"] == result.info["breakage_events"]
+    assert (tmp_path / "resumed" / "curves.csv").read_text() == (out / "curves.csv").read_text()
+    assert [p.name for p in list_snapshots(tmp_path / "resumed")] == [p.name for p in snaps[1:]]
+
+
+def test_an_interrupted_write_leaves_the_last_good_snapshot(uninterrupted, tmp_path, monkeypatch):
+    out, _ = uninterrupted
+    good = list_snapshots(out)[-1]
+    target = tmp_path / good.name
+    target.write_bytes(good.read_bytes())
+
+    def fail(f, *args):
+        f.attrs["format"] = snapshot.FORMAT
+        raise KeyboardInterrupt  # the run stopped mid-write
+
+    monkeypatch.setattr(snapshot, "_write", fail)
+    with pytest.raises(KeyboardInterrupt):
+        snapshot.write_snapshot(target, None, "cpu")
+    assert [p.name for p in tmp_path.iterdir()] == [good.name]
+    assert read_snapshot(target).step == read_snapshot(good).step
+
+
+def test_bad_snapshot_files_are_named(tmp_path):
+    with pytest.raises(SnapshotError, match="no such snapshot"):
+        read_snapshot(tmp_path / "missing.h5")
+    (tmp_path / "text.h5").write_text("not hdf5")
+    with pytest.raises(SnapshotError, match="text.h5: not an HDF5 file"):
+        read_snapshot(tmp_path / "text.h5")
+    with h5py.File(tmp_path / "other.h5", "w") as f:
+        f["x"] = 1
+    with pytest.raises(SnapshotError, match="other.h5: not a warpdem snapshot"):
+        read_snapshot(tmp_path / "other.h5")

@@ -1,0 +1,262 @@
+"""The paper's comparison of a sample compacted with and without particle breakage (Jia et al.
+2023, section 5.1, Figs. 19-20).
+
+The difference rate of a quantity at a stress level is
+
+    rate = (with - without) / with x 100 %,
+
+"the ratio of the difference between the two results and the simulation results with particle
+breakage". The paper prints it as a magnitude (porosity 4.63 %, pore number 4.95 %, throat
+number 8.74 %, mean pore radius 2.78 %, mean throat radius 6.8 % at 50 MPa); its text gives the
+direction: with breakage the porosity and the mean radii are lower and the pore and throat
+numbers higher. Here the rate keeps its sign, and the paper's values are shown with the sign of
+its text.
+
+Two runs are compared at the stress levels both recorded (the nominal levels of
+``rundir.RunDir.world_table``: a world records when its measured stress first passes a level, so
+the measured stresses of two runs differ a little at one level; both are kept in the table).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .results import atomic_write_text, table_csv
+from .rundir import RunDir, find_world, load_run_dirs, parse_world_ref
+
+# (name, column of a world table, what it is, axis label with unit)
+QUANTITIES = (
+    ("porosity", "porosity_percent", "porosity", "porosity (%)"),
+    ("pore_count", "pore_count", "pore number", "pore number"),
+    ("throat_count", "throat_count", "throat number", "throat number"),
+    ("mean_pore_radius", "mean_pore_radius_mm", "mean pore radius", "mean pore radius (mm)"),
+    ("mean_throat_radius", "mean_throat_radius_mm", "mean throat radius", "mean throat radius (mm)"),
+    ("permeability", "permeability_m2", "permeability", "permeability (m²)"),
+)
+COLUMNS = {name: column for name, column, _, _ in QUANTITIES}
+TITLES = {name: title for name, _, title, _ in QUANTITIES}
+LABELS = {name: label for name, _, _, label in QUANTITIES}
+PAPER_STRESS_MPA = 50.0
+# |difference rate| (%) at 50 MPa as the paper prints them (section 5.1 and the abstract)
+PAPER_DIFFERENCE_RATES_PERCENT = {"porosity": 4.63, "pore_count": 4.95, "throat_count": 8.74, "mean_pore_radius": 2.78,
+                                  "mean_throat_radius": 6.8}
+# the sign of (with - without) the paper's text gives (5.1, 5.2): fragments fill pores (porosity
+# and radii down), small pores and microfractures add pores and throats
+PAPER_SIGNS = {"porosity": -1, "pore_count": +1, "throat_count": +1, "mean_pore_radius": -1, "mean_throat_radius": -1}
+STRESS_MISMATCH = 0.05  # warn when two runs record one level further apart than this fraction of it
+LEVEL_DECIMALS = 6  # levels equal to 1e-6 MPa are one level
+MIN_STRESS_FOR_PAPER_POINTS_MPA = 25.0  # the paper's 50 MPa points are drawn only next to a run that gets near them
+
+
+class DifferenceError(ValueError):
+    pass
+
+
+@dataclass
+class DifferencePair:
+    """The difference rates of one world with breakage against one without."""
+
+    with_label: str  # "run/world"
+    without_label: str
+    rates: dict[str, np.ndarray]  # difference_rates()
+
+
+def difference_rates(with_breakage: dict[str, np.ndarray], without_breakage: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Difference rates (with - without) / with x 100 at every stress level in both tables.
+
+    The tables are numpy columns of one world each (``RunDir.world_table``, or any dict with
+    ``stress_MPa`` and some of the QUANTITIES columns: ``porosity_percent``, ``pore_count``,
+    ``throat_count``, ``mean_pore_radius_mm``, ``mean_throat_radius_mm``, ``permeability_m2``).
+    Rows are matched on ``level_MPa`` when both tables have it, on ``stress_MPa`` otherwise.
+
+    Returns columns: ``stress_MPa`` (the common levels, MPa), ``with_stress_MPa`` and
+    ``without_stress_MPa`` (the measured stresses of the matched rows), and for each quantity
+    both tables hold ``with_COLUMN``, ``without_COLUMN`` and ``NAME_difference_rate_percent``
+    (signed, %; nan where the with-breakage value is 0 or either value is nan).
+    """
+    key = "level_MPa" if "level_MPa" in with_breakage and "level_MPa" in without_breakage else "stress_MPa"
+    for side, table in (("with breakage", with_breakage), ("without breakage", without_breakage)):
+        if key not in table:
+            raise DifferenceError(f"the {side} table has no stress_MPa column")
+    with_levels, with_rows = np.unique(np.round(with_breakage[key], LEVEL_DECIMALS), return_index=True)
+    without_levels, without_rows = np.unique(np.round(without_breakage[key], LEVEL_DECIMALS), return_index=True)
+    levels, in_with, in_without = np.intersect1d(with_levels, without_levels, assume_unique=True, return_indices=True)
+    if not len(levels):
+        raise DifferenceError(
+            f"no stress level common to both runs (with breakage: {_span(with_levels)}; without: {_span(without_levels)})")
+    quantities = [(name, column) for name, column, _, _ in QUANTITIES if column in with_breakage and column in without_breakage]
+    if not quantities:
+        raise DifferenceError(f"no quantity in both tables (looked for {', '.join(q[1] for q in QUANTITIES)})")
+    i, j = with_rows[in_with], without_rows[in_without]
+    out = {"stress_MPa": levels,
+           "with_stress_MPa": np.asarray(with_breakage["stress_MPa"], float)[i],
+           "without_stress_MPa": np.asarray(without_breakage["stress_MPa"], float)[j]}
+    for name, column in quantities:
+        w = np.asarray(with_breakage[column], float)[i]
+        wo = np.asarray(without_breakage[column], float)[j]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            rate = np.where(w != 0.0, 100.0 * (w - wo) / w, np.nan)
+        out[f"with_{column}"], out[f"without_{column}"], out[f"{name}_difference_rate_percent"] = w, wo, rate
+    return out
+
+
+def _span(levels: np.ndarray) -> str:
+    return f"{levels.min():g}-{levels.max():g} MPa" if len(levels) else "no level recorded"
+
+
+def rate_names(rates: dict[str, np.ndarray]) -> list[str]:
+    """The quantities a difference_rates() table holds, in QUANTITIES order."""
+    return [name for name, *_ in QUANTITIES if f"{name}_difference_rate_percent" in rates]
+
+
+def run_pair(runs: list[RunDir], with_ref: tuple[str, str], without_ref: tuple[str, str]) -> DifferencePair:
+    """The difference rates of ``(run directory, world)`` with breakage against one without;
+    the run directories are looked up among ``runs`` (by resolved path)."""
+    (with_run, w), (without_run, wo) = (find_world(runs, ref) for ref in (with_ref, without_ref))
+    labels = with_run.world_label(w), without_run.world_label(wo)
+    try:
+        return DifferencePair(*labels, difference_rates(with_run.world_table(w), without_run.world_table(wo)))
+    except DifferenceError as exc:
+        raise DifferenceError(f"{labels[0]} against {labels[1]}: {exc}") from None
+
+
+def difference_table(pair: DifferencePair) -> str:
+    """Markdown: the rates at every common level, then this run against the paper at 50 MPa (at
+    the common level nearest 50 MPa when the runs did not record it)."""
+    r = pair.rates
+    names = rate_names(r)
+    lines = [f"### Difference rate with breakage ({pair.with_label}) against without ({pair.without_label})", "",
+             "(with - without) / with x 100 at each stress level both recorded", "",
+             "| stress (MPa) | " + " | ".join(TITLES[n] for n in names) + " |",
+             "|---:|" + "---:|" * len(names)]
+    for k, stress in enumerate(r["stress_MPa"]):
+        lines.append(f"| {stress:g} | " + " | ".join(_percent(r[f'{n}_difference_rate_percent'][k]) for n in names) + " |")
+    at = int(np.argmin(np.abs(r["stress_MPa"] - PAPER_STRESS_MPA)))
+    stress = r["stress_MPa"][at]
+    where = f"{stress:g} MPa" if stress == PAPER_STRESS_MPA else f"{stress:g} MPa (the paper: {PAPER_STRESS_MPA:g} MPa)"
+    lines += ["", f"This run against the paper (Jia et al. 2023, 5.1) at {where}:", "",
+              "| quantity | with breakage | without | difference rate | paper |", "|---|---:|---:|---:|---:|",
+              f"| measured vertical stress (MPa) | {r['with_stress_MPa'][at]:.4g} | {r['without_stress_MPa'][at]:.4g} | | |"]
+    for name, column, _, label in QUANTITIES:
+        if name not in names:
+            continue
+        paper = PAPER_DIFFERENCE_RATES_PERCENT.get(name)
+        lines.append(f"| {label} | {r[f'with_{column}'][at]:.4g} | {r[f'without_{column}'][at]:.4g} | "
+                     f"{_percent(r[f'{name}_difference_rate_percent'][at])} | "
+                     f"{'-' if paper is None else _percent(PAPER_SIGNS[name] * paper)} |")
+    lines += ["", "The paper prints magnitudes; the signs are those of its text (porosity and radii lower with "
+              "breakage, pore and throat numbers higher)."]
+    apart = abs(r["with_stress_MPa"][at] - r["without_stress_MPa"][at]) / stress
+    if apart > STRESS_MISMATCH:
+        lines.append(f"The two runs recorded this level {100 * apart:.0f} % of its stress apart (a check passed it late): "
+                     "part of each rate is the effect of that stress, not of breakage; record more often "
+                     "([run] check_interval) or load slower.")
+    lines.append("")
+    return "\n".join(lines)
+
+
+def _percent(value: float) -> str:
+    return "n/a" if not np.isfinite(value) else f"{value:+.2f} %"
+
+
+def write_difference_rates(out_dir, pairs: list[DifferencePair]) -> list[Path]:
+    """``difference_rates.csv`` (a row per pair and common level; ``with_world`` and
+    ``without_world`` name the pair), ``difference_rates.md`` (difference_table of each pair)
+    and ``difference_rates.png`` (rate against stress, a panel per pair, the paper's values at
+    50 MPa as open markers), all written atomically into ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    columns = list(dict.fromkeys(c for p in pairs for c in p.rates))
+    table = {"with_world": np.concatenate([np.full(len(p.rates["stress_MPa"]), p.with_label, dtype=object) for p in pairs]),
+             "without_world": np.concatenate([np.full(len(p.rates["stress_MPa"]), p.without_label, dtype=object) for p in pairs])}
+    for c in columns:
+        table[c] = np.concatenate([p.rates.get(c, np.full(len(p.rates["stress_MPa"]), np.nan)) for p in pairs])
+    csv_path, md_path = out_dir / "difference_rates.csv", out_dir / "difference_rates.md"
+    atomic_write_text(csv_path, table_csv(table, ["with_world", "without_world"] + columns))
+    atomic_write_text(md_path, "\n".join(difference_table(p) for p in pairs))
+    return [csv_path, md_path, plot_difference_rates(pairs, out_dir / "difference_rates.png")]
+
+
+def plot_difference_rates(pairs: list[DifferencePair], path) -> Path:
+    """Difference rate (%) against stress, a line per quantity and a panel per pair."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .plots import REPORT_DPI, REPORT_STYLE, save_figure
+
+    colours = {name: f"C{i}" for i, (name, *_) in enumerate(QUANTITIES)}
+    with plt.rc_context(REPORT_STYLE):
+        fig, axes = plt.subplots(1, len(pairs), figsize=(6.4 * len(pairs), 4.4), squeeze=False, constrained_layout=True)
+        for ax, pair in zip(axes[0], pairs):
+            r = pair.rates
+            for name in rate_names(r):
+                ax.plot(r["stress_MPa"], r[f"{name}_difference_rate_percent"], "o-", ms=4, color=colours[name], label=TITLES[name])
+            if r["stress_MPa"].max() >= MIN_STRESS_FOR_PAPER_POINTS_MPA:
+                for name in rate_names(r):
+                    if name in PAPER_DIFFERENCE_RATES_PERCENT:
+                        ax.plot(PAPER_STRESS_MPA, PAPER_SIGNS[name] * PAPER_DIFFERENCE_RATES_PERCENT[name], "D", ms=7, mfc="none",
+                                color=colours[name])
+                ax.plot([], [], "D", ms=7, mfc="none", color="0.3", label=f"paper at {PAPER_STRESS_MPA:g} MPa")
+            ax.axhline(0.0, color="k", lw=0.8)
+            ax.set_xlabel("vertical stress (MPa)")
+            ax.set_ylabel("difference rate (with - without) / with (%)")
+            ax.set_title(f"{pair.with_label} (with) vs {pair.without_label} (without)")
+            ax.legend()
+        fig.suptitle("Difference rate caused by particle breakage")
+        return save_figure(fig, Path(path), dpi=REPORT_DPI)
+
+
+def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = None) -> Path:
+    """The paper's Figs. 19-20: each quantity against stress, with breakage (solid) and without
+    (dashed), a panel per quantity; ``colours``: "run/world" label -> colour."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from .plots import REPORT_DPI, REPORT_STYLE, save_figure, world_colours
+
+    names = list(dict.fromkeys(n for p in pairs for n in rate_names(p.rates)))
+    if colours is None:
+        labels = list(dict.fromkeys(label for p in pairs for label in (p.with_label, p.without_label)))
+        colours = dict(zip(labels, world_colours(plt, len(labels))))
+    cols = min(len(names), 3)
+    rows = (len(names) + cols - 1) // cols
+    with plt.rc_context(REPORT_STYLE):
+        fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.7 * rows), squeeze=False, constrained_layout=True)
+        for ax in axes.flat[len(names):]:
+            ax.set_visible(False)
+        for ax, name in zip(axes.flat, names):
+            column = COLUMNS[name]
+            for pair in pairs:
+                r = pair.rates
+                if f"with_{column}" not in r:
+                    continue
+                ax.plot(r["with_stress_MPa"], r[f"with_{column}"], "o-", ms=4, color=colours[pair.with_label],
+                        label=f"{pair.with_label} (with breakage)")
+                ax.plot(r["without_stress_MPa"], r[f"without_{column}"], "s--", ms=4, mfc="none", color=colours[pair.without_label],
+                        label=f"{pair.without_label} (without)")
+            if name == "permeability":
+                ax.set_yscale("log")
+            ax.set_xlabel("vertical stress (MPa)")
+            ax.set_ylabel(LABELS[name])
+        axes.flat[0].legend()
+        fig.suptitle("With and without particle breakage (paper Figs. 19-20)")
+        return save_figure(fig, Path(path), dpi=REPORT_DPI)
+
+
+def main_difference(with_breakage: str, without_breakage: str, out: str | None) -> int:
+    """``warpdem difference --with RUN:WORLD --without RUN:WORLD [--out DIR]``: write
+    difference_rates.csv, .md and .png into DIR (default RUN/report of the with-breakage run)
+    and print the table."""
+    with_ref, without_ref = parse_world_ref(with_breakage), parse_world_ref(without_breakage)
+    runs = load_run_dirs([with_ref[0], without_ref[0]])
+    pair = run_pair(runs, with_ref, without_ref)
+    paths = write_difference_rates(Path(out) if out else Path(with_ref[0]) / "report", [pair])
+    print(difference_table(pair), end="")
+    print(f"wrote {', '.join(str(p) for p in paths)}")
+    return 0

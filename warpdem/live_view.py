@@ -1,0 +1,357 @@
+"""A run seen in the rerun viewer: live while it runs, or from ``DIR/run.rrd`` afterwards.
+
+``RerunLog`` is fed by the loading loop:
+
+- ``record(sim, world, values)`` at every recorded stress level of a world (``on_record`` calls
+  it from the ``on_record(compaction)`` hook of ``run_compaction``): the grains as one
+  mesh (``world/<name>/grains``, coloured by breakage generation), the container walls
+  (``world/<name>/container``, line strips) and the platen (``world/<name>/platen``, its
+  outline moved to its height), and the recorded curve values as scalars
+  (``series/<quantity>/<name>``);
+- ``check(sim, states)`` after every check, the ``progress`` signature of ``run_compaction``:
+  stress, kinetic energy, and while loading porosity and particle count, plus the platen; no
+  meshes, which would be too heavy at that rate.
+
+The scene is in metres (z up; world k is drawn shifted along x so that worlds sit side by side),
+stresses in MPa. Timelines: ``record`` (index of the world's recorded level), ``stress_kPa``
+(the recorded stress, so a plot on it is a compression curve), ``sim_time`` (the world's
+simulated time) and ``step``; per-check rows carry only the last two. Series are grouped by
+quantity so that one plot compares the worlds.
+
+The file is written to ``run.rrd.partial`` and renamed to ``run.rrd`` by ``close()``, which
+also writes rerun's footer: ``run.rrd`` is always complete. A process killed before ``close``
+leaves the ``.partial`` file, which the viewer still opens (without random access).
+"""
+from __future__ import annotations
+
+import os
+import socket
+import subprocess
+import sys
+import time
+import uuid
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .compaction import CURVE_COLUMNS, DEPOSIT, LOAD
+from .geometry import Packing, packing_of
+from .types import Container, quat_to_matrix
+
+RRD_NAME = "run.rrd"
+PARTIAL_SUFFIX = ".partial"
+RERUN_MODES = ("off", "file", "live")
+
+# Breakage generation -> RGB, fixed across runs so that pictures compare: sand, then warmer
+# and darker with every cut; the last class holds every generation from 3 on.
+GENERATION_COLOURS = np.array([[214, 190, 140], [240, 140, 40], [200, 50, 40], [110, 40, 140]], dtype=np.uint8)
+GENERATION_LABELS = ("unbroken", "1 cut", "2 cuts", "3+ cuts")
+CONTAINER_COLOUR = (150, 150, 160)
+PLATEN_COLOUR = (40, 120, 220)
+OUTLINE_SEGMENTS = 64  # of a cylinder's circles
+CYLINDER_RULINGS = 8  # vertical lines drawn on a cylinder's side wall
+WORLD_SPACING = 1.5  # distance between drawn worlds, in container widths
+
+# Curve columns drawn at each recorded level, and what the checks add in between.
+RECORD_SERIES = ("stress_MPa", "porosity_percent", "void_ratio", "axial_strain", "particle_count",
+                 "broken_percent", "relative_breakage")
+SERIES = RECORD_SERIES + ("kinetic_energy_J",)
+PLATEN_HEIGHT = "platen_height"  # per-check rows that move the platen rather than plot a series
+CHECK_SEND_INTERVAL_S = 1.0  # wall time between sends of the per-check rows
+
+
+@dataclass
+class GrainMesh:
+    """All grains of a packing in one triangle mesh, world frame (m)."""
+
+    vertices_m: np.ndarray  # (V, 3)
+    triangles: np.ndarray  # (T, 3) indices into vertices_m
+    vertex_grain: np.ndarray  # (V,) grain of each vertex
+
+
+def grain_mesh(packing: Packing) -> GrainMesh:
+    """The grains of ``packing`` as one mesh: the same as ``Packing.mesh()``, built by numpy
+    gathers from the templates in use instead of a trimesh object per grain (5x faster for 1e4
+    fragments of distinct shapes)."""
+    used, template = np.unique(packing.shape_index, return_inverse=True)
+    shapes = [packing.shapes[int(s)] for s in used]
+    template_vertex_counts = np.array([len(s.vertices) for s in shapes], dtype=np.int64)
+    template_face_counts = np.array([len(s.faces) for s in shapes], dtype=np.int64)
+    n_vertices, n_faces = template_vertex_counts[template], template_face_counts[template]
+
+    vertex_grain = np.repeat(np.arange(len(packing)), n_vertices)
+    body_rows = _ranges(n_vertices) + np.repeat(_starts(template_vertex_counts)[template], n_vertices)
+    body = np.concatenate([s.vertices for s in shapes])[body_rows]
+    # scaled rotation of each grain, applied column by column to keep the gathers (V, 3)
+    rot = quat_to_matrix(packing.orientation) * packing.scale_m[:, None, None]
+    vertices = packing.pos_m[vertex_grain].copy()
+    for j in range(3):
+        vertices += rot[vertex_grain, :, j] * body[:, j : j + 1]
+    face_rows = _ranges(n_faces) + np.repeat(_starts(template_face_counts)[template], n_faces)
+    faces = np.concatenate([s.faces for s in shapes])[face_rows]
+    triangles = faces + np.repeat(_starts(n_vertices), n_faces)[:, None]
+    return GrainMesh(vertices, triangles, vertex_grain)
+
+
+def _starts(counts: np.ndarray) -> np.ndarray:
+    """Offset of each block in a concatenation of blocks of ``counts`` rows."""
+    return np.cumsum(counts) - counts
+
+
+def _ranges(counts: np.ndarray) -> np.ndarray:
+    """0..c-1 for every c in ``counts``, concatenated."""
+    total = int(counts.sum())
+    return np.arange(total, dtype=np.int64) - np.repeat(_starts(counts), counts)
+
+
+def generation_class(generation: np.ndarray) -> np.ndarray:
+    """Index into GENERATION_COLOURS / GENERATION_LABELS (3 and more cuts share the last)."""
+    return np.minimum(generation, len(GENERATION_COLOURS) - 1).astype(np.uint16)
+
+
+def plan_outline(container: Container, height_m: float) -> np.ndarray:
+    """(K, 3) closed outline of the container's plan at ``height_m`` (m): its circle or rectangle."""
+    if container.kind == "cylinder":
+        angle = np.linspace(0.0, 2.0 * np.pi, OUTLINE_SEGMENTS + 1)
+        r = 0.5 * container.diameter_m
+        return np.stack([r * np.cos(angle), r * np.sin(angle), np.full_like(angle, height_m)], axis=1)
+    hx, hy = 0.5 * container.size_x_m, 0.5 * container.size_y_m
+    return np.array([[-hx, -hy, height_m], [hx, -hy, height_m], [hx, hy, height_m], [-hx, hy, height_m], [-hx, -hy, height_m]])
+
+
+def container_strips(container: Container) -> list[np.ndarray]:
+    """Line strips (m) of the walls from the bottom plate (z = 0) to the container's height:
+    bottom and top outlines and vertical lines on the side walls (the box's corners)."""
+    bottom, top = plan_outline(container, 0.0), plan_outline(container, container.height_m)
+    corners = bottom[:-1] if container.kind == "box" else bottom[:-1 : OUTLINE_SEGMENTS // CYLINDER_RULINGS]
+    rulings = [np.array([p, p + (0.0, 0.0, container.height_m)]) for p in corners]
+    return [bottom, top, *rulings]
+
+
+def container_width_m(container: Container) -> float:
+    return container.diameter_m if container.kind == "cylinder" else max(container.size_x_m, container.size_y_m)
+
+
+class RerunLog:
+    """A rerun recording of one run (its own RecordingStream, so runs and tests don't share
+    state): to ``rrd_path`` (complete once ``close()`` returns), to a spawned live viewer, or both.
+
+    ``world_names``: the scenario's worlds, in simulation order. Use as a context manager or
+    call ``close()`` in a ``finally``.
+    """
+
+    def __init__(self, world_names: list[str], rrd_path=None, spawn: bool = False, run_name: str = "warpdem"):
+        if rrd_path is None and not spawn:
+            raise ValueError("RerunLog needs an .rrd path, spawn=True, or both")
+        self.world_names = list(world_names)
+        self._world_paths = [rr.escape_entity_path_part(name) for name in self.world_names]
+        self.rrd_path = None if rrd_path is None else Path(rrd_path)
+        self._partial = None if rrd_path is None else self.rrd_path.with_name(self.rrd_path.name + PARTIAL_SUFFIX)
+        self._records = [0] * len(self.world_names)
+        self.rows_logged = 0  # of compaction.tables.curves, by on_record
+        self._placed = [False] * len(self.world_names)
+        self._mesh_layout: list[tuple[np.ndarray, np.ndarray] | None] = [None] * len(self.world_names)
+        # per-check rows wait here and go out as columns: one rr.log per value would cost
+        # about 0.1 ms each, a large share of a short check on a GPU
+        self._check_rows: dict[tuple[int, str], tuple[list, list, list]] = {}
+        self._last_send = time.monotonic()
+        # chunks of a second rather than rerun's 0.2 s: a run logs a few rows per check for hours,
+        # and the file's footer holds an entry per chunk
+        self.rec = rr.RecordingStream("warpdem", recording_id=uuid.uuid4(), batcher_config=rr.ChunkBatcherConfig(flush_tick=1.0))
+        sinks = []
+        if spawn:
+            _check_display()
+            port = _free_port()
+            rr.spawn(port=port, connect=False)
+            sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
+        if self._partial is not None:
+            self._partial.parent.mkdir(parents=True, exist_ok=True)
+            sinks.append(rr.FileSink(str(self._partial)))
+        self.rec.set_sinks(*sinks, default_blueprint=self._blueprint())
+        self.rec.send_recording_name(run_name)
+        self._log_static()
+        self.closed = False
+
+    # ---- feeding ----------------------------------------------------------------------------
+    def record(self, sim, world: int, values: dict) -> None:
+        """One recorded stress level of ``world``: ``values`` holds the curve columns
+        (``compaction.CURVE_COLUMNS``; at least stress_MPa, time_s and step)."""
+        self.rec.reset_time()
+        self.rec.set_time("record", sequence=self._records[world])
+        self.rec.set_time("stress_kPa", sequence=int(round(values["stress_MPa"] * 1e3)))
+        self.rec.set_time("sim_time", duration=float(values["time_s"]))
+        self.rec.set_time("step", sequence=int(values["step"]))
+        self._records[world] += 1
+        packing = packing_of(sim, world, values["stress_MPa"])
+        self._place_world(world, packing.container)
+        self._log_grains(world, packing)
+        self.rec.log(self._platen_path(world), rr.Transform3D(translation=(0.0, 0.0, packing.platen_height_m)))
+        for quantity in RECORD_SERIES:
+            if quantity in values:
+                self.rec.log(self._series_path(quantity, world), rr.Scalars(float(values[quantity])))
+
+    def on_record(self, compaction) -> None:
+        """The ``on_record(compaction)`` hook of ``run_compaction``: ``record`` every level
+        recorded since the last call (``compaction.tables.curves`` rows past ``rows_logged``).
+        A resumed run sets ``rows_logged`` to the rows it starts with, whose grains are gone."""
+        rows = compaction.tables.curves
+        for row in rows[self.rows_logged :]:
+            values = dict(zip(CURVE_COLUMNS, row))
+            self.record(compaction.sim, int(values["world"]), values)
+        self.rows_logged = len(rows)
+
+    def check(self, sim, states) -> None:
+        """After a check (``progress(sim, states)`` of ``run_compaction``): the platen and the
+        series of every world depositing or loading, on the sim_time and step timelines; sent
+        at most once a second of wall time, and by ``close()``."""
+        rep = sim.last_report
+        g = sim.model.grain_rows
+        n_worlds = len(self.world_names)
+        solid_volume = np.bincount(g.world, weights=g.volume, minlength=n_worlds)
+        counts = np.bincount(g.world, minlength=n_worlds)
+        step = int(sim.data.step)
+        for w, st in enumerate(states):
+            if st.phase not in (DEPOSIT, LOAD):
+                continue
+            container = sim.model.containers[w]
+            self._place_world(w, container)
+            values = {PLATEN_HEIGHT: rep.platen_height_m[w], "stress_MPa": rep.stress_Pa[w] / 1e6,
+                      "kinetic_energy_J": rep.kinetic_energy_J[w]}
+            if st.phase == LOAD:  # while depositing the platen is far above the grains
+                values["porosity_percent"] = (1.0 - solid_volume[w] / (container.bottom_area_m2 * rep.platen_height_m[w])) * 100.0
+                values["particle_count"] = counts[w]
+            for quantity, value in values.items():
+                times, steps, column = self._check_rows.setdefault((w, quantity), ([], [], []))
+                times.append(float(rep.time_s[w]))
+                steps.append(step)
+                column.append(float(value))
+        if time.monotonic() - self._last_send >= CHECK_SEND_INTERVAL_S:
+            self._send_checks()
+
+    def close(self) -> None:
+        """Send what is pending, end the stream (writes the footer) and move the file to
+        ``rrd_path``."""
+        if self.closed:
+            return
+        self.closed = True
+        self._send_checks()
+        try:
+            self.rec.flush()
+        except RuntimeError as exc:
+            # a live viewer that was closed (or never came up) fails the flush of its sink;
+            # disconnect() below still completes the file
+            warnings.warn(f"rerun: {exc}", RuntimeWarning, stacklevel=2)
+        self.rec.disconnect()
+        if self._partial is not None:
+            os.replace(self._partial, self.rrd_path)
+
+    def __enter__(self) -> RerunLog:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+    # ---- what is drawn ----------------------------------------------------------------------
+    def _series_path(self, quantity: str, world: int) -> str:
+        return f"series/{quantity}/{self._world_paths[world]}"
+
+    def _platen_path(self, world: int) -> str:
+        return f"world/{self._world_paths[world]}/platen"
+
+    def _blueprint(self) -> rrb.Blueprint:
+        plots = [rrb.TimeSeriesView(origin=f"series/{q}", name=q) for q in SERIES]
+        return rrb.Blueprint(rrb.Horizontal(rrb.Spatial3DView(origin="world", name="grains (m)"), rrb.Grid(*plots),
+                                            column_shares=[3, 2]))
+
+    def _log_static(self) -> None:
+        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+        self.rec.log("world", rr.AnnotationContext([
+            rr.AnnotationInfo(id=k, label=label, color=tuple(int(c) for c in GENERATION_COLOURS[k]))
+            for k, label in enumerate(GENERATION_LABELS)]), static=True)
+        for w, name in enumerate(self.world_names):
+            for quantity in SERIES:
+                self.rec.log(self._series_path(quantity, w), rr.SeriesLines(names=name), static=True)
+
+    def _place_world(self, world: int, container: Container) -> None:
+        """Once per world (static): its place in the scene, the walls, and the platen's outline,
+        which its transform then moves to the platen's height."""
+        if self._placed[world]:
+            return
+        self._placed[world] = True
+        path = f"world/{self._world_paths[world]}"
+        self.rec.log(path, rr.Transform3D(translation=(world * WORLD_SPACING * container_width_m(container), 0.0, 0.0)),
+                     static=True)
+        self.rec.log(f"{path}/container", rr.LineStrips3D(container_strips(container), colors=CONTAINER_COLOUR), static=True)
+        self.rec.log(self._platen_path(world), rr.LineStrips3D([plan_outline(container, 0.0)], colors=PLATEN_COLOUR), static=True)
+
+    def _send_checks(self) -> None:
+        for (w, quantity), (times, steps, values) in self._check_rows.items():
+            indexes = [rr.TimeColumn("sim_time", duration=times), rr.TimeColumn("step", sequence=steps)]
+            if quantity == PLATEN_HEIGHT:
+                lift = np.zeros((len(values), 3))
+                lift[:, 2] = values
+                self.rec.send_columns(self._platen_path(w), indexes=indexes, columns=rr.Transform3D.columns(translation=lift))
+            else:
+                self.rec.send_columns(self._series_path(quantity, w), indexes=indexes, columns=rr.Scalars.columns(scalars=values))
+        self._check_rows.clear()
+        self._last_send = time.monotonic()
+
+    def _log_grains(self, world: int, packing: Packing) -> None:
+        """The grains' mesh; triangles, colours and classes only when the grain set changed since
+        the last record (breakage), since the viewer keeps the latest of each."""
+        mesh = grain_mesh(packing)
+        path = f"world/{self._world_paths[world]}/grains"
+        layout = self._mesh_layout[world]
+        if layout is not None and np.array_equal(layout[0], packing.shape_index) and np.array_equal(layout[1], packing.generation):
+            self.rec.log(path, rr.Mesh3D.from_fields(vertex_positions=mesh.vertices_m.astype(np.float32)))
+            return
+        self._mesh_layout[world] = (packing.shape_index.copy(), packing.generation.copy())
+        vertex_class = generation_class(packing.generation)[mesh.vertex_grain]
+        self.rec.log(path, rr.Mesh3D(vertex_positions=mesh.vertices_m.astype(np.float32),
+                                     triangle_indices=mesh.triangles.astype(np.uint32),
+                                     vertex_colors=GENERATION_COLOURS[vertex_class], class_ids=vertex_class))
+
+
+def open_run_log(mode: str, run_dir, world_names: list[str], run_name: str = "warpdem") -> RerunLog | None:
+    """The log a run's ``[run] rerun`` asks for: 'file' writes DIR/run.rrd, 'live' spawns a
+    viewer as well. Like snapshots, only runs with an output directory log: None for 'off' or
+    without ``run_dir`` (batch and study runs), so their workers never spawn viewers."""
+    if mode not in RERUN_MODES:
+        raise ValueError(f"rerun must be one of {', '.join(RERUN_MODES)}, not {mode!r}")
+    if mode == "off" or run_dir is None:
+        return None
+    return RerunLog(world_names, Path(run_dir) / RRD_NAME, spawn=mode == "live", run_name=run_name)
+
+
+def view_run(run_dir, web: bool = False) -> int:
+    """Open DIR/run.rrd in the rerun viewer (``web``: serve the web viewer, for a machine with
+    no display); returns the viewer's exit status."""
+    run_dir = Path(run_dir)
+    path = run_dir / RRD_NAME
+    if not path.is_file():
+        partial = path.with_name(path.name + PARTIAL_SUFFIX)
+        found = (f" There is {partial.name}, left by an interrupted run: open it with 'rerun {partial}'."
+                 if partial.is_file() else "")
+        raise FileNotFoundError(
+            f"{path}: no rerun recording in {run_dir}.{found} Record one by running the scenario with"
+            f" [run] rerun = \"file\" (or \"live\"), e.g. warpdem run SCENARIO --out {run_dir} --set 'run.rerun=\"file\"'.")
+    command = [sys.executable, "-m", "rerun", str(path)] + (["--web-viewer"] if web else [])
+    return subprocess.run(command).returncode
+
+
+def _check_display() -> None:
+    """A live viewer needs a display; say so before spawning one that would exit at once."""
+    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise RuntimeError("rerun = 'live' needs a display (DISPLAY / WAYLAND_DISPLAY is not set): record with"
+                           " rerun = 'file' and open DIR/run.rrd with 'warpdem view DIR' where there is one")
+
+
+def _free_port() -> int:
+    """A TCP port free now, for this run's viewer (the default 9876 may be another run's)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]

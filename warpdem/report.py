@@ -1,0 +1,316 @@
+"""Figures of one run or a set of runs, for a paper: ``warpdem report RUN... --out DIR``.
+
+Every world of every run is one line, labelled "run/world" and drawn in the same colour in every
+figure. Written into DIR (PNG, atomically):
+
+- ``porosity.png``: porosity against vertical stress (the paper's Fig. 17) and void ratio
+  against log stress (the compression curve);
+- ``particle_count.png``: particle number and broken grains (% of the original grains) against
+  stress (Figs. 13-14);
+- ``generations.png``: particles by breakage generation (0 = never cut) at each recorded stress,
+  a panel per world in which a grain broke (Fig. 14);
+- ``psd.png``: mass % finer against equivalent diameter (log axis) at each recorded stress, a
+  panel per world (Fig. 15);
+- ``relative_breakage.png``: Hardin's relative breakage Br against stress (Fig. 16B);
+- ``pores.png``: pore and throat numbers and mean pore and throat radii against stress
+  (Fig. 18), from pores.csv (runs with ``[run] pore_voxel_size_mm`` > 0);
+- ``permeability.png``: absolute permeability against stress, from pores.csv;
+- for each world with breakage paired with one without (section 5.1):
+  ``breakage_comparison.png`` (Figs. 19-20) and ``difference_rates.csv``, ``.md``, ``.png``
+  (see ``difference.py``).
+
+A figure whose data a run lacks is skipped, with a note saying why.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .difference import DifferenceError, DifferencePair, plot_with_without, run_pair, write_difference_rates
+from .plots import MAX_PSD_PANELS, REPORT_DPI, REPORT_STYLE, plain_log_axis, psd_figure, save_figure, world_colours
+from .rundir import RunDir, find_world, load_run_dirs, parse_world_ref
+
+STRESS_LABEL = "vertical stress (MPa)"
+MILLIDARCY_M2 = 9.869233e-16
+MAX_GENERATION_PANELS = 10
+# every file a report may write, to tell the user about ones an earlier report left in DIR
+REPORT_FILES = ("porosity.png", "particle_count.png", "generations.png", "psd.png", "relative_breakage.png", "pores.png",
+                "permeability.png", "breakage_comparison.png", "difference_rates.csv", "difference_rates.md",
+                "difference_rates.png")
+
+
+class ReportError(ValueError):
+    pass
+
+
+@dataclass
+class _Line:
+    """One world of one run: a line in every figure."""
+
+    run: RunDir
+    world: int
+    label: str  # "run/world"
+    colour: tuple
+    table: dict[str, np.ndarray]  # RunDir.world_table
+
+
+def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None) -> list[Path]:
+    """Write the figures of the runs in ``run_dirs`` into ``out_dir``; returns the paths written.
+
+    ``pairs``: ``[((run_dir, world), (run_dir, world)), ...]``, each a world with breakage and
+    one without to compare (a world by name or index; run directories not in ``run_dirs`` are
+    read too). None: every world with breakage on is paired with every world with it off that
+    is the same sample (run.json's resolved scenario equal but for name and ``[breakage]``).
+    ``notes``: a list the reasons for skipped figures are appended to.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    notes = [] if notes is None else notes
+    runs = load_run_dirs(list(run_dirs) + [ref[0] for pair in pairs or () for ref in pair])
+    lines = _lines(plt, runs, notes)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    compared = _pairs(runs, pairs, notes)
+    written = []
+    with plt.rc_context(REPORT_STYLE):
+        figures = (("porosity.png", _porosity_figure), ("particle_count.png", _particle_figure),
+                   ("generations.png", _generation_figure), ("psd.png", _psd_figure),
+                   ("relative_breakage.png", _breakage_figure), ("pores.png", _pore_figure),
+                   ("permeability.png", _permeability_figure))
+        for name, draw in figures:
+            fig = draw(plt, lines, notes)
+            if fig is not None:
+                written.append(save_figure(fig, out_dir / name, dpi=REPORT_DPI))
+    if compared:
+        colours = {line.label: line.colour for line in lines}
+        written.append(plot_with_without(compared, out_dir / "breakage_comparison.png", colours))
+        written += write_difference_rates(out_dir, compared)
+    stale = [name for name in REPORT_FILES if (out_dir / name).exists() and out_dir / name not in written]
+    if stale:
+        notes.append(f"{out_dir} also holds {', '.join(stale)} from an earlier report, not of these runs")
+    return written
+
+
+def main_report(run_dirs: list[str], out: str | None, with_breakage: list[str] = (), without_breakage: list[str] = ()) -> int:
+    """``warpdem report RUN... [--out DIR] [--with RUN:WORLD --without RUN:WORLD]...``: the
+    report of the runs into DIR (default RUN/report for one run), with the n-th --with world
+    compared with the n-th --without world; prints the notes, the difference table and the
+    files written."""
+    if len(with_breakage) != len(without_breakage):
+        raise ReportError(f"--with and --without go in pairs: got {len(with_breakage)} --with and {len(without_breakage)} --without")
+    pairs = [(parse_world_ref(a), parse_world_ref(b)) for a, b in zip(with_breakage, without_breakage)] or None
+    if out is None:
+        if len(run_dirs) != 1:
+            raise ReportError("--out DIR is needed for a report of several runs")
+        out = Path(run_dirs[0]) / "report"
+    notes: list[str] = []
+    paths = report(run_dirs, out, pairs, notes)
+    for note in notes:
+        print(f"note: {note}")
+    table = Path(out) / "difference_rates.md"
+    if table in paths:
+        print(table.read_text(), end="")
+    print(f"wrote {', '.join(str(p) for p in paths)}")
+    return 0
+
+
+def _lines(plt, runs: list[RunDir], notes: list[str]) -> list[_Line]:
+    worlds = []
+    for run in runs:
+        recorded = np.isin(np.arange(len(run.world_names)), run.curves["world"])
+        worlds += [(run, int(w)) for w in np.flatnonzero(recorded)]
+        notes += [f"{run.world_label(w)} recorded no level (see its status in run.json): not drawn" for w in np.flatnonzero(~recorded)]
+    return [_Line(run, w, run.world_label(w), colour, run.world_table(w))
+            for (run, w), colour in zip(worlds, world_colours(plt, len(worlds)))]
+
+
+def _pairs(runs: list[RunDir], pairs, notes: list[str]) -> list[DifferencePair]:
+    if pairs is not None:
+        out = [run_pair(runs, with_ref, without_ref) for with_ref, without_ref in pairs]
+        for (with_ref, without_ref), pair in zip(pairs, out):
+            for ref, label, expected in ((with_ref, pair.with_label, True), (without_ref, pair.without_label, False)):
+                run, w = find_world(runs, ref)
+                flag = run.breakage_enabled[w]
+                if flag is not None and flag != expected:
+                    notes.append(f"{label} is given as {'with' if expected else 'without'} breakage, but its run.json has breakage "
+                                 f"{'on' if flag else 'off'}")
+        return out
+    recorded = [(run, w) for run in runs for w in range(len(run.world_names)) if np.any(run.curves["world"] == w)]
+    on = [(run, w) for run, w in recorded if run.breakage_enabled[w] is True]
+    off = [(run, w) for run, w in recorded if run.breakage_enabled[w] is False]
+    same = [((a.path, w), (b.path, v)) for a, w in on for b, v in off if a.samples[w] == b.samples[v]]
+    if same:
+        out = []
+        for with_ref, without_ref in same:
+            try:
+                out.append(run_pair(runs, with_ref, without_ref))
+            except DifferenceError as exc:  # found, not asked for: say why and go on
+                notes.append(f"no with/without comparison: {exc}")
+        return out
+    unknown = [run.world_label(w) for run in runs for w, flag in enumerate(run.breakage_enabled) if flag is None]
+    if on and off:
+        notes.append("the worlds with breakage and those without differ in more than [breakage]: no with/without comparison; "
+                     "pair them with --with RUN:WORLD --without RUN:WORLD")
+    elif unknown and len(unknown) + len(on) + len(off) > 1:
+        notes.append(f"run.json does not say whether {', '.join(unknown)} had breakage on: pair worlds for the with/without "
+                     "comparison with --with RUN:WORLD --without RUN:WORLD")
+    return []
+
+
+def _against_stress(ax, lines: list[_Line], column: str, ylabel: str, xscale: str = "linear") -> None:
+    for line in lines:
+        ax.plot(line.table["stress_MPa"], line.table[column], "o-", ms=3.5, color=line.colour, label=line.label)
+    if xscale == "log":
+        plain_log_axis(ax)
+    ax.set_xlabel(STRESS_LABEL + (" (log scale)" if xscale == "log" else ""))
+    ax.set_ylabel(ylabel)
+
+
+def _legend(ax, count: int) -> None:
+    ax.legend(ncol=1 if count <= 8 else 2, fontsize=8 if count <= 8 else 6)
+
+
+def _porosity_figure(plt, lines: list[_Line], notes):
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+    _against_stress(left, lines, "porosity_percent", "porosity (%)")
+    _against_stress(right, lines, "void_ratio", "void ratio e", xscale="log")
+    left.set_title("Porosity")
+    right.set_title("Compression curve")
+    _legend(left, len(lines))
+    return fig
+
+
+def _particle_figure(plt, lines: list[_Line], notes):
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+    _against_stress(left, lines, "particle_count", "particle number")
+    _against_stress(right, lines, "broken_percent", "broken grains (% of the original grains)")
+    left.set_title("Particle number")
+    right.set_title("Grains cut at least once")
+    _legend(left, len(lines))
+    return fig
+
+
+def _breakage_figure(plt, lines: list[_Line], notes):
+    fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
+    _against_stress(ax, lines, "relative_breakage", "relative breakage Br (Hardin)")
+    ax.set_title("Relative breakage")
+    _legend(ax, len(lines))
+    return fig
+
+
+def _psd_figure(plt, lines: list[_Line], notes):
+    panels = [(line.label, rows) for line in lines
+              if (rows := line.run.world_rows(line.run.psd, line.world)) is not None and len(rows["stress_MPa"])]
+    if not panels:
+        notes.append("no run has psd.csv: psd.png skipped")
+        return None
+    if len(panels) > MAX_PSD_PANELS:
+        notes.append(f"psd.png shows the first {MAX_PSD_PANELS} of {len(panels)} worlds")
+    return psd_figure(plt, panels[:MAX_PSD_PANELS])
+
+
+def _generation_figure(plt, lines: list[_Line], notes):
+    """Stacked bars at each recorded stress: the particles of each generation (0 = never cut,
+    grey), so a bar's height is the particle number."""
+    from matplotlib.patches import Patch
+
+    tables = [(line.label, rows) for line in lines
+              if (rows := line.run.world_rows(line.run.generations, line.world)) is not None and len(rows["generation"])]
+    broke = [(label, rows) for label, rows in tables if rows["generation"].max() > 0]
+    if not broke:
+        notes.append("no grain broke in any run (or no generations.csv): generations.png skipped")
+        return None
+    if len(broke) > MAX_GENERATION_PANELS:
+        notes.append(f"generations.png shows the first {MAX_GENERATION_PANELS} of {len(broke)} worlds with breakage")
+        broke = broke[:MAX_GENERATION_PANELS]
+    top = max(int(rows["generation"].max()) for _, rows in broke)
+    colours = ["0.75"] + [plt.get_cmap("viridis")(g / max(top, 1)) for g in range(1, top + 1)]
+    cols = min(len(broke), 2)
+    rows_n = (len(broke) + cols - 1) // cols
+    fig, axes = plt.subplots(rows_n, cols, figsize=(6.2 * cols, 3.8 * rows_n), squeeze=False, constrained_layout=True)
+    for ax in axes.flat[len(broke):]:
+        ax.set_visible(False)
+    for ax, (label, rows) in zip(axes.flat, broke):
+        stresses = np.unique(rows["stress_MPa"])
+        counts = np.zeros((len(stresses), top + 1))
+        # two levels passed in one check repeat the same rows: assignment keeps them once
+        counts[np.searchsorted(stresses, rows["stress_MPa"]), rows["generation"]] = rows["count"]
+        x = np.arange(len(stresses))
+        bottom = np.cumsum(counts, axis=1) - counts
+        for g in range(top + 1):
+            ax.bar(x, counts[:, g], bottom=bottom[:, g], width=0.7, color=colours[g])
+        ax.set_xticks(x, [f"{s:.3g}" for s in stresses], rotation=45 if len(stresses) > 8 else 0)
+        ax.set_xlabel(STRESS_LABEL)
+        ax.set_ylabel("particle number")
+        ax.set_title(label)
+    handles = [Patch(color=c, label="unbroken" if g == 0 else f"generation {g}") for g, c in enumerate(colours)]
+    axes[0, 0].legend(handles=handles[::-1], loc="upper left", title="cuts since the original grain")
+    fig.suptitle("Particles by breakage generation at each recorded stress")
+    return fig
+
+
+def _pore_lines(lines: list[_Line], notes, figure: str) -> list[_Line]:
+    with_pores = [line for line in lines if "pore_count" in line.table]
+    if not with_pores:
+        notes.append(f"no run has pores.csv (run with [run] pore_voxel_size_mm > 0): {figure} skipped")
+    return with_pores
+
+
+def _pore_figure(plt, lines: list[_Line], notes):
+    with_pores = _pore_lines(lines, notes, "pores.png and permeability.png")
+    if not with_pores:
+        return None
+    for run in dict.fromkeys(line.run.path for line in lines if line not in with_pores):
+        notes.append(f"{run}: no pores.csv: its worlds are not in pores.png and permeability.png")
+    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+    for line in with_pores:
+        t = line.table
+        left.plot(t["stress_MPa"], t["pore_count"], "o-", ms=3.5, color=line.colour, label=f"{line.label}, pores")
+        left.plot(t["stress_MPa"], t["throat_count"], "s--", ms=3.5, mfc="none", color=line.colour, label=f"{line.label}, throats")
+        right.plot(t["stress_MPa"], t["mean_pore_radius_mm"], "o-", ms=3.5, color=line.colour, label=f"{line.label}, pores")
+        right.plot(t["stress_MPa"], t["mean_throat_radius_mm"], "s--", ms=3.5, mfc="none", color=line.colour,
+                   label=f"{line.label}, throats")
+    left.set_ylabel("number of pores and throats")
+    right.set_ylabel("mean radius (mm)")
+    left.set_title("(a) Pore and throat numbers")
+    right.set_title("(b) Mean pore and throat radii")
+    for ax in (left, right):
+        ax.set_xlabel(STRESS_LABEL)
+    _legend(left, 2 * len(with_pores))
+    fig.suptitle(f"Pore network (voxel size {_voxel_sizes(with_pores)})")
+    return fig
+
+
+def _voxel_sizes(lines: list[_Line]) -> str:
+    sizes = np.unique(np.concatenate([line.table.get("voxel_size_mm", np.array([np.nan])) for line in lines]))
+    return ", ".join(f"{s:g} mm" for s in sizes if np.isfinite(s)) or "not recorded"
+
+
+def _permeability_figure(plt, lines: list[_Line], notes):
+    with_pores = [line for line in lines if "pore_count" in line.table]  # _pore_figure noted the runs without
+    if not with_pores:
+        return None
+    drawn = [line for line in with_pores if np.any(line.table.get("permeability_m2", np.array([np.nan])) > 0)]
+    if not drawn:
+        notes.append("no permeability in pores.csv (nan with [run] pore_permeability = false, 0 with no connected pore path):"
+                     " permeability.png skipped")
+        return None
+    fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
+    for line in drawn:
+        k = line.table["permeability_m2"]
+        closed = k == 0.0
+        if closed.any():
+            notes.append(f"{line.label}: no connected pore path (K = 0) at {closed.sum()} levels, left off the log axis")
+        ax.plot(line.table["stress_MPa"][k > 0], k[k > 0], "o-", ms=3.5, color=line.colour, label=line.label)
+    ax.set_yscale("log")
+    ax.set_xlabel(STRESS_LABEL)
+    ax.set_ylabel("permeability along the loading axis (m²)")
+    ax.secondary_yaxis("right", functions=(lambda m2: m2 / MILLIDARCY_M2, lambda md: md * MILLIDARCY_M2)).set_ylabel("(mD)")
+    ax.set_title(f"Absolute permeability (Stokes flow, voxel size {_voxel_sizes(drawn)})")
+    _legend(ax, len(drawn))
+    return fig

@@ -1,0 +1,450 @@
+"""HDF5 snapshots of a run, their reader, and resuming a run from one.
+
+A run with an output directory writes ``DIR/snapshots/step_NNNNNNNNNN.h5`` at the end of
+every check in which a world recorded a stress level (``[run] snapshots``). Each file is
+written under a temporary name and renamed into place, so an interrupted run leaves every
+earlier snapshot whole and readable.
+
+Layout (SI units throughout; datasets are numpy arrays):
+
+- attributes: ``format``, ``software`` (JSON of versions), ``created_utc``, ``device``,
+  ``step``, ``scenario`` (JSON: every field of every world, as the run used them),
+  ``scenario_path``, ``overrides``;
+- ``worlds/``: ``names`` (attribute), ``time_s``, ``platen_height_m``, ``stress_MPa`` (the
+  mean vertical stress over the last check);
+- ``shapes/``: the shape templates, ragged: ``vertices`` (sum V, 3) with ``vertex_start``,
+  ``faces`` with ``face_start`` (indices within the shape), ``plane_normals``,
+  ``plane_offsets`` with ``plane_start``, ``points`` with ``point_start``, ``volume``,
+  ``inertia`` (shape units);
+- ``grains/``: one row per grain: ``world``, ``shape``, ``scale_m``, ``mass_kg``,
+  ``inertia_kg_m2``, ``bound_radius_m``, ``equiv_radius_m``, ``volume_m3``, lineage (``uid``,
+  ``original``, ``parent``, ``generation``) and state (``pos_m``, ``orientation`` (x, y, z, w),
+  ``vel_m_s``, ``omega_rad_s``, ``max_force_N``);
+- ``contacts/``: grain-grain contacts of the last step, one row per (grain, partner):
+  ``grain``, ``partner``, ``force_N`` (on the grain), ``point_m``;
+- ``curves/``, ``psd/``, ``generations/``, ``pores/``: what the run recorded so far;
+- ``resume/``: the rest of the state that makes a resumed run step on exactly as the
+  uninterrupted one (device arrays, wall and platen tables, time steps, the breaker's random
+  state and damage, each world's progress).
+
+``read_snapshot(path)`` returns a ``Snapshot``; ``resume_run(path, out_dir)`` continues the
+run (bit for bit on the device that wrote it).
+"""
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from dataclasses import dataclass
+from datetime import datetime, timezone
+from pathlib import Path
+from types import SimpleNamespace
+
+import h5py
+import numpy as np
+import warp as wp
+
+from warpdem.kernels.tables import Material
+
+from .breakage import BreakageEvent
+from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, Compaction, CompactionResult, WorldProgress
+from .geometry import Packing
+from .results import atomic_output, resolved_scenario, software_versions
+from .scenario import WORLD_SECTIONS, Scenario, WorldConfig
+from .scene import grain_table, material_struct, shape_table
+from .shapes import Shape
+from .simulation import IntervalReport, Simulation
+from .types import GRAIN_ROW_FIELDS, GrainRows, MaterialParams
+
+FORMAT = 1
+SNAPSHOT_DIR = "snapshots"
+# Data arrays that carry state from one step to the next, besides the contact tables: the
+# force and report sums are rebuilt every step, but the report means are taken over a check.
+_DATA_ARRAYS = GRAIN_ROW_FIELDS + ("wall_force", "wall_force_last", "world_kinetic", "kinetic_last", "platen_force_sum",
+                                   "bottom_force_sum", "sample_count", "time", "overflow")
+_CONTACT_ARRAYS = ("partner", "shear", "roll", "count")
+_TABLE_COLUMNS = {"curves": CURVE_COLUMNS, "psd": PSD_COLUMNS, "generations": GENERATION_COLUMNS, "pores": PORE_COLUMNS}
+
+
+class SnapshotError(ValueError):
+    pass
+
+
+class SnapshotWriter:
+    """``on_record`` hook of ``run_compaction``: a snapshot into ``out_dir/snapshots`` each time."""
+
+    def __init__(self, out_dir, device: str):
+        self.directory = Path(out_dir) / SNAPSHOT_DIR
+        self.device = device
+        self.written: list[Path] = []
+
+    def __call__(self, compaction: Compaction) -> None:
+        path = self.directory / f"step_{compaction.sim.data.step:010d}.h5"
+        write_snapshot(path, compaction, self.device)
+        self.written.append(path)
+
+
+def list_snapshots(run_dir) -> list[Path]:
+    """The snapshots of a run directory, oldest first."""
+    return sorted((Path(run_dir) / SNAPSHOT_DIR).glob("step_*.h5"))
+
+
+# ---- writing -------------------------------------------------------------------------------
+def write_snapshot(path, compaction: Compaction, device: str) -> Path:
+    """Write the state of a run between checks to ``path`` (HDF5), atomically."""
+    path = Path(path)
+    with atomic_output(path) as tmp:
+        with h5py.File(tmp, "w") as f:
+            _write(f, compaction, device)
+    return path
+
+
+def _write(f: h5py.File, c: Compaction, device: str) -> None:
+    sim, scenario = c.sim, c.scenario
+    m, d = sim.model, sim.data
+    n = m.n_grains
+    g = m.grain_rows
+    f.attrs["format"] = FORMAT
+    f.attrs["software"] = json.dumps(software_versions())
+    f.attrs["created_utc"] = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    f.attrs["device"] = device
+    f.attrs["step"] = d.step
+    f.attrs["scenario"] = json.dumps(_scenario_json(scenario))
+    f.attrs["scenario_path"] = str(scenario.path)
+    f.attrs["overrides"] = json.dumps(list(scenario.overrides))
+
+    worlds = f.create_group("worlds")
+    worlds.attrs["names"] = json.dumps([w.name for w in scenario.worlds])
+    worlds["time_s"] = d.time.numpy()
+    worlds["platen_height_m"] = sim.platen_height()
+    worlds["stress_MPa"] = sim.last_report.stress_Pa / 1e6
+
+    shapes = f.create_group("shapes")
+    for name, start in (("vertices", "vertex_start"), ("faces", "face_start"), ("plane_normals", "plane_start"),
+                        ("points", "point_start")):
+        parts = [getattr(s, name) for s in m.shapes]
+        shapes[name] = np.concatenate(parts)
+        shapes[start] = np.cumsum([0] + [len(p) for p in parts])
+    shapes["plane_offsets"] = np.concatenate([s.plane_offsets for s in m.shapes])
+    shapes["volume"] = np.array([s.volume for s in m.shapes])
+    shapes["inertia"] = np.array([s.inertia for s in m.shapes])
+
+    grains = f.create_group("grains")
+    for key, values in (("world", g.world), ("shape", g.shape), ("scale_m", g.scale), ("mass_kg", g.mass),
+                        ("inertia_kg_m2", g.inertia), ("bound_radius_m", g.bound_radius), ("equiv_radius_m", g.equiv_radius),
+                        ("volume_m3", g.volume), ("uid", g.uid), ("original", g.original), ("parent", g.parent),
+                        ("generation", g.generation), ("pos_m", sim.positions()), ("orientation", sim.orientations()),
+                        ("vel_m_s", sim.velocities()), ("omega_rad_s", sim.angular_velocities()),
+                        ("max_force_N", d.max_force.numpy()[:n])):
+        grains[key] = values
+
+    current = d.contacts[d.step % 2]
+    partner = current.partner.numpy()[:n]
+    listed = np.arange(partner.shape[1])[None, :] < current.count.numpy()[:n, None]  # later slots are stale
+    grain, slot = np.nonzero(listed & (partner >= 0))
+    contacts = f.create_group("contacts")
+    contacts["grain"] = grain
+    contacts["partner"] = partner[grain, slot]
+    contacts["force_N"] = d.contact_force.numpy()[grain, slot]
+    contacts["point_m"] = d.contact_point.numpy()[grain, slot]
+
+    result = c.result()
+    for table, columns in _TABLE_COLUMNS.items():
+        values = getattr(result, table)
+        if values is None:
+            continue
+        group = f.create_group(table)
+        for col in columns:
+            group[col] = values[col]
+
+    _write_resume(f.create_group("resume"), c)
+
+
+def _write_resume(r: h5py.Group, c: Compaction) -> None:
+    sim = c.sim
+    m, d = sim.model, sim.data
+    r.attrs["n_grains"] = m.n_grains
+    r.attrs["capacity"] = m.capacity
+    r.attrs["materials"] = json.dumps([dataclasses.asdict(x) for x in m.materials])
+    r.attrs["dt_safety"] = sim.dt_safety
+    data = r.create_group("data")
+    for name in _DATA_ARRAYS:
+        _compressed(data, name, getattr(d, name).numpy())
+    for k, table in enumerate(d.contacts):
+        group = r.create_group(f"contacts_{k}")
+        for name in _CONTACT_ARRAYS:
+            _compressed(group, name, getattr(table, name).numpy())
+    for label, table in (("world_table", m.world_table), ("wall_table", m.wall_table), ("platen_table", m.platen_table)):
+        group = r.create_group(label)
+        for name in table._cls.vars:
+            if name != "material":  # a struct array, rebuilt from the materials
+                group[name] = getattr(table, name).numpy()
+    r["dt"] = sim.dt
+    r["frozen"] = sim._frozen
+    report = r.create_group("last_report")
+    for field in dataclasses.fields(IntervalReport):
+        report[field.name] = getattr(sim.last_report, field.name)
+
+    r.attrs["progress"] = json.dumps([dataclasses.asdict(dataclasses.replace(s, deposit=None)) for s in c.states])
+    r["solid_volume"] = c.solid_volume
+    r["original_counts"] = c.original_counts
+    r["largest_radius"] = c.largest_radius
+    tables = r.create_group("tables")
+    for w, (sizes, potential) in enumerate(zip(c.tables.sizes, c.tables.initial_potential)):
+        tables[f"sizes_{w}"] = sizes
+        tables.attrs[f"initial_potential_{w}"] = potential
+    for name in _TABLE_COLUMNS:
+        rows = getattr(c.tables, name)
+        tables[name] = np.array(rows, dtype=np.float64).reshape(len(rows), len(_TABLE_COLUMNS[name]))
+
+    b = c.breaker
+    breaker = r.create_group("breaker")
+    breaker.attrs["rng"] = json.dumps(b.rng.bit_generator.state)
+    breaker.attrs["refused"] = b.refused
+    breaker.attrs["seconds"] = b.seconds
+    breaker["uniform"] = b.uniform
+    breaker["damage"] = b.damage
+    if b.last_time is not None:
+        breaker["last_time"] = b.last_time
+    breaker["event_row"] = np.array([e.row for e in b.events], dtype=np.int64)
+    breaker["event_world"] = np.array([e.world for e in b.events], dtype=np.int64)
+    breaker["event_stress_Pa"] = np.array([e.stress_Pa for e in b.events], dtype=np.float64)
+    breaker["event_threshold_Pa"] = np.array([e.threshold_Pa for e in b.events], dtype=np.float64)
+    breaker["event_new_rows"] = np.array([r for e in b.events for r in e.new_rows], dtype=np.int64)
+    breaker["event_new_start"] = np.cumsum([0] + [len(e.new_rows) for e in b.events])
+
+
+def _compressed(group: h5py.Group, name: str, values: np.ndarray) -> None:
+    """A dataset, gzip-compressed when large: the per-slot contact arrays are mostly empty
+    slots and spare rows, and shrink about tenfold (gzip: readable by any HDF5 tool)."""
+    if values.size > 4096:
+        group.create_dataset(name, data=values, compression="gzip", compression_opts=1, shuffle=True)
+    else:
+        group[name] = values
+
+
+def _scenario_json(scenario: Scenario) -> dict:
+    out = resolved_scenario(scenario)
+    for world, entry in zip(scenario.worlds, out["worlds"]):
+        entry["prepared_contact"] = None if world.prepared_contact is None else vars(world.prepared_contact)
+    out["raw"] = scenario.raw
+    return out
+
+
+# ---- reading -------------------------------------------------------------------------------
+@dataclass
+class Snapshot:
+    """A snapshot read back: numpy arrays (SI), as described in the module docstring."""
+
+    path: Path
+    step: int
+    device: str
+    software: dict
+    created_utc: str
+    scenario: Scenario
+    world_names: list[str]
+    time_s: np.ndarray  # per world
+    platen_height_m: np.ndarray  # per world
+    stress_MPa: np.ndarray  # per world, mean over the last check
+    shapes: list[Shape]
+    grains: dict[str, np.ndarray]
+    contacts: dict[str, np.ndarray]
+    curves: dict[str, np.ndarray]
+    psd: dict[str, np.ndarray]
+    generations: dict[str, np.ndarray]
+    pores: dict[str, np.ndarray] | None
+
+    def world_index(self, world: int | str) -> int:
+        if isinstance(world, str):
+            if world not in self.world_names:
+                raise SnapshotError(f"{self.path}: no world {world!r} (worlds: {', '.join(self.world_names)})")
+            return self.world_names.index(world)
+        if not 0 <= world < len(self.world_names):
+            raise SnapshotError(f"{self.path}: no world {world} ({len(self.world_names)} worlds)")
+        return int(world)
+
+    def packing(self, world: int | str = 0) -> Packing:
+        """One world's grains as a Packing (for export, slices, voxels)."""
+        w = self.world_index(world)
+        g = self.grains
+        rows = g["world"] == w
+        return Packing(
+            shapes=self.shapes, shape_index=g["shape"][rows], scale_m=g["scale_m"][rows], pos_m=g["pos_m"][rows],
+            orientation=g["orientation"][rows], generation=g["generation"][rows], uid=g["uid"][rows],
+            original=g["original"][rows], container=self.scenario_container(w),
+            platen_height_m=float(self.platen_height_m[w]), stress_MPa=float(self.stress_MPa[w]),
+        )
+
+    def scenario_container(self, world: int):
+        from .sample import container_of
+
+        return container_of(self.scenario.worlds[world])
+
+
+def read_snapshot(path) -> Snapshot:
+    """Read a snapshot file; a clear SnapshotError names the file when it is not one."""
+    path = Path(path)
+    with _open(path) as f:
+        try:
+            shapes = _read_shapes(f["shapes"])
+            tables = {}
+            for table, columns in _TABLE_COLUMNS.items():
+                tables[table] = {c: f[table][c][()] for c in columns} if table in f else None
+            return Snapshot(
+                path=path, step=int(f.attrs["step"]), device=str(f.attrs["device"]),
+                software=json.loads(f.attrs["software"]), created_utc=str(f.attrs["created_utc"]),
+                scenario=_scenario_from_file(f), world_names=json.loads(f["worlds"].attrs["names"]),
+                time_s=f["worlds/time_s"][()], platen_height_m=f["worlds/platen_height_m"][()],
+                stress_MPa=f["worlds/stress_MPa"][()], shapes=shapes,
+                grains={k: v[()] for k, v in f["grains"].items()}, contacts={k: v[()] for k, v in f["contacts"].items()},
+                curves=tables["curves"], psd=tables["psd"], generations=tables["generations"], pores=tables["pores"],
+            )
+        except KeyError as exc:
+            raise SnapshotError(f"{path}: not a complete warpdem snapshot (missing {exc.args[0]})") from None
+
+
+def _open(path: Path) -> h5py.File:
+    if not path.exists():
+        raise SnapshotError(f"{path}: no such snapshot")
+    try:
+        f = h5py.File(path, "r")
+    except OSError as exc:
+        raise SnapshotError(f"{path}: not an HDF5 file ({exc})") from None
+    if f.attrs.get("format") != FORMAT:
+        f.close()
+        raise SnapshotError(f"{path}: not a warpdem snapshot of format {FORMAT}")
+    return f
+
+
+def _read_shapes(group: h5py.Group) -> list[Shape]:
+    arrays = {k: v[()] for k, v in group.items()}
+
+    def parts(name, start):
+        s = arrays[start]
+        return [arrays[name][s[i]: s[i + 1]] for i in range(len(s) - 1)]
+
+    vertices, faces = parts("vertices", "vertex_start"), parts("faces", "face_start")
+    normals, points = parts("plane_normals", "plane_start"), parts("points", "point_start")
+    offsets = [arrays["plane_offsets"][a:b] for a, b in zip(arrays["plane_start"][:-1], arrays["plane_start"][1:])]
+    return [Shape(vertices=v, faces=fc, plane_normals=pn, plane_offsets=po, points=pt, volume=float(vol), inertia=inert)
+            for v, fc, pn, po, pt, vol, inert in zip(vertices, faces, normals, offsets, points, arrays["volume"], arrays["inertia"])]
+
+
+def _scenario_from_file(f: h5py.File) -> Scenario:
+    saved = json.loads(f.attrs["scenario"])
+    worlds = []
+    for entry in saved["worlds"]:
+        prepared = entry.get("prepared_contact")
+        worlds.append(WorldConfig(name=entry["name"], seed=entry["seed"],
+                                  **{s: SimpleNamespace(**entry[s]) for s in WORLD_SECTIONS},
+                                  prepared_contact=None if prepared is None else SimpleNamespace(**prepared)))
+    return Scenario(path=str(f.attrs["scenario_path"]), raw=saved["raw"], run=SimpleNamespace(**saved["run"]), worlds=worlds,
+                    overrides=tuple(json.loads(f.attrs["overrides"])))
+
+
+# ---- resuming ------------------------------------------------------------------------------
+def resume_run(path, out_dir=None, device: str | None = None, progress=None) -> CompactionResult:
+    """Continue the run a snapshot was taken from, to its end; write ``out_dir`` as a run
+    would (with snapshots when the scenario asks for them). On the device that wrote the
+    snapshot, the continued run is bit for bit the uninterrupted one; the wall time limit
+    counts from the resume."""
+    from .api import resolve_device, run_with_outputs
+    from .results import write_run
+    from .sample import build_simulation
+
+    path = Path(path)
+    snap = read_snapshot(path)
+    device = resolve_device(device or ("cuda" if snap.device.startswith("cuda") else "cpu"))
+    start = time.perf_counter()
+    sim = build_simulation(snap.scenario, device)
+    with _open(path) as f:
+        compaction = _restore(f, sim, snap)
+    result = run_with_outputs(compaction, out_dir, device, progress, start)
+    wall = time.perf_counter() - start
+    result.info["wall_time_s"] = wall
+    result.info["resumed_from"] = {"snapshot": str(path), "step": snap.step}
+    result.simulation = sim
+    if out_dir is not None:
+        write_run(out_dir, result, snap.scenario, str(wp.get_device(device)), wall)
+    return result
+
+
+def _restore(f: h5py.File, sim: Simulation, snap: Snapshot) -> Compaction:
+    r = f["resume"]
+    _restore_simulation(r, sim, snap)
+    c = Compaction.__new__(Compaction)  # the state comes from the file, not from a new start
+    c.sim, c.scenario, c.deposit_only = sim, snap.scenario, False
+    c.solid_volume = r["solid_volume"][()]
+    c.original_counts = r["original_counts"][()]
+    c.largest_radius = r["largest_radius"][()]
+    c.states = [WorldProgress(**s) for s in json.loads(r.attrs["progress"])]
+    c.tables = _restore_tables(r["tables"], sim, snap.scenario)
+    c.breaker = _restore_breaker(r["breaker"], snap.scenario)
+    return c
+
+
+def _restore_simulation(r: h5py.Group, sim: Simulation, snap: Snapshot) -> None:
+    m, d = sim.model, sim.data
+    g = snap.grains
+    m.shapes = snap.shapes
+    m.shape_table = shape_table(m.shapes, m.device)
+    m.grain_rows = GrainRows(world=g["world"], shape=g["shape"], scale=g["scale_m"], mass=g["mass_kg"], inertia=g["inertia_kg_m2"],
+                             bound_radius=g["bound_radius_m"], equiv_radius=g["equiv_radius_m"], volume=g["volume_m3"],
+                             uid=g["uid"], original=g["original"], parent=g["parent"], generation=g["generation"])
+    m.n_grains = int(r.attrs["n_grains"])
+    m.capacity = int(r.attrs["capacity"])
+    m.max_bound_radius = float(m.grain_rows.bound_radius.max())
+    m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
+    m.materials = [MaterialParams(**x) for x in json.loads(r.attrs["materials"])]
+    m.world_table.material = wp.array([material_struct(x) for x in m.materials], dtype=Material, device=m.device)
+    for name, values in r["data"].items():
+        setattr(d, name, wp.array(values[()], dtype=getattr(d, name).dtype, device=m.device))
+    for k, table in enumerate(d.contacts):
+        for name in _CONTACT_ARRAYS:
+            setattr(table, name, wp.array(r[f"contacts_{k}"][name][()], dtype=getattr(table, name).dtype, device=m.device))
+    d.step = int(snap.step)
+    for label, table in (("world_table", m.world_table), ("wall_table", m.wall_table), ("platen_table", m.platen_table)):
+        for name, values in r[label].items():
+            getattr(table, name).assign(values[()])
+    sim.dt_safety = float(r.attrs["dt_safety"])
+    sim.dt = r["dt"][()]
+    sim._frozen = r["frozen"][()]
+    sim._gravity = m.world_table.gravity.numpy()
+    sim._refresh_views()
+    sim.last_report = IntervalReport(**{k: (v[()] if v.shape else v[()].item()) for k, v in r["last_report"].items()})
+
+
+def _restore_tables(group: h5py.Group, sim: Simulation, scenario: Scenario):
+    from .compaction import _Tables
+
+    tables = _Tables.__new__(_Tables)
+    run = scenario.run
+    tables.voxel_m, tables.permeability = run.pore_voxel_size_mm * 1e-3, run.pore_permeability
+    tables.cutoff = [w.breakage.min_fragment_diameter_mm * 1e-3 for w in scenario.worlds]
+    n_worlds = len(scenario.worlds)
+    tables.sizes = [group[f"sizes_{w}"][()] for w in range(n_worlds)]
+    tables.initial_potential = [float(group.attrs[f"initial_potential_{w}"]) for w in range(n_worlds)]
+    for name, columns in _TABLE_COLUMNS.items():
+        rows = group[name][()]
+        setattr(tables, name, [tuple(row) for row in rows.reshape(-1, len(columns))] if rows.size else [])
+    return tables
+
+
+def _restore_breaker(group: h5py.Group, scenario: Scenario):
+    from .breakage import Breaker
+    from .sample import breakage_of
+
+    b = Breaker([breakage_of(w) for w in scenario.worlds], seed=scenario.run.seed)
+    b.rng.bit_generator.state = json.loads(group.attrs["rng"])
+    b.refused = int(group.attrs["refused"])
+    b.seconds = float(group.attrs["seconds"])
+    b.uniform = group["uniform"][()]
+    b.damage = group["damage"][()]
+    b.last_time = group["last_time"][()] if "last_time" in group else None
+    starts = group["event_new_start"][()]
+    new_rows = group["event_new_rows"][()]
+    b.events = [BreakageEvent(row=int(row), new_rows=tuple(int(x) for x in new_rows[starts[i]: starts[i + 1]]), world=int(world),
+                              stress_Pa=float(stress), threshold_Pa=float(threshold))
+                for i, (row, world, stress, threshold) in enumerate(zip(group["event_row"][()], group["event_world"][()],
+                                                                         group["event_stress_Pa"][()], group["event_threshold_Pa"][()]))]
+    return b
