@@ -3,9 +3,10 @@
 1. ``find_candidates`` (one thread per grain): hash-grid query, bounding-sphere test; the
    candidates go into the grain's row of the contact table being written.
 2. ``pair_contacts`` (one thread per grain and candidate slot): narrow phase and PFC linear law
-   with the tangential history found in the grain's row of the previous table. A pair is
-   evaluated by both of its grains in canonical order (lower index first), so both compute
-   bitwise the same contact and history; each keeps its own copy in its row.
+   with the tangential history found in the lower-index grain's row of the previous table. A
+   pair is evaluated once, by the thread of its lower-index grain, which writes the contact
+   into both grains' rows (the higher-index grain's slot for it is found in that grain's
+   candidate list: the bounding-sphere test is symmetric); each row keeps its own copy.
 3. ``sum_forces`` (one thread per grain): gravity, pair forces, walls, the largest contact force
    and the grain's average stress tensor.
 No atomics on grain forces; only wall reactions are summed with atomics (a few walls per world).
@@ -161,8 +162,16 @@ def pair_contacts(
     if k >= candidate_count[i]:
         return
     j = partner_out[i, k]
-    a = wp.min(i, j)
-    b = wp.max(i, j)
+    if j < i:
+        return  # the pair's thread in the lower-index grain's row writes this slot
+    # j's slot for i; other threads write only slots of other partners in j's row. Absent (-1)
+    # only when j's list overflowed, and the table is widened at the next check.
+    k_j = int(-1)
+    for m in range(candidate_count[j]):
+        if partner_out[j, m] == i:
+            k_j = m
+    a = i
+    b = j
     depth, normal, point = polyhedron_contact(
         shapes,
         grains.shape[a], grains.scale[a], grains.bound_radius[a], pos_in[a], quat_in[a],
@@ -175,6 +184,12 @@ def pair_contacts(
         roll_out[i, k] = zero
         contact_force_out[i, k] = zero
         contact_torque_out[i, k] = zero
+        if k_j >= 0:
+            partner_out[j, k_j] = -1
+            shear_out[j, k_j] = zero
+            roll_out[j, k_j] = zero
+            contact_force_out[j, k_j] = zero
+            contact_torque_out[j, k_j] = zero
         return
     world = grains.world[i]
     mat = worlds.material[world]
@@ -203,16 +218,18 @@ def pair_contacts(
         f_n = wp.max(wp.dot(f_b, normal), scalar(0.0))
         roll = rolling_moment(roll_old, normal, omega_in[a], omega_in[b], ks * r_roll * r_roll,
                               mat.rolling_friction * r_roll * f_n, worlds.dt[world])
-    f_i = f_b
-    m_i = -roll
-    if i == a:
-        f_i = -f_b
-        m_i = roll
+    # a = i takes -f_b and the rolling moment; b = j takes f_b and its reaction
     shear_out[i, k] = shear
     roll_out[i, k] = roll
-    contact_force_out[i, k] = f_i
-    contact_torque_out[i, k] = wp.cross(point - pos_in[i], f_i) + m_i
+    contact_force_out[i, k] = -f_b
+    contact_torque_out[i, k] = wp.cross(point - pos_in[i], -f_b) + roll
     contact_point_out[i, k] = point
+    if k_j >= 0:
+        shear_out[j, k_j] = shear
+        roll_out[j, k_j] = roll
+        contact_force_out[j, k_j] = f_b
+        contact_torque_out[j, k_j] = wp.cross(point - pos_in[j], f_b) - roll
+        contact_point_out[j, k_j] = point
 
 
 @wp.kernel

@@ -94,3 +94,22 @@ def test_bad_snapshot_files_are_named(tmp_path):
         f["x"] = 1
     with pytest.raises(SnapshotError, match="other.h5: not a warpdem snapshot"):
         read_snapshot(tmp_path / "other.h5")
+
+
+def test_commands_read_a_run_directorys_snapshots(uninterrupted, tmp_path, capsys):
+    """export, slice and pores take a run directory (its last snapshot, or all of them)."""
+    import trimesh
+
+    from warpdem.cli import main
+
+    out, result = uninterrupted
+    assert main(["export", str(out), str(tmp_path / "packing.ply"), "--unit", "m"]) == 0
+    assert trimesh.load(tmp_path / "packing.ply").volume == pytest.approx(sum(result.info["solid_volume_m3"]), rel=1e-6)
+    assert main(["slice", str(out), str(tmp_path / "section.png"), "--normal", "0", "0", "1"]) == 0
+    assert (tmp_path / "section.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    assert main(["pores", str(out), "--voxel-mm", "0.1", "--no-permeability"]) == 0
+    pores = np.genfromtxt(out / "pores.csv", delimiter=",", names=True)
+    np.testing.assert_allclose(pores["stress_MPa"], result.curves["stress_MPa"])  # a row per recorded level
+    assert (pores["pore_count"] > 0).all()
+    assert main(["export", str(tmp_path), str(tmp_path / "none.stl")]) == 2
+    assert "no snapshots" in capsys.readouterr().err

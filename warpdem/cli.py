@@ -109,10 +109,12 @@ def cmd_view(args) -> int:
 def cmd_pores(args) -> int:
     from .pores import run_pores
 
-    if not args.voxel_mm > 0:
+    if args.voxel_mm is not None and not args.voxel_mm > 0:
         raise ValueError(f"--voxel-mm: must be > 0, got {args.voxel_mm}")
-    table = run_pores(args.run_dir, args.voxel_mm * 1e-3, not args.no_permeability, args.device, args.workers)
-    print(f"wrote {args.run_dir}/pores.csv: {len(table['world'])} rows at {args.voxel_mm:g} mm voxels")
+    voxel_m = None if args.voxel_mm is None else args.voxel_mm * 1e-3
+    table = run_pores(args.run_dir, voxel_m, not args.no_permeability, args.device, args.workers)
+    size = table["voxel_size_mm"][0] if len(table["voxel_size_mm"]) else float("nan")
+    print(f"wrote {args.run_dir}/pores.csv: {len(table['world'])} rows at {size:.4g} mm voxels")
     return 0
 
 
@@ -345,7 +347,8 @@ def main(argv=None) -> int:
     view.set_defaults(func=cmd_view)
     pores = sub.add_parser("pores", help="pore networks of a run's snapshots after the run: DIR/pores.csv")
     pores.add_argument("run_dir", help="directory written by 'warpdem run' (with snapshots)")
-    pores.add_argument("--voxel-mm", type=float, required=True, help="voxel edge in mm")
+    pores.add_argument("--voxel-mm", type=float, help="voxel edge in mm (default: the median grain diameter / 25, converged for"
+                       " porosity and permeability)")
     pores.add_argument("--no-permeability", action="store_true", help="skip the Stokes flow (the slow part)")
     pores.add_argument("--device", default="cpu", help="device of the voxelisation (default cpu)")
     pores.add_argument("--workers", type=int, default=1, help="snapshots extracted at once, in separate processes (default 1)")

@@ -24,6 +24,7 @@ from .pores import pore_network
 from .sample import breakage_of
 from .scenario import Scenario
 from .simulation import IntervalReport, Simulation, WorldGrainState
+from .types import quat_to_matrix
 from .voxels import simulation_pore_image
 
 PSD_COLUMNS = ("world", "stress_MPa", "diameter_mm", "percent_finer")
@@ -268,9 +269,15 @@ def _columns(rows: list[tuple], names, integer) -> dict[str, np.ndarray]:
 
 
 def _grain_tops(sim: Simulation) -> np.ndarray:
-    """Height of the highest grain point of every world (m)."""
+    """Height of the highest grain vertex of every world (m): the platen starts just above it
+    (an elongated grain lying flat reaches far less high than its bounding sphere)."""
     rows = sim.model.grain_rows
-    z = sim.positions()[:, 2] + rows.bound_radius
+    pos, rot = sim.positions(), quat_to_matrix(sim.orientations())
+    z = np.empty(len(pos))
+    for s in np.unique(rows.shape):
+        of_shape = rows.shape == s
+        vertices = sim.model.shapes[s].vertices
+        z[of_shape] = pos[of_shape, 2] + (rot[of_shape, 2, :] @ vertices.T).max(axis=1) * rows.scale[of_shape]
     top = np.zeros(sim.model.n_worlds)
     np.maximum.at(top, rows.world, z)
     return top

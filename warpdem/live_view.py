@@ -39,6 +39,7 @@ import rerun as rr
 import rerun.blueprint as rrb
 
 from .compaction import CURVE_COLUMNS, DEPOSIT, LOAD
+from .export import GENERATION_PALETTE
 from .geometry import Packing, packing_of
 from .types import Container, quat_to_matrix
 
@@ -46,9 +47,9 @@ RRD_NAME = "run.rrd"
 PARTIAL_SUFFIX = ".partial"
 RERUN_MODES = ("off", "file", "live")
 
-# Breakage generation -> RGB, fixed across runs so that pictures compare: sand, then warmer
-# and darker with every cut; the last class holds every generation from 3 on.
-GENERATION_COLOURS = np.array([[214, 190, 140], [240, 140, 40], [200, 50, 40], [110, 40, 140]], dtype=np.uint8)
+# Breakage generation -> RGB, the palette of the exported meshes and slices, so that pictures
+# compare; the last class holds every generation from 3 on.
+GENERATION_COLOURS = GENERATION_PALETTE[:4]
 GENERATION_LABELS = ("unbroken", "1 cut", "2 cuts", "3+ cuts")
 CONTAINER_COLOUR = (150, 150, 160)
 PLATEN_COLOUR = (40, 120, 220)

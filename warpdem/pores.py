@@ -18,6 +18,11 @@ from scipy.sparse import coo_matrix, csgraph
 
 from .voxels import PoreImage
 
+# The default voxel: the median grain diameter over 25. In the voxel-size study (200-grain cup,
+# D/5 to D/50, benchmarks/RESULTS.md) porosity and permeability are converged there (within
+# 0.002 and 5 % of D/50); pore and throat counts and mean radii are not converged at any size
+# (SNOW2 splits pores further as voxels shrink), so they are compared at one D/voxel only.
+VOXELS_PER_DIAMETER = 25
 BOUNDARY_VOXELS = 3  # PoreSpy's default boundary layer on each flow face
 WATER_VISCOSITY_PA_S = 1.0e-3  # K depends on neither: they are needed to run the flow
 PRESSURE_DROP_PA = 1.0
@@ -107,12 +112,13 @@ def _permeability(net: dict, image: PoreImage, bottom: np.ndarray, top: np.ndarr
     return rate * WATER_VISCOSITY_PA_S * length / (area * PRESSURE_DROP_PA)
 
 
-def run_pores(run_dir, voxel_size_m: float, permeability: bool = True, device: str = "cpu",
+def run_pores(run_dir, voxel_size_m: float | None = None, permeability: bool = True, device: str = "cpu",
               workers: int = 1) -> dict[str, np.ndarray]:
     """The pore network of every world at every level recorded in a run's snapshots, after the
     run (for runs made without ``[run] pore_voxel_size_mm``, or to try another voxel size);
-    written to ``run_dir/pores.csv``. ``workers`` > 1 extracts that many snapshots at once in
-    separate processes. Returns the columns (``compaction.PORE_COLUMNS``)."""
+    written to ``run_dir/pores.csv``. ``voxel_size_m`` defaults to the median diameter of the
+    original grains over VOXELS_PER_DIAMETER. ``workers`` > 1 extracts that many snapshots at
+    once in separate processes. Returns the columns (``compaction.PORE_COLUMNS``)."""
     # imported here: compaction, which snapshot needs, itself uses this module
     from .compaction import PORE_COLUMNS
     from .results import atomic_write_text, table_csv
@@ -121,6 +127,11 @@ def run_pores(run_dir, voxel_size_m: float, permeability: bool = True, device: s
     snapshots = list_snapshots(run_dir)
     if not snapshots:
         raise SnapshotError(f"{run_dir}: no snapshots (run with [run] snapshots = true and an output directory)")
+    if voxel_size_m is None:
+        from .snapshot import read_snapshot
+
+        grains = read_snapshot(snapshots[0]).grains
+        voxel_size_m = float(np.median(2.0 * grains["equiv_radius_m"][grains["generation"] == 0])) / VOXELS_PER_DIAMETER
     jobs = [(str(path), voxel_size_m, permeability, device) for path in snapshots]
     if workers > 1:
         import multiprocessing
@@ -131,7 +142,7 @@ def run_pores(run_dir, voxel_size_m: float, permeability: bool = True, device: s
             parts = list(pool.map(_snapshot_pores, *zip(*jobs)))
     else:
         parts = [_snapshot_pores(*job) for job in jobs]
-    rows = [row for part in parts for row in part]
+    rows = sorted((row for part in parts for row in part), key=lambda row: row[0])  # by world, in recording order
     columns = {name: np.array([r[i] for r in rows]) for i, name in enumerate(PORE_COLUMNS)}
     atomic_write_text(Path(run_dir) / "pores.csv", table_csv(columns, PORE_COLUMNS))
     return columns
