@@ -4,6 +4,7 @@
 #   bash benchmarks/gpu_groups.sh cup_ci group_A      (WALL=seconds caps each group run)
 # study_tiny, study_breakage, study_fatigue: hidden-effect studies (benchmarks/hidden_effect_study.py), timed.
 # coarse_sand: the paper's coarse-sand run and its pore networks (WALL caps the DEM part).
+# graphs: the CI cup with recorded-graph replay off and on ([run] graphs), timed, curves compared.
 # Groups A and B run with the CI cup's quasi-static scalings (density x100, deposition under 20 g),
 # given as overrides so the scenario files stay the paper's; run.json records them.
 set -e
@@ -46,6 +47,13 @@ for job in "$@"; do
       snaps=("$OUT/$job"/snapshots/step_*.h5)
       for s in "${snaps[@]:1:${#snaps[@]}-2}"; do rm "$s"; done
       rm -f "$OUT/$job"/*.png ;;
+    graphs)
+      # CUDA graph replay against launching: the CI cup both ways, wall times and whether the curves are equal
+      for mode in off all; do
+        python3 "$repo/benchmarks/run_timed.py" "$repo/scenarios/cup_ci.toml" --out "$OUT/graphs_$mode" --device cuda --every 50000 \
+          --set "run.graphs=\"$mode\"" --set run.snapshots=false
+      done
+      cmp "$OUT/graphs_off/curves.csv" "$OUT/graphs_all/curves.csv" && echo "curves identical" ;;
     *) echo "unknown job $job" >&2; exit 2 ;;
   esac
 done

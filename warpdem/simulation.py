@@ -78,10 +78,12 @@ def stable_time_step(model: Model, safety: float) -> np.ndarray:
 class Simulation:
     """Steps a Model/Data pair; per-world controls for gravity, platen and freezing."""
 
-    def __init__(self, model: Model, data: Data, dt_safety: float = 0.2):
+    def __init__(self, model: Model, data: Data, dt_safety: float = 0.2, graphs: bool = False):
         self.model = model
         self.data = data
         self.dt_safety = dt_safety
+        self.graphs = graphs
+        self._graphs: dict[tuple[int, int], object] = {}  # (steps, parity of the first) -> recording
         self.dt = stable_time_step(model, dt_safety)
         self._frozen = np.zeros(model.n_worlds, dtype=bool)
         self._upload_dt()
@@ -91,15 +93,32 @@ class Simulation:
 
     # ---- stepping -------------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
+        """``n`` steps. With ``graphs`` on, ``n`` > 1 steps are recorded once as a graph (Warp's
+        ScopedCapture, on the CPU as on CUDA) and replayed: one launch instead of six per step.
+        A recording holds the arrays as they are, so every change of an array (breakage, more
+        contact slots, a new material) drops the recordings."""
         m, d = self.model, self.data
         with wp.ScopedDevice(m.device):
-            for _ in range(n):
-                read, write = d.contacts[d.step % 2], d.contacts[(d.step + 1) % 2]
-                d.grid.build(self._grid_points, self._cell, groups=self._grid_groups)
-                _launch_contact_forces(m, d, read, write)
-                _launch_integrate(m, d)
-                _launch_end_step(m, d)
-                d.step += 1
+            if self.graphs and n > 1:
+                key = (n, d.step % 2)
+                if key not in self._graphs:
+                    d.grid.reserve(m.n_grains, with_groups=True)  # no allocation while recording
+                    with wp.ScopedCapture() as capture:
+                        self._launch_steps(d.step, n)
+                    self._graphs[key] = capture.graph
+                wp.capture_launch(self._graphs[key])
+            else:
+                self._launch_steps(d.step, n)
+            d.step += n
+
+    def _launch_steps(self, first_step: int, n: int) -> None:
+        m, d = self.model, self.data
+        for k in range(first_step, first_step + n):
+            read, write = d.contacts[k % 2], d.contacts[(k + 1) % 2]
+            d.grid.build(self._grid_points, self._cell, groups=self._grid_groups)
+            _launch_contact_forces(m, d, read, write)
+            _launch_integrate(m, d)
+            _launch_end_step(m, d)
 
     def report(self) -> IntervalReport:
         """Means since the last report; resets the sums."""
@@ -172,6 +191,7 @@ class Simulation:
         )
         self.dt = stable_time_step(self.model, self.dt_safety)
         self._upload_dt()
+        self._refresh_views()
 
     def set_time_step(self, world: int, dt_s: float) -> None:
         """Impose a world's time step (s), e.g. for a free-flight test; breakage and material
@@ -195,6 +215,7 @@ class Simulation:
         first = len(m.shapes)
         m.shapes.extend(shapes)
         m.shape_table = shape_table(m.shapes, m.device)
+        self._refresh_views()
         return list(range(first, len(m.shapes)))
 
     def add_grains(self, world: int, shape, scale_m, pos, quat, vel=None, omega=None, lineage=None) -> np.ndarray:
@@ -295,6 +316,8 @@ class Simulation:
         m.capacity = capacity
 
     def _refresh_views(self) -> None:
+        """After arrays were replaced: the grid's views of them, and no recording of the old ones."""
+        self._graphs.clear()
         n = self.model.n_grains
         self._grid_points = self.data.pos[:n]
         self._grid_groups = self.model.grain_table.world[:n]
@@ -389,6 +412,7 @@ class Simulation:
         for name in ("contact_force", "contact_torque", "contact_point"):
             setattr(d, name, wp.zeros(d.contacts[0].partner.shape, dtype=getattr(d, name).dtype, device=self.model.device))
         d.overflow.zero_()
+        self._refresh_views()
 
 
 def _assign_rows(array: wp.array, rows, values) -> None:

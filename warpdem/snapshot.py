@@ -50,7 +50,7 @@ from .breakage import BreakageEvent
 from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, Compaction, CompactionResult, WorldProgress
 from .geometry import Packing
 from .results import atomic_output, resolved_scenario, software_versions
-from .scenario import WORLD_SECTIONS, Scenario, WorldConfig
+from .scenario import SCHEMA, WORLD_SECTIONS, Scenario, WorldConfig
 from .scene import grain_table, material_struct, shape_table
 from .shapes import Shape
 from .simulation import IntervalReport, Simulation
@@ -332,13 +332,17 @@ def _read_shapes(group: h5py.Group) -> list[Shape]:
 
 def _scenario_from_file(f: h5py.File) -> Scenario:
     saved = json.loads(f.attrs["scenario"])
+
+    def section(name, values):
+        # fields added since the snapshot was written take their defaults
+        return SimpleNamespace(**{**{k: field.default for k, field in SCHEMA[name].items()}, **values})
+
     worlds = []
     for entry in saved["worlds"]:
         prepared = entry.get("prepared_contact")
-        worlds.append(WorldConfig(name=entry["name"], seed=entry["seed"],
-                                  **{s: SimpleNamespace(**entry[s]) for s in WORLD_SECTIONS},
-                                  prepared_contact=None if prepared is None else SimpleNamespace(**prepared)))
-    return Scenario(path=str(f.attrs["scenario_path"]), raw=saved["raw"], run=SimpleNamespace(**saved["run"]), worlds=worlds,
+        worlds.append(WorldConfig(name=entry["name"], seed=entry["seed"], **{s: section(s, entry[s]) for s in WORLD_SECTIONS},
+                                  prepared_contact=None if prepared is None else section("contact", prepared)))
+    return Scenario(path=str(f.attrs["scenario_path"]), raw=saved["raw"], run=section("run", saved["run"]), worlds=worlds,
                     overrides=tuple(json.loads(f.attrs["overrides"])))
 
 

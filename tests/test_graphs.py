@@ -1,0 +1,53 @@
+"""Recorded steps: replaying a check interval as one Warp graph gives bitwise the same run as
+launching every kernel of every step, through breakage (new grains and shapes), contact-slot
+growth and a material change, each of which replaces arrays a recording holds."""
+import dataclasses
+
+import numpy as np
+from helpers import TINY_CUP
+
+from warpdem.compaction import run_compaction
+from warpdem.sample import build_simulation
+from warpdem.scenario import parse_scenario
+
+# weak grains, so that several are cut between the recorded levels; rolling resistance on,
+# so that its moment history is part of what is replayed
+BREAKING = ["breakage.enabled=true", "breakage.sigma_lim0_MPa=3", "breakage.min_fragment_diameter_mm=0.3",
+            "contact.rolling_friction=0.2", "run.contact_slots=4"]
+
+
+def _run(graphs: str):
+    scenario = parse_scenario(TINY_CUP, "tiny.toml", BREAKING + [f'run.graphs="{graphs}"'])
+    sim = build_simulation(scenario, "cpu")
+    assert sim.graphs == (graphs == "cpu")
+    result = run_compaction(sim, scenario)
+    return sim, result
+
+
+def test_replayed_steps_equal_launched_steps():
+    (launched, a), (replayed, b) = _run("off"), _run("cpu")
+    assert a.info["breakage_events"] > 0 and launched.data.contacts[0].partner.shape[1] > 4  # both replacements happened
+    for column in a.curves:
+        np.testing.assert_array_equal(b.curves[column], a.curves[column], err_msg=column)
+    np.testing.assert_array_equal(replayed.positions(), launched.positions())
+    np.testing.assert_array_equal(replayed.angular_momenta(), launched.angular_momenta())
+
+
+def test_a_new_material_is_replayed():
+    """Grains falling onto each other, then a new contact law: the replay uses the new one."""
+    scenario = parse_scenario(TINY_CUP, "tiny.toml")
+
+    def fall(graphs: bool, change: bool):
+        sim = build_simulation(scenario, "cpu")
+        sim.graphs = graphs
+        sim.set_gravity(0, (0.0, 0.0, -200.0))
+        sim.step(1000)
+        if change:
+            sim.set_material(0, dataclasses.replace(sim.model.materials[0], pp_friction=0.05, damping_ratio=0.05))
+        sim.step(1000)
+        return sim
+
+    launched, replayed, unchanged = fall(False, True), fall(True, True), fall(True, False)
+    assert (launched.data.contacts[0].count.numpy() > 0).any()
+    np.testing.assert_array_equal(replayed.positions(), launched.positions())
+    assert not np.array_equal(unchanged.positions(), launched.positions())  # the change did act
