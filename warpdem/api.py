@@ -7,10 +7,10 @@ import time
 import warp as wp
 
 from .compaction import Compaction, CompactionResult, Deposit, DepositCache, deposition_groups, run_compaction
+from .live_view import open_run_log
 from .results import write_run
 from .sample import build_simulation
 from .scenario import Scenario, load_scenario
-from .live_view import open_run_log
 from .snapshot import SnapshotWriter
 
 
