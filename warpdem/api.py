@@ -7,7 +7,6 @@ import time
 import warp as wp
 
 from .compaction import Compaction, CompactionResult, Deposit, DepositCache, deposition_groups, run_compaction
-from .live_view import open_run_log
 from .results import write_run
 from .sample import build_simulation
 from .scenario import Scenario, load_scenario
@@ -58,7 +57,11 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
     and the rerun recording (``[run] snapshots``, ``[run] rerun``); neither without ``out_dir``."""
     run = compaction.scenario.run
     snapshots = SnapshotWriter(out_dir, str(wp.get_device(device))) if out_dir is not None and run.snapshots else None
-    rerun_log = open_run_log(run.rerun, out_dir, [w.name for w in compaction.scenario.worlds], run.name)
+    rerun_log = None
+    if run.rerun != "off" and out_dir is not None:
+        from .live_view import open_run_log  # rerun is imported only when a run records
+
+        rerun_log = open_run_log(run.rerun, out_dir, [w.name for w in compaction.scenario.worlds], run.name)
     if rerun_log is not None:
         rerun_log.rows_logged = len(compaction.tables.curves)  # a resumed run logs only its new levels
     try:

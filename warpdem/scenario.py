@@ -53,9 +53,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "pore_permeability": Field(bool, True, doc="with the pore network, its Stokes permeability along z (the slow part)"),
         "rerun": Field(str, "off", choices=("off", "file", "live"),
                        doc="rerun recording of grains, walls and series: DIR/run.rrd ('file'), and a live viewer ('live'); runs with an output directory"),
-        "graphs": Field(str, "cpu", choices=("off", "cpu", "all"),
-                        doc="replay each check interval's steps as one recorded Warp graph: on the CPU device (checked bit-identical"
-                            " to stepping), on every device ('all': CUDA not yet checked), or never"),
+        "graphs": Field(str, "all", choices=("off", "cpu", "all"),
+                        doc="replay each check interval's steps as one recorded Warp graph (bit-identical to launching kernel by kernel:"
+                            " tested on the CPU, checked on the CI cup on an H200): on every device, on the CPU only, or never"),
         "snapshots": Field(bool, True, doc="an HDF5 snapshot at every recorded level in DIR/snapshots (runs with an output directory)"),
     },
     "container": {
