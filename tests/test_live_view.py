@@ -5,6 +5,7 @@ from types import SimpleNamespace
 
 import numpy as np
 import pytest
+import trimesh
 from rerun.chunk import RrdReader
 
 from warpdem.compaction import CURVE_COLUMNS
@@ -63,7 +64,7 @@ def test_recorded_levels_read_back(sim, tmp_path):
     try:
         packing = packing_of(sim, 0)
         expected = grain_mesh(packing)
-        reference = packing.mesh()
+        reference = trimesh.util.concatenate(packing.meshes())  # one trimesh per grain: built independently
     finally:
         generation[3] = 0
     assert not (tmp_path / (RRD_NAME + PARTIAL_SUFFIX)).exists()

@@ -20,7 +20,7 @@ import numpy as np
 
 from .breakage import Breaker
 from .measure import breakage_potential, generation_counts, percent_finer, relative_breakage
-from .pores import pore_network
+from .pores import pore_network, pore_row
 from .sample import breakage_of
 from .scenario import Scenario
 from .simulation import IntervalReport, Simulation, WorldGrainState
@@ -257,8 +257,7 @@ class _Tables:
             self.generations.append((w, stress_MPa, int(gen), int(n)))
         if self.voxel_m > 0:
             net = pore_network(simulation_pore_image(sim, w, self.voxel_m), self.permeability)
-            self.pores.append((w, stress_MPa, net.pore_count, net.throat_count, net.mean_pore_radius_m * 1e3,
-                               net.mean_throat_radius_m * 1e3, net.permeability_m2, self.voxel_m * 1e3))
+            self.pores.append(pore_row(w, stress_MPa, net))
 
 
 def _columns(rows: list[tuple], names, integer) -> dict[str, np.ndarray]:

@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import trimesh
 
-from .geometry import Packing
+from .geometry import Packing, grain_mesh
 from .results import atomic_write_bytes
 
 UNITS = {"m": 1.0, "mm": 1e3, "um": 1e6}  # file units per metre
@@ -59,16 +59,15 @@ def export_packing(packing: Packing, path, unit: str = "mm") -> Path:
     scale = _unit_scale(unit)
     if len(packing) == 0:
         raise ValueError(f"{path}: the packing has no grains to export")
-    mesh = packing.mesh()
-    mesh.vertices = mesh.vertices * scale
+    combined = grain_mesh(packing)
+    mesh = trimesh.Trimesh(combined.vertices_m * scale, combined.triangles, process=False)
     description = f"warpdem packing, {len(packing)} grains, unit {unit}"
     if suffix == ".stl":
         data = _stl_with_header(mesh, description)
     else:
         face_grain = packing.face_grain()
-        vertex_grain = np.repeat(np.arange(len(packing)), [len(packing.shapes[int(s)].vertices) for s in packing.shape_index])
-        alpha = np.full((len(vertex_grain), 1), 255, dtype=np.uint8)
-        mesh.visual.vertex_colors = np.hstack([generation_colours(packing.generation[vertex_grain]), alpha])
+        alpha = np.full((len(combined.vertex_grain), 1), 255, dtype=np.uint8)
+        mesh.visual.vertex_colors = np.hstack([generation_colours(packing.generation[combined.vertex_grain]), alpha])
         mesh.face_attributes["grain"] = face_grain.astype(np.int32)
         mesh.face_attributes["generation"] = np.asarray(packing.generation, dtype=np.int32)[face_grain]
         comments = [description, "vertex colour: breakage generation", "face properties: grain (index in the packing), generation",

@@ -31,7 +31,6 @@ import sys
 import time
 import uuid
 import warnings
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -40,8 +39,8 @@ import rerun.blueprint as rrb
 
 from .compaction import CURVE_COLUMNS, DEPOSIT, LOAD
 from .export import GENERATION_PALETTE
-from .geometry import Packing, packing_of
-from .types import Container, quat_to_matrix
+from .geometry import Packing, grain_mesh, packing_of
+from .types import Container
 
 RRD_NAME = "run.rrd"
 PARTIAL_SUFFIX = ".partial"
@@ -63,50 +62,6 @@ RECORD_SERIES = ("stress_MPa", "porosity_percent", "void_ratio", "axial_strain",
 SERIES = RECORD_SERIES + ("kinetic_energy_J",)
 PLATEN_HEIGHT = "platen_height"  # per-check rows that move the platen rather than plot a series
 CHECK_SEND_INTERVAL_S = 1.0  # wall time between sends of the per-check rows
-
-
-@dataclass
-class GrainMesh:
-    """All grains of a packing in one triangle mesh, world frame (m)."""
-
-    vertices_m: np.ndarray  # (V, 3)
-    triangles: np.ndarray  # (T, 3) indices into vertices_m
-    vertex_grain: np.ndarray  # (V,) grain of each vertex
-
-
-def grain_mesh(packing: Packing) -> GrainMesh:
-    """The grains of ``packing`` as one mesh: the same as ``Packing.mesh()``, built by numpy
-    gathers from the templates in use instead of a trimesh object per grain (5x faster for 1e4
-    fragments of distinct shapes)."""
-    used, template = np.unique(packing.shape_index, return_inverse=True)
-    shapes = [packing.shapes[int(s)] for s in used]
-    template_vertex_counts = np.array([len(s.vertices) for s in shapes], dtype=np.int64)
-    template_face_counts = np.array([len(s.faces) for s in shapes], dtype=np.int64)
-    n_vertices, n_faces = template_vertex_counts[template], template_face_counts[template]
-
-    vertex_grain = np.repeat(np.arange(len(packing)), n_vertices)
-    body_rows = _ranges(n_vertices) + np.repeat(_starts(template_vertex_counts)[template], n_vertices)
-    body = np.concatenate([s.vertices for s in shapes])[body_rows]
-    # scaled rotation of each grain, applied column by column to keep the gathers (V, 3)
-    rot = quat_to_matrix(packing.orientation) * packing.scale_m[:, None, None]
-    vertices = packing.pos_m[vertex_grain].copy()
-    for j in range(3):
-        vertices += rot[vertex_grain, :, j] * body[:, j : j + 1]
-    face_rows = _ranges(n_faces) + np.repeat(_starts(template_face_counts)[template], n_faces)
-    faces = np.concatenate([s.faces for s in shapes])[face_rows]
-    triangles = faces + np.repeat(_starts(n_vertices), n_faces)[:, None]
-    return GrainMesh(vertices, triangles, vertex_grain)
-
-
-def _starts(counts: np.ndarray) -> np.ndarray:
-    """Offset of each block in a concatenation of blocks of ``counts`` rows."""
-    return np.cumsum(counts) - counts
-
-
-def _ranges(counts: np.ndarray) -> np.ndarray:
-    """0..c-1 for every c in ``counts``, concatenated."""
-    total = int(counts.sum())
-    return np.arange(total, dtype=np.int64) - np.repeat(_starts(counts), counts)
 
 
 def generation_class(generation: np.ndarray) -> np.ndarray:

@@ -158,7 +158,11 @@ def _snapshot_pores(path: str, voxel_size_m: float, permeability: bool, device: 
     rows = []
     for w in np.unique(snap.curves["world"][recorded]):
         net = pore_network(packing_pore_image(snap.packing(int(w)), voxel_size_m, device), permeability)
-        for stress in snap.curves["stress_MPa"][recorded & (snap.curves["world"] == w)]:
-            rows.append((int(w), float(stress), net.pore_count, net.throat_count, net.mean_pore_radius_m * 1e3,
-                         net.mean_throat_radius_m * 1e3, net.permeability_m2, voxel_size_m * 1e3))
+        rows += [pore_row(int(w), float(stress), net) for stress in snap.curves["stress_MPa"][recorded & (snap.curves["world"] == w)]]
     return rows
+
+
+def pore_row(world: int, stress_MPa: float, net: PoreNetwork) -> tuple:
+    """One pores.csv row (``compaction.PORE_COLUMNS``) of a network."""
+    return (world, stress_MPa, net.pore_count, net.throat_count, net.mean_pore_radius_m * 1e3, net.mean_throat_radius_m * 1e3,
+            net.permeability_m2, net.voxel_size_m * 1e3)

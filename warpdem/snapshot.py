@@ -421,13 +421,10 @@ def _restore_simulation(r: h5py.Group, sim: Simulation, snap: Snapshot) -> None:
 def _restore_tables(group: h5py.Group, sim: Simulation, scenario: Scenario):
     from .compaction import _Tables
 
-    tables = _Tables.__new__(_Tables)
-    run = scenario.run
-    tables.voxel_m, tables.permeability = run.pore_voxel_size_mm * 1e-3, run.pore_permeability
-    tables.cutoff = [w.breakage.min_fragment_diameter_mm * 1e-3 for w in scenario.worlds]
-    n_worlds = len(scenario.worlds)
-    tables.sizes = [group[f"sizes_{w}"][()] for w in range(n_worlds)]
-    tables.initial_potential = [float(group.attrs[f"initial_potential_{w}"]) for w in range(n_worlds)]
+    tables = _Tables(sim, scenario.worlds, scenario.run)
+    # the sieve sizes and the initial potential are of the grains as built, not as they are now
+    tables.sizes = [group[f"sizes_{w}"][()] for w in range(len(scenario.worlds))]
+    tables.initial_potential = [float(group.attrs[f"initial_potential_{w}"]) for w in range(len(scenario.worlds))]
     for name, columns in _TABLE_COLUMNS.items():
         rows = group[name][()]
         setattr(tables, name, [tuple(row) for row in rows.reshape(-1, len(columns))] if rows.size else [])
