@@ -3,13 +3,15 @@
 # stage the package outside the checkout and run the named jobs, writing run directories to $OUT.
 #   bash benchmarks/gpu_groups.sh cup_ci group_A      (WALL=seconds caps each group run)
 # study_tiny, study_breakage, study_fatigue: hidden-effect studies (benchmarks/hidden_effect_study.py), timed.
-# coarse_sand: the paper's coarse-sand run and its pore networks (WALL caps the DEM part).
+# coarse_sand: the paper's coarse-sand run, kept on the machine and resumed by a second call if WALL
+#   stopped it; coarse_sand_fetch returns its tables and snapshots, 8 files a call, for `warpdem pores` here.
 # graphs: the CI cup with recorded-graph replay off and on ([run] graphs), timed, curves compared.
 # Groups A and B run with the CI cup's quasi-static scalings (density x100, deposition under 20 g),
 # given as overrides so the scenario files stay the paper's; run.json records them.
 set -e
 repo=$(pwd)
 wall=${WALL:-450}
+cs=/tmp/coarse_sand
 mkdir -p /tmp/pkg && rm -rf /tmp/pkg/warpdem && cp -r warpdem /tmp/pkg/ && cp -r kernels /tmp/pkg/warpdem/kernels
 export PYTHONPATH=/tmp/pkg:/tmp/site
 cd /tmp/pkg  # so that /tmp/pkg/warpdem, not the checkout's, is imported
@@ -39,14 +41,33 @@ for job in "$@"; do
         --effects static_fatigue,wall_friction --points 5 ;;
     coarse_sand)
       # the paper's coarse sand (1,580 irregular grains, with and without breakage, to 50 MPa) with the
-      # quasi-static scalings; then the pore networks of its snapshots at 0.05 mm (D/15) on the machine's
-      # cores; only the first and last snapshots come back (8 files at most)
-      python3 "$repo/benchmarks/run_timed.py" "$repo/scenarios/coarse_sand.toml" --out "$OUT/$job" --device cuda --every 20000 \
-        "${scaled[@]}" --set run.max_wall_time_s="$wall"
-      python3 -m warpdem.cli pores "$OUT/$job" --voxel-mm 0.05 --workers 14
-      snaps=("$OUT/$job"/snapshots/step_*.h5)
-      for s in "${snaps[@]:1:${#snaps[@]}-2}"; do rm "$s"; done
-      rm -f "$OUT/$job"/*.png ;;
+      # quasi-static scalings, in /tmp/coarse_sand, which outlives the call while the machine is warm: a
+      # run stopped by WALL goes on from its last snapshot when the job is called again; then
+      # coarse_sand_fetch brings it back (the pore networks are extracted where it lands)
+      if [ -f "$cs/run.json" ] && ! grep -q '"status": "stopped' "$cs/run.json"; then
+        echo "coarse sand already done"
+      elif ls "$cs"/snapshots/step_*.h5 >/dev/null 2>&1; then
+        snaps=("$cs"/snapshots/step_*.h5)
+        python3 -m warpdem.cli resume "${snaps[-1]}" --out "$cs" --device cuda --quiet --no-plots
+      else
+        python3 "$repo/benchmarks/run_timed.py" "$repo/scenarios/coarse_sand.toml" --out "$cs" --device cuda --every 20000 \
+          "${scaled[@]}" --set run.max_wall_time_s="$wall"
+      fi
+      python3 -c "import json, sys; d = json.load(open(sys.argv[1])); print(d['wall_time_s'], d['steps'], d['breakage_events'], d['breaker_wall_time_s'], [w['status'] for w in d['worlds']])" "$cs/run.json" ;;
+    coarse_sand_fetch)
+      # the files not fetched before (tables, run.json, snapshots), within what a call brings back:
+      # 8 files, 64 MiB
+      mkdir -p "$OUT/coarse_sand" "$cs/fetched"
+      n=0; bytes=0
+      for f in "$cs"/*.csv "$cs"/run.json "$cs"/snapshots/step_*.h5; do
+        name=$(basename "$f")
+        [ -e "$cs/fetched/$name" ] && continue
+        size=$(stat -c %s "$f")
+        if [ $n -ge 8 ] || [ $((bytes + size)) -gt $((60 * 1024 * 1024)) ]; then break; fi
+        cp "$f" "$OUT/coarse_sand/" && touch "$cs/fetched/$name"
+        n=$((n + 1)); bytes=$((bytes + size))
+      done
+      echo "fetched $(ls "$cs/fetched" | wc -l) of $(ls "$cs"/*.csv "$cs"/run.json "$cs"/snapshots/step_*.h5 | wc -l) files" ;;
     graphs)
       # CUDA graph replay against launching: the CI cup both ways, wall times and whether the curves are equal
       for mode in off all; do
