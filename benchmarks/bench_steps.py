@@ -3,7 +3,14 @@
 A cubic lattice of 42-vertex icosphere grains (D = 0.65 mm, spacing 0.97 D so every grain
 touches its 6 neighbours), one world, no gravity, small random velocities; the platen and walls
 close the box. Times ``steps`` steps after a warm-up and prints one JSON line per size:
-grains, mean contacts per grain, seconds per step, polyhedron-steps per second.
+grains, mean contacts per grain, seconds per step, polyhedron-steps per second, and on CUDA
+the peak device memory per grain and the step's ratio to the memory-bandwidth floor.
+
+The floor is the time to move the bytes a step must move at the copy bandwidth measured on
+the same card (a device-to-device copy of 1 GiB): every grain's dynamic state read and written
+once (position, orientation, velocity, angular velocity and momentum: 16 float64, 2 x 128 B),
+its static row read once (64 B), and each contact's history in both grains' rows read and
+written once (partner id, shear force, rolling moment: 2 x 52 B per row entry).
 
     python benchmarks/bench_steps.py --device cpu --sizes 1000 8000
     python benchmarks/bench_steps.py --device cuda --sizes 1000 10000 100000 1000000
@@ -42,7 +49,27 @@ def lattice_sim(n_target: int, device: str, diameter=0.65e-3, seed=0) -> Simulat
     return Simulation(model, data)
 
 
-def measure(n: int, device: str, steps: int) -> dict:
+FLOOR_BYTES_PER_GRAIN = 2 * 128 + 64
+FLOOR_BYTES_PER_CONTACT_ROW = 2 * 52
+
+
+def copy_bandwidth(device: str, nbytes: int = 1 << 30, repeats: int = 10) -> float:
+    """Device-to-device copy bandwidth in bytes/s (read plus write counted)."""
+    src = wp.zeros(nbytes // 8, dtype=wp.float64, device=device)
+    dst = wp.empty_like(src)
+    wp.copy(dst, src)
+    wp.synchronize_device(device)
+    t0 = time.perf_counter()
+    for _ in range(repeats):
+        wp.copy(dst, src)
+    wp.synchronize_device(device)
+    return 2.0 * nbytes * repeats / (time.perf_counter() - t0)
+
+
+def measure(n: int, device: str, steps: int, bandwidth: float | None) -> dict:
+    cuda = wp.get_device(device).is_cuda
+    if cuda:
+        base = wp.get_mempool_used_mem_current(device)
     sim = lattice_sim(n, device)
     sim.step(5)  # compile and warm up
     wp.synchronize_device(device)
@@ -53,12 +80,19 @@ def measure(n: int, device: str, steps: int) -> dict:
     n_real = sim.model.n_grains
     partners = sim.data.contacts[sim.data.step % 2].partner.numpy()[:n_real]
     contacts = (partners >= 0).sum(axis=1).mean()
-    return {
+    result = {
         "grains": n_real,
         "contacts_per_grain": round(float(contacts), 2),
         "seconds_per_step": seconds,
         "polyhedron_steps_per_s": n_real / seconds,
     }
+    if cuda:
+        result["peak_device_bytes_per_grain"] = round((wp.get_mempool_used_mem_high(device) - base) / n_real)
+    if bandwidth:
+        floor = n_real * (FLOOR_BYTES_PER_GRAIN + contacts * FLOOR_BYTES_PER_CONTACT_ROW) / bandwidth
+        result["bandwidth_floor_s"] = floor
+        result["step_over_floor"] = round(seconds / floor, 1)
+    return result
 
 
 def main() -> None:
@@ -69,10 +103,11 @@ def main() -> None:
     args = p.parse_args()
     wp.init()
     dev = wp.get_device(args.device)
-    print(json.dumps({"device": str(dev), "name": dev.name, "host": platform.node(), "warp": wp.config.version}))
+    bandwidth = copy_bandwidth(args.device) if dev.is_cuda else None
+    print(json.dumps({"device": str(dev), "name": dev.name, "host": platform.node(), "warp": wp.config.version, "copy_bandwidth_B_s": bandwidth}))
     for n in args.sizes:
         steps = args.steps or int(np.clip(2e6 / n, 20, 500))
-        print(json.dumps({"device": str(dev), **measure(n, args.device, steps), "steps": steps}), flush=True)
+        print(json.dumps({"device": str(dev), **measure(n, args.device, steps, bandwidth), "steps": steps}), flush=True)
 
 
 if __name__ == "__main__":

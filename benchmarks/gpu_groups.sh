@@ -6,6 +6,8 @@
 # coarse_sand: the paper's coarse-sand run, kept on the machine and resumed by a second call if WALL
 #   stopped it; coarse_sand_fetch returns its tables and snapshots, 8 files a call, for `warpdem pores` here.
 # graphs: the CI cup with recorded-graph replay off and on ([run] graphs), timed, curves compared.
+# bench: bench_steps.py on this checkout and on BEFORE (another checkout), SIZES grains; profile: per kernel.
+# cup_paper, groups_AB: the paper's cup with breakage alone, and groups A and B as one state.
 # Groups A and B run with the CI cup's quasi-static scalings (density x100, deposition under 20 g),
 # given as overrides so the scenario files stay the paper's; run.json records them.
 set -e
@@ -68,6 +70,25 @@ for job in "$@"; do
         n=$((n + 1)); bytes=$((bytes + size))
       done
       echo "fetched $(ls "$cs/fetched" | wc -l) of $(ls "$cs"/*.csv "$cs"/run.json "$cs"/snapshots/step_*.h5 | wc -l) files" ;;
+    bench)
+      # polyhedron-steps per second, memory per grain and bandwidth-floor ratio (bench_steps.py) of
+      # this checkout and, where BEFORE names another checkout, of that one, in one call on one card
+      for tree in ${BEFORE:+"$BEFORE"} "$repo"; do
+        rm -rf /tmp/bench_pkg && mkdir -p /tmp/bench_pkg && cp -r "$tree/warpdem" /tmp/bench_pkg/ && cp -r "$tree/kernels" /tmp/bench_pkg/warpdem/kernels
+        echo "code: $tree"
+        PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 "$repo/benchmarks/bench_steps.py" --device cuda --sizes ${SIZES:-1000 100000 1000000}
+      done ;;
+    profile)
+      # kernel by kernel, 10 steps of 1e5 grains (profile_step.py)
+      python3 "$repo/benchmarks/profile_step.py" --grains 100000 ;;
+    cup_paper)
+      # the paper's cup calibration run (1,425 grains, to 40 MPa) with breakage, quasi-static scalings
+      python3 "$repo/benchmarks/run_timed.py" "$repo/scenarios/cup.toml" --out "$OUT/cup_paper" --device cuda --every 50000 \
+        "${scaled[@]}" --set breakage.enabled=true --set run.snapshots=false ;;
+    groups_AB)
+      # groups A and B as ten worlds of one state, against one of their runs alone (cup_paper)
+      python3 "$repo/benchmarks/run_timed.py" "$repo/scenarios/groups_AB.toml" --out "$OUT/groups_AB" --device cuda --every 50000 \
+        "${scaled[@]}" --set run.snapshots=false --set run.max_wall_time_s="$wall" ;;
     graphs)
       # CUDA graph replay against launching: the CI cup both ways, wall times and whether the curves are equal
       for mode in off all; do

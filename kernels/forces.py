@@ -1,12 +1,16 @@
 """Contact forces in three launches: candidates, pair contacts, per-grain sums.
 
 1. ``find_candidates`` (one thread per grain): hash-grid query, bounding-sphere test; the
-   candidates go into the grain's row of the contact table being written.
-2. ``pair_contacts`` (one thread per grain and candidate slot): narrow phase and PFC linear law
-   with the tangential history found in the lower-index grain's row of the previous table. A
-   pair is evaluated once, by the thread of its lower-index grain, which writes the contact
-   into both grains' rows (the higher-index grain's slot for it is found in that grain's
-   candidate list: the bounding-sphere test is symmetric); each row keeps its own copy.
+   candidates go into the grain's row of the contact table being written, and each pair whose
+   partner has the higher index is appended to the step's pair list (``clear_pair_list``
+   empties it first).
+2. ``pair_contacts`` (one thread per listed pair): narrow phase and PFC linear law with the
+   tangential history found in the lower-index grain's row of the previous table. A pair is
+   evaluated once and written into both grains' rows (the higher-index grain's slot for it is
+   found in that grain's candidate list: the bounding-sphere test is symmetric); each row keeps
+   its own copy. The list keeps every GPU thread of a warp busy: with one thread per (grain,
+   slot), most of a warp's threads had an empty slot or the pair's other half. Its order
+   varies between runs on a GPU, but each pair writes only its own slots, so results do not.
 3. ``sum_forces`` (one thread per grain): gravity, pair forces, walls, the largest contact force
    and the grain's average stress tensor.
 No atomics on grain forces; only wall reactions are summed with atomics (a few walls per world).
@@ -100,6 +104,14 @@ def rolling_moment(roll_old: vec3, normal: vec3, w_a: vec3, w_b: vec3, kr: scala
 
 
 @wp.kernel
+def clear_pair_list(
+    # Data out:
+    pair_count_out: wp.array(dtype=wp.int32),
+):
+    pair_count_out[0] = 0
+
+
+@wp.kernel
 def find_candidates(
     # Model:
     grains: GrainTable,
@@ -110,6 +122,8 @@ def find_candidates(
     # Data out:
     partner_out: wp.array2d(dtype=wp.int32),
     partner_count_out: wp.array(dtype=wp.int32),
+    pair_list_out: wp.array(dtype=wp.int32),
+    pair_count_out: wp.array(dtype=wp.int32),
     overflow_out: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
@@ -126,6 +140,8 @@ def find_candidates(
             continue
         if n < capacity:
             partner_out[i, n] = j
+            if j > i:
+                pair_list_out[wp.atomic_add(pair_count_out, 0, 1)] = i * capacity + n
             n += 1
         else:
             # the host widens the table at the next check
@@ -149,6 +165,8 @@ def pair_contacts(
     roll_in: wp.array2d(dtype=vec3),
     partner_count_in: wp.array(dtype=wp.int32),
     candidate_count: wp.array(dtype=wp.int32),
+    pair_list_in: wp.array(dtype=wp.int32),  # grain * slots + slot, the grain the lower index
+    pair_count_in: wp.array(dtype=wp.int32),
     # Data in and out: candidate ids in, partner ids (-1: no contact) out
     partner_out: wp.array2d(dtype=wp.int32),
     # Data out:
@@ -158,12 +176,13 @@ def pair_contacts(
     contact_torque_out: wp.array2d(dtype=vec3),
     contact_point_out: wp.array2d(dtype=vec3),
 ):
-    i, k = wp.tid()
-    if k >= candidate_count[i]:
+    p = wp.tid()
+    if p >= pair_count_in[0]:
         return
+    slots = partner_out.shape[1]
+    i = pair_list_in[p] // slots
+    k = pair_list_in[p] - i * slots
     j = partner_out[i, k]
-    if j < i:
-        return  # the pair's thread in the lower-index grain's row writes this slot
     # j's slot for i; other threads write only slots of other partners in j's row. Absent (-1)
     # only when j's list overflowed, and the table is widened at the next check.
     k_j = int(-1)

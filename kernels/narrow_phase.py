@@ -9,7 +9,45 @@ with no sample point inside is missed until a point enters (add edge points to t
 import warp as wp
 
 from .precision import mat33, quat, scalar, vec3
-from .tables import WALL_CYLINDER, ShapeTable
+from .tables import DIRECTION_BINS, DIRECTION_GRID, WALL_CYLINDER, ShapeTable
+
+
+@wp.func
+def direction_bin(p: vec3) -> int:
+    """Cube-map bin of the direction of ``p`` (any length; 0 for the origin): the face of the
+    largest |component| (+x, -x, +y, -y, +z, -z), then the other two components over it, in
+    increasing axis order, each cut into DIRECTION_GRID bins. ``warpdem.shapes`` gives each
+    bin's central direction in the same order."""
+    ax = wp.abs(p[0])
+    ay = wp.abs(p[1])
+    az = wp.abs(p[2])
+    face = int(0)
+    major = az
+    u = p[0]
+    v = p[1]
+    if ax >= ay and ax >= az:
+        major = ax
+        u = p[1]
+        v = p[2]
+        if p[0] < scalar(0.0):
+            face = 1
+    elif ay >= az:
+        major = ay
+        u = p[0]
+        v = p[2]
+        face = 2
+        if p[1] < scalar(0.0):
+            face = 3
+    else:
+        face = 4
+        if p[2] < scalar(0.0):
+            face = 5
+    if major <= scalar(0.0):
+        return 0
+    half = scalar(0.5 * float(DIRECTION_GRID))
+    iu = wp.clamp(int(wp.floor((u / major + scalar(1.0)) * half)), 0, DIRECTION_GRID - 1)
+    iv = wp.clamp(int(wp.floor((v / major + scalar(1.0)) * half)), 0, DIRECTION_GRID - 1)
+    return (face * DIRECTION_GRID + iu) * DIRECTION_GRID + iv
 
 
 @wp.func
@@ -29,7 +67,8 @@ def points_against_planes(
     ``rot_ab``, ``t_ab`` take a point of A's body frame (m) to B's body frame (m); points farther
     than ``reach_b`` (B's bounding radius) from B's centroid are skipped before any plane test.
     Returns (deepest depth m, B-frame normal of the deepest point's plane, sum of depths,
-    depth-weighted sum of B-frame points).
+    depth-weighted sum of B-frame points). A point is inside when every plane has it strictly
+    below; the first plane tested is ``plane_hint``'s for its direction.
     """
     max_depth = scalar(0.0)
     best_normal = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
@@ -41,12 +80,19 @@ def points_against_planes(
     q0 = shapes.plane_start[shape_b]
     n_planes = shapes.plane_count[shape_b]
     inv_scale_b = scalar(1.0) / scale_b
+    hints = shape_b * DIRECTION_BINS
     for k in range(n_points):
         v = shapes.points[p0 + k] * scale_a
         if wp.length_sq(v - center_b_in_a) > reach2:
             continue
         p = rot_ab * v + t_ab
         p_units = p * inv_scale_b
+        # Most points tested lie outside B, and one plane proves it: the one B's surface is
+        # crossed through in the point's direction (looked up, not searched). The result is
+        # that of the full loop below, which an inside point still needs for its depth.
+        hint = q0 + shapes.plane_hint[hints + direction_bin(p_units)]
+        if wp.dot(shapes.plane_normal[hint], p_units) - shapes.plane_offset[hint] >= scalar(0.0):
+            continue
         phi = scalar(-1.0e30)
         normal = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
         inside = bool(True)

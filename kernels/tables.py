@@ -13,6 +13,11 @@ from .precision import scalar, vec3
 WALL_PLANE = wp.constant(0)  # half-space n.(x - p) >= 0 is inside the container
 WALL_CYLINDER = wp.constant(1)  # inner surface of a cylinder with axis z through p, radius r
 
+# Cube-map resolution of ShapeTable.plane_hint: directions from a shape's centroid fall in
+# 6 x DIRECTION_GRID x DIRECTION_GRID bins (see narrow_phase.direction_bin).
+DIRECTION_GRID = wp.constant(8)
+DIRECTION_BINS = wp.constant(6 * 8 * 8)
+
 
 @wp.struct
 class Material:
@@ -44,6 +49,9 @@ class ShapeTable:
     plane_count: wp.array(dtype=wp.int32)
     plane_normal: wp.array(dtype=vec3)  # outward unit normals
     plane_offset: wp.array(dtype=scalar)  # inside: dot(normal, p) <= offset
+    # [shape * DIRECTION_BINS + bin]: index within the shape of the plane through which the ray
+    # from the centroid along the bin's central direction leaves the polyhedron
+    plane_hint: wp.array(dtype=wp.int32)
 
 
 @wp.struct

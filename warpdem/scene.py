@@ -182,6 +182,7 @@ def shape_table(shapes: list[Shape], device: str) -> ShapeTable:
     t.plane_count = wp.array(q_count, dtype=wp.int32, device=device)
     t.plane_normal = wp.array(normals, dtype=vec3, device=device)
     t.plane_offset = wp.array(offsets, dtype=scalar, device=device)
+    t.plane_hint = wp.array(np.concatenate([s.exit_planes for s in shapes]), dtype=wp.int32, device=device)
     return t
 
 

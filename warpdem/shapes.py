@@ -12,11 +12,14 @@ grains (``load_grain_mesh``).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from functools import cache, cached_property
 from pathlib import Path
 
 import numpy as np
 import trimesh
 from scipy.spatial import QhullError
+
+from warpdem.kernels.tables import DIRECTION_GRID
 
 
 @dataclass(frozen=True)
@@ -28,6 +31,17 @@ class Shape:
     points: np.ndarray  # (S, 3) contact sample points
     volume: float  # shape units^3
     inertia: np.ndarray  # (3,) principal moments per unit density, shape units^5
+
+    @cached_property
+    def exit_planes(self) -> np.ndarray:
+        """(DIRECTION_BINS,) int32: for each cube-map bin of directions from the centroid
+        (``direction_bin_centres``), the plane through which the ray along the bin's centre
+        leaves the shape. A point beyond the surface in about that direction lies outside that
+        plane, so the narrow phase tests it first. Independent of scale."""
+        cos = self.plane_normals @ direction_bin_centres().T  # (P, bins)
+        with np.errstate(divide="ignore"):
+            ray_length = np.where(cos > 0.0, self.plane_offsets[:, None] / np.where(cos > 0.0, cos, 1.0), np.inf)
+        return np.argmin(ray_length, axis=0).astype(np.int32)
 
     @property
     def bound_radius(self) -> float:
@@ -58,6 +72,20 @@ class Shape:
             volume=self.volume * s**3,
             inertia=self.inertia * s**5,
         )
+
+
+@cache
+def direction_bin_centres() -> np.ndarray:
+    """(DIRECTION_BINS, 3) unit central directions of the narrow phase's cube-map bins, in the
+    order of ``kernels.narrow_phase.direction_bin``: faces +x, -x, +y, -y, +z, -z; on each,
+    the other two axes in increasing order, each cut into DIRECTION_GRID equal bins."""
+    g = int(DIRECTION_GRID)
+    c = -1.0 + (np.arange(g) + 0.5) * 2.0 / g
+    u, v = (a.ravel() for a in np.meshgrid(c, c, indexing="ij"))
+    one = np.ones_like(u)
+    faces = [(one, u, v), (-one, u, v), (u, one, v), (u, -one, v), (u, v, one), (u, v, -one)]
+    d = np.concatenate([np.stack(f, axis=1) for f in faces])
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
 
 
 def convex_shape(points: np.ndarray, edge_points: int = 0) -> Shape:

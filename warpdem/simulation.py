@@ -316,8 +316,12 @@ class Simulation:
         m.capacity = capacity
 
     def _refresh_views(self) -> None:
-        """After arrays were replaced: the grid's views of them, and no recording of the old ones."""
+        """After arrays were replaced: the grid's views of them, the pair list sized to the
+        contact table, and no recording of the old ones."""
         self._graphs.clear()
+        d = self.data
+        if d.pair_list.size != d.contacts[0].partner.size:
+            d.pair_list = wp.zeros(d.contacts[0].partner.size, dtype=wp.int32, device=self.model.device)
         n = self.model.n_grains
         self._grid_points = self.data.pos[:n]
         self._grid_groups = self.model.grain_table.world[:n]
@@ -424,18 +428,19 @@ def _assign_rows(array: wp.array, rows, values) -> None:
 
 def _launch_contact_forces(m: Model, d: Data, read, write) -> None:
     n, slots = m.n_grains, write.partner.shape[1]
+    wp.launch(forces.clear_pair_list, dim=1, outputs=[d.pair_count])
     wp.launch(
         forces.find_candidates,
         dim=n,
         inputs=[m.grain_table, d.grid.id, m.max_bound_radius, d.pos],
-        outputs=[write.partner, write.count, d.overflow],
+        outputs=[write.partner, write.count, d.pair_list, d.pair_count, d.overflow],
     )
     wp.launch(
         forces.pair_contacts,
-        dim=(n, slots),
+        dim=n * slots,  # the list's capacity: threads past its length return at once
         inputs=[
             m.shape_table, m.grain_table, m.world_table, d.pos, d.quat, d.vel, d.omega,
-            read.partner, read.shear, read.roll, read.count, write.count, write.partner,
+            read.partner, read.shear, read.roll, read.count, write.count, d.pair_list, d.pair_count, write.partner,
         ],
         outputs=[write.shear, write.roll, d.contact_force, d.contact_torque, d.contact_point],
     )

@@ -122,6 +122,8 @@ class Data:
     force: wp.array
     torque: wp.array
     contacts: list[ContactTable]  # [read, write], swapped every step
+    pair_list: wp.array  # this step's candidate pairs, grain * slots + slot of the lower-index grain
+    pair_count: wp.array  # [1] their number
     wall_shear: wp.array
     wall_roll: wp.array  # [grain, wall] elastic rolling moment on the grain, N m
     contact_force: wp.array  # [grain, slot] force on the grain from that partner, N
@@ -192,6 +194,8 @@ def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_wa
         force=wp.zeros(cap, dtype=vec3, device=device),
         torque=wp.zeros(cap, dtype=vec3, device=device),
         contacts=[contact_table(cap, slots, device), contact_table(cap, slots, device)],
+        pair_list=wp.zeros(cap * slots, dtype=wp.int32, device=device),
+        pair_count=wp.zeros(1, dtype=wp.int32, device=device),
         wall_shear=wp.zeros((cap, max_walls), dtype=vec3, device=device),
         wall_roll=wp.zeros((cap, max_walls), dtype=vec3, device=device),
         contact_force=wp.zeros((cap, slots), dtype=vec3, device=device),

@@ -1,0 +1,136 @@
+"""Narrow phase against a plain numpy evaluation of its definition, and the cube-map lookup of
+the plane tested first."""
+import numpy as np
+import warp as wp
+
+from warpdem.kernels.narrow_phase import direction_bin, polyhedron_contact
+from warpdem.kernels.precision import quat, scalar, vec3
+from warpdem.kernels.tables import DIRECTION_BINS, ShapeTable
+from warpdem.packing import random_orientations
+from warpdem.scene import shape_table
+from warpdem.shapes import direction_bin_centres, sand_grain_shape, sphere_shape
+from warpdem.types import quat_to_matrix
+
+
+@wp.kernel
+def _bins(directions: wp.array(dtype=vec3), bins_out: wp.array(dtype=wp.int32)):
+    i = wp.tid()
+    bins_out[i] = direction_bin(directions[i])
+
+
+@wp.kernel
+def _contacts(
+    shapes: ShapeTable,
+    shape: wp.array(dtype=wp.int32),
+    scale: wp.array(dtype=scalar),
+    reach: wp.array(dtype=scalar),
+    pos: wp.array(dtype=vec3),
+    orientation: wp.array(dtype=quat),
+    depth_out: wp.array(dtype=scalar),
+    normal_out: wp.array(dtype=vec3),
+    point_out: wp.array(dtype=vec3),
+):
+    i = wp.tid()
+    a = 2 * i
+    b = 2 * i + 1
+    depth, normal, point = polyhedron_contact(
+        shapes, shape[a], scale[a], reach[a], pos[a], orientation[a], shape[b], scale[b], reach[b], pos[b], orientation[b]
+    )
+    depth_out[i] = depth
+    normal_out[i] = normal
+    point_out[i] = point
+
+
+def test_each_bin_centre_falls_in_its_own_bin():
+    centres = direction_bin_centres()
+    assert centres.shape == (DIRECTION_BINS, 3)
+    rng = np.random.default_rng(0)
+    # a bin's centre, scaled and nudged by far less than half a bin, stays in that bin
+    directions = np.concatenate([centres * 3.7, centres + rng.normal(scale=1e-3, size=centres.shape)])
+    bins = wp.zeros(len(directions), dtype=wp.int32, device="cpu")
+    wp.launch(_bins, dim=len(directions), inputs=[wp.array(directions, dtype=vec3, device="cpu")], outputs=[bins], device="cpu")
+    expected = np.tile(np.arange(DIRECTION_BINS), 2)
+    np.testing.assert_array_equal(bins.numpy(), expected)
+
+
+def test_exit_plane_is_crossed_by_the_ray_along_the_bin_centre():
+    shape = sand_grain_shape(np.random.default_rng(3), elongation=0.7, flatness=0.6, angularity=0.5)
+    centres = direction_bin_centres()
+    plane = shape.exit_planes
+    cos = np.einsum("ij,ij->i", shape.plane_normals[plane], centres)
+    assert np.all(cos > 0.0)
+    exit_point = centres * (shape.plane_offsets[plane] / cos)[:, None]
+    # the exit point lies on the surface: no plane has it outside, its own plane has it on
+    distance = exit_point @ shape.plane_normals.T - shape.plane_offsets
+    assert np.all(distance.max(axis=1) <= 1e-12)
+    assert np.all(np.abs(distance[np.arange(len(plane)), plane]) <= 1e-12)
+
+
+def _points_inside(points_a, rot_a, x_a, s_a, shape_b, rot_b, x_b, s_b):
+    """(depths m, B-frame normals, world points) of A's sample points strictly inside B."""
+    world = x_a + (points_a * s_a) @ rot_a.T
+    in_b = ((world - x_b) @ rot_b) / s_b
+    distance = in_b @ shape_b.plane_normals.T - shape_b.plane_offsets
+    inside = np.all(distance < 0.0, axis=1)
+    deepest_plane = np.argmax(distance, axis=1)
+    depth = -distance.max(axis=1) * s_b
+    return depth[inside], shape_b.plane_normals[deepest_plane[inside]], world[inside]
+
+
+def _reference_contact(shape_a, s_a, x_a, q_a, shape_b, s_b, x_b, q_b):
+    rot_a, rot_b = quat_to_matrix(q_a[None])[0], quat_to_matrix(q_b[None])[0]
+    d_a, n_a, p_a = _points_inside(shape_a.points, rot_a, x_a, s_a, shape_b, rot_b, x_b, s_b)
+    d_b, n_b, p_b = _points_inside(shape_b.points, rot_b, x_b, s_b, shape_a, rot_a, x_a, s_a)
+    weight = d_a.sum() + d_b.sum()
+    if weight == 0.0:
+        return 0.0, None, None
+    if len(d_b) == 0 or (len(d_a) and d_a.max() >= d_b.max()):
+        depth, normal = d_a.max(), -(rot_b @ n_a[np.argmax(d_a)])
+    else:
+        depth, normal = d_b.max(), rot_a @ n_b[np.argmax(d_b)]
+    point = ((d_a[:, None] * p_a).sum(axis=0) + (d_b[:, None] * p_b).sum(axis=0)) / weight
+    return depth, normal, point
+
+
+def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs():
+    """Deepest penetrating sample point, its plane's normal and the depth-weighted contact
+    point, as the module docstring defines them, for 400 pairs of irregular grains in random
+    poses overlapping by up to a tenth of a diameter; equal to 1e-12 relative."""
+    rng = np.random.default_rng(11)
+    shapes = [sand_grain_shape(rng, elongation=0.7, flatness=0.6, angularity=a) for a in (0.2, 0.5, 0.8)] + [sphere_shape(1)]
+    pairs = 400
+    shape = rng.integers(0, len(shapes), size=2 * pairs).astype(np.int32)
+    diameter = rng.uniform(0.5e-3, 1.0e-3, size=2 * pairs)
+    scale = diameter / np.array([shapes[k].equivalent_diameter for k in shape])
+    reach = scale * np.array([shapes[k].bound_radius for k in shape])
+    direction = rng.normal(size=(pairs, 3))
+    direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+    gap = (0.5 * (diameter[0::2] + diameter[1::2])) * rng.uniform(0.75, 1.05, size=pairs)
+    pos = np.zeros((2 * pairs, 3))
+    pos[1::2] = direction * gap[:, None]
+    pos += rng.uniform(-5e-3, 5e-3, size=(pairs, 1, 3)).repeat(2, axis=1).reshape(-1, 3)
+    orientation = random_orientations(2 * pairs, rng)
+
+    table = shape_table(shapes, "cpu")
+    depth = wp.zeros(pairs, dtype=scalar, device="cpu")
+    normal = wp.zeros(pairs, dtype=vec3, device="cpu")
+    point = wp.zeros(pairs, dtype=vec3, device="cpu")
+    arrays = [wp.array(shape, dtype=wp.int32), wp.array(scale, dtype=scalar), wp.array(reach, dtype=scalar),
+              wp.array(pos, dtype=vec3), wp.array(orientation, dtype=quat)]
+    wp.launch(_contacts, dim=pairs, inputs=[table, *arrays], outputs=[depth, normal, point], device="cpu")
+
+    depth, normal, point = depth.numpy(), normal.numpy(), point.numpy()
+    touching = 0
+    for i in range(pairs):
+        a, b = 2 * i, 2 * i + 1
+        ref_depth, ref_normal, ref_point = _reference_contact(
+            shapes[shape[a]], scale[a], pos[a], orientation[a], shapes[shape[b]], scale[b], pos[b], orientation[b]
+        )
+        if ref_depth == 0.0:
+            assert depth[i] == 0.0
+            continue
+        touching += 1
+        np.testing.assert_allclose(depth[i], ref_depth, rtol=1e-12)
+        np.testing.assert_allclose(normal[i], ref_normal, atol=1e-12)
+        np.testing.assert_allclose(point[i], ref_point, rtol=0, atol=1e-12 * np.abs(ref_point).max())
+    assert 100 < touching < pairs  # both touching and separate pairs were tested
