@@ -50,26 +50,35 @@ for job in "$@"; do
         echo "coarse sand already done"
       elif ls "$cs"/snapshots/step_*.h5 >/dev/null 2>&1; then
         snaps=("$cs"/snapshots/step_*.h5)
-        python3 -m warpdem.cli resume "${snaps[-1]}" --out "$cs" --device cuda --quiet --no-plots
+        python3 -m warpdem.cli resume "${snaps[-1]}" --out "$cs" --device cuda --quiet --no-plots --max-wall-time-s "$wall"
       else
         python3 "$repo/benchmarks/run_timed.py" "$repo/scenarios/coarse_sand.toml" --out "$cs" --device cuda --every 20000 \
           "${scaled[@]}" --set run.max_wall_time_s="$wall"
       fi
       python3 -c "import json, sys; d = json.load(open(sys.argv[1])); print(d['wall_time_s'], d['steps'], d['breakage_events'], d['breaker_wall_time_s'], [w['status'] for w in d['worlds']])" "$cs/run.json" ;;
     coarse_sand_fetch)
-      # the files not fetched before (tables, run.json, snapshots), within what a call brings back:
-      # 8 files, 64 MiB
-      mkdir -p "$OUT/coarse_sand" "$cs/fetched"
+      # the files not fetched before (tables, run.json, snapshots), within what a call brings back
+      # (8 files, 16 MiB each, 64 MiB together): a larger file comes in 15 MiB parts NAME.partXX,
+      # joined here with cat NAME.part* > NAME
+      mkdir -p "$OUT/coarse_sand" "$cs/fetched" "$cs/parts"
+      for f in "$cs"/snapshots/step_*.h5; do
+        name=$(basename "$f")
+        if [ "$(stat -c %s "$f")" -gt $((15 * 1024 * 1024)) ] && ! ls "$cs/parts/$name".part* >/dev/null 2>&1; then
+          split -b 15M -d "$f" "$cs/parts/$name.part"
+        fi
+      done
       n=0; bytes=0
-      for f in "$cs"/*.csv "$cs"/run.json "$cs"/snapshots/step_*.h5; do
+      for f in "$cs"/*.csv "$cs"/run.json "$cs"/snapshots/step_*.h5 "$cs"/parts/*; do
+        [ -e "$f" ] || continue
         name=$(basename "$f")
         [ -e "$cs/fetched/$name" ] && continue
         size=$(stat -c %s "$f")
+        [ "$size" -gt $((15 * 1024 * 1024)) ] && continue  # comes in parts
         if [ $n -ge 8 ] || [ $((bytes + size)) -gt $((60 * 1024 * 1024)) ]; then break; fi
         cp "$f" "$OUT/coarse_sand/" && touch "$cs/fetched/$name"
         n=$((n + 1)); bytes=$((bytes + size))
       done
-      echo "fetched $(ls "$cs/fetched" | wc -l) of $(ls "$cs"/*.csv "$cs"/run.json "$cs"/snapshots/step_*.h5 | wc -l) files" ;;
+      echo "fetched $(ls "$cs/fetched" | wc -l) files; $(ls "$cs"/*.csv "$cs"/run.json "$cs"/snapshots/step_*.h5 "$cs"/parts/* 2>/dev/null | wc -l) listed (whole or in parts)" ;;
     bench)
       # polyhedron-steps per second, memory per grain and bandwidth-floor ratio (bench_steps.py) of
       # this checkout and, where BEFORE names another checkout, of that one, in one call on one card

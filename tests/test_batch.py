@@ -1,9 +1,19 @@
-"""Variants spread over Dask workers give the same curves, in the same order, as one state."""
+"""Variants and a scenario's worlds spread over Dask workers give the same curves, in the same
+order, as one state, also when a worker dies."""
+import json
+import os
+import signal
+import time
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
+import pytest
 
 from helpers import TINY_CUP
-from warpdem.batch import close_client, local_client, run_variants
-from warpdem.scenario import derive_world, parse_scenario
+from warpdem.api import run_on_workers, run_scenario
+from warpdem.batch import close_client, local_client, run_spread, run_variants
+from warpdem.results import read_curves
+from warpdem.scenario import derive_world, load_scenario, parse_scenario
 
 
 def test_dask_workers_match_one_state():
@@ -25,3 +35,67 @@ def test_dask_workers_match_one_state():
         assert a.sum() >= 2
         for column in ("stress_MPa", "porosity_percent", "platen_height_mm"):
             np.testing.assert_allclose(spread.curves[column][b], alone.curves[column][a], rtol=1e-12, err_msg=f"{column} of v{k}")
+
+
+@pytest.fixture(scope="module")
+def three_worlds(tmp_path_factory):
+    """The tiny cup as three worlds of different seed and wall friction (a scenario file), and
+    their result run as one state."""
+    path = tmp_path_factory.mktemp("sweep") / "three.toml"
+    path.write_text(TINY_CUP + "".join(
+        f'\n[[world]]\nname = "w{k}"\nseed = {3 + k}\ncontact.wall_friction = {0.1 * k}\n' for k in range(3)))
+    scenario = load_scenario(path)
+    return scenario, run_scenario(scenario, device="cpu")
+
+
+def _same_worlds(spread, alone):
+    assert spread.world_names == alone.world_names
+    for k in range(len(alone.world_names)):
+        a, b = alone.curves["world"] == k, spread.curves["world"] == k
+        assert a.sum() >= 2 and a.sum() == b.sum()  # every level once, none lost or doubled
+        for column in ("stress_MPa", "porosity_percent", "particle_count"):
+            np.testing.assert_allclose(spread.curves[column][b], alone.curves[column][a], rtol=1e-12, err_msg=f"{column} of w{k}")
+
+
+def test_run_on_workers_writes_one_run_directory_as_one_state(three_worlds, tmp_path):
+    """Three worlds in two batches on two worker processes: curves.csv and run.json of the run
+    directory hold every world once, equal (1e-12) to the worlds run as one state; each batch's
+    own directory has its snapshots."""
+    scenario, alone = three_worlds
+    client = local_client(2)
+    try:
+        spread = run_on_workers(scenario, client, "cpu", tmp_path / "run")
+    finally:
+        close_client(client)
+    _same_worlds(spread, alone)
+    written = read_curves(tmp_path / "run" / "curves.csv")
+    np.testing.assert_allclose(written["porosity_percent"], spread.curves["porosity_percent"], rtol=1e-9)
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert run["world_names"] == ["w0", "w1", "w2"]
+    assert sorted(name for b in run["batches"] for name in b["worlds"]) == ["w0", "w1", "w2"]
+    for k in range(2):
+        assert list((tmp_path / "run" / f"batch_{k}" / "snapshots").glob("step_*.h5"))
+
+
+def test_a_batch_whose_worker_dies_is_run_again_elsewhere(three_worlds):
+    """The worker process running a batch is killed (SIGKILL) mid-run: the scheduler runs that
+    batch again, and the gathered result holds each world once, equal to the one-state run."""
+    scenario, alone = three_worlds
+    client = local_client(2)
+    try:
+        pids = client.run(os.getpid)  # worker address -> process id
+        with ThreadPoolExecutor(1) as pool:
+            running = pool.submit(run_spread, scenario, client, None, "cpu", 2)
+            deadline = time.monotonic() + 60.0
+            busy = []
+            while not busy and time.monotonic() < deadline:
+                busy = [address for address, tasks in client.processing().items() if tasks]
+                time.sleep(0.2)
+            assert busy, "no batch started within 60 s"
+            time.sleep(2.0)  # inside the run (a batch takes about 10 s)
+            os.kill(pids[busy[0]], signal.SIGKILL)
+            spread = running.result(timeout=300)
+    finally:
+        close_client(client)
+    _same_worlds(spread, alone)
+    assert sorted(name for b in spread.info["batches"] for name in b["worlds"]) == ["w0", "w1", "w2"]

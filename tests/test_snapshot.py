@@ -113,3 +113,28 @@ def test_commands_read_a_run_directorys_snapshots(uninterrupted, tmp_path, capsy
     assert (pores["pore_count"] > 0).all()
     assert main(["export", str(tmp_path), str(tmp_path / "none.stl")]) == 2
     assert "no snapshots" in capsys.readouterr().err
+
+
+def test_pores_update_extracts_only_the_missing_levels(uninterrupted, tmp_path, monkeypatch):
+    """``pores --update`` keeps pores.csv's rows and extracts the levels it lacks: the table
+    equals a full extraction, with one network computed per missing level; another voxel size
+    is refused, naming the file. (One world: its levels are the last rows.)"""
+    import shutil
+
+    from warpdem import pores
+
+    out, result = uninterrupted
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    full = pores.run_pores(run, 1e-4, permeability=False)
+    lines = (run / "pores.csv").read_text().splitlines(keepends=True)
+    (run / "pores.csv").write_text("".join(lines[:-2]))  # the last two levels lost
+    computed = []
+    real = pores.pore_network
+    monkeypatch.setattr(pores, "pore_network", lambda *a, **k: computed.append(1) or real(*a, **k))
+    updated = pores.run_pores(run, 1e-4, permeability=False, update=True)
+    assert len(computed) == len(np.unique(result.curves["step"][-2:]))  # one network per snapshot
+    for name in ("world", "stress_MPa", "pore_count", "throat_count", "mean_pore_radius_mm"):
+        np.testing.assert_allclose(updated[name], full[name], rtol=1e-9, err_msg=name)
+    with pytest.raises(ValueError, match="pores.csv: made at voxel 0.1 mm, not 0.2 mm"):
+        pores.run_pores(run, 2e-4, permeability=False, update=True)

@@ -52,6 +52,27 @@ def run_scenario(scenario: Scenario | str, device: str | None = None, out_dir=No
     return result
 
 
+def run_on_workers(scenario: Scenario | str, client, device: str = "cpu", out_dir=None, batches: int | None = None) -> CompactionResult:
+    """A scenario's worlds in ``batches`` states (default: one per worker of the Dask
+    ``client``), each on a worker ('cuda': the worker's own GPU, see ``batch.pinned_device``),
+    gathered into one result and one run directory as if they had run as one state; each
+    batch's own run directory, snapshots included, is ``out_dir/batch_K``."""
+    from .batch import run_spread
+
+    if not isinstance(scenario, Scenario):
+        scenario = load_scenario(scenario)
+    if device != "cpu" and not device.startswith("cuda"):
+        raise ValueError(f"device must be 'cpu' or 'cuda' on workers, not {device!r}")
+    start = time.perf_counter()
+    result = run_spread(scenario, client, device=device, batches=batches, out_dir=out_dir)
+    wall = time.perf_counter() - start
+    result.info["wall_time_s"] = wall
+    if out_dir is not None:
+        devices = sorted({b["device"] for b in result.info["batches"]})
+        write_run(out_dir, result, scenario, ", ".join(devices), wall)
+    return result
+
+
 def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, started_at: float) -> CompactionResult:
     """Run a compaction with what its run directory asks for: snapshots at every recorded level
     and the rerun recording (``[run] snapshots``, ``[run] rerun``); neither without ``out_dir``."""

@@ -1,17 +1,21 @@
-"""Many model variants at once: worlds of one state on a device, and states spread over Dask
-workers (processes of a LocalCluster, or an existing cluster's machines).
+"""Many worlds at once: worlds of one state on a device, and batches of them spread over Dask
+workers (processes of a LocalCluster, one per GPU or CPU core, or an existing cluster's
+machines), gathered as if they had run as one state.
 
-A variant is a ``WorldConfig``; ``run_variants`` groups them into states of at most
-``worlds_per_state`` worlds, runs each state to the end of its compaction protocol and returns
-the recorded curves of every variant, in order, as one ``ModelCurves``.
+``run_spread`` runs a scenario's worlds so and returns one ``CompactionResult`` (``warpdem run
+--workers``); ``run_variants`` does it for model variants (``WorldConfig``s) and returns their
+curves as one ``ModelCurves`` (diagnose and calibrate).
 """
 from __future__ import annotations
 
 import dataclasses
+import platform
+import time
+from pathlib import Path
 
 import numpy as np
 
-from .compaction import DepositCache
+from .compaction import CompactionResult, DepositCache
 from .compare import ModelCurves
 from .scenario import Scenario
 
@@ -25,9 +29,62 @@ def run_state(scenario: Scenario, worlds, device: str = "cpu", deposits: Deposit
     return ModelCurves.from_result(result)
 
 
-def _run_state_remote(scenario: Scenario, worlds, device: str, deposits: DepositCache | None):
-    """``run_state`` on a Dask worker: the worker's copy of the cache comes back with the curves."""
-    return run_state(scenario, worlds, device, deposits), deposits
+def pinned_device(device: str) -> str:
+    """On a Dask worker, ``'cuda'`` is this worker's own GPU: cuda:K for the worker named K (a
+    LocalCluster names its workers 0, 1, ...), modulo the GPUs it sees (one under dask-cuda's
+    LocalCUDACluster, which sets CUDA_VISIBLE_DEVICES per worker). Other devices as given."""
+    if device != "cuda":
+        return device
+    import warp as wp
+    from distributed import get_worker
+
+    try:
+        name = get_worker().name
+    except ValueError:  # not on a worker
+        return device
+    count = max(wp.get_cuda_device_count(), 1)
+    return f"cuda:{int(name) % count}" if isinstance(name, int) or str(name).isdigit() else device
+
+
+def run_batch(scenario: Scenario, worlds, device: str, deposits: DepositCache | None, out_dir=None):
+    """One batch of worlds as one state, on a Dask worker: (result without its Simulation,
+    the worker's copy of the deposit cache, facts of the batch: worker, device, wall time)."""
+    from .api import run_scenario
+
+    started = time.perf_counter()
+    device = pinned_device(device)
+    result = run_scenario(dataclasses.replace(scenario, worlds=list(worlds)), device=device, out_dir=out_dir, deposits=deposits)
+    result.simulation = None  # device arrays stay on the worker
+    facts = {"worlds": [w.name for w in worlds], "device": device, "host": platform.node(),
+             "wall_time_s": time.perf_counter() - started, "steps": result.info["steps"], "out_dir": None if out_dir is None else str(out_dir)}
+    return result, deposits, facts
+
+
+def run_spread(scenario: Scenario, client, worlds=None, device: str = "cpu", batches: int | None = None,
+               deposits: DepositCache | None = None, out_dir=None) -> CompactionResult:
+    """``worlds`` (default: the scenario's) dealt into ``batches`` states (default: one per
+    worker), each run on a Dask worker; one CompactionResult in the worlds' order, as if they
+    had run as one state (``info["batches"]`` tells which ran where). ``out_dir``: each batch
+    writes its own run directory ``out_dir/batch_K`` (snapshots included), on the worker's file
+    system. A batch whose worker dies is run again on another worker by Dask's scheduler, and
+    its result is gathered once, from the run that finished."""
+    worlds = list(scenario.worlds if worlds is None else worlds)
+    if batches is None:
+        batches = max(len(client.scheduler_info()["workers"]), 1)
+    batches = max(1, min(batches, len(worlds)))
+    # Dealt round-robin: neighbouring variants (one effect's design) cost alike, and a state
+    # runs until its slowest world is done, so spreading each family evens out the states.
+    groups = [list(range(len(worlds)))[k::batches] for k in range(batches)]
+    dirs = [None if out_dir is None else Path(out_dir) / f"batch_{k}" for k in range(batches)]
+    futures = client.map(run_batch, [scenario] * batches, [[worlds[i] for i in g] for g in groups],
+                         [device] * batches, [deposits] * batches, dirs, pure=False)
+    parts = client.gather(futures)
+    if deposits is not None:
+        for _, made, _ in parts:
+            deposits.update(made)
+    merged = merge_results([result for result, _, _ in parts], groups)
+    merged.info["batches"] = [facts for _, _, facts in parts]
+    return merged
 
 
 def run_variants(scenario: Scenario, worlds, device: str = "cpu", client=None, worlds_per_state: int | None = None,
@@ -39,42 +96,68 @@ def run_variants(scenario: Scenario, worlds, device: str = "cpu", client=None, w
     worlds = list(worlds)
     if client is None:
         return run_state(scenario, worlds, device, deposits)
-    if worlds_per_state is None:
-        workers = max(len(client.scheduler_info()["workers"]), 1)
-        worlds_per_state = -(-len(worlds) // workers)
-    states = -(-len(worlds) // worlds_per_state)
-    # Dealt round-robin: neighbouring variants (one effect's design) cost alike, and a state
-    # runs until its slowest world is done, so spreading each family evens out the states.
-    groups = [list(range(len(worlds)))[k::states] for k in range(states)]
-    futures = client.map(_run_state_remote, [scenario] * states, [[worlds[i] for i in g] for g in groups],
-                         [device] * states, [deposits] * states, pure=False)
-    parts = client.gather(futures)
-    if deposits is not None:
-        for _, made in parts:
-            deposits.update(made)
-    merged = merge([curves for curves, _ in parts])
-    return reorder(merged, [i for g in groups for i in g])
+    batches = None if worlds_per_state is None else -(-len(worlds) // worlds_per_state)
+    return ModelCurves.from_result(run_spread(scenario, client, worlds, device, batches, deposits))
+
+
+def _joined(tables: list[dict], world_index: list[np.ndarray]) -> dict[str, np.ndarray]:
+    """Tables of states run apart as one: each part's ``world`` column mapped through its
+    ``world_index`` (the part's world k is world ``world_index[k]`` of the whole)."""
+    tables = [t for t in tables if t]
+    if not tables:
+        return {}
+    return {k: np.concatenate([t[k] if k != "world" else index[np.asarray(t[k], dtype=np.int64)] for t, index in zip(tables, world_index)])
+            for k in tables[0]}
 
 
 def merge(parts: list[ModelCurves]) -> ModelCurves:
     """One ModelCurves from states run apart: world indices renumbered in order."""
-    offset = 0
-    curves, psd, names = [], [], []
-    for part in parts:
-        curves.append({**part.curves, "world": part.curves["world"] + offset})
-        psd.append({**part.psd, "world": part.psd["world"] + offset})
-        names += part.world_names
-        offset += len(part.world_names)
-    join = lambda tables: {k: np.concatenate([t[k] for t in tables]) for k in tables[0]}  # noqa: E731
-    return ModelCurves(join(curves), join(psd), names)
+    starts = np.cumsum([0] + [len(p.world_names) for p in parts])
+    index = [np.arange(a, b) for a, b in zip(starts[:-1], starts[1:])]
+    return ModelCurves(_joined([p.curves for p in parts], index), _joined([p.psd for p in parts], index),
+                       [n for p in parts for n in p.world_names])
 
 
-def reorder(model: ModelCurves, order: list[int]) -> ModelCurves:
-    """``model``'s world k is variant ``order[k]``: renumber the worlds back to variant order."""
-    position = np.argsort(order)  # the world holding each variant
-    curves = {**model.curves, "world": np.asarray(order)[model.curves["world"]]}
-    psd = {**model.psd, "world": np.asarray(order)[model.psd["world"]]}
-    return ModelCurves(curves, psd, [model.world_names[k] for k in position])
+def merge_results(parts: list[CompactionResult], groups: list[list[int]]) -> CompactionResult:
+    """One CompactionResult from states run apart, part k holding worlds ``groups[k]`` of the
+    whole: tables renumbered and sorted by world (each world's rows keep their order), per-world
+    facts in world order, breakage counts and breaker time summed, steps the largest."""
+    n = sum(len(g) for g in groups)
+    order = np.array([w for g in groups for w in g])
+    index = [np.asarray(g) for g in groups]
+
+    def by_world(table):
+        if not table:
+            return table
+        rows = np.argsort(table["world"], kind="stable")
+        return {k: v[rows] for k, v in table.items()}
+
+    def per_world(key):
+        values = [None] * n
+        for part, g in zip(parts, groups):
+            for w, v in zip(g, part.info[key]):
+                values[w] = v
+        return values
+
+    names = [None] * n
+    for w, name in zip(order, [name for p in parts for name in p.world_names]):
+        names[w] = name
+    pores = [p.pores for p in parts]
+    info = {
+        "steps": max(p.info["steps"] for p in parts),
+        **{key: per_world(key) for key in ("solid_volume_m3", "final_solid_volume_m3", "dt_s", "worlds")},
+        "breakage_events": sum(p.info["breakage_events"] for p in parts),
+        "breakage_refused": sum(p.info["breakage_refused"] for p in parts),
+        "breaker_wall_time_s": sum(p.info["breaker_wall_time_s"] for p in parts),
+    }
+    return CompactionResult(
+        curves=by_world(_joined([p.curves for p in parts], index)),
+        world_names=names,
+        info=info,
+        psd=by_world(_joined([p.psd for p in parts], index)),
+        generations=by_world(_joined([p.generations for p in parts], index)),
+        pores=None if any(p is None for p in pores) else by_world(_joined(pores, index)),
+    )
 
 
 def local_client(workers: int):

@@ -32,15 +32,35 @@ def cmd_run(args) -> int:
     from .scenario import load_scenario
 
     scenario = load_scenario(args.scenario, args.set)
+    if args.workers > 1 or args.scheduler:
+        return _run_on_workers(scenario, args)
     return _run_and_summarise(scenario, args, lambda progress: run_scenario(scenario, device=args.device, out_dir=args.out,
                                                                            progress=progress))
+
+
+def _run_on_workers(scenario, args) -> int:
+    """``warpdem run --workers N`` / ``--scheduler``: the worlds in batches on Dask workers."""
+    from .api import resolve_device, run_on_workers
+
+    device = resolve_device(args.device)
+    with _Workers(args) as client:
+        print(f"{len(scenario.worlds)} worlds on {len(client.scheduler_info()['workers'])} Dask workers ({device})", flush=True)
+        result = run_on_workers(scenario, client, device, args.out, args.batches or None)
+    print(f"{len(result.info['batches'])} batches:")
+    for b in result.info["batches"]:
+        print(f"  {', '.join(b['worlds'])}: {b['device']} on {b['host']}, {b['wall_time_s']:.1f} s")
+    _summarise(scenario, result, args.out)
+    if not args.no_plots:
+        _plot(args.out)
+    return 0
 
 
 def cmd_resume(args) -> int:
     from .snapshot import read_snapshot, resume_run
 
     scenario = read_snapshot(args.snapshot).scenario
-    return _run_and_summarise(scenario, args, lambda progress: resume_run(args.snapshot, args.out, args.device, progress))
+    return _run_and_summarise(scenario, args, lambda progress: resume_run(args.snapshot, args.out, args.device, progress,
+                                                                          args.max_wall_time_s))
 
 
 def _run_and_summarise(scenario, args, run) -> int:
@@ -112,7 +132,7 @@ def cmd_pores(args) -> int:
     if args.voxel_mm is not None and not args.voxel_mm > 0:
         raise ValueError(f"--voxel-mm: must be > 0, got {args.voxel_mm}")
     voxel_m = None if args.voxel_mm is None else args.voxel_mm * 1e-3
-    table = run_pores(args.run_dir, voxel_m, not args.no_permeability, args.device, args.workers)
+    table = run_pores(args.run_dir, voxel_m, not args.no_permeability, args.device, args.workers, args.update)
     size = table["voxel_size_mm"][0] if len(table["voxel_size_mm"]) else float("nan")
     print(f"wrote {args.run_dir}/pores.csv: {len(table['world'])} rows at {size:.4g} mm voxels")
     return 0
@@ -322,11 +342,18 @@ def main(argv=None) -> int:
         help="override a scenario field, e.g. --set loading.density_scale=100 (repeatable; recorded in run.json)",
     )
     run.add_argument("--no-plots", action="store_true", help="write the tables only (plot later with 'warpdem plot DIR')")
+    run.add_argument("--workers", type=int, default=1,
+                     help="run the worlds in batches on a Dask LocalCluster of this many processes, one GPU each on cuda "
+                          "(default 1: one state here)")
+    run.add_argument("--scheduler", help="address of an existing Dask scheduler whose workers run the batches")
+    run.add_argument("--batches", type=int, default=0, help="batches of worlds (default: one per worker)")
     run.set_defaults(func=cmd_run)
     res = sub.add_parser("resume", help="continue a run from one of its snapshots (DIR/snapshots/step_*.h5)")
     res.add_argument("snapshot", help="HDF5 snapshot written by 'warpdem run'")
     res.add_argument("--out", required=True, help="run directory to write (may be the snapshot's own)")
     res.add_argument("--device", help="cpu or cuda (default: the device that wrote the snapshot)")
+    res.add_argument("--max-wall-time-s", type=float, metavar="S",
+                     help="stop after S seconds of wall time (0: no limit; default: the run's [run] max_wall_time_s)")
     res.add_argument("--quiet", action="store_true", help="no progress bar")
     res.add_argument("--no-plots", action="store_true", help="write the tables only")
     res.set_defaults(func=cmd_resume)
@@ -352,6 +379,8 @@ def main(argv=None) -> int:
     pores.add_argument("--no-permeability", action="store_true", help="skip the Stokes flow (the slow part)")
     pores.add_argument("--device", default="cpu", help="device of the voxelisation (default cpu)")
     pores.add_argument("--workers", type=int, default=1, help="snapshots extracted at once, in separate processes (default 1)")
+    pores.add_argument("--update", action="store_true",
+                       help="keep DIR/pores.csv's rows and extract only the levels it lacks (e.g. after a resume)")
     pores.set_defaults(func=cmd_pores)
     exp = sub.add_parser("export", help="STL or PLY of a packing (grains coloured by breakage generation)")
     exp.add_argument("source", help="a snapshot (.h5) or a run directory (its last snapshot)")

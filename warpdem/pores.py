@@ -113,12 +113,14 @@ def _permeability(net: dict, image: PoreImage, bottom: np.ndarray, top: np.ndarr
 
 
 def run_pores(run_dir, voxel_size_m: float | None = None, permeability: bool = True, device: str = "cpu",
-              workers: int = 1) -> dict[str, np.ndarray]:
+              workers: int = 1, update: bool = False) -> dict[str, np.ndarray]:
     """The pore network of every world at every level recorded in a run's snapshots, after the
     run (for runs made without ``[run] pore_voxel_size_mm``, or to try another voxel size);
     written to ``run_dir/pores.csv``. ``voxel_size_m`` defaults to the median diameter of the
     original grains over VOXELS_PER_DIAMETER. ``workers`` > 1 extracts that many snapshots at
-    once in separate processes. Returns the columns (``compaction.PORE_COLUMNS``)."""
+    once in separate processes. ``update``: keep the rows of an existing pores.csv (same voxel
+    size) and extract only the levels it lacks, e.g. those a resumed run added. Returns the
+    columns (``compaction.PORE_COLUMNS``)."""
     # imported here: compaction, which snapshot needs, itself uses this module
     from .compaction import PORE_COLUMNS
     from .results import atomic_write_text, table_csv
@@ -132,7 +134,10 @@ def run_pores(run_dir, voxel_size_m: float | None = None, permeability: bool = T
 
         grains = read_snapshot(snapshots[0]).grains
         voxel_size_m = float(np.median(2.0 * grains["equiv_radius_m"][grains["generation"] == 0])) / VOXELS_PER_DIAMETER
-    jobs = [(str(path), voxel_size_m, permeability, device) for path in snapshots]
+    out = Path(run_dir) / "pores.csv"
+    kept = _kept_rows(out, voxel_size_m) if update and out.is_file() else []
+    done = frozenset((int(r[0]), _level_key(r[1])) for r in kept)
+    jobs = [(str(path), voxel_size_m, permeability, device, done) for path in snapshots]
     if workers > 1:
         import multiprocessing
         from concurrent.futures import ProcessPoolExecutor
@@ -142,14 +147,36 @@ def run_pores(run_dir, voxel_size_m: float | None = None, permeability: bool = T
             parts = list(pool.map(_snapshot_pores, *zip(*jobs)))
     else:
         parts = [_snapshot_pores(*job) for job in jobs]
-    rows = sorted((row for part in parts for row in part), key=lambda row: row[0])  # by world, in recording order
+    rows = sorted(kept + [row for part in parts for row in part], key=lambda row: (row[0], row[1]))  # by world and stress
     columns = {name: np.array([r[i] for r in rows]) for i, name in enumerate(PORE_COLUMNS)}
-    atomic_write_text(Path(run_dir) / "pores.csv", table_csv(columns, PORE_COLUMNS))
+    atomic_write_text(out, table_csv(columns, PORE_COLUMNS))
     return columns
 
 
-def _snapshot_pores(path: str, voxel_size_m: float, permeability: bool, device: str) -> list[tuple]:
-    """pores.csv rows of the levels one snapshot was written for, every world."""
+def _level_key(stress_MPa: float) -> float:
+    """A recorded stress to 6 significant digits (pores.csv keeps 10), for matching levels."""
+    return float(f"{stress_MPa:.6g}")
+
+
+def _kept_rows(path: Path, voxel_size_m: float) -> list[tuple]:
+    """The rows of an existing pores.csv, which must have been made at ``voxel_size_m``."""
+    from .compaction import PORE_COLUMNS
+    from .results import read_curves
+
+    table = read_curves(path)
+    if len(table.get("world", [])) == 0:
+        return []
+    made_at = np.unique(table["voxel_size_mm"])
+    if len(made_at) != 1 or not np.isclose(made_at[0], voxel_size_m * 1e3, rtol=1e-6):
+        raise ValueError(f"{path}: made at voxel {', '.join(f'{v:g}' for v in made_at)} mm, not {voxel_size_m * 1e3:g} mm; "
+                         "update it at that size (--voxel-mm) or extract every level anew (without --update)")
+    counts = ("world", "pore_count", "throat_count")
+    return [tuple(int(table[c][i]) if c in counts else float(table[c][i]) for c in PORE_COLUMNS) for i in range(len(table["world"]))]
+
+
+def _snapshot_pores(path: str, voxel_size_m: float, permeability: bool, device: str, done=frozenset()) -> list[tuple]:
+    """pores.csv rows of the levels one snapshot was written for, every world, except the
+    (world, stress) levels in ``done``."""
     from .snapshot import read_snapshot
     from .voxels import packing_pore_image
 
@@ -157,8 +184,12 @@ def _snapshot_pores(path: str, voxel_size_m: float, permeability: bool, device: 
     recorded = snap.curves["step"] == snap.step
     rows = []
     for w in np.unique(snap.curves["world"][recorded]):
+        stresses = [float(s) for s in snap.curves["stress_MPa"][recorded & (snap.curves["world"] == w)]
+                    if (int(w), _level_key(float(s))) not in done]
+        if not stresses:
+            continue
         net = pore_network(packing_pore_image(snap.packing(int(w)), voxel_size_m, device), permeability)
-        rows += [pore_row(int(w), float(stress), net) for stress in snap.curves["stress_MPa"][recorded & (snap.curves["world"] == w)]]
+        rows += [pore_row(int(w), stress, net) for stress in stresses]
     return rows
 
 

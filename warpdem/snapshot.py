@@ -347,17 +347,24 @@ def _scenario_from_file(f: h5py.File) -> Scenario:
 
 
 # ---- resuming ------------------------------------------------------------------------------
-def resume_run(path, out_dir=None, device: str | None = None, progress=None) -> CompactionResult:
+def resume_run(path, out_dir=None, device: str | None = None, progress=None,
+               max_wall_time_s: float | None = None) -> CompactionResult:
     """Continue the run a snapshot was taken from, to its end; write ``out_dir`` as a run
     would (with snapshots when the scenario asks for them). On the device that wrote the
     snapshot, the continued run is bit for bit the uninterrupted one; the wall time limit
-    counts from the resume."""
+    (``[run] max_wall_time_s``, or ``max_wall_time_s`` when given; 0 = none) counts from the
+    resume."""
     from .api import resolve_device, run_with_outputs
     from .results import write_run
     from .sample import build_simulation
 
     path = Path(path)
     snap = read_snapshot(path)
+    if max_wall_time_s is not None:
+        if max_wall_time_s < 0:
+            raise ValueError(f"max_wall_time_s must be >= 0 (0 = no limit), not {max_wall_time_s:g}")
+        run = SimpleNamespace(**{**vars(snap.scenario.run), "max_wall_time_s": float(max_wall_time_s)})
+        snap = dataclasses.replace(snap, scenario=dataclasses.replace(snap.scenario, run=run))
     device = resolve_device(device or ("cuda" if snap.device.startswith("cuda") else "cpu"))
     start = time.perf_counter()
     sim = build_simulation(snap.scenario, device)
