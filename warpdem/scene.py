@@ -126,9 +126,10 @@ def grain_rows(shapes, world, shape_idx, scale, density, first_uid: int = 0, lin
 
     New rows get unique ids from ``first_uid``; ``lineage`` (original, parent, generation)
     defaults to original grains (each its own original, no parent, generation 0)."""
-    vol = np.array([s.volume for s in shapes])[shape_idx] * scale**3
-    inertia = np.array([s.inertia for s in shapes])[shape_idx] * (density * scale**5)[:, None]
-    bound = np.array([s.bound_radius for s in shapes])[shape_idx] * scale
+    used = [shapes[k] for k in shape_idx]  # not every shape: fragments add thousands
+    vol = np.array([s.volume for s in used]).reshape(-1) * scale**3
+    inertia = np.array([s.inertia for s in used]).reshape(-1, 3) * (density * scale**5)[:, None]
+    bound = np.array([s.bound_radius for s in used]).reshape(-1) * scale
     uid = first_uid + np.arange(len(shape_idx), dtype=np.int64)
     return GrainRows(
         world=world,

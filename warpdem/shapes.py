@@ -43,12 +43,14 @@ class Shape:
             ray_length = np.where(cos > 0.0, self.plane_offsets[:, None] / np.where(cos > 0.0, cos, 1.0), np.inf)
         return np.argmin(ray_length, axis=0).astype(np.int32)
 
-    @property
+    # bound_radius and lever_arms are cached: the breaker and the time step read them for every
+    # grain's shape after each cut, thousands of fragment shapes in a long run.
+    @cached_property
     def bound_radius(self) -> float:
         """Radius of the sphere about the centroid holding every sample point (shape units)."""
         return float(np.sqrt((self.points**2).sum(axis=1).max()))
 
-    @property
+    @cached_property
     def lever_arms(self) -> np.ndarray:
         """(3,) largest distance of a sample point from each principal axis (shape units): the
         lever arm of a contact force about that axis."""
