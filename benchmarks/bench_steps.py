@@ -3,8 +3,9 @@
 A cubic lattice of 42-vertex icosphere grains (D = 0.65 mm, spacing 0.97 D so every grain
 touches its 6 neighbours), one world, no gravity, small random velocities; the platen and walls
 close the box. Times ``steps`` steps after a warm-up and prints one JSON line per size:
-grains, mean contacts per grain, seconds per step, polyhedron-steps per second, and on CUDA
-the peak device memory per grain and the step's ratio to the memory-bandwidth floor.
+grains, mean contacts per grain, seconds per step, polyhedron-steps per second, the bytes of
+the state's arrays per grain (``Simulation.allocated_bytes``), and on CUDA the peak device
+memory per grain and the step's ratio to the memory-bandwidth floor.
 
 The floor is the time to move the bytes a step must move at the copy bandwidth measured on
 the same card (a device-to-device copy of 1 GiB): every grain's dynamic state read and written
@@ -82,6 +83,7 @@ def measure(n: int, device: str, steps: int, bandwidth: float | None) -> dict:
     contacts = (partners >= 0).sum(axis=1).mean()
     result = {
         "grains": n_real,
+        "array_bytes_per_grain": round(sum(sim.allocated_bytes().values()) / n_real),
         "contacts_per_grain": round(float(contacts), 2),
         "seconds_per_step": seconds,
         "polyhedron_steps_per_s": n_real / seconds,

@@ -78,3 +78,21 @@ def test_appended_grains_grow_storage_and_join_the_run():
     # resting on the floor: centre at about the bounding-sphere radius above it, at rest
     assert np.all(z > 0.2e-3) and np.all(z < 0.27e-3)
     assert np.abs(sim.velocities()[1:]).max() < 1e-4
+
+
+def test_allocated_bytes_count_the_state_arrays_and_follow_their_growth():
+    """``Simulation.allocated_bytes``: per-grain arrays at the storage capacity, both contact
+    tables at their slot count (partner int32, shear and rolling float64 vec3, count), and
+    doubled slots doubling the slot arrays."""
+    shape = sphere_shape(1)
+    sim = make_sim([(shape, 1e-3, (0.003 * k, 0.0, 0.01), None, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) for k in range(3)])
+    cap, slots = sim.model.capacity, sim.data.contacts[0].partner.shape[1]
+    before = sim.allocated_bytes()
+    assert before["data.pos"] == cap * 3 * 8
+    assert before["data.contacts"] == 2 * (cap * slots * (4 + 24 + 24) + cap * 4)
+    assert before["data.contact_force"] == cap * slots * 24
+    sim.grow_contact_slots()
+    after = sim.allocated_bytes()
+    assert after["data.contacts"] == 2 * (cap * 2 * slots * (4 + 24 + 24) + cap * 4)
+    assert after["data.pair_list"] == 2 * before["data.pair_list"] == cap * 2 * slots * 4
+    assert after["data.pos"] == before["data.pos"]

@@ -33,17 +33,22 @@ def pinned_device(device: str) -> str:
     """On a Dask worker, ``'cuda'`` is this worker's own GPU: cuda:K for the worker named K (a
     LocalCluster names its workers 0, 1, ...), modulo the GPUs it sees (one under dask-cuda's
     LocalCUDACluster, which sets CUDA_VISIBLE_DEVICES per worker). Other devices as given."""
-    if device != "cuda":
+    name = _worker_name()
+    if device != "cuda" or name is None or not str(name).isdigit():
         return device
     import warp as wp
+
+    return f"cuda:{int(name) % max(wp.get_cuda_device_count(), 1)}"
+
+
+def _worker_name():
+    """The name of the Dask worker this runs on, None elsewhere."""
     from distributed import get_worker
 
     try:
-        name = get_worker().name
-    except ValueError:  # not on a worker
-        return device
-    count = max(wp.get_cuda_device_count(), 1)
-    return f"cuda:{int(name) % count}" if isinstance(name, int) or str(name).isdigit() else device
+        return get_worker().name
+    except ValueError:
+        return None
 
 
 def run_batch(scenario: Scenario, worlds, device: str, deposits: DepositCache | None, out_dir=None):
@@ -55,7 +60,7 @@ def run_batch(scenario: Scenario, worlds, device: str, deposits: DepositCache | 
     device = pinned_device(device)
     result = run_scenario(dataclasses.replace(scenario, worlds=list(worlds)), device=device, out_dir=out_dir, deposits=deposits)
     result.simulation = None  # device arrays stay on the worker
-    facts = {"worlds": [w.name for w in worlds], "device": device, "host": platform.node(),
+    facts = {"worlds": [w.name for w in worlds], "worker": _worker_name(), "device": device, "host": platform.node(),
              "wall_time_s": time.perf_counter() - started, "steps": result.info["steps"], "out_dir": None if out_dir is None else str(out_dir)}
     return result, deposits, facts
 

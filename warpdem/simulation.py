@@ -6,13 +6,14 @@ integration -> end of step (wall reactions, platen, clocks). Each world has its 
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import numpy as np
 import warp as wp
 
 from warpdem.kernels import forces, integrate, platen
-from warpdem.kernels.tables import Material
+from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
 from .scene import BOTTOM_WALL, PLATEN_WALL
 from .scene import grain_rows, grain_table, shape_table
@@ -73,6 +74,10 @@ def stable_time_step(model: Model, safety: float) -> np.ndarray:
     dt = np.full(model.n_worlds, np.inf)
     np.minimum.at(dt, g.world, per_grain)
     return dt
+
+
+# The classes of the Warp structs of arrays in a Model (``wp.struct`` keeps the class as ``.cls``).
+DEVICE_TABLES = tuple(t.cls for t in (ShapeTable, GrainTable, WorldTable, WallTable, PlatenTable))
 
 
 class Simulation:
@@ -326,6 +331,31 @@ class Simulation:
         self._grid_points = self.data.pos[:n]
         self._grid_groups = self.model.grain_table.world[:n]
         self._cell = 2.0 * self.model.max_bound_radius
+
+    def allocated_bytes(self) -> dict[str, int]:
+        """Bytes of the device arrays, by Model and Data field (capacity rows and contact slots
+        included, the hash grid's own buffers not)."""
+        out: dict[str, int] = {}
+
+        def add(name, value):
+            if isinstance(value, wp.array):
+                out[name] = out.get(name, 0) + value.capacity
+            elif isinstance(value, (list, tuple)):
+                for v in value:
+                    add(name, v)
+            elif dataclasses.is_dataclass(value):
+                for f in dataclasses.fields(value):
+                    add(name, getattr(value, f.name))
+            elif isinstance(value, DEVICE_TABLES):  # a Warp struct of arrays
+                for key, v in vars(value).items():
+                    if not key.startswith("_"):
+                        add(name, v)
+
+        for part, obj in (("model", self.model), ("data", self.data)):
+            for f in dataclasses.fields(obj):
+                if f.name != "shapes":  # host Shape objects; their device copy is shape_table
+                    add(f"{part}.{f.name}", getattr(obj, f.name))
+        return out
 
     # ---- state as numpy -------------------------------------------------------------------
     def positions(self) -> np.ndarray:
