@@ -99,3 +99,12 @@ def test_a_batch_whose_worker_dies_is_run_again_elsewhere(three_worlds):
         close_client(client)
     _same_worlds(spread, alone)
     assert sorted(name for b in spread.info["batches"] for name in b["worlds"]) == ["w0", "w1", "w2"]
+
+
+def test_run_refuses_bad_worker_counts(capsys):
+    from warpdem.cli import main
+
+    assert main(["run", "examples/tiny_cup.toml", "--out", "unused", "--workers", "0"]) == 2
+    assert "--workers: must be >= 1, got 0" in capsys.readouterr().err
+    assert main(["run", "examples/tiny_cup.toml", "--out", "unused", "--batches", "-1"]) == 2
+    assert "--batches: must be >= 1" in capsys.readouterr().err

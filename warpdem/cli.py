@@ -31,6 +31,10 @@ def cmd_run(args) -> int:
     from .api import run_scenario
     from .scenario import load_scenario
 
+    if args.workers < 1:
+        raise ValueError(f"--workers: must be >= 1, got {args.workers}")
+    if args.batches < 0:
+        raise ValueError(f"--batches: must be >= 1 (0: one per worker), got {args.batches}")
     scenario = load_scenario(args.scenario, args.set)
     if args.workers > 1 or args.scheduler:
         return _run_on_workers(scenario, args)
