@@ -108,3 +108,14 @@ def test_run_refuses_bad_worker_counts(capsys):
     assert "--workers: must be >= 1, got 0" in capsys.readouterr().err
     assert main(["run", "examples/tiny_cup.toml", "--out", "unused", "--batches", "-1"]) == 2
     assert "--batches: must be >= 1" in capsys.readouterr().err
+
+
+def test_merge_renumbers_each_part_through_its_own_worlds():
+    """A part without a table (an empty dict) leaves the other parts' worlds as they are."""
+    from warpdem.batch import _joined
+
+    first = {}
+    second = {"world": np.array([0, 1, 0]), "value": np.array([1.0, 2.0, 3.0])}
+    joined = _joined([first, second], [np.array([0, 2]), np.array([1, 3])])
+    np.testing.assert_array_equal(joined["world"], [1, 3, 1])
+    np.testing.assert_array_equal(joined["value"], [1.0, 2.0, 3.0])

@@ -108,11 +108,11 @@ def run_variants(scenario: Scenario, worlds, device: str = "cpu", client=None, w
 def _joined(tables: list[dict], world_index: list[np.ndarray]) -> dict[str, np.ndarray]:
     """Tables of states run apart as one: each part's ``world`` column mapped through its
     ``world_index`` (the part's world k is world ``world_index[k]`` of the whole)."""
-    tables = [t for t in tables if t]
-    if not tables:
+    parts = [(t, index) for t, index in zip(tables, world_index) if t]  # a part may have no rows
+    if not parts:
         return {}
-    return {k: np.concatenate([t[k] if k != "world" else index[np.asarray(t[k], dtype=np.int64)] for t, index in zip(tables, world_index)])
-            for k in tables[0]}
+    return {k: np.concatenate([t[k] if k != "world" else index[np.asarray(t[k], dtype=np.int64)] for t, index in parts])
+            for k in parts[0][0]}
 
 
 def merge(parts: list[ModelCurves]) -> ModelCurves:
