@@ -6,7 +6,7 @@
 # coarse_sand: the paper's coarse-sand run, kept on the machine and resumed by a second call if WALL
 #   stopped it; coarse_sand_fetch returns its tables and snapshots, 8 files a call, for `warpdem pores` here.
 # graphs: the CI cup with recorded-graph replay off and on ([run] graphs), timed, curves compared.
-# bench: bench_steps.py on this checkout and on BEFORE (another checkout), SIZES grains; profile: per kernel.
+# bench: bench_steps.py on this checkout and on BEFORE (other checkouts), SIZES grains; profile: per kernel.
 # cup_paper, groups_AB: the paper's cup with breakage alone, and groups A and B as one state.
 # Groups A and B run with the CI cup's quasi-static scalings (density x100, deposition under 20 g),
 # given as overrides so the scenario files stay the paper's; run.json records them.
@@ -50,7 +50,10 @@ for job in "$@"; do
         echo "coarse sand already done"
       elif ls "$cs"/snapshots/step_*.h5 >/dev/null 2>&1; then
         snaps=("$cs"/snapshots/step_*.h5)
-        python3 -m warpdem.cli resume "${snaps[-1]}" --out "$cs" --device cuda --quiet --no-plots --max-wall-time-s "$wall"
+        # under cProfile: where the host's time goes between breakage checks (resume_N.pstats comes back with the run)
+        n_prof=$(ls "$cs"/resume_*.pstats 2>/dev/null | wc -l)
+        python3 -m cProfile -o "$cs/resume_$n_prof.pstats" -m warpdem.cli resume "${snaps[-1]}" --out "$cs" --device cuda \
+          --quiet --no-plots --max-wall-time-s "$wall"
       else
         python3 "$repo/benchmarks/run_timed.py" "$repo/scenarios/coarse_sand.toml" --out "$cs" --device cuda --every 20000 \
           "${scaled[@]}" --set run.max_wall_time_s="$wall"
@@ -68,7 +71,7 @@ for job in "$@"; do
         fi
       done
       n=0; bytes=0
-      for f in "$cs"/*.csv "$cs"/run.json "$cs"/snapshots/step_*.h5 "$cs"/parts/*; do
+      for f in "$cs"/*.csv "$cs"/run.json "$cs"/*.pstats "$cs"/snapshots/step_*.h5 "$cs"/parts/*; do
         [ -e "$f" ] || continue
         name=$(basename "$f")
         [ -e "$cs/fetched/$name" ] && continue
@@ -78,11 +81,11 @@ for job in "$@"; do
         cp "$f" "$OUT/coarse_sand/" && touch "$cs/fetched/$name"
         n=$((n + 1)); bytes=$((bytes + size))
       done
-      echo "fetched $(ls "$cs/fetched" | wc -l) files; $(ls "$cs"/*.csv "$cs"/run.json "$cs"/snapshots/step_*.h5 "$cs"/parts/* 2>/dev/null | wc -l) listed (whole or in parts)" ;;
+      echo "fetched $(ls "$cs/fetched" | wc -l) files; $(ls "$cs"/*.csv "$cs"/run.json "$cs"/*.pstats "$cs"/snapshots/step_*.h5 "$cs"/parts/* 2>/dev/null | wc -l) listed (whole or in parts)" ;;
     bench)
       # polyhedron-steps per second, memory per grain and bandwidth-floor ratio (bench_steps.py) of
-      # this checkout and, where BEFORE names another checkout, of that one, in one call on one card
-      for tree in ${BEFORE:+"$BEFORE"} "$repo"; do
+      # this checkout and, where BEFORE names other checkouts (space-separated), of those, in one call on one card
+      for tree in ${BEFORE:-} "$repo"; do
         rm -rf /tmp/bench_pkg && mkdir -p /tmp/bench_pkg && cp -r "$tree/warpdem" /tmp/bench_pkg/ && cp -r "$tree/kernels" /tmp/bench_pkg/warpdem/kernels
         echo "code: $tree"
         PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 "$repo/benchmarks/bench_steps.py" --device cuda --sizes ${SIZES:-1000 100000 1000000}
