@@ -85,7 +85,7 @@ for job in "$@"; do
     bench)
       # polyhedron-steps per second, memory per grain and bandwidth-floor ratio (bench_steps.py) of
       # this checkout and, where BEFORE names other checkouts (space-separated), of those, in one call on one card
-      for tree in ${BEFORE:-} "$repo"; do
+      for tree in "$repo" ${BEFORE:-}; do
         rm -rf /tmp/bench_pkg && mkdir -p /tmp/bench_pkg && cp -r "$tree/warpdem" /tmp/bench_pkg/ && cp -r "$tree/kernels" /tmp/bench_pkg/warpdem/kernels
         echo "code: $tree"
         PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 "$repo/benchmarks/bench_steps.py" --device cuda --sizes ${SIZES:-1000 100000 1000000}
