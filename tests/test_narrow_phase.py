@@ -1,6 +1,7 @@
 """Narrow phase against a plain numpy evaluation of its definition, and the cube-map lookup of
 the plane tested first."""
 import numpy as np
+import pytest
 import warp as wp
 
 from warpdem.kernels.narrow_phase import direction_bin, polyhedron_contact
@@ -10,6 +11,9 @@ from warpdem.packing import random_orientations
 from warpdem.scene import shape_table
 from warpdem.shapes import direction_bin_centres, sand_grain_shape, sphere_shape
 from warpdem.types import quat_to_matrix
+
+# The GPU is tested where there is one (the device machine); CI has none.
+DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
 
 
 @wp.kernel
@@ -92,7 +96,8 @@ def _reference_contact(shape_a, s_a, x_a, q_a, shape_b, s_b, x_b, q_b):
     return depth, normal, point
 
 
-def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs():
+@pytest.mark.parametrize("device", DEVICES)
+def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs(device):
     """Deepest penetrating sample point, its plane's normal and the depth-weighted contact
     point, as the module docstring defines them, for 400 pairs of irregular grains in random
     poses overlapping by up to a tenth of a diameter; equal to 1e-12 relative."""
@@ -111,13 +116,13 @@ def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs():
     pos += rng.uniform(-5e-3, 5e-3, size=(pairs, 1, 3)).repeat(2, axis=1).reshape(-1, 3)
     orientation = random_orientations(2 * pairs, rng)
 
-    table = shape_table(shapes, "cpu")
-    depth = wp.zeros(pairs, dtype=scalar, device="cpu")
-    normal = wp.zeros(pairs, dtype=vec3, device="cpu")
-    point = wp.zeros(pairs, dtype=vec3, device="cpu")
-    arrays = [wp.array(shape, dtype=wp.int32), wp.array(scale, dtype=scalar), wp.array(reach, dtype=scalar),
-              wp.array(pos, dtype=vec3), wp.array(orientation, dtype=quat)]
-    wp.launch(_contacts, dim=pairs, inputs=[table, *arrays], outputs=[depth, normal, point], device="cpu")
+    table = shape_table(shapes, device)
+    depth = wp.zeros(pairs, dtype=scalar, device=device)
+    normal = wp.zeros(pairs, dtype=vec3, device=device)
+    point = wp.zeros(pairs, dtype=vec3, device=device)
+    arrays = [wp.array(values, dtype=dtype, device=device) for values, dtype in
+              ((shape, wp.int32), (scale, scalar), (reach, scalar), (pos, vec3), (orientation, quat))]
+    wp.launch(_contacts, dim=pairs, inputs=[table, *arrays], outputs=[depth, normal, point], device=device)
 
     depth, normal, point = depth.numpy(), normal.numpy(), point.numpy()
     touching = 0
