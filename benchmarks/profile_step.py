@@ -1,29 +1,74 @@
-"""Where a step's time goes: the lattice of ``bench_steps.py`` stepped 10 times under Warp's
-CUDA activity timer, kernel by kernel (CUDA only).
+"""Where a step's time goes, kernel by kernel, under Warp's CUDA activity timer.
+
+On the lattice of ``bench_steps.py`` (``--grains``), or on a run's packing as a snapshot holds
+it (``--snapshot``, e.g. the coarse sand at 40 MPa with its fragments). For a snapshot it also
+prints one JSON line: grains, candidate pairs, touching pairs, and the seconds per step launched
+kernel by kernel and replayed from a recorded graph (as a run steps between its checks).
 
     python benchmarks/profile_step.py --grains 100000
+    python benchmarks/profile_step.py --snapshot runs/coarse_sand_gpu/snapshots/step_0000259700.h5
 """
 from __future__ import annotations
 
 import argparse
+import json
+import time
 
+import numpy as np
 import warp as wp
 from bench_steps import lattice_sim
+
+
+def seconds_per_step(sim, steps: int, graphs: bool) -> float:
+    sim.graphs = graphs
+    sim.step(steps)  # records the graph, when replaying
+    wp.synchronize()
+    start = time.perf_counter()
+    sim.step(steps)
+    wp.synchronize()
+    return (time.perf_counter() - start) / steps
+
+
+def packing_facts(sim) -> dict:
+    """Candidate pairs (bounding spheres overlap) and touching pairs (a contact force) of the
+    last step."""
+    m, d = sim.model, sim.data
+    force = d.contact_force.numpy()[: m.n_grains]
+    return {
+        "grains": m.n_grains,
+        "contact_slots": int(force.shape[1]),
+        "candidate_pairs": int(d.pair_count.numpy()[0]),
+        "touching_pairs": int((np.abs(force).sum(axis=2) > 0).sum() // 2),
+    }
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--grains", type=int, default=100000)
+    p.add_argument("--snapshot", help="profile this snapshot's packing instead of the lattice")
     p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--device", default="cuda", help="the kernel table needs CUDA; on the CPU only the JSON line means anything")
     args = p.parse_args()
     wp.init()
-    sim = lattice_sim(args.grains, "cuda")
+    if args.snapshot:
+        from warpdem.snapshot import load_compaction
+
+        sim = load_compaction(args.snapshot, args.device).sim
+    else:
+        sim = lattice_sim(args.grains, args.device)
+    sim.graphs = False
     sim.step(5)  # compile and warm up
     wp.synchronize()
     with wp.ScopedTimer(f"{args.steps} steps", cuda_filter=wp.TIMING_ALL, print=False, synchronize=True) as timer:
         sim.step(args.steps)
     print(f"{args.steps} steps of {sim.model.n_grains} grains: {timer.elapsed:.2f} ms")
     wp.timing_print(timer.timing_results)
+    if args.snapshot:
+        facts = packing_facts(sim)
+        facts["launched_s_per_step"] = seconds_per_step(sim, 100, graphs=False)
+        facts["replayed_s_per_step"] = seconds_per_step(sim, 100, graphs=True)
+        facts["device"] = wp.get_device(args.device).name
+        print(json.dumps(facts))
 
 
 if __name__ == "__main__":

@@ -27,8 +27,8 @@ Layout (SI units throughout; datasets are numpy arrays):
   uninterrupted one (device arrays, wall and platen tables, time steps, the breaker's random
   state and damage, each world's progress).
 
-``read_snapshot(path)`` returns a ``Snapshot``; ``resume_run(path, out_dir)`` continues the
-run (bit for bit on the device that wrote it).
+``read_snapshot(path)`` returns a ``Snapshot``; ``load_compaction(path)`` rebuilds the run as it
+stood; ``resume_run(path, out_dir)`` continues the run (bit for bit on the device that wrote it).
 """
 from __future__ import annotations
 
@@ -356,7 +356,6 @@ def resume_run(path, out_dir=None, device: str | None = None, progress=None,
     resume."""
     from .api import resolve_device, run_with_outputs
     from .results import write_run
-    from .sample import build_simulation
 
     path = Path(path)
     snap = read_snapshot(path)
@@ -367,17 +366,30 @@ def resume_run(path, out_dir=None, device: str | None = None, progress=None,
         snap = dataclasses.replace(snap, scenario=dataclasses.replace(snap.scenario, run=run))
     device = resolve_device(device or ("cuda" if snap.device.startswith("cuda") else "cpu"))
     start = time.perf_counter()
-    sim = build_simulation(snap.scenario, device)
-    with _open(path) as f:
-        compaction = _restore(f, sim, snap)
+    compaction = load_compaction(path, device, snap)
     result = run_with_outputs(compaction, out_dir, device, progress, start)
     wall = time.perf_counter() - start
     result.info["wall_time_s"] = wall
     result.info["resumed_from"] = {"snapshot": str(path), "step": snap.step}
-    result.simulation = sim
+    result.simulation = compaction.sim
     if out_dir is not None:
         write_run(out_dir, result, snap.scenario, str(wp.get_device(device)), wall)
     return result
+
+
+def load_compaction(path, device: str | None = None, snapshot: Snapshot | None = None) -> Compaction:
+    """The run a snapshot was taken from, rebuilt as it stood on ``device`` (default: the kind
+    of device that wrote it), ready to ``run()``; ``.sim`` is its Simulation. ``snapshot`` is
+    the file's ``read_snapshot``, where the caller has it already."""
+    from .api import resolve_device
+    from .sample import build_simulation
+
+    path = Path(path)
+    snap = read_snapshot(path) if snapshot is None else snapshot
+    device = resolve_device(device or ("cuda" if snap.device.startswith("cuda") else "cpu"))
+    sim = build_simulation(snap.scenario, device)
+    with _open(path) as f:
+        return _restore(f, sim, snap)
 
 
 def _restore(f: h5py.File, sim: Simulation, snap: Snapshot) -> Compaction:
