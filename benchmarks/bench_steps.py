@@ -83,7 +83,8 @@ def measure(n: int, device: str, steps: int, bandwidth: float | None) -> dict:
     contacts = (partners >= 0).sum(axis=1).mean()
     result = {
         "grains": n_real,
-        "array_bytes_per_grain": round(sum(sim.allocated_bytes().values()) / n_real),
+        # None for code older than Simulation.allocated_bytes (bench of an earlier checkout)
+        "array_bytes_per_grain": round(sum(sim.allocated_bytes().values()) / n_real) if hasattr(sim, "allocated_bytes") else None,
         "contacts_per_grain": round(float(contacts), 2),
         "seconds_per_step": seconds,
         "polyhedron_steps_per_s": n_real / seconds,

@@ -1,4 +1,6 @@
 """Free rigid-body motion of a non-spherical grain (CPU)."""
+import contextlib
+
 import numpy as np
 import pytest
 
@@ -78,6 +80,53 @@ def test_appended_grains_grow_storage_and_join_the_run():
     # resting on the floor: centre at about the bounding-sphere radius above it, at rest
     assert np.all(z > 0.2e-3) and np.all(z < 0.27e-3)
     assert np.abs(sim.velocities()[1:]).max() < 1e-4
+
+
+def test_added_shapes_extend_the_shape_table_as_a_rebuild_would():
+    """add_shapes appends the new shapes' rows to the host mirror and uploads it: the same table,
+    bit for bit, as one built from every shape at once, and the same time step."""
+    from warpdem.scene import shape_rows, shape_table
+    from warpdem.shapes import sand_grain_shape, sphere_shape
+    from warpdem.simulation import stable_time_step
+
+    sim = make_sim([(box_shape([1, 2, 3]), 1e-3, (0, 0, 2e-3), None, (0, 0, 0), (0, 0, 0))])
+    rng = np.random.default_rng(2)
+    new = [sand_grain_shape(rng) for _ in range(3)] + [sphere_shape(1)]
+    ids = sim.add_shapes(new[:2]) + sim.add_shapes(new[2:])
+    assert ids == [1, 2, 3, 4]
+    sim.add_grains(0, ids, 0.4e-3, [(2e-3 * k, 0, 2e-3) for k in range(1, 5)], [(0, 0, 0, 1)] * 4)
+    rebuilt = shape_table(sim.model.shapes, "cpu")
+    for name in ("point_start", "point_count", "points", "plane_start", "plane_count", "plane_normal", "plane_offset", "plane_hint"):
+        np.testing.assert_array_equal(getattr(sim.model.shape_table, name).numpy(), getattr(rebuilt, name).numpy(), err_msg=name)
+    np.testing.assert_array_equal(sim.model.shape_rows.lever_arms, shape_rows(sim.model.shapes).lever_arms)
+    np.testing.assert_array_equal(sim.dt, stable_time_step(sim.model, sim.dt_safety))
+
+
+def test_grain_changes_update_the_device_once_at_the_end():
+    """Inside ``grain_changes`` a replacement and an append leave the device grain table as it
+    was; at the end of the block it, the time step and the grid are updated once, to what the
+    changes made one by one give."""
+    from warpdem.shapes import sphere_shape
+
+    def changed(sim, deferred):
+        (sphere,) = sim.add_shapes([sphere_shape(1)])
+        table_before = sim.model.grain_table
+        with sim.grain_changes() if deferred else contextlib.nullcontext():
+            sim.replace_grains([0], sphere, 0.2e-3, [(0, 0, 1e-3)], [(0, 0, 0, 1)], [(0, 0, 0)], [(0, 0, 0)],
+                               (np.array([0]), np.array([0]), np.array([1])))
+            if deferred:
+                assert sim.model.grain_table is table_before
+            sim.add_grains(0, sphere, 0.2e-3, [(1e-3, 0, 1e-3)], [(0, 0, 0, 1)])
+            if deferred:
+                assert sim.model.grain_table is table_before
+        return sim
+
+    make = lambda: make_sim([(box_shape([1, 1, 1]), 1e-3, (0, 0, 2e-3), None, (0, 0, 0), (0, 0, 0))])
+    one_by_one, deferred = changed(make(), False), changed(make(), True)
+    np.testing.assert_array_equal(deferred.dt, one_by_one.dt)
+    for name in ("scale", "mass", "bound_radius", "shape"):
+        np.testing.assert_array_equal(getattr(deferred.model.grain_table, name).numpy(), getattr(one_by_one.model.grain_table, name).numpy())
+    assert deferred.model.max_bound_radius == one_by_one.model.max_bound_radius
 
 
 def test_allocated_bytes_count_the_state_arrays_and_follow_their_growth():

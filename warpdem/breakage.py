@@ -319,13 +319,14 @@ class Breaker:
         lineage = (g.original[parents].copy(), g.uid[parents].copy(), g.generation[parents] + 1)
         first, second = ([np.array([st[i][j] for st in states]) for i in range(4)] for j in (0, 1))
         # one fragment takes its parent's row, the other is appended to the parent's world
-        sim.replace_grains(parents, shape_ids[:, 0], 1.0, *first, lineage)
         new_rows = np.empty(len(parents), dtype=np.int64)
-        for world in np.unique(parent_worlds):
-            sel = parent_worlds == world
-            new_rows[sel] = sim.add_grains(
-                int(world), shape_ids[sel, 1], 1.0, *(a[sel] for a in second), tuple(x[sel] for x in lineage)
-            )
+        with sim.grain_changes():
+            sim.replace_grains(parents, shape_ids[:, 0], 1.0, *first, lineage)
+            for world in np.unique(parent_worlds):
+                sel = parent_worlds == world
+                new_rows[sel] = sim.add_grains(
+                    int(world), shape_ids[sel, 1], 1.0, *(a[sel] for a in second), tuple(x[sel] for x in lineage)
+                )
         self._new_strengths(sim, np.concatenate([parents, new_rows]))
         return [
             BreakageEvent(int(r), (int(nr),), int(w), float(stress[r]), float(threshold[r]))
@@ -369,13 +370,14 @@ class Breaker:
         first = np.array([j == 0 for _, j, _ in children])
         parent_worlds = g.world[rows].copy()
         child_worlds = parent_worlds[k_of]
-        sim.replace_grains(rows, shape[first], scale[first], centre[first], orientation[first], child_vel[first],
-                           omega[k_of][first], tuple(x[first] for x in lineage))
         appended = np.full(len(children), -1)
-        for world in np.unique(child_worlds[~first]):
-            sel = ~first & (child_worlds == world)
-            appended[sel] = sim.add_grains(int(world), shape[sel], scale[sel], centre[sel], orientation[sel], child_vel[sel],
-                                           omega[k_of][sel], tuple(x[sel] for x in lineage))
+        with sim.grain_changes():
+            sim.replace_grains(rows, shape[first], scale[first], centre[first], orientation[first], child_vel[first],
+                               omega[k_of][first], tuple(x[first] for x in lineage))
+            for world in np.unique(child_worlds[~first]):
+                sel = ~first & (child_worlds == world)
+                appended[sel] = sim.add_grains(int(world), shape[sel], scale[sel], centre[sel], orientation[sel], child_vel[sel],
+                                               omega[k_of][sel], tuple(x[sel] for x in lineage))
         self._new_strengths(sim, np.concatenate([rows, appended[~first]]))
         return [
             BreakageEvent(int(r), tuple(int(x) for x in appended[(k_of == k) & ~first]), int(w), float(stress[r]), float(threshold[r]))

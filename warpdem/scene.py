@@ -19,7 +19,7 @@ from warpdem.kernels.precision import scalar, vec3
 from warpdem.kernels.tables import WALL_CYLINDER, WALL_PLANE, GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
 from .shapes import Shape
-from .types import Container, GrainRows, MaterialParams, Model, allocate_data
+from .types import Container, GrainRows, MaterialParams, Model, ShapeRows, allocate_data
 
 # Wall rows of every world: the bottom plate and the platen first, then the side walls.
 BOTTOM_WALL = 0
@@ -101,10 +101,12 @@ class SceneBuilder:
         capacity = max(capacity or n, n)
         density = np.array([w.density_kg_m3 for w in self._worlds])[world]
         rows = grain_rows(self._shapes, world, shape_idx.astype(np.int32), scale, density)
+        shapes_rows = shape_rows(self._shapes)
         model = Model(
             device=device,
             shapes=list(self._shapes),
-            shape_table=shape_table(self._shapes, device),
+            shape_rows=shapes_rows,
+            shape_table=shape_table(shapes_rows, device),
             grain_rows=rows,
             grain_table=grain_table(rows, capacity, device),
             world_table=_world_table(self._worlds, device),
@@ -171,19 +173,29 @@ def _csr(parts):
     return starts, counts, np.concatenate(parts)
 
 
-def shape_table(shapes: list[Shape], device: str) -> ShapeTable:
-    t = ShapeTable()
+def shape_rows(shapes: list[Shape]) -> ShapeRows:
+    """The shape table's host rows of ``shapes``."""
     p_start, p_count, points = _csr([s.points for s in shapes])
     q_start, q_count, normals = _csr([s.plane_normals for s in shapes])
-    offsets = np.concatenate([s.plane_offsets for s in shapes])
-    t.point_start = wp.array(p_start, dtype=wp.int32, device=device)
-    t.point_count = wp.array(p_count, dtype=wp.int32, device=device)
-    t.points = wp.array(points, dtype=vec3, device=device)
-    t.plane_start = wp.array(q_start, dtype=wp.int32, device=device)
-    t.plane_count = wp.array(q_count, dtype=wp.int32, device=device)
-    t.plane_normal = wp.array(normals, dtype=vec3, device=device)
-    t.plane_offset = wp.array(offsets, dtype=scalar, device=device)
-    t.plane_hint = wp.array(np.concatenate([s.exit_planes for s in shapes]), dtype=wp.int32, device=device)
+    return ShapeRows(
+        point_start=p_start, point_count=p_count, points=points, plane_start=q_start, plane_count=q_count,
+        plane_normal=normals, plane_offset=np.concatenate([s.plane_offsets for s in shapes]),
+        plane_hint=np.concatenate([s.exit_planes for s in shapes]), lever_arms=np.array([s.lever_arms for s in shapes]).reshape(-1, 3),
+    )
+
+
+def shape_table(shapes: list[Shape] | ShapeRows, device: str) -> ShapeTable:
+    """Device shape table of ``shapes`` (or of their rows, ``shape_rows``)."""
+    rows = shapes if isinstance(shapes, ShapeRows) else shape_rows(shapes)
+    t = ShapeTable()
+    t.point_start = wp.array(rows.point_start, dtype=wp.int32, device=device)
+    t.point_count = wp.array(rows.point_count, dtype=wp.int32, device=device)
+    t.points = wp.array(rows.points, dtype=vec3, device=device)
+    t.plane_start = wp.array(rows.plane_start, dtype=wp.int32, device=device)
+    t.plane_count = wp.array(rows.plane_count, dtype=wp.int32, device=device)
+    t.plane_normal = wp.array(rows.plane_normal, dtype=vec3, device=device)
+    t.plane_offset = wp.array(rows.plane_offset, dtype=scalar, device=device)
+    t.plane_hint = wp.array(rows.plane_hint, dtype=wp.int32, device=device)
     return t
 
 

@@ -7,6 +7,7 @@ integration -> end of step (wall reactions, platen, clocks). Each world has its 
 from __future__ import annotations
 
 import dataclasses
+from contextlib import contextmanager
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,7 +17,7 @@ from warpdem.kernels import forces, integrate, platen
 from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
 from .scene import BOTTOM_WALL, PLATEN_WALL
-from .scene import grain_rows, grain_table, shape_table
+from .scene import grain_rows, grain_table, shape_rows, shape_table
 from .types import GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, grown, world_angular_momentum
 
 
@@ -68,7 +69,7 @@ def stable_time_step(model: Model, safety: float) -> np.ndarray:
     scale = np.array([m.density_scale for m in model.materials])[g.world]
     k = np.pi * g.equiv_radius * np.maximum(modulus_pw, 0.5 * modulus_pp)
     t_trans = np.sqrt(g.mass * scale / k)
-    arms = np.array([s.lever_arms for s in model.shapes])[g.shape] * g.scale[:, None]
+    arms = model.shape_rows.lever_arms[g.shape] * g.scale[:, None]
     t_rot = np.sqrt((g.inertia * scale[:, None] / (k[:, None] * arms**2)).min(axis=1))
     per_grain = safety * np.minimum(t_trans, t_rot)
     dt = np.full(model.n_worlds, np.inf)
@@ -89,6 +90,7 @@ class Simulation:
         self.dt_safety = dt_safety
         self.graphs = graphs
         self._graphs: dict[tuple[int, int], object] = {}  # (steps, parity of the first) -> recording
+        self._deferred_changes: int | None = None  # inside grain_changes(): grain-table changes not yet applied
         self.dt = stable_time_step(model, dt_safety)
         self._frozen = np.zeros(model.n_worlds, dtype=bool)
         self._upload_dt()
@@ -219,7 +221,8 @@ class Simulation:
         m = self.model
         first = len(m.shapes)
         m.shapes.extend(shapes)
-        m.shape_table = shape_table(m.shapes, m.device)
+        m.shape_rows = m.shape_rows.extended(shape_rows(shapes))
+        m.shape_table = shape_table(m.shape_rows, m.device)
         self._refresh_views()
         return list(range(first, len(m.shapes)))
 
@@ -300,8 +303,26 @@ class Simulation:
             table.count.assign(count)
         self._grains_changed()
 
+    @contextmanager
+    def grain_changes(self):
+        """Grains replaced and added inside the block update the device grain table, the grid
+        and the time step once, at its end (a check's cuts replace and append fragments)."""
+        outer = self._deferred_changes is None
+        if outer:
+            self._deferred_changes = 0
+        try:
+            yield
+        finally:
+            if outer:
+                pending, self._deferred_changes = self._deferred_changes, None
+                if pending:
+                    self._grains_changed()
+
     def _grains_changed(self) -> None:
         """After the host grain table changed: upload it, and update the grid and time step."""
+        if self._deferred_changes is not None:
+            self._deferred_changes += 1
+            return
         m = self.model
         m.max_bound_radius = float(m.grain_rows.bound_radius.max())
         m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
@@ -353,7 +374,7 @@ class Simulation:
 
         for part, obj in (("model", self.model), ("data", self.data)):
             for f in dataclasses.fields(obj):
-                if f.name != "shapes":  # host Shape objects; their device copy is shape_table
+                if f.name not in ("shapes", "shape_rows"):  # host mirrors of shape_table
                     add(f"{part}.{f.name}", getattr(obj, f.name))
         return out
 

@@ -51,7 +51,7 @@ from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COL
 from .geometry import Packing
 from .results import atomic_output, resolved_scenario, software_versions
 from .scenario import SCHEMA, WORLD_SECTIONS, Scenario, WorldConfig
-from .scene import grain_table, material_struct, shape_table
+from .scene import grain_table, material_struct, shape_rows, shape_table
 from .shapes import Shape
 from .simulation import IntervalReport, Simulation
 from .types import GRAIN_ROW_FIELDS, GrainRows, MaterialParams
@@ -410,7 +410,8 @@ def _restore_simulation(r: h5py.Group, sim: Simulation, snap: Snapshot) -> None:
     m, d = sim.model, sim.data
     g = snap.grains
     m.shapes = snap.shapes
-    m.shape_table = shape_table(m.shapes, m.device)
+    m.shape_rows = shape_rows(m.shapes)
+    m.shape_table = shape_table(m.shape_rows, m.device)
     m.grain_rows = GrainRows(world=g["world"], shape=g["shape"], scale=g["scale_m"], mass=g["mass_kg"], inertia=g["inertia_kg_m2"],
                              bound_radius=g["bound_radius_m"], equiv_radius=g["equiv_radius_m"], volume=g["volume_m3"],
                              uid=g["uid"], original=g["original"], parent=g["parent"], generation=g["generation"])

@@ -81,9 +81,40 @@ class GrainRows:
 
 
 @dataclass
+class ShapeRows:
+    """Host mirror of the shape table (numpy, shape units): every shape's sample points and
+    planes in flat ranges, as ``ShapeTable`` holds them, and the per-shape lever arms the time
+    step reads. Breakage adds fragment shapes thousands of times in a run: ``extended`` appends
+    their rows, where gathering every shape again would cost more with each cut."""
+
+    point_start: np.ndarray  # (S,) int32
+    point_count: np.ndarray
+    points: np.ndarray  # (sum of point counts, 3)
+    plane_start: np.ndarray
+    plane_count: np.ndarray
+    plane_normal: np.ndarray
+    plane_offset: np.ndarray
+    plane_hint: np.ndarray  # (S * DIRECTION_BINS,) int32, Shape.exit_planes
+    lever_arms: np.ndarray  # (S, 3) Shape.lever_arms
+
+    def extended(self, new: ShapeRows) -> ShapeRows:
+        """These rows followed by ``new``'s (the rows of shapes added after these)."""
+        def joined(name, shift=0):
+            return np.concatenate([getattr(self, name), getattr(new, name) + shift])
+
+        return ShapeRows(
+            point_start=joined("point_start", len(self.points)), point_count=joined("point_count"), points=joined("points"),
+            plane_start=joined("plane_start", len(self.plane_offset)), plane_count=joined("plane_count"),
+            plane_normal=joined("plane_normal"), plane_offset=joined("plane_offset"), plane_hint=joined("plane_hint"),
+            lever_arms=joined("lever_arms"),
+        )
+
+
+@dataclass
 class Model:
     device: str
     shapes: list[Shape]
+    shape_rows: ShapeRows
     shape_table: ShapeTable
     grain_rows: GrainRows
     grain_table: GrainTable
