@@ -129,6 +129,23 @@ def test_grain_changes_update_the_device_once_at_the_end():
     assert deferred.model.max_bound_radius == one_by_one.model.max_bound_radius
 
 
+def test_a_replaced_body_starts_without_contact_history():
+    """replace_grains drops the contact entries of the replaced row and its partners' entries
+    for it, in both contact tables; the other contacts keep theirs."""
+    shape = sphere_shape(1)
+    # three spheres in a row, each pressed into the next
+    sim = make_sim([(shape, 1e-3, (0.97e-3 * k, 0.0, 0.01), None, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) for k in range(3)])
+    sim.step(2)
+
+    def partners():
+        return [{int(p) for p in t.partner.numpy()[i, : t.count.numpy()[i]] if p >= 0} for t in sim.data.contacts for i in range(3)]
+
+    assert partners() == [{1}, {0, 2}, {1}] * 2
+    sim.replace_grains([2], 0, 1e-3, [(2 * 0.97e-3, 0.0, 0.01)], [(0, 0, 0, 1)], [(0, 0, 0)], [(0, 0, 0)],
+                       (np.array([2]), np.array([2]), np.array([1])))
+    assert partners() == [{1}, {0}, set()] * 2
+
+
 def test_allocated_bytes_count_the_state_arrays_and_follow_their_growth():
     """``Simulation.allocated_bytes``: per-grain arrays at the storage capacity, both contact
     tables at their slot count (partner int32, shear and rolling float64 vec3, count), and
