@@ -96,7 +96,7 @@ for job in "$@"; do
     cup_paper)
       # the paper's cup calibration run (1,425 grains, to 40 MPa) with breakage, quasi-static scalings
       python3 "$repo/benchmarks/run_timed.py" "$repo/scenarios/cup.toml" --out "$OUT/cup_paper" --device cuda --every 50000 \
-        "${scaled[@]}" --set breakage.enabled=true --set run.snapshots=false ;;
+        "${scaled[@]}" --set breakage.enabled=true --set run.snapshots=false --set run.max_wall_time_s="$wall" ;;
     groups_AB)
       # groups A and B as ten worlds of one state, against one of their runs alone (cup_paper)
       python3 "$repo/benchmarks/run_timed.py" "$repo/scenarios/groups_AB.toml" --out "$OUT/groups_AB" --device cuda --every 50000 \
