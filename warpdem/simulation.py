@@ -90,6 +90,7 @@ class Simulation:
         self.dt_safety = dt_safety
         self.graphs = graphs
         self._graphs: dict[tuple[int, int], object] = {}  # (steps, parity of the first) -> recording
+        self._launches: dict[int, list] = {}  # parity of the step -> its recorded kernel launches
         self._deferred_changes: int | None = None  # inside grain_changes(): grain-table changes not yet applied
         self.dt = stable_time_step(model, dt_safety)
         self._frozen = np.zeros(model.n_worlds, dtype=bool)
@@ -119,13 +120,24 @@ class Simulation:
             d.step += n
 
     def _launch_steps(self, first_step: int, n: int) -> None:
-        m, d = self.model, self.data
+        d = self.data
         for k in range(first_step, first_step + n):
-            read, write = d.contacts[k % 2], d.contacts[(k + 1) % 2]
             d.grid.build(self._grid_points, self._cell, groups=self._grid_groups)
-            _launch_contact_forces(m, d, read, write)
-            _launch_integrate(m, d)
-            _launch_end_step(m, d)
+            for launch in self._step_launches(k % 2):
+                launch.launch()
+
+    def _step_launches(self, parity: int) -> list:
+        """The kernel launches of a step that reads contact table ``parity``, packed once
+        (``wp.launch(record_cmd=True)``) and kept until an array changes. Packing the tables'
+        struct arguments costs about 0.15 ms a launch in Python (H200 host, profiled): a check
+        that recorded its graph again after each cut spent a fifth of a run doing it."""
+        launches = self._launches.get(parity)
+        if launches is None:
+            m, d = self.model, self.data
+            read, write = d.contacts[parity], d.contacts[1 - parity]
+            launches = [*_contact_force_launches(m, d, read, write), _integrate_launch(m, d), _end_step_launch(m, d)]
+            self._launches[parity] = launches
+        return launches
 
     def report(self) -> IntervalReport:
         """Means since the last report; resets the sums."""
@@ -345,6 +357,7 @@ class Simulation:
         """After arrays were replaced: the grid's views of them, the pair list sized to the
         contact table, and no recording of the old ones."""
         self._graphs.clear()
+        self._launches.clear()
         d = self.data
         if d.pair_list.size != d.contacts[0].partner.size:
             d.pair_list = wp.zeros(d.contacts[0].partner.size, dtype=wp.int32, device=self.model.device)
@@ -477,16 +490,17 @@ def _assign_rows(array: wp.array, rows, values) -> None:
     array.assign(host)
 
 
-def _launch_contact_forces(m: Model, d: Data, read, write) -> None:
+def _contact_force_launches(m: Model, d: Data, read, write) -> list:
     n, slots = m.n_grains, write.partner.shape[1]
-    wp.launch(forces.clear_pair_list, dim=1, outputs=[d.pair_count])
-    wp.launch(
+    clear = wp.launch(forces.clear_pair_list, dim=1, outputs=[d.pair_count], record_cmd=True)
+    candidates = wp.launch(
         forces.find_candidates,
         dim=n,
         inputs=[m.grain_table, d.grid.id, m.max_bound_radius, d.pos],
         outputs=[write.partner, write.count, d.pair_list, d.pair_count, d.overflow],
+        record_cmd=True,
     )
-    wp.launch(
+    pairs = wp.launch(
         forces.pair_contacts,
         dim=n * slots,  # the list's capacity: threads past its length return at once
         inputs=[
@@ -494,8 +508,9 @@ def _launch_contact_forces(m: Model, d: Data, read, write) -> None:
             read.partner, read.shear, read.roll, read.count, write.count, d.pair_list, d.pair_count, write.partner,
         ],
         outputs=[write.shear, write.roll, d.contact_force, d.contact_torque, d.contact_point],
+        record_cmd=True,
     )
-    wp.launch(
+    sums = wp.launch(
         forces.sum_forces,
         dim=n,
         inputs=[
@@ -503,24 +518,28 @@ def _launch_contact_forces(m: Model, d: Data, read, write) -> None:
             write.partner, write.count, d.contact_force, d.contact_torque, d.contact_point, d.wall_shear, d.wall_roll,
         ],
         outputs=[d.force, d.torque, d.max_force, d.max_force_point, d.max_force_direction, d.grain_stress, d.wall_force],
+        record_cmd=True,
     )
+    return [clear, candidates, pairs, sums]
 
 
-def _launch_integrate(m: Model, d: Data) -> None:
-    wp.launch(
+def _integrate_launch(m: Model, d: Data):
+    return wp.launch(
         integrate.integrate,
         dim=m.n_grains,
         inputs=[m.grain_table, m.world_table, d.force, d.torque, d.pos, d.vel, d.quat, d.angular_momentum],
         outputs=[d.omega, d.world_kinetic],
+        record_cmd=True,
     )
 
 
-def _launch_end_step(m: Model, d: Data) -> None:
-    wp.launch(
+def _end_step_launch(m: Model, d: Data):
+    return wp.launch(
         platen.end_step,
         dim=m.n_worlds,
         inputs=[m.world_table, m.platen_table, m.wall_table, d.wall_force, d.world_kinetic],
         outputs=[d.platen_force_sum, d.bottom_force_sum, d.sample_count, d.kinetic_last, d.wall_force_last, d.time],
+        record_cmd=True,
     )
 
 
