@@ -34,11 +34,13 @@ def packing_facts(sim) -> dict:
     last step."""
     m, d = sim.model, sim.data
     force = d.contact_force.numpy()[: m.n_grains]
+    count = d.contacts[d.step % 2].count.numpy()[: m.n_grains]  # the table the last step wrote
+    in_row = np.arange(force.shape[1])[None, :] < count[:, None]  # slots past a row's count are stale
     return {
         "grains": m.n_grains,
         "contact_slots": int(force.shape[1]),
         "candidate_pairs": int(d.pair_count.numpy()[0]),
-        "touching_pairs": int((np.abs(force).sum(axis=2) > 0).sum() // 2),
+        "touching_pairs": int(((np.abs(force).sum(axis=2) > 0) & in_row).sum() // 2),
     }
 
 

@@ -1,13 +1,14 @@
 """Contact forces in three launches: candidates, pair contacts, per-grain sums.
 
-1. ``find_candidates`` (one thread per grain): hash-grid query, bounding-sphere test; the
-   candidates go into the grain's row of the contact table being written, and each pair whose
+1. ``find_candidates`` (one thread per grain): hash-grid query, bounding-sphere test, then
+   each grain's body-frame box against the other's bounding sphere; the candidates go into
+   the grain's row of the contact table being written, and each pair whose
    partner has the higher index is appended to the step's pair list (``clear_pair_list``
    empties it first).
 2. ``pair_contacts`` (one thread per listed pair): narrow phase and PFC linear law with the
    tangential history found in the lower-index grain's row of the previous table. A pair is
    evaluated once and written into both grains' rows (the higher-index grain's slot for it is
-   found in that grain's candidate list: the bounding-sphere test is symmetric); each row keeps
+   found in that grain's candidate list: the candidate tests are symmetric); each row keeps
    its own copy. The list keeps every GPU thread of a warp busy: with one thread per (grain,
    slot), most of a warp's threads had an empty slot or the pair's other half. Its order
    varies between runs on a GPU, but each pair writes only its own slots, so results do not.
@@ -22,7 +23,7 @@ world must not depend on the grid's cell size or on the other worlds sharing the
 """
 import warp as wp
 
-from .narrow_phase import polyhedron_contact, wall_contact
+from .narrow_phase import polyhedron_contact, sphere_meets_box, wall_contact
 from .precision import mat33, quat, scalar, vec3
 from .tables import GrainTable, Material, ShapeTable, WallTable, WorldTable
 
@@ -114,11 +115,13 @@ def clear_pair_list(
 @wp.kernel
 def find_candidates(
     # Model:
+    shapes: ShapeTable,
     grains: GrainTable,
     grid: wp.uint64,
     max_bound_radius: scalar,
     # Data in:
     pos_in: wp.array(dtype=vec3),
+    quat_in: wp.array(dtype=quat),
     # Data out:
     partner_out: wp.array2d(dtype=wp.int32),
     partner_count_out: wp.array(dtype=wp.int32),
@@ -130,13 +133,23 @@ def find_candidates(
     world = grains.world[i]
     x_i = pos_in[i]
     r_i = grains.bound_radius[i]
+    rot_i = wp.quat_to_matrix(quat_in[i])
     capacity = partner_out.shape[1]
     n = int(0)
     for j in wp.hash_grid_query(grid, x_i, r_i + max_bound_radius, world):
         if j == i:
             continue
         r_j = grains.bound_radius[j]
-        if wp.length_sq(pos_in[j] - x_i) >= (r_i + r_j) * (r_i + r_j):
+        x_j = pos_in[j]
+        if wp.length_sq(x_j - x_i) >= (r_i + r_j) * (r_i + r_j):
+            continue
+        # Bounding spheres of elongated grains and fragments overlap far more often than the
+        # grains: in the coarse sand at 50 MPa, 121,000 pairs for 33,000 contacts. Each grain's
+        # body-frame box against the other's sphere rejects a third of them before the narrow
+        # phase; the pairs kept, and their order in the rows, are unchanged.
+        if not sphere_meets_box(shapes, grains.shape[i], grains.scale[i], x_i, rot_i, x_j, r_j):
+            continue
+        if not sphere_meets_box(shapes, grains.shape[j], grains.scale[j], x_j, wp.quat_to_matrix(quat_in[j]), x_i, r_i):
             continue
         if n < capacity:
             partner_out[i, n] = j

@@ -51,6 +51,18 @@ def direction_bin(p: vec3) -> int:
 
 
 @wp.func
+def sphere_meets_box(shapes: ShapeTable, shape: int, scale: scalar, x: vec3, rot: mat33, centre: vec3, radius: scalar) -> bool:
+    """Whether a sphere (``centre`` m, ``radius`` m) reaches the body-frame box about a grain
+    (``shape``, ``scale`` m per unit, at ``x`` with rotation ``rot``). A grain is inside its box
+    and another grain inside its bounding sphere, so False proves the two apart."""
+    local = wp.transpose(rot) * (centre - x)
+    low = shapes.box_low[shape] * scale
+    high = shapes.box_high[shape] * scale
+    nearest = vec3(wp.clamp(local[0], low[0], high[0]), wp.clamp(local[1], low[1], high[1]), wp.clamp(local[2], low[2], high[2]))
+    return wp.length_sq(local - nearest) <= radius * radius
+
+
+@wp.func
 def points_against_planes(
     shapes: ShapeTable,
     shape_a: int,

@@ -49,6 +49,8 @@ class ShapeTable:
     plane_count: wp.array(dtype=wp.int32)
     plane_normal: wp.array(dtype=vec3)  # outward unit normals
     plane_offset: wp.array(dtype=scalar)  # inside: dot(normal, p) <= offset
+    box_low: wp.array(dtype=vec3)  # [shape] lower corner of the body-frame box about the polyhedron
+    box_high: wp.array(dtype=vec3)  # [shape] upper corner
     # [shape * DIRECTION_BINS + bin]: index within the shape of the plane through which the ray
     # from the centroid along the bin's central direction leaves the polyhedron
     plane_hint: wp.array(dtype=wp.int32)

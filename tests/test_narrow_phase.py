@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from warpdem.kernels.narrow_phase import direction_bin, polyhedron_contact
+from warpdem.kernels.narrow_phase import direction_bin, polyhedron_contact, sphere_meets_box
 from warpdem.kernels.precision import quat, scalar, vec3
 from warpdem.kernels.tables import DIRECTION_BINS, ShapeTable
 from warpdem.packing import random_orientations
@@ -96,14 +96,11 @@ def _reference_contact(shape_a, s_a, x_a, q_a, shape_b, s_b, x_b, q_b):
     return depth, normal, point
 
 
-@pytest.mark.parametrize("device", DEVICES)
-def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs(device):
-    """Deepest penetrating sample point, its plane's normal and the depth-weighted contact
-    point, as the module docstring defines them, for 400 pairs of irregular grains in random
-    poses overlapping by up to a tenth of a diameter; equal to 1e-12 relative."""
-    rng = np.random.default_rng(11)
+def _random_pairs(pairs: int, rng):
+    """Pairs (grains 2i, 2i+1) of irregular grains and icospheres of 0.5-1 mm in random poses,
+    from apart to overlapping by a quarter of a diameter: (shapes, shape index, scale m/unit,
+    bounding radius m, position m, orientation)."""
     shapes = [sand_grain_shape(rng, elongation=0.7, flatness=0.6, angularity=a) for a in (0.2, 0.5, 0.8)] + [sphere_shape(1)]
-    pairs = 400
     shape = rng.integers(0, len(shapes), size=2 * pairs).astype(np.int32)
     diameter = rng.uniform(0.5e-3, 1.0e-3, size=2 * pairs)
     scale = diameter / np.array([shapes[k].equivalent_diameter for k in shape])
@@ -115,6 +112,16 @@ def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs(dev
     pos[1::2] = direction * gap[:, None]
     pos += rng.uniform(-5e-3, 5e-3, size=(pairs, 1, 3)).repeat(2, axis=1).reshape(-1, 3)
     orientation = random_orientations(2 * pairs, rng)
+    return shapes, shape, scale, reach, pos, orientation
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs(device):
+    """Deepest penetrating sample point, its plane's normal and the depth-weighted contact
+    point, as the module docstring defines them, for 400 pairs of irregular grains in random
+    poses overlapping by up to a tenth of a diameter; equal to 1e-12 relative."""
+    pairs = 400
+    shapes, shape, scale, reach, pos, orientation = _random_pairs(pairs, np.random.default_rng(11))
 
     table = shape_table(shapes, device)
     depth = wp.zeros(pairs, dtype=scalar, device=device)
@@ -139,3 +146,43 @@ def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs(dev
         np.testing.assert_allclose(normal[i], ref_normal, atol=1e-12)
         np.testing.assert_allclose(point[i], ref_point, rtol=0, atol=1e-12 * np.abs(ref_point).max())
     assert 100 < touching < pairs  # both touching and separate pairs were tested
+
+
+@wp.kernel
+def _box_tests(
+    shapes: ShapeTable,
+    shape: wp.array(dtype=wp.int32),
+    scale: wp.array(dtype=scalar),
+    reach: wp.array(dtype=scalar),
+    pos: wp.array(dtype=vec3),
+    orientation: wp.array(dtype=quat),
+    kept_out: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    a = 2 * i
+    b = 2 * i + 1
+    box_a = sphere_meets_box(shapes, shape[a], scale[a], pos[a], wp.quat_to_matrix(orientation[a]), pos[b], reach[b])
+    box_b = sphere_meets_box(shapes, shape[b], scale[b], pos[b], wp.quat_to_matrix(orientation[b]), pos[a], reach[a])
+    kept_out[i] = wp.where(box_a and box_b, 1, 0)
+
+
+def test_box_against_sphere_never_rejects_a_touching_pair():
+    """find_candidates' test (each grain's body-frame box against the other's bounding sphere)
+    keeps every pair that touches by the definition, in 2,000 random pairs, and rejects some
+    that do not (else it would filter nothing)."""
+    pairs = 2000
+    shapes, shape, scale, reach, pos, orientation = _random_pairs(pairs, np.random.default_rng(12))
+    kept = wp.zeros(pairs, dtype=wp.int32, device="cpu")
+    arrays = [wp.array(values, dtype=dtype, device="cpu") for values, dtype in
+              ((shape, wp.int32), (scale, scalar), (reach, scalar), (pos, vec3), (orientation, quat))]
+    wp.launch(_box_tests, dim=pairs, inputs=[shape_table(shapes, "cpu"), *arrays], outputs=[kept], device="cpu")
+    kept = kept.numpy().astype(bool)
+    touching = np.array([
+        _reference_contact(shapes[shape[2 * i]], scale[2 * i], pos[2 * i], orientation[2 * i],
+                           shapes[shape[2 * i + 1]], scale[2 * i + 1], pos[2 * i + 1], orientation[2 * i + 1])[0] > 0.0
+        for i in range(pairs)
+    ])
+    spheres_overlap = np.linalg.norm(pos[0::2] - pos[1::2], axis=1) < reach[0::2] + reach[1::2]
+    assert touching.sum() > 200
+    assert np.all(kept[touching])
+    assert (~kept & spheres_overlap & ~touching).sum() > 50

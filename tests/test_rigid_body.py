@@ -146,6 +146,24 @@ def test_a_replaced_body_starts_without_contact_history():
     assert partners() == [{1}, {0}, set()] * 2
 
 
+def test_contact_slots_widen_before_a_row_fills_and_after_it_overflows():
+    """A sphere pressed by its 6 lattice neighbours holds 6 candidates: 6 of 8 slots is within
+    the fill limit, 6 of 7 is past it and widens the table to 14 with nothing dropped, and 6 of
+    4 overflows and widens it to 8."""
+    shape = sphere_shape(1)
+    offsets = [(0, 0, 0)] + [tuple(s * 0.97e-3 * (k == a) for k in range(3)) for a in range(3) for s in (-1, 1)]
+
+    def after_a_step(slots):
+        sim = make_sim([(shape, 1e-3, (x, y, 0.01 + z), None, (0, 0, 0), (0, 0, 0)) for x, y, z in offsets], contact_slots=slots)
+        sim.step(1)
+        return sim, sim.contact_overflow(), sim.ensure_contact_slots(), sim.data.contacts[0].partner.shape[1]
+
+    assert after_a_step(8)[1:] == (0, False, 8)
+    assert after_a_step(7)[1:] == (0, True, 14)
+    sim, overflow, grew, slots = after_a_step(4)
+    assert overflow > 0 and grew and slots == 8 and sim.contact_overflow() == 0
+
+
 def test_allocated_bytes_count_the_state_arrays_and_follow_their_growth():
     """``Simulation.allocated_bytes``: per-grain arrays at the storage capacity, both contact
     tables at their slot count (partner int32, shear and rolling float64 vec3, count), and

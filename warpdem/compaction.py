@@ -170,8 +170,7 @@ class Compaction:
                 _stop_all(sim, states, f"wall time limit of {wall_limit:g} s")
                 break
             sim.step(check)
-            if sim.contact_overflow():
-                sim.grow_contact_slots()
+            sim.ensure_contact_slots()
             rep = sim.report()
             if any(s.phase == LOAD for s in states):
                 self.breaker.check(sim, worlds=[w for w, s in enumerate(states) if s.phase == LOAD])

@@ -47,7 +47,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "seed": Field(int, 1, low=0, doc="random seed of the packing"),
         "check_interval": Field(int, 100, low=1, doc="steps between host checks (records, breakage)"),
         "dt_safety": Field(float, 0.2, positive=True, high=1.0, doc="time step as a fraction of the critical one"),
-        "contact_slots": Field(int, 32, low=4, doc="candidate neighbours kept per grain (grows if exceeded)"),
+        "contact_slots": Field(int, 32, low=4, doc="candidate neighbours kept per grain (doubled at a check when a row is over 3/4 full)"),
         "max_wall_time_s": Field(float, 0.0, low=0.0, doc="stop every world after this wall time, keeping its records (0 = no limit)"),
         "pore_voxel_size_mm": Field(float, 0.0, low=0.0, doc="pore network (pores.csv) at every recorded level, voxelised at this size (0 = none)"),
         "pore_permeability": Field(bool, True, doc="with the pore network, its Stokes permeability along z (the slow part)"),

@@ -180,7 +180,9 @@ def shape_rows(shapes: list[Shape]) -> ShapeRows:
     return ShapeRows(
         point_start=p_start, point_count=p_count, points=points, plane_start=q_start, plane_count=q_count,
         plane_normal=normals, plane_offset=np.concatenate([s.plane_offsets for s in shapes]),
-        plane_hint=np.concatenate([s.exit_planes for s in shapes]), lever_arms=np.array([s.lever_arms for s in shapes]).reshape(-1, 3),
+        plane_hint=np.concatenate([s.exit_planes for s in shapes]),
+        box_low=np.array([s.box[0] for s in shapes]).reshape(-1, 3), box_high=np.array([s.box[1] for s in shapes]).reshape(-1, 3),
+        lever_arms=np.array([s.lever_arms for s in shapes]).reshape(-1, 3),
     )
 
 
@@ -196,6 +198,8 @@ def shape_table(shapes: list[Shape] | ShapeRows, device: str) -> ShapeTable:
     t.plane_normal = wp.array(rows.plane_normal, dtype=vec3, device=device)
     t.plane_offset = wp.array(rows.plane_offset, dtype=scalar, device=device)
     t.plane_hint = wp.array(rows.plane_hint, dtype=wp.int32, device=device)
+    t.box_low = wp.array(rows.box_low, dtype=vec3, device=device)
+    t.box_high = wp.array(rows.box_high, dtype=vec3, device=device)
     return t
 
 

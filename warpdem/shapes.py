@@ -43,6 +43,13 @@ class Shape:
             ray_length = np.where(cos > 0.0, self.plane_offsets[:, None] / np.where(cos > 0.0, cos, 1.0), np.inf)
         return np.argmin(ray_length, axis=0).astype(np.int32)
 
+    @cached_property
+    def box(self) -> tuple[np.ndarray, np.ndarray]:
+        """(low, high) corners (3,) of the box about the shape in its body frame, widened by 1e-9
+        of its size so that rounding never puts a point of the shape outside (shape units)."""
+        margin = 1e-9 * np.abs(self.vertices).max()
+        return self.vertices.min(axis=0) - margin, self.vertices.max(axis=0) + margin
+
     # bound_radius and lever_arms are cached: the breaker and the time step read them for every
     # grain's shape after each cut, thousands of fragment shapes in a long run.
     @cached_property

@@ -81,6 +81,12 @@ def stable_time_step(model: Model, safety: float) -> np.ndarray:
 DEVICE_TABLES = tuple(t.cls for t in (ShapeTable, GrainTable, WorldTable, WallTable, PlatenTable))
 
 
+# A check widens the contact table when a row is fuller than this, before it overflows. In the
+# tiny cup with fragments, runs that differed only in their candidate counts stayed bit-identical
+# until one of them overflowed, which dropped candidates for up to a check interval.
+SLOT_FILL_LIMIT = 0.75
+
+
 class Simulation:
     """Steps a Model/Data pair; per-world controls for gravity, platen and freezing."""
 
@@ -463,6 +469,18 @@ class Simulation:
         """Contacts found since the last growth that did not fit a grain's contact list."""
         return int(self.data.overflow.numpy()[0])
 
+    def ensure_contact_slots(self) -> bool:
+        """Double the contact slots if a row overflowed since the last growth, or if the fullest
+        row holds more than SLOT_FILL_LIMIT of them; True if they grew. Called at every check:
+        a row past its end drops candidates, possibly contacts, until the table is widened."""
+        d = self.data
+        slots = d.contacts[0].partner.shape[1]
+        fullest = max(int(t.count.numpy()[: self.model.n_grains].max(initial=0)) for t in d.contacts)
+        if self.contact_overflow() or fullest > SLOT_FILL_LIMIT * slots:
+            self.grow_contact_slots()
+            return True
+        return False
+
     def grow_contact_slots(self) -> None:
         """Double the contacts kept per grain, keeping every stored history."""
         d = self.data
@@ -496,7 +514,7 @@ def _contact_force_launches(m: Model, d: Data, read, write) -> list:
     candidates = wp.launch(
         forces.find_candidates,
         dim=n,
-        inputs=[m.grain_table, d.grid.id, m.max_bound_radius, d.pos],
+        inputs=[m.shape_table, m.grain_table, d.grid.id, m.max_bound_radius, d.pos, d.quat],
         outputs=[write.partner, write.count, d.pair_list, d.pair_count, d.overflow],
         record_cmd=True,
     )

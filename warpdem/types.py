@@ -95,6 +95,8 @@ class ShapeRows:
     plane_normal: np.ndarray
     plane_offset: np.ndarray
     plane_hint: np.ndarray  # (S * DIRECTION_BINS,) int32, Shape.exit_planes
+    box_low: np.ndarray  # (S, 3) Shape.box
+    box_high: np.ndarray
     lever_arms: np.ndarray  # (S, 3) Shape.lever_arms
 
     def extended(self, new: ShapeRows) -> ShapeRows:
@@ -106,7 +108,7 @@ class ShapeRows:
             point_start=joined("point_start", len(self.points)), point_count=joined("point_count"), points=joined("points"),
             plane_start=joined("plane_start", len(self.plane_offset)), plane_count=joined("plane_count"),
             plane_normal=joined("plane_normal"), plane_offset=joined("plane_offset"), plane_hint=joined("plane_hint"),
-            lever_arms=joined("lever_arms"),
+            box_low=joined("box_low"), box_high=joined("box_high"), lever_arms=joined("lever_arms"),
         )
 
 
