@@ -33,6 +33,7 @@ def _contacts(
     depth_out: wp.array(dtype=scalar),
     normal_out: wp.array(dtype=vec3),
     point_out: wp.array(dtype=vec3),
+    kept_out: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
     a = 2 * i
@@ -43,6 +44,20 @@ def _contacts(
     depth_out[i] = depth
     normal_out[i] = normal
     point_out[i] = point
+    # find_candidates' box test, both ways
+    box_a = sphere_meets_box(shapes, shape[a], scale[a], pos[a], wp.quat_to_matrix(orientation[a]), pos[b], reach[b])
+    box_b = sphere_meets_box(shapes, shape[b], scale[b], pos[b], wp.quat_to_matrix(orientation[b]), pos[a], reach[a])
+    kept_out[i] = wp.where(box_a and box_b, 1, 0)
+
+
+def _evaluate(shapes, shape, scale, reach, pos, orientation, device):
+    """The kernels' (depth, normal, point, kept by the box test) of each pair (grains 2i, 2i+1)."""
+    pairs = len(shape) // 2
+    outputs = [wp.zeros(pairs, dtype=dtype, device=device) for dtype in (scalar, vec3, vec3, wp.int32)]
+    arrays = [wp.array(values, dtype=dtype, device=device) for values, dtype in
+              ((shape, wp.int32), (scale, scalar), (reach, scalar), (pos, vec3), (orientation, quat))]
+    wp.launch(_contacts, dim=pairs, inputs=[shape_table(shapes, device), *arrays], outputs=outputs, device=device)
+    return [a.numpy() for a in outputs]
 
 
 def test_each_bin_centre_falls_in_its_own_bin():
@@ -119,19 +134,11 @@ def _random_pairs(pairs: int, rng):
 def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs(device):
     """Deepest penetrating sample point, its plane's normal and the depth-weighted contact
     point, as the module docstring defines them, for 400 pairs of irregular grains in random
-    poses overlapping by up to a tenth of a diameter; equal to 1e-12 relative."""
+    poses (``_random_pairs``); equal to 1e-12 relative."""
     pairs = 400
     shapes, shape, scale, reach, pos, orientation = _random_pairs(pairs, np.random.default_rng(11))
 
-    table = shape_table(shapes, device)
-    depth = wp.zeros(pairs, dtype=scalar, device=device)
-    normal = wp.zeros(pairs, dtype=vec3, device=device)
-    point = wp.zeros(pairs, dtype=vec3, device=device)
-    arrays = [wp.array(values, dtype=dtype, device=device) for values, dtype in
-              ((shape, wp.int32), (scale, scalar), (reach, scalar), (pos, vec3), (orientation, quat))]
-    wp.launch(_contacts, dim=pairs, inputs=[table, *arrays], outputs=[depth, normal, point], device=device)
-
-    depth, normal, point = depth.numpy(), normal.numpy(), point.numpy()
+    depth, normal, point, _ = _evaluate(shapes, shape, scale, reach, pos, orientation, device)
     touching = 0
     for i in range(pairs):
         a, b = 2 * i, 2 * i + 1
@@ -148,35 +155,13 @@ def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs(dev
     assert 100 < touching < pairs  # both touching and separate pairs were tested
 
 
-@wp.kernel
-def _box_tests(
-    shapes: ShapeTable,
-    shape: wp.array(dtype=wp.int32),
-    scale: wp.array(dtype=scalar),
-    reach: wp.array(dtype=scalar),
-    pos: wp.array(dtype=vec3),
-    orientation: wp.array(dtype=quat),
-    kept_out: wp.array(dtype=wp.int32),
-):
-    i = wp.tid()
-    a = 2 * i
-    b = 2 * i + 1
-    box_a = sphere_meets_box(shapes, shape[a], scale[a], pos[a], wp.quat_to_matrix(orientation[a]), pos[b], reach[b])
-    box_b = sphere_meets_box(shapes, shape[b], scale[b], pos[b], wp.quat_to_matrix(orientation[b]), pos[a], reach[a])
-    kept_out[i] = wp.where(box_a and box_b, 1, 0)
-
-
 def test_box_against_sphere_never_rejects_a_touching_pair():
     """find_candidates' test (each grain's body-frame box against the other's bounding sphere)
     keeps every pair that touches by the definition, in 2,000 random pairs, and rejects some
     that do not (else it would filter nothing)."""
     pairs = 2000
     shapes, shape, scale, reach, pos, orientation = _random_pairs(pairs, np.random.default_rng(12))
-    kept = wp.zeros(pairs, dtype=wp.int32, device="cpu")
-    arrays = [wp.array(values, dtype=dtype, device="cpu") for values, dtype in
-              ((shape, wp.int32), (scale, scalar), (reach, scalar), (pos, vec3), (orientation, quat))]
-    wp.launch(_box_tests, dim=pairs, inputs=[shape_table(shapes, "cpu"), *arrays], outputs=[kept], device="cpu")
-    kept = kept.numpy().astype(bool)
+    kept = _evaluate(shapes, shape, scale, reach, pos, orientation, "cpu")[3].astype(bool)
     touching = np.array([
         _reference_contact(shapes[shape[2 * i]], scale[2 * i], pos[2 * i], orientation[2 * i],
                            shapes[shape[2 * i + 1]], scale[2 * i + 1], pos[2 * i + 1], orientation[2 * i + 1])[0] > 0.0
