@@ -96,7 +96,8 @@ def test_added_shapes_extend_the_shape_table_as_a_rebuild_would():
     assert ids == [1, 2, 3, 4]
     sim.add_grains(0, ids, 0.4e-3, [(2e-3 * k, 0, 2e-3) for k in range(1, 5)], [(0, 0, 0, 1)] * 4)
     rebuilt = shape_table(sim.model.shapes, "cpu")
-    for name in ("point_start", "point_count", "points", "plane_start", "plane_count", "plane_normal", "plane_offset", "plane_hint"):
+    for name in ("point_start", "point_count", "points", "plane_start", "plane_count", "plane_normal", "plane_offset", "plane_hint",
+                 "box_low", "box_high"):
         np.testing.assert_array_equal(getattr(sim.model.shape_table, name).numpy(), getattr(rebuilt, name).numpy(), err_msg=name)
     np.testing.assert_array_equal(sim.model.shape_rows.lever_arms, shape_rows(sim.model.shapes).lever_arms)
     np.testing.assert_array_equal(sim.dt, stable_time_step(sim.model, sim.dt_safety))
