@@ -6,7 +6,8 @@
 # coarse_sand: the paper's coarse-sand run, kept on the machine and resumed by a second call if WALL
 #   stopped it; coarse_sand_fetch returns its tables and snapshots, 8 files a call, for `warpdem pores` here.
 # graphs: the CI cup with recorded-graph replay off and on ([run] graphs), timed, curves compared.
-# bench: bench_steps.py on this checkout and on BEFORE (other checkouts), SIZES grains; profile: per kernel.
+# bench: bench_steps.py on this checkout and on BEFORE (other checkouts), SIZES grains; profile: per kernel;
+#   profile_snapshot: per kernel on a snapshot's packing (SNAPSHOT, default the newest coarse-sand one), with BEFORE.
 # cup_paper, groups_AB: the paper's cup with breakage alone, and groups A and B as one state.
 # Groups A and B run with the CI cup's quasi-static scalings (density x100, deposition under 20 g),
 # given as overrides so the scenario files stay the paper's; run.json records them.
@@ -70,18 +71,19 @@ for job in "$@"; do
           split -b 15M -d "$f" "$cs/parts/$name.part"
         fi
       done
-      n=0; bytes=0
+      n=0; bytes=0; wanted=0; done=0
       for f in "$cs"/*.csv "$cs"/run.json "$cs"/*.pstats "$cs"/snapshots/step_*.h5 "$cs"/parts/*; do
         [ -e "$f" ] || continue
         name=$(basename "$f")
-        [ -e "$cs/fetched/$name" ] && continue
         size=$(stat -c %s "$f")
         [ "$size" -gt $((15 * 1024 * 1024)) ] && continue  # comes in parts
-        if [ $n -ge 8 ] || [ $((bytes + size)) -gt $((60 * 1024 * 1024)) ]; then break; fi
+        wanted=$((wanted + 1))
+        if [ -e "$cs/fetched/$name" ]; then done=$((done + 1)); continue; fi
+        if [ $n -ge 8 ] || [ $((bytes + size)) -gt $((60 * 1024 * 1024)) ]; then continue; fi
         cp "$f" "$OUT/coarse_sand/" && touch "$cs/fetched/$name"
-        n=$((n + 1)); bytes=$((bytes + size))
+        n=$((n + 1)); bytes=$((bytes + size)); done=$((done + 1))
       done
-      echo "fetched $(ls "$cs/fetched" | wc -l) files; $(ls "$cs"/*.csv "$cs"/run.json "$cs"/*.pstats "$cs"/snapshots/step_*.h5 "$cs"/parts/* 2>/dev/null | wc -l) listed (whole or in parts)" ;;
+      echo "fetched $done of $wanted files (a file over 15 MiB counts as its parts); call again until they are equal" ;;
     bench)
       # polyhedron-steps per second, memory per grain and bandwidth-floor ratio (bench_steps.py) of
       # this checkout and, where BEFORE names other checkouts (space-separated), of those, in one call on one card
@@ -93,6 +95,17 @@ for job in "$@"; do
     profile)
       # kernel by kernel, 10 steps of 1e5 grains (profile_step.py)
       python3 "$repo/benchmarks/profile_step.py" --grains 100000 ;;
+    profile_snapshot)
+      # a real packing, kernel by kernel and seconds per step launched and replayed (profile_step.py
+      # --snapshot), for this checkout and the BEFORE checkouts, in one call: SNAPSHOT, default the
+      # newest coarse-sand snapshot on the machine
+      snaps=("$cs"/snapshots/step_*.h5)
+      snapshot=${SNAPSHOT:-${snaps[-1]}}
+      for tree in "$repo" ${BEFORE:-}; do
+        rm -rf /tmp/bench_pkg && mkdir -p /tmp/bench_pkg && cp -r "$tree/warpdem" /tmp/bench_pkg/ && cp -r "$tree/kernels" /tmp/bench_pkg/warpdem/kernels
+        echo "code: $tree, snapshot: $snapshot"
+        (cd "$repo/benchmarks" && PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 profile_step.py --snapshot "$snapshot")
+      done ;;
     cup_paper)
       # the paper's cup calibration run (1,425 grains, to 40 MPa) with breakage, quasi-static scalings
       python3 "$repo/benchmarks/run_timed.py" "$repo/scenarios/cup.toml" --out "$OUT/cup_paper" --device cuda --every 50000 \
