@@ -354,7 +354,7 @@ def resume_run(path, out_dir=None, device: str | None = None, progress=None,
     snapshot, the continued run is bit for bit the uninterrupted one; the wall time limit
     (``[run] max_wall_time_s``, or ``max_wall_time_s`` when given; 0 = none) counts from the
     resume."""
-    from .api import resolve_device, run_with_outputs
+    from .api import run_with_outputs
     from .results import write_run
 
     path = Path(path)
@@ -364,7 +364,7 @@ def resume_run(path, out_dir=None, device: str | None = None, progress=None,
             raise ValueError(f"max_wall_time_s must be >= 0 (0 = no limit), not {max_wall_time_s:g}")
         run = SimpleNamespace(**{**vars(snap.scenario.run), "max_wall_time_s": float(max_wall_time_s)})
         snap = dataclasses.replace(snap, scenario=dataclasses.replace(snap.scenario, run=run))
-    device = resolve_device(device or ("cuda" if snap.device.startswith("cuda") else "cpu"))
+    device = _device_for(snap, device)
     start = time.perf_counter()
     compaction = load_compaction(path, device, snap)
     result = run_with_outputs(compaction, out_dir, device, progress, start)
@@ -381,15 +381,20 @@ def load_compaction(path, device: str | None = None, snapshot: Snapshot | None =
     """The run a snapshot was taken from, rebuilt as it stood on ``device`` (default: the kind
     of device that wrote it), ready to ``run()``; ``.sim`` is its Simulation. ``snapshot`` is
     the file's ``read_snapshot``, where the caller has it already."""
-    from .api import resolve_device
     from .sample import build_simulation
 
     path = Path(path)
     snap = read_snapshot(path) if snapshot is None else snapshot
-    device = resolve_device(device or ("cuda" if snap.device.startswith("cuda") else "cpu"))
-    sim = build_simulation(snap.scenario, device)
+    sim = build_simulation(snap.scenario, _device_for(snap, device))
     with _open(path) as f:
         return _restore(f, sim, snap)
+
+
+def _device_for(snap: Snapshot, device: str | None) -> str:
+    """``device``, or by default the kind of device that wrote the snapshot."""
+    from .api import resolve_device
+
+    return resolve_device(device or ("cuda" if snap.device.startswith("cuda") else "cpu"))
 
 
 def _restore(f: h5py.File, sim: Simulation, snap: Snapshot) -> Compaction:
