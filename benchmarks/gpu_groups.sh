@@ -15,7 +15,9 @@ set -e
 repo=$(pwd)
 wall=${WALL:-450}
 cs=/tmp/coarse_sand
-mkdir -p /tmp/pkg && rm -rf /tmp/pkg/warpdem && cp -r warpdem /tmp/pkg/ && cp -r kernels /tmp/pkg/warpdem/kernels
+# stage CHECKOUT DIR: CHECKOUT's package in DIR/warpdem, with the kernels inside it as the install has them
+stage() { mkdir -p "$2" && rm -rf "$2/warpdem" && cp -r "$1/warpdem" "$2/" && cp -r "$1/kernels" "$2/warpdem/kernels"; }
+stage "$repo" /tmp/pkg
 export PYTHONPATH=/tmp/pkg:/tmp/site
 cd /tmp/pkg  # so that /tmp/pkg/warpdem, not the checkout's, is imported
 scaled=(--set loading.density_scale=100 --set deposition.gravity_scale=20 --set deposition.rest_velocity_m_s=0.01)
@@ -88,7 +90,7 @@ for job in "$@"; do
       # polyhedron-steps per second, memory per grain and bandwidth-floor ratio (bench_steps.py) of
       # this checkout and, where BEFORE names other checkouts (space-separated), of those, in one call on one card
       for tree in "$repo" ${BEFORE:-}; do
-        rm -rf /tmp/bench_pkg && mkdir -p /tmp/bench_pkg && cp -r "$tree/warpdem" /tmp/bench_pkg/ && cp -r "$tree/kernels" /tmp/bench_pkg/warpdem/kernels
+        stage "$tree" /tmp/bench_pkg
         echo "code: $tree"
         PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 "$repo/benchmarks/bench_steps.py" --device cuda --sizes ${SIZES:-1000 100000 1000000}
       done ;;
@@ -102,7 +104,7 @@ for job in "$@"; do
       snaps=("$cs"/snapshots/step_*.h5)
       snapshot=${SNAPSHOT:-${snaps[-1]}}
       for tree in "$repo" ${BEFORE:-}; do
-        rm -rf /tmp/bench_pkg && mkdir -p /tmp/bench_pkg && cp -r "$tree/warpdem" /tmp/bench_pkg/ && cp -r "$tree/kernels" /tmp/bench_pkg/warpdem/kernels
+        stage "$tree" /tmp/bench_pkg
         echo "code: $tree, snapshot: $snapshot"
         (cd "$repo/benchmarks" && PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 profile_step.py --snapshot "$snapshot")
       done ;;
