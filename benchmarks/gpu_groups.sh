@@ -68,6 +68,7 @@ for job in "$@"; do
       # joined here with cat NAME.part* > NAME
       mkdir -p "$OUT/coarse_sand" "$cs/fetched" "$cs/parts"
       for f in "$cs"/snapshots/step_*.h5; do
+        [ -e "$f" ] || continue  # no snapshot yet
         name=$(basename "$f")
         if [ "$(stat -c %s "$f")" -gt $((15 * 1024 * 1024)) ] && ! ls "$cs/parts/$name".part* >/dev/null 2>&1; then
           split -b 15M -d "$f" "$cs/parts/$name.part"
