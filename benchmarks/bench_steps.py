@@ -3,7 +3,8 @@
 A cubic lattice of 42-vertex icosphere grains (D = 0.65 mm, spacing 0.97 D so every grain
 touches its 6 neighbours), one world, no gravity, small random velocities; the platen and walls
 close the box. Times ``steps`` steps after a warm-up and prints one JSON line per size:
-grains, mean contacts per grain, seconds per step, polyhedron-steps per second, the bytes of
+grains, mean contacts per grain, seconds per step and polyhedron-steps per second (kernels
+launched one by one, and replayed from a recorded graph as a run's steps are), the bytes of
 the state's arrays per grain (``Simulation.allocated_bytes``), and on CUDA the peak device
 memory per grain and the step's ratio to the memory-bandwidth floor.
 
@@ -78,6 +79,14 @@ def measure(n: int, device: str, steps: int, bandwidth: float | None) -> dict:
     sim.step(steps)
     wp.synchronize_device(device)
     seconds = (time.perf_counter() - t0) / steps
+    # as a run steps between its checks: the steps recorded once as a graph, then replayed
+    sim.graphs = True
+    sim.step(steps)
+    wp.synchronize_device(device)
+    t0 = time.perf_counter()
+    sim.step(steps)
+    wp.synchronize_device(device)
+    replayed = (time.perf_counter() - t0) / steps
     n_real = sim.model.n_grains
     partners = sim.data.contacts[sim.data.step % 2].partner.numpy()[:n_real]
     contacts = (partners >= 0).sum(axis=1).mean()
@@ -88,6 +97,8 @@ def measure(n: int, device: str, steps: int, bandwidth: float | None) -> dict:
         "contacts_per_grain": round(float(contacts), 2),
         "seconds_per_step": seconds,
         "polyhedron_steps_per_s": n_real / seconds,
+        "replayed_seconds_per_step": replayed,
+        "replayed_polyhedron_steps_per_s": n_real / replayed,
     }
     if cuda:
         result["peak_device_bytes_per_grain"] = round((wp.get_mempool_used_mem_high(device) - base) / n_real)

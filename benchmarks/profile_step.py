@@ -69,6 +69,8 @@ def main() -> None:
         facts = packing_facts(sim)
         facts["launched_s_per_step"] = seconds_per_step(sim, 100, graphs=False)
         facts["replayed_s_per_step"] = seconds_per_step(sim, 100, graphs=True)
+        if hasattr(sim, "neighbour_builds"):  # code from before the neighbour list has none
+            facts["neighbour_builds"] = sim.neighbour_builds()
         facts["device"] = wp.get_device(args.device).name
         print(json.dumps(facts))
 

@@ -37,7 +37,8 @@ def main() -> None:
         print(f"step {sim.data.step}: {worlds}; wall {time.perf_counter() - start:.1f} s", flush=True)
 
     result = run_scenario(load_scenario(args.scenario, args.set), device=args.device, out_dir=args.out, progress=log)
-    print(json.dumps({"wall_time_s": result.info["wall_time_s"], "steps": result.info["steps"], "breakage_events": result.info["breakage_events"], "breaker_wall_time_s": result.info["breaker_wall_time_s"], "dt_s": result.info["dt_s"], "worlds": result.info["worlds"]}, default=str))
+    facts = ("wall_time_s", "steps", "breakage_events", "breaker_wall_time_s", "neighbour_builds", "dt_s", "worlds")
+    print(json.dumps({key: result.info.get(key) for key in facts}, default=str))
 
 
 if __name__ == "__main__":

@@ -1,15 +1,13 @@
 """Contact forces in three launches: candidates, pair contacts, per-grain sums.
 
-1. ``find_candidates`` (one thread per grain): hash-grid query, bounding-sphere test, then
-   each grain's body-frame box against the other's bounding sphere; the candidates go into
-   the grain's row of the contact table being written, and each pair whose
-   partner has the higher index is appended to the step's pair list (``clear_pair_list``
-   empties it first).
+1. ``find_candidates`` (one thread per pair of the neighbour list, ``neighbours.py``):
+   bounding-sphere test, then each grain's body-frame box against the other's bounding sphere;
+   a pair that passes claims a slot in both grains' rows of the contact table being written
+   (atomically: ``neighbours.begin_step`` zeroed the counts) and is appended to the step's pair
+   list. A row's order varies between runs on a GPU; nothing depends on it (see below).
 2. ``pair_contacts`` (one thread per listed pair): narrow phase and PFC linear law with the
    tangential history found in the lower-index grain's row of the previous table. A pair is
-   evaluated once and written into both grains' rows (the higher-index grain's slot for it is
-   found in that grain's candidate list: the candidate tests are symmetric); each row keeps
-   its own copy. The list keeps every GPU thread of a warp busy: with one thread per (grain,
+   evaluated once and written into both grains' slots for it; each row keeps its own copy. The list keeps every GPU thread of a warp busy: with one thread per (grain,
    slot), most of a warp's threads had an empty slot or the pair's other half. Its order
    varies between runs on a GPU, but each pair writes only its own slots, so results do not.
 3. ``sum_forces`` (one thread per grain): gravity, pair forces, walls, the largest contact force
@@ -104,12 +102,15 @@ def rolling_moment(roll_old: vec3, normal: vec3, w_a: vec3, w_b: vec3, kr: scala
     return moment
 
 
-@wp.kernel
-def clear_pair_list(
-    # Data out:
-    pair_count_out: wp.array(dtype=wp.int32),
-):
-    pair_count_out[0] = 0
+@wp.func
+def claim_slot(count: wp.array(dtype=wp.int32), row: int, capacity: int) -> int:
+    """The next free slot of ``row`` (its count raised by one), or -1 if the row is full (its
+    count is left at ``capacity``: a thread that overshot takes its increment back)."""
+    k = wp.atomic_add(count, row, 1)
+    if k >= capacity:
+        wp.atomic_sub(count, row, 1)
+        return -1
+    return k
 
 
 @wp.kernel
@@ -117,49 +118,52 @@ def find_candidates(
     # Model:
     shapes: ShapeTable,
     grains: GrainTable,
-    grid: wp.uint64,
-    max_bound_radius: scalar,
     # Data in:
     pos_in: wp.array(dtype=vec3),
     quat_in: wp.array(dtype=quat),
+    neighbour_pairs_in: wp.array(dtype=wp.vec2i),
+    neighbour_count_in: wp.array(dtype=wp.int32),
     # Data out:
     partner_out: wp.array2d(dtype=wp.int32),
     partner_count_out: wp.array(dtype=wp.int32),
-    pair_list_out: wp.array(dtype=wp.int32),
+    pair_list_out: wp.array(dtype=wp.vec2i),
     pair_count_out: wp.array(dtype=wp.int32),
     overflow_out: wp.array(dtype=wp.int32),
 ):
-    i = wp.tid()
-    world = grains.world[i]
+    p = wp.tid()
+    if p >= wp.min(neighbour_count_in[0], neighbour_pairs_in.shape[0]):
+        return
+    i = neighbour_pairs_in[p][0]
+    j = neighbour_pairs_in[p][1]
     x_i = pos_in[i]
+    x_j = pos_in[j]
     r_i = grains.bound_radius[i]
-    rot_i = wp.quat_to_matrix(quat_in[i])
+    r_j = grains.bound_radius[j]
+    if wp.length_sq(x_j - x_i) >= (r_i + r_j) * (r_i + r_j):
+        return
+    # Bounding spheres of elongated grains and fragments overlap far more often than the
+    # grains: in the coarse sand at 50 MPa, 121,000 pairs for 33,000 contacts. Each grain's
+    # body-frame box against the other's sphere rejects a third of them before the narrow
+    # phase, and keeps every touching pair.
+    if not sphere_meets_box(shapes, grains.shape[i], grains.scale[i], x_i, wp.quat_to_matrix(quat_in[i]), x_j, r_j):
+        return
+    if not sphere_meets_box(shapes, grains.shape[j], grains.scale[j], x_j, wp.quat_to_matrix(quat_in[j]), x_i, r_i):
+        return
     capacity = partner_out.shape[1]
-    n = int(0)
-    for j in wp.hash_grid_query(grid, x_i, r_i + max_bound_radius, world):
-        if j == i:
-            continue
-        r_j = grains.bound_radius[j]
-        x_j = pos_in[j]
-        if wp.length_sq(x_j - x_i) >= (r_i + r_j) * (r_i + r_j):
-            continue
-        # Bounding spheres of elongated grains and fragments overlap far more often than the
-        # grains: in the coarse sand at 50 MPa, 121,000 pairs for 33,000 contacts. Each grain's
-        # body-frame box against the other's sphere rejects a third of them before the narrow
-        # phase; the pairs kept, and their order in the rows, are unchanged.
-        if not sphere_meets_box(shapes, grains.shape[i], grains.scale[i], x_i, rot_i, x_j, r_j):
-            continue
-        if not sphere_meets_box(shapes, grains.shape[j], grains.scale[j], x_j, wp.quat_to_matrix(quat_in[j]), x_i, r_i):
-            continue
-        if n < capacity:
-            partner_out[i, n] = j
-            if j > i:
-                pair_list_out[wp.atomic_add(pair_count_out, 0, 1)] = i * capacity + n
-            n += 1
-        else:
-            # the host widens the table at the next check
-            wp.atomic_add(overflow_out, 0, 1)
-    partner_count_out[i] = n
+    k_i = claim_slot(partner_count_out, i, capacity)
+    k_j = claim_slot(partner_count_out, j, capacity)
+    if k_i >= 0 and k_j >= 0:
+        partner_out[i, k_i] = j
+        partner_out[j, k_j] = i
+        pair_list_out[wp.atomic_add(pair_count_out, 0, 1)] = wp.vec2i(i * capacity + k_i, j * capacity + k_j)
+    else:
+        # A full row drops the pair from both rows (a claimed slot is left empty, -1), so that
+        # no grain feels a force its partner does not; the host widens the table at the next check.
+        if k_i >= 0:
+            partner_out[i, k_i] = -1
+        if k_j >= 0:
+            partner_out[j, k_j] = -1
+        wp.atomic_add(overflow_out, 0, 1)
 
 
 @wp.kernel
@@ -177,12 +181,10 @@ def pair_contacts(
     shear_in: wp.array2d(dtype=vec3),
     roll_in: wp.array2d(dtype=vec3),
     partner_count_in: wp.array(dtype=wp.int32),
-    candidate_count: wp.array(dtype=wp.int32),
-    pair_list_in: wp.array(dtype=wp.int32),  # grain * slots + slot, the grain the lower index
+    pair_list_in: wp.array(dtype=wp.vec2i),  # grain * slots + slot of each grain, the lower index first
     pair_count_in: wp.array(dtype=wp.int32),
-    # Data in and out: candidate ids in, partner ids (-1: no contact) out
-    partner_out: wp.array2d(dtype=wp.int32),
     # Data out:
+    partner_out: wp.array2d(dtype=wp.int32),  # -1 where a candidate does not touch
     shear_out: wp.array2d(dtype=vec3),
     roll_out: wp.array2d(dtype=vec3),
     contact_force_out: wp.array2d(dtype=vec3),
@@ -193,15 +195,10 @@ def pair_contacts(
     if p >= pair_count_in[0]:
         return
     slots = partner_out.shape[1]
-    i = pair_list_in[p] // slots
-    k = pair_list_in[p] - i * slots
-    j = partner_out[i, k]
-    # j's slot for i; other threads write only slots of other partners in j's row. Absent (-1)
-    # only when j's list overflowed, and the table is widened at the next check.
-    k_j = int(-1)
-    for m in range(candidate_count[j]):
-        if partner_out[j, m] == i:
-            k_j = m
+    i = pair_list_in[p][0] // slots
+    k = pair_list_in[p][0] - i * slots
+    j = pair_list_in[p][1] // slots
+    k_j = pair_list_in[p][1] - j * slots
     a = i
     b = j
     depth, normal, point = polyhedron_contact(
@@ -216,12 +213,11 @@ def pair_contacts(
         roll_out[i, k] = zero
         contact_force_out[i, k] = zero
         contact_torque_out[i, k] = zero
-        if k_j >= 0:
-            partner_out[j, k_j] = -1
-            shear_out[j, k_j] = zero
-            roll_out[j, k_j] = zero
-            contact_force_out[j, k_j] = zero
-            contact_torque_out[j, k_j] = zero
+        partner_out[j, k_j] = -1
+        shear_out[j, k_j] = zero
+        roll_out[j, k_j] = zero
+        contact_force_out[j, k_j] = zero
+        contact_torque_out[j, k_j] = zero
         return
     world = grains.world[i]
     mat = worlds.material[world]
@@ -256,12 +252,11 @@ def pair_contacts(
     contact_force_out[i, k] = -f_b
     contact_torque_out[i, k] = wp.cross(point - pos_in[i], -f_b) + roll
     contact_point_out[i, k] = point
-    if k_j >= 0:
-        shear_out[j, k_j] = shear
-        roll_out[j, k_j] = roll
-        contact_force_out[j, k_j] = f_b
-        contact_torque_out[j, k_j] = wp.cross(point - pos_in[j], f_b) - roll
-        contact_point_out[j, k_j] = point
+    shear_out[j, k_j] = shear
+    roll_out[j, k_j] = roll
+    contact_force_out[j, k_j] = f_b
+    contact_torque_out[j, k_j] = wp.cross(point - pos_in[j], f_b) - roll
+    contact_point_out[j, k_j] = point
 
 
 @wp.kernel

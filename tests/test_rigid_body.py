@@ -179,5 +179,6 @@ def test_allocated_bytes_count_the_state_arrays_and_follow_their_growth():
     sim.grow_contact_slots()
     after = sim.allocated_bytes()
     assert after["data.contacts"] == 2 * (cap * 2 * slots * (4 + 24 + 24) + cap * 4)
-    assert after["data.pair_list"] == 2 * before["data.pair_list"] == cap * 2 * slots * 4
+    for name in ("data.pair_list", "data.neighbour_pairs"):  # two int32 a slot
+        assert after[name] == 2 * before[name] == cap * 2 * slots * 8
     assert after["data.pos"] == before["data.pos"]

@@ -198,6 +198,7 @@ class Compaction:
             "breakage_events": len(breaker.events),
             "breakage_refused": breaker.refused,
             "breaker_wall_time_s": breaker.seconds,
+            "neighbour_builds": sim.neighbour_builds(),  # of this Simulation (a resumed run counts from its snapshot)
             "dt_s": [float(x) for x in sim.dt],
             "worlds": [
                 {

@@ -1,6 +1,7 @@
 """The stepping loop: one small host function per kernel, and the per-world controls.
 
-A step is: hash-grid build -> contact forces (narrow phase, contact law, walls, gravity) ->
+A step is: neighbour-list check (and, when a grain has moved past half the skin, hash-grid build
+and a new list) -> contact forces (candidates, narrow phase, contact law, walls, gravity) ->
 integration -> end of step (wall reactions, platen, clocks). Each world has its own time step
 (its own grains set it), so batching worlds does not change any world's trajectory.
 """
@@ -13,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from warpdem.kernels import forces, integrate, platen
+from warpdem.kernels import forces, integrate, neighbours, platen
 from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
 from .scene import BOTTOM_WALL, PLATEN_WALL
@@ -81,6 +82,11 @@ def stable_time_step(model: Model, safety: float) -> np.ndarray:
 DEVICE_TABLES = tuple(t.cls for t in (ShapeTable, GrainTable, WorldTable, WallTable, PlatenTable))
 
 
+# The neighbour list's skin, as a fraction of the largest bounding radius. A wider skin lists
+# more pairs; a thinner one rebuilds more often. In a quasi-static compaction a grain moves
+# nanometres a step, so the list outlives thousands of steps; breakage rebuilds it anyway.
+NEIGHBOUR_SKIN = 0.05
+
 # A check widens the contact table when a row is fuller than this, before it overflows. In the
 # tiny cup with fragments, runs that differed only in their candidate counts stayed bit-identical
 # until one of them overflowed, which dropped candidates for up to a check interval.
@@ -90,13 +96,16 @@ SLOT_FILL_LIMIT = 0.75
 class Simulation:
     """Steps a Model/Data pair; per-world controls for gravity, platen and freezing."""
 
-    def __init__(self, model: Model, data: Data, dt_safety: float = 0.2, graphs: bool = False):
+    def __init__(self, model: Model, data: Data, dt_safety: float = 0.2, graphs: bool = False,
+                 neighbour_skin: float = NEIGHBOUR_SKIN):
         self.model = model
         self.data = data
         self.dt_safety = dt_safety
         self.graphs = graphs
+        self.neighbour_skin = neighbour_skin  # fraction of the largest bounding radius; 0 rebuilds at every move
         self._graphs: dict[tuple[int, int], object] = {}  # (steps, parity of the first) -> recording
         self._launches: dict[int, list] = {}  # parity of the step -> its recorded kernel launches
+        self._neighbour_launches: list | None = None  # the neighbour list's rebuild, recorded
         self._deferred_changes: int | None = None  # inside grain_changes(): grain-table changes not yet applied
         self.dt = stable_time_step(model, dt_safety)
         self._frozen = np.zeros(model.n_worlds, dtype=bool)
@@ -128,9 +137,30 @@ class Simulation:
     def _launch_steps(self, first_step: int, n: int) -> None:
         d = self.data
         for k in range(first_step, first_step + n):
-            d.grid.build(self._grid_points, self._cell, groups=self._grid_groups)
-            for launch in self._step_launches(k % 2):
+            launches = self._step_launches(k % 2)
+            launches[0].launch()  # begin_step: flags a rebuild when a grain moved past half the skin
+            wp.capture_if(d.neighbour_rebuild, self._rebuild_neighbours)
+            for launch in launches[1:]:
                 launch.launch()
+
+    def _rebuild_neighbours(self) -> None:
+        """Hash grid of the current positions, then the pairs within the skin (neighbours.py)."""
+        d = self.data
+        d.grid.build(self._grid_points, self._cell, groups=self._grid_groups)
+        if self._neighbour_launches is None:
+            m = self.model
+            self._neighbour_launches = [
+                wp.launch(neighbours.clear_neighbours, dim=1, outputs=[d.neighbour_count], record_cmd=True),
+                wp.launch(
+                    neighbours.build_neighbours,
+                    dim=m.n_grains,
+                    inputs=[m.grain_table, d.grid.id, m.max_bound_radius, self.neighbour_skin_m, d.pos],
+                    outputs=[d.neighbour_pairs, d.neighbour_count, d.rebuild_pos, d.neighbour_rebuild, d.neighbour_builds, d.overflow],
+                    record_cmd=True,
+                ),
+            ]
+        for launch in self._neighbour_launches:
+            launch.launch()
 
     def _step_launches(self, parity: int) -> list:
         """The kernel launches of a step that reads contact table ``parity``, packed once
@@ -141,7 +171,14 @@ class Simulation:
         if launches is None:
             m, d = self.model, self.data
             read, write = d.contacts[parity], d.contacts[1 - parity]
-            launches = [*_contact_force_launches(m, d, read, write), _integrate_launch(m, d), _end_step_launch(m, d)]
+            begin = wp.launch(
+                neighbours.begin_step,
+                dim=m.n_grains,
+                inputs=[0.5 * self.neighbour_skin_m, d.pos, d.rebuild_pos],
+                outputs=[write.count, d.pair_count, d.neighbour_rebuild],
+                record_cmd=True,
+            )
+            launches = [begin, *_contact_force_launches(m, d, read, write), _integrate_launch(m, d), _end_step_launch(m, d)]
             self._launches[parity] = launches
         return launches
 
@@ -360,17 +397,27 @@ class Simulation:
         m.capacity = capacity
 
     def _refresh_views(self) -> None:
-        """After arrays were replaced: the grid's views of them, the pair list sized to the
-        contact table, and no recording of the old ones."""
+        """After arrays were replaced: the grid's views of them, the pair and neighbour lists
+        sized to the contact table, and no recording of the old ones."""
         self._graphs.clear()
         self._launches.clear()
+        self._neighbour_launches = None
         d = self.data
-        if d.pair_list.size != d.contacts[0].partner.size:
-            d.pair_list = wp.zeros(d.contacts[0].partner.size, dtype=wp.int32, device=self.model.device)
+        for name in ("pair_list", "neighbour_pairs"):
+            if getattr(d, name).size != d.contacts[0].partner.size:
+                setattr(d, name, wp.zeros(d.contacts[0].partner.size, dtype=wp.vec2i, device=self.model.device))
+        if d.rebuild_pos.shape[0] != self.model.capacity:  # more rows (or a snapshot's); rebuilt before the next step
+            d.rebuild_pos = wp.zeros(self.model.capacity, dtype=d.rebuild_pos.dtype, device=self.model.device)
         n = self.model.n_grains
         self._grid_points = self.data.pos[:n]
         self._grid_groups = self.model.grain_table.world[:n]
         self._cell = 2.0 * self.model.max_bound_radius
+        self.neighbour_skin_m = self.neighbour_skin * self.model.max_bound_radius
+        self._positions_changed()
+
+    def _positions_changed(self) -> None:
+        """Grains were moved, added or replaced from the host: the next step lists neighbours anew."""
+        self.data.neighbour_rebuild.fill_(1)
 
     def allocated_bytes(self) -> dict[str, int]:
         """Bytes of the device arrays, by Model and Data field (capacity rows and contact slots
@@ -406,6 +453,7 @@ class Simulation:
         grain-table order); velocities and contact histories are kept."""
         rows = np.flatnonzero(self.model.grain_rows.world == world)
         _assign_rows(self.data.pos, rows, self.positions()[rows] + displacement_m)
+        self._positions_changed()
 
     def orientations(self) -> np.ndarray:
         return self.data.quat.numpy()[: self.model.n_grains].copy()
@@ -464,10 +512,15 @@ class Simulation:
         _assign_rows(current.roll, rows, np.pad(state.roll, pad + ((0, 0),)))
         _assign_rows(current.count, rows, state.count)
         _assign_rows(d.time, [world], state.time_s)
+        self._positions_changed()
 
     def contact_overflow(self) -> int:
         """Contacts found since the last growth that did not fit a grain's contact list."""
         return int(self.data.overflow.numpy()[0])
+
+    def neighbour_builds(self) -> int:
+        """Builds of the neighbour list so far (one a step with ``neighbour_skin`` 0)."""
+        return int(self.data.neighbour_builds.numpy()[0])
 
     def ensure_contact_slots(self) -> bool:
         """Double the contact slots if a row overflowed since the last growth, or if the fullest
@@ -510,22 +563,21 @@ def _assign_rows(array: wp.array, rows, values) -> None:
 
 def _contact_force_launches(m: Model, d: Data, read, write) -> list:
     n, slots = m.n_grains, write.partner.shape[1]
-    clear = wp.launch(forces.clear_pair_list, dim=1, outputs=[d.pair_count], record_cmd=True)
     candidates = wp.launch(
         forces.find_candidates,
-        dim=n,
-        inputs=[m.shape_table, m.grain_table, d.grid.id, m.max_bound_radius, d.pos, d.quat],
+        dim=d.neighbour_pairs.shape[0],  # the list's capacity: threads past its length return at once
+        inputs=[m.shape_table, m.grain_table, d.pos, d.quat, d.neighbour_pairs, d.neighbour_count],
         outputs=[write.partner, write.count, d.pair_list, d.pair_count, d.overflow],
         record_cmd=True,
     )
     pairs = wp.launch(
         forces.pair_contacts,
-        dim=n * slots,  # the list's capacity: threads past its length return at once
+        dim=n * slots,  # the pair list's capacity, likewise
         inputs=[
             m.shape_table, m.grain_table, m.world_table, d.pos, d.quat, d.vel, d.omega,
-            read.partner, read.shear, read.roll, read.count, write.count, d.pair_list, d.pair_count, write.partner,
+            read.partner, read.shear, read.roll, read.count, d.pair_list, d.pair_count,
         ],
-        outputs=[write.shear, write.roll, d.contact_force, d.contact_torque, d.contact_point],
+        outputs=[write.partner, write.shear, write.roll, d.contact_force, d.contact_torque, d.contact_point],
         record_cmd=True,
     )
     sums = wp.launch(
@@ -538,7 +590,7 @@ def _contact_force_launches(m: Model, d: Data, read, write) -> list:
         outputs=[d.force, d.torque, d.max_force, d.max_force_point, d.max_force_direction, d.grain_stress, d.wall_force],
         record_cmd=True,
     )
-    return [clear, candidates, pairs, sums]
+    return [candidates, pairs, sums]
 
 
 def _integrate_launch(m: Model, d: Data):

@@ -155,7 +155,12 @@ class Data:
     force: wp.array
     torque: wp.array
     contacts: list[ContactTable]  # [read, write], swapped every step
-    pair_list: wp.array  # this step's candidate pairs, grain * slots + slot of the lower-index grain
+    neighbour_pairs: wp.array  # (lower, higher) grain index of the pairs within the skin at the last rebuild
+    neighbour_count: wp.array  # [1] their number
+    rebuild_pos: wp.array  # [grain] position at the last rebuild of the neighbour list, m
+    neighbour_rebuild: wp.array  # [1] 1: rebuild the neighbour list before the next step's candidates
+    neighbour_builds: wp.array  # [1] rebuilds so far (a diagnostic)
+    pair_list: wp.array  # this step's candidate pairs, grain * slots + slot of each grain, the lower index first
     pair_count: wp.array  # [1] their number
     wall_shear: wp.array
     wall_roll: wp.array  # [grain, wall] elastic rolling moment on the grain, N m
@@ -227,7 +232,12 @@ def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_wa
         force=wp.zeros(cap, dtype=vec3, device=device),
         torque=wp.zeros(cap, dtype=vec3, device=device),
         contacts=[contact_table(cap, slots, device), contact_table(cap, slots, device)],
-        pair_list=wp.zeros(cap * slots, dtype=wp.int32, device=device),
+        neighbour_pairs=wp.zeros(cap * slots, dtype=wp.vec2i, device=device),
+        neighbour_count=wp.zeros(1, dtype=wp.int32, device=device),
+        rebuild_pos=wp.zeros(cap, dtype=vec3, device=device),
+        neighbour_rebuild=wp.ones(1, dtype=wp.int32, device=device),
+        neighbour_builds=wp.zeros(1, dtype=wp.int32, device=device),
+        pair_list=wp.zeros(cap * slots, dtype=wp.vec2i, device=device),
         pair_count=wp.zeros(1, dtype=wp.int32, device=device),
         wall_shear=wp.zeros((cap, max_walls), dtype=vec3, device=device),
         wall_roll=wp.zeros((cap, max_walls), dtype=vec3, device=device),

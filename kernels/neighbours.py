@@ -1,0 +1,89 @@
+"""Neighbour list with a skin (a Verlet list), rebuilt only when a grain has moved far enough.
+
+The list holds every pair of grains of one world whose bounding spheres, at the positions of
+its last rebuild, were closer than ``skin`` (m) apart; each pair once, the lower index first.
+While no grain has moved more than skin / 2 from its rebuild position, two grains whose
+bounding spheres overlap now are in the list: their centres came at most ``skin`` closer. The
+per-step candidate tests (``forces.find_candidates``) then run over the list, one thread per
+pair, instead of a hash-grid query per grain every step.
+
+Why: in the compaction's quasi-static steps a grain moves nanometres a step. On the coarse sand
+at 50 MPa (8,093 grains, H200) the per-grain query was 1.26 ms of a 2.9 ms step, with one
+thread per grain and a long serial loop over the cell's grains; the grid was rebuilt each step.
+
+A step launches ``begin_step`` (clears the candidate counts, flags a rebuild when a grain has
+moved past half the skin), then, only if flagged (``wp.capture_if``, a conditional node in a
+recorded graph), the hash-grid build, ``clear_neighbours`` and ``build_neighbours``.
+"""
+import warp as wp
+
+from .precision import scalar, vec3
+from .tables import GrainTable
+
+
+@wp.kernel
+def begin_step(
+    # Model:
+    half_skin: scalar,
+    # Data in:
+    pos_in: wp.array(dtype=vec3),
+    rebuild_pos_in: wp.array(dtype=vec3),
+    # Data out:
+    candidate_count_out: wp.array(dtype=wp.int32),
+    pair_count_out: wp.array(dtype=wp.int32),
+    rebuild_out: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    # find_candidates claims row slots with atomics, from zero
+    candidate_count_out[i] = 0
+    if i == 0:
+        pair_count_out[0] = 0
+    if wp.length_sq(pos_in[i] - rebuild_pos_in[i]) > half_skin * half_skin:
+        rebuild_out[0] = 1
+
+
+@wp.kernel
+def clear_neighbours(
+    # Data out:
+    neighbour_count_out: wp.array(dtype=wp.int32),
+):
+    neighbour_count_out[0] = 0
+
+
+@wp.kernel
+def build_neighbours(
+    # Model:
+    grains: GrainTable,
+    grid: wp.uint64,
+    max_bound_radius: scalar,
+    skin: scalar,
+    # Data in:
+    pos_in: wp.array(dtype=vec3),
+    # Data out:
+    neighbour_pairs_out: wp.array(dtype=wp.vec2i),
+    neighbour_count_out: wp.array(dtype=wp.int32),
+    rebuild_pos_out: wp.array(dtype=vec3),
+    rebuild_out: wp.array(dtype=wp.int32),
+    builds_out: wp.array(dtype=wp.int32),
+    overflow_out: wp.array(dtype=wp.int32),
+):
+    i = wp.tid()
+    x_i = pos_in[i]
+    r_i = grains.bound_radius[i]
+    capacity = neighbour_pairs_out.shape[0]
+    for j in wp.hash_grid_query(grid, x_i, r_i + max_bound_radius + skin, grains.world[i]):
+        if j <= i:
+            continue
+        reach = r_i + grains.bound_radius[j] + skin
+        if wp.length_sq(pos_in[j] - x_i) >= reach * reach:
+            continue
+        k = wp.atomic_add(neighbour_count_out, 0, 1)
+        if k < capacity:
+            neighbour_pairs_out[k] = wp.vec2i(i, j)
+        else:
+            # the host widens the list with the contact table at the next check
+            wp.atomic_add(overflow_out, 0, 1)
+    rebuild_pos_out[i] = x_i
+    if i == 0:
+        rebuild_out[0] = 0
+        builds_out[0] = builds_out[0] + 1

@@ -1,0 +1,89 @@
+"""The neighbour list with a skin (kernels/neighbours.py): kept between rebuilds, it gives bitwise
+the run that a list rebuilt at every step gives, through deposition, loading and breakage; and a
+full contact row drops a pair from both grains' rows."""
+import numpy as np
+import pytest
+import warp as wp
+from helpers import TINY_CUP, make_sim
+
+from warpdem.compaction import run_compaction
+from warpdem.sample import build_simulation
+from warpdem.scenario import parse_scenario
+from warpdem.shapes import sphere_shape
+from warpdem.simulation import NEIGHBOUR_SKIN, Simulation
+
+# irregular grains that break, with rolling resistance, recorded graphs on the CPU
+BREAKING = ['grains.shape="irregular"', "breakage.enabled=true", "breakage.sigma_lim0_MPa=3",
+            "breakage.min_fragment_diameter_mm=0.3", "contact.rolling_friction=0.2"]
+
+
+DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
+
+
+def _run(neighbour_skin: float, device: str):
+    scenario = parse_scenario(TINY_CUP, "tiny.toml", BREAKING)
+    built = build_simulation(scenario, device)
+    sim = Simulation(built.model, built.data, built.dt_safety, graphs=built.graphs, neighbour_skin=neighbour_skin)
+    return sim, run_compaction(sim, scenario)
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_a_list_kept_within_its_skin_misses_no_contact(device):
+    """Skin 0 lists the pairs anew after every move; the default skin keeps the list while every
+    grain is within half of it. Grains fall through many skins in the deposition (the list is
+    rebuilt hundreds of times) and are cut in the loading: the runs must not differ in any bit.
+    On CUDA the steps between checks replay a graph in which the rebuild is a conditional node,
+    and the rows' order varies from run to run: the physics must not depend on it."""
+    (every_step, a), (skinned, b) = _run(0.0, device), _run(NEIGHBOUR_SKIN, device)
+    assert a.info["breakage_events"] > 0 and b.info["steps"] == a.info["steps"]
+    assert every_step.neighbour_builds() > 0.9 * a.info["steps"]
+    assert 0 < skinned.neighbour_builds() < 0.2 * every_step.neighbour_builds()
+    for column in a.curves:
+        np.testing.assert_array_equal(b.curves[column], a.curves[column], err_msg=column)
+    np.testing.assert_array_equal(skinned.positions(), every_step.positions())
+    np.testing.assert_array_equal(skinned.angular_momenta(), every_step.angular_momenta())
+
+
+def test_a_grain_closing_in_from_past_the_skin_is_listed_in_time():
+    """A sphere flies at 1 m/s at a resting one from 6 skins apart (no gravity), 1 us steps:
+    the list, rebuilt each time it has moved half a skin, holds the pair before they touch,
+    and the collision is bitwise the one with a list rebuilt at every step."""
+    shape = sphere_shape(1)
+
+    def collide(neighbour_skin):
+        sim = make_sim([(shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0)),
+                        (shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0))])
+        sim = Simulation(sim.model, sim.data, sim.dt_safety, neighbour_skin=neighbour_skin)
+        skin = NEIGHBOUR_SKIN * sim.model.max_bound_radius
+        gap = 6.0 * skin
+        sim.displace(0, np.array([[2.0 * sim.model.max_bound_radius + gap, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+        sim.data.vel.assign(np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+        sim.set_time_step(0, 1e-6)
+        sim.step(steps)
+        return sim
+
+    steps = 1200  # 1.2 mm of flight; contact after 6 skins, 0.3 mm
+    every_step, skinned = collide(0.0), collide(NEIGHBOUR_SKIN)
+    assert skinned.velocities()[1, 0] < -0.1  # the resting sphere was hit
+    np.testing.assert_array_equal(skinned.positions(), every_step.positions())
+    np.testing.assert_array_equal(skinned.velocities(), every_step.velocities())
+    assert every_step.neighbour_builds() == steps
+    assert 12 <= skinned.neighbour_builds() < steps / 10  # at least one a half skin closed before contact
+
+
+def test_a_full_row_drops_the_pair_from_both_rows():
+    """A sphere pressed by its 6 lattice neighbours with 4 contact slots: 2 pairs do not fit the
+    centre's row, and neither grain of such a pair lists the other, so that no grain feels a
+    force its partner does not."""
+    shape = sphere_shape(1)
+    offsets = [(0, 0, 0)] + [tuple(s * 0.97e-3 * (k == a) for k in range(3)) for a in range(3) for s in (-1, 1)]
+    sim = make_sim([(shape, 1e-3, (x, y, 0.01 + z), None, (0, 0, 0), (0, 0, 0)) for x, y, z in offsets], contact_slots=4)
+    sim.step(1)
+    table = sim.data.contacts[1]  # the table the first step wrote
+    partner, count = table.partner.numpy(), table.count.numpy()
+    rows = [{int(p) for p in partner[i, : count[i]] if p >= 0} for i in range(7)]
+    assert len(rows[0]) == 4 and sim.contact_overflow() == 2
+    assert all((i in rows[j]) == (j in rows[i]) for i in range(7) for j in range(7))
+    assert sum(len(r) for r in rows[1:]) == 4
+    forces = sim.data.force.numpy()[:7]
+    np.testing.assert_allclose(forces.sum(axis=0), 0.0, atol=1e-12 * np.abs(forces).max())
