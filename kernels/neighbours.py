@@ -12,8 +12,9 @@ at 50 MPa (8,093 grains, H200) the per-grain query was 1.26 ms of a 2.9 ms step,
 thread per grain and a long serial loop over the cell's grains; the grid was rebuilt each step.
 
 A step launches ``begin_step`` (clears the candidate counts, flags a rebuild when a grain has
-moved past half the skin), then, only if flagged (``wp.capture_if``, a conditional node in a
-recorded graph), the hash-grid build, ``clear_neighbours`` and ``build_neighbours``.
+moved past half the skin), the hash-grid build (see ``Simulation._launch_steps``), then
+``clear_neighbours``, ``build_neighbours`` and ``end_rebuild``, which return at once unless the
+rebuild is flagged: they test the flag themselves, so a recorded graph needs no conditional node.
 """
 import warp as wp
 
@@ -44,10 +45,13 @@ def begin_step(
 
 @wp.kernel
 def clear_neighbours(
+    # Data in:
+    rebuild_in: wp.array(dtype=wp.int32),
     # Data out:
     neighbour_count_out: wp.array(dtype=wp.int32),
 ):
-    neighbour_count_out[0] = 0
+    if rebuild_in[0] != 0:
+        neighbour_count_out[0] = 0
 
 
 @wp.kernel
@@ -59,15 +63,16 @@ def build_neighbours(
     skin: scalar,
     # Data in:
     pos_in: wp.array(dtype=vec3),
+    rebuild_in: wp.array(dtype=wp.int32),
     # Data out:
     neighbour_pairs_out: wp.array(dtype=wp.vec2i),
     neighbour_count_out: wp.array(dtype=wp.int32),
     rebuild_pos_out: wp.array(dtype=vec3),
-    rebuild_out: wp.array(dtype=wp.int32),
-    builds_out: wp.array(dtype=wp.int32),
     overflow_out: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
+    if rebuild_in[0] == 0:
+        return
     x_i = pos_in[i]
     r_i = grains.bound_radius[i]
     capacity = neighbour_pairs_out.shape[0]
@@ -84,6 +89,15 @@ def build_neighbours(
             # the host widens the list with the contact table at the next check
             wp.atomic_add(overflow_out, 0, 1)
     rebuild_pos_out[i] = x_i
-    if i == 0:
-        rebuild_out[0] = 0
-        builds_out[0] = builds_out[0] + 1
+
+
+@wp.kernel
+def end_rebuild(
+    # Data in and out:
+    rebuild: wp.array(dtype=wp.int32),
+    builds: wp.array(dtype=wp.int32),
+):
+    # a kernel of its own: build_neighbours' threads read the flag while it runs
+    if rebuild[0] != 0:
+        rebuild[0] = 0
+        builds[0] = builds[0] + 1

@@ -47,13 +47,15 @@ def test_a_list_kept_within_its_skin_misses_no_contact(device):
 def test_a_grain_closing_in_from_past_the_skin_is_listed_in_time():
     """A sphere flies at 1 m/s at a resting one from 6 skins apart (no gravity), 1 us steps:
     the list, rebuilt each time it has moved half a skin, holds the pair before they touch,
-    and the collision is bitwise the one with a list rebuilt at every step."""
+    and the collision is bitwise the one with a list rebuilt at every step, whether the hash
+    grid is built only for a rebuild (CPU) or at every step (CUDA)."""
     shape = sphere_shape(1)
 
-    def collide(neighbour_skin):
+    def collide(neighbour_skin, grid_every_step=False):
         sim = make_sim([(shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0)),
                         (shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0))])
         sim = Simulation(sim.model, sim.data, sim.dt_safety, neighbour_skin=neighbour_skin)
+        sim._grid_when_flagged = not grid_every_step  # CUDA's way: the grid built at every step
         skin = NEIGHBOUR_SKIN * sim.model.max_bound_radius
         gap = 6.0 * skin
         sim.displace(0, np.array([[2.0 * sim.model.max_bound_radius + gap, 0.0, 0.0], [0.0, 0.0, 0.0]]))
@@ -63,10 +65,11 @@ def test_a_grain_closing_in_from_past_the_skin_is_listed_in_time():
         return sim
 
     steps = 1200  # 1.2 mm of flight; contact after 6 skins, 0.3 mm
-    every_step, skinned = collide(0.0), collide(NEIGHBOUR_SKIN)
+    every_step, skinned, grid_every_step = collide(0.0), collide(NEIGHBOUR_SKIN), collide(NEIGHBOUR_SKIN, True)
     assert skinned.velocities()[1, 0] < -0.1  # the resting sphere was hit
-    np.testing.assert_array_equal(skinned.positions(), every_step.positions())
-    np.testing.assert_array_equal(skinned.velocities(), every_step.velocities())
+    for sim in (skinned, grid_every_step):
+        np.testing.assert_array_equal(sim.positions(), every_step.positions())
+        np.testing.assert_array_equal(sim.velocities(), every_step.velocities())
     assert every_step.neighbour_builds() == steps
     assert 12 <= skinned.neighbour_builds() < steps / 10  # at least one a half skin closed before contact
 

@@ -1,7 +1,7 @@
 """The stepping loop: one small host function per kernel, and the per-world controls.
 
-A step is: neighbour-list check (and, when a grain has moved past half the skin, hash-grid build
-and a new list) -> contact forces (candidates, narrow phase, contact law, walls, gravity) ->
+A step is: hash-grid build and neighbour-list check (a new list when a grain has moved past
+half the skin) -> contact forces (candidates, narrow phase, contact law, walls, gravity) ->
 integration -> end of step (wall reactions, platen, clocks). Each world has its own time step
 (its own grains set it), so batching worlds does not change any world's trajectory.
 """
@@ -103,9 +103,13 @@ class Simulation:
         self.dt_safety = dt_safety
         self.graphs = graphs
         self.neighbour_skin = neighbour_skin  # fraction of the largest bounding radius; 0 rebuilds at every move
+        # The hash grid is built only for a rebuild of the neighbour list on the CPU, where a
+        # build costs a fifth of a small system's step (tiny cup with breakage: 42.8 -> 34.4 s).
+        # On CUDA it is built every step, for a few percent: a recorded graph with the build in
+        # a conditional node (wp.capture_if) failed to instantiate on an H100 ("invalid argument").
+        self._grid_when_flagged = wp.get_device(model.device).is_cpu
         self._graphs: dict[tuple[int, int], object] = {}  # (steps, parity of the first) -> recording
         self._launches: dict[int, list] = {}  # parity of the step -> its recorded kernel launches
-        self._neighbour_launches: list | None = None  # the neighbour list's rebuild, recorded
         self._deferred_changes: int | None = None  # inside grain_changes(): grain-table changes not yet applied
         self.dt = stable_time_step(model, dt_safety)
         self._frozen = np.zeros(model.n_worlds, dtype=bool)
@@ -117,7 +121,7 @@ class Simulation:
     # ---- stepping -------------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
         """``n`` steps. With ``graphs`` on, ``n`` > 1 steps are recorded once as a graph (Warp's
-        ScopedCapture, on the CPU as on CUDA) and replayed: one launch instead of six per step.
+        ScopedCapture, on the CPU as on CUDA) and replayed: one launch instead of ten per step.
         A recording holds the arrays as they are, so every change of an array (breakage, more
         contact slots, a new material) drops the recordings."""
         m, d = self.model, self.data
@@ -139,28 +143,15 @@ class Simulation:
         for k in range(first_step, first_step + n):
             launches = self._step_launches(k % 2)
             launches[0].launch()  # begin_step: flags a rebuild when a grain moved past half the skin
-            wp.capture_if(d.neighbour_rebuild, self._rebuild_neighbours)
+            if self._grid_when_flagged:
+                wp.capture_if(d.neighbour_rebuild, self._build_grid)
+            else:
+                self._build_grid()
             for launch in launches[1:]:
                 launch.launch()
 
-    def _rebuild_neighbours(self) -> None:
-        """Hash grid of the current positions, then the pairs within the skin (neighbours.py)."""
-        d = self.data
-        d.grid.build(self._grid_points, self._cell, groups=self._grid_groups)
-        if self._neighbour_launches is None:
-            m = self.model
-            self._neighbour_launches = [
-                wp.launch(neighbours.clear_neighbours, dim=1, outputs=[d.neighbour_count], record_cmd=True),
-                wp.launch(
-                    neighbours.build_neighbours,
-                    dim=m.n_grains,
-                    inputs=[m.grain_table, d.grid.id, m.max_bound_radius, self.neighbour_skin_m, d.pos],
-                    outputs=[d.neighbour_pairs, d.neighbour_count, d.rebuild_pos, d.neighbour_rebuild, d.neighbour_builds, d.overflow],
-                    record_cmd=True,
-                ),
-            ]
-        for launch in self._neighbour_launches:
-            launch.launch()
+    def _build_grid(self) -> None:
+        self.data.grid.build(self._grid_points, self._cell, groups=self._grid_groups)
 
     def _step_launches(self, parity: int) -> list:
         """The kernel launches of a step that reads contact table ``parity``, packed once
@@ -178,7 +169,8 @@ class Simulation:
                 outputs=[write.count, d.pair_count, d.neighbour_rebuild],
                 record_cmd=True,
             )
-            launches = [begin, *_contact_force_launches(m, d, read, write), _integrate_launch(m, d), _end_step_launch(m, d)]
+            launches = [begin, *_neighbour_launches(m, d, self.neighbour_skin_m), *_contact_force_launches(m, d, read, write),
+                        _integrate_launch(m, d), _end_step_launch(m, d)]
             self._launches[parity] = launches
         return launches
 
@@ -401,7 +393,6 @@ class Simulation:
         sized to the contact table, and no recording of the old ones."""
         self._graphs.clear()
         self._launches.clear()
-        self._neighbour_launches = None
         d = self.data
         for name in ("pair_list", "neighbour_pairs"):
             if getattr(d, name).size != d.contacts[0].partner.size:
@@ -559,6 +550,21 @@ def _assign_rows(array: wp.array, rows, values) -> None:
     host = array.numpy()
     host[rows] = values
     array.assign(host)
+
+
+def _neighbour_launches(m: Model, d: Data, skin_m: float) -> list:
+    """The neighbour list's rebuild, each kernel a no-op unless a rebuild is flagged."""
+    return [
+        wp.launch(neighbours.clear_neighbours, dim=1, inputs=[d.neighbour_rebuild], outputs=[d.neighbour_count], record_cmd=True),
+        wp.launch(
+            neighbours.build_neighbours,
+            dim=m.n_grains,
+            inputs=[m.grain_table, d.grid.id, m.max_bound_radius, skin_m, d.pos, d.neighbour_rebuild],
+            outputs=[d.neighbour_pairs, d.neighbour_count, d.rebuild_pos, d.overflow],
+            record_cmd=True,
+        ),
+        wp.launch(neighbours.end_rebuild, dim=1, inputs=[d.neighbour_rebuild, d.neighbour_builds], record_cmd=True),
+    ]
 
 
 def _contact_force_launches(m: Model, d: Data, read, write) -> list:
