@@ -8,7 +8,8 @@
 # graphs: the CI cup with recorded-graph replay off and on ([run] graphs), timed, curves compared.
 # bench: bench_steps.py on this checkout and on BEFORE (other checkouts), SIZES grains; profile: per kernel;
 #   profile_snapshot: per kernel on a snapshot's packing (SNAPSHOT, default the newest coarse-sand one), with BEFORE.
-# cup_paper, groups_AB: the paper's cup with breakage alone, and groups A and B as one state.
+# cup_paper, groups_AB: the paper's cup with breakage alone, and groups A and B as one state
+#   (PROFILE=1: under cProfile, the pstats file $OUT/host.pstats).
 # Groups A and B run with the CI cup's quasi-static scalings (density x100, deposition under 20 g),
 # given as overrides so the scenario files stay the paper's; run.json records them.
 set -e
@@ -20,6 +21,9 @@ stage() { mkdir -p "$2" && rm -rf "$2/warpdem" && cp -r "$1/warpdem" "$2/" && cp
 stage "$repo" /tmp/pkg
 export PYTHONPATH=/tmp/pkg:/tmp/site
 cd /tmp/pkg  # so that /tmp/pkg/warpdem, not the checkout's, is imported
+# run_timed.py, under cProfile (the host's time, function by function) where PROFILE is set
+timed=(python3 "$repo/benchmarks/run_timed.py")
+if [ -n "${PROFILE:-}" ]; then timed=(python3 -m cProfile -o "$OUT/host.pstats" "$repo/benchmarks/run_timed.py"); fi
 scaled=(--set loading.density_scale=100 --set deposition.gravity_scale=20 --set deposition.rest_velocity_m_s=0.01)
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 for job in "$@"; do
@@ -111,11 +115,11 @@ for job in "$@"; do
       done ;;
     cup_paper)
       # the paper's cup calibration run (1,425 grains, to 40 MPa) with breakage, quasi-static scalings
-      python3 "$repo/benchmarks/run_timed.py" "$repo/scenarios/cup.toml" --out "$OUT/cup_paper" --device cuda --every 50000 \
+      "${timed[@]}" "$repo/scenarios/cup.toml" --out "$OUT/cup_paper" --device cuda --every 50000 \
         "${scaled[@]}" --set breakage.enabled=true --set run.snapshots=false --set run.max_wall_time_s="$wall" ;;
     groups_AB)
       # groups A and B as ten worlds of one state, against one of their runs alone (cup_paper)
-      python3 "$repo/benchmarks/run_timed.py" "$repo/scenarios/groups_AB.toml" --out "$OUT/groups_AB" --device cuda --every 50000 \
+      "${timed[@]}" "$repo/scenarios/groups_AB.toml" --out "$OUT/groups_AB" --device cuda --every 50000 \
         "${scaled[@]}" --set run.snapshots=false --set run.max_wall_time_s="$wall" ;;
     graphs)
       # CUDA graph replay against launching: the CI cup both ways, wall times and whether the curves are equal
