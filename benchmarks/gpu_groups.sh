@@ -8,6 +8,7 @@
 # graphs: the CI cup with recorded-graph replay off and on ([run] graphs), timed, curves compared.
 # bench: bench_steps.py on this checkout and on BEFORE (other checkouts), SIZES grains; profile: per kernel;
 #   profile_snapshot: per kernel on a snapshot's packing (SNAPSHOT, default the newest coarse-sand one), with BEFORE.
+# loaded_packing: bench_loaded_packing.py, GRAINS (1e6) grains loaded to 10 MPa, capped by WALL.
 # cup_paper, groups_AB: the paper's cup with breakage alone, and groups A and B as one state
 #   (PROFILE=1: under cProfile, the pstats file $OUT/host.pstats).
 # Groups A and B run with the CI cup's quasi-static scalings (density x100, deposition under 20 g),
@@ -113,6 +114,10 @@ for job in "$@"; do
         echo "code: $tree, snapshot: $snapshot"
         (cd "$repo/benchmarks" && PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 profile_step.py --snapshot "$snapshot")
       done ;;
+    loaded_packing)
+      # a loose lattice of GRAINS (default 1e6) 42-vertex grains loaded to 10 MPa: memory per grain, time
+      python3 "$repo/benchmarks/bench_loaded_packing.py" --device cuda --grains "${GRAINS:-1000000}" --spacing 1.005 \
+        --platen-speed 1.0 --target-MPa 10 --every 1000 --max-wall-s "$wall" ;;
     cup_paper)
       # the paper's cup calibration run (1,425 grains, to 40 MPa) with breakage, quasi-static scalings
       "${timed[@]}" "$repo/scenarios/cup.toml" --out "$OUT/cup_paper" --device cuda --every 50000 \
