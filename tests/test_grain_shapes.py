@@ -7,7 +7,7 @@ from manifold3d import Manifold
 from warpdem.breakage import cut, random_unit_vectors
 from warpdem.sample import build_simulation
 from warpdem.scenario import ScenarioError, load_scenario, parse_scenario
-from warpdem.shapes import axis_ratios, load_grain_mesh, read_grain_mesh, sand_grain_shape, sand_grain_shapes
+from warpdem.shapes import axis_ratios, load_grain_mesh, principal_shape, read_grain_mesh, sand_grain_shape, sand_grain_shapes
 
 UNIT_VOLUME = np.pi / 6.0  # a shape of unit equivalent diameter
 
@@ -46,6 +46,27 @@ def test_grains_are_convex_in_their_principal_frame():
             assert np.allclose(mesh.center_mass, 0.0, atol=1e-12)
             tensor = mesh.moment_inertia
             assert np.abs(tensor - np.diag(np.diag(tensor))).max() < 1e-9 * np.trace(tensor)
+
+
+def test_face_planes_are_the_hull_faces_planes_and_a_zero_area_face_gives_none(rng):
+    """Each face of a grain or fragment lies on one of its planes (so the planes bound the hull
+    itself, not more), each plane is a unit normal; a mesh with a face of zero area (manifold3d
+    makes some) gets no plane from it: a zero normal made the grain's SDF never negative, so
+    that no other grain's point could ever enter it (2 of the CI cup's 69 shapes were so)."""
+    grains = [sand_grain_shape(rng, angularity=a) for a in (0.0, 0.5, 1.0)]
+    shapes = grains + [f.shape for g in grains for f in cut(g, 1.0, 0.1 * rng.normal(size=3), rng.normal(size=3), 1e-3)]
+    for shape in shapes:
+        np.testing.assert_allclose(np.linalg.norm(shape.plane_normals, axis=1), 1.0, rtol=1e-12)
+        centres = shape.vertices[shape.faces].mean(axis=1)
+        gap = np.abs(centres @ shape.plane_normals.T - shape.plane_offsets).min(axis=1)
+        assert gap.max() < 1e-9 * np.abs(shape.vertices).max()
+    corners = np.array([[x, y, z] for x in (-0.5, 0.5) for y in (-0.5, 0.5) for z in (-0.5, 0.5)])
+    cube = trimesh.Trimesh(corners).convex_hull
+    with_sliver = np.vstack([cube.faces, [[0, 0, 1]]])  # two corners the same: no area
+    shape, _, _ = principal_shape(cube.vertices, faces=with_sliver)
+    assert len(shape.plane_offsets) == 6
+    np.testing.assert_allclose(np.linalg.norm(shape.plane_normals, axis=1), 1.0)
+    assert (shape.plane_normals @ np.zeros(3) - shape.plane_offsets).max() == pytest.approx(-0.5)  # centre inside
 
 
 def test_angularity_gives_fewer_vertices_and_sharper_edges():

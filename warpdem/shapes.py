@@ -130,34 +130,46 @@ def principal_shape(points: np.ndarray, edge_points: int = 0, faces: np.ndarray 
         if np.linalg.det(axes) < 0.0:
             axes[:, 2] = -axes[:, 2]
     vertices = (hull.vertices - center) @ axes
-    mesh = trimesh.Trimesh(vertices, hull.faces, process=False)
-    normals, offsets = _face_planes(mesh)
+    faces = np.asarray(hull.faces, dtype=np.int64)
+    normals, offsets = _face_planes(vertices, faces)
     samples = [vertices]
     if edge_points > 0:
-        edges = mesh.edges_unique
+        edges = np.unique(np.sort(faces[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2), axis=1), axis=0)
         t = np.arange(1, edge_points + 1) / (edge_points + 1)
         a, b = vertices[edges[:, 0]], vertices[edges[:, 1]]
         samples.append((a[:, None, :] + t[None, :, None] * (b - a)[:, None, :]).reshape(-1, 3))
     shape = Shape(
         vertices=vertices,
-        faces=np.asarray(mesh.faces, dtype=np.int64),
+        faces=faces,
         plane_normals=normals,
         plane_offsets=offsets,
         points=np.concatenate(samples),
-        volume=float(mesh.volume),
+        volume=float(hull.volume),  # a rotation about the centroid keeps it
         inertia=np.asarray(moments, dtype=np.float64),
     )
     return shape, np.asarray(center, dtype=np.float64), axes
 
 
-def _face_planes(mesh: trimesh.Trimesh) -> tuple[np.ndarray, np.ndarray]:
-    """One plane per face, coplanar neighbours merged (a cube has 6 planes, not 12)."""
-    normals = np.asarray(mesh.face_normals, dtype=np.float64)
-    offsets = np.einsum("ij,ij->i", normals, mesh.vertices[mesh.faces[:, 0]])
-    keep = np.ones(len(normals), dtype=bool)
-    for facet in mesh.facets:
-        keep[facet[1:]] = False
-    return normals[keep].copy(), offsets[keep].copy()
+# Faces whose unit normals are less than about 1e-6 rad apart (cosine within 1e-12 of 1), and
+# whose offsets agree to 1e-9 of the shape's size, lie in one plane.
+COPLANAR_COSINE = 1.0 - 1e-12
+COPLANAR_OFFSET = 1e-9
+
+
+def _face_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """One plane per face of an outward-wound convex mesh, coplanar faces merged (a cube has 6
+    planes, not 12) and faces of zero area skipped: (normals (P, 3), offsets (P,)), the first
+    face of each plane kept.
+
+    Pairwise in numpy: trimesh's facets (a face-adjacency graph) cost two thirds of a cut, and
+    also merged adjacent faces that are nearly but not exactly coplanar (one or two of a sand
+    grain's 116), so that the kept planes enclosed a little more than the hull."""
+    normals, valid = trimesh.triangles.normals(vertices[faces])  # the normals of faces of nonzero area
+    offsets = np.einsum("ij,ij->i", normals, vertices[faces[valid, 0]])
+    size = np.abs(vertices).max()
+    same = (normals @ normals.T >= COPLANAR_COSINE) & (np.abs(offsets[:, None] - offsets[None, :]) <= COPLANAR_OFFSET * size)
+    repeated = np.tril(same, k=-1).any(axis=1)  # a plane an earlier face already gave
+    return normals[~repeated], offsets[~repeated]
 
 
 def sphere_shape(subdivisions: int = 1, edge_points: int = 0) -> Shape:
