@@ -21,9 +21,9 @@ DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
 
 
 def _run(neighbour_skin: float, device: str):
-    scenario = parse_scenario(TINY_CUP, "tiny.toml", BREAKING)
-    built = build_simulation(scenario, device)
-    sim = Simulation(built.model, built.data, built.dt_safety, graphs=built.graphs, neighbour_skin=neighbour_skin)
+    scenario = parse_scenario(TINY_CUP, "tiny.toml", BREAKING + [f"run.neighbour_skin={neighbour_skin}"])
+    sim = build_simulation(scenario, device)
+    assert sim.neighbour_skin == neighbour_skin
     return sim, run_compaction(sim, scenario)
 
 

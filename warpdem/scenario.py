@@ -57,6 +57,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
                         doc="replay each check interval's steps as one recorded Warp graph (bit-identical to launching kernel by kernel:"
                             " tested on the CPU, checked on the CI cup on an H200): on every device, on the CPU only, or never"),
         "snapshots": Field(bool, True, doc="an HDF5 snapshot at every recorded level in DIR/snapshots (runs with an output directory)"),
+        "neighbour_skin": Field(float, 0.05, low=0.0, doc="skin of the neighbour list, a fraction of the largest grain's bounding radius: "
+                                "the list is rebuilt when a grain has moved half of it (0 = at every move; bit-identical either way)"),
     },
     "container": {
         "kind": Field(str, "cylinder", choices=("cylinder", "box")),

@@ -17,6 +17,7 @@ import warp as wp
 from warpdem.kernels import forces, integrate, neighbours, platen
 from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
+from .scenario import SCHEMA
 from .scene import BOTTOM_WALL, PLATEN_WALL
 from .scene import grain_rows, grain_table, shape_rows, shape_table
 from .types import GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, grown, world_angular_momentum
@@ -82,10 +83,11 @@ def stable_time_step(model: Model, safety: float) -> np.ndarray:
 DEVICE_TABLES = tuple(t.cls for t in (ShapeTable, GrainTable, WorldTable, WallTable, PlatenTable))
 
 
-# The neighbour list's skin, as a fraction of the largest bounding radius. A wider skin lists
-# more pairs; a thinner one rebuilds more often. In a quasi-static compaction a grain moves
-# nanometres a step, so the list outlives thousands of steps; breakage rebuilds it anyway.
-NEIGHBOUR_SKIN = 0.05
+# The neighbour list's skin, as a fraction of the largest bounding radius (the scenario's
+# [run] neighbour_skin). A wider skin lists more pairs; a thinner one rebuilds more often. In a
+# quasi-static compaction a grain moves nanometres a step, so the list outlives thousands of
+# steps; breakage rebuilds it anyway.
+NEIGHBOUR_SKIN = SCHEMA["run"]["neighbour_skin"].default
 
 # A check widens the contact table when a row is fuller than this, before it overflows. In the
 # tiny cup with fragments, runs that differed only in their candidate counts stayed bit-identical
