@@ -5,8 +5,9 @@
 the platen just above them; no gravity, density scaling x100 (as the paper-sized runs). The
 platen moves down at ``--platen-speed`` m/s, as in the compaction's loading, until the vertical
 stress (the mean of the platen's and the bottom plate's, averaged over a check interval of 100
-steps) reaches ``--target-MPa``, or for ``--max-steps`` or ``--max-wall-s``. (A servo holding the target made the
-platen chatter at its speed limit with the mean stress short of it, on 1,000 grains.)
+steps) reaches ``--target-MPa``, or for ``--max-steps`` or ``--max-wall-s``. (A servo holding
+the target made the platen chatter at its speed limit with the mean stress short of it, on
+1,000 grains.)
 
 Prints one JSON line a report interval (steps, platen and bottom stress, wall) and a final one:
 grains, steps, wall time, whether the target was reached, the arrays' bytes per grain
@@ -74,6 +75,7 @@ def main() -> None:
     target = args.target_MPa * 1e6
     sim.set_platen(0, velocity_m_s=-args.platen_speed)
     reached = False
+
     def out_of_time() -> bool:
         return args.max_wall_s > 0 and time.perf_counter() - start > args.max_wall_s
 

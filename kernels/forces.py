@@ -7,9 +7,10 @@
    list. A row's order varies between runs on a GPU; nothing depends on it (see below).
 2. ``pair_contacts`` (one thread per listed pair): narrow phase and PFC linear law with the
    tangential history found in the lower-index grain's row of the previous table. A pair is
-   evaluated once and written into both grains' slots for it; each row keeps its own copy. The list keeps every GPU thread of a warp busy: with one thread per (grain,
-   slot), most of a warp's threads had an empty slot or the pair's other half. Its order
-   varies between runs on a GPU, but each pair writes only its own slots, so results do not.
+   evaluated once and written into both grains' slots for it; each row keeps its own copy.
+   The list keeps every GPU thread of a warp busy: with one thread per (grain, slot), most of
+   a warp's threads had an empty slot or the pair's other half. Its order varies between runs
+   on a GPU, but each pair writes only its own slots, so results do not.
 3. ``sum_forces`` (one thread per grain): gravity, pair forces, walls, the largest contact force
    and the grain's average stress tensor.
 No atomics on grain forces; only wall reactions are summed with atomics (a few walls per world).
@@ -144,7 +145,8 @@ def find_candidates(
     # Bounding spheres of elongated grains and fragments overlap far more often than the
     # grains: in the coarse sand at 50 MPa, 121,000 pairs for 33,000 contacts. Each grain's
     # body-frame box against the other's sphere rejects a third of them before the narrow
-    # phase, and keeps every touching pair.
+    # phase, and keeps every touching pair. (On an H100 the box tests cost the per-grain search
+    # this kernel replaced more than they saved pair_contacts; one thread a pair is untimed.)
     if not sphere_meets_box(shapes, grains.shape[i], grains.scale[i], x_i, wp.quat_to_matrix(quat_in[i]), x_j, r_j):
         return
     if not sphere_meets_box(shapes, grains.shape[j], grains.scale[j], x_j, wp.quat_to_matrix(quat_in[j]), x_i, r_i):

@@ -106,7 +106,7 @@ class Simulation:
         self.graphs = graphs
         self.neighbour_skin = neighbour_skin  # fraction of the largest bounding radius; 0 rebuilds at every move
         # The hash grid is built only for a rebuild of the neighbour list on the CPU, where a
-        # build costs a fifth of a small system's step (tiny cup with breakage: 42.8 -> 34.4 s).
+        # build costs a fifth of a small system's step (tiny cup with breakage: 42.8 -> 33.9 s).
         # On CUDA it is built every step, for a few percent: a recorded graph with the build in
         # a conditional node (wp.capture_if) failed to instantiate on an H100 ("invalid argument").
         self._grid_when_flagged = wp.get_device(model.device).is_cpu
