@@ -83,8 +83,9 @@ def test_appended_grains_grow_storage_and_join_the_run():
 
 
 def test_added_shapes_extend_the_shape_table_as_a_rebuild_would():
-    """add_shapes appends the new shapes' rows to the host mirror and uploads it: the same table,
-    bit for bit, as one built from every shape at once, and the same time step."""
+    """add_shapes appends the new shapes' rows to the host mirror and uploads them, growing both
+    when full: the same table, bit for bit in the rows in use, as one built from every shape at
+    once, and the same time step."""
     from warpdem.scene import shape_rows, shape_table
     from warpdem.shapes import sand_grain_shape, sphere_shape
     from warpdem.simulation import stable_time_step
@@ -92,14 +93,24 @@ def test_added_shapes_extend_the_shape_table_as_a_rebuild_would():
     sim = make_sim([(box_shape([1, 2, 3]), 1e-3, (0, 0, 2e-3), None, (0, 0, 0), (0, 0, 0))])
     rng = np.random.default_rng(2)
     new = [sand_grain_shape(rng) for _ in range(3)] + [sphere_shape(1)]
-    ids = sim.add_shapes(new[:2]) + sim.add_shapes(new[2:])
-    assert ids == [1, 2, 3, 4]
+    def assert_as_rebuilt():
+        rebuilt = shape_table(sim.model.shapes, "cpu")
+        for name in ("point_start", "point_count", "points", "plane_start", "plane_count", "plane_normal", "plane_offset",
+                     "plane_hint", "box_low", "box_high"):
+            expected = getattr(rebuilt, name).numpy()
+            np.testing.assert_array_equal(getattr(sim.model.shape_table, name).numpy()[: len(expected)], expected, err_msg=name)
+        rows = sim.model.shape_rows
+        np.testing.assert_array_equal(rows.lever_arms[: rows.shapes], shape_rows(sim.model.shapes).lever_arms)
+
+    grew = []
+    ids = []
+    for part in (new[:2], new[2:3], new[3:]):  # the second fits the room the first left, the third does not
+        before = sim.model.shape_table
+        ids += sim.add_shapes(part)
+        grew.append(sim.model.shape_table is not before)
+        assert_as_rebuilt()
+    assert ids == [1, 2, 3, 4] and grew == [True, False, True]
     sim.add_grains(0, ids, 0.4e-3, [(2e-3 * k, 0, 2e-3) for k in range(1, 5)], [(0, 0, 0, 1)] * 4)
-    rebuilt = shape_table(sim.model.shapes, "cpu")
-    for name in ("point_start", "point_count", "points", "plane_start", "plane_count", "plane_normal", "plane_offset", "plane_hint",
-                 "box_low", "box_high"):
-        np.testing.assert_array_equal(getattr(sim.model.shape_table, name).numpy(), getattr(rebuilt, name).numpy(), err_msg=name)
-    np.testing.assert_array_equal(sim.model.shape_rows.lever_arms, shape_rows(sim.model.shapes).lever_arms)
     np.testing.assert_array_equal(sim.dt, stable_time_step(sim.model, sim.dt_safety))
 
 

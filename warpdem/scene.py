@@ -16,7 +16,7 @@ import numpy as np
 import warp as wp
 
 from warpdem.kernels.precision import scalar, vec3
-from warpdem.kernels.tables import WALL_CYLINDER, WALL_PLANE, GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
+from warpdem.kernels.tables import DIRECTION_BINS, WALL_CYLINDER, WALL_PLANE, GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
 from .shapes import Shape
 from .types import Container, GrainRows, MaterialParams, Model, ShapeRows, allocate_data
@@ -201,6 +201,24 @@ def shape_table(shapes: list[Shape] | ShapeRows, device: str) -> ShapeTable:
     t.box_low = wp.array(rows.box_low, dtype=vec3, device=device)
     t.box_high = wp.array(rows.box_high, dtype=vec3, device=device)
     return t
+
+
+def update_shape_table(table: ShapeTable, rows: ShapeRows, first_shape: int, first_point: int, first_plane: int) -> None:
+    """Upload the rows of the shapes from ``first_shape`` on (their points from ``first_point``,
+    planes from ``first_plane``) into ``table``, built from ``rows`` before they were appended
+    to without growing (``ShapeRows.append`` returned False)."""
+    bins = int(DIRECTION_BINS)
+    ranges = {
+        "point_start": (first_shape, rows.shapes), "point_count": (first_shape, rows.shapes),
+        "plane_start": (first_shape, rows.shapes), "plane_count": (first_shape, rows.shapes),
+        "box_low": (first_shape, rows.shapes), "box_high": (first_shape, rows.shapes),
+        "plane_hint": (first_shape * bins, rows.shapes * bins),
+        "points": (first_point, rows.points_used),
+        "plane_normal": (first_plane, rows.planes_used), "plane_offset": (first_plane, rows.planes_used),
+    }
+    for name, (start, end) in ranges.items():
+        if end > start:
+            getattr(table, name)[start:end].assign(getattr(rows, name)[start:end])
 
 
 def material_struct(p: MaterialParams) -> Material:

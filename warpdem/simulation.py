@@ -19,7 +19,7 @@ from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable
 
 from .scenario import SCHEMA
 from .scene import BOTTOM_WALL, PLATEN_WALL
-from .scene import grain_rows, grain_table, shape_rows, shape_table
+from .scene import grain_rows, grain_table, shape_rows, shape_table, update_shape_table
 from .types import GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, grown, world_angular_momentum
 
 
@@ -270,8 +270,12 @@ class Simulation:
         m = self.model
         first = len(m.shapes)
         m.shapes.extend(shapes)
-        m.shape_rows = m.shape_rows.extended(shape_rows(shapes))
-        m.shape_table = shape_table(m.shape_rows, m.device)
+        rows = m.shape_rows
+        starts = (rows.shapes, rows.points_used, rows.planes_used)
+        if rows.append(shape_rows(shapes)):  # the host rows grew: a new device table of their size
+            m.shape_table = shape_table(rows, m.device)
+        else:  # only the new rows travel
+            update_shape_table(m.shape_table, rows, *starts)
         self._refresh_views()
         return list(range(first, len(m.shapes)))
 
