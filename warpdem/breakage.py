@@ -145,20 +145,17 @@ def fragment_states(pos, quat, vel, omega, fragments: list[Fragment], density: f
     same omega; with exact centroids and inertias this conserves linear and angular momentum.
     """
     rot = quat_to_matrix(np.asarray(quat, dtype=np.float64)[None])[0]
-    out_pos, out_quat, out_vel, out_omega = [], [], [], []
-    for f in fragments:
-        c = pos + rot @ f.centroid
-        out_pos.append(c)
-        out_quat.append(matrix_to_quat(rot @ f.axes))
-        out_vel.append(vel + np.cross(omega, c - pos))
-        out_omega.append(np.array(omega, dtype=np.float64))
+    out_pos = np.array([pos + rot @ f.centroid for f in fragments])
+    out_quat = matrix_to_quat(np.array([rot @ f.axes for f in fragments]))  # one scipy call: each costs 0.15 ms
+    out_vel = vel + np.cross(omega, out_pos - pos)
+    out_omega = np.tile(np.asarray(omega, dtype=np.float64), (len(fragments), 1))
     masses = np.array([density * f.shape.volume for f in fragments])
     inertias = np.array([density * f.shape.inertia for f in fragments])
-    return np.array(out_pos), np.array(out_quat), np.array(out_vel), np.array(out_omega), masses, inertias
+    return out_pos, out_quat, out_vel, out_omega, masses, inertias
 
 
 def matrix_to_quat(r: np.ndarray) -> np.ndarray:
-    """Unit quaternion (x, y, z, w) of a rotation matrix."""
+    """Unit quaternions (x, y, z, w) of rotation matrices ((3, 3) -> (4,), (N, 3, 3) -> (N, 4))."""
     from scipy.spatial.transform import Rotation
 
     return Rotation.from_matrix(r).as_quat()
