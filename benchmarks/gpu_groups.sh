@@ -8,6 +8,7 @@
 # graphs: the CI cup with recorded-graph replay off and on ([run] graphs), timed, curves compared.
 # bench: bench_steps.py on this checkout and on BEFORE (other checkouts), SIZES grains; profile: per kernel;
 #   profile_snapshot: per kernel on a snapshot's packing (SNAPSHOT, default the newest coarse-sand one), with BEFORE.
+# cuda_tests: the tests parametrised over cuda:0 (narrow phase, neighbour skin), called directly.
 # loaded_packing: bench_loaded_packing.py, GRAINS (1e6) grains loaded to 10 MPa, capped by WALL.
 # cup_paper, groups_AB: the paper's cup with breakage alone, and groups A and B as one state
 #   (PROFILE=1: under cProfile, the pstats file $OUT/host.pstats).
@@ -126,6 +127,14 @@ for job in "$@"; do
       # groups A and B as ten worlds of one state, against one of their runs alone (cup_paper)
       "${timed[@]}" "$repo/scenarios/groups_AB.toml" --out "$OUT/groups_AB" --device cuda --every 50000 \
         "${scaled[@]}" --set run.snapshots=false --set run.max_wall_time_s="$wall" ;;
+    cuda_tests)
+      # the tests that run on cuda:0 where one is present (no pytest on the machine): the narrow
+      # phase against its definition, and the neighbour list's skin (bitwise against a rebuild
+      # every step, graphs replayed)
+      (cd /tmp && PYTHONPATH="/tmp/pkg:/tmp/site:$repo/tests" python3 -c "
+import test_narrow_phase, test_neighbours
+test_narrow_phase.test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs('cuda:0'); print('narrow phase on cuda:0: passed')
+test_neighbours.test_a_list_kept_within_its_skin_misses_no_contact('cuda:0'); print('neighbour skin on cuda:0: passed')") ;;
     graphs)
       # CUDA graph replay against launching: the CI cup both ways, wall times and whether the curves are equal
       for mode in off all; do
