@@ -32,8 +32,8 @@ def test_a_list_kept_within_its_skin_misses_no_contact(device):
     """Skin 0 lists the pairs anew after every move; the default skin keeps the list while every
     grain is within half of it. Grains fall through many skins in the deposition (the list is
     rebuilt hundreds of times) and are cut in the loading: the runs must not differ in any bit.
-    On CUDA the steps between checks replay a graph in which the rebuild is a conditional node,
-    and the rows' order varies from run to run: the physics must not depend on it."""
+    On CUDA the steps between checks replay a graph whose rebuild kernels test the flag
+    themselves, and the rows' order varies from run to run: the physics must not depend on it."""
     (every_step, a), (skinned, b) = _run(0.0, device), _run(NEIGHBOUR_SKIN, device)
     assert a.info["breakage_events"] > 0 and b.info["steps"] == a.info["steps"]
     assert every_step.neighbour_builds() > 0.9 * a.info["steps"]
