@@ -16,7 +16,7 @@ import numpy as np
 import warp as wp
 
 from warpdem.kernels.precision import scalar, vec3
-from warpdem.kernels.tables import DIRECTION_BINS, WALL_CYLINDER, WALL_PLANE, GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
+from warpdem.kernels.tables import WALL_CYLINDER, WALL_PLANE, GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
 from .shapes import Shape
 from .types import Container, GrainRows, MaterialParams, Model, ShapeRows, allocate_data
@@ -207,18 +207,11 @@ def update_shape_table(table: ShapeTable, rows: ShapeRows, first_shape: int, fir
     """Upload the rows of the shapes from ``first_shape`` on (their points from ``first_point``,
     planes from ``first_plane``) into ``table``, built from ``rows`` before they were appended
     to without growing (``ShapeRows.append`` returned False)."""
-    bins = int(DIRECTION_BINS)
-    ranges = {
-        "point_start": (first_shape, rows.shapes), "point_count": (first_shape, rows.shapes),
-        "plane_start": (first_shape, rows.shapes), "plane_count": (first_shape, rows.shapes),
-        "box_low": (first_shape, rows.shapes), "box_high": (first_shape, rows.shapes),
-        "plane_hint": (first_shape * bins, rows.shapes * bins),
-        "points": (first_point, rows.points_used),
-        "plane_normal": (first_plane, rows.planes_used), "plane_offset": (first_plane, rows.planes_used),
-    }
-    for name, (start, end) in ranges.items():
-        if end > start:
-            getattr(table, name)[start:end].assign(getattr(rows, name)[start:end])
+    device_fields = set(ShapeTable.cls.__annotations__)  # the host-only lever arms stay behind
+    for (names, start), (_, end) in zip(ShapeRows.row_counts(first_shape, first_point, first_plane), rows.in_use()):
+        for name in names:
+            if name in device_fields and end > start:
+                getattr(table, name)[start:end].assign(getattr(rows, name)[start:end])
 
 
 def material_struct(p: MaterialParams) -> Material:

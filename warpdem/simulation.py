@@ -164,15 +164,8 @@ class Simulation:
         if launches is None:
             m, d = self.model, self.data
             read, write = d.contacts[parity], d.contacts[1 - parity]
-            begin = wp.launch(
-                neighbours.begin_step,
-                dim=m.n_grains,
-                inputs=[0.5 * self.neighbour_skin_m, d.pos, d.rebuild_pos],
-                outputs=[write.count, d.pair_count, d.neighbour_rebuild],
-                record_cmd=True,
-            )
-            launches = [begin, *_neighbour_launches(m, d, self.neighbour_skin_m), *_contact_force_launches(m, d, read, write),
-                        _integrate_launch(m, d), _end_step_launch(m, d)]
+            launches = [_begin_step_launch(m, d, write, self.neighbour_skin_m), *_neighbour_launches(m, d, self.neighbour_skin_m),
+                        *_contact_force_launches(m, d, read, write), _integrate_launch(m, d), _end_step_launch(m, d)]
             self._launches[parity] = launches
         return launches
 
@@ -556,6 +549,18 @@ def _assign_rows(array: wp.array, rows, values) -> None:
     host = array.numpy()
     host[rows] = values
     array.assign(host)
+
+
+def _begin_step_launch(m: Model, d: Data, write, skin_m: float):
+    """Empties the candidate rows and the pair list, and flags a rebuild of the neighbour list
+    when a grain has moved more than half the skin since the last one."""
+    return wp.launch(
+        neighbours.begin_step,
+        dim=m.n_grains,
+        inputs=[0.5 * skin_m, d.pos, d.rebuild_pos],
+        outputs=[write.count, d.pair_count, d.neighbour_rebuild],
+        record_cmd=True,
+    )
 
 
 def _neighbour_launches(m: Model, d: Data, skin_m: float) -> list:

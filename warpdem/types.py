@@ -104,23 +104,28 @@ class ShapeRows:
     points_used: int = -1
     planes_used: int = -1
 
-    PER_SHAPE = ("point_start", "point_count", "plane_start", "plane_count", "box_low", "box_high", "lever_arms")
-    PER_POINT = ("points",)
-    PER_PLANE = ("plane_normal", "plane_offset")
-
     def __post_init__(self):
         if self.shapes < 0:
             self.shapes, self.points_used, self.planes_used = len(self.point_start), len(self.points), len(self.plane_offset)
 
+    @staticmethod
+    def row_counts(shapes: int, points: int, planes: int) -> list[tuple[tuple[str, ...], int]]:
+        """(fields, rows) of each kind of flat range, for ``shapes`` shapes of ``points`` sample
+        points and ``planes`` planes in all."""
+        per_shape = ("point_start", "point_count", "plane_start", "plane_count", "box_low", "box_high", "lever_arms")
+        return [(per_shape, shapes), (("points",), points), (("plane_normal", "plane_offset"), planes),
+                (("plane_hint",), shapes * int(DIRECTION_BINS))]
+
+    def in_use(self) -> list[tuple[tuple[str, ...], int]]:
+        """``row_counts`` of the rows in use."""
+        return self.row_counts(self.shapes, self.points_used, self.planes_used)
+
     def append(self, new: ShapeRows) -> bool:
         """Put ``new``'s rows (of shapes added after these) after the rows in use, in place;
         True if an array had to grow (a new array: the device table must be built again)."""
-        bins = int(DIRECTION_BINS)
-        ranges = [(self.PER_SHAPE, self.shapes, new.shapes), (self.PER_POINT, self.points_used, new.points_used),
-                  (self.PER_PLANE, self.planes_used, new.planes_used), (("plane_hint",), self.shapes * bins, new.shapes * bins)]
         shift = {"point_start": self.points_used, "plane_start": self.planes_used}
         grew = False
-        for names, used, added in ranges:
+        for (names, used), (_, added) in zip(self.in_use(), new.in_use()):
             for name in names:
                 rows = getattr(self, name)
                 if len(rows) < used + added:
