@@ -16,6 +16,7 @@ written once (partner id, shear force, rolling moment: 2 x 52 B per row entry).
 
     python benchmarks/bench_steps.py --device cpu --sizes 1000 8000
     python benchmarks/bench_steps.py --device cuda --sizes 1000 10000 100000 1000000
+    python benchmarks/bench_steps.py --device cuda --sizes 1000 10000 --pair-parts 1 2 4 8  (threads per pair)
 """
 from __future__ import annotations
 
@@ -35,7 +36,7 @@ from warpdem.simulation import Simulation
 from warpdem.types import Container, MaterialParams
 
 
-def lattice_sim(n_target: int, device: str, diameter=0.65e-3, seed=0) -> Simulation:
+def lattice_sim(n_target: int, device: str, diameter=0.65e-3, seed=0, pair_parts: int | None = None) -> Simulation:
     side = int(round(n_target ** (1.0 / 3.0)))
     spacing = 0.97 * diameter
     idx = np.stack(np.meshgrid(*(np.arange(side),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
@@ -48,7 +49,7 @@ def lattice_sim(n_target: int, device: str, diameter=0.65e-3, seed=0) -> Simulat
     w = b.add_world(Container("box", height_m=box + diameter, size_x_m=box, size_y_m=box), MaterialParams(), gravity_m_s2=(0, 0, 0))
     b.add_grains(w, shape, diameter, pos, random_orientations(len(pos), rng), rng.normal(scale=1e-3, size=pos.shape))
     model, data = b.finalize(device)
-    return Simulation(model, data)
+    return Simulation(model, data, pair_parts=pair_parts)
 
 
 FLOOR_BYTES_PER_GRAIN = 2 * 128 + 64
@@ -68,11 +69,11 @@ def copy_bandwidth(device: str, nbytes: int = 1 << 30, repeats: int = 10) -> flo
     return 2.0 * nbytes * repeats / (time.perf_counter() - t0)
 
 
-def measure(n: int, device: str, steps: int, bandwidth: float | None) -> dict:
+def measure(n: int, device: str, steps: int, bandwidth: float | None, pair_parts: int | None = None) -> dict:
     cuda = wp.get_device(device).is_cuda
     if cuda:
         base = wp.get_mempool_used_mem_current(device)
-    sim = lattice_sim(n, device)
+    sim = lattice_sim(n, device, pair_parts=pair_parts)
     sim.step(5)  # compile and warm up
     wp.synchronize_device(device)
     t0 = time.perf_counter()
@@ -95,6 +96,7 @@ def measure(n: int, device: str, steps: int, bandwidth: float | None) -> dict:
         # None for code older than Simulation.allocated_bytes (bench of an earlier checkout)
         "array_bytes_per_grain": round(sum(sim.allocated_bytes().values()) / n_real) if hasattr(sim, "allocated_bytes") else None,
         "contacts_per_grain": round(float(contacts), 2),
+        "pair_parts": getattr(sim, "pair_parts", 1),
         "seconds_per_step": seconds,
         "polyhedron_steps_per_s": n_real / seconds,
         "replayed_seconds_per_step": replayed,
@@ -114,6 +116,7 @@ def main() -> None:
     p.add_argument("--device", default="cpu")
     p.add_argument("--sizes", type=int, nargs="+", default=[1000, 8000])
     p.add_argument("--steps", type=int, default=0, help="steps to time (default: about 2e6 grain-steps, 20..500)")
+    p.add_argument("--pair-parts", type=int, nargs="+", default=[None], help="threads per pair to time (default: automatic)")
     args = p.parse_args()
     wp.init()
     dev = wp.get_device(args.device)
@@ -121,7 +124,8 @@ def main() -> None:
     print(json.dumps({"device": str(dev), "name": dev.name, "host": platform.node(), "warp": wp.config.version, "copy_bandwidth_B_s": bandwidth}))
     for n in args.sizes:
         steps = args.steps or int(np.clip(2e6 / n, 20, 500))
-        print(json.dumps({"device": str(dev), **measure(n, args.device, steps, bandwidth), "steps": steps}), flush=True)
+        for parts in args.pair_parts:
+            print(json.dumps({"device": str(dev), **measure(n, args.device, steps, bandwidth, parts), "steps": steps}), flush=True)
 
 
 if __name__ == "__main__":

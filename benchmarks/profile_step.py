@@ -6,7 +6,7 @@ prints one JSON line: grains, candidate pairs, touching pairs, and the seconds p
 kernel by kernel and replayed from a recorded graph (as a run steps between its checks).
 
     python benchmarks/profile_step.py --grains 100000
-    python benchmarks/profile_step.py --snapshot runs/coarse_sand_gpu/snapshots/step_0000259700.h5
+    python benchmarks/profile_step.py --snapshot runs/coarse_sand_gpu/snapshots/step_0000259700.h5 --pair-parts 1 2 4 8
 """
 from __future__ import annotations
 
@@ -49,30 +49,35 @@ def main() -> None:
     p.add_argument("--grains", type=int, default=100000)
     p.add_argument("--snapshot", help="profile this snapshot's packing instead of the lattice")
     p.add_argument("--steps", type=int, default=10)
+    p.add_argument("--pair-parts", type=int, nargs="+", default=[None], help="threads per pair, each profiled (default: automatic)")
     p.add_argument("--device", default="cuda", help="the kernel table needs CUDA; on the CPU only the JSON line means anything")
     args = p.parse_args()
     wp.init()
-    if args.snapshot:
-        from warpdem.snapshot import load_compaction
+    for parts in args.pair_parts:
+        if args.snapshot:
+            from warpdem.snapshot import load_compaction
 
-        sim = load_compaction(args.snapshot, args.device).sim
-    else:
-        sim = lattice_sim(args.grains, args.device)
-    sim.graphs = False
-    sim.step(5)  # compile and warm up
-    wp.synchronize()
-    with wp.ScopedTimer(f"{args.steps} steps", cuda_filter=wp.TIMING_ALL, print=False, synchronize=True) as timer:
-        sim.step(args.steps)
-    print(f"{args.steps} steps of {sim.model.n_grains} grains: {timer.elapsed:.2f} ms")
-    wp.timing_print(timer.timing_results)
-    if args.snapshot:
-        facts = packing_facts(sim)
-        facts["launched_s_per_step"] = seconds_per_step(sim, 100, graphs=False)
-        facts["replayed_s_per_step"] = seconds_per_step(sim, 100, graphs=True)
-        if hasattr(sim, "neighbour_builds"):  # code from before the neighbour list has none
-            facts["neighbour_builds"] = sim.neighbour_builds()
-        facts["device"] = wp.get_device(args.device).name
-        print(json.dumps(facts))
+            sim = load_compaction(args.snapshot, args.device).sim
+        else:
+            sim = lattice_sim(args.grains, args.device)
+        if parts is not None:
+            sim.set_pair_parts(parts)
+        sim.graphs = False
+        sim.step(5)  # compile and warm up
+        wp.synchronize()
+        with wp.ScopedTimer(f"{args.steps} steps", cuda_filter=wp.TIMING_ALL, print=False, synchronize=True) as timer:
+            sim.step(args.steps)
+        print(f"{args.steps} steps of {sim.model.n_grains} grains, {getattr(sim, 'pair_parts', 1)} threads a pair: {timer.elapsed:.2f} ms")
+        wp.timing_print(timer.timing_results)
+        if args.snapshot:
+            facts = packing_facts(sim)
+            facts["pair_parts"] = getattr(sim, "pair_parts", 1)  # code from before the split has one
+            facts["launched_s_per_step"] = seconds_per_step(sim, 100, graphs=False)
+            facts["replayed_s_per_step"] = seconds_per_step(sim, 100, graphs=True)
+            if hasattr(sim, "neighbour_builds"):  # code from before the neighbour list has none
+                facts["neighbour_builds"] = sim.neighbour_builds()
+            facts["device"] = wp.get_device(args.device).name
+            print(json.dumps(facts))
 
 
 if __name__ == "__main__":

@@ -1,4 +1,4 @@
-"""Contact forces in three launches: candidates, pair contacts, per-grain sums.
+"""Contact forces in three launches (four with split pairs): candidates, pair contacts, per-grain sums.
 
 1. ``find_candidates`` (one thread per pair of the neighbour list, ``neighbours.py``):
    bounding-sphere test, then each grain's body-frame box against the other's bounding sphere;
@@ -11,10 +11,13 @@
    The list keeps every GPU thread of a warp busy: with one thread per (grain, slot), most of
    a warp's threads had an empty slot or the pair's other half. Its order varies between runs
    on a GPU, but each pair writes only its own slots, so results do not.
+   Where a GPU has more threads than there are pairs (a few thousand grains), the narrow phase
+   is split: ``pair_contact_parts`` gives each pair ``parts`` threads, each testing a range of
+   the two grains' points, and ``pair_contacts`` adds the parts in order instead.
+   One thread's serial loops over points and planes set a small system's step time.
 3. ``sum_forces`` (one thread per grain): gravity, pair forces, walls, the largest contact force
    and the grain's average stress tensor.
 No atomics on grain forces; only wall reactions are summed with atomics (a few walls per world).
-Spreading the pair work over (grain, slot) threads keeps a GPU busy at a few thousand grains.
 
 A grain's pair forces are summed in increasing partner index, not in hash-grid order: the
 order of a floating-point sum changes its last bits, and DEM amplifies such differences, so a
@@ -22,7 +25,7 @@ world must not depend on the grid's cell size or on the other worlds sharing the
 """
 import warp as wp
 
-from .narrow_phase import polyhedron_contact, sphere_meets_box, wall_contact
+from .narrow_phase import ContactPart, add_parts, contact_of_parts, polyhedron_contact_part, sphere_meets_box, wall_contact
 from .precision import mat33, quat, scalar, vec3
 from .tables import GrainTable, Material, ShapeTable, WallTable, WorldTable
 
@@ -145,8 +148,9 @@ def find_candidates(
     # Bounding spheres of elongated grains and fragments overlap far more often than the
     # grains: in the coarse sand at 50 MPa, 121,000 pairs for 33,000 contacts. Each grain's
     # body-frame box against the other's sphere rejects a third of them before the narrow
-    # phase, and keeps every touching pair. (On an H100 the box tests cost the per-grain search
-    # this kernel replaced more than they saved pair_contacts; one thread a pair is untimed.)
+    # phase, and keeps every touching pair. That pays on the CPU, where the narrow phase's time
+    # goes with the pair count; on an H100 the step was 4 % faster without (RESULTS.md, ninth
+    # session: one thread a pair runs as long as its touching pairs' plane loops).
     if not sphere_meets_box(shapes, grains.shape[i], grains.scale[i], x_i, wp.quat_to_matrix(quat_in[i]), x_j, r_j):
         return
     if not sphere_meets_box(shapes, grains.shape[j], grains.scale[j], x_j, wp.quat_to_matrix(quat_in[j]), x_i, r_i):
@@ -168,46 +172,36 @@ def find_candidates(
         wp.atomic_add(overflow_out, 0, 1)
 
 
-@wp.kernel
-def pair_contacts(
+@wp.func
+def write_pair_force(
     # Model:
-    shapes: ShapeTable,
     grains: GrainTable,
     worlds: WorldTable,
     # Data in:
     pos_in: wp.array(dtype=vec3),
-    quat_in: wp.array(dtype=quat),
     vel_in: wp.array(dtype=vec3),
     omega_in: wp.array(dtype=vec3),
     partner_in: wp.array2d(dtype=wp.int32),
     shear_in: wp.array2d(dtype=vec3),
     roll_in: wp.array2d(dtype=vec3),
     partner_count_in: wp.array(dtype=wp.int32),
-    pair_list_in: wp.array(dtype=wp.vec2i),  # grain * slots + slot of each grain, the lower index first
-    pair_count_in: wp.array(dtype=wp.int32),
+    # the pair: grains i < j, their slots k and k_j, and their contact
+    i: int,
+    k: int,
+    j: int,
+    k_j: int,
+    depth: scalar,
+    normal: vec3,
+    point: vec3,
     # Data out:
-    partner_out: wp.array2d(dtype=wp.int32),  # -1 where a candidate does not touch
+    partner_out: wp.array2d(dtype=wp.int32),
     shear_out: wp.array2d(dtype=vec3),
     roll_out: wp.array2d(dtype=vec3),
     contact_force_out: wp.array2d(dtype=vec3),
     contact_torque_out: wp.array2d(dtype=vec3),
     contact_point_out: wp.array2d(dtype=vec3),
 ):
-    p = wp.tid()
-    if p >= pair_count_in[0]:
-        return
-    slots = partner_out.shape[1]
-    i = pair_list_in[p][0] // slots
-    k = pair_list_in[p][0] - i * slots
-    j = pair_list_in[p][1] // slots
-    k_j = pair_list_in[p][1] - j * slots
-    a = i
-    b = j
-    depth, normal, point = polyhedron_contact(
-        shapes,
-        grains.shape[a], grains.scale[a], grains.bound_radius[a], pos_in[a], quat_in[a],
-        grains.shape[b], grains.scale[b], grains.bound_radius[b], pos_in[b], quat_in[b],
-    )
+    """The PFC linear law for a pair's contact (depth 0: apart), written into both slots."""
     zero = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
     if depth <= scalar(0.0):
         partner_out[i, k] = -1
@@ -221,6 +215,8 @@ def pair_contacts(
         contact_force_out[j, k_j] = zero
         contact_torque_out[j, k_j] = zero
         return
+    a = i
+    b = j
     world = grains.world[i]
     mat = worlds.material[world]
     shear_old = zero
@@ -259,6 +255,91 @@ def pair_contacts(
     contact_force_out[j, k_j] = f_b
     contact_torque_out[j, k_j] = wp.cross(point - pos_in[j], f_b) - roll
     contact_point_out[j, k_j] = point
+
+
+@wp.kernel
+def pair_contact_parts(
+    # Model:
+    shapes: ShapeTable,
+    grains: GrainTable,
+    # Data in:
+    pos_in: wp.array(dtype=vec3),
+    quat_in: wp.array(dtype=quat),
+    pair_list_in: wp.array(dtype=wp.vec2i),
+    pair_count_in: wp.array(dtype=wp.int32),
+    slots: int,
+    parts: int,
+    # Data out:
+    contact_parts_out: wp.array(dtype=ContactPart),  # [pair * parts + part]
+):
+    """``parts`` threads per listed pair, each the narrow phase of its range of the points."""
+    t = wp.tid()
+    p = t // parts
+    if p >= pair_count_in[0]:
+        return
+    i = pair_list_in[p][0] // slots
+    j = pair_list_in[p][1] // slots
+    contact_parts_out[t] = polyhedron_contact_part(
+        shapes,
+        grains.shape[i], grains.scale[i], grains.bound_radius[i], pos_in[i], quat_in[i],
+        grains.shape[j], grains.scale[j], grains.bound_radius[j], pos_in[j], quat_in[j],
+        t - p * parts, parts,
+    )
+
+
+@wp.kernel
+def pair_contacts(
+    # Model:
+    shapes: ShapeTable,
+    grains: GrainTable,
+    worlds: WorldTable,
+    # Data in:
+    pos_in: wp.array(dtype=vec3),
+    quat_in: wp.array(dtype=quat),
+    vel_in: wp.array(dtype=vec3),
+    omega_in: wp.array(dtype=vec3),
+    partner_in: wp.array2d(dtype=wp.int32),
+    shear_in: wp.array2d(dtype=vec3),
+    roll_in: wp.array2d(dtype=vec3),
+    partner_count_in: wp.array(dtype=wp.int32),
+    pair_list_in: wp.array(dtype=wp.vec2i),
+    pair_count_in: wp.array(dtype=wp.int32),
+    contact_parts_in: wp.array(dtype=ContactPart),  # [pair * parts + part]; unused with one part
+    parts: int,
+    # Data out:
+    partner_out: wp.array2d(dtype=wp.int32),
+    shear_out: wp.array2d(dtype=vec3),
+    roll_out: wp.array2d(dtype=vec3),
+    contact_force_out: wp.array2d(dtype=vec3),
+    contact_torque_out: wp.array2d(dtype=vec3),
+    contact_point_out: wp.array2d(dtype=vec3),
+):
+    """One thread per listed pair: its narrow phase, or with ``parts`` > 1 its parts added in
+    order (``pair_contact_parts``), then the contact law."""
+    p = wp.tid()
+    if p >= pair_count_in[0]:
+        return
+    slots = partner_out.shape[1]
+    i = pair_list_in[p][0] // slots
+    j = pair_list_in[p][1] // slots
+    total = ContactPart()
+    if parts == 1:
+        total = polyhedron_contact_part(
+            shapes,
+            grains.shape[i], grains.scale[i], grains.bound_radius[i], pos_in[i], quat_in[i],
+            grains.shape[j], grains.scale[j], grains.bound_radius[j], pos_in[j], quat_in[j],
+            0, 1,
+        )
+    else:
+        total = contact_parts_in[p * parts]
+        for part in range(1, parts):
+            total = add_parts(total, contact_parts_in[p * parts + part])
+    depth, normal, point = contact_of_parts(total)
+    write_pair_force(
+        grains, worlds, pos_in, vel_in, omega_in, partner_in, shear_in, roll_in, partner_count_in,
+        i, pair_list_in[p][0] - i * slots, j, pair_list_in[p][1] - j * slots, depth, normal, point,
+        partner_out, shear_out, roll_out, contact_force_out, contact_torque_out, contact_point_out,
+    )
 
 
 @wp.kernel

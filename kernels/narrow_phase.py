@@ -5,6 +5,13 @@ tests the sample points of A against B's SDF and B's against A's. One contact pe
 overlap = deepest penetration, normal = that plane's normal in the world frame oriented from A
 to B, point = depth-weighted mean of every penetrating point. Known limit: an edge-edge crossing
 with no sample point inside is missed until a point enters (add edge points to the shape).
+
+A pair's points can be shared among ``parts`` threads (``polyhedron_contact_part``), each taking
+a contiguous range of each grain's points; ``add_parts`` in increasing part order, then
+``contact_of_parts``, give the contact of the whole point set: the same deepest point (the
+first of equal depths), the sums only rounded in another order. Part 0 of 1 is the whole.
+Callers pass a pair in a canonical order (A = lower index), so that both grains of a pair get
+bitwise the same contact.
 """
 import warp as wp
 
@@ -73,8 +80,11 @@ def points_against_planes(
     reach_b: scalar,
     shape_b: int,
     scale_b: scalar,
+    part: int,
+    parts: int,
 ):
-    """Sample points of A inside polyhedron B.
+    """Sample points of A inside polyhedron B, of A's points those in range ``part`` of
+    ``parts`` equal contiguous ranges.
 
     ``rot_ab``, ``t_ab`` take a point of A's body frame (m) to B's body frame (m); points farther
     than ``reach_b`` (B's bounding radius) from B's centroid are skipped before any plane test.
@@ -93,7 +103,7 @@ def points_against_planes(
     n_planes = shapes.plane_count[shape_b]
     inv_scale_b = scalar(1.0) / scale_b
     hints = shape_b * DIRECTION_BINS
-    for k in range(n_points):
+    for k in range(n_points * part // parts, n_points * (part + 1) // parts):
         v = shapes.points[p0 + k] * scale_a
         if wp.length_sq(v - center_b_in_a) > reach2:
             continue
@@ -126,8 +136,21 @@ def points_against_planes(
     return max_depth, best_normal, weight, weighted_point
 
 
+@wp.struct
+class ContactPart:
+    """One thread's share of a pair's narrow phase: A's points in B and B's in A, of the
+    point ranges it took. World frame."""
+
+    depth_a: scalar  # deepest of A's points inside B, m (0: none)
+    normal_a: vec3  # unit normal from A to B of that point's plane of B
+    depth_b: scalar  # deepest of B's points inside A, m
+    normal_b: vec3  # unit normal from A to B of that point's plane of A
+    weight: scalar  # sum of the depths of every point inside, m
+    weighted_point: vec3  # depth-weighted sum of those points, m^2
+
+
 @wp.func
-def polyhedron_contact(
+def polyhedron_contact_part(
     shapes: ShapeTable,
     shape_a: int,
     scale_a: scalar,
@@ -139,12 +162,11 @@ def polyhedron_contact(
     reach_b: scalar,
     x_b: vec3,
     q_b: quat,
-):
-    """Contact of polyhedra A and B: (depth m, unit normal from A to B, point), depth 0 if apart.
-
-    Callers must pass the pair in a canonical order (A = lower index) so that both grains of a
-    pair compute bitwise the same contact.
-    """
+    part: int,
+    parts: int,
+) -> ContactPart:
+    """Part ``part`` of ``parts`` of the contact of polyhedra A and B: A's and B's points of
+    that range (see the module docstring)."""
     rot_a = wp.quat_to_matrix(q_a)
     rot_b = wp.quat_to_matrix(q_b)
     rot_b_t = wp.transpose(rot_b)
@@ -153,24 +175,52 @@ def polyhedron_contact(
     rot_ba = wp.transpose(rot_ab)
     t_ba = wp.transpose(rot_a) * (x_b - x_a)
     depth_a, normal_a, weight_a, point_a = points_against_planes(
-        shapes, shape_a, scale_a, rot_ab, t_ab, t_ba, reach_b, shape_b, scale_b
+        shapes, shape_a, scale_a, rot_ab, t_ab, t_ba, reach_b, shape_b, scale_b, part, parts
     )
     depth_b, normal_b, weight_b, point_b = points_against_planes(
-        shapes, shape_b, scale_b, rot_ba, t_ba, t_ab, reach_a, shape_a, scale_a
+        shapes, shape_b, scale_b, rot_ba, t_ba, t_ab, reach_a, shape_a, scale_a, part, parts
     )
+    out = ContactPart()
+    out.depth_a = depth_a
+    # A's points lie in B: B's outward normal points towards A, so A->B is its negative.
+    out.normal_a = -(rot_b * normal_a)
+    out.depth_b = depth_b
+    out.normal_b = rot_a * normal_b
+    out.weight = weight_a + weight_b
+    out.weighted_point = rot_b * point_a + x_b * weight_a + rot_a * point_b + x_a * weight_b
+    return out
+
+
+@wp.func
+def add_parts(total: ContactPart, part: ContactPart) -> ContactPart:
+    """``total`` of the earlier parts with ``part`` added: an equal depth keeps the earlier
+    point, as one thread's loop does."""
+    out = total
+    if part.depth_a > total.depth_a:
+        out.depth_a = part.depth_a
+        out.normal_a = part.normal_a
+    if part.depth_b > total.depth_b:
+        out.depth_b = part.depth_b
+        out.normal_b = part.normal_b
+    out.weight = total.weight + part.weight
+    out.weighted_point = total.weighted_point + part.weighted_point
+    return out
+
+
+@wp.func
+def contact_of_parts(c: ContactPart):
+    """(depth m, unit normal from A to B, point) of a pair's parts added up; depth 0 if apart."""
     depth = scalar(0.0)
     normal = vec3(scalar(0.0), scalar(0.0), scalar(1.0))
     point = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
-    weight = weight_a + weight_b
-    if weight > scalar(0.0):
-        # A's points lie in B: B's outward normal points towards A, so A->B is its negative.
-        if depth_a >= depth_b:
-            depth = depth_a
-            normal = -(rot_b * normal_a)
+    if c.weight > scalar(0.0):
+        if c.depth_a >= c.depth_b:
+            depth = c.depth_a
+            normal = c.normal_a
         else:
-            depth = depth_b
-            normal = rot_a * normal_b
-        point = (rot_b * point_a + x_b * weight_a + rot_a * point_b + x_a * weight_b) / weight
+            depth = c.depth_b
+            normal = c.normal_b
+        point = c.weighted_point / c.weight
     return depth, normal, point
 
 

@@ -190,6 +190,9 @@ def test_allocated_bytes_count_the_state_arrays_and_follow_their_growth():
     sim.grow_contact_slots()
     after = sim.allocated_bytes()
     assert after["data.contacts"] == 2 * (cap * 2 * slots * (4 + 24 + 24) + cap * 4)
-    for name in ("data.pair_list", "data.neighbour_pairs"):  # two int32 a slot
-        assert after[name] == 2 * before[name] == cap * 2 * slots * 8
+    # two int32 a listed pair: the neighbour list has room for a pair a slot, the pair list
+    # for a pair every two slots (a pair holds one in each of its grains' rows)
+    assert after["data.neighbour_pairs"] == 2 * before["data.neighbour_pairs"] == cap * 2 * slots * 8
+    assert after["data.pair_list"] == 2 * before["data.pair_list"] == cap * slots * 8
+    assert after["data.contact_parts"] == 0  # one thread a pair on the CPU
     assert after["data.pos"] == before["data.pos"]

@@ -15,6 +15,7 @@ import numpy as np
 import warp as wp
 
 from warpdem.kernels import forces, integrate, neighbours, platen
+from warpdem.kernels.narrow_phase import ContactPart
 from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
 from .scenario import SCHEMA
@@ -94,17 +95,36 @@ NEIGHBOUR_SKIN = SCHEMA["run"]["neighbour_skin"].default
 # until one of them overflowed, which dropped candidates for up to a check interval.
 SLOT_FILL_LIMIT = 0.75
 
+# On a GPU, the threads per listed pair (``forces.pair_contact_parts``): as many parts (a power of
+# two up to MAX_PAIR_PARTS) as keep about PAIR_THREADS threads busy, counting CANDIDATES_PER_GRAIN
+# candidate pairs a grain (the coarse sand at 40 MPa has 8). One thread a pair is latency-bound
+# below about 1e5 grains: its loops over points and planes are serial.
+PAIR_THREADS = 2**18
+CANDIDATES_PER_GRAIN = 8
+MAX_PAIR_PARTS = 8
+
+
+def automatic_pair_parts(device: str, n_grains: int) -> int:
+    """Threads per pair for ``n_grains`` grains on ``device``: 1 on the CPU (one thread runs them all)."""
+    if wp.get_device(device).is_cpu:
+        return 1
+    wanted = PAIR_THREADS / max(CANDIDATES_PER_GRAIN * n_grains, 1)
+    return int(min(MAX_PAIR_PARTS, 2 ** max(int(np.floor(np.log2(max(wanted, 1.0)))), 0)))
+
 
 class Simulation:
     """Steps a Model/Data pair; per-world controls for gravity, platen and freezing."""
 
     def __init__(self, model: Model, data: Data, dt_safety: float = 0.2, graphs: bool = False,
-                 neighbour_skin: float = NEIGHBOUR_SKIN):
+                 neighbour_skin: float = NEIGHBOUR_SKIN, pair_parts: int | None = None):
         self.model = model
         self.data = data
         self.dt_safety = dt_safety
         self.graphs = graphs
         self.neighbour_skin = neighbour_skin  # fraction of the largest bounding radius; 0 rebuilds at every move
+        self.fixed_pair_parts = pair_parts  # threads per pair; None: automatic_pair_parts as grains are added
+        if pair_parts is not None and pair_parts < 1:
+            raise ValueError(f"pair_parts must be at least 1, got {pair_parts}")
         # The hash grid is built only for a rebuild of the neighbour list on the CPU, where a
         # build costs a fifth of a small system's step (tiny cup with breakage: 42.8 -> 33.9 s).
         # On CUDA it is built every step, for a few percent: a recorded graph with the build in
@@ -165,7 +185,7 @@ class Simulation:
             m, d = self.model, self.data
             read, write = d.contacts[parity], d.contacts[1 - parity]
             launches = [_begin_step_launch(m, d, write, self.neighbour_skin_m), *_neighbour_launches(m, d, self.neighbour_skin_m),
-                        *_contact_force_launches(m, d, read, write), _integrate_launch(m, d), _end_step_launch(m, d)]
+                        *_contact_force_launches(m, d, read, write, self.pair_parts), _integrate_launch(m, d), _end_step_launch(m, d)]
             self._launches[parity] = launches
         return launches
 
@@ -393,9 +413,16 @@ class Simulation:
         self._graphs.clear()
         self._launches.clear()
         d = self.data
-        for name in ("pair_list", "neighbour_pairs"):
-            if getattr(d, name).size != d.contacts[0].partner.size:
-                setattr(d, name, wp.zeros(d.contacts[0].partner.size, dtype=wp.vec2i, device=self.model.device))
+        slots_total = d.contacts[0].partner.size
+        if d.neighbour_pairs.size != slots_total:
+            d.neighbour_pairs = wp.zeros(slots_total, dtype=wp.vec2i, device=self.model.device)
+        # a listed pair holds a slot in each of its grains' rows
+        if d.pair_list.size != slots_total // 2:
+            d.pair_list = wp.zeros(slots_total // 2, dtype=wp.vec2i, device=self.model.device)
+        self.pair_parts = self.fixed_pair_parts or automatic_pair_parts(self.model.device, self.model.n_grains)
+        parts_size = d.pair_list.size * self.pair_parts if self.pair_parts > 1 else 0
+        if d.contact_parts.size != parts_size:
+            d.contact_parts = wp.zeros(parts_size, dtype=ContactPart, device=self.model.device)
         if d.rebuild_pos.shape[0] != self.model.capacity:  # more rows (or a snapshot's); rebuilt before the next step
             d.rebuild_pos = wp.zeros(self.model.capacity, dtype=d.rebuild_pos.dtype, device=self.model.device)
         n = self.model.n_grains
@@ -404,6 +431,13 @@ class Simulation:
         self._cell = 2.0 * self.model.max_bound_radius
         self.neighbour_skin_m = self.neighbour_skin * self.model.max_bound_radius
         self._positions_changed()
+
+    def set_pair_parts(self, parts: int | None) -> None:
+        """Threads per listed pair from now on (None: ``automatic_pair_parts``); for benchmarks."""
+        if parts is not None and parts < 1:
+            raise ValueError(f"pair_parts must be at least 1, got {parts}")
+        self.fixed_pair_parts = parts
+        self._refresh_views()
 
     def _positions_changed(self) -> None:
         """Grains were moved, added or replaced from the host: the next step lists neighbours anew."""
@@ -578,25 +612,33 @@ def _neighbour_launches(m: Model, d: Data, skin_m: float) -> list:
     ]
 
 
-def _contact_force_launches(m: Model, d: Data, read, write) -> list:
+def _contact_force_launches(m: Model, d: Data, read, write, pair_parts: int) -> list:
     n, slots = m.n_grains, write.partner.shape[1]
+    pair_capacity = n * slots // 2  # threads past the list's length return at once
     candidates = wp.launch(
         forces.find_candidates,
-        dim=d.neighbour_pairs.shape[0],  # the list's capacity: threads past its length return at once
+        dim=d.neighbour_pairs.shape[0],  # the list's capacity, likewise
         inputs=[m.shape_table, m.grain_table, d.pos, d.quat, d.neighbour_pairs, d.neighbour_count],
         outputs=[write.partner, write.count, d.pair_list, d.pair_count, d.overflow],
         record_cmd=True,
     )
-    pairs = wp.launch(
+    history = [read.partner, read.shear, read.roll, read.count, d.pair_list, d.pair_count]
+    pair_outputs = [write.partner, write.shear, write.roll, d.contact_force, d.contact_torque, d.contact_point]
+    pairs = [wp.launch(
         forces.pair_contacts,
-        dim=n * slots,  # the pair list's capacity, likewise
-        inputs=[
-            m.shape_table, m.grain_table, m.world_table, d.pos, d.quat, d.vel, d.omega,
-            read.partner, read.shear, read.roll, read.count, d.pair_list, d.pair_count,
-        ],
-        outputs=[write.partner, write.shear, write.roll, d.contact_force, d.contact_torque, d.contact_point],
+        dim=pair_capacity,
+        inputs=[m.shape_table, m.grain_table, m.world_table, d.pos, d.quat, d.vel, d.omega, *history, d.contact_parts, pair_parts],
+        outputs=pair_outputs,
         record_cmd=True,
-    )
+    )]
+    if pair_parts > 1:
+        pairs.insert(0, wp.launch(
+            forces.pair_contact_parts,
+            dim=pair_capacity * pair_parts,
+            inputs=[m.shape_table, m.grain_table, d.pos, d.quat, d.pair_list, d.pair_count, slots, pair_parts],
+            outputs=[d.contact_parts],
+            record_cmd=True,
+        ))
     sums = wp.launch(
         forces.sum_forces,
         dim=n,
@@ -607,7 +649,7 @@ def _contact_force_launches(m: Model, d: Data, read, write) -> list:
         outputs=[d.force, d.torque, d.max_force, d.max_force_point, d.max_force_direction, d.grain_stress, d.wall_force],
         record_cmd=True,
     )
-    return [candidates, pairs, sums]
+    return [candidates, *pairs, sums]
 
 
 def _integrate_launch(m: Model, d: Data):

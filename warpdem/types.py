@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
+from warpdem.kernels.narrow_phase import ContactPart
 from warpdem.kernels.precision import mat33, quat, scalar, vec3
 from warpdem.kernels.tables import DIRECTION_BINS, GrainTable, PlatenTable, ShapeTable, WallTable, WorldTable
 
@@ -190,6 +191,7 @@ class Data:
     neighbour_builds: wp.array  # [1] rebuilds so far (a diagnostic)
     pair_list: wp.array  # this step's candidate pairs, grain * slots + slot of each grain, the lower index first
     pair_count: wp.array  # [1] their number
+    contact_parts: wp.array  # [pair * parts + part] narrow-phase parts of split pairs (empty with one thread a pair)
     wall_shear: wp.array
     wall_roll: wp.array  # [grain, wall] elastic rolling moment on the grain, N m
     contact_force: wp.array  # [grain, slot] force on the grain from that partner, N
@@ -265,8 +267,9 @@ def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_wa
         rebuild_pos=wp.zeros(cap, dtype=vec3, device=device),
         neighbour_rebuild=wp.ones(1, dtype=wp.int32, device=device),
         neighbour_builds=wp.zeros(1, dtype=wp.int32, device=device),
-        pair_list=wp.zeros(cap * slots, dtype=wp.vec2i, device=device),
+        pair_list=wp.zeros(cap * slots // 2, dtype=wp.vec2i, device=device),
         pair_count=wp.zeros(1, dtype=wp.int32, device=device),
+        contact_parts=wp.zeros(0, dtype=ContactPart, device=device),  # sized by Simulation
         wall_shear=wp.zeros((cap, max_walls), dtype=vec3, device=device),
         wall_roll=wp.zeros((cap, max_walls), dtype=vec3, device=device),
         contact_force=wp.zeros((cap, slots), dtype=vec3, device=device),
