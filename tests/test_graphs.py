@@ -1,4 +1,4 @@
-"""Recorded steps: replaying a check interval as one Warp graph gives bitwise the same run as
+"""Recorded steps: replaying a check interval as Warp graphs gives bitwise the same run as
 launching every kernel of every step, through breakage (new grains and shapes), contact-slot
 growth and a material change, each of which replaces arrays a recording holds."""
 import dataclasses
@@ -9,6 +9,7 @@ from helpers import TINY_CUP
 from warpdem.compaction import run_compaction
 from warpdem.sample import build_simulation
 from warpdem.scenario import parse_scenario
+from warpdem.simulation import GRAPH_STEPS
 
 # weak grains, so that several are cut between the recorded levels; rolling resistance on,
 # so that its moment history is part of what is replayed
@@ -51,3 +52,23 @@ def test_a_new_material_is_replayed():
     assert (launched.data.contacts[0].count.numpy() > 0).any()
     np.testing.assert_array_equal(replayed.positions(), launched.positions())
     assert not np.array_equal(unchanged.positions(), launched.positions())  # the change did act
+
+
+def test_intervals_that_are_not_whole_recordings_are_replayed():
+    """Intervals of 25 and 7 steps are replayed as graphs of GRAPH_STEPS steps and a graph of the
+    rest, whose first step may read either contact table: bitwise the launched steps."""
+    scenario = parse_scenario(TINY_CUP, "tiny.toml")
+
+    def fall(graphs: bool):
+        sim = build_simulation(scenario, "cpu")
+        sim.graphs = graphs
+        sim.set_gravity(0, (0.0, 0.0, -200.0))
+        for steps in (25, 7, 25, 7, 1000):
+            sim.step(steps)
+        return sim
+
+    launched, replayed = fall(False), fall(True)
+    assert {steps for steps, _ in replayed._graphs} == {GRAPH_STEPS, 5, 7}
+    assert (launched.data.contacts[0].count.numpy() > 0).any()
+    np.testing.assert_array_equal(replayed.positions(), launched.positions())
+    np.testing.assert_array_equal(replayed.angular_momenta(), launched.angular_momenta())

@@ -112,6 +112,13 @@ def automatic_pair_parts(device: str, n_grains: int) -> int:
     return int(min(MAX_PAIR_PARTS, 2 ** max(int(np.floor(np.log2(max(wanted, 1.0)))), 0)))
 
 
+# Steps recorded in one graph. A check interval (100 steps) replays it several times: recording
+# costs about 10 us a launch on the host, with the GPU idle after a check that changed arrays
+# (the paper's cup: 16 ms a recording of 100 steps, after 1,036 of its 2,480 checks), and a
+# graph launch a few microseconds. Even, so that a graph starts on either contact table.
+GRAPH_STEPS = 10
+
+
 class Simulation:
     """Steps a Model/Data pair; per-world controls for gravity, platen and freezing."""
 
@@ -142,23 +149,31 @@ class Simulation:
 
     # ---- stepping -------------------------------------------------------------------------
     def step(self, n: int = 1) -> None:
-        """``n`` steps. With ``graphs`` on, ``n`` > 1 steps are recorded once as a graph (Warp's
-        ScopedCapture, on the CPU as on CUDA) and replayed: one launch instead of ten per step.
-        A recording holds the arrays as they are, so every change of an array (breakage, more
-        contact slots, a new material) drops the recordings."""
+        """``n`` steps. With ``graphs`` on, runs of GRAPH_STEPS steps (and the rest of ``n``) are
+        recorded once as graphs (Warp's ScopedCapture, on the CPU as on CUDA) and replayed: one
+        launch instead of a dozen per step. A recording holds the arrays as they are, so every
+        change of an array (breakage, more contact slots, a new material) drops the recordings."""
         m, d = self.model, self.data
         with wp.ScopedDevice(m.device):
             if self.graphs and n > 1:
-                key = (n, d.step % 2)
-                if key not in self._graphs:
-                    d.grid.reserve(m.n_grains, with_groups=True)  # no allocation while recording
-                    with wp.ScopedCapture() as capture:
-                        self._launch_steps(d.step, n)
-                    self._graphs[key] = capture.graph
-                wp.capture_launch(self._graphs[key])
+                chunks = [GRAPH_STEPS] * (n // GRAPH_STEPS) + ([n % GRAPH_STEPS] if n % GRAPH_STEPS else [])
+                for steps in chunks:
+                    wp.capture_launch(self._recording(steps))
+                    d.step += steps
             else:
                 self._launch_steps(d.step, n)
-            d.step += n
+                d.step += n
+
+    def _recording(self, steps: int):
+        """The graph of ``steps`` steps from the current step's parity, recorded if not kept."""
+        m, d = self.model, self.data
+        key = (steps, d.step % 2)
+        if key not in self._graphs:
+            d.grid.reserve(m.n_grains, with_groups=True)  # no allocation while recording
+            with wp.ScopedCapture() as capture:
+                self._launch_steps(d.step, steps)
+            self._graphs[key] = capture.graph
+        return self._graphs[key]
 
     def _launch_steps(self, first_step: int, n: int) -> None:
         d = self.data
