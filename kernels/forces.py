@@ -1,4 +1,4 @@
-"""Contact forces in three launches (four with split pairs): candidates, pair contacts, per-grain sums.
+"""Contact forces in four launches (five with split pairs): candidates, pair contacts, order, per-grain sums.
 
 1. ``find_candidates`` (one thread per pair of the neighbour list, ``neighbours.py``):
    bounding-sphere test, then each grain's body-frame box against the other's bounding sphere;
@@ -15,8 +15,9 @@
    is split: ``pair_contact_parts`` gives each pair ``parts`` threads, each testing a range of
    the two grains' points, and ``pair_contacts`` adds the parts in order instead.
    One thread's serial loops over points and planes set a small system's step time.
-3. ``sum_forces`` (one thread per grain): gravity, pair forces, walls, the largest contact force
-   and the grain's average stress tensor.
+3. ``order_partners`` (one thread per (grain, slot)) ranks each row's touching partners by
+   index; ``sum_forces`` (one thread per grain): gravity, pair forces in that order, walls, the
+   largest contact force and the grain's average stress tensor.
 No atomics on grain forces; only wall reactions are summed with atomics (a few walls per world).
 
 A grain's pair forces are summed in increasing partner index, not in hash-grid order: the
@@ -343,6 +344,32 @@ def pair_contacts(
 
 
 @wp.kernel
+def order_partners(
+    # Data in:
+    partner_in: wp.array2d(dtype=wp.int32),  # after pair_contacts: -1 where a candidate does not touch
+    partner_count_in: wp.array(dtype=wp.int32),
+    # Data out:
+    partner_order_out: wp.array2d(dtype=wp.int32),
+):
+    """One thread per (grain, slot): the slot's rank among the grain's touching partners by
+    partner index, so that sum_forces adds them in that order in one pass. A thread loops over
+    one row; one thread per grain sorting its row took the square of the row's length."""
+    i, k = wp.tid()
+    n = partner_count_in[i]
+    if k >= n:
+        return
+    p = partner_in[i, k]
+    if p < 0:
+        return
+    rank = int(0)
+    for m in range(n):
+        q = partner_in[i, m]
+        if q >= 0 and q < p:
+            rank += 1
+    partner_order_out[i, rank] = k
+
+
+@wp.kernel
 def sum_forces(
     # Model:
     shapes: ShapeTable,
@@ -359,6 +386,7 @@ def sum_forces(
     contact_force_in: wp.array2d(dtype=vec3),
     contact_torque_in: wp.array2d(dtype=vec3),
     contact_point_in: wp.array2d(dtype=vec3),
+    partner_order_in: wp.array2d(dtype=wp.int32),  # [grain, rank] slot of the touching partner of that rank
     # Data in and out:
     wall_shear: wp.array2d(dtype=vec3),
     wall_roll: wp.array2d(dtype=vec3),
@@ -385,29 +413,22 @@ def sum_forces(
     max_direction = zero
     moment = mat33()  # sum of (contact point - centroid) (x) force, N m
 
-    # pair forces in increasing partner index (see the module docstring)
-    n = partner_count_in[i]
-    last = int(-1)
-    for r in range(n):
-        best = int(2147483647)
-        best_slot = int(-1)
-        for k in range(n):
-            p = partner_in[i, k]
-            if p > last and p < best:
-                best = p
-                best_slot = k
-        if best_slot < 0:
-            break
-        f = contact_force_in[i, best_slot]
+    # pair forces in increasing partner index (see the module docstring; order_partners)
+    touching = int(0)
+    for k in range(partner_count_in[i]):
+        if partner_in[i, k] >= 0:
+            touching += 1
+    for r in range(touching):
+        slot = partner_order_in[i, r]
+        f = contact_force_in[i, slot]
         force += f
-        torque += contact_torque_in[i, best_slot]
-        moment += wp.outer(contact_point_in[i, best_slot] - x_i, f)
+        torque += contact_torque_in[i, slot]
+        moment += wp.outer(contact_point_in[i, slot] - x_i, f)
         f_len = wp.length(f)
         if f_len > max_force:
             max_force = f_len
-            max_point = contact_point_in[i, best_slot]
+            max_point = contact_point_in[i, slot]
             max_direction = f / f_len
-        last = best
 
     R_i = grains.equiv_radius[i]
     for w in range(worlds.wall_count[world]):

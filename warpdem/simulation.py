@@ -423,12 +423,15 @@ class Simulation:
         m.capacity = capacity
 
     def _refresh_views(self) -> None:
-        """After arrays were replaced: the grid's views of them, the pair and neighbour lists
-        sized to the contact table, and no recording of the old ones."""
+        """After arrays were replaced: the grid's views of them, the arrays rebuilt every step
+        (partner order, pair and neighbour lists, split pairs' parts) sized to the contact table,
+        and no recording of the old ones."""
         self._graphs.clear()
         self._launches.clear()
         d = self.data
         slots_total = d.contacts[0].partner.size
+        if d.partner_order.shape != d.contacts[0].partner.shape:
+            d.partner_order = wp.zeros(d.contacts[0].partner.shape, dtype=wp.int32, device=self.model.device)
         if d.neighbour_pairs.size != slots_total:
             d.neighbour_pairs = wp.zeros(slots_total, dtype=wp.vec2i, device=self.model.device)
         # a listed pair holds a slot in each of its grains' rows
@@ -654,17 +657,25 @@ def _contact_force_launches(m: Model, d: Data, read, write, pair_parts: int) -> 
             outputs=[d.contact_parts],
             record_cmd=True,
         ))
+    order = wp.launch(
+        forces.order_partners,
+        dim=(n, slots),
+        inputs=[write.partner, write.count],
+        outputs=[d.partner_order],
+        record_cmd=True,
+    )
     sums = wp.launch(
         forces.sum_forces,
         dim=n,
         inputs=[
             m.shape_table, m.grain_table, m.world_table, m.wall_table, d.pos, d.quat, d.vel, d.omega,
-            write.partner, write.count, d.contact_force, d.contact_torque, d.contact_point, d.wall_shear, d.wall_roll,
+            write.partner, write.count, d.contact_force, d.contact_torque, d.contact_point, d.partner_order,
+            d.wall_shear, d.wall_roll,
         ],
         outputs=[d.force, d.torque, d.max_force, d.max_force_point, d.max_force_direction, d.grain_stress, d.wall_force],
         record_cmd=True,
     )
-    return [candidates, *pairs, sums]
+    return [candidates, *pairs, order, sums]
 
 
 def _integrate_launch(m: Model, d: Data):
