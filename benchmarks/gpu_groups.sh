@@ -9,7 +9,7 @@
 # bench: bench_steps.py on this checkout and on BEFORE (other checkouts), SIZES grains; profile: per kernel;
 #   profile_snapshot: per kernel on a snapshot's packing (SNAPSHOT, default the newest coarse-sand one), with BEFORE.
 # cuda_tests: the tests parametrised over cuda:0 (narrow phase, neighbour skin), called directly.
-# loaded_packing: bench_loaded_packing.py, GRAINS (1e6) grains loaded to 10 MPa, capped by WALL.
+# loaded_packing: bench_loaded_packing.py, GRAINS (1e6) grains on a LATTICE (fcc) loaded to 10 MPa at SPEED, capped by WALL.
 # cup_paper, groups_AB: the paper's cup with breakage alone, and groups A and B as one state
 #   (PROFILE=1: under cProfile, the pstats file $OUT/host.pstats).
 # Groups A and B run with the CI cup's quasi-static scalings (density x100, deposition under 20 g),
@@ -116,9 +116,10 @@ for job in "$@"; do
         (cd "$repo/benchmarks" && PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 profile_step.py --snapshot "$snapshot")
       done ;;
     loaded_packing)
-      # a loose lattice of GRAINS (default 1e6) 42-vertex grains loaded to 10 MPa: memory per grain, time
-      python3 "$repo/benchmarks/bench_loaded_packing.py" --device cuda --grains "${GRAINS:-1000000}" --spacing 1.005 \
-        --platen-speed 1.0 --target-MPa 10 --every 1000 --max-wall-s "$wall" ;;
+      # a loose LATTICE (fcc, or cubic) of GRAINS (default 1e6) 42-vertex grains loaded to 10 MPa by the
+      # platen at SPEED m/s (default 0.2): memory per grain, time
+      python3 "$repo/benchmarks/bench_loaded_packing.py" --device cuda --grains "${GRAINS:-1000000}" --lattice "${LATTICE:-fcc}" \
+        --spacing 1.005 --platen-speed "${SPEED:-0.2}" --target-MPa 10 --every 500 --max-wall-s "$wall" ;;
     cup_paper)
       # the paper's cup calibration run (1,425 grains, to 40 MPa) with breakage, quasi-static scalings
       "${timed[@]}" "$repo/scenarios/cup.toml" --out "$OUT/cup_paper" --device cuda --every 50000 \
