@@ -12,8 +12,9 @@
    a warp's threads had an empty slot or the pair's other half. Its order varies between runs
    on a GPU, but each pair writes only its own slots, so results do not.
    Where a GPU has more threads than there are pairs (a few thousand grains), the narrow phase
-   is split: ``pair_contact_parts`` gives each pair ``parts`` threads, each testing a range of
-   the two grains' points, and ``pair_contacts`` adds the parts in order instead.
+   is split: ``pair_contact_parts`` gives each pair ``parts`` threads, each testing some of the
+   two grains' ``point_ranges`` point ranges, and ``pair_contacts`` adds the ranges in order.
+   The bits do not depend on ``parts``, so a world's run does not depend on the others' grains.
    One thread's serial loops over points and planes set a small system's step time.
 3. ``order_partners`` (one thread per (grain, slot)) ranks each row's touching partners by
    index; ``sum_forces`` (one thread per grain): gravity, pair forces in that order, walls, the
@@ -26,7 +27,10 @@ world must not depend on the grid's cell size or on the other worlds sharing the
 """
 import warp as wp
 
-from .narrow_phase import ContactPart, add_parts, contact_of_parts, polyhedron_contact_part, sphere_meets_box, wall_contact
+from .narrow_phase import (
+    ContactPart, add_parts, contact_of_parts, contact_range, pair_frames, polyhedron_contact, sphere_meets_box,
+    wall_contact,
+)
 from .precision import mat33, quat, scalar, vec3
 from .tables import GrainTable, Material, ShapeTable, WallTable, WorldTable
 
@@ -269,23 +273,29 @@ def pair_contact_parts(
     pair_list_in: wp.array(dtype=wp.vec2i),
     pair_count_in: wp.array(dtype=wp.int32),
     slots: int,
+    point_ranges: int,
     parts: int,
     # Data out:
-    contact_parts_out: wp.array(dtype=ContactPart),  # [pair * parts + part]
+    contact_parts_out: wp.array(dtype=ContactPart),  # [pair * point_ranges + range]
 ):
-    """``parts`` threads per listed pair, each the narrow phase of its range of the points."""
+    """``parts`` threads per listed pair (a divisor of ``point_ranges``), each the narrow phase
+    of its consecutive point ranges, one ContactPart a range."""
     t = wp.tid()
     p = t // parts
     if p >= pair_count_in[0]:
         return
     i = pair_list_in[p][0] // slots
     j = pair_list_in[p][1] // slots
-    contact_parts_out[t] = polyhedron_contact_part(
-        shapes,
-        grains.shape[i], grains.scale[i], grains.bound_radius[i], pos_in[i], quat_in[i],
-        grains.shape[j], grains.scale[j], grains.bound_radius[j], pos_in[j], quat_in[j],
-        t - p * parts, parts,
-    )
+    f = pair_frames(pos_in[i], quat_in[i], pos_in[j], quat_in[j])
+    per_thread = point_ranges // parts
+    first = (t - p * parts) * per_thread
+    for point_range in range(first, first + per_thread):
+        contact_parts_out[p * point_ranges + point_range] = contact_range(
+            shapes, f,
+            grains.shape[i], grains.scale[i], grains.bound_radius[i], pos_in[i],
+            grains.shape[j], grains.scale[j], grains.bound_radius[j], pos_in[j],
+            point_range, point_ranges,
+        )
 
 
 @wp.kernel
@@ -305,7 +315,8 @@ def pair_contacts(
     partner_count_in: wp.array(dtype=wp.int32),
     pair_list_in: wp.array(dtype=wp.vec2i),
     pair_count_in: wp.array(dtype=wp.int32),
-    contact_parts_in: wp.array(dtype=ContactPart),  # [pair * parts + part]; unused with one part
+    contact_parts_in: wp.array(dtype=ContactPart),  # [pair * point_ranges + range]; unused with one part
+    point_ranges: int,
     parts: int,
     # Data out:
     partner_out: wp.array2d(dtype=wp.int32),
@@ -325,16 +336,17 @@ def pair_contacts(
     j = pair_list_in[p][1] // slots
     total = ContactPart()
     if parts == 1:
-        total = polyhedron_contact_part(
+        total = polyhedron_contact(
             shapes,
             grains.shape[i], grains.scale[i], grains.bound_radius[i], pos_in[i], quat_in[i],
             grains.shape[j], grains.scale[j], grains.bound_radius[j], pos_in[j], quat_in[j],
-            0, 1,
+            point_ranges,
         )
     else:
-        total = contact_parts_in[p * parts]
-        for part in range(1, parts):
-            total = add_parts(total, contact_parts_in[p * parts + part])
+        # the ranges in the order polyhedron_contact adds them: the same bits
+        total = contact_parts_in[p * point_ranges]
+        for point_range in range(1, point_ranges):
+            total = add_parts(total, contact_parts_in[p * point_ranges + point_range])
     depth, normal, point = contact_of_parts(total)
     write_pair_force(
         grains, worlds, pos_in, vel_in, omega_in, partner_in, shear_in, roll_in, partner_count_in,
@@ -364,7 +376,7 @@ def order_partners(
     rank = int(0)
     for m in range(n):
         q = partner_in[i, m]
-        if q >= 0 and q < p:
+        if q >= 0 and (q < p or (q == p and m < k)):  # a pair is listed once a row; ties by slot all the same
             rank += 1
     partner_order_out[i, rank] = k
 

@@ -6,12 +6,12 @@ overlap = deepest penetration, normal = that plane's normal in the world frame o
 to B, point = depth-weighted mean of every penetrating point. Known limit: an edge-edge crossing
 with no sample point inside is missed until a point enters (add edge points to the shape).
 
-A pair's points can be shared among ``parts`` threads (``polyhedron_contact_part``), each taking
-a contiguous range of each grain's points; ``add_parts`` in increasing part order, then
-``contact_of_parts``, give the contact of the whole point set: the same deepest point (the
-first of equal depths), the sums only rounded in another order. Part 0 of 1 is the whole.
-Callers pass a pair in a canonical order (A = lower index), so that both grains of a pair get
-bitwise the same contact.
+Each grain's points can be taken in ``point_ranges`` contiguous ranges (``contact_range``), each
+range's contact summed from zero, and the ranges added in order (``add_parts``): the same
+deepest point as one loop (the first of equal depths), and the same bits whether one thread
+takes every range (``polyhedron_contact``) or several threads share them (a GPU's split pairs).
+One range is one loop over the points. Callers pass a pair in a canonical order (A = lower
+index), so that both grains of a pair get bitwise the same contact.
 """
 import warp as wp
 
@@ -80,11 +80,11 @@ def points_against_planes(
     reach_b: scalar,
     shape_b: int,
     scale_b: scalar,
-    part: int,
-    parts: int,
+    point_range: int,
+    point_ranges: int,
 ):
-    """Sample points of A inside polyhedron B, of A's points those in range ``part`` of
-    ``parts`` equal contiguous ranges.
+    """Sample points of A inside polyhedron B, of A's points those in range ``point_range`` of
+    ``point_ranges`` contiguous ranges.
 
     ``rot_ab``, ``t_ab`` take a point of A's body frame (m) to B's body frame (m); points farther
     than ``reach_b`` (B's bounding radius) from B's centroid are skipped before any plane test.
@@ -103,7 +103,7 @@ def points_against_planes(
     n_planes = shapes.plane_count[shape_b]
     inv_scale_b = scalar(1.0) / scale_b
     hints = shape_b * DIRECTION_BINS
-    for k in range(n_points * part // parts, n_points * (part + 1) // parts):
+    for k in range(n_points * point_range // point_ranges, n_points * (point_range + 1) // point_ranges):
         v = shapes.points[p0 + k] * scale_a
         if wp.length_sq(v - center_b_in_a) > reach2:
             continue
@@ -138,8 +138,8 @@ def points_against_planes(
 
 @wp.struct
 class ContactPart:
-    """One thread's share of a pair's narrow phase: A's points in B and B's in A, of the
-    point ranges it took. World frame."""
+    """A pair's narrow phase over some of its point ranges: A's points in B and B's in A.
+    World frame."""
 
     depth_a: scalar  # deepest of A's points inside B, m (0: none)
     normal_a: vec3  # unit normal from A to B of that point's plane of B
@@ -149,45 +149,62 @@ class ContactPart:
     weighted_point: vec3  # depth-weighted sum of those points, m^2
 
 
+@wp.struct
+class PairFrames:
+    """Rotations between a pair's body frames and the world: computed once for all ranges."""
+
+    rot_a: mat33  # A's body frame to the world
+    rot_b: mat33
+    rot_ab: mat33  # A's body frame to B's
+    t_ab: vec3  # A's centroid in B's frame, m
+    rot_ba: mat33
+    t_ba: vec3
+
+
 @wp.func
-def polyhedron_contact_part(
+def pair_frames(x_a: vec3, q_a: quat, x_b: vec3, q_b: quat) -> PairFrames:
+    f = PairFrames()
+    f.rot_a = wp.quat_to_matrix(q_a)
+    f.rot_b = wp.quat_to_matrix(q_b)
+    rot_b_t = wp.transpose(f.rot_b)
+    f.rot_ab = rot_b_t * f.rot_a
+    f.t_ab = rot_b_t * (x_a - x_b)
+    f.rot_ba = wp.transpose(f.rot_ab)
+    f.t_ba = wp.transpose(f.rot_a) * (x_b - x_a)
+    return f
+
+
+@wp.func
+def contact_range(
     shapes: ShapeTable,
+    f: PairFrames,
     shape_a: int,
     scale_a: scalar,
     reach_a: scalar,
     x_a: vec3,
-    q_a: quat,
     shape_b: int,
     scale_b: scalar,
     reach_b: scalar,
     x_b: vec3,
-    q_b: quat,
-    part: int,
-    parts: int,
+    point_range: int,
+    point_ranges: int,
 ) -> ContactPart:
-    """Part ``part`` of ``parts`` of the contact of polyhedra A and B: A's and B's points of
-    that range (see the module docstring)."""
-    rot_a = wp.quat_to_matrix(q_a)
-    rot_b = wp.quat_to_matrix(q_b)
-    rot_b_t = wp.transpose(rot_b)
-    rot_ab = rot_b_t * rot_a
-    t_ab = rot_b_t * (x_a - x_b)
-    rot_ba = wp.transpose(rot_ab)
-    t_ba = wp.transpose(rot_a) * (x_b - x_a)
+    """The contact of polyhedra A and B over range ``point_range`` of ``point_ranges`` of each
+    one's points."""
     depth_a, normal_a, weight_a, point_a = points_against_planes(
-        shapes, shape_a, scale_a, rot_ab, t_ab, t_ba, reach_b, shape_b, scale_b, part, parts
+        shapes, shape_a, scale_a, f.rot_ab, f.t_ab, f.t_ba, reach_b, shape_b, scale_b, point_range, point_ranges
     )
     depth_b, normal_b, weight_b, point_b = points_against_planes(
-        shapes, shape_b, scale_b, rot_ba, t_ba, t_ab, reach_a, shape_a, scale_a, part, parts
+        shapes, shape_b, scale_b, f.rot_ba, f.t_ba, f.t_ab, reach_a, shape_a, scale_a, point_range, point_ranges
     )
     out = ContactPart()
     out.depth_a = depth_a
     # A's points lie in B: B's outward normal points towards A, so A->B is its negative.
-    out.normal_a = -(rot_b * normal_a)
+    out.normal_a = -(f.rot_b * normal_a)
     out.depth_b = depth_b
-    out.normal_b = rot_a * normal_b
+    out.normal_b = f.rot_a * normal_b
     out.weight = weight_a + weight_b
-    out.weighted_point = rot_b * point_a + x_b * weight_a + rot_a * point_b + x_a * weight_b
+    out.weighted_point = f.rot_b * point_a + x_b * weight_a + f.rot_a * point_b + x_a * weight_b
     return out
 
 
@@ -222,6 +239,32 @@ def contact_of_parts(c: ContactPart):
             normal = c.normal_b
         point = c.weighted_point / c.weight
     return depth, normal, point
+
+
+@wp.func
+def polyhedron_contact(
+    shapes: ShapeTable,
+    shape_a: int,
+    scale_a: scalar,
+    reach_a: scalar,
+    x_a: vec3,
+    q_a: quat,
+    shape_b: int,
+    scale_b: scalar,
+    reach_b: scalar,
+    x_b: vec3,
+    q_b: quat,
+    point_ranges: int,
+) -> ContactPart:
+    """The contact of polyhedra A and B, its ``point_ranges`` ranges in one thread
+    (``contact_of_parts`` gives its depth, normal and point)."""
+    f = pair_frames(x_a, q_a, x_b, q_b)
+    total = contact_range(shapes, f, shape_a, scale_a, reach_a, x_a, shape_b, scale_b, reach_b, x_b, 0, point_ranges)
+    for point_range in range(1, point_ranges):
+        total = add_parts(total, contact_range(
+            shapes, f, shape_a, scale_a, reach_a, x_a, shape_b, scale_b, reach_b, x_b, point_range, point_ranges
+        ))
+    return total
 
 
 @wp.func

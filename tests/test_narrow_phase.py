@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 import warp as wp
 
-from warpdem.kernels.narrow_phase import add_parts, contact_of_parts, direction_bin, polyhedron_contact_part, sphere_meets_box
+from warpdem.kernels.narrow_phase import contact_of_parts, direction_bin, polyhedron_contact, sphere_meets_box
 from warpdem.kernels.precision import quat, scalar, vec3
 from warpdem.kernels.tables import DIRECTION_BINS, ShapeTable
 from warpdem.packing import random_orientations
@@ -30,26 +30,21 @@ def _contacts(
     reach: wp.array(dtype=scalar),
     pos: wp.array(dtype=vec3),
     orientation: wp.array(dtype=quat),
-    parts: int,
+    point_ranges: int,
     depth_out: wp.array(dtype=scalar),
     normal_out: wp.array(dtype=vec3),
     point_out: wp.array(dtype=vec3),
     kept_out: wp.array(dtype=wp.int32),
 ):
-    """Contact of each pair (grains 2i, 2i+1), its points shared among ``parts`` parts added in
-    order as forces.pair_contacts does, and find_candidates' box test both ways."""
+    """Contact of each pair (grains 2i, 2i+1), its points in ``point_ranges`` ranges, and
+    find_candidates' box test both ways."""
     i = wp.tid()
     a = 2 * i
     b = 2 * i + 1
-    total = polyhedron_contact_part(
-        shapes, shape[a], scale[a], reach[a], pos[a], orientation[a], shape[b], scale[b], reach[b], pos[b], orientation[b], 0, parts
-    )
-    for part in range(1, parts):
-        total = add_parts(total, polyhedron_contact_part(
-            shapes, shape[a], scale[a], reach[a], pos[a], orientation[a], shape[b], scale[b], reach[b], pos[b], orientation[b],
-            part, parts,
-        ))
-    depth, normal, point = contact_of_parts(total)
+    depth, normal, point = contact_of_parts(polyhedron_contact(
+        shapes, shape[a], scale[a], reach[a], pos[a], orientation[a], shape[b], scale[b], reach[b], pos[b], orientation[b],
+        point_ranges,
+    ))
     depth_out[i] = depth
     normal_out[i] = normal
     point_out[i] = point
@@ -58,13 +53,13 @@ def _contacts(
     kept_out[i] = wp.where(box_a and box_b, 1, 0)
 
 
-def _evaluate(shapes, shape, scale, reach, pos, orientation, device, parts=1):
+def _evaluate(shapes, shape, scale, reach, pos, orientation, device, point_ranges=1):
     """The kernels' (depth, normal, point, kept by the box test) of each pair (grains 2i, 2i+1)."""
     pairs = len(shape) // 2
     outputs = [wp.zeros(pairs, dtype=dtype, device=device) for dtype in (scalar, vec3, vec3, wp.int32)]
     arrays = [wp.array(values, dtype=dtype, device=device) for values, dtype in
               ((shape, wp.int32), (scale, scalar), (reach, scalar), (pos, vec3), (orientation, quat))]
-    wp.launch(_contacts, dim=pairs, inputs=[shape_table(shapes, device), *arrays, parts], outputs=outputs, device=device)
+    wp.launch(_contacts, dim=pairs, inputs=[shape_table(shapes, device), *arrays, point_ranges], outputs=outputs, device=device)
     return [a.numpy() for a in outputs]
 
 
@@ -138,15 +133,16 @@ def _random_pairs(pairs: int, rng):
     return shapes, shape, scale, reach, pos, orientation
 
 
+@pytest.mark.parametrize("point_ranges", [1, 8])
 @pytest.mark.parametrize("device", DEVICES)
-def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs(device):
+def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs(device, point_ranges):
     """Deepest penetrating sample point, its plane's normal and the depth-weighted contact
     point, as the module docstring defines them, for 400 pairs of irregular grains in random
-    poses (``_random_pairs``); equal to 1e-12 relative."""
+    poses (``_random_pairs``), the points in one loop or in 8 ranges; equal to 1e-12 relative."""
     pairs = 400
     shapes, shape, scale, reach, pos, orientation = _random_pairs(pairs, np.random.default_rng(11))
 
-    depth, normal, point, _ = _evaluate(shapes, shape, scale, reach, pos, orientation, device)
+    depth, normal, point, _ = _evaluate(shapes, shape, scale, reach, pos, orientation, device, point_ranges)
     touching = 0
     for i in range(pairs):
         a, b = 2 * i, 2 * i + 1
@@ -161,22 +157,6 @@ def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs(dev
         np.testing.assert_allclose(normal[i], ref_normal, atol=1e-12)
         np.testing.assert_allclose(point[i], ref_point, rtol=0, atol=1e-12 * np.abs(ref_point).max())
     assert 100 < touching < pairs  # both touching and separate pairs were tested
-
-
-@pytest.mark.parametrize("device", DEVICES)
-def test_a_pair_split_in_parts_gives_the_contact_of_the_whole(device):
-    """The pair's points shared among 2, 3 or 7 threads (forces.pair_contact_parts and
-    pair_contacts): the same deepest point, so depth and normal in every bit, and the contact
-    point to rounding (1e-14 of its size), for the 400 random pairs above."""
-    pairs = 400
-    shapes, shape, scale, reach, pos, orientation = _random_pairs(pairs, np.random.default_rng(11))
-    whole_depth, whole_normal, whole_point, _ = _evaluate(shapes, shape, scale, reach, pos, orientation, device)
-    assert (whole_depth > 0).sum() > 100
-    for parts in (2, 3, 7):
-        depth, normal, point, _ = _evaluate(shapes, shape, scale, reach, pos, orientation, device, parts)
-        np.testing.assert_array_equal(depth, whole_depth)
-        np.testing.assert_array_equal(normal, whole_normal)
-        np.testing.assert_allclose(point, whole_point, rtol=0, atol=1e-14 * np.abs(whole_point).max())
 
 
 def test_box_against_sphere_never_rejects_a_touching_pair():

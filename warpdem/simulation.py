@@ -95,21 +95,36 @@ NEIGHBOUR_SKIN = SCHEMA["run"]["neighbour_skin"].default
 # until one of them overflowed, which dropped candidates for up to a check interval.
 SLOT_FILL_LIMIT = 0.75
 
-# On a GPU, the threads per listed pair (``forces.pair_contact_parts``): as many parts (a power of
-# two up to MAX_PAIR_PARTS) as keep about PAIR_THREADS threads busy, counting CANDIDATES_PER_GRAIN
-# candidate pairs a grain (the coarse sand at 40 MPa has 8). One thread a pair is latency-bound
-# below about 1e5 grains: its loops over points and planes are serial.
+# A pair's points are taken in this many ranges on CUDA, so that 1, 2, 4 or 8 threads can share
+# the pair with the same bits (forces.pair_contact_parts): a world's run must not depend on the
+# other worlds' grains, which set the thread count. The CPU takes them in one range, one loop over
+# the points, and runs as before the split.
+CUDA_POINT_RANGES = 8
+
+# On a GPU, the threads per listed pair: as many (a divisor of the point ranges) as keep about
+# PAIR_THREADS threads busy, counting CANDIDATES_PER_GRAIN candidate pairs a grain (the coarse sand
+# at 40 MPa has 8). One thread a pair is latency-bound below about 1e5 grains: its loops over
+# points and planes are serial.
 PAIR_THREADS = 2**18
 CANDIDATES_PER_GRAIN = 8
-MAX_PAIR_PARTS = 8
 
 
-def automatic_pair_parts(device: str, n_grains: int) -> int:
+def default_point_ranges(device: str) -> int:
+    return 1 if wp.get_device(device).is_cpu else CUDA_POINT_RANGES
+
+
+def automatic_pair_parts(device: str, n_grains: int, point_ranges: int) -> int:
     """Threads per pair for ``n_grains`` grains on ``device``: 1 on the CPU (one thread runs them all)."""
     if wp.get_device(device).is_cpu:
         return 1
     wanted = PAIR_THREADS / max(CANDIDATES_PER_GRAIN * n_grains, 1)
-    return int(min(MAX_PAIR_PARTS, 2 ** max(int(np.floor(np.log2(max(wanted, 1.0)))), 0)))
+    return max(parts for parts in range(1, point_ranges + 1) if point_ranges % parts == 0 and parts <= max(wanted, 1.0))
+
+
+def _checked_pair_parts(parts: int | None, point_ranges: int) -> int | None:
+    if parts is not None and (parts < 1 or point_ranges % parts):
+        raise ValueError(f"pair_parts must divide the {point_ranges} point ranges, or be None (automatic); got {parts}")
+    return parts
 
 
 # Steps recorded in one graph. A check interval (100 steps) replays it several times: recording
@@ -123,15 +138,14 @@ class Simulation:
     """Steps a Model/Data pair; per-world controls for gravity, platen and freezing."""
 
     def __init__(self, model: Model, data: Data, dt_safety: float = 0.2, graphs: bool = False,
-                 neighbour_skin: float = NEIGHBOUR_SKIN, pair_parts: int | None = None):
+                 neighbour_skin: float = NEIGHBOUR_SKIN, pair_parts: int | None = None, point_ranges: int | None = None):
         self.model = model
         self.data = data
         self.dt_safety = dt_safety
         self.graphs = graphs
         self.neighbour_skin = neighbour_skin  # fraction of the largest bounding radius; 0 rebuilds at every move
-        self.fixed_pair_parts = pair_parts  # threads per pair; None: automatic_pair_parts as grains are added
-        if pair_parts is not None and pair_parts < 1:
-            raise ValueError(f"pair_parts must be at least 1, got {pair_parts}")
+        self.point_ranges = point_ranges or default_point_ranges(model.device)  # of a pair's points; sets the arithmetic
+        self.fixed_pair_parts = _checked_pair_parts(pair_parts, self.point_ranges)  # threads per pair; None: automatic
         # The hash grid is built only for a rebuild of the neighbour list on the CPU, where a
         # build costs a fifth of a small system's step (tiny cup with breakage: 42.8 -> 33.9 s).
         # On CUDA it is built every step, for a few percent: a recorded graph with the build in
@@ -200,7 +214,8 @@ class Simulation:
             m, d = self.model, self.data
             read, write = d.contacts[parity], d.contacts[1 - parity]
             launches = [_begin_step_launch(m, d, write, self.neighbour_skin_m), *_neighbour_launches(m, d, self.neighbour_skin_m),
-                        *_contact_force_launches(m, d, read, write, self.pair_parts), _integrate_launch(m, d), _end_step_launch(m, d)]
+                        *_contact_force_launches(m, d, read, write, self.point_ranges, self.pair_parts),
+                        _integrate_launch(m, d), _end_step_launch(m, d)]
             self._launches[parity] = launches
         return launches
 
@@ -437,8 +452,8 @@ class Simulation:
         # a listed pair holds a slot in each of its grains' rows
         if d.pair_list.size != slots_total // 2:
             d.pair_list = wp.zeros(slots_total // 2, dtype=wp.vec2i, device=self.model.device)
-        self.pair_parts = self.fixed_pair_parts or automatic_pair_parts(self.model.device, self.model.n_grains)
-        parts_size = d.pair_list.size * self.pair_parts if self.pair_parts > 1 else 0
+        self.pair_parts = self.fixed_pair_parts or automatic_pair_parts(self.model.device, self.model.n_grains, self.point_ranges)
+        parts_size = d.pair_list.size * self.point_ranges if self.pair_parts > 1 else 0
         if d.contact_parts.size != parts_size:
             d.contact_parts = wp.zeros(parts_size, dtype=ContactPart, device=self.model.device)
         if d.rebuild_pos.shape[0] != self.model.capacity:  # more rows (or a snapshot's); rebuilt before the next step
@@ -452,9 +467,7 @@ class Simulation:
 
     def set_pair_parts(self, parts: int | None) -> None:
         """Threads per listed pair from now on (None: ``automatic_pair_parts``); for benchmarks."""
-        if parts is not None and parts < 1:
-            raise ValueError(f"pair_parts must be at least 1, got {parts}")
-        self.fixed_pair_parts = parts
+        self.fixed_pair_parts = _checked_pair_parts(parts, self.point_ranges)
         self._refresh_views()
 
     def _positions_changed(self) -> None:
@@ -630,7 +643,7 @@ def _neighbour_launches(m: Model, d: Data, skin_m: float) -> list:
     ]
 
 
-def _contact_force_launches(m: Model, d: Data, read, write, pair_parts: int) -> list:
+def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, pair_parts: int) -> list:
     n, slots = m.n_grains, write.partner.shape[1]
     pair_capacity = n * slots // 2  # threads past the list's length return at once
     candidates = wp.launch(
@@ -645,7 +658,8 @@ def _contact_force_launches(m: Model, d: Data, read, write, pair_parts: int) -> 
     pairs = [wp.launch(
         forces.pair_contacts,
         dim=pair_capacity,
-        inputs=[m.shape_table, m.grain_table, m.world_table, d.pos, d.quat, d.vel, d.omega, *history, d.contact_parts, pair_parts],
+        inputs=[m.shape_table, m.grain_table, m.world_table, d.pos, d.quat, d.vel, d.omega, *history, d.contact_parts,
+                point_ranges, pair_parts],
         outputs=pair_outputs,
         record_cmd=True,
     )]
@@ -653,7 +667,7 @@ def _contact_force_launches(m: Model, d: Data, read, write, pair_parts: int) -> 
         pairs.insert(0, wp.launch(
             forces.pair_contact_parts,
             dim=pair_capacity * pair_parts,
-            inputs=[m.shape_table, m.grain_table, d.pos, d.quat, d.pair_list, d.pair_count, slots, pair_parts],
+            inputs=[m.shape_table, m.grain_table, d.pos, d.quat, d.pair_list, d.pair_count, slots, point_ranges, pair_parts],
             outputs=[d.contact_parts],
             record_cmd=True,
         ))
