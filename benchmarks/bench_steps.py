@@ -32,11 +32,12 @@ import warpdem  # noqa: F401
 from warpdem.packing import random_orientations
 from warpdem.scene import SceneBuilder
 from warpdem.shapes import sphere_shape
-from warpdem.simulation import Simulation
+from warpdem.simulation import CUDA_POINT_RANGES, Simulation
 from warpdem.types import Container, MaterialParams
 
 
-def lattice_sim(n_target: int, device: str, diameter=0.65e-3, seed=0, pair_parts: int | None = None) -> Simulation:
+def lattice_sim(n_target: int, device: str, diameter=0.65e-3, seed=0, pair_parts: int | None = None,
+                point_ranges: int | None = None) -> Simulation:
     side = int(round(n_target ** (1.0 / 3.0)))
     spacing = 0.97 * diameter
     idx = np.stack(np.meshgrid(*(np.arange(side),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
@@ -49,7 +50,7 @@ def lattice_sim(n_target: int, device: str, diameter=0.65e-3, seed=0, pair_parts
     w = b.add_world(Container("box", height_m=box + diameter, size_x_m=box, size_y_m=box), MaterialParams(), gravity_m_s2=(0, 0, 0))
     b.add_grains(w, shape, diameter, pos, random_orientations(len(pos), rng), rng.normal(scale=1e-3, size=pos.shape))
     model, data = b.finalize(device)
-    return Simulation(model, data, pair_parts=pair_parts)
+    return Simulation(model, data, pair_parts=pair_parts, point_ranges=point_ranges)
 
 
 FLOOR_BYTES_PER_GRAIN = 2 * 128 + 64
@@ -73,7 +74,8 @@ def measure(n: int, device: str, steps: int, bandwidth: float | None, pair_parts
     cuda = wp.get_device(device).is_cuda
     if cuda:
         base = wp.get_mempool_used_mem_current(device)
-    sim = lattice_sim(n, device, pair_parts=pair_parts)
+    # a thread count asked for: a pair's points in CUDA's ranges, on the CPU too
+    sim = lattice_sim(n, device, pair_parts=pair_parts, point_ranges=CUDA_POINT_RANGES if pair_parts else None)
     sim.step(5)  # compile and warm up
     wp.synchronize_device(device)
     t0 = time.perf_counter()

@@ -8,7 +8,8 @@
 # graphs: the CI cup with recorded-graph replay off and on ([run] graphs), timed, curves compared.
 # bench: bench_steps.py on this checkout and on BEFORE (other checkouts), SIZES grains; profile: per kernel;
 #   profile_snapshot: per kernel on a snapshot's packing (SNAPSHOT, default the newest coarse-sand one), with BEFORE.
-# cuda_tests: the tests parametrised over cuda:0 (narrow phase, neighbour skin), called directly.
+# cuda_tests: the tests parametrised over cuda:0 (narrow phase, split pairs, neighbour skin), called directly.
+# pair_parts: bench_steps and profile_step --snapshot with 1, 2, 4 and 8 threads a pair.
 # loaded_packing: bench_loaded_packing.py, GRAINS (1e6) grains on a LATTICE (fcc) loaded to 10 MPa at SPEED, capped by WALL.
 # cup_paper, groups_AB: the paper's cup with breakage alone, and groups A and B as one state
 #   (PROFILE=1: under cProfile, the pstats file $OUT/host.pstats).
@@ -130,12 +131,25 @@ for job in "$@"; do
         "${scaled[@]}" --set run.snapshots=false --set run.max_wall_time_s="$wall" ;;
     cuda_tests)
       # the tests that run on cuda:0 where one is present (no pytest on the machine): the narrow
-      # phase against its definition, and the neighbour list's skin (bitwise against a rebuild
-      # every step, graphs replayed)
+      # phase against its definition (one loop and 8 ranges), split pairs bitwise against one
+      # thread a pair, and the neighbour list's skin (bitwise against a rebuild every step, graphs replayed)
       (cd /tmp && PYTHONPATH="/tmp/pkg:/tmp/site:$repo/tests" python3 -c "
-import test_narrow_phase, test_neighbours
-test_narrow_phase.test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs('cuda:0'); print('narrow phase on cuda:0: passed')
+import test_narrow_phase, test_neighbours, test_pair_parts
+for ranges in (1, 8):
+    test_narrow_phase.test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs('cuda:0', ranges)
+print('narrow phase on cuda:0: passed')
+test_pair_parts.test_pairs_split_in_parts_step_as_one_thread_a_pair('cuda:0'); print('split pairs on cuda:0: passed')
+test_pair_parts.test_automatic_parts_fill_a_gpu_only_for_small_systems(); print('automatic parts on cuda:0: passed')
 test_neighbours.test_a_list_kept_within_its_skin_misses_no_contact('cuda:0'); print('neighbour skin on cuda:0: passed')") ;;
+    pair_parts)
+      # threads per pair: the lattice (SIZES, default 1000 10648 97336) and a snapshot's packing (SNAPSHOT,
+      # default the newest coarse-sand one, where there is one) with 1, 2, 4 and 8 threads a pair, one call
+      (cd "$repo/benchmarks" && python3 bench_steps.py --device cuda --sizes ${SIZES:-1000 10648 97336} --pair-parts 1 2 4 8)
+      snaps=("$cs"/snapshots/step_*.h5)
+      snapshot=${SNAPSHOT:-${snaps[-1]}}
+      if [ -f "$snapshot" ]; then
+        (cd "$repo/benchmarks" && python3 profile_step.py --snapshot "$snapshot" --pair-parts 1 2 4 8)
+      fi ;;
     graphs)
       # CUDA graph replay against launching: the CI cup both ways, wall times and whether the curves are equal
       for mode in off all; do
