@@ -313,13 +313,13 @@ def pair_contacts(
     shear_in: wp.array2d(dtype=vec3),
     roll_in: wp.array2d(dtype=vec3),
     partner_count_in: wp.array(dtype=wp.int32),
-    pair_list_in: wp.array(dtype=wp.vec2i),
+    pair_list_in: wp.array(dtype=wp.vec2i),  # grain * slots + slot of each grain, the lower index first
     pair_count_in: wp.array(dtype=wp.int32),
     contact_parts_in: wp.array(dtype=ContactPart),  # [pair * point_ranges + range]; unused with one part
     point_ranges: int,
     parts: int,
     # Data out:
-    partner_out: wp.array2d(dtype=wp.int32),
+    partner_out: wp.array2d(dtype=wp.int32),  # -1 where a candidate does not touch
     shear_out: wp.array2d(dtype=vec3),
     roll_out: wp.array2d(dtype=vec3),
     contact_force_out: wp.array2d(dtype=vec3),

@@ -129,8 +129,9 @@ def _checked_pair_parts(parts: int | None, point_ranges: int) -> int | None:
 
 # Steps recorded in one graph. A check interval (100 steps) replays it several times: recording
 # costs about 10 us a launch on the host, with the GPU idle after a check that changed arrays
-# (the paper's cup: 16 ms a recording of 100 steps, after 1,036 of its 2,480 checks), and a
-# graph launch a few microseconds. Even, so that a graph starts on either contact table.
+# (the paper's cup under cProfile: 16 ms a recording of 100 steps, after 1,036 of its 2,480
+# checks), and a graph launch a few microseconds. Even, so that a graph starts on either
+# contact table.
 GRAPH_STEPS = 10
 
 
