@@ -154,19 +154,35 @@ def principal_shape(points: np.ndarray, edge_points: int = 0, faces: np.ndarray 
 # whose offsets agree to 1e-9 of the shape's size, lie in one plane.
 COPLANAR_COSINE = 1.0 - 1e-12
 COPLANAR_OFFSET = 1e-9
+# A face whose edges' cross product is below this (over the shape's size squared) has no area:
+# rounding alone (about 1e-16) leaves it nonzero.
+ZERO_AREA = 1e-13
 
 
 def _face_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """One plane per face of an outward-wound convex mesh, coplanar faces merged (a cube has 6
     planes, not 12) and faces of zero area skipped: (normals (P, 3), offsets (P,)), the first
-    face of each plane kept.
+    face of each plane kept, slivers' planes after the others.
 
     Pairwise in numpy: trimesh's facets (a face-adjacency graph) cost two thirds of a cut, and
     also merged adjacent faces that are nearly but not exactly coplanar (one or two of a sand
     grain's 116), so that the kept planes enclosed a little more than the hull."""
-    normals, valid = trimesh.triangles.normals(vertices[faces])  # the normals of faces of nonzero area
+    triangles = vertices[faces]
+    normals, valid = trimesh.triangles.normals(triangles)  # the normals of faces over trimesh's area tolerance
     offsets = np.einsum("ij,ij->i", normals, vertices[faces[valid, 0]])
     size = np.abs(vertices).max()
+    # A cut leaves sliver faces under trimesh's tolerance (areas of 1e-10 to 1e-8 of the size
+    # squared) that are faces of the hull all the same: without their planes, 28 of the 648
+    # shapes of the tiny cup with breakage enclosed up to 1.2e-4 of their radius beyond their
+    # vertices. A sliver's normal from its cross product is good to rounding over its area; its
+    # offset is the hull's support along it, so that a tilted plane never cuts the hull.
+    cross = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
+    length = np.linalg.norm(cross, axis=1)
+    sliver = ~valid & (length > ZERO_AREA * size**2)
+    if sliver.any():
+        sliver_normals = cross[sliver] / length[sliver, None]
+        normals = np.vstack([normals, sliver_normals])
+        offsets = np.concatenate([offsets, (vertices @ sliver_normals.T).max(axis=0)])
     same = (normals @ normals.T >= COPLANAR_COSINE) & (np.abs(offsets[:, None] - offsets[None, :]) <= COPLANAR_OFFSET * size)
     repeated = np.tril(same, k=-1).any(axis=1)  # a plane an earlier face already gave
     return normals[~repeated], offsets[~repeated]
