@@ -32,7 +32,8 @@ import warpdem  # noqa: F401
 from warpdem.packing import random_orientations
 from warpdem.scene import SceneBuilder
 from warpdem.shapes import sphere_shape
-from warpdem.simulation import CUDA_POINT_RANGES, Simulation
+from warpdem import simulation
+from warpdem.simulation import Simulation
 from warpdem.types import Container, MaterialParams
 
 
@@ -50,7 +51,9 @@ def lattice_sim(n_target: int, device: str, diameter=0.65e-3, seed=0, pair_parts
     w = b.add_world(Container("box", height_m=box + diameter, size_x_m=box, size_y_m=box), MaterialParams(), gravity_m_s2=(0, 0, 0))
     b.add_grains(w, shape, diameter, pos, random_orientations(len(pos), rng), rng.normal(scale=1e-3, size=pos.shape))
     model, data = b.finalize(device)
-    return Simulation(model, data, pair_parts=pair_parts, point_ranges=point_ranges)
+    # passed only when asked for: gpu_groups.sh bench runs this script on older checkouts too
+    split = {k: v for k, v in (("pair_parts", pair_parts), ("point_ranges", point_ranges)) if v is not None}
+    return Simulation(model, data, **split)
 
 
 FLOOR_BYTES_PER_GRAIN = 2 * 128 + 64
@@ -75,7 +78,7 @@ def measure(n: int, device: str, steps: int, bandwidth: float | None, pair_parts
     if cuda:
         base = wp.get_mempool_used_mem_current(device)
     # a thread count asked for: a pair's points in CUDA's ranges, on the CPU too
-    sim = lattice_sim(n, device, pair_parts=pair_parts, point_ranges=CUDA_POINT_RANGES if pair_parts else None)
+    sim = lattice_sim(n, device, pair_parts=pair_parts, point_ranges=simulation.CUDA_POINT_RANGES if pair_parts else None)
     sim.step(5)  # compile and warm up
     wp.synchronize_device(device)
     t0 = time.perf_counter()
