@@ -73,28 +73,32 @@ def test_face_planes_are_the_hull_faces_planes_and_a_zero_area_face_gives_none(r
 def test_the_planes_enclose_the_hull_and_no_more_after_repeated_cuts():
     """Sand grains cut, and their fragments cut again, three generations, each cut through a
     point just inside a vertex (as a cut through a vertex's contact point): the intersection of
-    each shape's half-spaces is its hull to 1e-7 of its size (the intersection's vertices where
-    planes are nearly parallel are uncertain by a few 1e-8). Such cuts leave sliver faces
-    (areas of 1e-10 to 1e-8 of the size squared) that trimesh gives no normal; without their
-    planes two of these 41 shapes enclose up to 4.8e-7 of their size more, and 28 of the 648
-    shapes of the tiny cup with breakage enclosed up to 1.2e-4 of their radius more."""
-    rng = np.random.default_rng(21)
-    shapes = [sand_grain_shape(rng, angularity=a) for a in (0.2, 0.5, 0.8)]
-    generation = shapes
-    for _ in range(3):
-        pieces = [cut(s, 1.0, (1.0 - 1e-6) * s.vertices[rng.integers(len(s.vertices))], rng.normal(size=3), 1e-3)
-                  for s in generation]
-        generation = [f.shape for p in pieces if p is not None for f in p]
+    each shape's half-spaces is its hull to 1e-8 of its size (found: at most 1.3e-9).
+
+    Such cuts leave sliver faces that trimesh gives no normal, with areas down to 1e-13 of the
+    size squared. Without their planes the same shapes enclose up to 3e-5 of their size more
+    (manifold3d 4.0; 1.5e-5 with 3.5), and 28 of the 648 shapes of the tiny cup with breakage
+    enclosed up to 1.2e-4 of their radius more. How many slivers a seed gives depends on
+    manifold3d's version (13 over these four seeds with 4.0, 70 with 3.5), hence four."""
+    shapes, slivers = [], 0
+    for seed in (21, 1, 4, 5):
+        rng = np.random.default_rng(seed)
+        generation = [sand_grain_shape(rng, angularity=a) for a in (0.2, 0.5, 0.8)]
         shapes += generation
+        for _ in range(3):
+            pieces = [cut(s, 1.0, (1.0 - 1e-6) * s.vertices[rng.integers(len(s.vertices))], rng.normal(size=3), 1e-3)
+                      for s in generation]
+            generation = [f.shape for p in pieces if p is not None for f in p]
+            shapes += generation
     slivers = sum(int((~trimesh.triangles.normals(s.vertices[s.faces])[1]).sum()) for s in shapes)
-    assert len(shapes) > 30 and slivers > 10
+    assert len(shapes) > 100 and slivers >= 10
     for shape in shapes:
         size = np.abs(shape.vertices).max()
         box = np.vstack([np.hstack([np.eye(3), -10 * size * np.ones((3, 1))]), np.hstack([-np.eye(3), -10 * size * np.ones((3, 1))])])
         region = HalfspaceIntersection(np.vstack([np.column_stack([shape.plane_normals, -shape.plane_offsets]), box]), np.zeros(3))
         hull = ConvexHull(shape.vertices)
         outside = region.intersections @ hull.equations[:, :3].T + hull.equations[:, 3]
-        assert outside.max() < 1e-7 * size
+        assert outside.max() < 1e-8 * size
 
 
 def test_angularity_gives_fewer_vertices_and_sharper_edges():

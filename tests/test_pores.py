@@ -66,14 +66,21 @@ def test_packing_image_to_network():
 def test_a_run_writes_pores_csv_that_compare_reads(tmp_path):
     """``run.pore_voxel_size_mm`` extracts the network at every recorded level: pores.csv has
     the documented columns and a row per level, its permeability falls as the sample is
-    loaded (the pore space shrinks), and compare reads its observables."""
+    loaded (the pore space shrinks), and compare reads its observables.
+
+    Loaded to 3 MPa, where the porosity has fallen from 61 to 51 % and the permeability by a
+    third: at 1 MPa the porosity had fallen one point, and the permeability of the same packing
+    rose 4 % with the libraries a clean install got on 2026-12-16 (porespy 3.2.0, openpnm
+    3.6.4, scikit-image 0.26.0, scipy 1.17.1; it fell with earlier ones): the extraction's
+    scatter at 40 grains."""
     from helpers import TINY_CUP
     from warpdem.api import run_scenario
     from warpdem.compare import ModelCurves
     from warpdem.results import read_curves
     from warpdem.scenario import parse_scenario
 
-    scenario = parse_scenario(TINY_CUP.replace("check_interval = 100", "check_interval = 100\npore_voxel_size_mm = 0.06"))
+    scenario = parse_scenario(TINY_CUP.replace("check_interval = 100", "check_interval = 100\npore_voxel_size_mm = 0.06")
+                              .replace("target_stress_MPa = 1.0", "target_stress_MPa = 3.0").replace("record_every_MPa = 0.5", "record_every_MPa = 1.5"))
     result = run_scenario(scenario, device="cpu", out_dir=tmp_path)
     pores = read_curves(tmp_path / "pores.csv")
     header = (tmp_path / "pores.csv").read_text().splitlines()[0]

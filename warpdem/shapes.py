@@ -154,9 +154,10 @@ def principal_shape(points: np.ndarray, edge_points: int = 0, faces: np.ndarray 
 # whose offsets agree to 1e-9 of the shape's size, lie in one plane.
 COPLANAR_COSINE = 1.0 - 1e-12
 COPLANAR_OFFSET = 1e-9
-# A face whose edges' cross product is below this (over the shape's size squared) has no area:
-# rounding alone (about 1e-16) leaves it nonzero.
-ZERO_AREA = 1e-13
+# A face's normal from its edges' cross product c is good to about 2 eps size e / |c| rad, with
+# e its longest edge (the vertices are rounded to eps times the shape's size): a face whose
+# normal is good to this gets a plane; the others have no area but rounding's.
+SLIVER_NORMAL_TOLERANCE_RAD = 1e-3
 
 
 def _face_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -171,14 +172,15 @@ def _face_planes(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, n
     normals, valid = trimesh.triangles.normals(triangles)  # the normals of faces over trimesh's area tolerance
     offsets = np.einsum("ij,ij->i", normals, vertices[faces[valid, 0]])
     size = np.abs(vertices).max()
-    # A cut leaves sliver faces under trimesh's tolerance (areas of 1e-10 to 1e-8 of the size
+    # A cut leaves sliver faces under trimesh's tolerance (areas of 1e-13 to 1e-8 of the size
     # squared) that are faces of the hull all the same: without their planes, 28 of the 648
     # shapes of the tiny cup with breakage enclosed up to 1.2e-4 of their radius beyond their
     # vertices. A sliver's normal from its cross product is good to rounding over its area; its
     # offset is the hull's support along it, so that a tilted plane never cuts the hull.
     cross = np.cross(triangles[:, 1] - triangles[:, 0], triangles[:, 2] - triangles[:, 0])
     length = np.linalg.norm(cross, axis=1)
-    sliver = ~valid & (length > ZERO_AREA * size**2)
+    longest = np.linalg.norm(triangles - np.roll(triangles, 1, axis=1), axis=2).max(axis=1)
+    sliver = ~valid & (SLIVER_NORMAL_TOLERANCE_RAD * length > 2.0 * np.finfo(np.float64).eps * size * longest)
     if sliver.any():
         sliver_normals = cross[sliver] / length[sliver, None]
         normals = np.vstack([normals, sliver_normals])
