@@ -10,6 +10,8 @@
 #   profile_snapshot: per kernel on a snapshot's packing (SNAPSHOT, default the newest coarse-sand one), with BEFORE.
 # cuda_tests: the tests parametrised over cuda:0 (narrow phase, split pairs, neighbour skin), called directly.
 # pair_parts: bench_steps and profile_step --snapshot with 1, 2, 4 and 8 threads a pair.
+# register_caps: bench_steps on this checkout and on copies whose narrow phase and sums are compiled with
+#   cuda_max_registers CAPS (default 128 64; benchmarks/kernel_registers.py gives what each costs in spills).
 # loaded_packing: bench_loaded_packing.py, GRAINS (1e6) grains on a LATTICE (fcc) loaded to 10 MPa at SPEED, capped by WALL.
 # cup_paper, groups_AB: the paper's cup with breakage alone, and groups A and B as one state
 #   (PROFILE=1: under cProfile, the pstats file $OUT/host.pstats).
@@ -150,6 +152,28 @@ test_neighbours.test_a_list_kept_within_its_skin_misses_no_contact('cuda:0'); pr
       if [ -f "$snapshot" ]; then
         (cd "$repo/benchmarks" && python3 profile_step.py --snapshot "$snapshot" --pair-parts 1 2 4 8)
       fi ;;
+    register_caps)
+      # Occupancy against spills: the narrow phase's kernels take 225-255 registers, one block of 256
+      # threads an SM (kernel_registers.py). The same sizes for this checkout and for copies whose
+      # pair_contact_parts, pair_contacts and sum_forces carry cuda_max_registers=CAP, in one call
+      for cap in none ${CAPS:-128 64}; do
+        rm -rf /tmp/cap_tree && mkdir -p /tmp/cap_tree && cp -r "$repo/warpdem" "$repo/kernels" /tmp/cap_tree/
+        if [ "$cap" != none ]; then
+          python3 - /tmp/cap_tree/kernels/forces.py "$cap" <<'EOF'
+import sys
+path, cap = sys.argv[1], sys.argv[2]
+text = open(path).read()
+for name in ("pair_contact_parts", "pair_contacts", "sum_forces"):
+    old = f"@wp.kernel\ndef {name}("
+    assert old in text, f"{path}: no plain @wp.kernel above def {name}("
+    text = text.replace(old, f"@wp.kernel(cuda_max_registers={cap})\ndef {name}(")
+open(path, "w").write(text)
+EOF
+        fi
+        stage /tmp/cap_tree /tmp/bench_pkg
+        echo "code: $repo, register cap: $cap"
+        PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 "$repo/benchmarks/bench_steps.py" --device cuda --sizes ${SIZES:-1000 10648 97336 1000000}
+      done ;;
     graphs)
       # CUDA graph replay against launching: the CI cup both ways, wall times and whether the curves are equal
       for mode in off all; do
