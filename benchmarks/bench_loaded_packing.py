@@ -53,7 +53,7 @@ def lattice_sites(n_target: int, lattice: str) -> np.ndarray:
 
 
 def loose_lattice(n_target: int, device: str, spacing: float, diameter_m: float = 0.65e-3, seed: int = 0,
-                  lattice: str = "cubic") -> Simulation:
+                  lattice: str = "cubic", narrow_phase_precision: str = "float64") -> Simulation:
     pitch = spacing * diameter_m
     rng = np.random.default_rng(seed)
     sites = lattice_sites(n_target, lattice)
@@ -70,7 +70,7 @@ def loose_lattice(n_target: int, device: str, spacing: float, diameter_m: float 
                     gravity_m_s2=(0.0, 0.0, 0.0))
     b.add_grains(w, shape, diameter_m, pos, random_orientations(len(pos), rng), np.zeros_like(pos))
     model, data = b.finalize(device)
-    sim = Simulation(model, data, graphs=True)
+    sim = Simulation(model, data, graphs=True, narrow_phase_precision=narrow_phase_precision)
     sim.set_platen(0, height_m=height)
     return sim
 
@@ -86,12 +86,13 @@ def main() -> None:
     p.add_argument("--max-steps", type=int, default=100000)
     p.add_argument("--max-wall-s", type=float, default=0.0, help="stop (and report) after this wall time, 0 = no limit")
     p.add_argument("--every", type=int, default=1000, help="steps between progress lines")
+    p.add_argument("--narrow-phase-precision", choices=("float64", "float32"), default="float64")
     args = p.parse_args()
     wp.init()
     cuda = wp.get_device(args.device).is_cuda
     base = wp.get_mempool_used_mem_current(args.device) if cuda else 0
     start = time.perf_counter()
-    sim = loose_lattice(args.grains, args.device, args.spacing, lattice=args.lattice)
+    sim = loose_lattice(args.grains, args.device, args.spacing, lattice=args.lattice, narrow_phase_precision=args.narrow_phase_precision)
     target = args.target_MPa * 1e6
     sim.set_platen(0, velocity_m_s=-args.platen_speed)
     reached = False
@@ -115,6 +116,7 @@ def main() -> None:
     result = {
         "device": wp.get_device(args.device).name,
         "grains": n,
+        "narrow_phase_precision": args.narrow_phase_precision,
         "steps": sim.data.step,
         "wall_s": time.perf_counter() - start,
         "target_reached": reached,

@@ -17,6 +17,7 @@ written once (partner id, shear force, rolling moment: 2 x 52 B per row entry).
     python benchmarks/bench_steps.py --device cpu --sizes 1000 8000
     python benchmarks/bench_steps.py --device cuda --sizes 1000 10000 100000 1000000
     python benchmarks/bench_steps.py --device cuda --sizes 1000 10000 --pair-parts 1 2 4 8  (threads per pair)
+    python benchmarks/bench_steps.py --device cuda --sizes 100000 --narrow-phase-precision float64 float32
 """
 from __future__ import annotations
 
@@ -38,7 +39,7 @@ from warpdem.types import Container, MaterialParams
 
 
 def lattice_sim(n_target: int, device: str, diameter=0.65e-3, seed=0, pair_parts: int | None = None,
-                point_ranges: int | None = None) -> Simulation:
+                point_ranges: int | None = None, narrow_phase_precision: str | None = None) -> Simulation:
     side = int(round(n_target ** (1.0 / 3.0)))
     spacing = 0.97 * diameter
     idx = np.stack(np.meshgrid(*(np.arange(side),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
@@ -52,8 +53,9 @@ def lattice_sim(n_target: int, device: str, diameter=0.65e-3, seed=0, pair_parts
     b.add_grains(w, shape, diameter, pos, random_orientations(len(pos), rng), rng.normal(scale=1e-3, size=pos.shape))
     model, data = b.finalize(device)
     # passed only when asked for: gpu_groups.sh bench runs this script on older checkouts too
-    split = {k: v for k, v in (("pair_parts", pair_parts), ("point_ranges", point_ranges)) if v is not None}
-    return Simulation(model, data, **split)
+    asked = {k: v for k, v in (("pair_parts", pair_parts), ("point_ranges", point_ranges),
+                               ("narrow_phase_precision", narrow_phase_precision)) if v is not None}
+    return Simulation(model, data, **asked)
 
 
 FLOOR_BYTES_PER_GRAIN = 2 * 128 + 64
@@ -73,12 +75,14 @@ def copy_bandwidth(device: str, nbytes: int = 1 << 30, repeats: int = 10) -> flo
     return 2.0 * nbytes * repeats / (time.perf_counter() - t0)
 
 
-def measure(n: int, device: str, steps: int, bandwidth: float | None, pair_parts: int | None = None) -> dict:
+def measure(n: int, device: str, steps: int, bandwidth: float | None, pair_parts: int | None = None,
+            precision: str | None = None) -> dict:
     cuda = wp.get_device(device).is_cuda
     if cuda:
         base = wp.get_mempool_used_mem_current(device)
     # a thread count asked for: a pair's points in CUDA's ranges, on the CPU too
-    sim = lattice_sim(n, device, pair_parts=pair_parts, point_ranges=simulation.CUDA_POINT_RANGES if pair_parts else None)
+    sim = lattice_sim(n, device, pair_parts=pair_parts, point_ranges=simulation.CUDA_POINT_RANGES if pair_parts else None,
+                      narrow_phase_precision=precision)
     sim.step(5)  # compile and warm up
     wp.synchronize_device(device)
     t0 = time.perf_counter()
@@ -102,6 +106,7 @@ def measure(n: int, device: str, steps: int, bandwidth: float | None, pair_parts
         "array_bytes_per_grain": round(sum(sim.allocated_bytes().values()) / n_real) if hasattr(sim, "allocated_bytes") else None,
         "contacts_per_grain": round(float(contacts), 2),
         "pair_parts": getattr(sim, "pair_parts", 1),
+        "narrow_phase_precision": getattr(sim, "narrow_phase_precision", "float64"),
         "seconds_per_step": seconds,
         "polyhedron_steps_per_s": n_real / seconds,
         "replayed_seconds_per_step": replayed,
@@ -122,6 +127,8 @@ def main() -> None:
     p.add_argument("--sizes", type=int, nargs="+", default=[1000, 8000])
     p.add_argument("--steps", type=int, default=0, help="steps to time (default: about 2e6 grain-steps, 20..500)")
     p.add_argument("--pair-parts", type=int, nargs="+", default=[None], help="threads per pair to time (default: automatic)")
+    p.add_argument("--narrow-phase-precision", nargs="+", default=[None], choices=["float64", "float32"],
+                   help="precisions of the narrow phase to time (default: the Simulation's, float64)")
     args = p.parse_args()
     wp.init()
     dev = wp.get_device(args.device)
@@ -130,7 +137,9 @@ def main() -> None:
     for n in args.sizes:
         steps = args.steps or int(np.clip(2e6 / n, 20, 500))
         for parts in args.pair_parts:
-            print(json.dumps({"device": str(dev), **measure(n, args.device, steps, bandwidth, parts), "steps": steps}), flush=True)
+            for precision in args.narrow_phase_precision:
+                print(json.dumps({"device": str(dev), **measure(n, args.device, steps, bandwidth, parts, precision), "steps": steps}),
+                      flush=True)
 
 
 if __name__ == "__main__":

@@ -8,13 +8,14 @@
 # graphs: the CI cup with recorded-graph replay off and on ([run] graphs), timed, curves compared.
 # bench: bench_steps.py on this checkout and on BEFORE (other checkouts), SIZES grains; profile: per kernel;
 #   profile_snapshot: per kernel on a snapshot's packing (SNAPSHOT, default the newest coarse-sand one), with BEFORE.
-# cuda_tests: the tests parametrised over cuda:0 (narrow phase, split pairs, neighbour skin), called directly.
+# cuda_tests: the tests parametrised over cuda:0 (narrow phase in float64 and float32, split pairs, neighbour skin), called directly.
 # pair_parts: bench_steps and profile_step --snapshot with 1, 2, 4 and 8 threads a pair.
-# register_caps: bench_steps on this checkout and on copies whose narrow phase and sums are compiled with
-#   cuda_max_registers CAPS (default 128 64; benchmarks/kernel_registers.py gives what each costs in spills).
+# register_caps: bench_steps (narrow phase in float64 and float32) on this checkout and on copies whose narrow
+#   phase and sums are compiled with cuda_max_registers CAPS (default 128 64; kernel_registers.py gives the spills).
 # loaded_packing: bench_loaded_packing.py, GRAINS (1e6) grains on a LATTICE (fcc) loaded to 10 MPa at SPEED, capped by WALL.
 # cup_paper, groups_AB: the paper's cup with breakage alone, and groups A and B as one state
 #   (PROFILE=1: under cProfile, the pstats file $OUT/host.pstats).
+# PRECISION=float32: the narrow phase in float32 in cup_paper, groups_AB and loaded_packing ([run] narrow_phase_precision).
 # Groups A and B run with the CI cup's quasi-static scalings (density x100, deposition under 20 g),
 # given as overrides so the scenario files stay the paper's; run.json records them.
 set -e
@@ -30,6 +31,8 @@ cd /tmp/pkg  # so that /tmp/pkg/warpdem, not the checkout's, is imported
 timed=(python3 "$repo/benchmarks/run_timed.py")
 if [ -n "${PROFILE:-}" ]; then timed=(python3 -m cProfile -o "$OUT/host.pstats" "$repo/benchmarks/run_timed.py"); fi
 scaled=(--set loading.density_scale=100 --set deposition.gravity_scale=20 --set deposition.rest_velocity_m_s=0.01)
+precision=${PRECISION:-float64}
+narrow=(--set "run.narrow_phase_precision=\"$precision\"")
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 for job in "$@"; do
   case $job in
@@ -122,15 +125,15 @@ for job in "$@"; do
       # a loose LATTICE (fcc, or cubic) of GRAINS (default 1e6) 42-vertex grains loaded to 10 MPa by the
       # platen at SPEED m/s (default 0.2): memory per grain, time
       python3 "$repo/benchmarks/bench_loaded_packing.py" --device cuda --grains "${GRAINS:-1000000}" --lattice "${LATTICE:-fcc}" \
-        --spacing 1.005 --platen-speed "${SPEED:-0.2}" --target-MPa 10 --every 500 --max-wall-s "$wall" ;;
+        --spacing 1.005 --platen-speed "${SPEED:-0.2}" --target-MPa 10 --every 500 --max-wall-s "$wall" --narrow-phase-precision "$precision" ;;
     cup_paper)
       # the paper's cup calibration run (1,425 grains, to 40 MPa) with breakage, quasi-static scalings
       "${timed[@]}" "$repo/scenarios/cup.toml" --out "$OUT/cup_paper" --device cuda --every 50000 \
-        "${scaled[@]}" --set breakage.enabled=true --set run.snapshots=false --set run.max_wall_time_s="$wall" ;;
+        "${scaled[@]}" "${narrow[@]}" --set breakage.enabled=true --set run.snapshots=false --set run.max_wall_time_s="$wall" ;;
     groups_AB)
       # groups A and B as ten worlds of one state, against one of their runs alone (cup_paper)
       "${timed[@]}" "$repo/scenarios/groups_AB.toml" --out "$OUT/groups_AB" --device cuda --every 50000 \
-        "${scaled[@]}" --set run.snapshots=false --set run.max_wall_time_s="$wall" ;;
+        "${scaled[@]}" "${narrow[@]}" --set run.snapshots=false --set run.max_wall_time_s="$wall" ;;
     cuda_tests)
       # the tests that run on cuda:0 where one is present (no pytest on the machine): the narrow
       # phase against its definition (one loop and 8 ranges), split pairs bitwise against one
@@ -140,7 +143,10 @@ import test_narrow_phase, test_neighbours, test_pair_parts
 for ranges in (1, 8):
     test_narrow_phase.test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs('cuda:0', ranges)
 print('narrow phase on cuda:0: passed')
-test_pair_parts.test_pairs_split_in_parts_step_as_one_thread_a_pair('cuda:0'); print('split pairs on cuda:0: passed')
+for precision in ('float64', 'float32'):
+    test_pair_parts.test_pairs_split_in_parts_step_as_one_thread_a_pair('cuda:0', precision)
+print('split pairs on cuda:0, float64 and float32: passed')
+test_narrow_phase.test_the_float32_narrow_phase_is_the_definition_to_its_rounding('cuda:0'); print('float32 narrow phase on cuda:0: passed')
 test_pair_parts.test_automatic_parts_fill_a_gpu_only_for_small_systems(); print('automatic parts on cuda:0: passed')
 test_neighbours.test_a_list_kept_within_its_skin_misses_no_contact('cuda:0'); print('neighbour skin on cuda:0: passed')") ;;
     pair_parts)
@@ -172,7 +178,8 @@ EOF
         fi
         stage /tmp/cap_tree /tmp/bench_pkg
         echo "code: $repo, register cap: $cap"
-        PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 "$repo/benchmarks/bench_steps.py" --device cuda --sizes ${SIZES:-1000 10648 97336 1000000}
+        PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 "$repo/benchmarks/bench_steps.py" --device cuda --sizes ${SIZES:-1000 10648 97336 1000000} \
+          --narrow-phase-precision float64 float32
       done ;;
     graphs)
       # CUDA graph replay against launching: the CI cup both ways, wall times and whether the curves are equal

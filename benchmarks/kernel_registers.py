@@ -21,6 +21,7 @@ import importlib
 import json
 import tempfile
 from pathlib import Path
+from typing import Any
 
 import warp as wp
 from elftools.elf.elffile import ELFFile
@@ -49,8 +50,25 @@ def resident_warps(registers: int, block_threads: int = BLOCK_THREADS) -> int:
     return min(blocks * warps_per_block, MAX_WARPS_PER_SM)
 
 
-def kernel_attributes(cubin: Path) -> dict[str, dict[str, int]]:
-    """{kernel name: {"registers", "stack_bytes"}} of the forward kernels in a cubin."""
+def kernel_labels(kernels) -> dict[str, str]:
+    """{mangled name: label} of ``kernels`` once compiled: a generic kernel's overloads are
+    labelled by their generic arguments' element types, e.g. ``pair_contacts[float32]``."""
+    labels = {}
+    for kernel in kernels:
+        if not kernel.is_generic:
+            labels[kernel.get_mangled_name()] = kernel.key
+            continue
+        generic = {a.label for a in kernel.adj.args if getattr(a.type, "dtype", a.type) is Any}
+        for overload in kernel.overloads.values():
+            # the scalar types of the generic arguments' elements: float64 or float32 for the narrow phase
+            elements = [getattr(a.type, "dtype", a.type) for a in overload.adj.args if a.label in generic]
+            scalars = {getattr(t, "_wp_scalar_type_", t).__name__ for t in elements}  # a vector's, or the scalar itself
+            labels[overload.get_mangled_name()] = f"{kernel.key}[{','.join(sorted(scalars))}]"
+    return labels
+
+
+def kernel_attributes(cubin: Path, labels: dict[str, str]) -> dict[str, dict[str, int]]:
+    """{kernel label: {"registers", "stack_bytes"}} of the forward kernels in a cubin."""
     out: dict[str, dict[str, int]] = {}
     with open(cubin, "rb") as f:
         elf = ELFFile(f)
@@ -70,7 +88,7 @@ def kernel_attributes(cubin: Path) -> dict[str, dict[str, int]]:
         name = symbols[int.from_bytes(payload[:4], "little")]
         if not name.endswith("_cuda_kernel_forward"):
             continue
-        kernel = name.removesuffix("_cuda_kernel_forward").rsplit("_", 1)[0]  # drop the module hash
+        kernel = labels.get(name.removesuffix("_cuda_kernel_forward"), name)
         key = "registers" if attr == EIATTR_REGCOUNT else "stack_bytes"
         out.setdefault(kernel, {})[key] = int.from_bytes(payload[4:], "little")
     return out
@@ -99,7 +117,8 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         for module in modules:
             for cubin in wp.compile_aot_module(module, arch=args.arch, module_dir=tmp, use_ptx=False):
-                for kernel, attrs in kernel_attributes(cubin).items():
+                labels = kernel_labels(k for k in kernels.values() if k.module.name == module.__name__)
+                for kernel, attrs in kernel_attributes(cubin, labels).items():
                     warps = resident_warps(attrs["registers"])
                     rows.append({"module": module.__name__.rsplit(".", 1)[1], "kernel": kernel, **attrs,
                                  "cap": caps.get(kernel), "resident_warps": warps, "occupancy": warps / MAX_WARPS_PER_SM})

@@ -21,15 +21,23 @@
    largest contact force and the grain's average stress tensor.
 No atomics on grain forces; only wall reactions are summed with atomics (a few walls per world).
 
+The narrow phase takes the shape table's points and planes as its own arguments, in float64
+or as their float32 copies (``NARROW_PHASE_ARRAYS``, ``Simulation.narrow_phase_precision``):
+``pair_contact_parts`` and ``pair_contacts`` are generic in them, compiled for both. In float32
+a pair's thread needs fewer registers (``benchmarks/kernel_registers.py``), so more threads fit
+on a GPU.
+
 A grain's pair forces are summed in increasing partner index, not in hash-grid order: the
 order of a floating-point sum changes its last bits, and DEM amplifies such differences, so a
 world must not depend on the grid's cell size or on the other worlds sharing the grid.
 """
+from typing import Any
+
 import warp as wp
 
 from .narrow_phase import (
-    ContactPart, add_parts, contact_of_parts, contact_range, pair_frames, polyhedron_contact, sphere_meets_box,
-    wall_contact,
+    ContactPart, add_parts, contact_of_parts, contact_range, pair_frames, polyhedron_contact, rounded_frames,
+    sphere_meets_box, wall_contact,
 )
 from .precision import mat33, quat, scalar, vec3
 from .tables import GrainTable, Material, ShapeTable, WallTable, WorldTable
@@ -266,6 +274,9 @@ def write_pair_force(
 def pair_contact_parts(
     # Model:
     shapes: ShapeTable,
+    narrow_points: wp.array(dtype=Any),  # shapes.points or shapes.points_f32: the narrow phase's precision
+    narrow_plane_normal: wp.array(dtype=Any),  # likewise the planes
+    narrow_plane_offset: wp.array(dtype=Any),
     grains: GrainTable,
     # Data in:
     pos_in: wp.array(dtype=vec3),
@@ -286,12 +297,14 @@ def pair_contact_parts(
         return
     i = pair_list_in[p][0] // slots
     j = pair_list_in[p][1] // slots
-    f = pair_frames(pos_in[i], quat_in[i], pos_in[j], quat_in[j])
+    rot_a, rot_b, rot_ab, t_ab, rot_ba, t_ba = rounded_frames(
+        narrow_plane_offset, pair_frames(pos_in[i], quat_in[i], pos_in[j], quat_in[j])
+    )
     per_thread = point_ranges // parts
     first = (t - p * parts) * per_thread
     for point_range in range(first, first + per_thread):
         contact_parts_out[p * point_ranges + point_range] = contact_range(
-            shapes, f,
+            shapes, narrow_points, narrow_plane_normal, narrow_plane_offset, rot_a, rot_b, rot_ab, t_ab, rot_ba, t_ba,
             grains.shape[i], grains.scale[i], grains.bound_radius[i], pos_in[i],
             grains.shape[j], grains.scale[j], grains.bound_radius[j], pos_in[j],
             point_range, point_ranges,
@@ -302,6 +315,9 @@ def pair_contact_parts(
 def pair_contacts(
     # Model:
     shapes: ShapeTable,
+    narrow_points: wp.array(dtype=Any),  # as in pair_contact_parts
+    narrow_plane_normal: wp.array(dtype=Any),
+    narrow_plane_offset: wp.array(dtype=Any),
     grains: GrainTable,
     worlds: WorldTable,
     # Data in:
@@ -337,7 +353,7 @@ def pair_contacts(
     total = ContactPart()
     if parts == 1:
         total = polyhedron_contact(
-            shapes,
+            shapes, narrow_points, narrow_plane_normal, narrow_plane_offset,
             grains.shape[i], grains.scale[i], grains.bound_radius[i], pos_in[i], quat_in[i],
             grains.shape[j], grains.scale[j], grains.bound_radius[j], pos_in[j], quat_in[j],
             point_ranges,
@@ -353,6 +369,19 @@ def pair_contacts(
         i, pair_list_in[p][0] - i * slots, j, pair_list_in[p][1] - j * slots, depth, normal, point,
         partner_out, shear_out, roll_out, contact_force_out, contact_torque_out, contact_point_out,
     )
+
+
+# The narrow phase's precisions: the arrays its points and planes come in (ShapeTable.points and
+# its planes, or their float32 copies), compiled ahead of the first launch.
+NARROW_PHASE_ARRAYS = {
+    "float64": {"narrow_points": wp.array(dtype=vec3), "narrow_plane_normal": wp.array(dtype=vec3),
+                "narrow_plane_offset": wp.array(dtype=scalar)},
+    "float32": {"narrow_points": wp.array(dtype=wp.vec3f), "narrow_plane_normal": wp.array(dtype=wp.vec3f),
+                "narrow_plane_offset": wp.array(dtype=wp.float32)},
+}
+for _types in NARROW_PHASE_ARRAYS.values():
+    wp.overload(pair_contact_parts, _types)
+    wp.overload(pair_contacts, _types)
 
 
 @wp.kernel

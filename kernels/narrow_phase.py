@@ -12,7 +12,15 @@ deepest point as one loop (the first of equal depths), and the same bits whether
 takes every range (``polyhedron_contact``) or several threads share them (a GPU's split pairs).
 One range is one loop over the points. Callers pass a pair in a canonical order (A = lower
 index), so that both grains of a pair get bitwise the same contact.
+
+The points are tested against the planes in the precision of the point and plane arrays passed
+(``ShapeTable.points`` and its planes, float64, or their float32 copies): in a pair's body
+frames and in shape units, so that float32 resolves about 1e-7 of a grain's size. The pair's
+frames are computed in float64 and rounded to that precision; the contact is returned in
+float64 (``ContactPart``).
 """
+from typing import Any
+
 import warp as wp
 
 from .precision import mat33, quat, scalar, vec3
@@ -20,7 +28,7 @@ from .tables import DIRECTION_BINS, DIRECTION_GRID, WALL_CYLINDER, ShapeTable
 
 
 @wp.func
-def direction_bin(p: vec3) -> int:
+def direction_bin(p: Any) -> int:
     """Cube-map bin of the direction of ``p`` (any length; 0 for the origin): the face of the
     largest |component| (+x, -x, +y, -y, +z, -z), then the other two components over it, in
     increasing axis order, each cut into DIRECTION_GRID bins. ``warpdem.shapes`` gives each
@@ -36,24 +44,24 @@ def direction_bin(p: vec3) -> int:
         major = ax
         u = p[1]
         v = p[2]
-        if p[0] < scalar(0.0):
+        if p[0] < type(p[0])(0.0):
             face = 1
     elif ay >= az:
         major = ay
         u = p[0]
         v = p[2]
         face = 2
-        if p[1] < scalar(0.0):
+        if p[1] < type(p[0])(0.0):
             face = 3
     else:
         face = 4
-        if p[2] < scalar(0.0):
+        if p[2] < type(p[0])(0.0):
             face = 5
-    if major <= scalar(0.0):
+    if major <= type(p[0])(0.0):
         return 0
-    half = scalar(0.5 * float(DIRECTION_GRID))
-    iu = wp.clamp(int(wp.floor((u / major + scalar(1.0)) * half)), 0, DIRECTION_GRID - 1)
-    iv = wp.clamp(int(wp.floor((v / major + scalar(1.0)) * half)), 0, DIRECTION_GRID - 1)
+    half = type(p[0])(0.5 * float(DIRECTION_GRID))
+    iu = wp.clamp(int(wp.floor((u / major + type(p[0])(1.0)) * half)), 0, DIRECTION_GRID - 1)
+    iv = wp.clamp(int(wp.floor((v / major + type(p[0])(1.0)) * half)), 0, DIRECTION_GRID - 1)
     return (face * DIRECTION_GRID + iu) * DIRECTION_GRID + iv
 
 
@@ -72,19 +80,22 @@ def sphere_meets_box(shapes: ShapeTable, shape: int, scale: scalar, x: vec3, rot
 @wp.func
 def points_against_planes(
     shapes: ShapeTable,
+    points: wp.array(dtype=Any),  # shapes.points or shapes.points_f32: the test's precision
+    plane_normal: wp.array(dtype=Any),  # likewise shapes.plane_normal or its float32 copy
+    plane_offset: wp.array(dtype=Any),
     shape_a: int,
-    scale_a: scalar,
-    rot_ab: mat33,
-    t_ab: vec3,
-    center_b_in_a: vec3,
-    reach_b: scalar,
+    scale_a: Any,
+    rot_ab: Any,
+    t_ab: Any,
+    center_b_in_a: Any,
+    reach_b: Any,
     shape_b: int,
-    scale_b: scalar,
+    scale_b: Any,
     point_range: int,
     point_ranges: int,
 ):
     """Sample points of A inside polyhedron B, of A's points those in range ``point_range`` of
-    ``point_ranges`` contiguous ranges.
+    ``point_ranges`` contiguous ranges, in the precision of ``plane_offset``.
 
     ``rot_ab``, ``t_ab`` take a point of A's body frame (m) to B's body frame (m); points farther
     than ``reach_b`` (B's bounding radius) from B's centroid are skipped before any plane test.
@@ -92,19 +103,20 @@ def points_against_planes(
     depth-weighted sum of B-frame points). A point is inside when every plane has it strictly
     below; the first plane tested is ``plane_hint``'s for its direction.
     """
-    max_depth = scalar(0.0)
-    best_normal = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
-    weight = scalar(0.0)
-    weighted_point = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
+    zero = plane_offset.dtype(0.0)
+    max_depth = zero
+    best_normal = wp.vector(zero, zero, zero)
+    weight = zero
+    weighted_point = wp.vector(zero, zero, zero)
     reach2 = reach_b * reach_b
     p0 = shapes.point_start[shape_a]
     n_points = shapes.point_count[shape_a]
     q0 = shapes.plane_start[shape_b]
     n_planes = shapes.plane_count[shape_b]
-    inv_scale_b = scalar(1.0) / scale_b
+    inv_scale_b = plane_offset.dtype(1.0) / scale_b
     hints = shape_b * DIRECTION_BINS
     for k in range(n_points * point_range // point_ranges, n_points * (point_range + 1) // point_ranges):
-        v = shapes.points[p0 + k] * scale_a
+        v = points[p0 + k] * scale_a
         if wp.length_sq(v - center_b_in_a) > reach2:
             continue
         p = rot_ab * v + t_ab
@@ -113,19 +125,19 @@ def points_against_planes(
         # crossed through in the point's direction (looked up, not searched). The result is
         # that of the full loop below, which an inside point still needs for its depth.
         hint = q0 + shapes.plane_hint[hints + direction_bin(p_units)]
-        if wp.dot(shapes.plane_normal[hint], p_units) - shapes.plane_offset[hint] >= scalar(0.0):
+        if wp.dot(plane_normal[hint], p_units) - plane_offset[hint] >= zero:
             continue
-        phi = scalar(-1.0e30)
-        normal = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
+        phi = plane_offset.dtype(-1.0e30)
+        normal = wp.vector(zero, zero, zero)
         inside = bool(True)
         for l in range(n_planes):
-            d = wp.dot(shapes.plane_normal[q0 + l], p_units) - shapes.plane_offset[q0 + l]
-            if d >= scalar(0.0):
+            d = wp.dot(plane_normal[q0 + l], p_units) - plane_offset[q0 + l]
+            if d >= zero:
                 inside = False
                 break
             if d > phi:
                 phi = d
-                normal = shapes.plane_normal[q0 + l]
+                normal = plane_normal[q0 + l]
         if inside:
             depth = -phi * scale_b
             weight += depth
@@ -175,9 +187,37 @@ def pair_frames(x_a: vec3, q_a: quat, x_b: vec3, q_b: quat) -> PairFrames:
 
 
 @wp.func
+def rounded_vec(like: wp.array(dtype=Any), v: vec3):
+    """``v`` in the precision of ``like``'s elements."""
+    return wp.vector(like.dtype(v[0]), like.dtype(v[1]), like.dtype(v[2]))
+
+
+@wp.func
+def rounded_mat(like: wp.array(dtype=Any), m: mat33):
+    """``m`` in the precision of ``like``'s elements."""
+    return wp.matrix_from_rows(rounded_vec(like, m[0]), rounded_vec(like, m[1]), rounded_vec(like, m[2]))
+
+
+@wp.func
+def rounded_frames(like: wp.array(dtype=Any), f: PairFrames):
+    """(rot_a, rot_b, rot_ab, t_ab, rot_ba, t_ba) of ``f`` in the precision of ``like``'s
+    elements: once a pair, so that its float64 frames are not kept through the point loops."""
+    return (rounded_mat(like, f.rot_a), rounded_mat(like, f.rot_b), rounded_mat(like, f.rot_ab), rounded_vec(like, f.t_ab),
+            rounded_mat(like, f.rot_ba), rounded_vec(like, f.t_ba))
+
+
+@wp.func
 def contact_range(
     shapes: ShapeTable,
-    f: PairFrames,
+    points: wp.array(dtype=Any),  # shapes.points or its float32 copy, and likewise the planes
+    plane_normal: wp.array(dtype=Any),
+    plane_offset: wp.array(dtype=Any),
+    rot_a: Any,  # the pair's frames (PairFrames) in the precision of plane_offset: rounded_frames
+    rot_b: Any,
+    rot_ab: Any,
+    t_ab: Any,
+    rot_ba: Any,
+    t_ba: Any,
     shape_a: int,
     scale_a: scalar,
     reach_a: scalar,
@@ -190,21 +230,26 @@ def contact_range(
     point_ranges: int,
 ) -> ContactPart:
     """The contact of polyhedra A and B over range ``point_range`` of ``point_ranges`` of each
-    one's points."""
+    one's points, tested in the precision of ``plane_offset`` (float64 rounds nothing); the
+    pieces are turned into the world frame in that precision too, and then added in float64."""
+    scale_a_p = plane_offset.dtype(scale_a)
+    scale_b_p = plane_offset.dtype(scale_b)
     depth_a, normal_a, weight_a, point_a = points_against_planes(
-        shapes, shape_a, scale_a, f.rot_ab, f.t_ab, f.t_ba, reach_b, shape_b, scale_b, point_range, point_ranges
+        shapes, points, plane_normal, plane_offset, shape_a, scale_a_p, rot_ab, t_ab, t_ba,
+        plane_offset.dtype(reach_b), shape_b, scale_b_p, point_range, point_ranges,
     )
     depth_b, normal_b, weight_b, point_b = points_against_planes(
-        shapes, shape_b, scale_b, f.rot_ba, f.t_ba, f.t_ab, reach_a, shape_a, scale_a, point_range, point_ranges
+        shapes, points, plane_normal, plane_offset, shape_b, scale_b_p, rot_ba, t_ba, t_ab,
+        plane_offset.dtype(reach_a), shape_a, scale_a_p, point_range, point_ranges,
     )
     out = ContactPart()
-    out.depth_a = depth_a
+    out.depth_a = scalar(depth_a)
     # A's points lie in B: B's outward normal points towards A, so A->B is its negative.
-    out.normal_a = -(f.rot_b * normal_a)
-    out.depth_b = depth_b
-    out.normal_b = f.rot_a * normal_b
-    out.weight = weight_a + weight_b
-    out.weighted_point = f.rot_b * point_a + x_b * weight_a + f.rot_a * point_b + x_a * weight_b
+    out.normal_a = -vec3(rot_b * normal_a)
+    out.depth_b = scalar(depth_b)
+    out.normal_b = vec3(rot_a * normal_b)
+    out.weight = scalar(weight_a) + scalar(weight_b)
+    out.weighted_point = vec3(rot_b * point_a) + x_b * scalar(weight_a) + vec3(rot_a * point_b) + x_a * scalar(weight_b)
     return out
 
 
@@ -244,6 +289,9 @@ def contact_of_parts(c: ContactPart):
 @wp.func
 def polyhedron_contact(
     shapes: ShapeTable,
+    points: wp.array(dtype=Any),  # shapes.points or its float32 copy, and likewise the planes
+    plane_normal: wp.array(dtype=Any),
+    plane_offset: wp.array(dtype=Any),
     shape_a: int,
     scale_a: scalar,
     reach_a: scalar,
@@ -258,11 +306,13 @@ def polyhedron_contact(
 ) -> ContactPart:
     """The contact of polyhedra A and B, its ``point_ranges`` ranges in one thread
     (``contact_of_parts`` gives its depth, normal and point)."""
-    f = pair_frames(x_a, q_a, x_b, q_b)
-    total = contact_range(shapes, f, shape_a, scale_a, reach_a, x_a, shape_b, scale_b, reach_b, x_b, 0, point_ranges)
+    rot_a, rot_b, rot_ab, t_ab, rot_ba, t_ba = rounded_frames(plane_offset, pair_frames(x_a, q_a, x_b, q_b))
+    total = contact_range(shapes, points, plane_normal, plane_offset, rot_a, rot_b, rot_ab, t_ab, rot_ba, t_ba,
+                          shape_a, scale_a, reach_a, x_a, shape_b, scale_b, reach_b, x_b, 0, point_ranges)
     for point_range in range(1, point_ranges):
         total = add_parts(total, contact_range(
-            shapes, f, shape_a, scale_a, reach_a, x_a, shape_b, scale_b, reach_b, x_b, point_range, point_ranges
+            shapes, points, plane_normal, plane_offset, rot_a, rot_b, rot_ab, t_ab, rot_ba, t_ba,
+            shape_a, scale_a, reach_a, x_a, shape_b, scale_b, reach_b, x_b, point_range, point_ranges,
         ))
     return total
 

@@ -54,6 +54,11 @@ class ShapeTable:
     # [shape * DIRECTION_BINS + bin]: index within the shape of the plane through which the ray
     # from the centroid along the bin's central direction leaves the polyhedron
     plane_hint: wp.array(dtype=wp.int32)
+    # points and planes rounded to float32, for the narrow phase in float32 (Simulation's
+    # narrow_phase_precision); in shape units, so a grain's size does not cost it precision
+    points_f32: wp.array(dtype=wp.vec3f)
+    plane_normal_f32: wp.array(dtype=wp.vec3f)
+    plane_offset_f32: wp.array(dtype=wp.float32)
 
 
 @wp.struct

@@ -1,5 +1,7 @@
 """Narrow phase against a plain numpy evaluation of its definition, and the cube-map lookup of
 the plane tested first."""
+from typing import Any
+
 import numpy as np
 import pytest
 import warp as wp
@@ -9,6 +11,7 @@ from warpdem.kernels.precision import quat, scalar, vec3
 from warpdem.kernels.tables import DIRECTION_BINS, ShapeTable
 from warpdem.packing import random_orientations
 from warpdem.scene import shape_table
+from warpdem.simulation import narrow_phase_arrays
 from warpdem.shapes import direction_bin_centres, sand_grain_shape, sphere_shape
 from warpdem.types import quat_to_matrix
 
@@ -25,6 +28,9 @@ def _bins(directions: wp.array(dtype=vec3), bins_out: wp.array(dtype=wp.int32)):
 @wp.kernel
 def _contacts(
     shapes: ShapeTable,
+    points: wp.array(dtype=Any),  # the narrow phase's precision: shapes.points or its float32 copy
+    plane_normal: wp.array(dtype=Any),
+    plane_offset: wp.array(dtype=Any),
     shape: wp.array(dtype=wp.int32),
     scale: wp.array(dtype=scalar),
     reach: wp.array(dtype=scalar),
@@ -42,7 +48,7 @@ def _contacts(
     a = 2 * i
     b = 2 * i + 1
     depth, normal, point = contact_of_parts(polyhedron_contact(
-        shapes, shape[a], scale[a], reach[a], pos[a], orientation[a], shape[b], scale[b], reach[b], pos[b], orientation[b],
+        shapes, points, plane_normal, plane_offset, shape[a], scale[a], reach[a], pos[a], orientation[a], shape[b], scale[b], reach[b], pos[b], orientation[b],
         point_ranges,
     ))
     depth_out[i] = depth
@@ -53,13 +59,15 @@ def _contacts(
     kept_out[i] = wp.where(box_a and box_b, 1, 0)
 
 
-def _evaluate(shapes, shape, scale, reach, pos, orientation, device, point_ranges=1):
+def _evaluate(shapes, shape, scale, reach, pos, orientation, device, point_ranges=1, precision="float64"):
     """The kernels' (depth, normal, point, kept by the box test) of each pair (grains 2i, 2i+1)."""
     pairs = len(shape) // 2
     outputs = [wp.zeros(pairs, dtype=dtype, device=device) for dtype in (scalar, vec3, vec3, wp.int32)]
     arrays = [wp.array(values, dtype=dtype, device=device) for values, dtype in
               ((shape, wp.int32), (scale, scalar), (reach, scalar), (pos, vec3), (orientation, quat))]
-    wp.launch(_contacts, dim=pairs, inputs=[shape_table(shapes, device), *arrays, point_ranges], outputs=outputs, device=device)
+    table = shape_table(shapes, device)
+    wp.launch(_contacts, dim=pairs, inputs=[table, *narrow_phase_arrays(table, precision), *arrays, point_ranges],
+              outputs=outputs, device=device)
     return [a.numpy() for a in outputs]
 
 
@@ -157,6 +165,28 @@ def test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs(dev
         np.testing.assert_allclose(normal[i], ref_normal, atol=1e-12)
         np.testing.assert_allclose(point[i], ref_point, rtol=0, atol=1e-12 * np.abs(ref_point).max())
     assert 100 < touching < pairs  # both touching and separate pairs were tested
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_the_float32_narrow_phase_is_the_definition_to_its_rounding(device):
+    """The points tested against the planes in float32 (``Simulation(narrow_phase_precision=
+    "float32")``), 2,000 pairs of ``_random_pairs``: the same pairs touch, and depth, normal
+    and contact point are those of the definition to float32's rounding of body-frame
+    coordinates in shape units. Found: depth within 1.4e-7 of the pair's size (6e-5 of the
+    shallowest depth, which is 3.6e-4 of the size), normals within 1.3e-7 (turned into the
+    world frame in float32), points within 1.1e-6 of the size; the bounds are twice that. A point within rounding of two planes could
+    take the other one's normal; none of these 1,568 contacts does."""
+    pairs = 2000
+    shapes, shape, scale, reach, pos, orientation = _random_pairs(pairs, np.random.default_rng(11))
+    exact = _evaluate(shapes, shape, scale, reach, pos, orientation, device)
+    rounded = _evaluate(shapes, shape, scale, reach, pos, orientation, device, precision="float32")
+    size = 2.0 * reach[0::2]
+    touching = exact[0] > 0.0
+    assert 1000 < touching.sum() < pairs
+    np.testing.assert_array_equal(rounded[0] > 0.0, touching)
+    assert np.all(np.abs(rounded[0] - exact[0])[touching] < 3e-7 * size[touching])
+    assert np.all(np.linalg.norm(rounded[1] - exact[1], axis=1)[touching] < 2.6e-7)
+    assert np.all(np.linalg.norm(rounded[2] - exact[2], axis=1)[touching] < 2.2e-6 * size[touching])
 
 
 def test_box_against_sphere_never_rejects_a_touching_pair():

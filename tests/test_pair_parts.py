@@ -13,7 +13,7 @@ from warpdem.simulation import Simulation, automatic_pair_parts, default_point_r
 DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
 
 
-def _pressed_cluster(pair_parts: int, device: str, point_ranges: int | None = 8) -> Simulation:
+def _pressed_cluster(pair_parts: int, device: str, point_ranges: int | None = 8, precision: str = "float64") -> Simulation:
     """27 irregular grains of 1 mm on a jittered lattice 0.85 mm apart, at rest, no gravity:
     they overlap and push one another apart."""
     rng = np.random.default_rng(5)
@@ -24,16 +24,19 @@ def _pressed_cluster(pair_parts: int, device: str, point_ranges: int | None = 8)
     grains = [(shapes[k % 2], 1e-3 / shapes[k % 2].equivalent_diameter, tuple(pos[k]), tuple(orientation[k]), (0, 0, 0), (0, 0, 0))
               for k in range(len(pos))]
     sim = make_sim(grains, device=device)
-    return Simulation(sim.model, sim.data, sim.dt_safety, pair_parts=pair_parts, point_ranges=point_ranges)
+    return Simulation(sim.model, sim.data, sim.dt_safety, pair_parts=pair_parts, point_ranges=point_ranges,
+                      narrow_phase_precision=precision)
 
 
+@pytest.mark.parametrize("precision", ["float64", "float32"])
 @pytest.mark.parametrize("device", DEVICES)
-def test_pairs_split_in_parts_step_as_one_thread_a_pair(device):
+def test_pairs_split_in_parts_step_as_one_thread_a_pair(device, precision):
     """The points in 8 ranges (as on CUDA), 2, 4 and 8 threads a pair against one, 200 steps of
     the cluster: the same contacts, and the same forces and positions in every bit, so that a
-    world's run does not depend on how many grains share its state."""
-    one = _pressed_cluster(1, device)
-    splits = [_pressed_cluster(parts, device) for parts in (2, 4, 8)]
+    world's run does not depend on how many grains share its state; with the narrow phase in
+    float64 and in float32."""
+    one = _pressed_cluster(1, device, precision=precision)
+    splits = [_pressed_cluster(parts, device, precision=precision) for parts in (2, 4, 8)]
     assert forces.pair_contact_parts.key not in {launch.kernel.key for launch in one._step_launches(0)}
     assert all(forces.pair_contact_parts.key in {launch.kernel.key for launch in s._step_launches(0)} for s in splits)
     for _ in range(4):
@@ -49,6 +52,11 @@ def test_pairs_split_in_parts_step_as_one_thread_a_pair(device):
 def test_pair_parts_must_divide_the_point_ranges():
     with pytest.raises(ValueError, match="pair_parts must divide the 8 point ranges"):
         _pressed_cluster(3, "cpu")
+
+
+def test_the_narrow_phase_precision_is_float64_or_float32():
+    with pytest.raises(ValueError, match="narrow_phase_precision must be one of float64, float32, not 'float16'"):
+        _pressed_cluster(1, "cpu", precision="float16")
 
 
 def test_the_cpu_takes_a_pair_in_one_thread_and_one_loop():

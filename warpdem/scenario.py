@@ -59,6 +59,10 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "snapshots": Field(bool, True, doc="an HDF5 snapshot at every recorded level in DIR/snapshots (runs with an output directory)"),
         "neighbour_skin": Field(float, 0.05, low=0.0, doc="skin of the neighbour list, a fraction of the largest grain's bounding radius: "
                                 "the list is rebuilt when a grain has moved half of it (0 = at every move; bit-identical either way)"),
+        "narrow_phase_precision": Field(str, "float64", choices=("float64", "float32"),
+                                        doc="precision of the sample points' tests against the other grain's planes, in the pair's body frames"
+                                            " (float32: depths to about 1e-7 of a grain's size, half the registers on a GPU); the state and"
+                                            " the contact law stay float64"),
     },
     "container": {
         "kind": Field(str, "cylinder", choices=("cylinder", "box")),

@@ -139,7 +139,8 @@ class Simulation:
     """Steps a Model/Data pair; per-world controls for gravity, platen and freezing."""
 
     def __init__(self, model: Model, data: Data, dt_safety: float = 0.2, graphs: bool = False,
-                 neighbour_skin: float = NEIGHBOUR_SKIN, pair_parts: int | None = None, point_ranges: int | None = None):
+                 neighbour_skin: float = NEIGHBOUR_SKIN, pair_parts: int | None = None, point_ranges: int | None = None,
+                 narrow_phase_precision: str = "float64"):
         self.model = model
         self.data = data
         self.dt_safety = dt_safety
@@ -147,6 +148,11 @@ class Simulation:
         self.neighbour_skin = neighbour_skin  # fraction of the largest bounding radius; 0 rebuilds at every move
         self.point_ranges = point_ranges or default_point_ranges(model.device)  # of a pair's points; sets the arithmetic
         self.fixed_pair_parts = _checked_pair_parts(pair_parts, self.point_ranges)  # threads per pair; None: automatic
+        if narrow_phase_precision not in forces.NARROW_PHASE_ARRAYS:
+            raise ValueError(f"narrow_phase_precision must be one of {', '.join(forces.NARROW_PHASE_ARRAYS)}, not {narrow_phase_precision!r}")
+        # The precision of the points' tests against the planes (float32: rounded to about 1e-7 of
+        # a grain's size, for half the registers on a GPU); the state and contact law stay float64.
+        self.narrow_phase_precision = narrow_phase_precision
         # The hash grid is built only for a rebuild of the neighbour list on the CPU, where a
         # build costs a fifth of a small system's step (tiny cup with breakage: 42.8 -> 33.9 s).
         # On CUDA it is built every step, for a few percent: a recorded graph with the build in
@@ -215,7 +221,7 @@ class Simulation:
             m, d = self.model, self.data
             read, write = d.contacts[parity], d.contacts[1 - parity]
             launches = [_begin_step_launch(m, d, write, self.neighbour_skin_m), *_neighbour_launches(m, d, self.neighbour_skin_m),
-                        *_contact_force_launches(m, d, read, write, self.point_ranges, self.pair_parts),
+                        *_contact_force_launches(m, d, read, write, self.point_ranges, self.pair_parts, self.narrow_phase_precision),
                         _integrate_launch(m, d), _end_step_launch(m, d)]
             self._launches[parity] = launches
         return launches
@@ -644,8 +650,16 @@ def _neighbour_launches(m: Model, d: Data, skin_m: float) -> list:
     ]
 
 
-def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, pair_parts: int) -> list:
+def narrow_phase_arrays(shapes: ShapeTable, precision: str) -> list:
+    """The shape table's points and planes in the narrow phase's precision."""
+    if precision == "float32":
+        return [shapes.points_f32, shapes.plane_normal_f32, shapes.plane_offset_f32]
+    return [shapes.points, shapes.plane_normal, shapes.plane_offset]
+
+
+def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, pair_parts: int, precision: str) -> list:
     n, slots = m.n_grains, write.partner.shape[1]
+    narrow = narrow_phase_arrays(m.shape_table, precision)
     pair_capacity = n * slots // 2  # threads past the list's length return at once
     candidates = wp.launch(
         forces.find_candidates,
@@ -659,7 +673,7 @@ def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, p
     pairs = [wp.launch(
         forces.pair_contacts,
         dim=pair_capacity,
-        inputs=[m.shape_table, m.grain_table, m.world_table, d.pos, d.quat, d.vel, d.omega, *history, d.contact_parts,
+        inputs=[m.shape_table, *narrow, m.grain_table, m.world_table, d.pos, d.quat, d.vel, d.omega, *history, d.contact_parts,
                 point_ranges, pair_parts],
         outputs=pair_outputs,
         record_cmd=True,
@@ -668,7 +682,7 @@ def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, p
         pairs.insert(0, wp.launch(
             forces.pair_contact_parts,
             dim=pair_capacity * pair_parts,
-            inputs=[m.shape_table, m.grain_table, d.pos, d.quat, d.pair_list, d.pair_count, slots, point_ranges, pair_parts],
+            inputs=[m.shape_table, *narrow, m.grain_table, d.pos, d.quat, d.pair_list, d.pair_count, slots, point_ranges, pair_parts],
             outputs=[d.contact_parts],
             record_cmd=True,
         ))
