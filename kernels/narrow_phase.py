@@ -33,6 +33,7 @@ def direction_bin(p: Any) -> int:
     largest |component| (+x, -x, +y, -y, +z, -z), then the other two components over it, in
     increasing axis order, each cut into DIRECTION_GRID bins. ``warpdem.shapes`` gives each
     bin's central direction in the same order."""
+    zero = type(p[0])(0.0)  # in p's precision
     ax = wp.abs(p[0])
     ay = wp.abs(p[1])
     az = wp.abs(p[2])
@@ -44,20 +45,20 @@ def direction_bin(p: Any) -> int:
         major = ax
         u = p[1]
         v = p[2]
-        if p[0] < type(p[0])(0.0):
+        if p[0] < zero:
             face = 1
     elif ay >= az:
         major = ay
         u = p[0]
         v = p[2]
         face = 2
-        if p[1] < type(p[0])(0.0):
+        if p[1] < zero:
             face = 3
     else:
         face = 4
-        if p[2] < type(p[0])(0.0):
+        if p[2] < zero:
             face = 5
-    if major <= type(p[0])(0.0):
+    if major <= zero:
         return 0
     half = type(p[0])(0.5 * float(DIRECTION_GRID))
     iu = wp.clamp(int(wp.floor((u / major + type(p[0])(1.0)) * half)), 0, DIRECTION_GRID - 1)
