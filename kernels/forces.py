@@ -13,9 +13,11 @@
    on a GPU, but each pair writes only its own slots, so results do not.
    Where a GPU has more threads than there are pairs (a few thousand grains), the narrow phase
    is split: ``pair_contact_parts`` gives each pair ``parts`` threads, each testing some of the
-   two grains' ``point_ranges`` point ranges, and ``pair_contacts`` adds the ranges in order.
-   The bits do not depend on ``parts``, so a world's run does not depend on the others' grains.
-   One thread's serial loops over points and planes set a small system's step time.
+   two grains' ``point_ranges`` point ranges, and ``pair_contact_law`` adds the ranges in order
+   and applies the law. The bits do not depend on ``parts``, so a world's run does not depend
+   on the others' grains. One thread's serial loops over points and planes set a small
+   system's step time. (With one thread a pair, a narrow-phase kernel of its own would need as
+   many registers as pair_contacts, about 190 in float32: the sum of its ranges is the cost.)
 3. ``order_partners`` (one thread per (grain, slot)) ranks each row's touching partners by
    index; ``sum_forces`` (one thread per grain): gravity, pair forces in that order, walls, the
    largest contact force and the grain's average stress tensor.
@@ -331,9 +333,7 @@ def pair_contacts(
     partner_count_in: wp.array(dtype=wp.int32),
     pair_list_in: wp.array(dtype=wp.vec2i),  # grain * slots + slot of each grain, the lower index first
     pair_count_in: wp.array(dtype=wp.int32),
-    contact_parts_in: wp.array(dtype=ContactPart),  # [pair * point_ranges + range]; unused with one part
     point_ranges: int,
-    parts: int,
     # Data out:
     partner_out: wp.array2d(dtype=wp.int32),  # -1 where a candidate does not touch
     shear_out: wp.array2d(dtype=vec3),
@@ -342,27 +342,63 @@ def pair_contacts(
     contact_torque_out: wp.array2d(dtype=vec3),
     contact_point_out: wp.array2d(dtype=vec3),
 ):
-    """One thread per listed pair: its narrow phase, or with ``parts`` > 1 its parts added in
-    order (``pair_contact_parts``), then the contact law."""
+    """One thread per listed pair: its narrow phase, then the contact law."""
     p = wp.tid()
     if p >= pair_count_in[0]:
         return
     slots = partner_out.shape[1]
     i = pair_list_in[p][0] // slots
     j = pair_list_in[p][1] // slots
-    total = ContactPart()
-    if parts == 1:
-        total = polyhedron_contact(
-            shapes, narrow_points, narrow_plane_normal, narrow_plane_offset,
-            grains.shape[i], grains.scale[i], grains.bound_radius[i], pos_in[i], quat_in[i],
-            grains.shape[j], grains.scale[j], grains.bound_radius[j], pos_in[j], quat_in[j],
-            point_ranges,
-        )
-    else:
-        # the ranges in the order polyhedron_contact adds them: the same bits
-        total = contact_parts_in[p * point_ranges]
-        for point_range in range(1, point_ranges):
-            total = add_parts(total, contact_parts_in[p * point_ranges + point_range])
+    depth, normal, point = contact_of_parts(polyhedron_contact(
+        shapes, narrow_points, narrow_plane_normal, narrow_plane_offset,
+        grains.shape[i], grains.scale[i], grains.bound_radius[i], pos_in[i], quat_in[i],
+        grains.shape[j], grains.scale[j], grains.bound_radius[j], pos_in[j], quat_in[j],
+        point_ranges,
+    ))
+    write_pair_force(
+        grains, worlds, pos_in, vel_in, omega_in, partner_in, shear_in, roll_in, partner_count_in,
+        i, pair_list_in[p][0] - i * slots, j, pair_list_in[p][1] - j * slots, depth, normal, point,
+        partner_out, shear_out, roll_out, contact_force_out, contact_torque_out, contact_point_out,
+    )
+
+
+@wp.kernel
+def pair_contact_law(
+    # Model:
+    grains: GrainTable,
+    worlds: WorldTable,
+    # Data in:
+    pos_in: wp.array(dtype=vec3),
+    vel_in: wp.array(dtype=vec3),
+    omega_in: wp.array(dtype=vec3),
+    partner_in: wp.array2d(dtype=wp.int32),
+    shear_in: wp.array2d(dtype=vec3),
+    roll_in: wp.array2d(dtype=vec3),
+    partner_count_in: wp.array(dtype=wp.int32),
+    pair_list_in: wp.array(dtype=wp.vec2i),
+    pair_count_in: wp.array(dtype=wp.int32),
+    contact_parts_in: wp.array(dtype=ContactPart),  # pair_contact_parts' output, [pair * point_ranges + range]
+    point_ranges: int,
+    # Data out:
+    partner_out: wp.array2d(dtype=wp.int32),
+    shear_out: wp.array2d(dtype=vec3),
+    roll_out: wp.array2d(dtype=vec3),
+    contact_force_out: wp.array2d(dtype=vec3),
+    contact_torque_out: wp.array2d(dtype=vec3),
+    contact_point_out: wp.array2d(dtype=vec3),
+):
+    """One thread per listed pair of split pairs: the ranges ``pair_contact_parts`` tested, added
+    in the order polyhedron_contact adds them (the same bits), then the contact law. Without
+    the narrow phase's loops this kernel takes about 100 registers, pair_contacts 190-255."""
+    p = wp.tid()
+    if p >= pair_count_in[0]:
+        return
+    slots = partner_out.shape[1]
+    i = pair_list_in[p][0] // slots
+    j = pair_list_in[p][1] // slots
+    total = contact_parts_in[p * point_ranges]
+    for point_range in range(1, point_ranges):
+        total = add_parts(total, contact_parts_in[p * point_ranges + point_range])
     depth, normal, point = contact_of_parts(total)
     write_pair_force(
         grains, worlds, pos_in, vel_in, omega_in, partner_in, shear_in, roll_in, partner_count_in,

@@ -38,7 +38,8 @@ def test_pairs_split_in_parts_step_as_one_thread_a_pair(device, precision):
     one = _pressed_cluster(1, device, precision=precision)
     splits = [_pressed_cluster(parts, device, precision=precision) for parts in (2, 4, 8)]
     assert forces.pair_contact_parts.key not in {launch.kernel.key for launch in one._step_launches(0)}
-    assert all(forces.pair_contact_parts.key in {launch.kernel.key for launch in s._step_launches(0)} for s in splits)
+    assert all({forces.pair_contact_parts.key, forces.pair_contact_law.key} <= {launch.kernel.key for launch in s._step_launches(0)}
+               for s in splits)
     for _ in range(4):
         for sim in (one, *splits):
             sim.step(50)

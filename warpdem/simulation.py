@@ -670,22 +670,31 @@ def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, p
     )
     history = [read.partner, read.shear, read.roll, read.count, d.pair_list, d.pair_count]
     pair_outputs = [write.partner, write.shear, write.roll, d.contact_force, d.contact_torque, d.contact_point]
-    pairs = [wp.launch(
-        forces.pair_contacts,
-        dim=pair_capacity,
-        inputs=[m.shape_table, *narrow, m.grain_table, m.world_table, d.pos, d.quat, d.vel, d.omega, *history, d.contact_parts,
-                point_ranges, pair_parts],
-        outputs=pair_outputs,
-        record_cmd=True,
-    )]
-    if pair_parts > 1:
-        pairs.insert(0, wp.launch(
-            forces.pair_contact_parts,
-            dim=pair_capacity * pair_parts,
-            inputs=[m.shape_table, *narrow, m.grain_table, d.pos, d.quat, d.pair_list, d.pair_count, slots, point_ranges, pair_parts],
-            outputs=[d.contact_parts],
+    if pair_parts == 1:  # the narrow phase inside the law's kernel
+        pairs = [wp.launch(
+            forces.pair_contacts,
+            dim=pair_capacity,
+            inputs=[m.shape_table, *narrow, m.grain_table, m.world_table, d.pos, d.quat, d.vel, d.omega, *history, point_ranges],
+            outputs=pair_outputs,
             record_cmd=True,
-        ))
+        )]
+    else:
+        pairs = [
+            wp.launch(
+                forces.pair_contact_parts,
+                dim=pair_capacity * pair_parts,
+                inputs=[m.shape_table, *narrow, m.grain_table, d.pos, d.quat, d.pair_list, d.pair_count, slots, point_ranges, pair_parts],
+                outputs=[d.contact_parts],
+                record_cmd=True,
+            ),
+            wp.launch(
+                forces.pair_contact_law,
+                dim=pair_capacity,
+                inputs=[m.grain_table, m.world_table, d.pos, d.vel, d.omega, *history, d.contact_parts, point_ranges],
+                outputs=pair_outputs,
+                record_cmd=True,
+            ),
+        ]
     order = wp.launch(
         forces.order_partners,
         dim=(n, slots),
