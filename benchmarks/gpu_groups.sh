@@ -146,9 +146,10 @@ print('narrow phase on cuda:0: passed')
 for precision in ('float64', 'float32'):
     test_pair_parts.test_pairs_split_in_parts_step_as_one_thread_a_pair('cuda:0', precision)
 print('split pairs on cuda:0, float64 and float32: passed')
-test_narrow_phase.test_the_float32_narrow_phase_is_the_definition_to_its_rounding('cuda:0'); print('float32 narrow phase on cuda:0: passed')
 test_pair_parts.test_automatic_parts_fill_a_gpu_only_for_small_systems(); print('automatic parts on cuda:0: passed')
-test_neighbours.test_a_list_kept_within_its_skin_misses_no_contact('cuda:0'); print('neighbour skin on cuda:0: passed')") ;;
+test_neighbours.test_a_list_kept_within_its_skin_misses_no_contact('cuda:0'); print('neighbour skin on cuda:0: passed')
+# last: its bounds are twice what the CPU's rounding gave, and the card contracts float32 differently
+test_narrow_phase.test_the_float32_narrow_phase_is_the_definition_to_its_rounding('cuda:0'); print('float32 narrow phase on cuda:0: passed')") ;;
     pair_parts)
       # threads per pair: the lattice (SIZES, default 1000 10648 97336) and a snapshot's packing (SNAPSHOT,
       # default the newest coarse-sand one, where there is one) with 1, 2, 4 and 8 threads a pair, one call
