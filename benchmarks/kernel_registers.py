@@ -24,7 +24,11 @@ from pathlib import Path
 from typing import Any
 
 import warp as wp
-from elftools.elf.elffile import ELFFile
+
+try:
+    from elftools.elf.elffile import ELFFile
+except ImportError:
+    raise SystemExit("kernel_registers.py reads cubins with pyelftools: pip install -e '.[bench]'") from None
 
 MODULES = ("forces", "integrate", "neighbours", "platen", "voxels")
 
