@@ -184,6 +184,7 @@ def test_the_float32_narrow_phase_is_the_definition_to_its_rounding(device):
     touching = exact[0] > 0.0
     assert 1000 < touching.sum() < pairs
     np.testing.assert_array_equal(rounded[0] > 0.0, touching)
+    assert np.any(rounded[0] != exact[0])  # the points were tested in float32, not float64
     assert np.all(np.abs(rounded[0] - exact[0])[touching] < 3e-7 * size[touching])
     assert np.all(np.linalg.norm(rounded[1] - exact[1], axis=1)[touching] < 2.6e-7)
     assert np.all(np.linalg.norm(rounded[2] - exact[2], axis=1)[touching] < 2.2e-6 * size[touching])

@@ -19,7 +19,7 @@ from warpdem.kernels.narrow_phase import ContactPart
 from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
 from .scenario import SCHEMA
-from .scene import BOTTOM_WALL, PLATEN_WALL
+from .scene import BOTTOM_WALL, FLOAT32_COPIES, PLATEN_WALL
 from .scene import grain_rows, grain_table, shape_rows, shape_table, update_shape_table
 from .types import GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, grown, world_angular_momentum
 
@@ -651,10 +651,10 @@ def _neighbour_launches(m: Model, d: Data, skin_m: float) -> list:
 
 
 def narrow_phase_arrays(shapes: ShapeTable, precision: str) -> list:
-    """The shape table's points and planes in the narrow phase's precision."""
-    if precision == "float32":
-        return [shapes.points_f32, shapes.plane_normal_f32, shapes.plane_offset_f32]
-    return [shapes.points, shapes.plane_normal, shapes.plane_offset]
+    """The shape table's points and planes in the narrow phase's precision (float32: their
+    copies, ``scene.FLOAT32_COPIES``)."""
+    names = ("points", "plane_normal", "plane_offset")
+    return [getattr(shapes, FLOAT32_COPIES[name][0] if precision == "float32" else name) for name in names]
 
 
 def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, pair_parts: int, precision: str) -> list:
