@@ -42,7 +42,7 @@ from .narrow_phase import (
     sphere_meets_box, wall_contact,
 )
 from .precision import mat33, quat, scalar, vec3
-from .tables import GrainTable, Material, ShapeTable, WallTable, WorldTable
+from .tables import EMPTY_ROW, GrainTable, Material, ShapeTable, WallTable, WorldTable
 
 PI = wp.constant(scalar(3.141592653589793))
 
@@ -478,6 +478,8 @@ def sum_forces(
 ):
     i = wp.tid()
     world = grains.world[i]
+    if world == EMPTY_ROW:
+        return
     mat = worlds.material[world]
     x_i = pos_in[i]
     zero = vec3(scalar(0.0), scalar(0.0), scalar(0.0))

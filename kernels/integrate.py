@@ -8,7 +8,7 @@ angular velocity (second order, keeps the quaternion unit).
 import warp as wp
 
 from .precision import quat, scalar, vec3
-from .tables import GrainTable, WorldTable
+from .tables import EMPTY_ROW, GrainTable, WorldTable
 
 
 @wp.func
@@ -58,6 +58,8 @@ def integrate(
 ):
     i = wp.tid()
     world = grains.world[i]
+    if world == EMPTY_ROW:
+        return
     mat = worlds.material[world]
     dt = worlds.dt[world]
     mass = grains.mass[i] * mat.density_scale

@@ -19,7 +19,7 @@ rebuild is flagged: they test the flag themselves, so a recorded graph needs no 
 import warp as wp
 
 from .precision import scalar, vec3
-from .tables import GrainTable
+from .tables import EMPTY_ROW, GrainTable
 
 
 @wp.kernel
@@ -71,7 +71,7 @@ def build_neighbours(
     overflow_out: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
-    if rebuild_in[0] == 0:
+    if rebuild_in[0] == 0 or grains.world[i] == EMPTY_ROW:
         return
     x_i = pos_in[i]
     r_i = grains.bound_radius[i]

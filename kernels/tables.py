@@ -18,6 +18,10 @@ WALL_CYLINDER = wp.constant(1)  # inner surface of a cylinder with axis z throug
 DIRECTION_GRID = wp.constant(8)
 DIRECTION_BINS = wp.constant(6 * 8 * 8)
 
+# GrainTable.world of an empty row: the table has room for more grains than it holds (breakage
+# appends fragments), the per-grain kernels run over every row and return at once for these.
+EMPTY_ROW = wp.constant(-1)
+
 
 @wp.struct
 class Material:
@@ -63,9 +67,9 @@ class ShapeTable:
 
 @wp.struct
 class GrainTable:
-    """Per-grain body properties (SI)."""
+    """Per-grain body properties (SI), one row per grain and empty rows after them."""
 
-    world: wp.array(dtype=wp.int32)
+    world: wp.array(dtype=wp.int32)  # EMPTY_ROW past the last grain
     shape: wp.array(dtype=wp.int32)
     scale: wp.array(dtype=scalar)  # m per shape unit
     mass: wp.array(dtype=scalar)  # kg (physical; density scaling is applied in the kernels)

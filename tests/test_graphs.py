@@ -72,3 +72,39 @@ def test_intervals_that_are_not_whole_recordings_are_replayed():
     assert (launched.data.contacts[0].count.numpy() > 0).any()
     np.testing.assert_array_equal(replayed.positions(), launched.positions())
     np.testing.assert_array_equal(replayed.angular_momenta(), launched.angular_momenta())
+
+
+def test_recordings_are_kept_when_grains_are_replaced_and_added_within_capacity():
+    """A breakage check's changes (a body replaced, one appended) that fit the rows' capacity
+    keep the recorded steps: the kernels run over every row and the tables are written in
+    place. Replayed, the run is bitwise the launched one."""
+    from helpers import make_sim
+
+    from warpdem.shapes import box_shape, sphere_shape
+
+    cube = box_shape([1, 1, 1])
+    lineage = (np.array([0]), np.array([0]), np.array([1]))
+
+    def run(graphs: bool):
+        # a stack of three cubes on the floor, each pressing on the one below
+        sim = make_sim([(cube, 1e-3, (0.1e-3 * k, 0.0, 0.5e-3 + k * (1e-3 - 1e-7)), None, (0, 0, 0), (0, 0, 0)) for k in range(3)],
+                       gravity=(0, 0, -981.0), dt_safety=0.2)
+        sim.graphs = graphs
+        (sphere,) = sim.add_shapes([sphere_shape(1)])
+        sim.step(3 * GRAPH_STEPS)
+        sim.add_grains(0, sphere, 0.4e-3, [(0.2, 0.0, 0.5e-3)], [(0, 0, 0, 1)])  # more rows: new arrays
+        sim.step(3 * GRAPH_STEPS)
+        kept, capacity, recordings = dict(sim._graphs), sim.model.capacity, sim.recordings
+        with sim.grain_changes():
+            sim.replace_grains([1], sphere, 0.957e-3, [sim.positions()[1]], [(0, 0, 0, 1)], [(0, 0, 0)], [(0, 0, 0)], lineage)
+            sim.add_grains(0, sphere, 0.4e-3, [(0.3, 0.0, 0.5e-3)], [(0, 0, 0, 1)])
+        assert sim.model.capacity == capacity
+        sim.step(10 * GRAPH_STEPS)  # the replaced body still touches the cubes below and above
+        return sim, kept, recordings
+
+    (launched, _, _), (replayed, kept, recordings) = run(False), run(True)
+    assert kept and all(replayed._graphs[key] is graph for key, graph in kept.items())
+    assert replayed.recordings == recordings
+    assert (launched.data.contacts[0].count.numpy() > 0).any()
+    np.testing.assert_array_equal(replayed.positions(), launched.positions())
+    np.testing.assert_array_equal(replayed.angular_momenta(), launched.angular_momenta())

@@ -122,15 +122,22 @@ def test_grain_changes_update_the_device_once_at_the_end():
 
     def changed(sim, deferred):
         (sphere,) = sim.add_shapes([sphere_shape(1)])
-        table_before = sim.model.grain_table
+        table = sim.model.grain_table
+        before = {name: getattr(table, name).numpy().copy() for name in ("world", "scale", "mass")}
+
+        def unchanged():
+            assert sim.model.grain_table is table
+            for name, values in before.items():
+                np.testing.assert_array_equal(getattr(table, name).numpy(), values)
+
         with sim.grain_changes() if deferred else contextlib.nullcontext():
             sim.replace_grains([0], sphere, 0.2e-3, [(0, 0, 1e-3)], [(0, 0, 0, 1)], [(0, 0, 0)], [(0, 0, 0)],
                                (np.array([0]), np.array([0]), np.array([1])))
             if deferred:
-                assert sim.model.grain_table is table_before
+                unchanged()
             sim.add_grains(0, sphere, 0.2e-3, [(1e-3, 0, 1e-3)], [(0, 0, 0, 1)])
             if deferred:
-                assert sim.model.grain_table is table_before
+                unchanged()
         return sim
 
     make = lambda: make_sim([(box_shape([1, 1, 1]), 1e-3, (0, 0, 2e-3), None, (0, 0, 0), (0, 0, 0))])

@@ -199,6 +199,7 @@ class Compaction:
             "breakage_refused": breaker.refused,
             "breaker_wall_time_s": breaker.seconds,
             "neighbour_builds": sim.neighbour_builds(),  # of this Simulation (a resumed run counts from its snapshot)
+            "graph_recordings": sim.recordings,  # of this Simulation's run; 0 with [run] graphs off
             "dt_s": [float(x) for x in sim.dt],
             "worlds": [
                 {

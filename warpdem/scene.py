@@ -16,7 +16,7 @@ import numpy as np
 import warp as wp
 
 from warpdem.kernels.precision import scalar, vec3
-from warpdem.kernels.tables import WALL_CYLINDER, WALL_PLANE, GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
+from warpdem.kernels.tables import EMPTY_ROW, WALL_CYLINDER, WALL_PLANE, GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
 from .shapes import Shape
 from .types import Container, GrainRows, MaterialParams, Model, ShapeRows, allocate_data
@@ -149,22 +149,33 @@ def grain_rows(shapes, world, shape_idx, scale, density, first_uid: int = 0, lin
     )
 
 
-def _padded(values: np.ndarray, capacity: int) -> np.ndarray:
-    out = np.zeros((capacity,) + values.shape[1:], dtype=values.dtype)
+def _padded(values: np.ndarray, capacity: int, fill=0) -> np.ndarray:
+    out = np.full((capacity,) + values.shape[1:], fill, dtype=values.dtype)
     out[: len(values)] = values
     return out
 
 
+def _grain_table_columns(rows: GrainRows, capacity: int) -> dict[str, np.ndarray]:
+    """The device grain table's columns, ``capacity`` rows; the rows past the grains are empty
+    (world ``EMPTY_ROW``), so that the per-grain kernels, launched over every row, skip them."""
+    columns = {name: _padded(getattr(rows, name), capacity) for name in ("scale", "mass", "inertia", "bound_radius", "equiv_radius")}
+    columns["world"] = _padded(rows.world.astype(np.int32), capacity, fill=EMPTY_ROW)
+    columns["shape"] = _padded(rows.shape.astype(np.int32), capacity)
+    return columns
+
+
 def grain_table(rows: GrainRows, capacity: int, device: str) -> GrainTable:
     t = GrainTable()
-    t.world = wp.array(_padded(rows.world.astype(np.int32), capacity), dtype=wp.int32, device=device)
-    t.shape = wp.array(_padded(rows.shape.astype(np.int32), capacity), dtype=wp.int32, device=device)
-    t.scale = wp.array(_padded(rows.scale, capacity), dtype=scalar, device=device)
-    t.mass = wp.array(_padded(rows.mass, capacity), dtype=scalar, device=device)
-    t.inertia = wp.array(_padded(rows.inertia, capacity), dtype=vec3, device=device)
-    t.bound_radius = wp.array(_padded(rows.bound_radius, capacity), dtype=scalar, device=device)
-    t.equiv_radius = wp.array(_padded(rows.equiv_radius, capacity), dtype=scalar, device=device)
+    for name, values in _grain_table_columns(rows, capacity).items():
+        setattr(t, name, wp.array(values, dtype=GrainTable.cls.__annotations__[name].dtype, device=device))
     return t
+
+
+def update_grain_table(table: GrainTable, rows: GrainRows) -> None:
+    """Upload ``rows`` into ``table`` in place (its capacity unchanged), so that recorded steps,
+    which hold the table's arrays, replay with the new grains."""
+    for name, values in _grain_table_columns(rows, table.world.shape[0]).items():
+        getattr(table, name).assign(values)
 
 
 def _csr(parts):

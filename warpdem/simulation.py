@@ -20,7 +20,7 @@ from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable
 
 from .scenario import SCHEMA
 from .scene import BOTTOM_WALL, FLOAT32_COPIES, PLATEN_WALL
-from .scene import grain_rows, grain_table, shape_rows, shape_table, update_shape_table
+from .scene import grain_rows, grain_table, shape_rows, shape_table, update_grain_table, update_shape_table
 from .types import GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, grown, world_angular_momentum
 
 
@@ -159,6 +159,7 @@ class Simulation:
         # a conditional node (wp.capture_if) failed to instantiate on an H100 ("invalid argument").
         self._grid_when_flagged = wp.get_device(model.device).is_cpu
         self._graphs: dict[tuple[int, int], object] = {}  # (steps, parity of the first) -> recording
+        self.recordings = 0  # graphs recorded so far (a diagnostic: each costs a step's launches on the host)
         self._launches: dict[int, list] = {}  # parity of the step -> its recorded kernel launches
         self._deferred_changes: int | None = None  # inside grain_changes(): grain-table changes not yet applied
         self.dt = stable_time_step(model, dt_safety)
@@ -173,7 +174,9 @@ class Simulation:
         """``n`` steps. With ``graphs`` on, runs of GRAPH_STEPS steps (and the rest of ``n``) are
         recorded once as graphs (Warp's ScopedCapture, on the CPU as on CUDA) and replayed: one
         launch instead of a dozen per step. A recording holds the arrays as they are, so every
-        change of an array (breakage, more contact slots, a new material) drops the recordings."""
+        replacement of an array (more rows or contact slots, a larger shape table, a new
+        material) drops the recordings. Breakage within the rows' capacity keeps them: the kernels
+        run over every row, and the grain and shape tables are updated in place."""
         m, d = self.model, self.data
         with wp.ScopedDevice(m.device):
             if self.graphs and n > 1:
@@ -190,10 +193,11 @@ class Simulation:
         m, d = self.model, self.data
         key = (steps, d.step % 2)
         if key not in self._graphs:
-            d.grid.reserve(m.n_grains, with_groups=True)  # no allocation while recording
+            d.grid.reserve(m.capacity, with_groups=True)  # no allocation while recording
             with wp.ScopedCapture() as capture:
                 self._launch_steps(d.step, steps)
             self._graphs[key] = capture.graph
+            self.recordings += 1
         return self._graphs[key]
 
     def _launch_steps(self, first_step: int, n: int) -> None:
@@ -324,9 +328,9 @@ class Simulation:
         starts = (rows.shapes, rows.points_used, rows.planes_used)
         if rows.append(shape_rows(shapes)):  # the host rows grew: a new device table of their size
             m.shape_table = shape_table(rows, m.device)
-        else:  # only the new rows travel
+            self._refresh_views()
+        else:  # only the new rows travel, into the arrays the recordings hold
             update_shape_table(m.shape_table, rows, *starts)
-        self._refresh_views()
         return list(range(first, len(m.shapes)))
 
     def add_grains(self, world: int, shape, scale_m, pos, quat, vel=None, omega=None, lineage=None) -> np.ndarray:
@@ -422,14 +426,24 @@ class Simulation:
                     self._grains_changed()
 
     def _grains_changed(self) -> None:
-        """After the host grain table changed: upload it, and update the grid and time step."""
+        """After the host grain table changed: upload it, and update the time step and the grid.
+
+        Within the rows' capacity the table is written in place and the recorded steps are kept.
+        ``max_bound_radius``, which sizes the grid's cells and the neighbour skin, follows a
+        larger grain but is not lowered when the largest one breaks: an upper bound keeps every
+        neighbour listed, and a cut then need not record the steps again."""
         if self._deferred_changes is not None:
             self._deferred_changes += 1
             return
         m = self.model
-        m.max_bound_radius = float(m.grain_rows.bound_radius.max())
-        m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
-        self._refresh_views()
+        largest = float(m.grain_rows.bound_radius.max())
+        if m.grain_table.world.shape[0] == m.capacity and largest <= m.max_bound_radius:
+            update_grain_table(m.grain_table, m.grain_rows)
+            self._positions_changed()
+        else:  # more rows (the state arrays grew too) or a larger grain
+            m.max_bound_radius = max(largest, m.max_bound_radius)
+            m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
+            self._refresh_views()
         self.dt = stable_time_step(m, self.dt_safety)
         self._upload_dt()
 
@@ -465,9 +479,9 @@ class Simulation:
             d.contact_parts = wp.zeros(parts_size, dtype=ContactPart, device=self.model.device)
         if d.rebuild_pos.shape[0] != self.model.capacity:  # more rows (or a snapshot's); rebuilt before the next step
             d.rebuild_pos = wp.zeros(self.model.capacity, dtype=d.rebuild_pos.dtype, device=self.model.device)
-        n = self.model.n_grains
-        self._grid_points = self.data.pos[:n]
-        self._grid_groups = self.model.grain_table.world[:n]
+        # every row, the empty ones in a group of their own (EMPTY_ROW) that no grain queries
+        self._grid_points = self.data.pos
+        self._grid_groups = self.model.grain_table.world
         self._cell = 2.0 * self.model.max_bound_radius
         self.neighbour_skin_m = self.neighbour_skin * self.model.max_bound_radius
         self._positions_changed()
@@ -628,7 +642,7 @@ def _begin_step_launch(m: Model, d: Data, write, skin_m: float):
     when a grain has moved more than half the skin since the last one."""
     return wp.launch(
         neighbours.begin_step,
-        dim=m.n_grains,
+        dim=m.capacity,
         inputs=[0.5 * skin_m, d.pos, d.rebuild_pos],
         outputs=[write.count, d.pair_count, d.neighbour_rebuild],
         record_cmd=True,
@@ -641,7 +655,7 @@ def _neighbour_launches(m: Model, d: Data, skin_m: float) -> list:
         wp.launch(neighbours.clear_neighbours, dim=1, inputs=[d.neighbour_rebuild], outputs=[d.neighbour_count], record_cmd=True),
         wp.launch(
             neighbours.build_neighbours,
-            dim=m.n_grains,
+            dim=m.capacity,
             inputs=[m.grain_table, d.grid.id, m.max_bound_radius, skin_m, d.pos, d.neighbour_rebuild],
             outputs=[d.neighbour_pairs, d.neighbour_count, d.rebuild_pos, d.overflow],
             record_cmd=True,
@@ -658,7 +672,7 @@ def narrow_phase_arrays(shapes: ShapeTable, precision: str) -> list:
 
 
 def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, pair_parts: int, precision: str) -> list:
-    n, slots = m.n_grains, write.partner.shape[1]
+    n, slots = m.capacity, write.partner.shape[1]  # every row: the empty ones return at once
     narrow = narrow_phase_arrays(m.shape_table, precision)
     pair_capacity = n * slots // 2  # threads past the list's length return at once
     candidates = wp.launch(
@@ -719,7 +733,7 @@ def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, p
 def _integrate_launch(m: Model, d: Data):
     return wp.launch(
         integrate.integrate,
-        dim=m.n_grains,
+        dim=m.capacity,
         inputs=[m.grain_table, m.world_table, d.force, d.torque, d.pos, d.vel, d.quat, d.angular_momentum],
         outputs=[d.omega, d.world_kinetic],
         record_cmd=True,

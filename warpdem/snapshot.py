@@ -165,6 +165,7 @@ def _write_resume(r: h5py.Group, c: Compaction) -> None:
     m, d = sim.model, sim.data
     r.attrs["n_grains"] = m.n_grains
     r.attrs["capacity"] = m.capacity
+    r.attrs["max_bound_radius_m"] = m.max_bound_radius  # kept above the largest grain's after cuts
     r.attrs["materials"] = json.dumps([dataclasses.asdict(x) for x in m.materials])
     r.attrs["dt_safety"] = sim.dt_safety
     data = r.create_group("data")
@@ -422,7 +423,8 @@ def _restore_simulation(r: h5py.Group, sim: Simulation, snap: Snapshot) -> None:
                              uid=g["uid"], original=g["original"], parent=g["parent"], generation=g["generation"])
     m.n_grains = int(r.attrs["n_grains"])
     m.capacity = int(r.attrs["capacity"])
-    m.max_bound_radius = float(m.grain_rows.bound_radius.max())
+    # older snapshots: the largest grain's (Simulation._grains_changed keeps a larger bound)
+    m.max_bound_radius = float(r.attrs.get("max_bound_radius_m", m.grain_rows.bound_radius.max()))
     m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
     m.materials = [MaterialParams(**x) for x in json.loads(r.attrs["materials"])]
     m.world_table.material = wp.array([material_struct(x) for x in m.materials], dtype=Material, device=m.device)
