@@ -14,7 +14,7 @@ from dataclasses import dataclass
 import numpy as np
 import warp as wp
 
-from warpdem.kernels import forces, integrate, neighbours, platen
+from warpdem.kernels import bodies, forces, integrate, neighbours, platen
 from warpdem.kernels.narrow_phase import ContactPart
 from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
@@ -394,20 +394,14 @@ class Simulation:
         quat = np.asarray(quat, dtype=np.float64).reshape(k, 4)
         quat = quat / np.linalg.norm(quat, axis=1, keepdims=True)
         scales = np.array([mat.density_scale for mat in m.materials])[world]
-        values = {
+        omega = np.asarray(omega, dtype=np.float64).reshape(k, 3)
+        bodies_in = {
             "pos": pos, "quat": quat, "vel": vel, "omega": omega,
-            "angular_momentum": world_angular_momentum(quat, np.asarray(omega).reshape(k, 3), new.inertia * scales[:, None]),
+            "angular_momentum": world_angular_momentum(quat, omega, new.inertia * scales[:, None]),
         }
-        for name, v in values.items():
-            _assign_rows(getattr(d, name), rows, v)
-        for history in (d.wall_shear, d.wall_roll):
-            _assign_rows(history, rows, 0.0)
-        for table in d.contacts:
-            partner, count = table.partner.numpy(), table.count.numpy()
-            count[rows] = 0
-            partner[np.isin(partner, rows)] = -1
-            table.partner.assign(partner)
-            table.count.assign(count)
+        rows_in = wp.array(rows.astype(np.int32), dtype=wp.int32, device=m.device)
+        _put_bodies(m, d, rows_in, {name: np.asarray(v, dtype=np.float64).reshape(k, -1) for name, v in bodies_in.items()})
+        _forget_contacts(m, d, rows_in)
         self._grains_changed()
 
     @contextmanager
@@ -635,6 +629,26 @@ def _assign_rows(array: wp.array, rows, values) -> None:
     host = array.numpy()
     host[rows] = values
     array.assign(host)
+
+
+def _put_bodies(m: Model, d: Data, rows_in: wp.array, bodies_in: dict[str, np.ndarray]) -> None:
+    """New bodies' state (``bodies_in``: pos, quat, vel, omega, angular_momentum, one row each)
+    into rows ``rows_in`` of the state arrays, their wall histories zeroed."""
+    names = ("pos", "quat", "vel", "omega", "angular_momentum")
+    wp.launch(
+        bodies.put_bodies,
+        dim=rows_in.shape[0],
+        inputs=[rows_in, *(wp.array(bodies_in[name], dtype=getattr(d, name).dtype, device=m.device) for name in names)],
+        outputs=[*(getattr(d, name) for name in names), d.wall_shear, d.wall_roll],
+    )
+
+
+def _forget_contacts(m: Model, d: Data, rows_in: wp.array) -> None:
+    """Drop every contact entry of rows ``rows_in`` and for them, in both contact tables."""
+    replaced = wp.zeros(m.capacity, dtype=wp.int32, device=m.device)
+    wp.launch(bodies.mark_rows, dim=rows_in.shape[0], inputs=[rows_in], outputs=[replaced])
+    for table in d.contacts:
+        wp.launch(bodies.forget_contacts, dim=table.partner.shape, inputs=[replaced], outputs=[table.partner, table.count])
 
 
 def _begin_step_launch(m: Model, d: Data, write, skin_m: float):
