@@ -137,9 +137,10 @@ for job in "$@"; do
     cuda_tests)
       # the tests that run on cuda:0 where one is present (no pytest on the machine): the narrow
       # phase against its definition (one loop and 8 ranges), split pairs bitwise against one
-      # thread a pair, and the neighbour list's skin (bitwise against a rebuild every step, graphs replayed)
+      # thread a pair, the neighbour list's skin (bitwise against a rebuild every step, graphs replayed),
+      # and recorded graphs kept through a replacement and an append (bitwise the launched steps)
       (cd /tmp && PYTHONPATH="/tmp/pkg:/tmp/site:$repo/tests" python3 -c "
-import test_narrow_phase, test_neighbours, test_pair_parts
+import test_graphs, test_narrow_phase, test_neighbours, test_pair_parts
 for ranges in (1, 8):
     test_narrow_phase.test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs('cuda:0', ranges)
 print('narrow phase on cuda:0: passed')
@@ -148,6 +149,7 @@ for precision in ('float64', 'float32'):
 print('split pairs on cuda:0, float64 and float32: passed')
 test_pair_parts.test_automatic_parts_fill_a_gpu_only_for_small_systems(); print('automatic parts on cuda:0: passed')
 test_neighbours.test_a_list_kept_within_its_skin_misses_no_contact('cuda:0'); print('neighbour skin on cuda:0: passed')
+test_graphs.test_recordings_are_kept_when_grains_are_replaced_and_added_within_capacity('cuda:0'); print('recordings kept through a replacement on cuda:0: passed')
 # last: its bounds are twice what the CPU's rounding gave, and the card contracts float32 differently
 test_narrow_phase.test_the_float32_narrow_phase_is_the_definition_to_its_rounding('cuda:0'); print('float32 narrow phase on cuda:0: passed')") ;;
     pair_parts)

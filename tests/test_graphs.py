@@ -4,12 +4,16 @@ growth and a material change, each of which replaces arrays a recording holds.""
 import dataclasses
 
 import numpy as np
+import pytest
+import warp as wp
 from helpers import TINY_CUP
 
 from warpdem.compaction import run_compaction
 from warpdem.sample import build_simulation
 from warpdem.scenario import parse_scenario
 from warpdem.simulation import GRAPH_STEPS
+
+DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
 
 # weak grains, so that several are cut between the recorded levels; rolling resistance on,
 # so that its moment history is part of what is replayed
@@ -74,7 +78,8 @@ def test_intervals_that_are_not_whole_recordings_are_replayed():
     np.testing.assert_array_equal(replayed.angular_momenta(), launched.angular_momenta())
 
 
-def test_recordings_are_kept_when_grains_are_replaced_and_added_within_capacity():
+@pytest.mark.parametrize("device", DEVICES)
+def test_recordings_are_kept_when_grains_are_replaced_and_added_within_capacity(device):
     """A breakage check's changes (a body replaced, one appended) that fit the rows' capacity
     keep the recorded steps: the kernels run over every row and the tables are written in
     place. Replayed, the run is bitwise the launched one."""
@@ -88,7 +93,7 @@ def test_recordings_are_kept_when_grains_are_replaced_and_added_within_capacity(
     def run(graphs: bool):
         # a stack of three cubes on the floor, each pressing on the one below
         sim = make_sim([(cube, 1e-3, (0.1e-3 * k, 0.0, 0.5e-3 + k * (1e-3 - 1e-7)), None, (0, 0, 0), (0, 0, 0)) for k in range(3)],
-                       gravity=(0, 0, -981.0), dt_safety=0.2)
+                       gravity=(0, 0, -981.0), dt_safety=0.2, device=device)
         sim.graphs = graphs
         (sphere,) = sim.add_shapes([sphere_shape(1)])
         sim.step(3 * GRAPH_STEPS)
