@@ -1,6 +1,7 @@
 """Recorded steps: replaying a check interval as Warp graphs gives bitwise the same run as
-launching every kernel of every step, through breakage (new grains and shapes), contact-slot
-growth and a material change, each of which replaces arrays a recording holds."""
+launching every kernel of every step, through breakage (new grains and shapes, written into the
+arrays a recording holds, or into new ones when they grow), contact-slot growth and a material
+change (new arrays: recorded again)."""
 import dataclasses
 
 import numpy as np

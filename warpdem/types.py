@@ -155,7 +155,7 @@ class Model:
     containers: list[Container]
     materials: list[MaterialParams]
     densities: list[float]  # kg/m^3 per world
-    max_bound_radius: float
+    max_bound_radius: float  # m, at least the largest grain's bounding radius (kept when that grain breaks: Simulation._grains_changed)
     n_grains: int
     capacity: int
 
