@@ -18,6 +18,7 @@ written once (partner id, shear force, rolling moment: 2 x 52 B per row entry).
     python benchmarks/bench_steps.py --device cuda --sizes 1000 10000 100000 1000000
     python benchmarks/bench_steps.py --device cuda --sizes 1000 10000 --pair-parts 1 2 4 8  (threads per pair)
     python benchmarks/bench_steps.py --device cuda --sizes 100000 --narrow-phase-precision float64 float32
+    python benchmarks/bench_steps.py --device cpu --sizes 97336 --order lattice shuffled  (rows far from their neighbours)
 """
 from __future__ import annotations
 
@@ -39,13 +40,17 @@ from warpdem.types import Container, MaterialParams
 
 
 def lattice_sim(n_target: int, device: str, diameter=0.65e-3, seed=0, pair_parts: int | None = None,
-                point_ranges: int | None = None, narrow_phase_precision: str | None = None) -> Simulation:
+                point_ranges: int | None = None, narrow_phase_precision: str | None = None, shuffled: bool = False) -> Simulation:
+    """The lattice, its rows in lattice order (neighbours have near indices) or, ``shuffled``,
+    in a random order, as in a packing whose fragments were appended wherever their parents were."""
     side = int(round(n_target ** (1.0 / 3.0)))
     spacing = 0.97 * diameter
     idx = np.stack(np.meshgrid(*(np.arange(side),) * 3, indexing="ij"), axis=-1).reshape(-1, 3)
     pos = (idx - 0.5 * (side - 1)) * spacing
     pos[:, 2] += 0.5 * side * spacing + 0.5 * diameter
     rng = np.random.default_rng(seed)
+    if shuffled:
+        pos = pos[rng.permutation(len(pos))]
     b = SceneBuilder()
     shape = b.add_shape(sphere_shape(1))
     box = side * spacing + 0.05 * diameter
@@ -76,13 +81,13 @@ def copy_bandwidth(device: str, nbytes: int = 1 << 30, repeats: int = 10) -> flo
 
 
 def measure(n: int, device: str, steps: int, bandwidth: float | None, pair_parts: int | None = None,
-            precision: str | None = None) -> dict:
+            precision: str | None = None, shuffled: bool = False) -> dict:
     cuda = wp.get_device(device).is_cuda
     if cuda:
         base = wp.get_mempool_used_mem_current(device)
     # a thread count asked for: a pair's points in CUDA's ranges, on the CPU too
     sim = lattice_sim(n, device, pair_parts=pair_parts, point_ranges=simulation.CUDA_POINT_RANGES if pair_parts else None,
-                      narrow_phase_precision=precision)
+                      narrow_phase_precision=precision, shuffled=shuffled)
     sim.step(5)  # compile and warm up
     wp.synchronize_device(device)
     t0 = time.perf_counter()
@@ -107,6 +112,7 @@ def measure(n: int, device: str, steps: int, bandwidth: float | None, pair_parts
         "contacts_per_grain": round(float(contacts), 2),
         "pair_parts": getattr(sim, "pair_parts", 1),
         "narrow_phase_precision": getattr(sim, "narrow_phase_precision", "float64"),
+        "rows": "shuffled" if shuffled else "lattice order",
         "seconds_per_step": seconds,
         "polyhedron_steps_per_s": n_real / seconds,
         "replayed_seconds_per_step": replayed,
@@ -129,6 +135,8 @@ def main() -> None:
     p.add_argument("--pair-parts", type=int, nargs="+", default=[None], help="threads per pair to time (default: automatic)")
     p.add_argument("--narrow-phase-precision", nargs="+", default=[None], choices=["float64", "float32"],
                    help="precisions of the narrow phase to time (default: the Simulation's, float64)")
+    p.add_argument("--order", nargs="+", default=["lattice"], choices=["lattice", "shuffled"],
+                   help="row orders to time: lattice order, or shuffled (neighbours far apart in memory)")
     args = p.parse_args()
     wp.init()
     dev = wp.get_device(args.device)
@@ -138,8 +146,9 @@ def main() -> None:
         steps = args.steps or int(np.clip(2e6 / n, 20, 500))
         for parts in args.pair_parts:
             for precision in args.narrow_phase_precision:
-                print(json.dumps({"device": str(dev), **measure(n, args.device, steps, bandwidth, parts, precision), "steps": steps}),
-                      flush=True)
+                for order in args.order:
+                    result = measure(n, args.device, steps, bandwidth, parts, precision, shuffled=order == "shuffled")
+                    print(json.dumps({"device": str(dev), **result, "steps": steps}), flush=True)
 
 
 if __name__ == "__main__":

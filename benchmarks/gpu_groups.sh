@@ -6,7 +6,8 @@
 # coarse_sand: the paper's coarse-sand run, kept on the machine and resumed by a second call if WALL
 #   stopped it; coarse_sand_fetch returns its tables and snapshots, 8 files a call, for `warpdem pores` here.
 # graphs: the CI cup with recorded-graph replay off and on ([run] graphs), timed, curves compared.
-# bench: bench_steps.py on this checkout and on BEFORE (other checkouts), SIZES grains; profile: per kernel;
+# bench: bench_steps.py on this checkout and on BEFORE (other checkouts), SIZES grains, ORDER (lattice and/or
+#   shuffled: the rows in random order); profile: per kernel;
 #   profile_snapshot: per kernel on a snapshot's packing (SNAPSHOT, default the newest coarse-sand one), with BEFORE.
 # cuda_tests: the tests parametrised over cuda:0 (narrow phase in float64 and float32, split pairs, neighbour skin), called directly.
 # pair_parts: bench_steps and profile_step --snapshot with 1, 2, 4 and 8 threads a pair.
@@ -105,7 +106,8 @@ for job in "$@"; do
       for tree in "$repo" ${BEFORE:-}; do
         stage "$tree" /tmp/bench_pkg
         echo "code: $tree"
-        PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 "$repo/benchmarks/bench_steps.py" --device cuda --sizes ${SIZES:-1000 100000 1000000}
+        PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 "$repo/benchmarks/bench_steps.py" --device cuda --sizes ${SIZES:-1000 100000 1000000} \
+          --order ${ORDER:-lattice}
       done ;;
     profile)
       # kernel by kernel, 10 steps of 1e5 grains (profile_step.py)
