@@ -640,15 +640,17 @@ def _put_bodies(m: Model, d: Data, rows_in: wp.array, bodies_in: dict[str, np.nd
         dim=rows_in.shape[0],
         inputs=[rows_in, *(wp.array(bodies_in[name], dtype=getattr(d, name).dtype, device=m.device) for name in names)],
         outputs=[*(getattr(d, name) for name in names), d.wall_shear, d.wall_roll],
+        device=m.device,
     )
 
 
 def _forget_contacts(m: Model, d: Data, rows_in: wp.array) -> None:
     """Drop every contact entry of rows ``rows_in`` and for them, in both contact tables."""
     replaced = wp.zeros(m.capacity, dtype=wp.int32, device=m.device)
-    wp.launch(bodies.mark_rows, dim=rows_in.shape[0], inputs=[rows_in], outputs=[replaced])
+    wp.launch(bodies.mark_rows, dim=rows_in.shape[0], inputs=[rows_in], outputs=[replaced], device=m.device)
     for table in d.contacts:
-        wp.launch(bodies.forget_contacts, dim=table.partner.shape, inputs=[replaced], outputs=[table.partner, table.count])
+        wp.launch(bodies.forget_contacts, dim=table.partner.shape, inputs=[replaced], outputs=[table.partner, table.count],
+                  device=m.device)
 
 
 def _begin_step_launch(m: Model, d: Data, write, skin_m: float):
