@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 import warp as wp
+from bench_steps import contacts_per_grain
 
 import warpdem  # noqa: F401
 from warpdem.packing import random_orientations
@@ -111,7 +112,6 @@ def main() -> None:
                               "wall_s": round(time.perf_counter() - start, 1)}), flush=True)
     wp.synchronize_device(args.device)
     n = sim.model.n_grains
-    partners = sim.data.contacts[sim.data.step % 2].partner.numpy()[:n]
     height = float(sim.model.wall_table.point.numpy()[0, PLATEN_WALL, 2])
     result = {
         "device": wp.get_device(args.device).name,
@@ -122,7 +122,7 @@ def main() -> None:
         "target_reached": reached,
         "platen_height_m": height,
         "solid_fraction": float(sim.model.grain_rows.volume.sum() / (height * sim.model.containers[0].bottom_area_m2)),
-        "contacts_per_grain": round(float((partners >= 0).sum(axis=1).mean()), 2),
+        "contacts_per_grain": round(contacts_per_grain(sim), 2),
         "neighbour_builds": sim.neighbour_builds(),
         "array_bytes_per_grain": round(sum(sim.allocated_bytes().values()) / n),
     }

@@ -49,18 +49,30 @@ def lattice_sim(n_target: int, device: str, diameter=0.65e-3, seed=0, pair_parts
     pos = (idx - 0.5 * (side - 1)) * spacing
     pos[:, 2] += 0.5 * side * spacing + 0.5 * diameter
     rng = np.random.default_rng(seed)
-    if shuffled:
-        pos = pos[rng.permutation(len(pos))]
+    orientation, velocity = random_orientations(len(pos), rng), rng.normal(scale=1e-3, size=pos.shape)
+    if shuffled:  # the same grains, numbered otherwise
+        order = np.random.default_rng(seed + 1).permutation(len(pos))
+        pos, orientation, velocity = pos[order], orientation[order], velocity[order]
     b = SceneBuilder()
     shape = b.add_shape(sphere_shape(1))
     box = side * spacing + 0.05 * diameter
     w = b.add_world(Container("box", height_m=box + diameter, size_x_m=box, size_y_m=box), MaterialParams(), gravity_m_s2=(0, 0, 0))
-    b.add_grains(w, shape, diameter, pos, random_orientations(len(pos), rng), rng.normal(scale=1e-3, size=pos.shape))
+    b.add_grains(w, shape, diameter, pos, orientation, velocity)
     model, data = b.finalize(device)
     # passed only when asked for: gpu_groups.sh bench runs this script on older checkouts too
     asked = {k: v for k, v in (("pair_parts", pair_parts), ("point_ranges", point_ranges),
                                ("narrow_phase_precision", narrow_phase_precision)) if v is not None}
     return Simulation(model, data, **asked)
+
+
+def contacts_per_grain(sim) -> float:
+    """Mean touching partners a grain in the contact table the last step wrote: the slots below
+    each row's count (the slots past it keep stale ids) whose partner is not -1."""
+    n = sim.model.n_grains
+    table = sim.data.contacts[sim.data.step % 2]
+    partner, count = table.partner.numpy()[:n], table.count.numpy()[:n]
+    listed = np.arange(partner.shape[1])[None, :] < count[:, None]
+    return float((listed & (partner >= 0)).sum(axis=1).mean())
 
 
 FLOOR_BYTES_PER_GRAIN = 2 * 128 + 64
@@ -103,8 +115,7 @@ def measure(n: int, device: str, steps: int, bandwidth: float | None, pair_parts
     wp.synchronize_device(device)
     replayed = (time.perf_counter() - t0) / steps
     n_real = sim.model.n_grains
-    partners = sim.data.contacts[sim.data.step % 2].partner.numpy()[:n_real]
-    contacts = (partners >= 0).sum(axis=1).mean()
+    contacts = contacts_per_grain(sim)
     result = {
         "grains": n_real,
         # None for code older than Simulation.allocated_bytes (bench of an earlier checkout)

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 import warp as wp
+from bench_steps import contacts_per_grain
 
 from warpdem.api import run_scenario
 from warpdem.types import quat_to_matrix
@@ -44,9 +45,8 @@ def main() -> None:
     wp.synchronize()
     ours = (time.perf_counter() - t0) / args.steps
     n = sim.model.n_grains
-    partners = sim.data.contacts[sim.data.step % 2].partner.numpy()[:n]
     mine = {"code": "warpdem", "device": "cpu", "grains": n, "steps": args.steps, "seconds_per_step": ours,
-            "contacts_per_grain": float((partners >= 0).sum(axis=1).mean()), "dt_s": float(sim.dt[0])}
+            "contacts_per_grain": contacts_per_grain(sim), "dt_s": float(sim.dt[0])}
     print(json.dumps(mine), flush=True)
 
     rows, shapes = sim.model.grain_rows, sim.model.shapes

@@ -83,15 +83,17 @@ def test_intervals_that_are_not_whole_recordings_are_replayed():
 def test_recordings_are_kept_when_grains_are_replaced_and_added_within_capacity(device):
     """A breakage check's changes (a body replaced, one appended) that fit the rows' capacity
     keep the recorded steps: the kernels run over every row and the tables are written in
-    place. Replayed, the run is bitwise the launched one."""
+    place. Replayed, the run is bitwise the launched one, and both are bitwise a run whose
+    launches and recordings are all made anew after the change (stale arrays would differ)."""
     from helpers import make_sim
 
+    from warpdem.scene import grain_table, shape_table
     from warpdem.shapes import box_shape, sphere_shape
 
     cube = box_shape([1, 1, 1])
     lineage = (np.array([0]), np.array([0]), np.array([1]))
 
-    def run(graphs: bool):
+    def run(graphs: bool, anew: bool = False):
         # a stack of three cubes on the floor, each pressing on the one below
         sim = make_sim([(cube, 1e-3, (0.1e-3 * k, 0.0, 0.5e-3 + k * (1e-3 - 1e-7)), None, (0, 0, 0), (0, 0, 0)) for k in range(3)],
                        gravity=(0, 0, -981.0), dt_safety=0.2, device=device)
@@ -105,12 +107,18 @@ def test_recordings_are_kept_when_grains_are_replaced_and_added_within_capacity(
             sim.replace_grains([1], sphere, 0.957e-3, [sim.positions()[1]], [(0, 0, 0, 1)], [(0, 0, 0)], [(0, 0, 0)], lineage)
             sim.add_grains(0, sphere, 0.4e-3, [(0.3, 0.0, 0.5e-3)], [(0, 0, 0, 1)])
         assert sim.model.capacity == capacity
+        if anew:  # the device tables built again from the host rows, every launch packed and recorded anew
+            m = sim.model
+            m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
+            m.shape_table = shape_table(m.shape_rows, m.device)
+            sim._refresh_views()
         sim.step(10 * GRAPH_STEPS)  # the replaced body still touches the cubes below and above
         return sim, kept, recordings
 
-    (launched, _, _), (replayed, kept, recordings) = run(False), run(True)
+    (launched, _, _), (replayed, kept, recordings), (anew, _, _) = run(False), run(True), run(True, anew=True)
     assert kept and all(replayed._graphs[key] is graph for key, graph in kept.items())
     assert replayed.recordings == recordings
-    assert (launched.data.contacts[0].count.numpy() > 0).any()
-    np.testing.assert_array_equal(replayed.positions(), launched.positions())
-    np.testing.assert_array_equal(replayed.angular_momenta(), launched.angular_momenta())
+    assert (launched.data.contacts[launched.data.step % 2].count.numpy() > 0).any()
+    for sim in (launched, replayed):
+        np.testing.assert_array_equal(sim.positions(), anew.positions())
+        np.testing.assert_array_equal(sim.angular_momenta(), anew.angular_momenta())

@@ -165,6 +165,26 @@ def test_a_replaced_body_starts_without_contact_history():
     assert partners() == [{1}, {0}, set()] * 2
 
 
+def test_replace_grains_takes_distinct_grain_rows():
+    """Rows given twice or past the grains are refused with a clear error before anything is
+    written (the device writes the rows in parallel); no rows change nothing."""
+    shape = sphere_shape(1)
+    sim = make_sim([(shape, 1e-3, (2e-3 * k, 0.0, 0.01), None, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) for k in range(2)])
+    before = sim.positions()
+
+    def replace(rows):
+        k = len(rows)
+        sim.replace_grains(rows, 0, 1e-3, np.zeros((k, 3)), np.tile([0, 0, 0, 1.0], (k, 1)), np.zeros((k, 3)), np.zeros((k, 3)),
+                           (np.zeros(k, int), np.zeros(k, int), np.ones(k, int)))
+
+    for rows in ([1, 1], [2], [-1]):
+        with pytest.raises(ValueError, match="distinct grain rows, 0 to 1"):
+            replace(rows)
+    replace([])
+    np.testing.assert_array_equal(sim.positions(), before)
+    assert sim.model.grain_rows.generation.tolist() == [0, 0]
+
+
 def test_contact_slots_widen_before_a_row_fills_and_after_it_overflows():
     """A sphere pressed by its 6 lattice neighbours holds 6 candidates: 6 of 8 slots is within
     the fill limit, 6 of 7 is past it and widens the table to 14 with nothing dropped, and 6 of

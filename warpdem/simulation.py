@@ -381,8 +381,13 @@ class Simulation:
         with a new body starts from zero shear, as in PFC when a ball is replaced.
         """
         m, d = self.model, self.data
-        rows = np.asarray(rows, dtype=np.int64)
+        rows = np.asarray(rows, dtype=np.int64).reshape(-1)
         k = len(rows)
+        if k == 0:
+            return
+        # each row once and a grain's: the device writes the rows in parallel, with no bounds check
+        if rows.min() < 0 or rows.max() >= m.n_grains or len(np.unique(rows)) < k:
+            raise ValueError(f"replace_grains: rows must be distinct grain rows, 0 to {m.n_grains - 1}")
         g = m.grain_rows
         world = g.world[rows]
         density = np.array(m.densities)[world]
@@ -424,18 +429,21 @@ class Simulation:
 
         Within the rows' capacity the table is written in place and the recorded steps are kept.
         ``max_bound_radius``, which sizes the grid's cells and the neighbour skin, follows a
-        larger grain but is not lowered when the largest one breaks: an upper bound keeps every
-        neighbour listed, and a cut then need not record the steps again."""
+        larger grain at once but is lowered, when the largest one breaks, only where the steps
+        are recorded again for another reason (more rows, another automatic thread count a
+        pair): an upper bound keeps every neighbour listed, and a cut need not record again."""
         if self._deferred_changes is not None:
             self._deferred_changes += 1
             return
         m = self.model
         largest = float(m.grain_rows.bound_radius.max())
-        if m.grain_table.world.shape[0] == m.capacity and largest <= m.max_bound_radius:
+        same_rows = m.grain_table.world.shape[0] == m.capacity
+        pair_parts = self.fixed_pair_parts or automatic_pair_parts(m.device, m.n_grains, self.point_ranges)
+        if same_rows and pair_parts == self.pair_parts and largest <= m.max_bound_radius:
             update_grain_table(m.grain_table, m.grain_rows)
             self._positions_changed()
-        else:  # more rows (the state arrays grew too) or a larger grain
-            m.max_bound_radius = max(largest, m.max_bound_radius)
+        else:  # more rows (the state arrays grew too), another thread count a pair or a larger grain
+            m.max_bound_radius = largest  # recorded again anyway: the grid and skin fit the grains as they are
             m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
             self._refresh_views()
         self.dt = stable_time_step(m, self.dt_safety)
