@@ -19,6 +19,7 @@ written once (partner id, shear force, rolling moment: 2 x 52 B per row entry).
     python benchmarks/bench_steps.py --device cuda --sizes 1000 10000 --pair-parts 1 2 4 8  (threads per pair)
     python benchmarks/bench_steps.py --device cuda --sizes 100000 --narrow-phase-precision float64 float32
     python benchmarks/bench_steps.py --device cpu --sizes 97336 --order lattice shuffled  (rows far from their neighbours)
+    python benchmarks/bench_steps.py --device cuda --sizes 10648 --grid-build every_step flagged
 """
 from __future__ import annotations
 
@@ -93,13 +94,18 @@ def copy_bandwidth(device: str, nbytes: int = 1 << 30, repeats: int = 10) -> flo
 
 
 def measure(n: int, device: str, steps: int, bandwidth: float | None, pair_parts: int | None = None,
-            precision: str | None = None, shuffled: bool = False) -> dict:
+            precision: str | None = None, shuffled: bool = False, grid_when_flagged: bool | None = None) -> dict:
     cuda = wp.get_device(device).is_cuda
     if cuda:
         base = wp.get_mempool_used_mem_current(device)
     # a thread count asked for: a pair's points in CUDA's ranges, on the CPU too
     sim = lattice_sim(n, device, pair_parts=pair_parts, point_ranges=simulation.CUDA_POINT_RANGES if pair_parts else None,
                       narrow_phase_precision=precision, shuffled=shuffled)
+    if grid_when_flagged is not None:
+        # the hash grid built only in steps that rebuild the neighbour list (wp.capture_if in the
+        # recorded graph), as on the CPU, or every step, CUDA's default (an H100 refused the
+        # conditional graph once, eighth session: does a reserved grid pass now?)
+        sim._grid_when_flagged = grid_when_flagged
     sim.step(5)  # compile and warm up
     wp.synchronize_device(device)
     t0 = time.perf_counter()
@@ -124,6 +130,7 @@ def measure(n: int, device: str, steps: int, bandwidth: float | None, pair_parts
         "pair_parts": getattr(sim, "pair_parts", 1),
         "narrow_phase_precision": getattr(sim, "narrow_phase_precision", "float64"),
         "rows": "shuffled" if shuffled else "lattice order",
+        "grid_build": "when flagged" if getattr(sim, "_grid_when_flagged", True) else "every step",
         "seconds_per_step": seconds,
         "polyhedron_steps_per_s": n_real / seconds,
         "replayed_seconds_per_step": replayed,
@@ -148,6 +155,8 @@ def main() -> None:
                    help="precisions of the narrow phase to time (default: the Simulation's, float64)")
     p.add_argument("--order", nargs="+", default=["lattice"], choices=["lattice", "shuffled"],
                    help="row orders to time: lattice order, or shuffled (neighbours far apart in memory)")
+    p.add_argument("--grid-build", nargs="+", default=[None], choices=["every_step", "flagged"],
+                   help="hash grid built every step or only for a neighbour-list rebuild (default: the device's)")
     args = p.parse_args()
     wp.init()
     dev = wp.get_device(args.device)
@@ -158,8 +167,10 @@ def main() -> None:
         for parts in args.pair_parts:
             for precision in args.narrow_phase_precision:
                 for order in args.order:
-                    result = measure(n, args.device, steps, bandwidth, parts, precision, shuffled=order == "shuffled")
-                    print(json.dumps({"device": str(dev), **result, "steps": steps}), flush=True)
+                    for grid in args.grid_build:
+                        result = measure(n, args.device, steps, bandwidth, parts, precision, shuffled=order == "shuffled",
+                                         grid_when_flagged=None if grid is None else grid == "flagged")
+                        print(json.dumps({"device": str(dev), **result, "steps": steps}), flush=True)
 
 
 if __name__ == "__main__":

@@ -140,7 +140,8 @@ for job in "$@"; do
       # the tests that run on cuda:0 where one is present (no pytest on the machine): the narrow
       # phase against its definition (one loop and 8 ranges), split pairs bitwise against one
       # thread a pair, the neighbour list's skin (bitwise against a rebuild every step, graphs replayed),
-      # and recorded graphs kept through a replacement and an append (bitwise the launched steps)
+      # recorded graphs kept through a replacement and an append (bitwise the launched steps), and last
+      # whether the grid built only for rebuilds (wp.capture_if) instantiates on the card
       (cd /tmp && PYTHONPATH="/tmp/pkg:/tmp/site:$repo/tests" python3 -c "
 import test_graphs, test_narrow_phase, test_neighbours, test_pair_parts
 for ranges in (1, 8):
@@ -152,8 +153,10 @@ print('split pairs on cuda:0, float64 and float32: passed')
 test_pair_parts.test_automatic_parts_fill_a_gpu_only_for_small_systems(); print('automatic parts on cuda:0: passed')
 test_neighbours.test_a_list_kept_within_its_skin_misses_no_contact('cuda:0'); print('neighbour skin on cuda:0: passed')
 test_graphs.test_recordings_are_kept_when_grains_are_replaced_and_added_within_capacity('cuda:0'); print('recordings kept through a replacement on cuda:0: passed')
-# last: its bounds are twice what the CPU's rounding gave, and the card contracts float32 differently
-test_narrow_phase.test_the_float32_narrow_phase_is_the_definition_to_its_rounding('cuda:0'); print('float32 narrow phase on cuda:0: passed')") ;;
+# near the end: its bounds are twice what the CPU's rounding gave, and the card contracts float32 differently
+test_narrow_phase.test_the_float32_narrow_phase_is_the_definition_to_its_rounding('cuda:0'); print('float32 narrow phase on cuda:0: passed')
+# an experiment, so after the rest: does the hash grid's conditional build (capture_if) instantiate now?
+test_neighbours.test_a_grid_built_only_for_rebuilds_replays_the_same_steps('cuda:0'); print('grid built only for rebuilds on cuda:0: passed')") ;;
     pair_parts)
       # threads per pair: the lattice (SIZES, default 1000 10648 97336) and a snapshot's packing (SNAPSHOT,
       # default the newest coarse-sand one, where there is one) with 1, 2, 4 and 8 threads a pair, one call

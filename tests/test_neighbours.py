@@ -74,6 +74,34 @@ def test_a_grain_closing_in_from_past_the_skin_is_listed_in_time():
     assert 12 <= skinned.neighbour_builds() < steps / 10  # at least one a half skin closed before contact
 
 
+@pytest.mark.parametrize("device", DEVICES)
+def test_a_grid_built_only_for_rebuilds_replays_the_same_steps(device):
+    """The hash grid built only in a step that rebuilds the neighbour list (``wp.capture_if`` in
+    the recorded graph: the CPU's way) or at every step (CUDA's default, since an H100 refused
+    the conditional graph in the eighth session): the same collision, bitwise, replayed from
+    graphs. On CUDA this says whether the conditional graph of a reserved grid instantiates."""
+    shape = sphere_shape(1)
+
+    def collide(grid_when_flagged):
+        sim = make_sim([(shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0)),
+                        (shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0))], device=device)
+        sim._grid_when_flagged = grid_when_flagged
+        sim.graphs = True
+        gap = 6.0 * NEIGHBOUR_SKIN * sim.model.max_bound_radius
+        sim.displace(0, np.array([[2.0 * sim.model.max_bound_radius + gap, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+        sim.data.vel.assign(np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+        sim.set_time_step(0, 1e-6)
+        for _ in range(12):
+            sim.step(100)
+        return sim
+
+    flagged, every_step = collide(True), collide(False)
+    assert flagged.velocities()[1, 0] < -0.1  # the resting sphere was hit
+    assert 0 < flagged.neighbour_builds() < 1200
+    np.testing.assert_array_equal(flagged.positions(), every_step.positions())
+    np.testing.assert_array_equal(flagged.velocities(), every_step.velocities())
+
+
 def test_a_full_row_drops_the_pair_from_both_rows():
     """A sphere pressed by its 6 lattice neighbours with 4 contact slots: 2 pairs do not fit the
     centre's row, and neither grain of such a pair lists the other, so that no grain feels a
