@@ -30,7 +30,7 @@ try:
 except ImportError:
     raise SystemExit("kernel_registers.py reads cubins with pyelftools: pip install -e '.[bench]'") from None
 
-MODULES = ("forces", "integrate", "neighbours", "platen", "voxels")
+MODULES = ("bodies", "forces", "integrate", "neighbours", "platen", "voxels")
 
 # .nv.info records of a cubin: (format, attribute, payload); EIFMT_SVAL records carry a size
 # and, for these two attributes, (function symbol index, value)
