@@ -197,9 +197,8 @@ def shape_rows(shapes: list[Shape]) -> ShapeRows:
     )
 
 
-# ShapeTable's float32 copies of the host rows (field, dtype), by the rows' field
-FLOAT32_COPIES = {"points": ("points_f32", wp.vec3f), "plane_normal": ("plane_normal_f32", wp.vec3f),
-                  "plane_offset": ("plane_offset_f32", wp.float32)}
+# ShapeTable's float32 copies of the host rows, by the rows' field (their dtypes: ShapeTable's)
+FLOAT32_COPIES = {"points": "points_f32", "plane_normal": "plane_normal_f32", "plane_offset": "plane_offset_f32"}
 
 
 def shape_table(shapes: list[Shape] | ShapeRows, device: str) -> ShapeTable:
@@ -214,8 +213,8 @@ def shape_table(shapes: list[Shape] | ShapeRows, device: str) -> ShapeTable:
     t.plane_normal = wp.array(rows.plane_normal, dtype=vec3, device=device)
     t.plane_offset = wp.array(rows.plane_offset, dtype=scalar, device=device)
     t.plane_hint = wp.array(rows.plane_hint, dtype=wp.int32, device=device)
-    for name, (copy, dtype) in FLOAT32_COPIES.items():
-        setattr(t, copy, wp.array(getattr(rows, name).astype(np.float32), dtype=dtype, device=device))
+    for name, copy in FLOAT32_COPIES.items():
+        setattr(t, copy, wp.array(getattr(rows, name).astype(np.float32), dtype=ShapeTable.cls.__annotations__[copy].dtype, device=device))
     t.box_low = wp.array(rows.box_low, dtype=vec3, device=device)
     t.box_high = wp.array(rows.box_high, dtype=vec3, device=device)
     return t
@@ -231,7 +230,7 @@ def update_shape_table(table: ShapeTable, rows: ShapeRows, first_shape: int, fir
             if name in device_fields and end > start:
                 getattr(table, name)[start:end].assign(getattr(rows, name)[start:end])
                 if name in FLOAT32_COPIES:
-                    getattr(table, FLOAT32_COPIES[name][0])[start:end].assign(getattr(rows, name)[start:end].astype(np.float32))
+                    getattr(table, FLOAT32_COPIES[name])[start:end].assign(getattr(rows, name)[start:end].astype(np.float32))
 
 
 def material_struct(p: MaterialParams) -> Material:

@@ -692,7 +692,7 @@ def narrow_phase_arrays(shapes: ShapeTable, precision: str) -> list:
     """The shape table's points and planes in the narrow phase's precision (float32: their
     copies, ``scene.FLOAT32_COPIES``)."""
     names = ("points", "plane_normal", "plane_offset")
-    return [getattr(shapes, FLOAT32_COPIES[name][0] if precision == "float32" else name) for name in names]
+    return [getattr(shapes, FLOAT32_COPIES[name] if precision == "float32" else name) for name in names]
 
 
 def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, pair_parts: int, precision: str) -> list:
