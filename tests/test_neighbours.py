@@ -44,34 +44,43 @@ def test_a_list_kept_within_its_skin_misses_no_contact(device):
     np.testing.assert_array_equal(skinned.angular_momenta(), every_step.angular_momenta())
 
 
-def test_a_grain_closing_in_from_past_the_skin_is_listed_in_time():
-    """A sphere flies at 1 m/s at a resting one from 6 skins apart (no gravity), 1 us steps:
-    the list, rebuilt each time it has moved half a skin, holds the pair before they touch,
-    and the collision is bitwise the one with a list rebuilt at every step, whether the hash
-    grid is built only for a rebuild (CPU) or at every step (CUDA)."""
+FLIGHT_STEPS = 1200  # 1.2 mm of flight; contact after 6 skins, 0.3 mm
+
+
+def _sphere_flying_at_another(device="cpu", neighbour_skin=NEIGHBOUR_SKIN, grid_when_flagged=True, graphs=False) -> Simulation:
+    """A sphere at 1 m/s towards a resting one from 6 default skins apart (no gravity), 1 us
+    steps, ready to step; ``grid_when_flagged`` False builds the hash grid at every step (CUDA's
+    default), True only for a rebuild of the neighbour list (the CPU's)."""
     shape = sphere_shape(1)
+    sim = make_sim([(shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0)),
+                    (shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0))], device=device)
+    sim = Simulation(sim.model, sim.data, sim.dt_safety, graphs=graphs, neighbour_skin=neighbour_skin)
+    sim._grid_when_flagged = grid_when_flagged
+    gap = 6.0 * NEIGHBOUR_SKIN * sim.model.max_bound_radius
+    sim.displace(0, np.array([[2.0 * sim.model.max_bound_radius + gap, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+    sim.data.vel.assign(np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
+    sim.set_time_step(0, 1e-6)
+    return sim
+
+
+def test_a_grain_closing_in_from_past_the_skin_is_listed_in_time():
+    """A sphere flies at 1 m/s at a resting one from 6 skins apart: the list, rebuilt each time
+    it has moved half a skin, holds the pair before they touch, and the collision is bitwise
+    the one with a list rebuilt at every step, whether the hash grid is built only for a
+    rebuild (CPU) or at every step (CUDA)."""
 
     def collide(neighbour_skin, grid_every_step=False):
-        sim = make_sim([(shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0)),
-                        (shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0))])
-        sim = Simulation(sim.model, sim.data, sim.dt_safety, neighbour_skin=neighbour_skin)
-        sim._grid_when_flagged = not grid_every_step  # CUDA's way: the grid built at every step
-        skin = NEIGHBOUR_SKIN * sim.model.max_bound_radius
-        gap = 6.0 * skin
-        sim.displace(0, np.array([[2.0 * sim.model.max_bound_radius + gap, 0.0, 0.0], [0.0, 0.0, 0.0]]))
-        sim.data.vel.assign(np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
-        sim.set_time_step(0, 1e-6)
-        sim.step(steps)
+        sim = _sphere_flying_at_another(neighbour_skin=neighbour_skin, grid_when_flagged=not grid_every_step)
+        sim.step(FLIGHT_STEPS)
         return sim
 
-    steps = 1200  # 1.2 mm of flight; contact after 6 skins, 0.3 mm
     every_step, skinned, grid_every_step = collide(0.0), collide(NEIGHBOUR_SKIN), collide(NEIGHBOUR_SKIN, True)
     assert skinned.velocities()[1, 0] < -0.1  # the resting sphere was hit
     for sim in (skinned, grid_every_step):
         np.testing.assert_array_equal(sim.positions(), every_step.positions())
         np.testing.assert_array_equal(sim.velocities(), every_step.velocities())
-    assert every_step.neighbour_builds() == steps
-    assert 12 <= skinned.neighbour_builds() < steps / 10  # at least one a half skin closed before contact
+    assert every_step.neighbour_builds() == FLIGHT_STEPS
+    assert 12 <= skinned.neighbour_builds() < FLIGHT_STEPS / 10  # at least one a half skin closed before contact
 
 
 @pytest.mark.parametrize("device", DEVICES)
@@ -80,24 +89,16 @@ def test_a_grid_built_only_for_rebuilds_replays_the_same_steps(device):
     the recorded graph: the CPU's way) or at every step (CUDA's default, since an H100 refused
     the conditional graph in the eighth session): the same collision, bitwise, replayed from
     graphs. On CUDA this says whether the conditional graph of a reserved grid instantiates."""
-    shape = sphere_shape(1)
 
     def collide(grid_when_flagged):
-        sim = make_sim([(shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0)),
-                        (shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0))], device=device)
-        sim._grid_when_flagged = grid_when_flagged
-        sim.graphs = True
-        gap = 6.0 * NEIGHBOUR_SKIN * sim.model.max_bound_radius
-        sim.displace(0, np.array([[2.0 * sim.model.max_bound_radius + gap, 0.0, 0.0], [0.0, 0.0, 0.0]]))
-        sim.data.vel.assign(np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
-        sim.set_time_step(0, 1e-6)
-        for _ in range(12):
+        sim = _sphere_flying_at_another(device, grid_when_flagged=grid_when_flagged, graphs=True)
+        for _ in range(FLIGHT_STEPS // 100):
             sim.step(100)
         return sim
 
     flagged, every_step = collide(True), collide(False)
     assert flagged.velocities()[1, 0] < -0.1  # the resting sphere was hit
-    assert 0 < flagged.neighbour_builds() < 1200
+    assert 0 < flagged.neighbour_builds() < FLIGHT_STEPS
     np.testing.assert_array_equal(flagged.positions(), every_step.positions())
     np.testing.assert_array_equal(flagged.velocities(), every_step.velocities())
 
