@@ -13,6 +13,13 @@ takes every range (``polyhedron_contact``) or several threads share them (a GPU'
 One range is one loop over the points. Callers pass a pair in a canonical order (A = lower
 index), so that both grains of a pair get bitwise the same contact.
 
+A point within B's bounding sphere is tested against few of B's planes: first the one its
+direction from B's centroid crosses (``ShapeTable.plane_hint``), which proves most outside
+points outside, then its direction bin's near planes (``Shape.near_planes``) by decreasing
+bound, up to the first bound below the nearest distance found; only a point deeper than the
+lists reach (a fifth of B's bounding radius) tests every plane. The result is bitwise that of
+testing every plane in order.
+
 The points are tested against the planes in the precision of the point and plane arrays passed
 (``ShapeTable.points`` and its planes, float64, or their float32 copies): in a pair's body
 frames and in shape units, so that float32 resolves about 1e-7 of a grain's size. The pair's
@@ -102,7 +109,9 @@ def points_against_planes(
     than ``reach_b`` (B's bounding radius) from B's centroid are skipped before any plane test.
     Returns (deepest depth m, B-frame normal of the deepest point's plane, sum of depths,
     depth-weighted sum of B-frame points). A point is inside when every plane has it strictly
-    below; the first plane tested is ``plane_hint``'s for its direction.
+    below; its depth is its nearest plane's distance, the lowest such plane's normal where
+    planes tie: the result of testing every plane in order. The first plane tested is
+    ``plane_hint``'s for the point's direction, then the direction bin's near planes.
     """
     zero = plane_offset.dtype(0.0)
     max_depth = zero
@@ -114,8 +123,9 @@ def points_against_planes(
     n_points = shapes.point_count[shape_a]
     q0 = shapes.plane_start[shape_b]
     n_planes = shapes.plane_count[shape_b]
+    floor = plane_offset.dtype(shapes.near_plane_floor[shape_b])
     inv_scale_b = plane_offset.dtype(1.0) / scale_b
-    hints = shape_b * DIRECTION_BINS
+    bins = shape_b * DIRECTION_BINS
     for k in range(n_points * point_range // point_ranges, n_points * (point_range + 1) // point_ranges):
         v = points[p0 + k] * scale_a
         if wp.length_sq(v - center_b_in_a) > reach2:
@@ -123,29 +133,43 @@ def points_against_planes(
         p = rot_ab * v + t_ab
         p_units = p * inv_scale_b
         # Most points tested lie outside B, and one plane proves it: the one B's surface is
-        # crossed through in the point's direction (looked up, not searched). The result is
-        # that of the full loop below, which an inside point still needs for its depth.
-        hint = q0 + shapes.plane_hint[hints + direction_bin(p_units)]
-        if wp.dot(plane_normal[hint], p_units) - plane_offset[hint] >= zero:
+        # crossed through in the point's direction (looked up, not searched).
+        b = bins + direction_bin(p_units)
+        nearest = q0 + shapes.plane_hint[b]
+        phi = wp.dot(plane_normal[nearest], p_units) - plane_offset[nearest]
+        if phi >= zero:
             continue
-        phi = plane_offset.dtype(-1.0e30)
-        normal = wp.vector(zero, zero, zero)
+        # The signed distance phi of the nearest plane so far only grows, and the bin's near
+        # planes come by decreasing bound on theirs, so the first bound below phi ends the
+        # search: no later plane can reach phi, and a plane with the point outside has a bound
+        # of at least 0 > phi. A few of some 80 planes are tested where every one was.
         inside = bool(True)
-        for l in range(n_planes):
-            d = wp.dot(plane_normal[q0 + l], p_units) - plane_offset[q0 + l]
+        e0 = shapes.near_plane_start[b]
+        for e in range(e0, e0 + shapes.near_plane_count[b]):
+            if plane_offset.dtype(shapes.near_plane_bound[e]) < phi:
+                break
+            l = q0 + shapes.near_plane[e]
+            d = wp.dot(plane_normal[l], p_units) - plane_offset[l]
             if d >= zero:
                 inside = False
                 break
-            if d > phi:
+            if d > phi or (d == phi and l < nearest):
                 phi = d
-                normal = plane_normal[q0 + l]
-        if inside:
-            depth = -phi * scale_b
-            weight += depth
-            weighted_point += depth * p
-            if depth > max_depth:
-                max_depth = depth
-                best_normal = normal
+                nearest = l
+        if not inside:
+            continue
+        if phi < floor:  # deeper than the lists reach (rare): the nearest plane may be unlisted
+            for l in range(q0, q0 + n_planes):
+                d = wp.dot(plane_normal[l], p_units) - plane_offset[l]
+                if d > phi or (d == phi and l < nearest):
+                    phi = d
+                    nearest = l
+        depth = -phi * scale_b
+        weight += depth
+        weighted_point += depth * p
+        if depth > max_depth:
+            max_depth = depth
+            best_normal = plane_normal[nearest]
     return max_depth, best_normal, weight, weighted_point
 
 

@@ -13,8 +13,8 @@ from .precision import scalar, vec3
 WALL_PLANE = wp.constant(0)  # half-space n.(x - p) >= 0 is inside the container
 WALL_CYLINDER = wp.constant(1)  # inner surface of a cylinder with axis z through p, radius r
 
-# Cube-map resolution of ShapeTable.plane_hint: directions from a shape's centroid fall in
-# 6 x DIRECTION_GRID x DIRECTION_GRID bins (see narrow_phase.direction_bin).
+# Cube-map resolution of ShapeTable.plane_hint and of its near-plane lists: directions from a
+# shape's centroid fall in 6 x DIRECTION_GRID x DIRECTION_GRID bins (narrow_phase.direction_bin).
 DIRECTION_GRID = wp.constant(8)
 DIRECTION_BINS = wp.constant(6 * 8 * 8)
 
@@ -58,6 +58,13 @@ class ShapeTable:
     # [shape * DIRECTION_BINS + bin]: index within the shape of the plane through which the ray
     # from the centroid along the bin's central direction leaves the polyhedron
     plane_hint: wp.array(dtype=wp.int32)
+    # [shape * DIRECTION_BINS + bin]: that bin's list of the planes that can be nearest to a
+    # point inside (Shape.near_planes), entries near_plane_start .. + near_plane_count
+    near_plane_start: wp.array(dtype=wp.int32)
+    near_plane_count: wp.array(dtype=wp.int32)
+    near_plane: wp.array(dtype=wp.int32)  # [entry] the plane, index within the shape
+    near_plane_bound: wp.array(dtype=wp.float32)  # [entry] upper bound of its n.p - o (shape units), decreasing in a list
+    near_plane_floor: wp.array(dtype=wp.float32)  # [shape] a point nearer no plane than this (shape units) tests them all
     # points and planes rounded to float32, for the narrow phase in float32 (Simulation's
     # narrow_phase_precision); in shape units, so a grain's size does not cost it precision
     points_f32: wp.array(dtype=wp.vec3f)

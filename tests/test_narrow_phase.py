@@ -12,7 +12,7 @@ from warpdem.kernels.tables import DIRECTION_BINS, ShapeTable
 from warpdem.packing import random_orientations
 from warpdem.scene import shape_table
 from warpdem.simulation import narrow_phase_arrays
-from warpdem.shapes import direction_bin_centres, sand_grain_shape, sphere_shape
+from warpdem.shapes import box_shape, direction_bin_centres, sand_grain_shape, sphere_shape
 from warpdem.types import quat_to_matrix
 
 # The GPU is tested where there is one (the device machine); CI has none.
@@ -94,6 +94,33 @@ def test_exit_plane_is_crossed_by_the_ray_along_the_bin_centre():
     distance = exit_point @ shape.plane_normals.T - shape.plane_offsets
     assert np.all(distance.max(axis=1) <= 1e-12)
     assert np.all(np.abs(distance[np.arange(len(plane)), plane]) <= 1e-12)
+
+
+def test_near_planes_bound_every_plane_that_a_point_of_their_bin_can_have_nearest():
+    """``Shape.near_planes`` for an irregular grain, an icosphere and a box, at 40,000 random
+    points within each one's bounding sphere (half of them on it, where the bounds are
+    tightest), binned by the kernels' ``direction_bin``: every listed plane's signed distance
+    n.p - o is within its bound, the bounds decrease within a bin, and every unlisted plane has
+    the point below the floor; so the nearest plane of a point no deeper than the floor is
+    listed. The lists are short (the reason for them): under half the planes."""
+    rng = np.random.default_rng(5)
+    for shape in (sand_grain_shape(rng, elongation=0.7, flatness=0.6, angularity=0.8), sphere_shape(1), box_shape([1, 2, 3])):
+        near = shape.near_planes
+        direction = rng.normal(size=(40000, 3))
+        direction /= np.linalg.norm(direction, axis=1, keepdims=True)
+        radius = shape.bound_radius * np.where(np.arange(40000) % 2 == 0, 1.0, rng.uniform(size=40000))
+        points = direction * radius[:, None]
+        bins = wp.zeros(len(points), dtype=wp.int32, device="cpu")
+        wp.launch(_bins, dim=len(points), inputs=[wp.array(points, dtype=vec3, device="cpu")], outputs=[bins], device="cpu")
+        entry_bin = np.repeat(np.arange(DIRECTION_BINS), near.count)
+        bound = np.full((DIRECTION_BINS, len(shape.plane_offsets)), -np.inf)
+        bound[entry_bin, near.plane] = near.bound
+        listed = np.isfinite(bound)[bins.numpy()]
+        distance = points @ shape.plane_normals.T - shape.plane_offsets
+        assert np.all(distance[listed] <= bound[bins.numpy()][listed])
+        assert np.all(distance[~listed] < near.floor)
+        assert np.all((np.diff(near.bound) <= 0.0) | (np.diff(entry_bin) > 0))
+        assert near.count.min() >= 1 and near.count.mean() < 0.5 * len(shape.plane_offsets)
 
 
 def _points_inside(points_a, rot_a, x_a, s_a, shape_b, rot_b, x_b, s_b):

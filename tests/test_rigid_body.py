@@ -96,7 +96,8 @@ def test_added_shapes_extend_the_shape_table_as_a_rebuild_would():
     def assert_as_rebuilt():
         rebuilt = shape_table(sim.model.shapes, "cpu")
         for name in ("point_start", "point_count", "points", "plane_start", "plane_count", "plane_normal", "plane_offset",
-                     "plane_hint", "box_low", "box_high"):
+                     "plane_hint", "near_plane_start", "near_plane_count", "near_plane", "near_plane_bound", "near_plane_floor",
+                     "box_low", "box_high"):
             expected = getattr(rebuilt, name).numpy()
             np.testing.assert_array_equal(getattr(sim.model.shape_table, name).numpy()[: len(expected)], expected, err_msg=name)
         rows = sim.model.shape_rows

@@ -188,10 +188,15 @@ def shape_rows(shapes: list[Shape]) -> ShapeRows:
     """The shape table's host rows of ``shapes``."""
     p_start, p_count, points = _csr([s.points for s in shapes])
     q_start, q_count, normals = _csr([s.plane_normals for s in shapes])
+    near = [s.near_planes for s in shapes]
+    near_count = np.concatenate([n.count for n in near])
     return ShapeRows(
         point_start=p_start, point_count=p_count, points=points, plane_start=q_start, plane_count=q_count,
         plane_normal=normals, plane_offset=np.concatenate([s.plane_offsets for s in shapes]),
         plane_hint=np.concatenate([s.exit_planes for s in shapes]),
+        near_plane_start=(np.cumsum(near_count) - near_count).astype(np.int32), near_plane_count=near_count,
+        near_plane=np.concatenate([n.plane for n in near]), near_plane_bound=np.concatenate([n.bound for n in near]),
+        near_plane_floor=np.array([n.floor for n in near], dtype=np.float32),
         box_low=np.array([s.box[0] for s in shapes]).reshape(-1, 3), box_high=np.array([s.box[1] for s in shapes]).reshape(-1, 3),
         lever_arms=np.array([s.lever_arms for s in shapes]).reshape(-1, 3),
     )
@@ -202,30 +207,25 @@ FLOAT32_COPIES = {"points": "points_f32", "plane_normal": "plane_normal_f32", "p
 
 
 def shape_table(shapes: list[Shape] | ShapeRows, device: str) -> ShapeTable:
-    """Device shape table of ``shapes`` (or of their rows, ``shape_rows``)."""
+    """Device shape table of ``shapes`` (or of their rows, ``shape_rows``): every field of
+    ``ShapeTable`` from the rows' field of its name, or, for a float32 copy, of its source."""
     rows = shapes if isinstance(shapes, ShapeRows) else shape_rows(shapes)
+    source = {copy: name for name, copy in FLOAT32_COPIES.items()}
     t = ShapeTable()
-    t.point_start = wp.array(rows.point_start, dtype=wp.int32, device=device)
-    t.point_count = wp.array(rows.point_count, dtype=wp.int32, device=device)
-    t.points = wp.array(rows.points, dtype=vec3, device=device)
-    t.plane_start = wp.array(rows.plane_start, dtype=wp.int32, device=device)
-    t.plane_count = wp.array(rows.plane_count, dtype=wp.int32, device=device)
-    t.plane_normal = wp.array(rows.plane_normal, dtype=vec3, device=device)
-    t.plane_offset = wp.array(rows.plane_offset, dtype=scalar, device=device)
-    t.plane_hint = wp.array(rows.plane_hint, dtype=wp.int32, device=device)
-    for name, copy in FLOAT32_COPIES.items():
-        setattr(t, copy, wp.array(getattr(rows, name).astype(np.float32), dtype=ShapeTable.cls.__annotations__[copy].dtype, device=device))
-    t.box_low = wp.array(rows.box_low, dtype=vec3, device=device)
-    t.box_high = wp.array(rows.box_high, dtype=vec3, device=device)
+    for name, annotation in ShapeTable.cls.__annotations__.items():
+        values = getattr(rows, source.get(name, name))
+        setattr(t, name, wp.array(values.astype(np.float32) if name in source else values, dtype=annotation.dtype, device=device))
     return t
 
 
-def update_shape_table(table: ShapeTable, rows: ShapeRows, first_shape: int, first_point: int, first_plane: int) -> None:
+def update_shape_table(table: ShapeTable, rows: ShapeRows, first_shape: int, first_point: int, first_plane: int,
+                       first_near_plane: int) -> None:
     """Upload the rows of the shapes from ``first_shape`` on (their points from ``first_point``,
-    planes from ``first_plane``) into ``table``, built from ``rows`` before they were appended
-    to without growing (``ShapeRows.append`` returned False)."""
+    planes from ``first_plane``, near-plane entries from ``first_near_plane``) into ``table``,
+    built from ``rows`` before they were appended to without growing (``ShapeRows.append``
+    returned False)."""
     device_fields = set(ShapeTable.cls.__annotations__)  # the host-only lever arms stay behind
-    for (names, start), (_, end) in zip(ShapeRows.row_counts(first_shape, first_point, first_plane), rows.in_use()):
+    for (names, start), (_, end) in zip(ShapeRows.row_counts(first_shape, first_point, first_plane, first_near_plane), rows.in_use()):
         for name in names:
             if name in device_fields and end > start:
                 getattr(table, name)[start:end].assign(getattr(rows, name)[start:end])

@@ -21,6 +21,14 @@ from scipy.spatial import QhullError
 
 from warpdem.kernels.tables import DIRECTION_GRID
 
+# The narrow phase's near-plane lists (Shape.near_planes) hold, for each direction bin, every
+# plane that can be the nearest one to a point inside the shape up to this fraction of its
+# bounding radius deep; a deeper point tests every plane.
+NEAR_PLANE_DEPTH = 0.2
+# Their bounds are widened by this fraction of the bounding radius, far more than the rounding
+# of a float32 point test, so that a plane's signed distance never exceeds its bound.
+NEAR_PLANE_MARGIN = 1e-5
+
 
 @dataclass(frozen=True)
 class Shape:
@@ -42,6 +50,40 @@ class Shape:
         with np.errstate(divide="ignore"):
             ray_length = np.where(cos > 0.0, self.plane_offsets[:, None] / np.where(cos > 0.0, cos, 1.0), np.inf)
         return np.argmin(ray_length, axis=0).astype(np.int32)
+
+    @cached_property
+    def near_planes(self) -> NearPlanes:
+        """For each direction bin, the planes that can be the nearest to a point inside the
+        shape whose direction from the centroid falls in the bin, by decreasing bound.
+
+        A point p (|p| <= bound_radius R) in bin b, a direction within the bin's cone
+        (``direction_bin_cones``), has n_k . p - o_k <= max(0, R cos(max(0, angle(n_k, axis) -
+        half angle))) - o_k for plane k: that bound (plus the margin, rounded up to float32) is
+        the plane's. Listed are the planes whose bound reaches ``floor`` (-NEAR_PLANE_DEPTH R):
+        the narrow phase tests a point's bin's planes in order and stops at the first bound below
+        the nearest distance found, and tests every plane only where that distance is below the
+        floor (a point deeper than the lists reach). Independent of scale, but in shape units."""
+        radius = self.bound_radius
+        axes, half_angles = direction_bin_cones()
+        cos = np.clip(axes @ self.plane_normals.T, -1.0, 1.0)  # (bins, P): cos of a normal's angle to a bin's axis
+        sin = np.sqrt(1.0 - cos * cos)
+        # cos(angle - half angle), or 1 where the cone holds the normal's direction
+        largest_cos = np.where(cos >= np.cos(half_angles)[:, None], 1.0,
+                               cos * np.cos(half_angles)[:, None] + sin * np.sin(half_angles)[:, None])
+        bound = np.maximum(0.0, radius * largest_cos) - self.plane_offsets[None, :] + NEAR_PLANE_MARGIN * radius
+        floor = np.float32(-NEAR_PLANE_DEPTH * radius)
+        bins, planes = np.nonzero(bound >= floor)  # bin by bin, planes in increasing order
+        exact = bound[bins, planes]
+        bound32 = exact.astype(np.float32)
+        bound32 = np.where(bound32 < exact, np.nextafter(bound32, np.float32(np.inf)), bound32)
+        listed = bound32 >= floor
+        bins, planes, bound32 = bins[listed], planes[listed], bound32[listed]
+        # decreasing bounds (equal ones in any order: the kernel breaks ties by plane index),
+        # then bin after bin keeping that order (a radix sort of the small bin numbers)
+        order = np.argsort(-bound32)
+        order = order[np.argsort(bins[order].astype(np.int16), kind="stable")]
+        return NearPlanes(count=np.bincount(bins, minlength=len(axes)).astype(np.int32), plane=planes[order].astype(np.int32),
+                          bound=bound32[order], floor=floor)
 
     @cached_property
     def box(self) -> tuple[np.ndarray, np.ndarray]:
@@ -83,18 +125,47 @@ class Shape:
         )
 
 
+@dataclass(frozen=True)
+class NearPlanes:
+    """``Shape.near_planes``: each direction bin's planes, bins in ``direction_bin`` order."""
+
+    count: np.ndarray  # (DIRECTION_BINS,) int32 planes listed for each bin
+    plane: np.ndarray  # (sum of counts,) int32 the planes (index within the shape), bin after bin
+    bound: np.ndarray  # (sum of counts,) float32 each one's bound on n . p - o (shape units), decreasing within a bin
+    floor: np.float32  # shape units: every plane whose bound reaches it is listed
+
+
+def _cube_directions(u: np.ndarray, v: np.ndarray) -> np.ndarray:
+    """(6 len(u), 3) unit directions through cube-face coordinates (u, v) in [-1, 1]^2 of each
+    face, in ``direction_bin``'s order: faces +x, -x, +y, -y, +z, -z, the other two axes in
+    increasing order."""
+    one = np.ones_like(u)
+    faces = [(one, u, v), (-one, u, v), (u, one, v), (u, -one, v), (u, v, one), (u, v, -one)]
+    d = np.concatenate([np.stack(f, axis=1) for f in faces])
+    return d / np.linalg.norm(d, axis=1, keepdims=True)
+
+
 @cache
 def direction_bin_centres() -> np.ndarray:
     """(DIRECTION_BINS, 3) unit central directions of the narrow phase's cube-map bins, in the
     order of ``kernels.narrow_phase.direction_bin``: faces +x, -x, +y, -y, +z, -z; on each,
     the other two axes in increasing order, each cut into DIRECTION_GRID equal bins."""
+    return direction_bin_cones()[0]
+
+
+@cache
+def direction_bin_cones() -> tuple[np.ndarray, np.ndarray]:
+    """(axes (DIRECTION_BINS, 3), half angles (DIRECTION_BINS,) rad) of cones about the bins'
+    central directions holding every direction of the bin: the angle to its farthest corner
+    (a bin is the projection of a square of the cube's face, its edges great-circle arcs)."""
     g = int(DIRECTION_GRID)
     c = -1.0 + (np.arange(g) + 0.5) * 2.0 / g
     u, v = (a.ravel() for a in np.meshgrid(c, c, indexing="ij"))
-    one = np.ones_like(u)
-    faces = [(one, u, v), (-one, u, v), (u, one, v), (u, -one, v), (u, v, one), (u, v, -one)]
-    d = np.concatenate([np.stack(f, axis=1) for f in faces])
-    return d / np.linalg.norm(d, axis=1, keepdims=True)
+    axes = _cube_directions(u, v)
+    half = 1.0 / g
+    corners = [_cube_directions(u + du, v + dv) for du in (-half, half) for dv in (-half, half)]
+    cos = np.min([np.einsum("ij,ij->i", axes, corner) for corner in corners], axis=0)
+    return axes, np.arccos(np.clip(cos, -1.0, 1.0))
 
 
 def convex_shape(points: np.ndarray, edge_points: int = 0) -> Shape:

@@ -325,7 +325,7 @@ class Simulation:
         first = len(m.shapes)
         m.shapes.extend(shapes)
         rows = m.shape_rows
-        starts = (rows.shapes, rows.points_used, rows.planes_used)
+        starts = rows.used()
         if rows.append(shape_rows(shapes)):  # the host rows grew: a new device table of their size
             m.shape_table = shape_table(rows, m.device)
             self._refresh_views()

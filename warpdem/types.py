@@ -98,33 +98,46 @@ class ShapeRows:
     plane_normal: np.ndarray
     plane_offset: np.ndarray
     plane_hint: np.ndarray  # (S * DIRECTION_BINS,) int32, Shape.exit_planes
+    near_plane_start: np.ndarray  # (S * DIRECTION_BINS,) int32, each bin's first entry in near_plane
+    near_plane_count: np.ndarray  # (S * DIRECTION_BINS,) int32, Shape.near_planes.count
+    near_plane: np.ndarray  # (sum of counts,) int32, Shape.near_planes.plane
+    near_plane_bound: np.ndarray  # (sum of counts,) float32
+    near_plane_floor: np.ndarray  # (S,) float32
     box_low: np.ndarray  # (S, 3) Shape.box
     box_high: np.ndarray
     lever_arms: np.ndarray  # (S, 3) Shape.lever_arms
     shapes: int = -1  # rows in use; -1: every row (set on construction)
     points_used: int = -1
     planes_used: int = -1
+    near_planes_used: int = -1
 
     def __post_init__(self):
         if self.shapes < 0:
-            self.shapes, self.points_used, self.planes_used = len(self.point_start), len(self.points), len(self.plane_offset)
+            self.shapes, self.points_used, self.planes_used, self.near_planes_used = (
+                len(self.point_start), len(self.points), len(self.plane_offset), len(self.near_plane))
+
+    def used(self) -> tuple[int, int, int, int]:
+        """(shapes, points, planes, near-plane entries) in use: ``row_counts``'s arguments."""
+        return self.shapes, self.points_used, self.planes_used, self.near_planes_used
 
     @staticmethod
-    def row_counts(shapes: int, points: int, planes: int) -> list[tuple[tuple[str, ...], int]]:
+    def row_counts(shapes: int, points: int, planes: int, near_planes: int) -> list[tuple[tuple[str, ...], int]]:
         """(fields, rows) of each kind of flat range, for ``shapes`` shapes of ``points`` sample
-        points and ``planes`` planes in all."""
-        per_shape = ("point_start", "point_count", "plane_start", "plane_count", "box_low", "box_high", "lever_arms")
+        points, ``planes`` planes and ``near_planes`` near-plane entries in all."""
+        per_shape = ("point_start", "point_count", "plane_start", "plane_count", "near_plane_floor", "box_low", "box_high",
+                     "lever_arms")
         return [(per_shape, shapes), (("points",), points), (("plane_normal", "plane_offset"), planes),
-                (("plane_hint",), shapes * int(DIRECTION_BINS))]
+                (("plane_hint", "near_plane_start", "near_plane_count"), shapes * int(DIRECTION_BINS)),
+                (("near_plane", "near_plane_bound"), near_planes)]
 
     def in_use(self) -> list[tuple[tuple[str, ...], int]]:
         """``row_counts`` of the rows in use."""
-        return self.row_counts(self.shapes, self.points_used, self.planes_used)
+        return self.row_counts(*self.used())
 
     def append(self, new: ShapeRows) -> bool:
         """Put ``new``'s rows (of shapes added after these) after the rows in use, in place;
         True if an array had to grow (a new array: the device table must be built again)."""
-        shift = {"point_start": self.points_used, "plane_start": self.planes_used}
+        shift = {"point_start": self.points_used, "plane_start": self.planes_used, "near_plane_start": self.near_planes_used}
         grew = False
         for (names, used), (_, added) in zip(self.in_use(), new.in_use()):
             for name in names:
@@ -138,6 +151,7 @@ class ShapeRows:
         self.shapes += new.shapes
         self.points_used += new.points_used
         self.planes_used += new.planes_used
+        self.near_planes_used += new.near_planes_used
         return grew
 
 
