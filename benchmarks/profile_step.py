@@ -4,15 +4,19 @@ On the lattice of ``bench_steps.py`` (``--grains``), or on a run's packing as a 
 it (``--snapshot``, e.g. the coarse sand at 40 MPa with its fragments). For a snapshot it also
 prints one JSON line: grains, candidate pairs, touching pairs, and the seconds per step launched
 kernel by kernel and replayed from a recorded graph (as a run steps between its checks).
+On the CPU, where kernels run in the calling thread, each of a step's launches is timed with
+the wall clock instead (the hash grid built every step, as on CUDA).
 
     python benchmarks/profile_step.py --grains 100000
     python benchmarks/profile_step.py --snapshot runs/coarse_sand_gpu/snapshots/step_0000259700.h5 --pair-parts 1 2 4 8
+    python benchmarks/profile_step.py --snapshot runs/cup_ci/snapshots/step_0000096500.h5 --device cpu --steps 200
 """
 from __future__ import annotations
 
 import argparse
 import json
 import time
+from collections import defaultdict
 
 import numpy as np
 import warp as wp
@@ -27,6 +31,23 @@ def seconds_per_step(sim, steps: int, graphs: bool) -> float:
     sim.step(steps)
     wp.synchronize()
     return (time.perf_counter() - start) / steps
+
+
+def cpu_kernel_times(sim, steps: int) -> dict[str, float]:
+    """Seconds per step of each kernel on the CPU (and of the hash grid's build), by launching a
+    step's packed launches one by one (Simulation's own, as its steps launch them)."""
+    times = defaultdict(float)
+    d = sim.data
+    for _ in range(steps):
+        launches = sim._step_launches(d.step % 2)
+        timed = [("begin_step", launches[0].launch), ("hash grid", sim._build_grid)]
+        timed += [(launch.kernel.key, launch.launch) for launch in launches[1:]]
+        for name, call in timed:
+            start = time.perf_counter()
+            call()
+            times[name] += time.perf_counter() - start
+        d.step += 1
+    return {name: total / steps for name, total in sorted(times.items(), key=lambda item: -item[1])}
 
 
 def packing_facts(sim) -> dict:
@@ -50,7 +71,7 @@ def main() -> None:
     p.add_argument("--snapshot", help="profile this snapshot's packing instead of the lattice")
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--pair-parts", type=int, nargs="+", default=[None], help="threads per pair, each profiled (default: automatic)")
-    p.add_argument("--device", default="cuda", help="the kernel table needs CUDA; on the CPU only the JSON line means anything")
+    p.add_argument("--device", default="cuda")
     args = p.parse_args()
     wp.init()
     for parts in args.pair_parts:
@@ -65,10 +86,15 @@ def main() -> None:
         sim.graphs = False
         sim.step(5)  # compile and warm up
         wp.synchronize()
-        with wp.ScopedTimer(f"{args.steps} steps", cuda_filter=wp.TIMING_ALL, print=False, synchronize=True) as timer:
-            sim.step(args.steps)
-        print(f"{args.steps} steps of {sim.model.n_grains} grains, {getattr(sim, 'pair_parts', 1)} threads a pair: {timer.elapsed:.2f} ms")
-        wp.timing_print(timer.timing_results)
+        if wp.get_device(args.device).is_cpu:
+            print(f"{args.steps} steps of {sim.model.n_grains} grains on the CPU, ms per step:")
+            for name, seconds in cpu_kernel_times(sim, args.steps).items():
+                print(f"  {name:24s} {seconds * 1e3:8.3f}")
+        else:
+            with wp.ScopedTimer(f"{args.steps} steps", cuda_filter=wp.TIMING_ALL, print=False, synchronize=True) as timer:
+                sim.step(args.steps)
+            print(f"{args.steps} steps of {sim.model.n_grains} grains, {getattr(sim, 'pair_parts', 1)} threads a pair: {timer.elapsed:.2f} ms")
+            wp.timing_print(timer.timing_results)
         if args.snapshot:
             facts = packing_facts(sim)
             facts["pair_parts"] = getattr(sim, "pair_parts", 1)  # code from before the split has one
