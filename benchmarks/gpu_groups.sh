@@ -138,7 +138,8 @@ for job in "$@"; do
         "${scaled[@]}" "${narrow[@]}" --set run.snapshots=false --set run.max_wall_time_s="$wall" ;;
     cuda_tests)
       # the tests that run on cuda:0 where one is present (no pytest on the machine): the narrow
-      # phase against its definition (one loop and 8 ranges), split pairs bitwise against one
+      # phase against its definition (one loop and 8 ranges) and, where planes tie, bitwise the
+      # nearest of every plane, split pairs bitwise against one
       # thread a pair, the neighbour list's skin (bitwise against a rebuild every step, graphs replayed),
       # recorded graphs kept through a replacement and an append (bitwise the launched steps), and last
       # whether the grid built only for rebuilds (wp.capture_if) instantiates on the card
@@ -147,6 +148,8 @@ import test_graphs, test_narrow_phase, test_neighbours, test_pair_parts
 for ranges in (1, 8):
     test_narrow_phase.test_polyhedron_contact_equals_the_definition_for_random_irregular_pairs('cuda:0', ranges)
 print('narrow phase on cuda:0: passed')
+test_narrow_phase.test_near_planes_give_bitwise_the_nearest_of_every_plane_where_planes_tie('cuda:0')
+print('near planes bitwise the nearest of every plane on cuda:0: passed')
 for precision in ('float64', 'float32'):
     test_pair_parts.test_pairs_split_in_parts_step_as_one_thread_a_pair('cuda:0', precision)
 print('split pairs on cuda:0, float64 and float32: passed')

@@ -33,6 +33,10 @@ import warp as wp
 from .precision import mat33, quat, scalar, vec3
 from .tables import DIRECTION_BINS, DIRECTION_GRID, WALL_CYLINDER, ShapeTable
 
+# How far rounding can move a point taken from one grain's frame into the other's, relative
+# to the pair's size: 16 float32 epsilons (in float64 too, where it costs a few plane tests).
+FRAME_ROUNDING = wp.constant(16.0 * 1.1920929e-7)
+
 
 @wp.func
 def direction_bin(p: Any) -> int:
@@ -123,8 +127,13 @@ def points_against_planes(
     n_points = shapes.point_count[shape_a]
     q0 = shapes.plane_start[shape_b]
     n_planes = shapes.plane_count[shape_b]
-    floor = plane_offset.dtype(shapes.near_plane_floor[shape_b])
     inv_scale_b = plane_offset.dtype(1.0) / scale_b
+    # A near plane's bound holds for |p| up to B's bounding radius; rounding in taking a point
+    # of A (within reach_b of B's centroid, |v| <= |c| + reach_b) into B's frame can put it
+    # beyond that by a few epsilons of the pair's size, which may be A's. The bounds and the
+    # floor are compared with that slack added (shape units of B).
+    slack = plane_offset.dtype(FRAME_ROUNDING) * (plane_offset.dtype(2.0) * wp.length(center_b_in_a) + reach_b) * inv_scale_b
+    floor = plane_offset.dtype(shapes.near_plane_floor[shape_b]) + slack
     bins = shape_b * DIRECTION_BINS
     for k in range(n_points * point_range // point_ranges, n_points * (point_range + 1) // point_ranges):
         v = points[p0 + k] * scale_a
@@ -146,7 +155,7 @@ def points_against_planes(
         inside = bool(True)
         e0 = shapes.near_plane_start[b]
         for e in range(e0, e0 + shapes.near_plane_count[b]):
-            if plane_offset.dtype(shapes.near_plane_bound[e]) < phi:
+            if plane_offset.dtype(shapes.near_plane_bound[e]) + slack < phi:
                 break
             l = q0 + shapes.near_plane[e]
             d = wp.dot(plane_normal[l], p_units) - plane_offset[l]
@@ -161,9 +170,14 @@ def points_against_planes(
         if phi < floor:  # deeper than the lists reach (rare): the nearest plane may be unlisted
             for l in range(q0, q0 + n_planes):
                 d = wp.dot(plane_normal[l], p_units) - plane_offset[l]
+                if d >= zero:  # not reached while the bounds hold; if one did not, the loop decides
+                    inside = False
+                    break
                 if d > phi or (d == phi and l < nearest):
                     phi = d
                     nearest = l
+            if not inside:
+                continue
         depth = -phi * scale_b
         weight += depth
         weighted_point += depth * p

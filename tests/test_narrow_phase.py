@@ -1,12 +1,13 @@
 """Narrow phase against a plain numpy evaluation of its definition, and the cube-map lookup of
 the plane tested first."""
+import dataclasses
 from typing import Any
 
 import numpy as np
 import pytest
 import warp as wp
 
-from warpdem.kernels.narrow_phase import contact_of_parts, direction_bin, polyhedron_contact, sphere_meets_box
+from warpdem.kernels.narrow_phase import contact_of_parts, direction_bin, points_against_planes, polyhedron_contact, sphere_meets_box
 from warpdem.kernels.precision import quat, scalar, vec3
 from warpdem.kernels.tables import DIRECTION_BINS, ShapeTable
 from warpdem.packing import random_orientations
@@ -121,6 +122,81 @@ def test_near_planes_bound_every_plane_that_a_point_of_their_bin_can_have_neares
         assert np.all(distance[~listed] < near.floor)
         assert np.all((np.diff(near.bound) <= 0.0) | (np.diff(entry_bin) > 0))
         assert near.count.min() >= 1 and near.count.mean() < 0.5 * len(shape.plane_offsets)
+
+
+@wp.kernel
+def _each_point_against_planes(
+    shapes: ShapeTable,
+    cloud: int,
+    shape: int,
+    reach: scalar,
+    depth_out: wp.array(dtype=scalar),
+    normal_out: wp.array(dtype=vec3),
+    every_depth_out: wp.array(dtype=scalar),
+    every_normal_out: wp.array(dtype=vec3),
+    ties_out: wp.array(dtype=wp.int32),
+):
+    """Point k of shape ``cloud`` against the planes of ``shape``, both in one frame at scale 1:
+    by points_against_planes (its point range k of one point each), and by testing every plane
+    in index order from -1e30 with a strict > (what the kernel did before its near planes):
+    the depth, the normal, and how many planes tie at the nearest distance."""
+    k = wp.tid()
+    n = shapes.point_count[cloud]
+    one = scalar(1.0)
+    zero = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
+    identity = wp.identity(n=3, dtype=scalar)
+    depth, normal, weight, weighted = points_against_planes(
+        shapes, shapes.points, shapes.plane_normal, shapes.plane_offset, cloud, one, identity, zero, zero, reach, shape, one, k, n)
+    depth_out[k] = depth
+    normal_out[k] = normal
+    p = shapes.points[shapes.point_start[cloud] + k]
+    if wp.length_sq(p) > reach * reach:
+        return
+    q0 = shapes.plane_start[shape]
+    phi = scalar(-1.0e30)
+    best = zero
+    ties = int(0)
+    inside = bool(True)
+    for l in range(shapes.plane_count[shape]):
+        d = wp.dot(shapes.plane_normal[q0 + l], p) - shapes.plane_offset[q0 + l]
+        if d >= scalar(0.0):
+            inside = False
+        if d > phi:
+            phi = d
+            best = shapes.plane_normal[q0 + l]
+            ties = 1
+        elif d == phi:
+            ties += 1
+    if inside:
+        every_depth_out[k] = -phi
+        every_normal_out[k] = best
+        ties_out[k] = ties
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_near_planes_give_bitwise_the_nearest_of_every_plane_where_planes_tie(device):
+    """A lattice of points in and about a cube, a box and an icosphere, many of them
+    equidistant from two or three planes to the last bit: ``points_against_planes`` (hint,
+    near planes, fallback below the floor) gives bitwise the depth and normal of testing every
+    plane in index order, the first of equal distances; the ties are broken by plane index, not
+    by the order of a bin's list. (On a GPU this also checks that the three places computing a
+    plane's distance round it alike.)"""
+    for shape, ties_at_least in ((box_shape([1.0, 1.0, 1.0]), 500), (box_shape([1.0, 2.0, 3.0]), 200), (sphere_shape(1), 200)):
+        radius = shape.bound_radius
+        # one lattice symmetric about the centroid, one of exact multiples of 1/8 (shape units)
+        lattices = [np.linspace(-radius, radius, 29), np.arange(-np.ceil(8 * radius), np.ceil(8 * radius) + 1) / 8]
+        lattice = np.concatenate([np.stack(np.meshgrid(a, a, a, indexing="ij"), axis=-1).reshape(-1, 3) for a in lattices])
+        cloud = dataclasses.replace(shape, points=np.concatenate([lattice, 0.5 * shape.vertices, 0.999 * shape.vertices]))
+        n = len(cloud.points)
+        table = shape_table([shape, cloud], device)
+        outputs = [wp.zeros(n, dtype=dtype, device=device) for dtype in (scalar, vec3, scalar, vec3, wp.int32)]
+        wp.launch(_each_point_against_planes, dim=n, inputs=[table, 1, 0, radius], outputs=outputs, device=device)
+        depth, normal, every_depth, every_normal, ties = (a.numpy() for a in outputs)
+        assert (ties > 1).sum() >= ties_at_least  # the lattice puts points where planes tie
+        inside, deep = depth > 0.0, depth > -shape.near_planes.floor  # deep: below the floor, every plane tested
+        assert inside.sum() > 500 and 0 < deep.sum() < inside.sum()
+        np.testing.assert_array_equal(depth, every_depth)
+        np.testing.assert_array_equal(normal, every_normal)
 
 
 def _points_inside(points_a, rot_a, x_a, s_a, shape_b, rot_b, x_b, s_b):

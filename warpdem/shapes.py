@@ -26,7 +26,8 @@ from warpdem.kernels.tables import DIRECTION_GRID
 # bounding radius deep; a deeper point tests every plane.
 NEAR_PLANE_DEPTH = 0.2
 # Their bounds are widened by this fraction of the bounding radius, far more than the rounding
-# of a float32 point test, so that a plane's signed distance never exceeds its bound.
+# of a float32 plane test, so that a plane's signed distance never exceeds its bound (the
+# kernel adds the rounding of the point's frame, which scales with the pair's size).
 NEAR_PLANE_MARGIN = 1e-5
 
 

@@ -86,7 +86,7 @@ class ShapeRows:
     """Host mirror of the shape table (numpy, shape units): every shape's sample points and
     planes in flat ranges, as ``ShapeTable`` holds them, and the per-shape lever arms the time
     step reads. Breakage adds fragment shapes thousands of times in a run, so the arrays keep
-    spare rows past those in use (``shapes``, ``points_used``, ``planes_used``) and ``append``
+    spare rows past those in use (``used()``: shapes, points, planes, near-plane entries) and ``append``
     copies only the new shapes' rows: gathering every shape again cost 12 ms a check at 10,000
     shapes on the CPU, and its upload 8 ms more."""
 
