@@ -170,20 +170,20 @@ test_neighbours.test_a_grid_built_only_for_rebuilds_replays_the_same_steps('cuda
         (cd "$repo/benchmarks" && python3 profile_step.py --snapshot "$snapshot" --pair-parts 1 2 4 8)
       fi ;;
     register_caps)
-      # Occupancy against spills: the narrow phase's kernels take 225-255 registers, one block of 256
-      # threads an SM (kernel_registers.py). The same sizes for this checkout and for copies whose
-      # pair_contact_parts, pair_contacts and sum_forces carry cuda_max_registers=CAP, in one call
+      # Occupancy against spills: the narrow phase's kernels take 150-255 registers, one block of 256
+      # threads an SM (kernel_registers.py). The same sizes for this checkout (pair_contacts and
+      # sum_forces capped at forces.REGISTER_CAP) and for copies whose pair_contact_parts,
+      # pair_contacts and sum_forces carry cuda_max_registers=CAP, in one call
       for cap in none ${CAPS:-128 64}; do
         rm -rf /tmp/cap_tree && mkdir -p /tmp/cap_tree && cp -r "$repo/warpdem" "$repo/kernels" /tmp/cap_tree/
         if [ "$cap" != none ]; then
           python3 - /tmp/cap_tree/kernels/forces.py "$cap" <<'EOF'
-import sys
+import re, sys
 path, cap = sys.argv[1], sys.argv[2]
 text = open(path).read()
 for name in ("pair_contact_parts", "pair_contacts", "sum_forces"):
-    old = f"@wp.kernel\ndef {name}("
-    assert old in text, f"{path}: no plain @wp.kernel above def {name}("
-    text = text.replace(old, f"@wp.kernel(cuda_max_registers={cap})\ndef {name}(")
+    text, found = re.subn(rf"@wp\.kernel(\([^)]*\))?\ndef {name}\(", f"@wp.kernel(cuda_max_registers={cap})\ndef {name}(", text)
+    assert found == 1, f"{path}: no @wp.kernel above def {name}("
 open(path, "w").write(text)
 EOF
         fi

@@ -46,6 +46,14 @@ from .tables import EMPTY_ROW, GrainTable, Material, ShapeTable, WallTable, Worl
 
 PI = wp.constant(scalar(3.141592653589793))
 
+# Registers a thread of pair_contacts (one thread a pair) and of sum_forces may take on a GPU.
+# Uncapped they take 214-255, one block of 256 threads an SM (8 warps); at 128 they spill a few
+# hundred bytes to local memory (cached in L1) and run 16 warps. The 97,336-grain lattice's
+# step took 1.77 ms against 2.01 ms in float64, 1.52 against 1.85 in float32 (H200, Warp
+# 1.19.0; benchmarks/RESULTS.md). The split pairs' kernel, where grains are few, gained
+# nothing so capped and keeps its registers.
+REGISTER_CAP = 128
+
 
 @wp.func
 def linear_contact_force(
@@ -313,7 +321,7 @@ def pair_contact_parts(
         )
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=REGISTER_CAP)
 def pair_contacts(
     # Model:
     shapes: ShapeTable,
@@ -446,7 +454,7 @@ def order_partners(
     partner_order_out[i, rank] = k
 
 
-@wp.kernel
+@wp.kernel(cuda_max_registers=REGISTER_CAP)
 def sum_forces(
     # Model:
     shapes: ShapeTable,

@@ -183,11 +183,13 @@ def test_near_planes_give_bitwise_the_nearest_of_every_plane_where_planes_tie(de
     plane's distance round it alike.)"""
     for shape, ties_at_least in ((box_shape([1.0, 1.0, 1.0]), 500), (box_shape([1.0, 2.0, 3.0]), 200), (sphere_shape(1), 200)):
         radius = shape.bound_radius
-        # one lattice symmetric about the centroid, one of exact multiples of 1/8 (shape units)
-        lattices = [np.linspace(-radius, radius, 29), np.arange(-np.ceil(8 * radius), np.ceil(8 * radius) + 1) / 8]
+        # one lattice symmetric about the centroid, one of exact multiples of 1/8 (shape units);
+        # under 46,340 points, as a range's first point, count * range // ranges, is an int32
+        lattices = [np.linspace(-radius, radius, 25), np.arange(-np.ceil(8 * radius), np.ceil(8 * radius) + 1) / 8]
         lattice = np.concatenate([np.stack(np.meshgrid(a, a, a, indexing="ij"), axis=-1).reshape(-1, 3) for a in lattices])
         cloud = dataclasses.replace(shape, points=np.concatenate([lattice, 0.5 * shape.vertices, 0.999 * shape.vertices]))
         n = len(cloud.points)
+        assert n < 46340
         table = shape_table([shape, cloud], device)
         outputs = [wp.zeros(n, dtype=dtype, device=device) for dtype in (scalar, vec3, scalar, vec3, wp.int32)]
         wp.launch(_each_point_against_planes, dim=n, inputs=[table, 1, 0, radius], outputs=outputs, device=device)
