@@ -50,8 +50,8 @@ PI = wp.constant(scalar(3.141592653589793))
 # Uncapped they take 214-255, one block of 256 threads an SM (8 warps); at 128 they spill a few
 # hundred bytes to local memory (cached in L1) and run 16 warps. The 97,336-grain lattice's
 # step took 1.77 ms against 2.01 ms in float64, 1.52 against 1.85 in float32 (H200, Warp
-# 1.19.0; benchmarks/RESULTS.md). The split pairs' kernel, where grains are few, gained
-# nothing so capped and keeps its registers.
+# 1.19.0; benchmarks/RESULTS.md). The split pairs' kernel, which runs where grains are few
+# (the paper's cup), gained nothing from the cap and keeps its registers.
 REGISTER_CAP = 128
 
 

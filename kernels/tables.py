@@ -64,7 +64,7 @@ class ShapeTable:
     near_plane_count: wp.array(dtype=wp.int32)
     near_plane: wp.array(dtype=wp.int32)  # [entry] the plane, index within the shape
     near_plane_bound: wp.array(dtype=wp.float32)  # [entry] upper bound of its n.p - o (shape units), decreasing in a list
-    near_plane_floor: wp.array(dtype=wp.float32)  # [shape] a point nearer no plane than this (shape units) tests them all
+    near_plane_floor: wp.array(dtype=wp.float32)  # [shape] shape units, < 0: a point deeper than this tests every plane
     # points and planes rounded to float32, for the narrow phase in float32 (Simulation's
     # narrow_phase_precision); in shape units, so a grain's size does not cost it precision
     points_f32: wp.array(dtype=wp.vec3f)

@@ -145,7 +145,7 @@ def _each_point_against_planes(
     one = scalar(1.0)
     zero = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
     identity = wp.identity(n=3, dtype=scalar)
-    depth, normal, weight, weighted = points_against_planes(
+    depth, normal, _weight, _weighted = points_against_planes(
         shapes, shapes.points, shapes.plane_normal, shapes.plane_offset, cloud, one, identity, zero, zero, reach, shape, one, k, n)
     depth_out[k] = depth
     normal_out[k] = normal
