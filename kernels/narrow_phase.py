@@ -90,6 +90,22 @@ def sphere_meets_box(shapes: ShapeTable, shape: int, scale: scalar, x: vec3, rot
 
 
 @wp.func
+def plane_distance(plane_normal: wp.array(dtype=Any), plane_offset: wp.array(dtype=Any), plane: int, p: Any):
+    """Signed distance of ``p`` (shape units) from ``plane``, positive outside. One expression
+    for every test of a plane, so that two planes tie exactly wherever they are tested."""
+    return wp.dot(plane_normal[plane], p) - plane_offset[plane]
+
+
+@wp.func
+def nearer_plane(d: Any, plane: int, phi: Any, nearest: int):
+    """(phi, nearest) after testing ``plane`` at signed distance ``d`` against the nearest so
+    far: the nearer one, the lower index where they tie (testing every plane in order)."""
+    if d > phi or (d == phi and plane < nearest):
+        return d, plane
+    return phi, nearest
+
+
+@wp.func
 def points_against_planes(
     shapes: ShapeTable,
     points: wp.array(dtype=Any),  # shapes.points or shapes.points_f32: the test's precision
@@ -145,7 +161,7 @@ def points_against_planes(
         # crossed through in the point's direction (looked up, not searched).
         b = bins + direction_bin(p_units)
         nearest = q0 + shapes.plane_hint[b]
-        phi = wp.dot(plane_normal[nearest], p_units) - plane_offset[nearest]
+        phi = plane_distance(plane_normal, plane_offset, nearest, p_units)
         if phi >= zero:
             continue
         # The signed distance phi of the nearest plane so far only grows, and the bin's near
@@ -158,24 +174,20 @@ def points_against_planes(
             if plane_offset.dtype(shapes.near_plane_bound[e]) + slack < phi:
                 break
             l = q0 + shapes.near_plane[e]
-            d = wp.dot(plane_normal[l], p_units) - plane_offset[l]
+            d = plane_distance(plane_normal, plane_offset, l, p_units)
             if d >= zero:
                 inside = False
                 break
-            if d > phi or (d == phi and l < nearest):
-                phi = d
-                nearest = l
+            phi, nearest = nearer_plane(d, l, phi, nearest)
         if not inside:
             continue
         if phi < floor:  # deeper than the lists reach (rare): the nearest plane may be unlisted
             for l in range(q0, q0 + n_planes):
-                d = wp.dot(plane_normal[l], p_units) - plane_offset[l]
+                d = plane_distance(plane_normal, plane_offset, l, p_units)
                 if d >= zero:  # not reached while the bounds hold; if one did not, the loop decides
                     inside = False
                     break
-                if d > phi or (d == phi and l < nearest):
-                    phi = d
-                    nearest = l
+                phi, nearest = nearer_plane(d, l, phi, nearest)
             if not inside:
                 continue
         depth = -phi * scale_b
