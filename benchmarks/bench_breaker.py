@@ -26,7 +26,8 @@ from warpdem.breakage import Breaker, BreakageParams
 def cut_rows(breaker: Breaker, sim, rows: np.ndarray) -> int:
     """Cut ``rows`` in one check (as ``Breaker.check`` does for grains over their threshold)."""
     n = sim.model.n_grains
-    events = breaker._cut(sim, rows, np.ones(n), np.ones(n))
+    choice = breaker._choose(sim, rows, np.ones(n), np.ones(n))
+    events = breaker._place(sim, choice, breaker._cut_geometry(sim.model, choice))
     breaker.events += events
     return len(events)
 

@@ -112,3 +112,56 @@ def test_weibull_strengths_follow_the_survival_law(rng):
         expected = np.exp(-((d / 0.6e-3) ** 3) * (sigma / sigma0) ** m)
         observed = np.mean(strengths > sigma)
         assert abs(observed - expected) < 3 * np.sqrt(expected * (1 - expected) / n)
+
+
+def _spinning_grain_on_the_plate():
+    """A sphere grain pressed onto the bottom plate while moving and spinning, stepped once so
+    that its plate contact is its largest force."""
+    from helpers import make_sim
+
+    shape = sphere_shape(1)
+    sim = make_sim([(shape, D, (0, 0, 0.5 * D * shape.bound_radius / shape.equivalent_diameter - 1e-7), None,
+                     (0.01, -0.02, 0.0), (50.0, 20.0, -30.0))], gravity=(0, 0, -9.81))
+    sim.step(1)
+    return sim
+
+
+def test_overlapped_breaker_places_the_same_cut_one_check_later_at_the_grains_pose_then():
+    """Overlapped, a grain chosen at a check stays whole through it; the next check puts in its
+    place the fragments the inline breaker makes at once (same seed: same plane in the body
+    frame, the same volumes bitwise), at its pose and motion then: mass and linear momentum of
+    the parent to 1e-12, the fragments' centroid at its centre. The fragments, which carry
+    their parent's forces until the next steps, are not chosen at the check that placed them."""
+    from warpdem.breakage import Breaker, BreakageParams
+
+    params = [BreakageParams(enabled=True, sigma_lim0_Pa=1.0)]
+    inline_sim = _spinning_grain_on_the_plate()
+    chosen_at = inline_sim.positions()[0]
+    assert len(Breaker(params, seed=4).check(inline_sim)) == 1
+    sim = _spinning_grain_on_the_plate()
+    breaker = Breaker(params, seed=4, overlapped=True)
+    assert breaker.check(sim) == [] and sim.model.n_grains == 1 and len(breaker.pending) == 1
+    sim.step(20)
+    breaker.prepare(sim)
+    pos, vel = sim.positions()[0], sim.velocities()[0]
+    mass = sim.model.grain_rows.mass[0]
+    events = breaker.check(sim)
+    assert len(events) == 1 and sim.model.n_grains == 2 and breaker.pending is None
+    rows = sim.model.grain_rows
+    np.testing.assert_array_equal(np.sort(rows.volume), np.sort(inline_sim.model.grain_rows.volume))
+    assert rows.mass.sum() == pytest.approx(mass, rel=1e-12)
+    np.testing.assert_allclose((rows.mass[:, None] * sim.velocities()).sum(axis=0), mass * vel, rtol=1e-12)
+    np.testing.assert_allclose((rows.mass[:, None] * sim.positions()).sum(axis=0) / mass, pos, rtol=0, atol=1e-12 * D)
+    assert np.linalg.norm(pos - chosen_at) > 1e-6 * D, "the grain should have moved since it was chosen"
+    sim.step(1)
+    breaker.check(sim)
+    assert breaker.pending is not None and set(breaker.pending.rows) <= {0, 1}
+
+
+def test_overlapped_cuts_of_a_world_that_stopped_breaking_are_dropped():
+    from warpdem.breakage import Breaker, BreakageParams
+
+    sim = _spinning_grain_on_the_plate()
+    breaker = Breaker([BreakageParams(enabled=True, sigma_lim0_Pa=1.0)], overlapped=True)
+    breaker.check(sim)
+    assert breaker.check(sim, worlds=[]) == [] and breaker.pending is None and sim.model.n_grains == 1

@@ -67,6 +67,23 @@ def test_resume_from_any_snapshot_continues_the_same_way(uninterrupted, tmp_path
     assert [p.name for p in list_snapshots(tmp_path / "resumed")] == [p.name for p in snaps[1:]]
 
 
+def test_resume_with_cuts_pending_continues_the_same_way(tmp_path):
+    """With the overlapped breaker a snapshot can hold grains chosen to break but not yet cut:
+    resumed from it, the run cuts them at the next check as the uninterrupted run did."""
+    scenario = load_scenario("examples/tiny_cup.toml", [*BREAKING, "run.breaker_overlap=true"])
+    result = warpdem.run_scenario(scenario, device="cpu", out_dir=tmp_path / "run")
+    def has_pending(path):
+        with h5py.File(path, "r") as f:
+            return "pending" in f["resume/breaker"]
+
+    pending = [p for p in list_snapshots(tmp_path / "run") if has_pending(p)]
+    assert pending, "the case should record a level while cuts are pending"
+    resumed = resume_run(pending[0], tmp_path / "resumed", device="cpu")
+    assert (tmp_path / "resumed" / "curves.csv").read_text() == (tmp_path / "run" / "curves.csv").read_text()
+    np.testing.assert_array_equal(resumed.simulation.positions(), result.simulation.positions())
+    assert resumed.info["breakage_events"] == result.info["breakage_events"] > 0
+
+
 def test_an_interrupted_write_leaves_the_last_good_snapshot(uninterrupted, tmp_path, monkeypatch):
     out, _ = uninterrupted
     good = list_snapshots(out)[-1]

@@ -15,6 +15,12 @@ once sigma > sigma_lim (1 - omega): under a constant stress ratio r = sigma / si
 fails after t = t_ref (1 - r) / r^n. Damage is integrated at every check over the sample time
 since the previous one; a fragment starts undamaged.
 
+Timing: a grain chosen at a check is cut at once (default), or, with ``overlapped``, cut on the
+host while the device runs the next check interval and replaced by its fragments at the next
+check, one interval later (``[run] breaker_overlap``). Its fragments then start from its pose and
+motion at that check, so mass and momentum are conserved alike; on CUDA, where the steps run
+while the host works, the cut geometry costs no wall time.
+
 Replacement (the method the paper improves on, e.g. Ciantia et al. 2015): the parent is
 replaced by 2, 3 or 4 equal copies of its shape (spheres for sphere grains) whose bounding
 spheres are mutually tangent and inscribed in the parent's insphere, so that no new overlap is
@@ -30,6 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 from manifold3d import Manifold
 
+from .scene import shape_rows
 from .shapes import Shape, principal_shape
 from .types import quat_to_matrix
 
@@ -218,40 +225,75 @@ class BreakageEvent:
     threshold_Pa: float
 
 
+@dataclass
+class CutChoice:
+    """Grains chosen to be cut: their rows, and each one's cut point and largest force's direction
+    in its body frame (m; the cut follows the grain if it moves before it is made)."""
+
+    rows: np.ndarray  # (n,) int64
+    point_body: np.ndarray  # (n, 3)
+    direction_body: np.ndarray  # (n, 3), zero where the grain had no contact
+    stress_Pa: np.ndarray  # (n,) sigma at the choice
+    threshold_Pa: np.ndarray  # (n,) sigma_lim at the choice
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+
 class Breaker:
     """Host-side breaker: run between kernel launches every check interval.
 
     Reads each grain's largest contact force and its point from the device, cuts every grain
     over its threshold (several per check; a fragment can break again at a later check), puts
-    one fragment in its parent's row and appends the other.
+    one fragment in its parent's row and appends the other. ``overlapped``: the grains chosen
+    at a check are cut by ``prepare`` (called once the next interval's steps are queued) and
+    placed at the next check (see the module docstring).
     """
 
-    def __init__(self, params: list[BreakageParams], seed: int = 0):
+    def __init__(self, params: list[BreakageParams], seed: int = 0, overlapped: bool = False):
         self.params = params
+        self.overlapped = overlapped
         self.rng = np.random.default_rng(seed)
         self.events: list[BreakageEvent] = []
         self.refused = 0  # candidates left whole because every plane tried made a sliver
-        self.seconds = 0.0  # wall time spent in checks, downloads and uploads included
+        self.seconds = 0.0  # wall time spent in checks and in prepare, downloads and uploads included
+        self.prepare_seconds = 0.0  # of which in prepare: while the device runs steps (overlapped)
         self.uniform = np.zeros(0)  # per-row Weibull draws; a fragment gets a new one
         self.damage = np.zeros(0)  # per-row static-fatigue damage omega in [0, 1)
         self.last_time = None  # sample time of each world at the previous check, s
+        self.pending: CutChoice | None = None  # overlapped: chosen at the last check, not yet placed
+        self.prepared: list | None = None  # the pending grains' fragments (None where refused), once cut
 
     def check(self, sim, worlds=None) -> list[BreakageEvent]:
-        """Break every grain over its threshold in ``worlds`` (default: all)."""
+        """Break every grain over its threshold in ``worlds`` (default: all); overlapped, place
+        the fragments of the grains chosen at the last check (those of worlds no longer in
+        ``worlds`` are dropped) and choose the next ones."""
         start = time.perf_counter()
         try:
             return self._check(sim, worlds)
         finally:
             self.seconds += time.perf_counter() - start
 
+    def prepare(self, sim) -> None:
+        """Overlapped: cut the grains chosen at the last check. Called after the next steps are
+        queued and before the host waits for them, so that on CUDA it runs alongside them."""
+        if self.pending is None or self.prepared is not None:
+            return
+        start = time.perf_counter()
+        self.prepared = self._cut_geometry(sim.model, self.pending)
+        elapsed = time.perf_counter() - start
+        self.prepare_seconds += elapsed
+        self.seconds += elapsed
+
     def _check(self, sim, worlds) -> list[BreakageEvent]:
+        placed = self._place_pending(sim, worlds) if self.pending is not None else []
         m, d = sim.model, sim.data
         n = m.n_grains
         g = m.grain_rows
         active = np.array([p.enabled and (worlds is None or w in worlds) for w, p in enumerate(self.params)])
         enabled = active[g.world]
         if not enabled.any():
-            return []
+            return placed
         diameter = 2.0 * g.equiv_radius
         force = d.max_force.numpy()[:n]
         sigma0 = np.array([p.sigma_lim0_Pa for p in self.params])[g.world]
@@ -268,15 +310,22 @@ class Breaker:
         threshold = np.where(random, weibull_threshold_Pa(diameter, sigma0, weibull, self.uniform[:n], d0), threshold)
         threshold = threshold * (1.0 - self._fatigue(sim, enabled, stress / threshold))
         # a grain below the minimum fragment size never breaks (both pieces would be smaller)
-        rows = np.flatnonzero(enabled & (stress > threshold) & (diameter >= 2.0 * d_min))
+        over = enabled & (stress > threshold) & (diameter >= 2.0 * d_min)
+        # grains just placed carry their parent's forces until the next steps
+        over[[r for e in placed for r in (e.row, *e.new_rows)]] = False
+        rows = np.flatnonzero(over)
         if len(rows) == 0:
-            return []
+            return placed
         replace = np.array([p.method == "replace" for p in self.params])[g.world[rows]]
         events = self._replace(sim, rows[replace], stress, threshold) if replace.any() else []
         if not replace.all():
-            events += self._cut(sim, rows[~replace], stress, threshold)
+            choice = self._choose(sim, rows[~replace], stress, threshold)
+            if self.overlapped:
+                self.pending = choice
+            else:
+                events += self._place(sim, choice, self._cut_geometry(m, choice))
         self.events += events
-        return events
+        return placed + events
 
     def _fatigue(self, sim, enabled, ratio) -> np.ndarray:
         """Advance every grain's damage over the sample time since the last check; returns it."""
@@ -294,28 +343,64 @@ class Breaker:
             self.damage[on] = np.minimum(self.damage[on] + rate * elapsed[g.world[on]], 1.0)
         return self.damage[:n]
 
-    def _cut(self, sim, rows, stress, threshold) -> list[BreakageEvent]:
+    def _choose(self, sim, rows, stress, threshold) -> CutChoice:
+        """The cut points and force directions of ``rows``, taken into their body frames."""
+        d = sim.data
+        rot = quat_to_matrix(d.quat.numpy()[rows])
+        point, direction = d.max_force_point.numpy()[rows], d.max_force_direction.numpy()[rows]
+        point_body = np.einsum("nji,nj->ni", rot, point - d.pos.numpy()[rows])
+        direction_body = np.einsum("nji,nj->ni", rot, direction)
+        return CutChoice(rows.astype(np.int64), point_body, direction_body, stress[rows], threshold[rows])
+
+    def _cut_geometry(self, m, choice: CutChoice) -> list:
+        """Each chosen grain's two fragments, or None where every plane tried made a sliver;
+        the fragments' shape tables are built here too, so that placing them only uploads."""
+        g = m.grain_rows
+        fragments = [
+            self._cut_one(m.shapes[g.shape[row]], g.scale[row], choice.point_body[k], choice.direction_body[k], self.params[g.world[row]])
+            for k, row in enumerate(choice.rows)
+        ]
+        new_shapes = [f.shape for pair in fragments if pair is not None for f in pair]
+        return fragments, (shape_rows(new_shapes) if new_shapes else None)
+
+    def _place_pending(self, sim, worlds) -> list[BreakageEvent]:
+        """Overlapped: the fragments of the grains chosen at the last check, in the worlds still
+        breaking."""
+        self.prepare(sim)  # if the caller did not, before the steps
+        choice, prepared = self.pending, self.prepared
+        self.pending = self.prepared = None
+        if worlds is not None:
+            keep = np.isin(sim.model.grain_rows.world[choice.rows], worlds)
+            if not keep.all():
+                fragments, _ = prepared
+                kept = [f for f, k in zip(fragments, keep) if k]
+                choice = CutChoice(*(a[keep] for a in (choice.rows, choice.point_body, choice.direction_body, choice.stress_Pa, choice.threshold_Pa)))
+                new_shapes = [f.shape for pair in kept if pair is not None for f in pair]
+                prepared = kept, (shape_rows(new_shapes) if new_shapes else None)
+        events = self._place(sim, choice, prepared)
+        self.events += events
+        return events
+
+    def _place(self, sim, choice: CutChoice, prepared) -> list[BreakageEvent]:
+        """Each cut grain's fragments at its current pose and motion: one in its row, the other
+        appended to its world."""
         m, d = sim.model, sim.data
         g = m.grain_rows
-        pos, quat = d.pos.numpy()[rows], d.quat.numpy()[rows]
-        vel, omega = d.vel.numpy()[rows], d.omega.numpy()[rows]
-        point, direction = d.max_force_point.numpy()[rows], d.max_force_direction.numpy()[rows]
-        cuts = []
-        for k, row in enumerate(rows):
-            fragments = self._cut_one(m.shapes[g.shape[row]], g.scale[row], pos[k], quat[k], point[k], direction[k], self.params[g.world[row]])
-            if fragments is None:
-                self.refused += 1
-                continue
-            cuts.append((k, row, fragments))
-        if not cuts:
+        fragments, new_shape_rows = prepared
+        made = np.array([pair is not None for pair in fragments], dtype=bool)
+        self.refused += int((~made).sum())
+        if not made.any():
             return []
-        shape_ids = np.array(sim.add_shapes([f.shape for _, _, pair in cuts for f in pair])).reshape(-1, 2)
-        states = [fragment_states(pos[k], quat[k], vel[k], omega[k], list(pair), m.densities[g.world[row]]) for k, row, pair in cuts]
-        parents = np.array([row for _, row, _ in cuts])
+        parents = choice.rows[made]
+        pairs = [pair for pair in fragments if pair is not None]
+        shape_ids = np.array(sim.add_shapes([f.shape for pair in pairs for f in pair], new_shape_rows)).reshape(-1, 2)
+        pos, quat = d.pos.numpy()[parents], d.quat.numpy()[parents]
+        vel, omega = d.vel.numpy()[parents], d.omega.numpy()[parents]
+        states = [fragment_states(pos[k], quat[k], vel[k], omega[k], list(pair), m.densities[g.world[row]])
+                  for k, (row, pair) in enumerate(zip(parents, pairs))]
         parent_worlds = g.world[parents].copy()
         lineage = (g.original[parents].copy(), g.uid[parents].copy(), g.generation[parents] + 1)
         first, second = ([np.array([st[i][j] for st in states]) for i in range(4)] for j in (0, 1))
-        # one fragment takes its parent's row, the other is appended to the parent's world
         new_rows = np.empty(len(parents), dtype=np.int64)
         with sim.grain_changes():
             sim.replace_grains(parents, shape_ids[:, 0], 1.0, *first, lineage)
@@ -326,8 +411,8 @@ class Breaker:
                 )
         self._new_strengths(sim, np.concatenate([parents, new_rows]))
         return [
-            BreakageEvent(int(r), (int(nr),), int(w), float(stress[r]), float(threshold[r]))
-            for r, nr, w in zip(parents, new_rows, parent_worlds)
+            BreakageEvent(int(r), (int(nr),), int(w), float(s), float(t))
+            for r, nr, w, s, t in zip(parents, new_rows, parent_worlds, choice.stress_Pa[made], choice.threshold_Pa[made])
         ]
 
     def _replace(self, sim, rows, stress, threshold) -> list[BreakageEvent]:
@@ -390,10 +475,7 @@ class Breaker:
         self.uniform[changed_rows] = 1.0 - self.rng.uniform(size=len(changed_rows))
         self.damage[changed_rows] = 0.0
 
-    def _cut_one(self, shape, scale, pos, quat, point, direction, p: BreakageParams):
-        rot = quat_to_matrix(quat[None])[0]
-        point_body = rot.T @ (point - pos)
-        direction_body = rot.T @ direction
+    def _cut_one(self, shape, scale, point_body, direction_body, p: BreakageParams):
         for _ in range(p.max_tries):
             if p.plane == "force" and np.linalg.norm(direction_body) > 0:
                 normal = plane_normal_containing(direction_body, self.rng)

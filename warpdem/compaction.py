@@ -143,7 +143,7 @@ class Compaction:
         np.maximum.at(self.largest_radius, rows.world, rows.bound_radius)
         self.states = [WorldProgress() for _ in worlds]
         self.tables = _Tables(sim, worlds, scenario.run)
-        self.breaker = Breaker([breakage_of(w) for w in worlds], seed=scenario.run.seed)
+        self.breaker = Breaker([breakage_of(w) for w in worlds], seed=scenario.run.seed, overlapped=scenario.run.breaker_overlap)
 
         top = _grain_tops(sim)
         for w, world in enumerate(worlds):
@@ -170,6 +170,7 @@ class Compaction:
                 _stop_all(sim, states, f"wall time limit of {wall_limit:g} s")
                 break
             sim.step(check)
+            self.breaker.prepare(sim)  # overlapped: the last check's cuts, while the device runs the steps just queued
             sim.ensure_contact_slots()
             rep = sim.report()
             if any(s.phase == LOAD for s in states):
@@ -198,6 +199,7 @@ class Compaction:
             "breakage_events": len(breaker.events),
             "breakage_refused": breaker.refused,
             "breaker_wall_time_s": breaker.seconds,
+            "breaker_overlapped_s": breaker.prepare_seconds,  # of it, cutting while the device stepped (breaker_overlap)
             "neighbour_builds": sim.neighbour_builds(),  # of this Simulation (a resumed run counts from its snapshot)
             "graph_recordings": sim.recordings,  # of this Simulation's run; 0 with [run] graphs off
             "dt_s": [float(x) for x in sim.dt],

@@ -59,6 +59,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "snapshots": Field(bool, True, doc="an HDF5 snapshot at every recorded level in DIR/snapshots (runs with an output directory)"),
         "neighbour_skin": Field(float, 0.05, low=0.0, doc="skin of the neighbour list, a fraction of the largest grain's bounding radius: "
                                 "the list is rebuilt when a grain has moved half of it (0 = at every move; bit-identical either way)"),
+        "breaker_overlap": Field(bool, False, doc="cut the grains chosen at a check while the device runs the next interval, and put their"
+                                 " fragments in place at the next check, one interval later: on CUDA the cut geometry then costs no wall time;"
+                                 " it changes when a grain breaks, not how (benchmarks/RESULTS.md gives the curves' spread)"),
         "narrow_phase_precision": Field(str, "float64", choices=("float64", "float32"),
                                         doc="precision of the sample points' tests against the other grain's planes, in the pair's body frames"
                                             " (float32: depths to about 1e-7 of a grain's size, half the registers on a GPU); the state and"

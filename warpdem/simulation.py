@@ -21,7 +21,7 @@ from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable
 from .scenario import SCHEMA
 from .scene import BOTTOM_WALL, FLOAT32_COPIES, PLATEN_WALL
 from .scene import grain_rows, grain_table, shape_rows, shape_table, update_grain_table, update_shape_table
-from .types import GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, grown, world_angular_momentum
+from .types import GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, ShapeRows, grown, world_angular_momentum
 
 
 @dataclass
@@ -319,14 +319,15 @@ class Simulation:
         self.model.world_table.dt.assign(np.where(self._frozen, 0.0, self.dt))
 
     # ---- adding grains (breakage appends fragments) ----------------------------------------
-    def add_shapes(self, shapes) -> list[int]:
-        """Register new shapes on the device; returns their indices."""
+    def add_shapes(self, shapes, rows_of_shapes: ShapeRows | None = None) -> list[int]:
+        """Register new shapes on the device; returns their indices. ``rows_of_shapes``: their
+        ``shape_rows``, if made already (the breaker makes them while the device steps)."""
         m = self.model
         first = len(m.shapes)
         m.shapes.extend(shapes)
         rows = m.shape_rows
         starts = rows.used()
-        if rows.append(shape_rows(shapes)):  # the host rows grew: a new device table of their size
+        if rows.append(shape_rows(shapes) if rows_of_shapes is None else rows_of_shapes):  # the host rows grew: a new device table of their size
             m.shape_table = shape_table(rows, m.device)
             self._refresh_views()
         else:  # only the new rows travel, into the arrays the recordings hold

@@ -46,7 +46,7 @@ import warp as wp
 
 from warpdem.kernels.tables import Material
 
-from .breakage import BreakageEvent
+from .breakage import BreakageEvent, CutChoice
 from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, Compaction, CompactionResult, WorldProgress
 from .geometry import Packing
 from .results import atomic_output, resolved_scenario, software_versions
@@ -55,6 +55,8 @@ from .scene import grain_table, material_struct, shape_rows, shape_table
 from .shapes import Shape
 from .simulation import IntervalReport, Simulation
 from .types import GRAIN_ROW_FIELDS, GrainRows, MaterialParams
+
+PENDING_FIELDS = tuple(f.name for f in dataclasses.fields(CutChoice))  # the breaker's pending cuts, saved field by field
 
 FORMAT = 1
 SNAPSHOT_DIR = "snapshots"
@@ -199,10 +201,17 @@ def _write_resume(r: h5py.Group, c: Compaction) -> None:
         tables[name] = np.array(rows, dtype=np.float64).reshape(len(rows), len(_TABLE_COLUMNS[name]))
 
     b = c.breaker
+    if b.prepared is not None:  # its cuts drew from the generator: the saved state would be past them
+        raise RuntimeError("a snapshot is written at the end of a check, not between the breaker's prepare and check")
     breaker = r.create_group("breaker")
     breaker.attrs["rng"] = json.dumps(b.rng.bit_generator.state)
     breaker.attrs["refused"] = b.refused
     breaker.attrs["seconds"] = b.seconds
+    breaker.attrs["prepare_seconds"] = b.prepare_seconds
+    if b.pending is not None:  # overlapped: chosen at this check, cut and placed at the next
+        pending = breaker.create_group("pending")
+        for name in PENDING_FIELDS:
+            pending[name] = getattr(b.pending, name)
     breaker["uniform"] = b.uniform
     breaker["damage"] = b.damage
     if b.last_time is not None:
@@ -462,10 +471,13 @@ def _restore_breaker(group: h5py.Group, scenario: Scenario):
     from .breakage import Breaker
     from .sample import breakage_of
 
-    b = Breaker([breakage_of(w) for w in scenario.worlds], seed=scenario.run.seed)
+    b = Breaker([breakage_of(w) for w in scenario.worlds], seed=scenario.run.seed, overlapped=scenario.run.breaker_overlap)
     b.rng.bit_generator.state = json.loads(group.attrs["rng"])
     b.refused = int(group.attrs["refused"])
     b.seconds = float(group.attrs["seconds"])
+    b.prepare_seconds = float(group.attrs.get("prepare_seconds", 0.0))  # absent before breaker_overlap
+    if "pending" in group:
+        b.pending = CutChoice(**{name: group["pending"][name][()] for name in PENDING_FIELDS})
     b.uniform = group["uniform"][()]
     b.damage = group["damage"][()]
     b.last_time = group["last_time"][()] if "last_time" in group else None
