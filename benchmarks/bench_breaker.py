@@ -3,9 +3,9 @@
 The lattice of ``bench_steps.py`` (42-vertex icospheres, every grain touching its neighbours),
 stepped once so that every grain has its largest contact force and point; ``--fragments`` cuts
 first (each adds two fragment shapes, as in a long run with breakage), then ``--cuts`` grains
-are cut in checks of ``--per-check`` and timed: the cut itself (manifold3d, hull, planes) and
-what follows it (grain and shape tables rebuilt and uploaded, time step). Prints one JSON line
-per size.
+are cut in checks of ``--per-check`` and timed: the cut itself (manifold3d, hull, planes, the
+fragments' shape rows) and placing the fragments (shape and grain tables uploaded, time step),
+apart and together. Prints one JSON line per size.
 
     python benchmarks/bench_breaker.py --device cpu --sizes 2000 8000 --fragments 1500
 """
@@ -23,11 +23,20 @@ from bench_steps import lattice_sim
 from warpdem.breakage import Breaker, BreakageParams
 
 
-def cut_rows(breaker: Breaker, sim, rows: np.ndarray) -> int:
-    """Cut ``rows`` in one check (as ``Breaker.check`` does for grains over their threshold)."""
+def cut_rows(breaker: Breaker, sim, rows: np.ndarray, seconds: dict | None = None) -> int:
+    """Cut ``rows`` in one check (as ``Breaker.check`` does for grains over their threshold);
+    ``seconds`` adds the time of the cut geometry ("cut": what ``[run] breaker_overlap`` runs
+    alongside the steps) and of placing the fragments ("place": uploads, grain table)."""
     n = sim.model.n_grains
+    start = time.perf_counter()
     choice = breaker._choose(sim, rows, np.ones(n), np.ones(n))
-    events = breaker._place(sim, choice, breaker._cut_geometry(sim.model, choice))
+    prepared = breaker._cut_geometry(sim.model, choice)
+    cut_done = time.perf_counter()
+    events = breaker._place(sim, choice, prepared)
+    wp.synchronize_device(sim.model.device)
+    if seconds is not None:
+        seconds["cut"] += cut_done - start
+        seconds["place"] += time.perf_counter() - cut_done
     breaker.events += events
     return len(events)
 
@@ -50,13 +59,15 @@ def measure(n: int, device: str, fragments: int, cuts: int, per_check: int, seed
     while done < fragments:
         done += cut_rows(breaker, sim, next_rows(min(per_check, fragments - done)))
     timed = 0
+    parts = {"cut": 0.0, "place": 0.0}
     start = time.perf_counter()
     while timed < cuts:
-        timed += cut_rows(breaker, sim, next_rows(min(per_check, cuts - timed)))
+        timed += cut_rows(breaker, sim, next_rows(min(per_check, cuts - timed)), parts)
     wp.synchronize_device(device)
     seconds = time.perf_counter() - start
     return {"grains": original, "shapes": len(sim.model.shapes), "grains_after": sim.model.n_grains, "cuts": timed,
-            "per_check": per_check, "ms_per_cut": 1e3 * seconds / timed}
+            "per_check": per_check, "ms_per_cut": 1e3 * seconds / timed,
+            **{f"{name}_ms_per_cut": 1e3 * value / timed for name, value in parts.items()}}
 
 
 def main() -> None:

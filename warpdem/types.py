@@ -136,23 +136,28 @@ class ShapeRows:
 
     def append(self, new: ShapeRows) -> bool:
         """Put ``new``'s rows (of shapes added after these) after the rows in use, in place;
-        True if an array had to grow (a new array: the device table must be built again)."""
+        True if an array had to grow (a new array: the device table must be built again).
+        When one array grows, every array that has less than half again its rows in use
+        spare grows to that: the kinds of range fill at different rates, and growing them
+        one at a time built the device table (and recorded the steps) again several times as
+        often."""
         shift = {"point_start": self.points_used, "plane_start": self.planes_used, "near_plane_start": self.near_planes_used}
-        grew = False
-        for (names, used), (_, added) in zip(self.in_use(), new.in_use()):
+        kinds = [(names, used, added) for (names, used), (_, added) in zip(self.in_use(), new.in_use())]
+        grow = any(len(getattr(self, name)) < used + added for names, used, added in kinds for name in names)
+        for names, used, added in kinds:
             for name in names:
                 rows = getattr(self, name)
-                if len(rows) < used + added:
-                    wider = np.zeros(((used + added) * 3 // 2,) + rows.shape[1:], dtype=rows.dtype)  # half again spare
+                spare = (used + added) * 3 // 2
+                if grow and len(rows) < spare:
+                    wider = np.zeros((spare,) + rows.shape[1:], dtype=rows.dtype)
                     wider[:used] = rows[:used]
                     setattr(self, name, rows := wider)
-                    grew = True
                 rows[used : used + added] = getattr(new, name)[:added] + shift.get(name, 0)
         self.shapes += new.shapes
         self.points_used += new.points_used
         self.planes_used += new.planes_used
         self.near_planes_used += new.near_planes_used
-        return grew
+        return grow
 
 
 @dataclass
