@@ -8,7 +8,8 @@
 # graphs: the CI cup with recorded-graph replay off and on ([run] graphs), timed, curves compared.
 # bench: bench_steps.py on this checkout and on BEFORE (other checkouts), SIZES grains, ORDER (lattice and/or
 #   shuffled: the rows in random order); profile: per kernel;
-#   profile_snapshot: per kernel on a snapshot's packing (SNAPSHOT, default the newest coarse-sand one), with BEFORE.
+#   profile_snapshot: per kernel on a snapshot's packing (SNAPSHOT, default the newest coarse-sand one), with BEFORE;
+#   PROFILE_ARGS: more profile_step.py arguments (e.g. --neighbour-search grid all_pairs).
 # cuda_tests: the tests parametrised over cuda:0 (narrow phase in float64 and float32, split pairs, neighbour skin), called directly.
 # pair_parts: bench_steps and profile_step --snapshot with 1, 2, 4 and 8 threads a pair.
 # register_caps: bench_steps (narrow phase in float64 and float32) on this checkout and on copies whose narrow
@@ -122,7 +123,7 @@ for job in "$@"; do
       for tree in "$repo" ${BEFORE:-}; do
         stage "$tree" /tmp/bench_pkg
         echo "code: $tree, snapshot: $snapshot"
-        (cd "$repo/benchmarks" && PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 profile_step.py --snapshot "$snapshot")
+        (cd "$repo/benchmarks" && PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 profile_step.py --snapshot "$snapshot" ${PROFILE_ARGS:-})
       done ;;
     loaded_packing)
       # a loose LATTICE (fcc, or cubic) of GRAINS (default 1e6) 42-vertex grains loaded to 10 MPa by the

@@ -5,7 +5,7 @@ it (``--snapshot``, e.g. the coarse sand at 40 MPa with its fragments). For a sn
 prints one JSON line: grains, candidate pairs, touching pairs, and the seconds per step launched
 kernel by kernel and replayed from a recorded graph (as a run steps between its checks).
 On the CPU, where kernels run in the calling thread, each of a step's launches is timed with
-the wall clock instead (the hash grid built every step, as on CUDA).
+the wall clock instead (the hash grid, where one is used, built every step, as on CUDA).
 
     python benchmarks/profile_step.py --grains 100000
     python benchmarks/profile_step.py --snapshot runs/coarse_sand_gpu/snapshots/step_0000259700.h5 --pair-parts 1 2 4 8
@@ -34,13 +34,15 @@ def seconds_per_step(sim, steps: int, graphs: bool) -> float:
 
 
 def cpu_kernel_times(sim, steps: int) -> dict[str, float]:
-    """Seconds per step of each kernel on the CPU (and of the hash grid's build), by launching a
-    step's packed launches one by one (Simulation's own, as its steps launch them)."""
+    """Seconds per step of each kernel on the CPU (and of the hash grid's build, unless the
+    neighbours come from every pair of rows), by launching a step's packed launches one by one
+    (Simulation's own, as its steps launch them)."""
     times = defaultdict(float)
     d = sim.data
+    grid = getattr(sim, "neighbour_search", "grid") == "grid"
     for _ in range(steps):
         launches = sim._step_launches(d.step % 2)
-        timed = [("begin_step", launches[0].launch), ("hash grid", sim._build_grid)]
+        timed = [("begin_step", launches[0].launch)] + ([("hash grid", sim._build_grid)] if grid else [])
         timed += [(launch.kernel.key, launch.launch) for launch in launches[1:]]
         for name, call in timed:
             start = time.perf_counter()
@@ -72,9 +74,10 @@ def main() -> None:
     p.add_argument("--steps", type=int, default=10)
     p.add_argument("--pair-parts", type=int, nargs="+", default=[None], help="threads per pair, each profiled (default: automatic)")
     p.add_argument("--device", default="cuda")
+    p.add_argument("--neighbour-search", nargs="+", default=[None], help="grid, all_pairs: each profiled (default: automatic)")
     args = p.parse_args()
     wp.init()
-    for parts in args.pair_parts:
+    for parts, search in [(parts, search) for parts in args.pair_parts for search in args.neighbour_search]:
         if args.snapshot:
             from warpdem.snapshot import load_compaction
 
@@ -83,6 +86,8 @@ def main() -> None:
             sim = lattice_sim(args.grains, args.device)
         if parts is not None:
             sim.set_pair_parts(parts)
+        if search is not None:
+            sim.set_neighbour_search(search)
         sim.graphs = False
         sim.step(5)  # compile and warm up
         wp.synchronize()
@@ -93,11 +98,13 @@ def main() -> None:
         else:
             with wp.ScopedTimer(f"{args.steps} steps", cuda_filter=wp.TIMING_ALL, print=False, synchronize=True) as timer:
                 sim.step(args.steps)
-            print(f"{args.steps} steps of {sim.model.n_grains} grains, {getattr(sim, 'pair_parts', 1)} threads a pair: {timer.elapsed:.2f} ms")
+            print(f"{args.steps} steps of {sim.model.n_grains} grains, {getattr(sim, 'pair_parts', 1)} threads a pair, "
+                  f"neighbours from {getattr(sim, 'neighbour_search', 'grid')}: {timer.elapsed:.2f} ms")
             wp.timing_print(timer.timing_results)
         if args.snapshot:
             facts = packing_facts(sim)
             facts["pair_parts"] = getattr(sim, "pair_parts", 1)  # code from before the split has one
+            facts["neighbour_search"] = getattr(sim, "neighbour_search", "grid")  # code from before all_pairs has the grid
             facts["launched_s_per_step"] = seconds_per_step(sim, 100, graphs=False)
             facts["replayed_s_per_step"] = seconds_per_step(sim, 100, graphs=True)
             if hasattr(sim, "neighbour_builds"):  # code from before the neighbour list has none

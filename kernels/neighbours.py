@@ -13,8 +13,11 @@ thread per grain and a long serial loop over the cell's grains; the grid was reb
 
 A step launches ``begin_step`` (clears the candidate counts, flags a rebuild when a grain has
 moved past half the skin), the hash-grid build (see ``Simulation._launch_steps``), then
-``clear_neighbours``, ``build_neighbours`` and ``end_rebuild``, which return at once unless the
-rebuild is flagged: they test the flag themselves, so a recorded graph needs no conditional node.
+``build_neighbours`` and ``end_rebuild``, which return at once unless the rebuild is flagged:
+they test the flag themselves, so a recorded graph needs no conditional node. The rebuild lists
+its pairs with a count of its own, which ``end_rebuild`` makes the list's and sets back to zero
+for the next: no kernel has to clear it first (at a few hundred grains every launch of a step
+costs 3-7 us on an H200, about what its work does).
 """
 import warp as wp
 
@@ -43,15 +46,28 @@ def begin_step(
         rebuild_out[0] = 1
 
 
-@wp.kernel
-def clear_neighbours(
-    # Data in:
-    rebuild_in: wp.array(dtype=wp.int32),
-    # Data out:
-    neighbour_count_out: wp.array(dtype=wp.int32),
+@wp.func
+def list_if_near(
+    grains: GrainTable,
+    skin: scalar,
+    pos_in: wp.array(dtype=vec3),
+    i: int,
+    j: int,
+    x_i: vec3,
+    r_i: scalar,
+    neighbour_pairs_out: wp.array(dtype=wp.vec2i),
+    neighbour_fill_out: wp.array(dtype=wp.int32),
+    overflow_out: wp.array(dtype=wp.int32),
 ):
-    if rebuild_in[0] != 0:
-        neighbour_count_out[0] = 0
+    """Lists the pair (i, j) if their bounding spheres are within ``skin`` of each other."""
+    reach = r_i + grains.bound_radius[j] + skin
+    if wp.length_sq(pos_in[j] - x_i) < reach * reach:
+        k = wp.atomic_add(neighbour_fill_out, 0, 1)
+        if k < neighbour_pairs_out.shape[0]:
+            neighbour_pairs_out[k] = wp.vec2i(i, j)
+        else:
+            # the host widens the list with the contact table at the next check
+            wp.atomic_add(overflow_out, 0, 1)
 
 
 @wp.kernel
@@ -66,7 +82,7 @@ def build_neighbours(
     rebuild_in: wp.array(dtype=wp.int32),
     # Data out:
     neighbour_pairs_out: wp.array(dtype=wp.vec2i),
-    neighbour_count_out: wp.array(dtype=wp.int32),
+    neighbour_fill_out: wp.array(dtype=wp.int32),
     rebuild_pos_out: wp.array(dtype=vec3),
     overflow_out: wp.array(dtype=wp.int32),
 ):
@@ -75,29 +91,56 @@ def build_neighbours(
         return
     x_i = pos_in[i]
     r_i = grains.bound_radius[i]
-    capacity = neighbour_pairs_out.shape[0]
     for j in wp.hash_grid_query(grid, x_i, r_i + max_bound_radius + skin, grains.world[i]):
-        if j <= i:
-            continue
-        reach = r_i + grains.bound_radius[j] + skin
-        if wp.length_sq(pos_in[j] - x_i) >= reach * reach:
-            continue
-        k = wp.atomic_add(neighbour_count_out, 0, 1)
-        if k < capacity:
-            neighbour_pairs_out[k] = wp.vec2i(i, j)
-        else:
-            # the host widens the list with the contact table at the next check
-            wp.atomic_add(overflow_out, 0, 1)
+        if j > i:
+            list_if_near(grains, skin, pos_in, i, j, x_i, r_i, neighbour_pairs_out, neighbour_fill_out, overflow_out)
     rebuild_pos_out[i] = x_i
+
+
+@wp.kernel
+def build_neighbours_all_pairs(
+    # Model:
+    grains: GrainTable,
+    skin: scalar,
+    tile_rows: int,
+    # Data in:
+    pos_in: wp.array(dtype=vec3),
+    rebuild_in: wp.array(dtype=wp.int32),
+    # Data out:
+    neighbour_pairs_out: wp.array(dtype=wp.vec2i),
+    neighbour_fill_out: wp.array(dtype=wp.int32),
+    rebuild_pos_out: wp.array(dtype=vec3),
+    overflow_out: wp.array(dtype=wp.int32),
+):
+    """``build_neighbours`` without a grid: thread (i, tile) tests grain i against the rows of
+    its tile (``tile_rows`` rows) past i, of its world. The same pairs, by the same test. For a few thousand grains
+    on a GPU: no grid to build at every step (about 25 us of a 0.2 ms step on an H200, where
+    the build cannot sit in a conditional graph node), for a rebuild every few tens of steps."""
+    i, tile = wp.tid()
+    if rebuild_in[0] == 0 or grains.world[i] == EMPTY_ROW:
+        return
+    x_i = pos_in[i]
+    r_i = grains.bound_radius[i]
+    world = grains.world[i]
+    for j in range(wp.max(i + 1, tile * tile_rows), wp.min((tile + 1) * tile_rows, pos_in.shape[0])):
+        if grains.world[j] == world:
+            list_if_near(grains, skin, pos_in, i, j, x_i, r_i, neighbour_pairs_out, neighbour_fill_out, overflow_out)
+    if tile == 0:
+        rebuild_pos_out[i] = x_i
 
 
 @wp.kernel
 def end_rebuild(
     # Data in and out:
     rebuild: wp.array(dtype=wp.int32),
+    neighbour_fill: wp.array(dtype=wp.int32),
     builds: wp.array(dtype=wp.int32),
+    # Data out:
+    neighbour_count_out: wp.array(dtype=wp.int32),
 ):
-    # a kernel of its own: build_neighbours' threads read the flag while it runs
+    # a kernel of its own: build_neighbours' threads read the flag and add to the fill while it runs
     if rebuild[0] != 0:
+        neighbour_count_out[0] = neighbour_fill[0]
+        neighbour_fill[0] = 0
         rebuild[0] = 0
         builds[0] = builds[0] + 1

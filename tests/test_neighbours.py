@@ -119,3 +119,24 @@ def test_a_full_row_drops_the_pair_from_both_rows():
     assert sum(len(r) for r in rows[1:]) == 4
     forces = sim.data.force.numpy()[:7]
     np.testing.assert_allclose(forces.sum(axis=0), 0.0, atol=1e-12 * np.abs(forces).max())
+
+
+@pytest.mark.parametrize("device", DEVICES)
+def test_every_pair_of_rows_lists_what_the_grid_lists(device):
+    """The neighbour list rebuilt from every pair of rows (CUDA's way up to ALL_PAIRS_ROWS
+    rows) or from the hash grid: the same pairs, so the same run bitwise, through deposition,
+    loading and breakage (fragments appended; 16 rows a thread, so rows of several tiles)."""
+
+    def run(search):
+        scenario = parse_scenario(TINY_CUP, "tiny.toml", BREAKING)
+        sim = build_simulation(scenario, device)
+        sim = Simulation(sim.model, sim.data, sim.dt_safety, graphs=True, neighbour_search=search)
+        sim.all_pairs_tile = 16
+        return sim, run_compaction(sim, scenario)
+
+    (grid, a), (all_pairs, b) = run("grid"), run("all_pairs")
+    assert grid.neighbour_search == "grid" and all_pairs.neighbour_search == "all_pairs"
+    assert a.info["breakage_events"] > 0 and all_pairs.model.capacity > 4 * all_pairs.all_pairs_tile
+    assert b.info["steps"] == a.info["steps"] and all_pairs.neighbour_builds() == grid.neighbour_builds()
+    np.testing.assert_array_equal(all_pairs.positions(), grid.positions())
+    np.testing.assert_array_equal(all_pairs.angular_momenta(), grid.angular_momenta())

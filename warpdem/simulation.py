@@ -1,7 +1,7 @@
 """The stepping loop: one small host function per kernel, and the per-world controls.
 
-A step is: hash-grid build and neighbour-list check (a new list when a grain has moved past
-half the skin) -> contact forces (candidates, narrow phase, contact law, walls, gravity) ->
+A step is: neighbour-list check (a new list, from a hash grid or from every pair of rows, when
+a grain has moved past half the skin) -> contact forces (candidates, narrow phase, contact law, walls, gravity) ->
 integration -> end of step (wall reactions, platen, clocks). Each world has its own time step
 (its own grains set it), so batching worlds does not change any world's trajectory.
 """
@@ -127,6 +127,19 @@ def _checked_pair_parts(parts: int | None, point_ranges: int) -> int | None:
     return parts
 
 
+# On CUDA, up to this many rows the neighbour list is rebuilt by testing every pair of rows
+# (neighbours.build_neighbours_all_pairs), with no hash grid: the grid would be built at every
+# step, since its build cannot sit in a conditional graph node, for a rebuild every few tens of
+# steps. Above it, and on the CPU (where the grid is built only for a rebuild), the grid.
+ALL_PAIRS_ROWS = 8192
+ALL_PAIRS_TILE = 128  # rows each thread of the all-pairs search tests
+NEIGHBOUR_SEARCHES = ("grid", "all_pairs")
+
+
+def automatic_neighbour_search(device: str, capacity: int) -> str:
+    return "all_pairs" if wp.get_device(device).is_cuda and capacity <= ALL_PAIRS_ROWS else "grid"
+
+
 # Steps recorded in one graph. A check interval (100 steps) replays it several times: recording
 # costs about 10 us a launch on the host, with the GPU idle after a check that changed arrays
 # (the paper's cup under cProfile: 16 ms a recording of 100 steps, after 1,036 of its 2,480
@@ -140,7 +153,7 @@ class Simulation:
 
     def __init__(self, model: Model, data: Data, dt_safety: float = 0.2, graphs: bool = False,
                  neighbour_skin: float = NEIGHBOUR_SKIN, pair_parts: int | None = None, point_ranges: int | None = None,
-                 narrow_phase_precision: str = "float64"):
+                 narrow_phase_precision: str = "float64", neighbour_search: str | None = None):
         self.model = model
         self.data = data
         self.dt_safety = dt_safety
@@ -158,6 +171,10 @@ class Simulation:
         # On CUDA it is built every step, for a few percent: a recorded graph with the build in
         # a conditional node (wp.capture_if) failed to instantiate on an H100 ("invalid argument").
         self._grid_when_flagged = wp.get_device(model.device).is_cpu
+        if neighbour_search is not None and neighbour_search not in NEIGHBOUR_SEARCHES:
+            raise ValueError(f"neighbour_search must be one of {', '.join(NEIGHBOUR_SEARCHES)} or None (automatic), not {neighbour_search!r}")
+        self.fixed_neighbour_search = neighbour_search  # None: automatic_neighbour_search, set with the views
+        self.all_pairs_tile = ALL_PAIRS_TILE
         self._graphs: dict[tuple[int, int], object] = {}  # (steps, parity of the first) -> recording
         self.recordings = 0  # graphs recorded so far (a diagnostic: each costs a step's launches on the host)
         self._launches: dict[int, list] = {}  # parity of the step -> its recorded kernel launches
@@ -193,7 +210,8 @@ class Simulation:
         m, d = self.model, self.data
         key = (steps, d.step % 2)
         if key not in self._graphs:
-            d.grid.reserve(m.capacity, with_groups=True)  # no allocation while recording
+            if self.neighbour_search == "grid":
+                d.grid.reserve(m.capacity, with_groups=True)  # no allocation while recording
             with wp.ScopedCapture() as capture:
                 self._launch_steps(d.step, steps)
             self._graphs[key] = capture.graph
@@ -205,10 +223,11 @@ class Simulation:
         for k in range(first_step, first_step + n):
             launches = self._step_launches(k % 2)
             launches[0].launch()  # begin_step: flags a rebuild when a grain moved past half the skin
-            if self._grid_when_flagged:
-                wp.capture_if(d.neighbour_rebuild, self._build_grid)
-            else:
-                self._build_grid()
+            if self.neighbour_search == "grid":
+                if self._grid_when_flagged:
+                    wp.capture_if(d.neighbour_rebuild, self._build_grid)
+                else:
+                    self._build_grid()
             for launch in launches[1:]:
                 launch.launch()
 
@@ -224,7 +243,8 @@ class Simulation:
         if launches is None:
             m, d = self.model, self.data
             read, write = d.contacts[parity], d.contacts[1 - parity]
-            launches = [_begin_step_launch(m, d, write, self.neighbour_skin_m), *_neighbour_launches(m, d, self.neighbour_skin_m),
+            search = (self.neighbour_search, self.all_pairs_tile)
+            launches = [_begin_step_launch(m, d, write, self.neighbour_skin_m), *_neighbour_launches(m, d, self.neighbour_skin_m, *search),
                         *_contact_force_launches(m, d, read, write, self.point_ranges, self.pair_parts, self.narrow_phase_precision),
                         _integrate_launch(m, d), _end_step_launch(m, d)]
             self._launches[parity] = launches
@@ -477,6 +497,7 @@ class Simulation:
         if d.pair_list.size != slots_total // 2:
             d.pair_list = wp.zeros(slots_total // 2, dtype=wp.vec2i, device=self.model.device)
         self.pair_parts = self.fixed_pair_parts or automatic_pair_parts(self.model.device, self.model.n_grains, self.point_ranges)
+        self.neighbour_search = self.fixed_neighbour_search or automatic_neighbour_search(self.model.device, self.model.capacity)
         parts_size = d.pair_list.size * self.point_ranges if self.pair_parts > 1 else 0
         if d.contact_parts.size != parts_size:
             d.contact_parts = wp.zeros(parts_size, dtype=ContactPart, device=self.model.device)
@@ -488,6 +509,13 @@ class Simulation:
         self._cell = 2.0 * self.model.max_bound_radius
         self.neighbour_skin_m = self.neighbour_skin * self.model.max_bound_radius
         self._positions_changed()
+
+    def set_neighbour_search(self, search: str | None) -> None:
+        """``NEIGHBOUR_SEARCHES`` entry from now on (None: ``automatic_neighbour_search``); for benchmarks."""
+        if search is not None and search not in NEIGHBOUR_SEARCHES:
+            raise ValueError(f"neighbour_search must be one of {', '.join(NEIGHBOUR_SEARCHES)} or None (automatic), not {search!r}")
+        self.fixed_neighbour_search = search
+        self._refresh_views()
 
     def set_pair_parts(self, parts: int | None) -> None:
         """Threads per listed pair from now on (None: ``automatic_pair_parts``); for benchmarks."""
@@ -674,18 +702,22 @@ def _begin_step_launch(m: Model, d: Data, write, skin_m: float):
     )
 
 
-def _neighbour_launches(m: Model, d: Data, skin_m: float) -> list:
-    """The neighbour list's rebuild, each kernel a no-op unless a rebuild is flagged."""
+def _neighbour_launches(m: Model, d: Data, skin_m: float, search: str, tile_rows: int) -> list:
+    """The neighbour list's rebuild, from the hash grid or from every pair of rows
+    (``NEIGHBOUR_SEARCHES``; ``tile_rows`` rows a thread), each kernel a no-op unless a rebuild
+    is flagged."""
+    outputs = [d.neighbour_pairs, d.neighbour_fill, d.rebuild_pos, d.overflow]
+    if search == "grid":
+        build = wp.launch(neighbours.build_neighbours, dim=m.capacity, inputs=[m.grain_table, d.grid.id, m.max_bound_radius, skin_m,
+                          d.pos, d.neighbour_rebuild], outputs=outputs, record_cmd=True)
+    else:
+        tiles = -(-m.capacity // tile_rows)
+        build = wp.launch(neighbours.build_neighbours_all_pairs, dim=(m.capacity, tiles), inputs=[m.grain_table, skin_m, tile_rows,
+                          d.pos, d.neighbour_rebuild], outputs=outputs, record_cmd=True)
     return [
-        wp.launch(neighbours.clear_neighbours, dim=1, inputs=[d.neighbour_rebuild], outputs=[d.neighbour_count], record_cmd=True),
-        wp.launch(
-            neighbours.build_neighbours,
-            dim=m.capacity,
-            inputs=[m.grain_table, d.grid.id, m.max_bound_radius, skin_m, d.pos, d.neighbour_rebuild],
-            outputs=[d.neighbour_pairs, d.neighbour_count, d.rebuild_pos, d.overflow],
-            record_cmd=True,
-        ),
-        wp.launch(neighbours.end_rebuild, dim=1, inputs=[d.neighbour_rebuild, d.neighbour_builds], record_cmd=True),
+        build,
+        wp.launch(neighbours.end_rebuild, dim=1, inputs=[d.neighbour_rebuild, d.neighbour_fill, d.neighbour_builds],
+                  outputs=[d.neighbour_count], record_cmd=True),
     ]
 
 

@@ -205,6 +205,7 @@ class Data:
     contacts: list[ContactTable]  # [read, write], swapped every step
     neighbour_pairs: wp.array  # (lower, higher) grain index of the pairs within the skin at the last rebuild
     neighbour_count: wp.array  # [1] their number
+    neighbour_fill: wp.array  # [1] pairs listed so far by the rebuild in progress; 0 between rebuilds
     rebuild_pos: wp.array  # [grain] position at the last rebuild of the neighbour list, m
     neighbour_rebuild: wp.array  # [1] 1: rebuild the neighbour list before the next step's candidates
     neighbour_builds: wp.array  # [1] rebuilds so far (a diagnostic)
@@ -284,6 +285,7 @@ def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_wa
         contacts=[contact_table(cap, slots, device), contact_table(cap, slots, device)],
         neighbour_pairs=wp.zeros(cap * slots, dtype=wp.vec2i, device=device),
         neighbour_count=wp.zeros(1, dtype=wp.int32, device=device),
+        neighbour_fill=wp.zeros(1, dtype=wp.int32, device=device),
         rebuild_pos=wp.zeros(cap, dtype=vec3, device=device),
         neighbour_rebuild=wp.ones(1, dtype=wp.int32, device=device),
         neighbour_builds=wp.zeros(1, dtype=wp.int32, device=device),
