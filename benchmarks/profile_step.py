@@ -75,6 +75,7 @@ def main() -> None:
     p.add_argument("--pair-parts", type=int, nargs="+", default=[None], help="threads per pair, each profiled (default: automatic)")
     p.add_argument("--device", default="cuda")
     p.add_argument("--neighbour-search", nargs="+", default=[None], help="grid, all_pairs: each profiled (default: automatic)")
+    p.add_argument("--point-ranges", type=int, help="ranges of a pair's points (default: the device's; sets the arithmetic)")
     args = p.parse_args()
     wp.init()
     for parts, search in [(parts, search) for parts in args.pair_parts for search in args.neighbour_search]:
@@ -84,7 +85,10 @@ def main() -> None:
             sim = load_compaction(args.snapshot, args.device).sim
         else:
             sim = lattice_sim(args.grains, args.device)
-        if parts is not None:
+        if args.point_ranges is not None:
+            sim.point_ranges = args.point_ranges
+            sim.set_pair_parts(parts)  # sizes the parts' array for the ranges
+        elif parts is not None:
             sim.set_pair_parts(parts)
         if search is not None:
             sim.set_neighbour_search(search)
@@ -104,6 +108,7 @@ def main() -> None:
         if args.snapshot:
             facts = packing_facts(sim)
             facts["pair_parts"] = getattr(sim, "pair_parts", 1)  # code from before the split has one
+            facts["point_ranges"] = getattr(sim, "point_ranges", 1)
             facts["neighbour_search"] = getattr(sim, "neighbour_search", "grid")  # code from before all_pairs has the grid
             facts["launched_s_per_step"] = seconds_per_step(sim, 100, graphs=False)
             facts["replayed_s_per_step"] = seconds_per_step(sim, 100, graphs=True)
