@@ -173,7 +173,7 @@ class Compaction:
             self.breaker.prepare(sim)  # overlapped: the last check's cuts, while the device runs the steps just queued
             sim.ensure_contact_slots()
             rep = sim.report()
-            if any(s.phase == LOAD for s in states):
+            if any(s.phase == LOAD for s in states) or self.breaker.pending is not None:  # pending: to place, or drop
                 self.breaker.check(sim, worlds=[w for w, s in enumerate(states) if s.phase == LOAD])
             recorded = len(tables.curves)
             for w, (world, st) in enumerate(zip(worlds, states)):
