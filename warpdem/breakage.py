@@ -30,6 +30,7 @@ engine (paper Fig. 10), not as the recommended model.
 """
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -38,7 +39,7 @@ from manifold3d import Manifold
 
 from .scene import shape_rows
 from .shapes import Shape, principal_shape
-from .types import quat_to_matrix
+from .types import ShapeRows, quat_to_matrix
 
 REFERENCE_DIAMETER_M = 0.6e-3  # D0 of the paper
 
@@ -239,6 +240,15 @@ class CutChoice:
     def __len__(self) -> int:
         return len(self.rows)
 
+    def subset(self, keep: np.ndarray) -> CutChoice:
+        return CutChoice(*(getattr(self, f.name)[keep] for f in dataclasses.fields(self)))
+
+
+def _prepared(fragments: list) -> tuple[list, ShapeRows | None]:
+    """Fragments (a pair or None per chosen grain) with the shape-table rows of their shapes."""
+    new_shapes = [f.shape for pair in fragments if pair is not None for f in pair]
+    return fragments, (shape_rows(new_shapes) if new_shapes else None)
+
 
 class Breaker:
     """Host-side breaker: run between kernel launches every check interval.
@@ -262,7 +272,7 @@ class Breaker:
         self.damage = np.zeros(0)  # per-row static-fatigue damage omega in [0, 1)
         self.last_time = None  # sample time of each world at the previous check, s
         self.pending: CutChoice | None = None  # overlapped: chosen at the last check, not yet placed
-        self.prepared: list | None = None  # the pending grains' fragments (None where refused), once cut
+        self.prepared: tuple | None = None  # the pending grains' fragments and their shape rows, once cut
 
     def check(self, sim, worlds=None) -> list[BreakageEvent]:
         """Break every grain over its threshold in ``worlds`` (default: all); overlapped, place
@@ -352,16 +362,14 @@ class Breaker:
         direction_body = np.einsum("nji,nj->ni", rot, direction)
         return CutChoice(rows.astype(np.int64), point_body, direction_body, stress[rows], threshold[rows])
 
-    def _cut_geometry(self, m, choice: CutChoice) -> list:
+    def _cut_geometry(self, m, choice: CutChoice) -> tuple[list, ShapeRows | None]:
         """Each chosen grain's two fragments, or None where every plane tried made a sliver;
-        the fragments' shape tables are built here too, so that placing them only uploads."""
+        the fragments' shape rows are built here too, so that placing them only uploads."""
         g = m.grain_rows
-        fragments = [
+        return _prepared([
             self._cut_one(m.shapes[g.shape[row]], g.scale[row], choice.point_body[k], choice.direction_body[k], self.params[g.world[row]])
             for k, row in enumerate(choice.rows)
-        ]
-        new_shapes = [f.shape for pair in fragments if pair is not None for f in pair]
-        return fragments, (shape_rows(new_shapes) if new_shapes else None)
+        ])
 
     def _place_pending(self, sim, worlds) -> list[BreakageEvent]:
         """Overlapped: the fragments of the grains chosen at the last check, in the worlds still
@@ -372,11 +380,7 @@ class Breaker:
         if worlds is not None:
             keep = np.isin(sim.model.grain_rows.world[choice.rows], worlds)
             if not keep.all():
-                fragments, _ = prepared
-                kept = [f for f, k in zip(fragments, keep) if k]
-                choice = CutChoice(*(a[keep] for a in (choice.rows, choice.point_body, choice.direction_body, choice.stress_Pa, choice.threshold_Pa)))
-                new_shapes = [f.shape for pair in kept if pair is not None for f in pair]
-                prepared = kept, (shape_rows(new_shapes) if new_shapes else None)
+                choice, prepared = choice.subset(keep), _prepared([pair for pair, k in zip(prepared[0], keep) if k])
         events = self._place(sim, choice, prepared)
         self.events += events
         return events
@@ -401,6 +405,7 @@ class Breaker:
         parent_worlds = g.world[parents].copy()
         lineage = (g.original[parents].copy(), g.uid[parents].copy(), g.generation[parents] + 1)
         first, second = ([np.array([st[i][j] for st in states]) for i in range(4)] for j in (0, 1))
+        # one fragment takes its parent's row, the other is appended to the parent's world
         new_rows = np.empty(len(parents), dtype=np.int64)
         with sim.grain_changes():
             sim.replace_grains(parents, shape_ids[:, 0], 1.0, *first, lineage)
