@@ -1,8 +1,8 @@
 """The stepping loop: one small host function per kernel, and the per-world controls.
 
 A step is: neighbour-list check (a new list, from a hash grid or from every pair of rows, when
-a grain has moved past half the skin) -> contact forces (candidates, narrow phase, contact law, walls, gravity) ->
-integration -> end of step (wall reactions, platen, clocks). Each world has its own time step
+a grain has moved past half the skin) -> contact forces (candidates, narrow phase, contact law,
+walls, gravity) -> integration -> end of step (wall reactions, platen, clocks). Each world has its own time step
 (its own grains set it), so batching worlds does not change any world's trajectory.
 """
 from __future__ import annotations
@@ -140,6 +140,12 @@ def automatic_neighbour_search(device: str, capacity: int) -> str:
     return "all_pairs" if wp.get_device(device).is_cuda and capacity <= ALL_PAIRS_ROWS else "grid"
 
 
+def _checked_neighbour_search(search: str | None) -> str | None:
+    if search is not None and search not in NEIGHBOUR_SEARCHES:
+        raise ValueError(f"neighbour_search must be one of {', '.join(NEIGHBOUR_SEARCHES)} or None (automatic), not {search!r}")
+    return search
+
+
 # Steps recorded in one graph. A check interval (100 steps) replays it several times: recording
 # costs about 10 us a launch on the host, with the GPU idle after a check that changed arrays
 # (the paper's cup under cProfile: 16 ms a recording of 100 steps, after 1,036 of its 2,480
@@ -168,12 +174,11 @@ class Simulation:
         self.narrow_phase_precision = narrow_phase_precision
         # The hash grid is built only for a rebuild of the neighbour list on the CPU, where a
         # build costs a fifth of a small system's step (tiny cup with breakage: 42.8 -> 33.9 s).
-        # On CUDA it is built every step, for a few percent: a recorded graph with the build in
-        # a conditional node (wp.capture_if) failed to instantiate on an H100 ("invalid argument").
+        # On CUDA, where the rows are too many for the all-pairs search, it is built every step:
+        # a recorded graph with the build in a conditional node (wp.capture_if) failed to
+        # instantiate on an H100 and an H200 ("invalid argument").
         self._grid_when_flagged = wp.get_device(model.device).is_cpu
-        if neighbour_search is not None and neighbour_search not in NEIGHBOUR_SEARCHES:
-            raise ValueError(f"neighbour_search must be one of {', '.join(NEIGHBOUR_SEARCHES)} or None (automatic), not {neighbour_search!r}")
-        self.fixed_neighbour_search = neighbour_search  # None: automatic_neighbour_search, set with the views
+        self.fixed_neighbour_search = _checked_neighbour_search(neighbour_search)  # None: automatic, set with the views
         self.all_pairs_tile = ALL_PAIRS_TILE
         self._graphs: dict[tuple[int, int], object] = {}  # (steps, parity of the first) -> recording
         self.recordings = 0  # graphs recorded so far (a diagnostic: each costs a step's launches on the host)
@@ -243,8 +248,8 @@ class Simulation:
         if launches is None:
             m, d = self.model, self.data
             read, write = d.contacts[parity], d.contacts[1 - parity]
-            search = (self.neighbour_search, self.all_pairs_tile)
-            launches = [_begin_step_launch(m, d, write, self.neighbour_skin_m), *_neighbour_launches(m, d, self.neighbour_skin_m, *search),
+            neighbour_list = _neighbour_launches(m, d, self.neighbour_skin_m, self.neighbour_search, self.all_pairs_tile)
+            launches = [_begin_step_launch(m, d, write, self.neighbour_skin_m), *neighbour_list,
                         *_contact_force_launches(m, d, read, write, self.point_ranges, self.pair_parts, self.narrow_phase_precision),
                         _integrate_launch(m, d), _end_step_launch(m, d)]
             self._launches[parity] = launches
@@ -347,7 +352,8 @@ class Simulation:
         m.shapes.extend(shapes)
         rows = m.shape_rows
         starts = rows.used()
-        if rows.append(shape_rows(shapes) if rows_of_shapes is None else rows_of_shapes):  # the host rows grew: a new device table of their size
+        if rows.append(shape_rows(shapes) if rows_of_shapes is None else rows_of_shapes):
+            # the host rows grew: a new device table of their size
             m.shape_table = shape_table(rows, m.device)
             self._refresh_views()
         else:  # only the new rows travel, into the arrays the recordings hold
@@ -512,9 +518,7 @@ class Simulation:
 
     def set_neighbour_search(self, search: str | None) -> None:
         """``NEIGHBOUR_SEARCHES`` entry from now on (None: ``automatic_neighbour_search``); for benchmarks."""
-        if search is not None and search not in NEIGHBOUR_SEARCHES:
-            raise ValueError(f"neighbour_search must be one of {', '.join(NEIGHBOUR_SEARCHES)} or None (automatic), not {search!r}")
-        self.fixed_neighbour_search = search
+        self.fixed_neighbour_search = _checked_neighbour_search(search)
         self._refresh_views()
 
     def set_pair_parts(self, parts: int | None) -> None:
