@@ -13,7 +13,7 @@ thread per grain and a long serial loop over the cell's grains; the grid was reb
 
 A step launches ``begin_step`` (clears the candidate counts, flags a rebuild when a grain has
 moved past half the skin), the hash-grid build (see ``Simulation._launch_steps``), then
-``build_neighbours`` and ``end_rebuild``, which return at once unless the rebuild is flagged:
+``build_neighbours`` (or, with no grid, ``build_neighbours_all_pairs``) and ``end_rebuild``, which return at once unless the rebuild is flagged:
 they test the flag themselves, so a recorded graph needs no conditional node. The rebuild lists
 its pairs with a count of its own, which ``end_rebuild`` makes the list's and sets back to zero
 for the next: no kernel has to clear it first (at a few hundred grains every launch of a step
