@@ -374,8 +374,10 @@ class Breaker:
     def _place_pending(self, sim, worlds) -> list[BreakageEvent]:
         """Overlapped: the fragments of the grains chosen at the last check, in the worlds still
         breaking."""
-        self.prepare(sim)  # if the caller did not, before the steps
-        choice, prepared = self.pending, self.prepared
+        choice = self.pending
+        # cut now if the caller did not call prepare before the steps (then check's own clock
+        # counts it, not prepare_seconds: it ran between the steps, not alongside them)
+        prepared = self.prepared if self.prepared is not None else self._cut_geometry(sim.model, choice)
         self.pending = self.prepared = None
         if worlds is not None:
             keep = np.isin(sim.model.grain_rows.world[choice.rows], worlds)
