@@ -54,7 +54,7 @@ def lattice_sites(n_target: int, lattice: str) -> np.ndarray:
 
 
 def loose_lattice(n_target: int, device: str, spacing: float, diameter_m: float = 0.65e-3, seed: int = 0,
-                  lattice: str = "cubic", narrow_phase_precision: str = "float64") -> Simulation:
+                  lattice: str = "cubic", narrow_phase_precision: str | None = "float64") -> Simulation:
     pitch = spacing * diameter_m
     rng = np.random.default_rng(seed)
     sites = lattice_sites(n_target, lattice)
@@ -87,13 +87,15 @@ def main() -> None:
     p.add_argument("--max-steps", type=int, default=100000)
     p.add_argument("--max-wall-s", type=float, default=0.0, help="stop (and report) after this wall time, 0 = no limit")
     p.add_argument("--every", type=int, default=1000, help="steps between progress lines")
-    p.add_argument("--narrow-phase-precision", choices=("float64", "float32"), default="float64")
+    p.add_argument("--narrow-phase-precision", choices=("float64", "float32", "automatic"), default="float64",
+                   help="automatic: the Simulation's choice for the device (float32 on CUDA)")
     args = p.parse_args()
     wp.init()
     cuda = wp.get_device(args.device).is_cuda
     base = wp.get_mempool_used_mem_current(args.device) if cuda else 0
     start = time.perf_counter()
-    sim = loose_lattice(args.grains, args.device, args.spacing, lattice=args.lattice, narrow_phase_precision=args.narrow_phase_precision)
+    sim = loose_lattice(args.grains, args.device, args.spacing, lattice=args.lattice,
+                        narrow_phase_precision=None if args.narrow_phase_precision == "automatic" else args.narrow_phase_precision)
     target = args.target_MPa * 1e6
     sim.set_platen(0, velocity_m_s=-args.platen_speed)
     reached = False
@@ -116,7 +118,7 @@ def main() -> None:
     result = {
         "device": wp.get_device(args.device).name,
         "grains": n,
-        "narrow_phase_precision": args.narrow_phase_precision,
+        "narrow_phase_precision": sim.narrow_phase_precision,
         "steps": sim.data.step,
         "wall_s": time.perf_counter() - start,
         "target_reached": reached,

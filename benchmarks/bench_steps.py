@@ -151,8 +151,9 @@ def main() -> None:
     p.add_argument("--sizes", type=int, nargs="+", default=[1000, 8000])
     p.add_argument("--steps", type=int, default=0, help="steps to time (default: about 2e6 grain-steps, 20..500)")
     p.add_argument("--pair-parts", type=int, nargs="+", default=[None], help="threads per pair to time (default: automatic)")
-    p.add_argument("--narrow-phase-precision", nargs="+", default=[None], choices=["float64", "float32"],
-                   help="precisions of the narrow phase to time (default: the Simulation's, float64)")
+    p.add_argument("--narrow-phase-precision", nargs="+", default=["float64"], choices=["float64", "float32"],
+                   help="precisions of the narrow phase to time (default float64, the precision of the figures before CUDA's default"
+                        " became float32)")
     p.add_argument("--order", nargs="+", default=["lattice"], choices=["lattice", "shuffled"],
                    help="row orders to time: lattice order, or shuffled (neighbours far apart in memory)")
     p.add_argument("--grid-build", nargs="+", default=[None], choices=["every_step", "flagged"],

@@ -17,7 +17,8 @@
 # loaded_packing: bench_loaded_packing.py, GRAINS (1e6) grains on a LATTICE (fcc) loaded to 10 MPa at SPEED, capped by WALL.
 # cup_paper, groups_AB: the paper's cup with breakage alone, and groups A and B as one state
 #   (PROFILE=1: under cProfile, the pstats file $OUT/host.pstats).
-# PRECISION=float32: the narrow phase in float32 in cup_paper, groups_AB and loaded_packing ([run] narrow_phase_precision).
+# PRECISION=float64 or float32: the narrow phase's precision in cup_paper, groups_AB and loaded_packing
+# ([run] narrow_phase_precision; default automatic, which is float32 on CUDA).
 # OVERLAP=true: cup_paper and groups_AB cut while the card steps ([run] breaker_overlap).
 # Groups A and B run with the CI cup's quasi-static scalings (density x100, deposition under 20 g),
 # given as overrides so the scenario files stay the paper's; run.json records them.
@@ -34,7 +35,7 @@ cd /tmp/pkg  # so that /tmp/pkg/warpdem, not the checkout's, is imported
 timed=(python3 "$repo/benchmarks/run_timed.py")
 if [ -n "${PROFILE:-}" ]; then timed=(python3 -m cProfile -o "$OUT/host.pstats" "$repo/benchmarks/run_timed.py"); fi
 scaled=(--set loading.density_scale=100 --set deposition.gravity_scale=20 --set deposition.rest_velocity_m_s=0.01)
-precision=${PRECISION:-float64}
+precision=${PRECISION:-automatic}
 run_options=(--set "run.narrow_phase_precision=\"$precision\"" --set "run.breaker_overlap=${OVERLAP:-false}")
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 for job in "$@"; do

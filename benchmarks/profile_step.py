@@ -76,6 +76,8 @@ def main() -> None:
     p.add_argument("--device", default="cuda")
     p.add_argument("--neighbour-search", nargs="+", default=[None], help="grid, all_pairs: each profiled (default: automatic)")
     p.add_argument("--point-ranges", type=int, help="ranges of a pair's points (default: the device's; sets the arithmetic)")
+    p.add_argument("--narrow-phase-precision", default="float64", choices=["float64", "float32", "automatic"],
+                   help="precision of the narrow phase (default float64, as code from before the automatic choice runs)")
     args = p.parse_args()
     wp.init()
     for parts, search in [(parts, search) for parts in args.pair_parts for search in args.neighbour_search]:
@@ -92,6 +94,8 @@ def main() -> None:
             sim.set_pair_parts(parts)
         if search is not None:
             sim.set_neighbour_search(search)
+        if hasattr(sim, "set_narrow_phase_precision"):  # code from before it runs float64 unless its scenario says otherwise
+            sim.set_narrow_phase_precision(None if args.narrow_phase_precision == "automatic" else args.narrow_phase_precision)
         sim.graphs = False
         sim.step(5)  # compile and warm up
         wp.synchronize()
@@ -110,6 +114,7 @@ def main() -> None:
             facts["pair_parts"] = getattr(sim, "pair_parts", 1)  # code from before the split has one
             facts["point_ranges"] = getattr(sim, "point_ranges", 1)
             facts["neighbour_search"] = getattr(sim, "neighbour_search", "grid")  # code from before all_pairs has the grid
+            facts["narrow_phase_precision"] = getattr(sim, "narrow_phase_precision", "float64")
             facts["launched_s_per_step"] = seconds_per_step(sim, 100, graphs=False)
             facts["replayed_s_per_step"] = seconds_per_step(sim, 100, graphs=True)
             if hasattr(sim, "neighbour_builds"):  # code from before the neighbour list has none

@@ -8,7 +8,7 @@ from helpers import make_sim
 from warpdem.kernels import forces
 from warpdem.packing import random_orientations
 from warpdem.shapes import sand_grain_shape
-from warpdem.simulation import Simulation, automatic_pair_parts, default_point_ranges
+from warpdem.simulation import Simulation, automatic_narrow_phase_precision, automatic_pair_parts, default_point_ranges
 
 DEVICES = ["cpu"] + (["cuda:0"] if wp.get_cuda_device_count() > 0 else [])
 
@@ -56,8 +56,12 @@ def test_pair_parts_must_divide_the_point_ranges():
 
 
 def test_the_narrow_phase_precision_is_float64_or_float32():
-    with pytest.raises(ValueError, match="narrow_phase_precision must be one of float64, float32, not 'float16'"):
+    with pytest.raises(ValueError, match="narrow_phase_precision must be one of float64, float32 or None \\(automatic\\), not 'float16'"):
         _pressed_cluster(1, "cpu", precision="float16")
+    assert automatic_narrow_phase_precision("cpu") == "float64"
+    if "cuda:0" in DEVICES:
+        assert automatic_narrow_phase_precision("cuda:0") == "float32"
+    assert _pressed_cluster(1, "cpu", precision=None).narrow_phase_precision == "float64"
 
 
 def test_the_cpu_takes_a_pair_in_one_thread_and_one_loop():

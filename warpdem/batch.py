@@ -61,7 +61,8 @@ def run_batch(scenario: Scenario, worlds, device: str, deposits: DepositCache | 
     result = run_scenario(dataclasses.replace(scenario, worlds=list(worlds)), device=device, out_dir=out_dir, deposits=deposits)
     result.simulation = None  # device arrays stay on the worker
     facts = {"worlds": [w.name for w in worlds], "worker": _worker_name(), "device": device, "host": platform.node(),
-             "wall_time_s": time.perf_counter() - started, "steps": result.info["steps"], "out_dir": None if out_dir is None else str(out_dir)}
+             "wall_time_s": time.perf_counter() - started, "steps": result.info["steps"],
+             "narrow_phase_precision": result.info["narrow_phase_precision"], "out_dir": None if out_dir is None else str(out_dir)}
     return result, deposits, facts
 
 

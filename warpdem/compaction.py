@@ -201,6 +201,7 @@ class Compaction:
             "breaker_wall_time_s": breaker.seconds,
             "breaker_overlapped_s": breaker.prepare_seconds,  # of it, cutting while the device stepped (breaker_overlap)
             "neighbour_builds": sim.neighbour_builds(),  # of this Simulation (a resumed run counts from its snapshot)
+            "narrow_phase_precision": sim.narrow_phase_precision,  # as resolved for the device ([run] narrow_phase_precision)
             "graph_recordings": sim.recordings,  # of this Simulation's run; 0 with [run] graphs off
             "dt_s": [float(x) for x in sim.dt],
             "worlds": [

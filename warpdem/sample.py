@@ -113,4 +113,5 @@ def build_simulation(scenario: Scenario, device: str | None = None) -> Simulatio
     model, data = builder.finalize(device, contact_slots=scenario.run.contact_slots)
     graphs = scenario.run.graphs == "all" or (scenario.run.graphs == "cpu" and model.device == "cpu")
     return Simulation(model, data, scenario.run.dt_safety, graphs=graphs, neighbour_skin=scenario.run.neighbour_skin,
-                      narrow_phase_precision=scenario.run.narrow_phase_precision)
+                      narrow_phase_precision=None if scenario.run.narrow_phase_precision == "automatic"
+                      else scenario.run.narrow_phase_precision)

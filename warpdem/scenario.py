@@ -62,10 +62,11 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "breaker_overlap": Field(bool, False, doc="cut the grains chosen at a check while the device runs the next interval, and put their"
                                  " fragments in place at the next check, one interval later: on CUDA the cut geometry then costs no wall time;"
                                  " it changes when a grain breaks, not how (benchmarks/RESULTS.md gives the curves' spread)"),
-        "narrow_phase_precision": Field(str, "float64", choices=("float64", "float32"),
+        "narrow_phase_precision": Field(str, "automatic", choices=("automatic", "float64", "float32"),
                                         doc="precision of the sample points' tests against the other grain's planes, in the pair's body frames"
                                             " (float32: depths to about 1e-7 of a grain's size, half the registers on a GPU); the state and"
-                                            " the contact law stay float64"),
+                                            " the contact law stay float64. automatic: float32 on CUDA (the paper's cup 16 % shorter on an"
+                                            " H200, curves within 0.25 points of porosity), float64 on the CPU"),
     },
     "container": {
         "kind": Field(str, "cylinder", choices=("cylinder", "box")),

@@ -140,6 +140,20 @@ def automatic_neighbour_search(device: str, capacity: int) -> str:
     return "all_pairs" if wp.get_device(device).is_cuda and capacity <= ALL_PAIRS_ROWS else "grid"
 
 
+# On CUDA the points are tested against the planes in float32 unless told otherwise: on an H200
+# the paper's cup ran to 40 MPa in 84.4 s against 100.3 s in float64, and 12 realisations a side
+# of the CI cup gave curves within 0.25 points of porosity (benchmarks/RESULTS.md, "The narrow
+# phase in float32"). The CPU keeps float64, where both cost the same.
+def automatic_narrow_phase_precision(device: str) -> str:
+    return "float32" if wp.get_device(device).is_cuda else "float64"
+
+
+def _checked_precision(precision: str | None) -> str | None:
+    if precision is not None and precision not in forces.NARROW_PHASE_ARRAYS:
+        raise ValueError(f"narrow_phase_precision must be one of {', '.join(forces.NARROW_PHASE_ARRAYS)} or None (automatic), not {precision!r}")
+    return precision
+
+
 def _checked_neighbour_search(search: str | None) -> str | None:
     if search is not None and search not in NEIGHBOUR_SEARCHES:
         raise ValueError(f"neighbour_search must be one of {', '.join(NEIGHBOUR_SEARCHES)} or None (automatic), not {search!r}")
@@ -159,7 +173,7 @@ class Simulation:
 
     def __init__(self, model: Model, data: Data, dt_safety: float = 0.2, graphs: bool = False,
                  neighbour_skin: float = NEIGHBOUR_SKIN, pair_parts: int | None = None, point_ranges: int | None = None,
-                 narrow_phase_precision: str = "float64", neighbour_search: str | None = None):
+                 narrow_phase_precision: str | None = None, neighbour_search: str | None = None):
         self.model = model
         self.data = data
         self.dt_safety = dt_safety
@@ -167,11 +181,9 @@ class Simulation:
         self.neighbour_skin = neighbour_skin  # fraction of the largest bounding radius; 0 rebuilds at every move
         self.point_ranges = point_ranges or default_point_ranges(model.device)  # of a pair's points; sets the arithmetic
         self.fixed_pair_parts = _checked_pair_parts(pair_parts, self.point_ranges)  # threads per pair; None: automatic
-        if narrow_phase_precision not in forces.NARROW_PHASE_ARRAYS:
-            raise ValueError(f"narrow_phase_precision must be one of {', '.join(forces.NARROW_PHASE_ARRAYS)}, not {narrow_phase_precision!r}")
         # The precision of the points' tests against the planes (float32: rounded to about 1e-7 of
         # a grain's size, for half the registers on a GPU); the state and contact law stay float64.
-        self.narrow_phase_precision = narrow_phase_precision
+        self.narrow_phase_precision = _checked_precision(narrow_phase_precision) or automatic_narrow_phase_precision(model.device)
         # The hash grid is built only for a rebuild of the neighbour list on the CPU, where a
         # build costs a fifth of a small system's step (tiny cup with breakage: 42.8 -> 33.9 s).
         # On CUDA, where the rows are too many for the all-pairs search, it is built every step:
@@ -526,6 +538,11 @@ class Simulation:
         self.fixed_pair_parts = _checked_pair_parts(parts, self.point_ranges)
         self._refresh_views()
 
+    def set_narrow_phase_precision(self, precision: str | None) -> None:
+        """``forces.NARROW_PHASE_ARRAYS`` entry from now on (None: ``automatic_narrow_phase_precision``); for benchmarks."""
+        self.narrow_phase_precision = _checked_precision(precision) or automatic_narrow_phase_precision(self.model.device)
+        self._refresh_views()
+
     def _positions_changed(self) -> None:
         """Grains were moved, added or replaced from the host: the next step lists neighbours anew."""
         self.data.neighbour_rebuild.fill_(1)
@@ -811,4 +828,5 @@ def _end_step_launch(m: Model, d: Data):
     )
 
 
-__all__ = ["Simulation", "IntervalReport", "WorldGrainState", "stable_time_step", "BOTTOM_WALL", "PLATEN_WALL"]
+__all__ = ["Simulation", "IntervalReport", "WorldGrainState", "stable_time_step", "automatic_narrow_phase_precision", "BOTTOM_WALL",
+           "PLATEN_WALL"]
