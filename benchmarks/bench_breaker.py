@@ -25,12 +25,14 @@ from warpdem.breakage import Breaker, BreakageParams
 
 def cut_rows(breaker: Breaker, sim, rows: np.ndarray, seconds: dict | None = None) -> int:
     """Cut ``rows`` in one check (as ``Breaker.check`` does for grains over their threshold);
-    ``seconds`` adds the time of the cut geometry ("cut": what ``[run] breaker_overlap`` runs
-    alongside the steps) and of placing the fragments ("place": uploads, grain table)."""
+    ``seconds`` adds the time of the cut geometry and of registering the fragments' shapes
+    where the shape table has room ("cut": what ``[run] breaker_overlap`` runs alongside the
+    steps) and of placing the fragments ("place": uploads, grain table, a larger shape table)."""
     n = sim.model.n_grains
     start = time.perf_counter()
     choice = breaker._choose(sim, rows, np.ones(n), np.ones(n))
     prepared = breaker._cut_geometry(sim.model, choice)
+    prepared.register(sim, new_table=False)
     cut_done = time.perf_counter()
     events = breaker._place(sim, choice, prepared)
     wp.synchronize_device(sim.model.device)

@@ -1,24 +1,32 @@
-"""New bodies put into grain rows between steps (breakage puts a fragment in its parent's row).
+"""New bodies put into grain rows between steps (breakage puts a fragment in its parent's row
+and appends the other).
 
-The host uploads only the new bodies' rows and state; these kernels scatter them into the state
-arrays and drop the contact histories that involve them. Why not a host copy of each array: on
-a GPU every copy to the host and back waits for the device, and a check's replacements made 28
-of them (4.4 ms a check with cuts in the paper's cup on an H100, ninth session).
+The host uploads the new bodies' rows, state and grain-table columns in two arrays; these
+kernels scatter them into the state arrays and the grain table and drop the contact histories
+that involve them. Why so few uploads: on a GPU each costs tens of microseconds of host time,
+and a check's cuts made about 40 of them (the grain table's columns, each body array, the
+appended rows; 4.3 of the paper's cup's 29.8 profiled breaker seconds on an H200, twelfth
+session).
 """
 import warp as wp
 
 from .precision import quat, scalar, vec3
+from .tables import GrainTable
+
+
+# Columns of put_grains' inputs. ids_in: the row, then the grain-table integers; values_in: the
+# body's state, then the grain-table reals (GrainTable's SI units).
+PUT_IDS = 4  # row, world, shape, 1 if the body replaces one (the others' contacts with it are dropped)
+PUT_VALUES = 23  # pos 3, quat 4 (x, y, z, w), vel 3, omega 3, angular momentum 3, scale, mass, inertia 3, bound radius, equivalent radius
 
 
 @wp.kernel
-def put_bodies(
+def put_grains(
     # Data in:
-    rows_in: wp.array(dtype=wp.int32),  # [body] row that takes it
-    pos_in: wp.array(dtype=vec3),  # [body]
-    quat_in: wp.array(dtype=quat),
-    vel_in: wp.array(dtype=vec3),
-    omega_in: wp.array(dtype=vec3),
-    angular_momentum_in: wp.array(dtype=vec3),
+    ids_in: wp.array2d(dtype=wp.int32),  # [body, PUT_IDS]
+    values_in: wp.array2d(dtype=scalar),  # [body, PUT_VALUES]
+    # Model out:
+    grains: GrainTable,  # [row] its columns
     # Data out:
     pos_out: wp.array(dtype=vec3),  # [row]
     quat_out: wp.array(dtype=quat),
@@ -27,34 +35,39 @@ def put_bodies(
     angular_momentum_out: wp.array(dtype=vec3),
     wall_shear_out: wp.array2d(dtype=vec3),  # [row, wall]: a new body starts without wall history
     wall_roll_out: wp.array2d(dtype=vec3),
+    count_a_out: wp.array(dtype=wp.int32),  # [row] both contact tables: a new body starts without contacts
+    count_b_out: wp.array(dtype=wp.int32),
+    replaced_out: wp.array(dtype=wp.int32),  # [row] 1 where a body replaced one (forget_contacts reads it)
 ):
     t = wp.tid()
-    i = rows_in[t]
-    pos_out[i] = pos_in[t]
-    quat_out[i] = quat_in[t]
-    vel_out[i] = vel_in[t]
-    omega_out[i] = omega_in[t]
-    angular_momentum_out[i] = angular_momentum_in[t]
+    i = ids_in[t, 0]
+    v = values_in
+    pos_out[i] = vec3(v[t, 0], v[t, 1], v[t, 2])
+    quat_out[i] = quat(v[t, 3], v[t, 4], v[t, 5], v[t, 6])
+    vel_out[i] = vec3(v[t, 7], v[t, 8], v[t, 9])
+    omega_out[i] = vec3(v[t, 10], v[t, 11], v[t, 12])
+    angular_momentum_out[i] = vec3(v[t, 13], v[t, 14], v[t, 15])
+    grains.world[i] = ids_in[t, 1]
+    grains.shape[i] = ids_in[t, 2]
+    grains.scale[i] = v[t, 16]
+    grains.mass[i] = v[t, 17]
+    grains.inertia[i] = vec3(v[t, 18], v[t, 19], v[t, 20])
+    grains.bound_radius[i] = v[t, 21]
+    grains.equiv_radius[i] = v[t, 22]
     zero = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
     for w in range(wall_shear_out.shape[1]):
         wall_shear_out[i, w] = zero
         wall_roll_out[i, w] = zero
-
-
-@wp.kernel
-def mark_rows(
-    # Data in:
-    rows_in: wp.array(dtype=wp.int32),
-    # Data out:
-    marked_out: wp.array(dtype=wp.int32),  # [row] 1 where a row of rows_in
-):
-    marked_out[rows_in[wp.tid()]] = 1
+    count_a_out[i] = 0
+    count_b_out[i] = 0
+    if ids_in[t, 3] != 0:
+        replaced_out[i] = 1
 
 
 @wp.kernel
 def forget_contacts(
     # Data in:
-    replaced_in: wp.array(dtype=wp.int32),  # [row] 1 where a new body was put (mark_rows)
+    replaced_in: wp.array(dtype=wp.int32),  # [row] 1 where a new body replaced one (put_grains)
     # Data in and out:
     partner: wp.array2d(dtype=wp.int32),  # a contact table's [row, slot]
     partner_count: wp.array(dtype=wp.int32),

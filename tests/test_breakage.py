@@ -54,25 +54,31 @@ def test_volume_and_mass_conserved_through_many_cuts(rng):
 
 def test_cut_of_moving_spinning_grain_conserves_momentum(rng):
     """Linear and angular momentum (about the origin) of the fragments equal the parent's to
-    1e-12 relative."""
+    1e-12 relative, for each of two parents placed in one call."""
     shape = sphere_shape(1).scaled_to_diameter(D)
-    pos, vel, omega = np.array([1e-3, -2e-3, 3e-3]), np.array([0.02, -0.01, 0.05]), np.array([300.0, -120.0, 80.0])
-    quat = np.array([0.3, -0.2, 0.5, 0.7])
-    quat /= np.linalg.norm(quat)
-    rot = quat_to_matrix(quat[None])[0]
+    pos = np.array([[1e-3, -2e-3, 3e-3], [-4e-3, 1e-3, 2e-3]])
+    vel = np.array([[0.02, -0.01, 0.05], [-0.03, 0.04, 0.01]])
+    omega = np.array([[300.0, -120.0, 80.0], [-50.0, 200.0, 10.0]])
+    quat = np.array([[0.3, -0.2, 0.5, 0.7], [-0.6, 0.1, 0.2, 0.4]])
+    quat /= np.linalg.norm(quat, axis=1, keepdims=True)
+    pairs = [cut(shape, 1.0, np.array([0.05e-3, 0.02e-3, -0.03e-3]), np.array([0.2, 0.9, 0.3]), 0.1e-3),
+             cut(shape, 1.0, np.array([-0.04e-3, 0.01e-3, 0.06e-3]), np.array([0.7, -0.1, 0.5]), 0.1e-3)]
+    first, second = fragment_states(pos, quat, vel, omega, pairs)
     m = RHO * shape.volume
-    L_parent = rot @ np.diag(RHO * shape.inertia) @ rot.T @ omega + m * np.cross(pos, vel)
-    fragments = cut(shape, 1.0, np.array([0.05e-3, 0.02e-3, -0.03e-3]), np.array([0.2, 0.9, 0.3]), 0.1e-3)
-    p_pos, p_quat, p_vel, p_omega, masses, inertias = fragment_states(pos, quat, vel, omega, list(fragments), RHO)
-    assert masses.sum() == pytest.approx(m, rel=1e-12)
-    np.testing.assert_allclose((masses[:, None] * p_vel).sum(axis=0), m * vel, rtol=1e-12)
-    L = np.zeros(3)
-    for c, q, v, w, mf, inert in zip(p_pos, p_quat, p_vel, p_omega, masses, inertias):
-        r = quat_to_matrix(q[None])[0]
-        L += r @ np.diag(inert) @ r.T @ w + mf * np.cross(c, v)
-    np.testing.assert_allclose(L, L_parent, rtol=1e-12, atol=1e-12 * np.linalg.norm(L_parent))
-    # the fragments fill the parent: their centroids are the parent's, mass-weighted
-    np.testing.assert_allclose((masses[:, None] * p_pos).sum(axis=0) / m, pos, rtol=0, atol=1e-15)
+    for k, pair in enumerate(pairs):
+        rot = quat_to_matrix(quat[k][None])[0]
+        L_parent = rot @ np.diag(RHO * shape.inertia) @ rot.T @ omega[k] + m * np.cross(pos[k], vel[k])
+        masses = np.array([RHO * f.shape.volume for f in pair])
+        p_pos, p_quat, p_vel, p_omega = (np.array([first[i][k], second[i][k]]) for i in range(4))
+        assert masses.sum() == pytest.approx(m, rel=1e-12)
+        np.testing.assert_allclose((masses[:, None] * p_vel).sum(axis=0), m * vel[k], rtol=1e-12)
+        L = np.zeros(3)
+        for c, q, v, w, f in zip(p_pos, p_quat, p_vel, p_omega, pair):
+            r = quat_to_matrix(q[None])[0]
+            L += r @ np.diag(RHO * f.shape.inertia) @ r.T @ w + RHO * f.shape.volume * np.cross(c, v)
+        np.testing.assert_allclose(L, L_parent, rtol=1e-12, atol=1e-12 * np.linalg.norm(L_parent))
+        # the fragments fill the parent: their centroids are the parent's, mass-weighted
+        np.testing.assert_allclose((masses[:, None] * p_pos).sum(axis=0) / m, pos[k], rtol=0, atol=1e-15)
 
 
 def test_slivers_and_missed_planes_are_refused():
@@ -131,7 +137,8 @@ def test_overlapped_breaker_places_the_same_cut_one_check_later_at_the_grains_po
     place the fragments the inline breaker makes at once (same seed: same plane in the body
     frame, the same volumes bitwise), at its pose and motion then: mass and linear momentum of
     the parent to 1e-12, the fragments' centroid at its centre. The fragments, which carry
-    their parent's forces until the next steps, are not chosen at the check that placed them."""
+    their parent's forces until the next steps, are not chosen at the check that placed them.
+    The fragments' shapes are registered while the steps run, where the shape table has room."""
     from warpdem.breakage import Breaker, BreakageParams
 
     params = [BreakageParams(enabled=True, sigma_lim0_Pa=1.0)]
@@ -139,10 +146,12 @@ def test_overlapped_breaker_places_the_same_cut_one_check_later_at_the_grains_po
     chosen_at = inline_sim.positions()[0]
     assert len(Breaker(params, seed=4).check(inline_sim)) == 1
     sim = _spinning_grain_on_the_plate()
+    sim.add_shapes([sphere_shape(2)] * 3)  # the table grows, and has room for two more shapes after it
     breaker = Breaker(params, seed=4, overlapped=True)
     assert breaker.check(sim) == [] and sim.model.n_grains == 1 and len(breaker.pending) == 1
     sim.step(20)
     breaker.prepare(sim)
+    assert breaker.prepared.shape_ids.tolist() == [[4, 5]] and len(sim.model.shapes) == 6
     pos, vel = sim.positions()[0], sim.velocities()[0]
     mass = sim.model.grain_rows.mass[0]
     events = breaker.check(sim)
@@ -164,4 +173,19 @@ def test_overlapped_cuts_of_a_world_that_stopped_breaking_are_dropped():
     sim = _spinning_grain_on_the_plate()
     breaker = Breaker([BreakageParams(enabled=True, sigma_lim0_Pa=1.0)], overlapped=True)
     breaker.check(sim)
+    breaker.prepare(sim)  # no room in the shape table: registered only if placed
+    assert breaker.prepared.shape_ids is None
     assert breaker.check(sim, worlds=[]) == [] and breaker.pending is None and sim.model.n_grains == 1
+    assert len(sim.model.shapes) == 1
+
+
+def test_a_subset_of_prepared_cuts_keeps_their_registered_shapes():
+    from warpdem.breakage import PreparedCuts
+
+    pair_a, pair_b = cut(sphere_shape(1), 1.0, np.zeros(3), np.array([0.0, 0.0, 1.0]), 0.1), cut(
+        sphere_shape(1), 1.0, np.zeros(3), np.array([1.0, 0.0, 0.0]), 0.1)
+    registered = PreparedCuts([pair_a, None, pair_b], None, np.array([[5, 6], [7, 8]]))
+    kept = registered.subset(np.array([False, True, True]))
+    assert kept.fragments == [None, pair_b] and kept.shape_ids.tolist() == [[7, 8]]
+    fresh = PreparedCuts.of([pair_a, None, pair_b]).subset(np.array([True, True, False]))
+    assert fresh.shape_ids is None and fresh.shape_rows.shapes == 2

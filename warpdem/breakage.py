@@ -145,21 +145,23 @@ def plane_normal_containing(direction: np.ndarray, rng: np.random.Generator) -> 
     return n / np.linalg.norm(n)
 
 
-def fragment_states(pos, quat, vel, omega, fragments: list[Fragment], density: float):
-    """World-frame state of fragments of a parent at ``pos``, ``quat`` (x, y, z, w) moving at
-    ``vel`` and ``omega``: (positions, quaternions, velocities, omegas, masses, inertias).
+def fragment_states(pos, quat, vel, omega, pairs: list[tuple[Fragment, Fragment]]):
+    """World-frame states of the fragment pairs of parents at ``pos`` (P, 3), ``quat`` (P, 4) as
+    (x, y, z, w), moving at ``vel`` and ``omega`` (P, 3): for the first fragments and for the
+    second, (positions, quaternions, velocities, omegas), each (P, 3) or (P, 4).
 
-    Every fragment moves with the parent's rigid motion: v = v_parent + omega x (c - x_parent),
+    Every fragment moves with its parent's rigid motion: v = v_parent + omega x (c - x_parent),
     same omega; with exact centroids and inertias this conserves linear and angular momentum.
     """
-    rot = quat_to_matrix(np.asarray(quat, dtype=np.float64)[None])[0]
-    out_pos = np.array([pos + rot @ f.centroid for f in fragments])
-    out_quat = matrix_to_quat(np.array([rot @ f.axes for f in fragments]))  # one scipy call: each costs 0.15 ms
-    out_vel = vel + np.cross(omega, out_pos - pos)
-    out_omega = np.tile(np.asarray(omega, dtype=np.float64), (len(fragments), 1))
-    masses = np.array([density * f.shape.volume for f in fragments])
-    inertias = np.array([density * f.shape.inertia for f in fragments])
-    return out_pos, out_quat, out_vel, out_omega, masses, inertias
+    rot = quat_to_matrix(np.asarray(quat, dtype=np.float64).reshape(-1, 4))
+    frags = [f for pair in pairs for f in pair]
+    parent = np.repeat(np.arange(len(pairs)), 2)
+    out_pos = np.array([pos[k] + rot[k] @ f.centroid for k, f in zip(parent, frags)]).reshape(-1, 3)
+    # one scipy call for every fragment of the check: each call costs about 0.15 ms
+    out_quat = matrix_to_quat(np.array([rot[k] @ f.axes for k, f in zip(parent, frags)]).reshape(-1, 3, 3))
+    out_vel = np.array([vel[k] + np.cross(omega[k], p - pos[k]) for k, p in zip(parent, out_pos)]).reshape(-1, 3)
+    out_omega = np.asarray(omega, dtype=np.float64)[parent].reshape(-1, 3)
+    return tuple(tuple(a[j::2] for a in (out_pos, out_quat, out_vel, out_omega)) for j in (0, 1))
 
 
 def matrix_to_quat(r: np.ndarray) -> np.ndarray:
@@ -244,10 +246,39 @@ class CutChoice:
         return CutChoice(*(getattr(self, f.name)[keep] for f in dataclasses.fields(self)))
 
 
-def _prepared(fragments: list) -> tuple[list, ShapeRows | None]:
-    """Fragments (a pair or None per chosen grain) with the shape-table rows of their shapes."""
-    new_shapes = [f.shape for pair in fragments if pair is not None for f in pair]
-    return fragments, (shape_rows(new_shapes) if new_shapes else None)
+@dataclass
+class PreparedCuts:
+    """The chosen grains' fragments, ready to be placed: a pair or None (every plane tried made
+    a sliver) per grain, the shape-table rows of their shapes, and the shapes' indices once
+    registered with the Simulation (``Breaker.prepare`` does it where the device table has room)."""
+
+    fragments: list
+    shape_rows: ShapeRows | None  # of the pairs' shapes, pair by pair; None where there is none
+    shape_ids: np.ndarray | None = None  # (pairs, 2) once registered
+
+    @staticmethod
+    def of(fragments: list) -> PreparedCuts:
+        shapes = [f.shape for pair in fragments if pair is not None for f in pair]
+        return PreparedCuts(fragments, shape_rows(shapes) if shapes else None)
+
+    def pairs(self) -> list:
+        return [pair for pair in self.fragments if pair is not None]
+
+    def register(self, sim, new_table: bool) -> None:
+        """Register the fragments' shapes with ``sim`` (see ``Simulation.add_shapes``), if not yet."""
+        if self.shape_ids is not None or self.shape_rows is None:
+            return
+        ids = sim.add_shapes([f.shape for pair in self.pairs() for f in pair], self.shape_rows, new_table=new_table)
+        if ids is not None:
+            self.shape_ids = np.array(ids).reshape(-1, 2)
+
+    def subset(self, keep: np.ndarray) -> PreparedCuts:
+        """The cuts of the grains where ``keep`` (one flag a chosen grain)."""
+        fragments = [pair for pair, k in zip(self.fragments, keep) if k]
+        if self.shape_ids is None:
+            return PreparedCuts.of(fragments)
+        made = np.array([pair is not None for pair in self.fragments], dtype=bool)
+        return PreparedCuts(fragments, None, self.shape_ids[keep[made]])
 
 
 class Breaker:
@@ -272,7 +303,7 @@ class Breaker:
         self.damage = np.zeros(0)  # per-row static-fatigue damage omega in [0, 1)
         self.last_time = None  # sample time of each world at the previous check, s
         self.pending: CutChoice | None = None  # overlapped: chosen at the last check, not yet placed
-        self.prepared: tuple | None = None  # the pending grains' fragments and their shape rows, once cut
+        self.prepared: PreparedCuts | None = None  # the pending grains' fragments, once cut
 
     def check(self, sim, worlds=None) -> list[BreakageEvent]:
         """Break every grain over its threshold in ``worlds`` (default: all); overlapped, place
@@ -285,12 +316,14 @@ class Breaker:
             self.seconds += time.perf_counter() - start
 
     def prepare(self, sim) -> None:
-        """Overlapped: cut the grains chosen at the last check. Called after the next steps are
-        queued and before the host waits for them, so that on CUDA it runs alongside them."""
+        """Overlapped: cut the grains chosen at the last check, and register the fragments'
+        shapes where the device shape table has room. Called after the next steps are queued
+        and before the host waits for them, so that on CUDA it runs alongside them."""
         if self.pending is None or self.prepared is not None:
             return
         start = time.perf_counter()
         self.prepared = self._cut_geometry(sim.model, self.pending)
+        self.prepared.register(sim, new_table=False)
         elapsed = time.perf_counter() - start
         self.prepare_seconds += elapsed
         self.seconds += elapsed
@@ -362,11 +395,11 @@ class Breaker:
         direction_body = np.einsum("nji,nj->ni", rot, direction)
         return CutChoice(rows.astype(np.int64), point_body, direction_body, stress[rows], threshold[rows])
 
-    def _cut_geometry(self, m, choice: CutChoice) -> tuple[list, ShapeRows | None]:
+    def _cut_geometry(self, m, choice: CutChoice) -> PreparedCuts:
         """Each chosen grain's two fragments, or None where every plane tried made a sliver;
         the fragments' shape rows are built here too, so that placing them only uploads."""
         g = m.grain_rows
-        return _prepared([
+        return PreparedCuts.of([
             self._cut_one(m.shapes[g.shape[row]], g.scale[row], choice.point_body[k], choice.direction_body[k], self.params[g.world[row]])
             for k, row in enumerate(choice.rows)
         ])
@@ -382,31 +415,29 @@ class Breaker:
         if worlds is not None:
             keep = np.isin(sim.model.grain_rows.world[choice.rows], worlds)
             if not keep.all():
-                choice, prepared = choice.subset(keep), _prepared([pair for pair, k in zip(prepared[0], keep) if k])
+                choice, prepared = choice.subset(keep), prepared.subset(keep)
         events = self._place(sim, choice, prepared)
         self.events += events
         return events
 
-    def _place(self, sim, choice: CutChoice, prepared) -> list[BreakageEvent]:
+    def _place(self, sim, choice: CutChoice, prepared: PreparedCuts) -> list[BreakageEvent]:
         """Each cut grain's fragments at its current pose and motion: one in its row, the other
         appended to its world."""
         m, d = sim.model, sim.data
         g = m.grain_rows
-        fragments, new_shape_rows = prepared
-        made = np.array([pair is not None for pair in fragments], dtype=bool)
+        made = np.array([pair is not None for pair in prepared.fragments], dtype=bool)
         self.refused += int((~made).sum())
         if not made.any():
             return []
         parents = choice.rows[made]
-        pairs = [pair for pair in fragments if pair is not None]
-        shape_ids = np.array(sim.add_shapes([f.shape for pair in pairs for f in pair], new_shape_rows)).reshape(-1, 2)
+        pairs = prepared.pairs()
+        prepared.register(sim, new_table=True)
+        shape_ids = prepared.shape_ids
         pos, quat = d.pos.numpy()[parents], d.quat.numpy()[parents]
         vel, omega = d.vel.numpy()[parents], d.omega.numpy()[parents]
-        states = [fragment_states(pos[k], quat[k], vel[k], omega[k], list(pair), m.densities[g.world[row]])
-                  for k, (row, pair) in enumerate(zip(parents, pairs))]
+        first, second = fragment_states(pos, quat, vel, omega, pairs)
         parent_worlds = g.world[parents].copy()
         lineage = (g.original[parents].copy(), g.uid[parents].copy(), g.generation[parents] + 1)
-        first, second = ([np.array([st[i][j] for st in states]) for i in range(4)] for j in (0, 1))
         # one fragment takes its parent's row, the other is appended to the parent's world
         new_rows = np.empty(len(parents), dtype=np.int64)
         with sim.grain_changes():

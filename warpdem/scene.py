@@ -171,13 +171,6 @@ def grain_table(rows: GrainRows, capacity: int, device: str) -> GrainTable:
     return t
 
 
-def update_grain_table(table: GrainTable, rows: GrainRows) -> None:
-    """Upload ``rows`` into ``table`` in place (its capacity unchanged), so that recorded steps,
-    which hold the table's arrays, replay with the new grains."""
-    for name, values in _grain_table_columns(rows, table.world.shape[0]).items():
-        getattr(table, name).assign(values)
-
-
 def _csr(parts):
     counts = np.array([len(p) for p in parts], dtype=np.int32)
     starts = np.concatenate([[0], np.cumsum(counts)[:-1]]).astype(np.int32)

@@ -20,7 +20,7 @@ from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable
 
 from .scenario import SCHEMA
 from .scene import BOTTOM_WALL, FLOAT32_COPIES, PLATEN_WALL
-from .scene import grain_rows, grain_table, shape_rows, shape_table, update_grain_table, update_shape_table
+from .scene import grain_rows, grain_table, shape_rows, shape_table, update_shape_table
 from .types import GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, ShapeRows, grown, world_angular_momentum
 
 
@@ -196,6 +196,7 @@ class Simulation:
         self.recordings = 0  # graphs recorded so far (a diagnostic: each costs a step's launches on the host)
         self._launches: dict[int, list] = {}  # parity of the step -> its recorded kernel launches
         self._deferred_changes: int | None = None  # inside grain_changes(): grain-table changes not yet applied
+        self._pending_puts: list[tuple] = []  # (rows, state, replaced) of bodies not yet written to the device (_put)
         self.dt = stable_time_step(model, dt_safety)
         self._frozen = np.zeros(model.n_worlds, dtype=bool)
         self._upload_dt()
@@ -356,15 +357,22 @@ class Simulation:
         self.model.world_table.dt.assign(np.where(self._frozen, 0.0, self.dt))
 
     # ---- adding grains (breakage appends fragments) ----------------------------------------
-    def add_shapes(self, shapes, rows_of_shapes: ShapeRows | None = None) -> list[int]:
+    def add_shapes(self, shapes, rows_of_shapes: ShapeRows | None = None, new_table: bool = True) -> list[int] | None:
         """Register new shapes on the device; returns their indices. ``rows_of_shapes``: their
-        ``shape_rows``, if made already (the breaker makes them while the device steps)."""
+        ``shape_rows``, if made already (the breaker makes them while the device steps).
+        ``new_table`` False: only if the device table has room for them (None if not, and
+        nothing is registered), so that no array the queued steps hold is replaced: the
+        breaker registers fragments while the device steps, and no grain uses them until the
+        next check."""
         m = self.model
+        new_rows = shape_rows(shapes) if rows_of_shapes is None else rows_of_shapes
+        if not new_table and not m.shape_rows.fits(new_rows):
+            return None
         first = len(m.shapes)
         m.shapes.extend(shapes)
         rows = m.shape_rows
         starts = rows.used()
-        if rows.append(shape_rows(shapes) if rows_of_shapes is None else rows_of_shapes):
+        if rows.append(new_rows):
             # the host rows grew: a new device table of their size
             m.shape_table = shape_table(rows, m.device)
             self._refresh_views()
@@ -380,7 +388,7 @@ class Simulation:
         (original ids, parent ids, generations) for fragments. Storage grows by half again when
         full, so repeated appends do not reallocate every time.
         """
-        m, d = self.model, self.data
+        m = self.model
         pos = np.atleast_2d(np.asarray(pos, dtype=np.float64))
         k = len(pos)
         quat = np.asarray(quat, dtype=np.float64).reshape(k, 4)
@@ -401,17 +409,9 @@ class Simulation:
         )
         m.grain_rows = GrainRows(**{f: np.concatenate([getattr(m.grain_rows, f), getattr(new_rows, f)]) for f in vars(new_rows)})
         m.n_grains = end
-        quat = quat / np.linalg.norm(quat, axis=1, keepdims=True)
-        inertia = new_rows.inertia * m.materials[world].density_scale
-        for name, values in (
-            ("pos", pos), ("quat", quat), ("vel", vel), ("omega", omega),
-            ("angular_momentum", world_angular_momentum(quat, omega, inertia)),
-        ):
-            getattr(d, name)[start:end].assign(values)
-        for table in d.contacts:
-            table.count[start:end].zero_()
-        self._grains_changed()
-        return np.arange(start, end)
+        rows = np.arange(start, end)
+        self._put(rows, pos, quat, vel, omega, new_rows.inertia * m.materials[world].density_scale, replaced=False)
+        return rows
 
     def replace_grains(self, rows, shape, scale_m, pos, quat, vel, omega, lineage) -> None:
         """Put new bodies (e.g. a fragment in its parent's place) into existing rows.
@@ -419,7 +419,7 @@ class Simulation:
         The tangential history of every contact that involves these rows is dropped: a contact
         with a new body starts from zero shear, as in PFC when a ball is replaced.
         """
-        m, d = self.model, self.data
+        m = self.model
         rows = np.asarray(rows, dtype=np.int64).reshape(-1)
         k = len(rows)
         if k == 0:
@@ -435,23 +435,26 @@ class Simulation:
                          first_uid=int(g.uid.max()) + 1, lineage=lineage)
         for f in vars(new):
             getattr(g, f)[rows] = getattr(new, f)
+        scales = np.array([mat.density_scale for mat in m.materials])[world]
+        self._put(rows, pos, quat, vel, omega, new.inertia * scales[:, None], replaced=True)
+
+    def _put(self, rows, pos, quat, vel, omega, inertia, replaced: bool) -> None:
+        """New bodies in ``rows`` (whose host grain rows are set): their state is written to
+        the device with the grain table, once for a ``grain_changes`` block."""
+        k = len(rows)
         quat = np.asarray(quat, dtype=np.float64).reshape(k, 4)
         quat = quat / np.linalg.norm(quat, axis=1, keepdims=True)
-        scales = np.array([mat.density_scale for mat in m.materials])[world]
         omega = np.asarray(omega, dtype=np.float64).reshape(k, 3)
-        bodies_in = {
-            "pos": pos, "quat": quat, "vel": vel, "omega": omega,
-            "angular_momentum": world_angular_momentum(quat, omega, new.inertia * scales[:, None]),
-        }
-        rows_in = wp.array(rows.astype(np.int32), dtype=wp.int32, device=m.device)
-        _put_bodies(m, d, rows_in, {name: np.asarray(v, dtype=np.float64).reshape(k, -1) for name, v in bodies_in.items()})
-        _forget_contacts(m, d, rows_in)
+        state = [np.asarray(pos, dtype=np.float64).reshape(k, 3), quat, np.asarray(vel, dtype=np.float64).reshape(k, 3), omega,
+                 world_angular_momentum(quat, omega, inertia)]
+        self._pending_puts.append((np.asarray(rows, dtype=np.int64), np.concatenate(state, axis=1), replaced))
         self._grains_changed()
 
     @contextmanager
     def grain_changes(self):
-        """Grains replaced and added inside the block update the device grain table, the grid
-        and the time step once, at its end (a check's cuts replace and append fragments)."""
+        """Grains replaced and added inside the block go to the device once, at its end, with
+        the grain table, the grid and the time step (a check's cuts replace and append
+        fragments): the device state read inside the block is the state before it."""
         outer = self._deferred_changes is None
         if outer:
             self._deferred_changes = 0
@@ -479,14 +482,45 @@ class Simulation:
         same_rows = m.grain_table.world.shape[0] == m.capacity
         pair_parts = self.fixed_pair_parts or automatic_pair_parts(m.device, m.n_grains, self.point_ranges)
         if same_rows and pair_parts == self.pair_parts and largest <= m.max_bound_radius:
-            update_grain_table(m.grain_table, m.grain_rows)
-            self._positions_changed()
+            self._positions_changed()  # put_grains writes the new rows of the table
         else:  # more rows (the state arrays grew too), another thread count a pair or a larger grain
             m.max_bound_radius = largest  # recorded again anyway: the grid and skin fit the grains as they are
             m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
             self._refresh_views()
+        self._write_puts()
         self.dt = stable_time_step(m, self.dt_safety)
         self._upload_dt()
+
+    def _write_puts(self) -> None:
+        """The bodies put since the last write (``_put``), in two uploads: their rows and
+        grain-table integers, and their state and grain-table reals (``bodies.put_grains``);
+        then the contacts of every replaced body are forgotten. A row put twice keeps its last
+        body."""
+        puts, self._pending_puts = self._pending_puts, []
+        if not puts:
+            return
+        m, d = self.model, self.data
+        rows = np.concatenate([p[0] for p in puts])
+        last = len(rows) - 1 - np.unique(rows[::-1], return_index=True)[1]
+        replaced = np.isin(rows[last], np.concatenate([p[0] for p in puts if p[2]] or [np.zeros(0, dtype=np.int64)]))
+        rows, state = rows[last], np.concatenate([p[1] for p in puts])[last]
+        g = m.grain_rows
+        ids = np.stack([rows, g.world[rows], g.shape[rows], replaced], axis=1).astype(np.int32)
+        values = np.concatenate([state, g.scale[rows, None], g.mass[rows, None], g.inertia[rows], g.bound_radius[rows, None],
+                                 g.equiv_radius[rows, None]], axis=1)
+        replaced_rows = wp.zeros(m.capacity, dtype=wp.int32, device=m.device)
+        wp.launch(
+            bodies.put_grains,
+            dim=len(rows),
+            inputs=[wp.array(ids, dtype=wp.int32, device=m.device), wp.array(values, dtype=wp.float64, device=m.device)],
+            outputs=[m.grain_table, d.pos, d.quat, d.vel, d.omega, d.angular_momentum, d.wall_shear, d.wall_roll,
+                     d.contacts[0].count, d.contacts[1].count, replaced_rows],
+            device=m.device,
+        )
+        if replaced.any():
+            for table in d.contacts:
+                wp.launch(bodies.forget_contacts, dim=table.partner.shape, inputs=[replaced_rows], outputs=[table.partner, table.count],
+                          device=m.device)
 
     def _grow(self, capacity: int) -> None:
         m, d = self.model, self.data
@@ -687,28 +721,6 @@ def _assign_rows(array: wp.array, rows, values) -> None:
     host = array.numpy()
     host[rows] = values
     array.assign(host)
-
-
-def _put_bodies(m: Model, d: Data, rows_in: wp.array, bodies_in: dict[str, np.ndarray]) -> None:
-    """New bodies' state (``bodies_in``: pos, quat, vel, omega, angular_momentum, one row each)
-    into rows ``rows_in`` of the state arrays, their wall histories zeroed."""
-    names = ("pos", "quat", "vel", "omega", "angular_momentum")
-    wp.launch(
-        bodies.put_bodies,
-        dim=rows_in.shape[0],
-        inputs=[rows_in, *(wp.array(bodies_in[name], dtype=getattr(d, name).dtype, device=m.device) for name in names)],
-        outputs=[*(getattr(d, name) for name in names), d.wall_shear, d.wall_roll],
-        device=m.device,
-    )
-
-
-def _forget_contacts(m: Model, d: Data, rows_in: wp.array) -> None:
-    """Drop every contact entry of rows ``rows_in`` and for them, in both contact tables."""
-    replaced = wp.zeros(m.capacity, dtype=wp.int32, device=m.device)
-    wp.launch(bodies.mark_rows, dim=rows_in.shape[0], inputs=[rows_in], outputs=[replaced], device=m.device)
-    for table in d.contacts:
-        wp.launch(bodies.forget_contacts, dim=table.partner.shape, inputs=[replaced], outputs=[table.partner, table.count],
-                  device=m.device)
 
 
 def _begin_step_launch(m: Model, d: Data, write, skin_m: float):

@@ -134,6 +134,11 @@ class ShapeRows:
         """``row_counts`` of the rows in use."""
         return self.row_counts(*self.used())
 
+    def fits(self, new: ShapeRows) -> bool:
+        """Whether ``append(new)`` would find room in the arrays as they are (no new array)."""
+        return all(len(getattr(self, name)) >= used + added
+                   for (names, used), (_, added) in zip(self.in_use(), new.in_use()) for name in names)
+
     def append(self, new: ShapeRows) -> bool:
         """Put ``new``'s rows (of shapes added after these) after the rows in use, in place;
         True if an array had to grow (a new array: the device table must be built again).
@@ -143,7 +148,7 @@ class ShapeRows:
         often."""
         shift = {"point_start": self.points_used, "plane_start": self.planes_used, "near_plane_start": self.near_planes_used}
         kinds = [(names, used, added) for (names, used), (_, added) in zip(self.in_use(), new.in_use())]
-        grow = any(len(getattr(self, name)) < used + added for names, used, added in kinds for name in names)
+        grow = not self.fits(new)
         for names, used, added in kinds:
             for name in names:
                 rows = getattr(self, name)
