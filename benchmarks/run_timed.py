@@ -37,7 +37,8 @@ def main() -> None:
         print(f"step {sim.data.step}: {worlds}; wall {time.perf_counter() - start:.1f} s", flush=True)
 
     result = run_scenario(load_scenario(args.scenario, args.set), device=args.device, out_dir=args.out, progress=log)
-    facts = ("wall_time_s", "steps", "breakage_events", "breaker_wall_time_s", "breaker_overlapped_s", "neighbour_builds", "graph_recordings", "dt_s", "worlds")
+    facts = ("wall_time_s", "steps", "breakage_events", "breaker_wall_time_s", "breaker_overlapped_s", "host_launch_s", "host_wait_s",
+             "neighbour_builds", "graph_recordings", "narrow_phase_precision", "dt_s", "worlds")
     print(json.dumps({key: result.info.get(key) for key in facts}, default=str))
 
 

@@ -156,7 +156,8 @@ def merge_results(parts: list[CompactionResult], groups: list[list[int]]) -> Com
         "breakage_refused": sum(p.info["breakage_refused"] for p in parts),
         "breaker_wall_time_s": sum(p.info["breaker_wall_time_s"] for p in parts),
         # of all the parts together (diagnostics; absent from results of older versions)
-        **{key: sum(p.info.get(key, 0) for p in parts) for key in ("breaker_overlapped_s", "neighbour_builds", "graph_recordings")},
+        **{key: sum(p.info.get(key, 0) for p in parts) for key in ("breaker_overlapped_s", "host_launch_s", "host_wait_s", "neighbour_builds",
+                                                                  "graph_recordings")},
     }
     return CompactionResult(
         curves=by_world(_joined([p.curves for p in parts], index)),

@@ -144,6 +144,10 @@ class Compaction:
         self.states = [WorldProgress() for _ in worlds]
         self.tables = _Tables(sim, worlds, scenario.run)
         self.breaker = Breaker([breakage_of(w) for w in worlds], seed=scenario.run.seed, overlapped=scenario.run.breaker_overlap)
+        # Where the host's time goes on a GPU: queueing an interval's steps ("launch"; a full
+        # launch queue makes it wait too) and waiting for them at the check ("wait"). The breaker's
+        # prepare runs between the two, so it overlaps only the steps still queued after "launch".
+        self.host_seconds = {"launch": 0.0, "wait": 0.0}
 
         top = _grain_tops(sim)
         for w, world in enumerate(worlds):
@@ -169,9 +173,13 @@ class Compaction:
             if wall_limit > 0 and time.perf_counter() - start > wall_limit:
                 _stop_all(sim, states, f"wall time limit of {wall_limit:g} s")
                 break
+            queued = time.perf_counter()
             sim.step(check)
+            self.host_seconds["launch"] += time.perf_counter() - queued
             self.breaker.prepare(sim)  # overlapped: the last check's cuts, while the device runs the steps just queued
-            sim.ensure_contact_slots()
+            waiting = time.perf_counter()
+            sim.ensure_contact_slots()  # its read waits for the steps
+            self.host_seconds["wait"] += time.perf_counter() - waiting
             rep = sim.report()
             if any(s.phase == LOAD for s in states) or self.breaker.pending is not None:  # pending: to place, or drop
                 self.breaker.check(sim, worlds=[w for w, s in enumerate(states) if s.phase == LOAD])
@@ -200,6 +208,8 @@ class Compaction:
             "breakage_refused": breaker.refused,
             "breaker_wall_time_s": breaker.seconds,
             "breaker_overlapped_s": breaker.prepare_seconds,  # of it, cutting while the device stepped (breaker_overlap)
+            "host_launch_s": self.host_seconds["launch"],  # host time queueing the steps (Compaction.host_seconds)
+            "host_wait_s": self.host_seconds["wait"],  # host time waiting for them at the checks
             "neighbour_builds": sim.neighbour_builds(),  # of this Simulation (a resumed run counts from its snapshot)
             "narrow_phase_precision": sim.narrow_phase_precision,  # as resolved for the device ([run] narrow_phase_precision)
             "graph_recordings": sim.recordings,  # of this Simulation's run; 0 with [run] graphs off

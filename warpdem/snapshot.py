@@ -189,6 +189,7 @@ def _write_resume(r: h5py.Group, c: Compaction) -> None:
         report[field.name] = getattr(sim.last_report, field.name)
 
     r.attrs["progress"] = json.dumps([dataclasses.asdict(dataclasses.replace(s, deposit=None)) for s in c.states])
+    r.attrs["host_seconds"] = json.dumps(c.host_seconds)
     r["solid_volume"] = c.solid_volume
     r["original_counts"] = c.original_counts
     r["largest_radius"] = c.largest_radius
@@ -416,6 +417,7 @@ def _restore(f: h5py.File, sim: Simulation, snap: Snapshot) -> Compaction:
     c.original_counts = r["original_counts"][()]
     c.largest_radius = r["largest_radius"][()]
     c.states = [WorldProgress(**s) for s in json.loads(r.attrs["progress"])]
+    c.host_seconds = json.loads(r.attrs.get("host_seconds", '{"launch": 0.0, "wait": 0.0}'))  # absent before they were kept
     c.tables = _restore_tables(r["tables"], sim, snap.scenario)
     c.breaker = _restore_breaker(r["breaker"], snap.scenario)
     return c
