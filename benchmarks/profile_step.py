@@ -23,14 +23,17 @@ import warp as wp
 from bench_steps import lattice_sim
 
 
-def seconds_per_step(sim, steps: int, graphs: bool) -> float:
+def seconds_per_step(sim, steps: int, graphs: bool) -> tuple[float, float]:
+    """Seconds per step, and of them the host's until ``sim.step`` returned (launching, and
+    waiting where the launch queue is full): what a run's breaker can overlap is the rest."""
     sim.graphs = graphs
     sim.step(steps)  # records the graph, when replaying
     wp.synchronize()
     start = time.perf_counter()
     sim.step(steps)
+    queued = time.perf_counter()
     wp.synchronize()
-    return (time.perf_counter() - start) / steps
+    return (time.perf_counter() - start) / steps, (queued - start) / steps
 
 
 def cpu_kernel_times(sim, steps: int) -> dict[str, float]:
@@ -115,8 +118,8 @@ def main() -> None:
             facts["point_ranges"] = getattr(sim, "point_ranges", 1)
             facts["neighbour_search"] = getattr(sim, "neighbour_search", "grid")  # code from before all_pairs has the grid
             facts["narrow_phase_precision"] = getattr(sim, "narrow_phase_precision", "float64")
-            facts["launched_s_per_step"] = seconds_per_step(sim, 100, graphs=False)
-            facts["replayed_s_per_step"] = seconds_per_step(sim, 100, graphs=True)
+            facts["launched_s_per_step"], facts["launched_host_s_per_step"] = seconds_per_step(sim, 100, graphs=False)
+            facts["replayed_s_per_step"], facts["replayed_host_s_per_step"] = seconds_per_step(sim, 100, graphs=True)
             if hasattr(sim, "neighbour_builds"):  # code from before the neighbour list has none
                 facts["neighbour_builds"] = sim.neighbour_builds()
             facts["device"] = wp.get_device(args.device).name
