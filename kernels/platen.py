@@ -43,3 +43,36 @@ def end_step(
     kinetic_last_out[w] = world_kinetic[w]
     world_kinetic[w] = scalar(0.0)
     time_out[w] += dt
+
+
+# Columns of take_report's output, one row a world.
+REPORT_COLUMNS = 6  # platen force sum N, bottom force sum N, steps summed, kinetic energy J, platen height m, time s
+
+
+@wp.kernel
+def take_report(
+    # Model:
+    platens: PlatenTable,
+    walls: WallTable,
+    # Data in:
+    kinetic_last_in: wp.array(dtype=scalar),
+    time_in: wp.array(dtype=scalar),
+    # Data in and out:
+    platen_force_sum: wp.array(dtype=scalar),
+    bottom_force_sum: wp.array(dtype=scalar),
+    sample_count: wp.array(dtype=wp.int32),
+    # Data out:
+    report_out: wp.array2d(dtype=scalar),  # [world, REPORT_COLUMNS]
+):
+    """An interval's sums and the state at its end in one array (one copy to the host, not
+    seven), the sums reset for the next interval."""
+    w = wp.tid()
+    report_out[w, 0] = platen_force_sum[w]
+    report_out[w, 1] = bottom_force_sum[w]
+    report_out[w, 2] = scalar(sample_count[w])
+    report_out[w, 3] = kinetic_last_in[w]
+    report_out[w, 4] = walls.point[w, platens.wall[w]][2]
+    report_out[w, 5] = time_in[w]
+    platen_force_sum[w] = scalar(0.0)
+    bottom_force_sum[w] = scalar(0.0)
+    sample_count[w] = 0

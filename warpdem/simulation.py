@@ -201,6 +201,7 @@ class Simulation:
         self._frozen = np.zeros(model.n_worlds, dtype=bool)
         self._upload_dt()
         self._gravity = model.world_table.gravity.numpy()
+        self._report = wp.zeros((0, platen.REPORT_COLUMNS), dtype=wp.float64, device=model.device)  # take_report's, sized by report()
         self._refresh_views()
         self.last_report: IntervalReport | None = None
 
@@ -271,19 +272,21 @@ class Simulation:
     def report(self) -> IntervalReport:
         """Means since the last report; resets the sums."""
         d, m = self.data, self.model
-        samples = np.maximum(d.sample_count.numpy(), 1)
+        if self._report.shape[0] != m.n_worlds:
+            self._report = wp.zeros((m.n_worlds, platen.REPORT_COLUMNS), dtype=wp.float64, device=m.device)
+        wp.launch(platen.take_report, dim=m.n_worlds, inputs=[m.platen_table, m.wall_table, d.kinetic_last, d.time],
+                  outputs=[d.platen_force_sum, d.bottom_force_sum, d.sample_count, self._report], device=m.device)
+        platen_sum, bottom_sum, summed, kinetic, height, time_s = self._report.numpy().T
+        samples = np.maximum(summed, 1.0)
         area = np.array([c.bottom_area_m2 for c in m.containers])
         rep = IntervalReport(
-            platen_stress_Pa=d.platen_force_sum.numpy() / samples / area,
-            bottom_stress_Pa=d.bottom_force_sum.numpy() / samples / area,
-            kinetic_energy_J=d.kinetic_last.numpy().copy(),
-            platen_height_m=self.platen_height(),
-            time_s=d.time.numpy().copy(),
-            steps=int(d.sample_count.numpy().max()),
+            platen_stress_Pa=platen_sum / samples / area,
+            bottom_stress_Pa=bottom_sum / samples / area,
+            kinetic_energy_J=kinetic.copy(),
+            platen_height_m=height.copy(),
+            time_s=time_s.copy(),
+            steps=int(summed.max()),
         )
-        d.platen_force_sum.zero_()
-        d.bottom_force_sum.zero_()
-        d.sample_count.zero_()
         self.last_report = rep
         return rep
 
