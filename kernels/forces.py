@@ -244,10 +244,11 @@ def write_pair_force(
     mat = worlds.material[world]
     shear_old = zero
     roll_old = zero  # moment on a, the lower index
-    for m in range(partner_count_in[i]):
+    for m in range(partner_count_in[i]):  # a pair is listed once a row
         if partner_in[i, m] == j:
             shear_old = shear_in[i, m]
             roll_old = roll_in[i, m]
+            break
     R_a = grains.equiv_radius[a]
     R_b = grains.equiv_radius[b]
     r_bar = wp.min(R_a, R_b)
@@ -435,10 +436,13 @@ def order_partners(
     partner_count_in: wp.array(dtype=wp.int32),
     # Data out:
     partner_order_out: wp.array2d(dtype=wp.int32),
+    touching_count_out: wp.array(dtype=wp.int32),  # zeroed by begin_step
 ):
     """One thread per (grain, slot): the slot's rank among the grain's touching partners by
-    partner index, so that sum_forces adds them in that order in one pass. A thread loops over
-    one row; one thread per grain sorting its row took the square of the row's length."""
+    partner index, so that sum_forces adds them in that order in one pass, and their count. A
+    thread loops over one row; one thread per grain sorting its row took the square of the
+    row's length, and counting the row in sum_forces was a serial load a slot (on a GPU, a
+    memory latency each)."""
     i, k = wp.tid()
     n = partner_count_in[i]
     if k >= n:
@@ -452,6 +456,7 @@ def order_partners(
         if q >= 0 and (q < p or (q == p and m < k)):  # a pair is listed once a row; ties by slot all the same
             rank += 1
     partner_order_out[i, rank] = k
+    wp.atomic_add(touching_count_out, i, 1)
 
 
 @wp.kernel(cuda_max_registers=REGISTER_CAP)
@@ -466,8 +471,7 @@ def sum_forces(
     quat_in: wp.array(dtype=quat),
     vel_in: wp.array(dtype=vec3),
     omega_in: wp.array(dtype=vec3),
-    partner_in: wp.array2d(dtype=wp.int32),
-    partner_count_in: wp.array(dtype=wp.int32),
+    touching_count_in: wp.array(dtype=wp.int32),  # order_partners'
     contact_force_in: wp.array2d(dtype=vec3),
     contact_torque_in: wp.array2d(dtype=vec3),
     contact_point_in: wp.array2d(dtype=vec3),
@@ -501,11 +505,7 @@ def sum_forces(
     moment = mat33()  # sum of (contact point - centroid) (x) force, N m
 
     # pair forces in increasing partner index (see the module docstring; order_partners)
-    touching = int(0)
-    for k in range(partner_count_in[i]):
-        if partner_in[i, k] >= 0:
-            touching += 1
-    for r in range(touching):
+    for r in range(touching_count_in[i]):
         slot = partner_order_in[i, r]
         f = contact_force_in[i, slot]
         force += f

@@ -34,12 +34,14 @@ def begin_step(
     rebuild_pos_in: wp.array(dtype=vec3),
     # Data out:
     candidate_count_out: wp.array(dtype=wp.int32),
+    touching_count_out: wp.array(dtype=wp.int32),
     pair_count_out: wp.array(dtype=wp.int32),
     rebuild_out: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
-    # find_candidates claims row slots with atomics, from zero
+    # find_candidates claims row slots, and order_partners counts touching partners, with atomics from zero
     candidate_count_out[i] = 0
+    touching_count_out[i] = 0
     if i == 0:
         pair_count_out[0] = 0
     if wp.length_sq(pos_in[i] - rebuild_pos_in[i]) > half_skin * half_skin:

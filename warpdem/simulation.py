@@ -558,6 +558,8 @@ class Simulation:
             d.contact_parts = wp.zeros(parts_size, dtype=ContactPart, device=self.model.device)
         if d.rebuild_pos.shape[0] != self.model.capacity:  # more rows (or a snapshot's); rebuilt before the next step
             d.rebuild_pos = wp.zeros(self.model.capacity, dtype=d.rebuild_pos.dtype, device=self.model.device)
+        if d.touching_count.shape[0] != self.model.capacity:  # counted anew every step
+            d.touching_count = wp.zeros(self.model.capacity, dtype=wp.int32, device=self.model.device)
         # every row, the empty ones in a group of their own (EMPTY_ROW) that no grain queries
         self._grid_points = self.data.pos
         self._grid_groups = self.model.grain_table.world
@@ -733,7 +735,7 @@ def _begin_step_launch(m: Model, d: Data, write, skin_m: float):
         neighbours.begin_step,
         dim=m.capacity,
         inputs=[0.5 * skin_m, d.pos, d.rebuild_pos],
-        outputs=[write.count, d.pair_count, d.neighbour_rebuild],
+        outputs=[write.count, d.touching_count, d.pair_count, d.neighbour_rebuild],
         record_cmd=True,
     )
 
@@ -806,7 +808,7 @@ def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, p
         forces.order_partners,
         dim=(n, slots),
         inputs=[write.partner, write.count],
-        outputs=[d.partner_order],
+        outputs=[d.partner_order, d.touching_count],
         record_cmd=True,
     )
     sums = wp.launch(
@@ -814,7 +816,7 @@ def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, p
         dim=n,
         inputs=[
             m.shape_table, m.grain_table, m.world_table, m.wall_table, d.pos, d.quat, d.vel, d.omega,
-            write.partner, write.count, d.contact_force, d.contact_torque, d.contact_point, d.partner_order,
+            d.touching_count, d.contact_force, d.contact_torque, d.contact_point, d.partner_order,
             d.wall_shear, d.wall_roll,
         ],
         outputs=[d.force, d.torque, d.max_force, d.max_force_point, d.max_force_direction, d.grain_stress, d.wall_force],

@@ -223,6 +223,7 @@ class Data:
     contact_torque: wp.array  # [grain, slot] its torque about the grain's centroid, N m
     contact_point: wp.array  # [grain, slot] contact point, m
     partner_order: wp.array  # [grain, rank] slot of the touching partner of that rank by partner index (rebuilt every step)
+    touching_count: wp.array  # [grain] its touching partners this step (order_partners counts them)
     max_force: wp.array
     max_force_point: wp.array
     max_force_direction: wp.array  # unit direction of the largest contact force on the grain
@@ -303,6 +304,7 @@ def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_wa
         contact_torque=wp.zeros((cap, slots), dtype=vec3, device=device),
         contact_point=wp.zeros((cap, slots), dtype=vec3, device=device),
         partner_order=wp.zeros((cap, slots), dtype=wp.int32, device=device),
+        touching_count=wp.zeros(cap, dtype=wp.int32, device=device),
         max_force=wp.zeros(cap, dtype=scalar, device=device),
         max_force_point=wp.zeros(cap, dtype=vec3, device=device),
         max_force_direction=wp.zeros(cap, dtype=vec3, device=device),
