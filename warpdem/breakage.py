@@ -53,7 +53,12 @@ def weibull_threshold_Pa(diameter_m, sigma_lim0_Pa: float, weibull_modulus: floa
     """Strength of grains drawn from the Weibull law: the survival probability of a grain of size
     D under stress sigma is exp(-(D/D0)^3 (sigma/sigma_lim0)^m); ``uniform`` (0, 1] are the draws.
     Its (D/D0)^(-3/m) scaling is Eq. 5's; sigma_lim0 is the strength at survival 1/e."""
-    return breakage_threshold_Pa(diameter_m, sigma_lim0_Pa, weibull_modulus, reference_diameter_m) * (-np.log(uniform)) ** (1.0 / weibull_modulus)
+    return breakage_threshold_Pa(diameter_m, sigma_lim0_Pa, weibull_modulus, reference_diameter_m) * weibull_factor(uniform, weibull_modulus)
+
+
+def weibull_factor(uniform, weibull_modulus):
+    """A Weibull strength over the deterministic one (Eq. 5's) for draws ``uniform`` in (0, 1]."""
+    return (-np.log(uniform)) ** (1.0 / weibull_modulus)
 
 
 def contact_force_stress_Pa(max_force_N, diameter_m):
@@ -79,14 +84,14 @@ def principal_stress_Pa(stress_tensor_Pa, criterion: str):
     raise ValueError(f"criterion must be one of {', '.join(CRITERIA)}, not {criterion!r}")
 
 
-def particle_stress_Pa(criteria, max_force_N, diameter_m, stress_tensor_Pa=None):
-    """Each grain's sigma under its own criterion (``criteria``: one name per grain), Pa.
-    ``stress_tensor_Pa`` is needed only where a criterion other than contact_force is used."""
-    criteria = np.asarray(criteria)
+def particle_stress_Pa(criteria, world, max_force_N, diameter_m, stress_tensor_Pa=None):
+    """Each grain's sigma under its world's criterion (``criteria``: one name a world; ``world``:
+    each grain's), Pa. ``stress_tensor_Pa`` is needed only where a criterion other than
+    contact_force is used. Per world, not per grain: comparing a name for each of 25,000 grains
+    took most of a check's 8 ms on the CPU."""
     sigma = contact_force_stress_Pa(max_force_N, diameter_m)
-    for name in set(criteria.tolist()) - {"contact_force"}:
-        sel = criteria == name
-        sigma = np.where(sel, 0.0, sigma)
+    for name in set(criteria) - {"contact_force"}:
+        sel = np.isin(world, [w for w, c in enumerate(criteria) if c == name])
         sigma[sel] = principal_stress_Pa(stress_tensor_Pa[sel], name)
     return sigma
 
@@ -343,14 +348,16 @@ class Breaker:
         weibull = np.array([p.weibull_modulus for p in self.params])[g.world]
         d0 = np.array([p.reference_diameter_m for p in self.params])[g.world]
         d_min = np.array([p.min_fragment_diameter_m for p in self.params])[g.world]
-        criteria = np.array([p.criterion for p in self.params])[g.world]
-        tensor = d.grain_stress.numpy()[:n] if np.any(enabled & (criteria != "contact_force")) else None
-        stress = particle_stress_Pa(criteria, force, diameter, tensor)
+        # the worlds not checked now are given the contact-force criterion: their sigma is not used
+        criteria = [p.criterion if on else "contact_force" for p, on in zip(self.params, active)]
+        tensor = d.grain_stress.numpy()[:n] if any(c != "contact_force" for c in criteria) else None
+        stress = particle_stress_Pa(criteria, g.world, force, diameter, tensor)
         threshold = breakage_threshold_Pa(diameter, sigma0, weibull, d0)
         if len(self.uniform) < n:
             self.uniform = np.concatenate([self.uniform, 1.0 - self.rng.uniform(size=n - len(self.uniform))])
         random = np.array([p.strength == "weibull" for p in self.params])[g.world]
-        threshold = np.where(random, weibull_threshold_Pa(diameter, sigma0, weibull, self.uniform[:n], d0), threshold)
+        if random.any():  # weibull_threshold_Pa, from the threshold just computed
+            threshold = np.where(random, threshold * weibull_factor(self.uniform[:n], weibull), threshold)
         threshold = threshold * (1.0 - self._fatigue(sim, enabled, stress / threshold))
         # a grain below the minimum fragment size never breaks (both pieces would be smaller)
         over = enabled & (stress > threshold) & (diameter >= 2.0 * d_min)
