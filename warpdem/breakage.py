@@ -445,15 +445,15 @@ class Breaker:
         first, second = fragment_states(pos, quat, vel, omega, pairs)
         parent_worlds = g.world[parents].copy()
         lineage = (g.original[parents].copy(), g.uid[parents].copy(), g.generation[parents] + 1)
-        # one fragment takes its parent's row, the other is appended to the parent's world
+        # one fragment takes its parent's row, the other is appended to the parent's world,
+        # world after world (rows in the order the worlds' appends always took)
         new_rows = np.empty(len(parents), dtype=np.int64)
+        order = np.argsort(parent_worlds, kind="stable")
         with sim.grain_changes():
             sim.replace_grains(parents, shape_ids[:, 0], 1.0, *first, lineage)
-            for world in np.unique(parent_worlds):
-                sel = parent_worlds == world
-                new_rows[sel] = sim.add_grains(
-                    int(world), shape_ids[sel, 1], 1.0, *(a[sel] for a in second), tuple(x[sel] for x in lineage)
-                )
+            new_rows[order] = sim.add_grains(
+                parent_worlds[order], shape_ids[order, 1], 1.0, *(a[order] for a in second), tuple(x[order] for x in lineage)
+            )
         self._new_strengths(sim, np.concatenate([parents, new_rows]))
         return [
             BreakageEvent(int(r), (int(nr),), int(w), float(s), float(t))
@@ -498,13 +498,13 @@ class Breaker:
         parent_worlds = g.world[rows].copy()
         child_worlds = parent_worlds[k_of]
         appended = np.full(len(children), -1)
+        others = np.flatnonzero(~first)
+        others = others[np.argsort(child_worlds[others], kind="stable")]  # world after world, as in _place
         with sim.grain_changes():
             sim.replace_grains(rows, shape[first], scale[first], centre[first], orientation[first], child_vel[first],
                                omega[k_of][first], tuple(x[first] for x in lineage))
-            for world in np.unique(child_worlds[~first]):
-                sel = ~first & (child_worlds == world)
-                appended[sel] = sim.add_grains(int(world), shape[sel], scale[sel], centre[sel], orientation[sel], child_vel[sel],
-                                               omega[k_of][sel], tuple(x[sel] for x in lineage))
+            appended[others] = sim.add_grains(child_worlds[others], shape[others], scale[others], centre[others], orientation[others],
+                                              child_vel[others], omega[k_of][others], tuple(x[others] for x in lineage))
         self._new_strengths(sim, np.concatenate([rows, appended[~first]]))
         return [
             BreakageEvent(int(r), tuple(int(x) for x in appended[(k_of == k) & ~first]), int(w), float(stress[r]), float(threshold[r]))

@@ -383,8 +383,9 @@ class Simulation:
             update_shape_table(m.shape_table, rows, *starts)
         return list(range(first, len(m.shapes)))
 
-    def add_grains(self, world: int, shape, scale_m, pos, quat, vel=None, omega=None, lineage=None) -> np.ndarray:
-        """Append grains to a world between steps; returns their row indices.
+    def add_grains(self, world, shape, scale_m, pos, quat, vel=None, omega=None, lineage=None) -> np.ndarray:
+        """Append grains to a world (or each to its own: ``world`` one index or one per grain)
+        between steps; returns their row indices, in the order given.
 
         ``shape`` is one shape index or one per grain; ``scale_m``, ``pos`` (N, 3), ``quat``
         (N, 4) as (x, y, z, w), ``vel`` and ``omega`` (N, 3) world frame; ``lineage``
@@ -392,28 +393,32 @@ class Simulation:
         full, so repeated appends do not reallocate every time.
         """
         m = self.model
-        pos = np.atleast_2d(np.asarray(pos, dtype=np.float64))
+        pos = np.asarray(pos, dtype=np.float64).reshape(-1, 3)
         k = len(pos)
+        if k == 0:
+            return np.zeros(0, dtype=np.int64)
         quat = np.asarray(quat, dtype=np.float64).reshape(k, 4)
         vel = np.zeros((k, 3)) if vel is None else np.asarray(vel, dtype=np.float64).reshape(k, 3)
         omega = np.zeros((k, 3)) if omega is None else np.asarray(omega, dtype=np.float64).reshape(k, 3)
         shape = np.broadcast_to(np.asarray(shape, dtype=np.int32), (k,))
         scale = np.broadcast_to(np.asarray(scale_m, dtype=np.float64), (k,))
-        if not 0 <= world < m.n_worlds:
-            raise ValueError(f"unknown world {world}")
+        world = np.broadcast_to(np.asarray(world, dtype=np.int32), (k,))
+        if np.any(world < 0) or np.any(world >= m.n_worlds):
+            raise ValueError(f"add_grains: unknown world {world[(world < 0) | (world >= m.n_worlds)][0]}")
         if np.any(shape < 0) or np.any(shape >= len(m.shapes)) or np.any(scale <= 0.0):
             raise ValueError("add_grains: unknown shape index or non-positive scale")
         start, end = m.n_grains, m.n_grains + k
         if end > m.capacity:
             self._grow(max(end, m.capacity + m.capacity // 2 + 1))
         new_rows = grain_rows(
-            m.shapes, np.full(k, world, dtype=np.int32), shape, scale, m.densities[world],
+            m.shapes, world.copy(), shape, scale, np.array(m.densities)[world],
             first_uid=int(m.grain_rows.uid.max()) + 1, lineage=lineage,
         )
         m.grain_rows = GrainRows(**{f: np.concatenate([getattr(m.grain_rows, f), getattr(new_rows, f)]) for f in vars(new_rows)})
         m.n_grains = end
         rows = np.arange(start, end)
-        self._put(rows, pos, quat, vel, omega, new_rows.inertia * m.materials[world].density_scale, replaced=False)
+        density_scale = np.array([mat.density_scale for mat in m.materials])[world]
+        self._put(rows, pos, quat, vel, omega, new_rows.inertia * density_scale[:, None], replaced=False)
         return rows
 
     def replace_grains(self, rows, shape, scale_m, pos, quat, vel, omega, lineage) -> None:
