@@ -112,6 +112,8 @@ def test_added_shapes_extend_the_shape_table_as_a_rebuild_would():
         assert_as_rebuilt()
     assert ids == [1, 2, 3, 4] and grew == [True, False, True]
     sim.add_grains(0, ids, 0.4e-3, [(2e-3 * k, 0, 2e-3) for k in range(1, 5)], [(0, 0, 0, 1)] * 4)
+    np.testing.assert_array_equal(sim.dt, stable_time_step(sim.model, sim.dt_safety))  # the kept steps, updated, and all anew
+    sim.replace_grains([0], ids[0], 0.2e-3, [(0, 0, 2e-3)], [(0, 0, 0, 1)], [(0, 0, 0)], [(0, 0, 0)], ([0], [0], [1]))
     np.testing.assert_array_equal(sim.dt, stable_time_step(sim.model, sim.dt_safety))
 
 

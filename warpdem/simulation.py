@@ -62,22 +62,31 @@ class IntervalReport:
         return 0.5 * (self.platen_stress_Pa + self.bottom_stress_Pa)
 
 
-def stable_time_step(model: Model, safety: float) -> np.ndarray:
-    """Per-world time step (s): safety * min over its grains of sqrt(m / k) and, about each
-    principal axis, sqrt(I / (k r^2)) with r the largest lever arm about that axis; k is the
-    stiffest contact a grain can have (a wall, or an equal grain); density-scaled masses."""
+def stable_time_step(model: Model, safety: float, grain_steps: np.ndarray | None = None) -> np.ndarray:
+    """Per-world time step (s): safety * min over its grains of their ``grain_time_steps``
+    (given, or computed for every grain)."""
     g = model.grain_rows
-    modulus_pp = np.array([m.pp_modulus_Pa for m in model.materials])[g.world]
-    modulus_pw = np.array([m.pw_modulus_Pa for m in model.materials])[g.world]
-    scale = np.array([m.density_scale for m in model.materials])[g.world]
-    k = np.pi * g.equiv_radius * np.maximum(modulus_pw, 0.5 * modulus_pp)
-    t_trans = np.sqrt(g.mass * scale / k)
-    arms = model.shape_rows.lever_arms[g.shape] * g.scale[:, None]
-    t_rot = np.sqrt((g.inertia * scale[:, None] / (k[:, None] * arms**2)).min(axis=1))
-    per_grain = safety * np.minimum(t_trans, t_rot)
+    per_grain = safety * (grain_time_steps(model) if grain_steps is None else grain_steps)
     dt = np.full(model.n_worlds, np.inf)
     np.minimum.at(dt, g.world, per_grain)
     return dt
+
+
+def grain_time_steps(model: Model, rows=slice(None)) -> np.ndarray:
+    """Each grain's (of ``rows``) stable time step before the safety factor (s): the smaller of
+    sqrt(m / k) and, about each principal axis, sqrt(I / (k r^2)) with r the largest lever arm
+    about that axis; k is the stiffest contact the grain can have (a wall, or an equal grain);
+    density-scaled masses."""
+    g = model.grain_rows
+    world = g.world[rows]
+    modulus_pp = np.array([m.pp_modulus_Pa for m in model.materials])[world]
+    modulus_pw = np.array([m.pw_modulus_Pa for m in model.materials])[world]
+    scale = np.array([m.density_scale for m in model.materials])[world]
+    k = np.pi * g.equiv_radius[rows] * np.maximum(modulus_pw, 0.5 * modulus_pp)
+    t_trans = np.sqrt(g.mass[rows] * scale / k)
+    arms = model.shape_rows.lever_arms[g.shape[rows]] * g.scale[rows, None]
+    t_rot = np.sqrt((g.inertia[rows] * scale[:, None] / (k[:, None] * arms**2)).min(axis=1))
+    return np.minimum(t_trans, t_rot)
 
 
 # The classes of the Warp structs of arrays in a Model (``wp.struct`` keeps the class as ``.cls``).
@@ -197,7 +206,12 @@ class Simulation:
         self._launches: dict[int, list] = {}  # parity of the step -> its recorded kernel launches
         self._deferred_changes: int | None = None  # inside grain_changes(): grain-table changes not yet applied
         self._pending_puts: list[tuple] = []  # (rows, state, replaced) of bodies not yet written to the device (_put)
-        self.dt = stable_time_step(model, dt_safety)
+        # each grain's stable step, kept for the rows of GrainRows _grain_steps_of (held, so that a
+        # new table is never taken for it) and updated for the rows put since; at 27,000 grains
+        # computing them all took 2.4 ms of each check with cuts on the CPU
+        self._grain_steps_of = model.grain_rows
+        self._grain_steps = grain_time_steps(model)
+        self.dt = stable_time_step(model, dt_safety, self._grain_steps)
         self._frozen = np.zeros(model.n_worlds, dtype=bool)
         self._upload_dt()
         self._gravity = model.world_table.gravity.numpy()
@@ -340,7 +354,8 @@ class Simulation:
         self.model.world_table.material = wp.array(
             [material_struct(m) for m in self.model.materials], dtype=Material, device=self.model.device
         )
-        self.dt = stable_time_step(self.model, self.dt_safety)
+        self._grain_steps = grain_time_steps(self.model)
+        self.dt = stable_time_step(self.model, self.dt_safety, self._grain_steps)
         self._upload_dt()
         self._refresh_views()
 
@@ -414,8 +429,12 @@ class Simulation:
             m.shapes, world.copy(), shape, scale, np.array(m.densities)[world],
             first_uid=int(m.grain_rows.uid.max()) + 1, lineage=lineage,
         )
+        kept = self._grain_steps_of is m.grain_rows
         m.grain_rows = GrainRows(**{f: np.concatenate([getattr(m.grain_rows, f), getattr(new_rows, f)]) for f in vars(new_rows)})
         m.n_grains = end
+        if kept:  # the new rows' steps are set with the bodies' (_grains_changed)
+            self._grain_steps = np.concatenate([self._grain_steps, np.full(k, np.nan)])
+            self._grain_steps_of = m.grain_rows
         rows = np.arange(start, end)
         density_scale = np.array([mat.density_scale for mat in m.materials])[world]
         self._put(rows, pos, quat, vel, omega, new_rows.inertia * density_scale[:, None], replaced=False)
@@ -495,9 +514,20 @@ class Simulation:
             m.max_bound_radius = largest  # recorded again anyway: the grid and skin fit the grains as they are
             m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
             self._refresh_views()
+        self._update_grain_steps()
         self._write_puts()
-        self.dt = stable_time_step(m, self.dt_safety)
+        self.dt = stable_time_step(m, self.dt_safety, self._grain_steps)
         self._upload_dt()
+
+    def _update_grain_steps(self) -> None:
+        """The grains' stable steps for the rows put since the last update, or for every row
+        where the host grain table is not the one they were kept for (a snapshot restored)."""
+        m = self.model
+        if self._grain_steps_of is not m.grain_rows or len(self._grain_steps) != m.n_grains:
+            self._grain_steps_of, self._grain_steps = m.grain_rows, grain_time_steps(m)
+        elif self._pending_puts:
+            rows = np.concatenate([p[0] for p in self._pending_puts])
+            self._grain_steps[rows] = grain_time_steps(m, rows)
 
     def _write_puts(self) -> None:
         """The bodies put since the last write (``_put``), in two uploads: their rows and
@@ -850,5 +880,5 @@ def _end_step_launch(m: Model, d: Data):
     )
 
 
-__all__ = ["Simulation", "IntervalReport", "WorldGrainState", "stable_time_step", "automatic_narrow_phase_precision", "BOTTOM_WALL",
-           "PLATEN_WALL"]
+__all__ = ["Simulation", "IntervalReport", "WorldGrainState", "stable_time_step", "grain_time_steps", "automatic_narrow_phase_precision",
+           "BOTTOM_WALL", "PLATEN_WALL"]
