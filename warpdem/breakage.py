@@ -158,14 +158,15 @@ def fragment_states(pos, quat, vel, omega, pairs: list[tuple[Fragment, Fragment]
     Every fragment moves with its parent's rigid motion: v = v_parent + omega x (c - x_parent),
     same omega; with exact centroids and inertias this conserves linear and angular momentum.
     """
-    rot = quat_to_matrix(np.asarray(quat, dtype=np.float64).reshape(-1, 4))
-    frags = [f for pair in pairs for f in pair]
     parent = np.repeat(np.arange(len(pairs)), 2)
-    out_pos = np.array([pos[k] + rot[k] @ f.centroid for k, f in zip(parent, frags)]).reshape(-1, 3)
-    # one scipy call for every fragment of the check: each call costs about 0.15 ms
-    out_quat = matrix_to_quat(np.array([rot[k] @ f.axes for k, f in zip(parent, frags)]).reshape(-1, 3, 3))
-    out_vel = np.array([vel[k] + np.cross(omega[k], p - pos[k]) for k, p in zip(parent, out_pos)]).reshape(-1, 3)
-    out_omega = np.asarray(omega, dtype=np.float64)[parent].reshape(-1, 3)
+    pos, vel, omega = (np.asarray(a, dtype=np.float64).reshape(-1, 3)[parent] for a in (pos, vel, omega))
+    rot = quat_to_matrix(np.asarray(quat, dtype=np.float64).reshape(-1, 4))[parent]
+    centroid = np.array([f.centroid for pair in pairs for f in pair]).reshape(-1, 3, 1)
+    axes = np.array([f.axes for pair in pairs for f in pair]).reshape(-1, 3, 3)
+    out_pos = pos + np.matmul(rot, centroid)[:, :, 0]
+    out_quat = matrix_to_quat(np.matmul(rot, axes))  # one scipy call for every fragment of the check: each costs about 0.15 ms
+    out_vel = vel + np.cross(omega, out_pos - pos)
+    out_omega = omega
     return tuple(tuple(a[j::2] for a in (out_pos, out_quat, out_vel, out_omega)) for j in (0, 1))
 
 
