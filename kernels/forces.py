@@ -41,6 +41,7 @@ from .narrow_phase import (
     ContactPart, add_parts, contact_of_parts, contact_range, pair_frames, polyhedron_contact, rounded_frames,
     sphere_meets_box, wall_contact,
 )
+from .neighbours import listed_pairs
 from .precision import mat33, quat, scalar, vec3
 from .tables import EMPTY_ROW, GrainTable, Material, ShapeTable, WallTable, WorldTable
 
@@ -149,6 +150,8 @@ def find_candidates(
     pos_in: wp.array(dtype=vec3),
     quat_in: wp.array(dtype=quat),
     neighbour_pairs_in: wp.array(dtype=wp.vec2i),
+    rebuild_in: wp.array(dtype=wp.int32),
+    neighbour_fill_in: wp.array(dtype=wp.int32),
     neighbour_count_in: wp.array(dtype=wp.int32),
     # Data out:
     partner_out: wp.array2d(dtype=wp.int32),
@@ -158,7 +161,7 @@ def find_candidates(
     overflow_out: wp.array(dtype=wp.int32),
 ):
     p = wp.tid()
-    if p >= wp.min(neighbour_count_in[0], neighbour_pairs_in.shape[0]):
+    if p >= wp.min(listed_pairs(rebuild_in, neighbour_fill_in, neighbour_count_in), neighbour_pairs_in.shape[0]):
         return
     i = neighbour_pairs_in[p][0]
     j = neighbour_pairs_in[p][1]

@@ -13,11 +13,13 @@ thread per grain and a long serial loop over the cell's grains; the grid was reb
 
 A step launches ``begin_step`` (clears the candidate counts, flags a rebuild when a grain has
 moved past half the skin), the hash-grid build (see ``Simulation._launch_steps``), then
-``build_neighbours`` (or, with no grid, ``build_neighbours_all_pairs``) and ``end_rebuild``, which return at once unless the rebuild is flagged:
-they test the flag themselves, so a recorded graph needs no conditional node. The rebuild lists
-its pairs with a count of its own, which ``end_rebuild`` makes the list's and sets back to zero
-for the next: no kernel has to clear it first (at a few hundred grains every launch of a step
-costs 3-7 us on an H200, about what its work does).
+``build_neighbours`` (or, with no grid, ``build_neighbours_all_pairs``), which returns at once
+unless the rebuild is flagged: it tests the flag itself, so a recorded graph needs no
+conditional node. The rebuild lists its pairs with a count of its own (the fill), which
+``forces.find_candidates`` reads while the rebuild is flagged, and which ``hand_over_rebuild``,
+at the end of the step (``platen.end_step``), makes the list's count and sets back to zero for
+the next: no kernel of its own clears or hands over (at a few hundred grains every launch of a
+step costs 3-7 us on an H200, about what its work does).
 """
 import warp as wp
 
@@ -131,18 +133,22 @@ def build_neighbours_all_pairs(
         rebuild_pos_out[i] = x_i
 
 
-@wp.kernel
-def end_rebuild(
-    # Data in and out:
-    rebuild: wp.array(dtype=wp.int32),
-    neighbour_fill: wp.array(dtype=wp.int32),
-    builds: wp.array(dtype=wp.int32),
-    # Data out:
-    neighbour_count_out: wp.array(dtype=wp.int32),
-):
-    # a kernel of its own: build_neighbours' threads read the flag and add to the fill while it runs
+@wp.func
+def listed_pairs(rebuild: wp.array(dtype=wp.int32), neighbour_fill: wp.array(dtype=wp.int32),
+                 neighbour_count: wp.array(dtype=wp.int32)) -> int:
+    """Pairs in the list this step: the rebuild's fill while a rebuild is flagged, else the count."""
     if rebuild[0] != 0:
-        neighbour_count_out[0] = neighbour_fill[0]
+        return neighbour_fill[0]
+    return neighbour_count[0]
+
+
+@wp.func
+def hand_over_rebuild(rebuild: wp.array(dtype=wp.int32), neighbour_fill: wp.array(dtype=wp.int32),
+                      builds: wp.array(dtype=wp.int32), neighbour_count: wp.array(dtype=wp.int32)):
+    """After a step that rebuilt the list (one thread, once every reader of the fill is done):
+    the fill becomes the list's count, and the flag and fill are cleared."""
+    if rebuild[0] != 0:
+        neighbour_count[0] = neighbour_fill[0]
         neighbour_fill[0] = 0
         rebuild[0] = 0
         builds[0] = builds[0] + 1

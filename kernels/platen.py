@@ -1,6 +1,8 @@
-"""Per-world end of step: wall reactions into stress sums, platen motion and servo, clocks."""
+"""Per-world end of step: wall reactions into stress sums, platen motion and servo, clocks (and,
+once, the neighbour list's hand-over after a rebuild)."""
 import warp as wp
 
+from .neighbours import hand_over_rebuild
 from .precision import scalar, vec3
 from .tables import PlatenTable, WallTable, WorldTable
 
@@ -21,8 +23,15 @@ def end_step(
     kinetic_last_out: wp.array(dtype=scalar),
     wall_force_last_out: wp.array2d(dtype=vec3),
     time_out: wp.array(dtype=scalar),
+    # Data in and out (the neighbour list's, once a step; see neighbours.hand_over_rebuild):
+    rebuild: wp.array(dtype=wp.int32),
+    neighbour_fill: wp.array(dtype=wp.int32),
+    neighbour_builds: wp.array(dtype=wp.int32),
+    neighbour_count: wp.array(dtype=wp.int32),
 ):
     w = wp.tid()
+    if w == 0:
+        hand_over_rebuild(rebuild, neighbour_fill, neighbour_builds, neighbour_count)
     dt = worlds.dt[w]
     top = platens.wall[w]
     bottom = platens.bottom_wall[w]

@@ -777,21 +777,15 @@ def _begin_step_launch(m: Model, d: Data, write, skin_m: float):
 
 def _neighbour_launches(m: Model, d: Data, skin_m: float, search: str, tile_rows: int) -> list:
     """The neighbour list's rebuild, from the hash grid or from every pair of rows
-    (``NEIGHBOUR_SEARCHES``; ``tile_rows`` rows a thread), each kernel a no-op unless a rebuild
-    is flagged."""
+    (``NEIGHBOUR_SEARCHES``; ``tile_rows`` rows a thread), a no-op unless a rebuild is flagged;
+    the end of the step hands it over (``neighbours.hand_over_rebuild``)."""
     outputs = [d.neighbour_pairs, d.neighbour_fill, d.rebuild_pos, d.overflow]
     if search == "grid":
-        build = wp.launch(neighbours.build_neighbours, dim=m.capacity, inputs=[m.grain_table, d.grid.id, m.max_bound_radius, skin_m,
-                          d.pos, d.neighbour_rebuild], outputs=outputs, record_cmd=True)
-    else:
-        tiles = -(-m.capacity // tile_rows)
-        build = wp.launch(neighbours.build_neighbours_all_pairs, dim=(m.capacity, tiles), inputs=[m.grain_table, skin_m, tile_rows,
-                          d.pos, d.neighbour_rebuild], outputs=outputs, record_cmd=True)
-    return [
-        build,
-        wp.launch(neighbours.end_rebuild, dim=1, inputs=[d.neighbour_rebuild, d.neighbour_fill, d.neighbour_builds],
-                  outputs=[d.neighbour_count], record_cmd=True),
-    ]
+        return [wp.launch(neighbours.build_neighbours, dim=m.capacity, inputs=[m.grain_table, d.grid.id, m.max_bound_radius, skin_m,
+                          d.pos, d.neighbour_rebuild], outputs=outputs, record_cmd=True)]
+    tiles = -(-m.capacity // tile_rows)
+    return [wp.launch(neighbours.build_neighbours_all_pairs, dim=(m.capacity, tiles), inputs=[m.grain_table, skin_m, tile_rows,
+                      d.pos, d.neighbour_rebuild], outputs=outputs, record_cmd=True)]
 
 
 def narrow_phase_arrays(shapes: ShapeTable, precision: str) -> list:
@@ -808,7 +802,7 @@ def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, p
     candidates = wp.launch(
         forces.find_candidates,
         dim=d.neighbour_pairs.shape[0],  # the list's capacity, likewise
-        inputs=[m.shape_table, m.grain_table, d.pos, d.quat, d.neighbour_pairs, d.neighbour_count],
+        inputs=[m.shape_table, m.grain_table, d.pos, d.quat, d.neighbour_pairs, d.neighbour_rebuild, d.neighbour_fill, d.neighbour_count],
         outputs=[write.partner, write.count, d.pair_list, d.pair_count, d.overflow],
         record_cmd=True,
     )
@@ -875,7 +869,8 @@ def _end_step_launch(m: Model, d: Data):
         platen.end_step,
         dim=m.n_worlds,
         inputs=[m.world_table, m.platen_table, m.wall_table, d.wall_force, d.world_kinetic],
-        outputs=[d.platen_force_sum, d.bottom_force_sum, d.sample_count, d.kinetic_last, d.wall_force_last, d.time],
+        outputs=[d.platen_force_sum, d.bottom_force_sum, d.sample_count, d.kinetic_last, d.wall_force_last, d.time,
+                 d.neighbour_rebuild, d.neighbour_fill, d.neighbour_builds, d.neighbour_count],
         record_cmd=True,
     )
 
