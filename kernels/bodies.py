@@ -14,17 +14,17 @@ from .precision import quat, scalar, vec3
 from .tables import GrainTable
 
 
-# Columns of put_grains' inputs. ids_in: the row, then the grain-table integers; values_in: the
-# body's state, then the grain-table reals (GrainTable's SI units).
-PUT_IDS = 4  # row, world, shape, 1 if the body replaces one (the others' contacts with it are dropped)
-PUT_VALUES = 23  # pos 3, quat 4 (x, y, z, w), vel 3, omega 3, angular momentum 3, scale, mass, inertia 3, bound radius, equivalent radius
+# Columns of put_grains' inputs (Simulation._write_puts builds them). ids_in, 4: the row, world,
+# shape, and 1 if the body replaces one (the others' contacts with it are dropped). values_in,
+# 23: pos 3, quat 4 (x, y, z, w), vel 3, omega 3, angular momentum 3, then scale, mass, inertia 3,
+# bound radius, equivalent radius (GrainTable's SI units).
 
 
 @wp.kernel
 def put_grains(
     # Data in:
-    ids_in: wp.array2d(dtype=wp.int32),  # [body, PUT_IDS]
-    values_in: wp.array2d(dtype=scalar),  # [body, PUT_VALUES]
+    ids_in: wp.array2d(dtype=wp.int32),  # [body, 4]
+    values_in: wp.array2d(dtype=scalar),  # [body, 23]
     # Model out:
     grains: GrainTable,  # [row] its columns
     # Data out:
