@@ -166,8 +166,7 @@ def fragment_states(pos, quat, vel, omega, pairs: list[tuple[Fragment, Fragment]
     out_pos = pos + np.matmul(rot, centroid)[:, :, 0]
     out_quat = matrix_to_quat(np.matmul(rot, axes))  # one scipy call for every fragment of the check: each costs about 0.15 ms
     out_vel = vel + np.cross(omega, out_pos - pos)
-    out_omega = omega
-    return tuple(tuple(a[j::2] for a in (out_pos, out_quat, out_vel, out_omega)) for j in (0, 1))
+    return tuple(tuple(a[j::2] for a in (out_pos, out_quat, out_vel, omega)) for j in (0, 1))
 
 
 def matrix_to_quat(r: np.ndarray) -> np.ndarray:

@@ -215,7 +215,7 @@ class Simulation:
         self._frozen = np.zeros(model.n_worlds, dtype=bool)
         self._upload_dt()
         self._gravity = model.world_table.gravity.numpy()
-        self._report = wp.zeros((0, platen.REPORT_COLUMNS), dtype=wp.float64, device=model.device)  # take_report's, sized by report()
+        self._report = wp.zeros((model.n_worlds, platen.REPORT_COLUMNS), dtype=wp.float64, device=model.device)  # take_report's
         self._refresh_views()
         self.last_report: IntervalReport | None = None
 
@@ -286,8 +286,6 @@ class Simulation:
     def report(self) -> IntervalReport:
         """Means since the last report; resets the sums."""
         d, m = self.data, self.model
-        if self._report.shape[0] != m.n_worlds:
-            self._report = wp.zeros((m.n_worlds, platen.REPORT_COLUMNS), dtype=wp.float64, device=m.device)
         wp.launch(platen.take_report, dim=m.n_worlds, inputs=[m.platen_table, m.wall_table, d.kinetic_last, d.time],
                   outputs=[d.platen_force_sum, d.bottom_force_sum, d.sample_count, self._report], device=m.device)
         platen_sum, bottom_sum, summed, kinetic, height, time_s = self._report.numpy().T
@@ -514,29 +512,27 @@ class Simulation:
             m.max_bound_radius = largest  # recorded again anyway: the grid and skin fit the grains as they are
             m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
             self._refresh_views()
-        self._update_grain_steps()
-        self._write_puts()
+        self._update_grain_steps(self._write_puts())
         self.dt = stable_time_step(m, self.dt_safety, self._grain_steps)
         self._upload_dt()
 
-    def _update_grain_steps(self) -> None:
-        """The grains' stable steps for the rows put since the last update, or for every row
-        where the host grain table is not the one they were kept for (a snapshot restored)."""
+    def _update_grain_steps(self, rows: np.ndarray) -> None:
+        """The grains' stable steps for ``rows`` (those just put), or for every row where the
+        host grain table is not the one they were kept for (a snapshot restored)."""
         m = self.model
         if self._grain_steps_of is not m.grain_rows or len(self._grain_steps) != m.n_grains:
             self._grain_steps_of, self._grain_steps = m.grain_rows, grain_time_steps(m)
-        elif self._pending_puts:
-            rows = np.concatenate([p[0] for p in self._pending_puts])
+        elif len(rows):
             self._grain_steps[rows] = grain_time_steps(m, rows)
 
-    def _write_puts(self) -> None:
+    def _write_puts(self) -> np.ndarray:
         """The bodies put since the last write (``_put``), in two uploads: their rows and
         grain-table integers, and their state and grain-table reals (``bodies.put_grains``);
         then the contacts of every replaced body are forgotten. A row put twice keeps its last
-        body."""
+        body. Returns the rows written."""
         puts, self._pending_puts = self._pending_puts, []
         if not puts:
-            return
+            return np.zeros(0, dtype=np.int64)
         m, d = self.model, self.data
         rows = np.concatenate([p[0] for p in puts])
         last = len(rows) - 1 - np.unique(rows[::-1], return_index=True)[1]
@@ -559,6 +555,7 @@ class Simulation:
             for table in d.contacts:
                 wp.launch(bodies.forget_contacts, dim=table.partner.shape, inputs=[replaced_rows], outputs=[table.partner, table.count],
                           device=m.device)
+        return rows
 
     def _grow(self, capacity: int) -> None:
         m, d = self.model, self.data
