@@ -10,10 +10,12 @@ the wall clock instead (the hash grid, where one is used, built every step, as o
     python benchmarks/profile_step.py --grains 100000
     python benchmarks/profile_step.py --snapshot runs/coarse_sand_gpu/snapshots/step_0000259700.h5 --pair-parts 1 2 4 8
     python benchmarks/profile_step.py --snapshot runs/cup_ci/snapshots/step_0000096500.h5 --device cpu --steps 200
+    python benchmarks/profile_step.py --snapshot runs/cup/snapshots/step_0000137000.h5 --worlds 10   # groups A and B's size
 """
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import time
 from collections import defaultdict
@@ -70,6 +72,48 @@ def packing_facts(sim) -> dict:
     }
 
 
+def replicated_sim(path, worlds: int, device: str):
+    """The snapshot's first world copied into ``worlds`` worlds of one state, as groups A and B
+    run ten cups at once: every world holds its grains (shapes, sizes, state, contacts), its
+    walls and platen, material and gravity. For the profile of a many-world step from a
+    one-world packing: each copy steps bitwise as the snapshot's world alone (checked on the
+    CPU for the CI and paper cups, 100 steps), so this is the step's cost, not a study."""
+    from warpdem.sample import build_simulation
+    from warpdem.snapshot import load_compaction, read_snapshot
+
+    one = load_compaction(path, device).sim
+    scenario = read_snapshot(path).scenario
+    first = scenario.worlds[0]
+    sim = build_simulation(dataclasses.replace(scenario, worlds=[dataclasses.replace(first, name=f"{first.name}-{k}")
+                                                                 for k in range(worlds)]), device)
+    templates = len(sim.model.shapes)
+    if any(not np.array_equal(a.points, b.points) for a, b in zip(sim.model.shapes, one.model.shapes[:templates])):
+        raise ValueError(f"{path}: its grain templates differ from those its scenario builds")
+    sim.add_shapes(one.model.shapes[templates:])
+    g, state = one.model.grain_rows, one.world_grain_state(0)
+    grains = np.flatnonzero(g.world == 0)
+    arrays = state.arrays
+    with sim.grain_changes():
+        for w in range(worlds):
+            rows = np.flatnonzero(sim.model.grain_rows.world == w)
+            k = min(len(rows), len(grains))
+            lineage = (g.original[grains], g.parent[grains], g.generation[grains])
+            body = (arrays["pos"], arrays["quat"], arrays["vel"], arrays["omega"])
+            sim.replace_grains(rows[:k], g.shape[grains[:k]], g.scale[grains[:k]], *(a[:k] for a in body),
+                               tuple(x[:k] for x in lineage))
+            sim.add_grains(w, g.shape[grains[k:]], g.scale[grains[k:]], *(a[k:] for a in body), tuple(x[k:] for x in lineage))
+    for w in range(worlds):
+        sim.set_material(w, one.model.materials[0])
+        sim.set_gravity(w, one._gravity[0])
+        sim.set_world_grain_state(w, state)
+        sim.freeze(w, bool(one._frozen[0]))  # a world that had finished loading stays still, as the snapshot's
+    for table, source in ((sim.model.wall_table, one.model.wall_table), (sim.model.platen_table, one.model.platen_table)):
+        for name in type(source).cls.__annotations__:
+            values = getattr(source, name).numpy()
+            getattr(table, name).assign(np.repeat(values[:1], worlds, axis=0))
+    return sim
+
+
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--grains", type=int, default=100000)
@@ -79,6 +123,7 @@ def main() -> None:
     p.add_argument("--device", default="cuda")
     p.add_argument("--neighbour-search", nargs="+", default=[None], help="grid, all_pairs: each profiled (default: automatic)")
     p.add_argument("--point-ranges", type=int, help="ranges of a pair's points (default: the device's; sets the arithmetic)")
+    p.add_argument("--worlds", type=int, default=1, help="the snapshot's first world copied into this many worlds of one state")
     p.add_argument("--narrow-phase-precision", default="float64", choices=["float64", "float32", "automatic"],
                    help="precision of the narrow phase (default float64, as code from before the automatic choice runs)")
     args = p.parse_args()
@@ -87,7 +132,7 @@ def main() -> None:
         if args.snapshot:
             from warpdem.snapshot import load_compaction
 
-            sim = load_compaction(args.snapshot, args.device).sim
+            sim = load_compaction(args.snapshot, args.device).sim if args.worlds == 1 else replicated_sim(args.snapshot, args.worlds, args.device)
         else:
             sim = lattice_sim(args.grains, args.device)
         if args.point_ranges is not None:
@@ -114,6 +159,7 @@ def main() -> None:
             wp.timing_print(timer.timing_results)
         if args.snapshot:
             facts = packing_facts(sim)
+            facts["worlds"] = sim.model.n_worlds
             facts["pair_parts"] = getattr(sim, "pair_parts", 1)  # code from before the split has one
             facts["point_ranges"] = getattr(sim, "point_ranges", 1)
             facts["neighbour_search"] = getattr(sim, "neighbour_search", "grid")  # code from before all_pairs has the grid
