@@ -155,3 +155,37 @@ def test_pores_update_extracts_only_the_missing_levels(uninterrupted, tmp_path, 
         np.testing.assert_allclose(updated[name], full[name], rtol=1e-9, err_msg=name)
     with pytest.raises(ValueError, match="pores.csv: made at voxel 0.1 mm, not 0.2 mm"):
         pores.run_pores(run, 2e-4, permeability=False, update=True)
+
+
+def test_pores_update_restores_levels_recorded_at_one_stress(uninterrupted, tmp_path, monkeypatch):
+    """Levels passed in one check are recorded at one stress, a row each (here the last
+    snapshot's level, read as three): an update that lost two of those rows extracts them
+    again from one network and keeps the third, and the table equals a full extraction."""
+    import shutil
+
+    from warpdem import pores
+
+    out, _ = uninterrupted
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    last, real_read = list_snapshots(run)[-1], snapshot.read_snapshot
+
+    def three_levels_in_the_last(path):
+        snap = real_read(path)
+        if path == str(last):
+            rows = np.concatenate([np.arange(len(snap.curves["step"]))] + 2 * [np.flatnonzero(snap.curves["step"] == snap.step)])
+            snap.curves = {name: values[rows] for name, values in snap.curves.items()}
+        return snap
+
+    monkeypatch.setattr(snapshot, "read_snapshot", three_levels_in_the_last)
+    full = pores.run_pores(run, 1e-4, permeability=False)
+    assert np.sum(full["stress_MPa"] == full["stress_MPa"][-1]) == 3
+    lines = (run / "pores.csv").read_text().splitlines(keepends=True)
+    (run / "pores.csv").write_text("".join(lines[:-2]))
+    computed = []
+    real = pores.pore_network
+    monkeypatch.setattr(pores, "pore_network", lambda *a, **k: computed.append(1) or real(*a, **k))
+    updated = pores.run_pores(run, 1e-4, permeability=False, update=True)
+    assert len(computed) == 1
+    for name in ("world", "stress_MPa", "pore_count", "throat_count", "mean_pore_radius_mm"):
+        np.testing.assert_allclose(updated[name], full[name], rtol=1e-9, err_msg=name)

@@ -10,6 +10,7 @@ the sample's cross-section (its voxels' mean area per layer).
 """
 from __future__ import annotations
 
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -136,7 +137,8 @@ def run_pores(run_dir, voxel_size_m: float | None = None, permeability: bool = T
         voxel_size_m = float(np.median(2.0 * grains["equiv_radius_m"][grains["generation"] == 0])) / VOXELS_PER_DIAMETER
     out = Path(run_dir) / "pores.csv"
     kept = _kept_rows(out, voxel_size_m) if update and out.is_file() else []
-    done = frozenset((int(r[0]), _level_key(r[1])) for r in kept)
+    # counted, not a set: levels passed in one check are recorded at one stress, a row each
+    done = Counter((int(r[0]), _level_key(r[1])) for r in kept)
     jobs = [(str(path), voxel_size_m, permeability, device, done) for path in snapshots]
     if workers > 1:
         import multiprocessing
@@ -174,9 +176,9 @@ def _kept_rows(path: Path, voxel_size_m: float) -> list[tuple]:
     return [tuple(int(table[c][i]) if c in counts else float(table[c][i]) for c in PORE_COLUMNS) for i in range(len(table["world"]))]
 
 
-def _snapshot_pores(path: str, voxel_size_m: float, permeability: bool, device: str, done=frozenset()) -> list[tuple]:
-    """pores.csv rows of the levels one snapshot was written for, every world, except the
-    (world, stress) levels in ``done``."""
+def _snapshot_pores(path: str, voxel_size_m: float, permeability: bool, device: str, done: Counter | None = None) -> list[tuple]:
+    """pores.csv rows of the levels one snapshot was written for, every world, except as many
+    of each (world, stress) level as ``done`` counts."""
     from .snapshot import read_snapshot
     from .voxels import packing_pore_image
 
@@ -184,8 +186,13 @@ def _snapshot_pores(path: str, voxel_size_m: float, permeability: bool, device: 
     recorded = snap.curves["step"] == snap.step
     rows = []
     for w in np.unique(snap.curves["world"][recorded]):
-        stresses = [float(s) for s in snap.curves["stress_MPa"][recorded & (snap.curves["world"] == w)]
-                    if (int(w), _level_key(float(s))) not in done]
+        stresses, skipped = [], Counter()
+        for stress in snap.curves["stress_MPa"][recorded & (snap.curves["world"] == w)]:
+            key = (int(w), _level_key(float(stress)))
+            if skipped[key] < (done or {}).get(key, 0):
+                skipped[key] += 1
+            else:
+                stresses.append(float(stress))
         if not stresses:
             continue
         net = pore_network(packing_pore_image(snap.packing(int(w)), voxel_size_m, device), permeability)
