@@ -46,9 +46,10 @@ def cpu_kernel_times(sim, steps: int) -> dict[str, float]:
     d = sim.data
     grid = getattr(sim, "neighbour_search", "grid") == "grid"
     for _ in range(steps):
-        launches = sim._step_launches(d.step % 2)
-        timed = [("begin_step", launches[0].launch)] + ([("hash grid", sim._build_grid)] if grid else [])
-        timed += [(launch.kernel.key, launch.launch) for launch in launches[1:]]
+        timed = [(launch.kernel.key, launch.launch) for launch in sim._step_launches(d.step % 2)]
+        if grid:  # built before the neighbour list (after begin_step, in code from before it was folded into integrate)
+            first = 1 if timed[0][0] == "begin_step" else 0
+            timed.insert(first, ("hash grid", sim._build_grid))
         for name, call in timed:
             start = time.perf_counter()
             call()

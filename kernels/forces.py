@@ -3,7 +3,7 @@
 1. ``find_candidates`` (one thread per pair of the neighbour list, ``neighbours.py``):
    bounding-sphere test, then each grain's body-frame box against the other's bounding sphere;
    a pair that passes claims a slot in both grains' rows of the contact table being written
-   (atomically: ``neighbours.begin_step`` zeroed the counts) and is appended to the step's pair
+   (atomically: the step before zeroed the counts, ``neighbours.prepare_next_step``) and is appended to the step's pair
    list. A row's order varies between runs on a GPU; nothing depends on it (see below).
 2. ``pair_contacts`` (one thread per listed pair): narrow phase and PFC linear law with the
    tangential history found in the lower-index grain's row of the previous table. A pair is
@@ -439,7 +439,7 @@ def order_partners(
     partner_count_in: wp.array(dtype=wp.int32),
     # Data out:
     partner_order_out: wp.array2d(dtype=wp.int32),
-    touching_count_out: wp.array(dtype=wp.int32),  # zeroed by begin_step
+    touching_count_out: wp.array(dtype=wp.int32),  # zeroed by the step before (neighbours.prepare_next_step)
 ):
     """One thread per (grain, slot): the slot's rank among the grain's touching partners by
     partner index, so that sum_forces adds them in that order in one pass, and their count. A

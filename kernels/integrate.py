@@ -7,6 +7,7 @@ angular velocity (second order, keeps the quaternion unit).
 """
 import warp as wp
 
+from .neighbours import prepare_next_step
 from .precision import quat, scalar, vec3
 from .tables import EMPTY_ROW, GrainTable, WorldTable
 
@@ -44,9 +45,11 @@ def integrate(
     # Model:
     grains: GrainTable,
     worlds: WorldTable,
+    half_skin: scalar,
     # Data in:
     force_in: wp.array(dtype=vec3),
     torque_in: wp.array(dtype=vec3),
+    rebuild_pos_in: wp.array(dtype=vec3),
     # Data in and out:
     pos: wp.array(dtype=vec3),
     vel: wp.array(dtype=vec3),
@@ -55,10 +58,16 @@ def integrate(
     # Data out:
     omega_out: wp.array(dtype=vec3),
     world_kinetic_out: wp.array(dtype=scalar),
+    next_candidate_count_out: wp.array(dtype=wp.int32),  # the contact table the next step writes
+    touching_count_out: wp.array(dtype=wp.int32),
+    rebuild_next_out: wp.array(dtype=wp.int32),
 ):
+    """A step of every grain's motion, then its part of the next step (a launch fewer than
+    a kernel of its own: ``neighbours.prepare_next_step``)."""
     i = wp.tid()
     world = grains.world[i]
     if world == EMPTY_ROW:
+        prepare_next_step(i, half_skin, pos, rebuild_pos_in, next_candidate_count_out, touching_count_out, rebuild_next_out)
         return
     mat = worlds.material[world]
     dt = worlds.dt[world]
@@ -83,3 +92,4 @@ def integrate(
     omega_out[i] = w_new
     kinetic = scalar(0.5) * (grains.mass[i] * wp.dot(v, v) + wp.dot(w_new, ang) / mat.density_scale)
     wp.atomic_add(world_kinetic_out, world, kinetic)
+    prepare_next_step(i, half_skin, pos, rebuild_pos_in, next_candidate_count_out, touching_count_out, rebuild_next_out)

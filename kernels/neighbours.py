@@ -11,15 +11,16 @@ Why: in the compaction's quasi-static steps a grain moves nanometres a step. On 
 at 50 MPa (8,093 grains, H200) the per-grain query was 1.26 ms of a 2.9 ms step, with one
 thread per grain and a long serial loop over the cell's grains; the grid was rebuilt each step.
 
-A step launches ``begin_step`` (clears the candidate counts, flags a rebuild when a grain has
-moved past half the skin), the hash-grid build (see ``Simulation._launch_steps``), then
+A step launches the hash-grid build (see ``Simulation._launch_steps``), then
 ``build_neighbours`` (or, with no grid, ``build_neighbours_all_pairs``), which returns at once
 unless the rebuild is flagged: it tests the flag itself, so a recorded graph needs no
 conditional node. The rebuild lists its pairs with a count of its own (the fill), which
 ``forces.find_candidates`` reads while the rebuild is flagged, and which ``hand_over_rebuild``,
 at the end of the step (``platen.end_step``), makes the list's count and sets back to zero for
-the next: no kernel of its own clears or hands over (at a few hundred grains every launch of a
-step costs 3-7 us on an H200, about what its work does).
+the next. The step before prepares each grain's part of the next (``prepare_next_step``, in
+``integrate``): its candidate counts cleared, and the next rebuild flagged when it has moved
+past half the skin. No kernel of its own clears, flags or hands over: at a few hundred grains
+every launch of a step costs 3-7 us on an H200, about what its work does.
 """
 import warp as wp
 
@@ -27,27 +28,33 @@ from .precision import scalar, vec3
 from .tables import EMPTY_ROW, GrainTable
 
 
-@wp.kernel
-def begin_step(
-    # Model:
+@wp.func
+def prepare_next_step(
+    i: int,
     half_skin: scalar,
-    # Data in:
     pos_in: wp.array(dtype=vec3),
     rebuild_pos_in: wp.array(dtype=vec3),
-    # Data out:
-    candidate_count_out: wp.array(dtype=wp.int32),
+    next_candidate_count_out: wp.array(dtype=wp.int32),
     touching_count_out: wp.array(dtype=wp.int32),
-    pair_count_out: wp.array(dtype=wp.int32),
-    rebuild_out: wp.array(dtype=wp.int32),
+    rebuild_next_out: wp.array(dtype=wp.int32),
 ):
-    i = wp.tid()
-    # find_candidates claims row slots, and order_partners counts touching partners, with atomics from zero
-    candidate_count_out[i] = 0
+    """Row ``i``'s part of the next step, at the end of this one (its position is final):
+    find_candidates claims the next contact table's slots, and order_partners counts touching
+    partners, with atomics from zero; the next step rebuilds the neighbour list when the grain
+    has moved more than half the skin since the last rebuild (``end_step`` raises the flag)."""
+    next_candidate_count_out[i] = 0
     touching_count_out[i] = 0
-    if i == 0:
-        pair_count_out[0] = 0
     if wp.length_sq(pos_in[i] - rebuild_pos_in[i]) > half_skin * half_skin:
-        rebuild_out[0] = 1
+        rebuild_next_out[0] = 1
+
+
+@wp.func
+def empty_pair_list(thread: int, pair_count_out: wp.array(dtype=wp.int32)):
+    """The step's pair list emptied by the first thread of the neighbour list's kernel, which
+    runs before ``forces.find_candidates`` fills it: the count of the last step's pairs stays
+    readable between steps, and no kernel of its own clears it."""
+    if thread == 0:
+        pair_count_out[0] = 0
 
 
 @wp.func
@@ -89,8 +96,10 @@ def build_neighbours(
     neighbour_fill_out: wp.array(dtype=wp.int32),
     rebuild_pos_out: wp.array(dtype=vec3),
     overflow_out: wp.array(dtype=wp.int32),
+    pair_count_out: wp.array(dtype=wp.int32),
 ):
     i = wp.tid()
+    empty_pair_list(i, pair_count_out)
     if rebuild_in[0] == 0 or grains.world[i] == EMPTY_ROW:
         return
     x_i = pos_in[i]
@@ -115,12 +124,14 @@ def build_neighbours_all_pairs(
     neighbour_fill_out: wp.array(dtype=wp.int32),
     rebuild_pos_out: wp.array(dtype=vec3),
     overflow_out: wp.array(dtype=wp.int32),
+    pair_count_out: wp.array(dtype=wp.int32),
 ):
     """``build_neighbours`` without a grid: thread (i, tile) tests grain i against the rows of
     its tile (``tile_rows`` rows) past i, of its world. The same pairs, by the same test. For a few thousand grains
     on a GPU: no grid to build at every step (about 25 us of a 0.2 ms step on an H200, where
     the build cannot sit in a conditional graph node), for a rebuild every few tens of steps."""
     i, tile = wp.tid()
+    empty_pair_list(i + tile, pair_count_out)
     if rebuild_in[0] == 0 or grains.world[i] == EMPTY_ROW:
         return
     x_i = pos_in[i]
@@ -143,12 +154,15 @@ def listed_pairs(rebuild: wp.array(dtype=wp.int32), neighbour_fill: wp.array(dty
 
 
 @wp.func
-def hand_over_rebuild(rebuild: wp.array(dtype=wp.int32), neighbour_fill: wp.array(dtype=wp.int32),
-                      builds: wp.array(dtype=wp.int32), neighbour_count: wp.array(dtype=wp.int32)):
-    """After a step that rebuilt the list (one thread, once every reader of the fill is done):
-    the fill becomes the list's count, and the flag and fill are cleared."""
+def hand_over_rebuild(rebuild: wp.array(dtype=wp.int32), rebuild_next: wp.array(dtype=wp.int32),
+                      neighbour_fill: wp.array(dtype=wp.int32), builds: wp.array(dtype=wp.int32),
+                      neighbour_count: wp.array(dtype=wp.int32)):
+    """At the end of a step (one thread, once every reader of the fill is done): after a
+    rebuild the fill becomes the list's count and is cleared; the flag becomes the next
+    step's (``prepare_next_step``)."""
     if rebuild[0] != 0:
         neighbour_count[0] = neighbour_fill[0]
         neighbour_fill[0] = 0
-        rebuild[0] = 0
         builds[0] = builds[0] + 1
+    rebuild[0] = rebuild_next[0]
+    rebuild_next[0] = 0

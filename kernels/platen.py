@@ -1,5 +1,5 @@
 """Per-world end of step: wall reactions into stress sums, platen motion and servo, clocks (and,
-once, the neighbour list's hand-over after a rebuild)."""
+once, the neighbour list's hand-over and the next step's rebuild flag)."""
 import warp as wp
 
 from .neighbours import hand_over_rebuild
@@ -25,13 +25,14 @@ def end_step(
     time_out: wp.array(dtype=scalar),
     # Data in and out (the neighbour list's, once a step; see neighbours.hand_over_rebuild):
     rebuild: wp.array(dtype=wp.int32),
+    rebuild_next: wp.array(dtype=wp.int32),
     neighbour_fill: wp.array(dtype=wp.int32),
     neighbour_builds: wp.array(dtype=wp.int32),
     neighbour_count: wp.array(dtype=wp.int32),
 ):
     w = wp.tid()
     if w == 0:
-        hand_over_rebuild(rebuild, neighbour_fill, neighbour_builds, neighbour_count)
+        hand_over_rebuild(rebuild, rebuild_next, neighbour_fill, neighbour_builds, neighbour_count)
     dt = worlds.dt[w]
     top = platens.wall[w]
     bottom = platens.bottom_wall[w]

@@ -153,19 +153,21 @@ def test_grain_changes_update_the_device_once_at_the_end():
 
 def test_a_replaced_body_starts_without_contact_history():
     """replace_grains drops the contact entries of the replaced row and its partners' entries
-    for it, in both contact tables; the other contacts keep theirs."""
+    for it from the contact table the next step reads; the other contacts keep theirs. The
+    other table is empty between steps: each step clears it for the next to write."""
     shape = sphere_shape(1)
     # three spheres in a row, each pressed into the next
     sim = make_sim([(shape, 1e-3, (0.97e-3 * k, 0.0, 0.01), None, (0.0, 0.0, 0.0), (0.0, 0.0, 0.0)) for k in range(3)])
     sim.step(2)
 
-    def partners():
-        return [{int(p) for p in t.partner.numpy()[i, : t.count.numpy()[i]] if p >= 0} for t in sim.data.contacts for i in range(3)]
+    def partners(table):
+        return [{int(p) for p in table.partner.numpy()[i, : table.count.numpy()[i]] if p >= 0} for i in range(3)]
 
-    assert partners() == [{1}, {0, 2}, {1}] * 2
+    read, written = sim.data.contacts[sim.data.step % 2], sim.data.contacts[1 - sim.data.step % 2]
+    assert partners(read) == [{1}, {0, 2}, {1}] and not written.count.numpy().any()
     sim.replace_grains([2], 0, 1e-3, [(2 * 0.97e-3, 0.0, 0.01)], [(0, 0, 0, 1)], [(0, 0, 0)], [(0, 0, 0)],
                        (np.array([2]), np.array([2]), np.array([1])))
-    assert partners() == [{1}, {0}, set()] * 2
+    assert partners(read) == [{1}, {0}, set()] and not written.count.numpy().any()
 
 
 def test_replace_grains_takes_distinct_grain_rows():

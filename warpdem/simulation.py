@@ -254,14 +254,13 @@ class Simulation:
     def _launch_steps(self, first_step: int, n: int) -> None:
         d = self.data
         for k in range(first_step, first_step + n):
-            launches = self._step_launches(k % 2)
-            launches[0].launch()  # begin_step: flags a rebuild when a grain moved past half the skin
+            # the step before flagged a rebuild where a grain moved past half the skin
             if self.neighbour_search == "grid":
                 if self._grid_when_flagged:
                     wp.capture_if(d.neighbour_rebuild, self._build_grid)
                 else:
                     self._build_grid()
-            for launch in launches[1:]:
+            for launch in self._step_launches(k % 2):
                 launch.launch()
 
     def _build_grid(self) -> None:
@@ -277,9 +276,9 @@ class Simulation:
             m, d = self.model, self.data
             read, write = d.contacts[parity], d.contacts[1 - parity]
             neighbour_list = _neighbour_launches(m, d, self.neighbour_skin_m, self.neighbour_search, self.all_pairs_tile)
-            launches = [_begin_step_launch(m, d, write, self.neighbour_skin_m), *neighbour_list,
+            launches = [*neighbour_list,
                         *_contact_force_launches(m, d, read, write, self.point_ranges, self.pair_parts, self.narrow_phase_precision),
-                        _integrate_launch(m, d), _end_step_launch(m, d)]
+                        _integrate_launch(m, d, read, self.neighbour_skin_m), _end_step_launch(m, d)]
             self._launches[parity] = launches
         return launches
 
@@ -551,10 +550,10 @@ class Simulation:
                      d.contacts[0].count, d.contacts[1].count, replaced_rows],
             device=m.device,
         )
-        if replaced.any():
-            for table in d.contacts:
-                wp.launch(bodies.forget_contacts, dim=table.partner.shape, inputs=[replaced_rows], outputs=[table.partner, table.count],
-                          device=m.device)
+        if replaced.any():  # in the table the next step reads: the other's counts are cleared for it to write
+            table = d.contacts[d.step % 2]
+            wp.launch(bodies.forget_contacts, dim=table.partner.shape, inputs=[replaced_rows], outputs=[table.partner, table.count],
+                      device=m.device)
         return rows
 
     def _grow(self, capacity: int) -> None:
@@ -615,8 +614,13 @@ class Simulation:
         self._refresh_views()
 
     def _positions_changed(self) -> None:
-        """Grains were moved, added or replaced from the host: the next step lists neighbours anew."""
-        self.data.neighbour_rebuild.fill_(1)
+        """Grains were moved, added or replaced from the host: the next step lists neighbours
+        anew. Its counts are cleared here too, as a step clears them for the next (a snapshot's
+        contact tables hold the counts of the step that wrote each)."""
+        d = self.data
+        d.neighbour_rebuild.fill_(1)
+        d.contacts[1 - d.step % 2].count.zero_()  # the table the next step writes
+        d.touching_count.zero_()
 
     def allocated_bytes(self) -> dict[str, int]:
         """Bytes of the device arrays, by Model and Data field (capacity rows and contact slots
@@ -760,23 +764,11 @@ def _assign_rows(array: wp.array, rows, values) -> None:
     array.assign(host)
 
 
-def _begin_step_launch(m: Model, d: Data, write, skin_m: float):
-    """Empties the candidate rows and the pair list, and flags a rebuild of the neighbour list
-    when a grain has moved more than half the skin since the last one."""
-    return wp.launch(
-        neighbours.begin_step,
-        dim=m.capacity,
-        inputs=[0.5 * skin_m, d.pos, d.rebuild_pos],
-        outputs=[write.count, d.touching_count, d.pair_count, d.neighbour_rebuild],
-        record_cmd=True,
-    )
-
-
 def _neighbour_launches(m: Model, d: Data, skin_m: float, search: str, tile_rows: int) -> list:
     """The neighbour list's rebuild, from the hash grid or from every pair of rows
     (``NEIGHBOUR_SEARCHES``; ``tile_rows`` rows a thread), a no-op unless a rebuild is flagged;
     the end of the step hands it over (``neighbours.hand_over_rebuild``)."""
-    outputs = [d.neighbour_pairs, d.neighbour_fill, d.rebuild_pos, d.overflow]
+    outputs = [d.neighbour_pairs, d.neighbour_fill, d.rebuild_pos, d.overflow, d.pair_count]
     if search == "grid":
         return [wp.launch(neighbours.build_neighbours, dim=m.capacity, inputs=[m.grain_table, d.grid.id, m.max_bound_radius, skin_m,
                           d.pos, d.neighbour_rebuild], outputs=outputs, record_cmd=True)]
@@ -851,12 +843,15 @@ def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, p
     return [candidates, *pairs, order, sums]
 
 
-def _integrate_launch(m: Model, d: Data):
+def _integrate_launch(m: Model, d: Data, read, skin_m: float):
+    """The grains' motion, and their part of the next step: the next step writes the contact
+    table this one read (``read``), whose counts are cleared, and rebuilds the neighbour list
+    where a grain has moved more than half the skin."""
     return wp.launch(
         integrate.integrate,
         dim=m.capacity,
-        inputs=[m.grain_table, m.world_table, d.force, d.torque, d.pos, d.vel, d.quat, d.angular_momentum],
-        outputs=[d.omega, d.world_kinetic],
+        inputs=[m.grain_table, m.world_table, 0.5 * skin_m, d.force, d.torque, d.rebuild_pos, d.pos, d.vel, d.quat, d.angular_momentum],
+        outputs=[d.omega, d.world_kinetic, read.count, d.touching_count, d.neighbour_rebuild_next],
         record_cmd=True,
     )
 
@@ -867,7 +862,7 @@ def _end_step_launch(m: Model, d: Data):
         dim=m.n_worlds,
         inputs=[m.world_table, m.platen_table, m.wall_table, d.wall_force, d.world_kinetic],
         outputs=[d.platen_force_sum, d.bottom_force_sum, d.sample_count, d.kinetic_last, d.wall_force_last, d.time,
-                 d.neighbour_rebuild, d.neighbour_fill, d.neighbour_builds, d.neighbour_count],
+                 d.neighbour_rebuild, d.neighbour_rebuild_next, d.neighbour_fill, d.neighbour_builds, d.neighbour_count],
         record_cmd=True,
     )
 

@@ -213,6 +213,7 @@ class Data:
     neighbour_fill: wp.array  # [1] pairs listed so far by the rebuild in progress; 0 between rebuilds
     rebuild_pos: wp.array  # [grain] position at the last rebuild of the neighbour list, m
     neighbour_rebuild: wp.array  # [1] 1: rebuild the neighbour list before the next step's candidates
+    neighbour_rebuild_next: wp.array  # [1] 1: a grain has moved past half the skin this step (the next step's flag)
     neighbour_builds: wp.array  # [1] rebuilds so far (a diagnostic)
     pair_list: wp.array  # this step's candidate pairs, grain * slots + slot of each grain, the lower index first
     pair_count: wp.array  # [1] their number
@@ -294,6 +295,7 @@ def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_wa
         neighbour_fill=wp.zeros(1, dtype=wp.int32, device=device),
         rebuild_pos=wp.zeros(cap, dtype=vec3, device=device),
         neighbour_rebuild=wp.ones(1, dtype=wp.int32, device=device),
+        neighbour_rebuild_next=wp.zeros(1, dtype=wp.int32, device=device),
         neighbour_builds=wp.zeros(1, dtype=wp.int32, device=device),
         pair_list=wp.zeros(cap * slots // 2, dtype=wp.vec2i, device=device),
         pair_count=wp.zeros(1, dtype=wp.int32, device=device),
