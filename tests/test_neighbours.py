@@ -125,13 +125,14 @@ def test_a_full_row_drops_the_pair_from_both_rows():
 def test_every_pair_of_rows_lists_what_the_grid_lists(device):
     """The neighbour list rebuilt from every pair of rows (CUDA's way up to ALL_PAIRS_ROWS
     rows) or from the hash grid: the same pairs, so the same run bitwise, through deposition,
-    loading and breakage (fragments appended; 16 rows a thread, so rows of several tiles)."""
+    loading and breakage (fragments appended; 8 rows a thread, so several tiles of rows
+    whatever the realisation: the cup starts with 40 grains)."""
 
     def run(search):
         scenario = parse_scenario(TINY_CUP, "tiny.toml", BREAKING)
         sim = build_simulation(scenario, device)
         sim = Simulation(sim.model, sim.data, sim.dt_safety, graphs=True, neighbour_search=search)
-        sim.all_pairs_tile = 16
+        sim.all_pairs_tile = 8
         return sim, run_compaction(sim, scenario)
 
     (grid, a), (all_pairs, b) = run("grid"), run("all_pairs")
