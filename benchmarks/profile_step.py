@@ -93,13 +93,12 @@ def replicated_sim(path, worlds: int, device: str):
     sim.add_shapes(one.model.shapes[templates:])
     g, state = one.model.grain_rows, one.world_grain_state(0)
     grains = np.flatnonzero(g.world == 0)
-    arrays = state.arrays
+    lineage = (g.original[grains], g.parent[grains], g.generation[grains])
+    body = tuple(state.arrays[name] for name in ("pos", "quat", "vel", "omega"))
     with sim.grain_changes():
         for w in range(worlds):
             rows = np.flatnonzero(sim.model.grain_rows.world == w)
             k = min(len(rows), len(grains))
-            lineage = (g.original[grains], g.parent[grains], g.generation[grains])
-            body = (arrays["pos"], arrays["quat"], arrays["vel"], arrays["omega"])
             sim.replace_grains(rows[:k], g.shape[grains[:k]], g.scale[grains[:k]], *(a[:k] for a in body),
                                tuple(x[:k] for x in lineage))
             sim.add_grains(w, g.shape[grains[k:]], g.scale[grains[k:]], *(a[k:] for a in body), tuple(x[k:] for x in lineage))
