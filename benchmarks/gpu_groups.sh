@@ -20,6 +20,8 @@
 # PRECISION=float64 or float32: the narrow phase's precision in cup_paper, groups_AB and loaded_packing
 # ([run] narrow_phase_precision; default automatic, which is float32 on CUDA).
 # OVERLAP=true: cup_paper and groups_AB cut while the card steps ([run] breaker_overlap).
+# SNAPSHOTS=true: cup_paper and groups_AB write a snapshot at every recorded level (default off), for
+#   profile_snapshot (SNAPSHOT=$OUT/cup_paper/snapshots/step_N.h5) on the same card afterwards.
 # Groups A and B run with the CI cup's quasi-static scalings (density x100, deposition under 20 g),
 # given as overrides so the scenario files stay the paper's; run.json records them.
 set -e
@@ -36,7 +38,8 @@ timed=(python3 "$repo/benchmarks/run_timed.py")
 if [ -n "${PROFILE:-}" ]; then timed=(python3 -m cProfile -o "$OUT/host.pstats" "$repo/benchmarks/run_timed.py"); fi
 scaled=(--set loading.density_scale=100 --set deposition.gravity_scale=20 --set deposition.rest_velocity_m_s=0.01)
 precision=${PRECISION:-automatic}
-run_options=(--set "run.narrow_phase_precision=\"$precision\"" --set "run.breaker_overlap=${OVERLAP:-false}")
+run_options=(--set "run.narrow_phase_precision=\"$precision\"" --set "run.breaker_overlap=${OVERLAP:-false}"
+  --set "run.snapshots=${SNAPSHOTS:-false}")
 nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
 for job in "$@"; do
   case $job in
@@ -134,11 +137,11 @@ for job in "$@"; do
     cup_paper)
       # the paper's cup calibration run (1,425 grains, to 40 MPa) with breakage, quasi-static scalings
       "${timed[@]}" "$repo/scenarios/cup.toml" --out "$OUT/cup_paper" --device cuda --every 50000 \
-        "${scaled[@]}" "${run_options[@]}" --set breakage.enabled=true --set run.snapshots=false --set run.max_wall_time_s="$wall" ;;
+        "${scaled[@]}" "${run_options[@]}" --set breakage.enabled=true --set run.max_wall_time_s="$wall" ;;
     groups_AB)
       # groups A and B as ten worlds of one state, against one of their runs alone (cup_paper)
       "${timed[@]}" "$repo/scenarios/groups_AB.toml" --out "$OUT/groups_AB" --device cuda --every 50000 \
-        "${scaled[@]}" "${run_options[@]}" --set run.snapshots=false --set run.max_wall_time_s="$wall" ;;
+        "${scaled[@]}" "${run_options[@]}" --set run.max_wall_time_s="$wall" ;;
     cuda_tests)
       # the tests that run on cuda:0 where one is present (no pytest on the machine): the narrow
       # phase against its definition (one loop and 8 ranges) and, where planes tie, bitwise the
