@@ -85,7 +85,7 @@ def main() -> None:
         if d.missing is not None:
             start = time.perf_counter()
             c = calibrate(scenario, measured, d.missing, design, replicas=args.replicas, device=args.device)
-            result.update(calibrate_wall_s=time.perf_counter() - start, values=c.values, sigma=c.sigma,
+            result.update(calibrate_wall_s=time.perf_counter() - start, values=c.values, sigma=c.sigma, sigma_measured=c.sigma_measured,
                           chi2_per_point={"before": c.before.chi2_per_point, "at_prior": c.at_prior.chi2_per_point,
                                           "after": c.after.chi2_per_point})
             text += "\n" + calibration_report(c)

@@ -6,13 +6,15 @@ broken fraction up, porosity down, past a strength; static fatigue: breakage ear
 packing-seed scatter, so the statistics of diagnose/calibrate are tested with a known truth in
 seconds. The same workflow drives the DEM through ``batch.run_variants``.
 """
+import functools
+
 import numpy as np
 import pytest
 
 from warpdem.compare import ModelCurves
 from warpdem.diagnose import calibrate, diagnose, diagnosis_report, run_design
 from warpdem.effects import EFFECTS, with_priors
-from warpdem.scenario import parse_scenario
+from warpdem.scenario import derive_world, parse_scenario
 from warpdem.synthetic import synthetic_measurements
 
 LEVELS = np.concatenate([[0.1], np.arange(0.5, 10.01, 0.5)])
@@ -22,10 +24,16 @@ STRONG = "[grains]\ncount = 100\n[breakage]\nenabled = true\nsigma_lim0_MPa = 5.
 NO_BREAKAGE = "[grains]\ncount = 100\n"
 
 
-def analytic_model(scenario, worlds, device="cpu", client=None, deposits=None) -> ModelCurves:
+def analytic_model(scenario, worlds, device="cpu", client=None, deposits=None, common_sigma=0.0) -> ModelCurves:
+    """The stand-in's curves. Each packing seed scatters the porosity by 0.2 points at each level
+    apart and, where ``common_sigma`` is given, by that much more at every level alike (a sample
+    denser than another throughout)."""
     curves = {k: [] for k in ("world", "stress_MPa", "porosity_percent", "particle_count", "broken_percent")}
     for w, world in enumerate(worlds):
-        scatter = np.random.default_rng(1000 + world.seed).normal(0.0, 0.2, len(LEVELS))
+        rng = np.random.default_rng(1000 + world.seed)
+        scatter = rng.normal(0.0, 0.2, len(LEVELS))
+        if common_sigma > 0:
+            scatter += rng.normal(0.0, common_sigma)
         porosity = 42.0 - 3.0 * np.log1p(LEVELS) + scatter
         porosity += 5.0 * world.contact.wall_friction + 8.0 * world.contact.rolling_friction * np.exp(-LEVELS / 2.0)
         count, broken = np.full(len(LEVELS), 100.0), np.zeros(len(LEVELS))
@@ -47,8 +55,6 @@ def analytic_model(scenario, worlds, device="cpu", client=None, deposits=None) -
 
 def _measure(base_text, hidden: dict, seed=77):
     """Measurements of the stand-in with ``hidden`` overrides, a packing seed of its own, noise."""
-    from warpdem.scenario import derive_world
-
     scenario = parse_scenario(base_text)
     world = derive_world(scenario.worlds[0], "truth", seed, hidden)
     model = analytic_model(scenario, [world])
@@ -110,3 +116,25 @@ def test_a_chosen_effect_may_need_one_left_out():
     chosen = {"static_fatigue": PRIORS["static_fatigue"]}
     d = diagnose(scenario, data, run_design(scenario, chosen, replicas=3, points=5, runner=analytic_model))
     assert [s.effect for s in d.scores] == ["static_fatigue"] and d.missing == "static_fatigue", diagnosis_report(d)
+
+
+def test_the_stated_sigma_covers_the_truth_when_the_scatter_is_common_to_every_stress():
+    """A sample denser than another at every stress looks like wall friction (porosity up at
+    every stress), so the data cannot tell 0.3 points of such scatter from 0.06 of wall
+    friction, however many levels are measured; calibrate's sigma must say so. Over 60 truths,
+    each with packings of its own: the truth within 3 stated sigmas at least 85 % of the time,
+    and the median |fit - truth| / sigma between 0.4 and 1.1 (0.67 for an exact Gaussian sigma).
+    A sigma taken from 4 replicas is itself uncertain, like Student's t with 3 degrees of
+    freedom (94 % within 3, median 0.76); measured: 92 %, 0.87. The fit's Jacobian alone, which
+    takes the scatter as independent from level to level, gave 62 % and 2.3."""
+    runner = functools.partial(analytic_model, common_sigma=0.3)
+    field, true = "contact.wall_friction", 0.35
+    pulls = []
+    for k in range(60):
+        scenario = parse_scenario(f"[run]\nseed = {1000 + 10 * k}\n" + NO_BREAKAGE)
+        truth = derive_world(scenario.worlds[0], "truth", 1007 + 10 * k, {field: true})
+        data = synthetic_measurements(runner(scenario, [truth]), 0, LEVELS[1:], {"porosity": 0.3}, seed=k)
+        fit = calibrate(scenario, data, "wall_friction", replicas=4, runner=runner, points=7)
+        pulls.append((fit.values[field] - true) / fit.sigma[field])
+    pulls = np.abs(pulls)
+    assert np.mean(pulls < 3) >= 0.85 and 0.4 < np.median(pulls) < 1.1, (np.mean(pulls < 3), np.median(pulls))

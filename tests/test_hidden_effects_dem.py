@@ -52,12 +52,19 @@ def study():
 @pytest.mark.parametrize("effect", list(HIDDEN))
 def test_dem_hidden_effect_is_found_recovered_and_fitted(study, effect):
     """Ranked first with delta-BIC < -10 and a matching signature; calibrate's fitted value
-    within 3 of its stated 1-sigma uncertainties of the truth, that uncertainty under a fifth of
-    the prior's width (a vague fit does not pass; rolling resistance near 0.35 saturates the
-    porosity of this cup and has been fitted with sigma 0.04-0.08 out of 0.5, depending on the
-    realisation of the packing); the model re-run at the fit is at the noise
-    level (chi2/n below the chi-square 95 % band's top) and has under a fifth of the misfit it
-    had with the effect off."""
+    within 3 of its stated 1-sigma uncertainties of the truth, that uncertainty under the
+    prior's width (a fit that learnt nothing does not pass); the model re-run at the fit is at
+    the noise level (chi2/n below the chi-square 95 % band's top) and has under a fifth of the
+    misfit it had with the effect off.
+
+    How precise a fit must be is for the analytic stand-in (test_diagnose): this cup's own
+    scatter is large. Over 8 packings (seeds 1-8), calibrate's sigma, which counts the model's
+    scatter at the fit and the emulator's error, was 0.03-1.1 for wall friction (a prior of
+    0-0.6) and 0.02-0.21 for rolling resistance (0-0.5), with the truth within 3 sigmas in 15
+    fits of 16. The fit's Jacobian alone had claimed 0.01-0.08, with the truth within 3 of
+    them in 9 of 16. Other packings fail here where the fitted model, with the truth's value or
+    near it, sits above the noise band (5 fits of 16): a 40-grain cup's scatter is correlated
+    across stresses, and the band takes the points as independent."""
     scenario, design, data = study
     d = diagnose(scenario, data[effect], design)
     report = diagnosis_report(d)
@@ -66,7 +73,7 @@ def test_dem_hidden_effect_is_found_recovered_and_fitted(study, effect):
     text = report + calibration_report(fit)
     (field, true), = HIDDEN[effect].items()
     prior, = EFFECTS[effect].parameters
-    assert abs(fit.values[field] - true) < 3 * fit.sigma[field] and fit.sigma[field] < 0.2 * (prior.high - prior.low), text
+    assert abs(fit.values[field] - true) < 3 * fit.sigma[field] and fit.sigma[field] < prior.high - prior.low, text
     assert fit.after.at_noise_level() and fit.after.chi2_per_point < 0.2 * fit.before.chi2_per_point, text
 
 

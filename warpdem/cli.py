@@ -304,7 +304,8 @@ def cmd_calibrate(args) -> int:
     text = calibration_report(c)
     atomic_write_text(out / "calibration.md", text)
     atomic_write_text(out / "calibration.json", json.dumps({
-        "effect": c.effect, "values": c.values, "sigma": c.sigma, "prior_values": c.prior_values,
+        "effect": c.effect, "values": c.values, "sigma": c.sigma, "sigma_measured": c.sigma_measured,
+        "prior_values": c.prior_values,
         "chi2_per_point": {"before": c.before.chi2_per_point, "at_prior": c.at_prior.chi2_per_point, "after": c.after.chi2_per_point},
         "history": c.history}, indent=2) + "\n")
     plot_calibration(c, out / "calibration.png")

@@ -26,8 +26,20 @@ Effects are ranked by delta-BIC. "No effect needed" when chi2_0 / n is inside th
 calibrate: the same emulator fit for one effect, refined by running the model at the fit and
 adding that run to the design (``refine`` rounds); then the model is run at the fitted values
 and at the prior's centre (with replicas) to report the real misfit before, at the prior and
-after, with the fitted values and their 1-sigma uncertainty from the fit's Jacobian. Every run
-after the design loads the design's deposits (``Design.deposits``) instead of depositing again.
+after. Every run after the design loads the design's deposits (``Design.deposits``) instead of
+depositing again.
+
+The fitted values' 1-sigma uncertainty propagates the data's covariance through the fit's
+Jacobian J (whitened residuals), as a sandwich: cov(u) = G C G^T, G = (J^T J)^-1 J^T / scale.
+C holds three parts: the measurements' sigma^2 on the diagonal; the covariance of the replicas
+run at the fit (the data are one realisation); and the covariance of the emulator's
+leave-one-out errors at the design runs inside the prior (the emulator rests on one run at each
+design point). Why not (J^T J)^-1 alone: that takes the model's scatter as independent from
+point to point, and a granular sample's is not: one realisation is denser, or carries more load
+on the wall, than another at every stress. Counted over 8 packings of the 40-grain cup of
+tests/test_hidden_effects_dem.py and its two effects: with (J^T J)^-1 the truth was within 3
+stated sigmas in 9 of 16 fits (median 2.7 sigmas off), with the sandwich in 15 of 16 (median
+0.57; 0.67 for an exact Gaussian sigma).
 """
 from __future__ import annotations
 
@@ -101,6 +113,7 @@ class Calibration:
     after: Comparison
     prior_values: dict
     history: list[float]  # emulated chi2 / n at each evaluation of the fit
+    sigma_measured: dict = field(default_factory=dict)  # field -> the 1-sigma the measurements' noise alone gives
 
 
 def run_design(scenario: Scenario, effects: dict[str, Effect] | None = None, names=None, replicas: int = 3,
@@ -170,26 +183,54 @@ def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Desig
     base = scenario.worlds[0]
     baseline = compare(design.model, data, design.replicas)
     fit = _Fit(design, data, baseline)
-    u_best, u_sigma, history, _ = fit.least_squares(effect)
+    best = fit.least_squares(effect)
+    history = list(best.history)
     for k in range(refine):
-        if np.min(np.linalg.norm(design.points[effect][0] - u_best, axis=1)) < 1e-3:
+        if np.min(np.linalg.norm(design.points[effect][0] - best.u, axis=1)) < 1e-3:
             break  # the fit sits on a design run already: nothing to learn, and the RBF needs distinct points
-        values = [p.from_unit(u) for p, u in zip(e.parameters, u_best)]
+        values = [p.from_unit(u) for p, u in zip(e.parameters, best.u)]
         run = runner(scenario, [derive_world(base, f"{effect}-refine-{k}", base.seed, e.overrides(values))],
                      device=device, client=client, deposits=design.deposits)
-        design = _with_design_point(design, effect, u_best, run)
+        design = _with_design_point(design, effect, best.u, run)
         fit = _Fit(design, data, baseline)
-        u_best, u_sigma, more, _ = fit.least_squares(effect)
-        history += more
-    values = {p.field: float(p.from_unit(u)) for p, u in zip(e.parameters, u_best)}
-    sigma = {p.field: float(_value_sigma(p, u, s)) for p, u, s in zip(e.parameters, u_best, u_sigma)}
+        best = fit.least_squares(effect)
+        history += best.history
+    values = {p.field: float(p.from_unit(u)) for p, u in zip(e.parameters, best.u)}
     prior = {p.field: p.centre for p in e.parameters}
     worlds = [w for tag, v in (("prior", prior), ("fit", values))
               for w in _replicas(base, tag, e.overrides(list(v.values())), replicas, design.scatter)]
     runs = runner(scenario, worlds, device=device, client=client, deposits=design.deposits)
     at_prior = compare(runs, data, range(replicas))
     after = compare(runs, data, range(replicas, 2 * replicas))
-    return Calibration(effect, values, sigma, baseline, at_prior, after, prior, history)
+    at_fit = fit.values(runs, range(replicas, 2 * replicas))
+    u_sigma = fit.sigma(best, np.diag(baseline.points["sigma"] ** 2) + _covariance(at_fit) + best.emulator_error)
+    u_sigma_measured = fit.sigma(best, np.diag(baseline.points["sigma"] ** 2))
+    sigma = {p.field: _value_sigma(p, u, s) for p, u, s in zip(e.parameters, best.u, u_sigma)}
+    sigma_measured = {p.field: _value_sigma(p, u, s) for p, u, s in zip(e.parameters, best.u, u_sigma_measured)}
+    return Calibration(effect, values, sigma, baseline, at_prior, after, prior, history, sigma_measured)
+
+
+@dataclass
+class _LeastSquares:
+    """An emulator fit: the unit parameters ``u``, the whitened residuals' Jacobian there
+    (n, p), the emulated chi2, the emulated chi2/n of every evaluation, the emulator and how far
+    off it is where a design run is left out."""
+    u: np.ndarray
+    jacobian: np.ndarray
+    chi2: float
+    history: list[float]
+    emulator: RBFInterpolator
+    emulator_error: np.ndarray  # (n, n): covariance of the emulator's leave-one-out errors at the design runs
+
+
+def _covariance(values: np.ndarray) -> np.ndarray:
+    """Covariance (n, n) of replicas' values (R, n) across points, the points where a replica
+    has no value left out of it; zero for a single replica."""
+    if len(values) < 2:
+        return np.zeros((values.shape[1], values.shape[1]))
+    deviation = values - np.nanmean(values, axis=0)
+    deviation = np.where(np.isfinite(deviation), deviation, 0.0)
+    return deviation.T @ deviation / (len(values) - 1)
 
 
 class _Fit:
@@ -204,26 +245,35 @@ class _Fit:
         self.n = len(self.measured)
         self._where = (p["observable"], p["stress_MPa"], p["diameter_mm"])
 
+    def values(self, model: ModelCurves, worlds) -> np.ndarray:
+        """``model``'s worlds at the compared points, (len(worlds), n); nan where a world has no value."""
+        obs, stress, diameter = self._where
+        values = np.zeros((len(worlds), self.n))
+        for o in np.unique(obs):
+            sel = obs == o
+            values[:, sel] = model.values(o, stress[sel], diameter[sel], list(worlds))
+        return values
+
     def _emulator(self, name: str):
         unit, worlds = self.design.points[name]
-        obs, stress, diameter = self._where
         # baseline replica 0 shares the design runs' packing (common random numbers): the
         # difference is the effect's alone, and added to the replicas' mean it is the model
         # with the effect, free of that one packing's scatter
-        same_packing = self.design.replicas[0]
-        values = np.zeros((len(worlds) + 1, self.n))
-        for o in np.unique(obs):
-            sel = obs == o
-            values[:, sel] = self.design.model.values(o, stress[sel], diameter[sel], [same_packing, *worlds])
+        values = self.values(self.design.model, [self.design.replicas[0], *worlds])
         change = values[1:] - values[0]
         # a design run that stopped short has no value at a point: no change there
         values = self.model0 + np.where(np.isfinite(change), change, 0.0)
-        return _smooth_emulator(unit, values, self.scale), unit, values
+        emulator, left_out_errors = _smooth_emulator(unit, values, self.scale)
+        return emulator, unit, values, left_out_errors
 
-    def least_squares(self, name: str):
-        """Best unit parameters, their 1-sigma, the emulated chi2/n of every evaluation, and
-        the emulator."""
-        emulator, unit, values = self._emulator(name)
+    def least_squares(self, name: str) -> _LeastSquares:
+        """The emulator's best fit to the data (see _LeastSquares)."""
+        emulator, unit, values, left_out_errors = self._emulator(name)
+        # how far off the emulator is between design runs; a run on the prior's bound, left
+        # out, would be extrapolated to instead
+        inside = np.all((unit > 0.0) & (unit < 1.0), axis=1)
+        left_out_errors = left_out_errors[inside]
+        emulator_error = left_out_errors.T @ left_out_errors / max(len(left_out_errors), 1)
         history = []
 
         def residual(u):
@@ -234,13 +284,22 @@ class _Fit:
         design_chi2 = [float(np.sum(((v - self.measured) / self.scale) ** 2)) for v in values]
         start = np.clip(unit[int(np.argmin(design_chi2))], 1e-6, 1 - 1e-6)
         sol = optimize.least_squares(residual, start, bounds=(0.0, 1.0), x_scale=0.1)
-        jtj = sol.jac.T @ sol.jac
-        sigma = np.sqrt(np.diag(np.linalg.pinv(jtj))) * math.sqrt(max(2 * sol.cost / max(self.n - len(start), 1), 1.0))
-        return sol.x, sigma, history, emulator
+        return _LeastSquares(sol.x, sol.jac, 2 * sol.cost, history, emulator, emulator_error)
+
+    def sigma(self, best: _LeastSquares, covariance: np.ndarray) -> np.ndarray:
+        """1-sigma of ``best.u`` (unit parameters) for data of ``covariance`` (n, n) at the
+        compared points: the sandwich G C G^T through the whitened Jacobian, widened by the
+        square root of the emulated chi2 per degree of freedom where that is above 1 (a misfit
+        the noise does not explain)."""
+        jacobian = best.jacobian
+        gain = np.linalg.pinv(jacobian.T @ jacobian) @ jacobian.T / self.scale  # data shift -> parameter shift
+        misfit = max(best.chi2 / max(self.n - len(best.u), 1), 1.0)
+        return np.sqrt(np.maximum(np.diag(gain @ covariance @ gain.T), 0.0) * misfit)
 
     def score(self, name: str) -> EffectScore:
         effect = self.design.effects[name]
-        u, _, _, emulator = self.least_squares(name)
+        best = self.least_squares(name)
+        u, emulator = best.u, best.emulator
         model = emulator(np.atleast_2d(u))[0]
         z = (model - self.measured) / self.scale
         chi2, chi2_0 = float(z @ z), self.baseline.chi2
@@ -288,26 +347,28 @@ def _replicas(base, tag: str, overrides: dict, count: int, scatter: str) -> list
     return [derive_world(base, f"{tag}-{k}", base.seed, {**overrides, "loading.perturbation_seed": k}) for k in range(count)]
 
 
-def _smooth_emulator(unit: np.ndarray, values: np.ndarray, scale: np.ndarray) -> RBFInterpolator:
+def _smooth_emulator(unit: np.ndarray, values: np.ndarray, scale: np.ndarray) -> tuple[RBFInterpolator, np.ndarray]:
     """Thin-plate spline through the design (unit points (P, p) -> values (P, n)), smoothed by
-    the SMOOTHING value of least leave-one-out error (whitened by ``scale``). A DEM curve is
-    noisy in its parameters too (granular flow is chaotic): an interpolant would follow that
-    noise, put kinks at the design points and make the fit's Jacobian meaningless there."""
+    the SMOOTHING value of least leave-one-out error (whitened by ``scale``), and that
+    smoothing's leave-one-out errors (P, n; zero where too few points leave none out). A DEM
+    curve is noisy in its parameters too (granular flow is chaotic): an interpolant would follow
+    that noise, put kinks at the design points and make the fit's Jacobian meaningless there."""
     def rbf(keep, smoothing):
         return RBFInterpolator(unit[keep], values[keep], kernel="thin_plate_spline", degree=1, smoothing=smoothing)
 
     everything = np.ones(len(unit), dtype=bool)
     if len(unit) <= unit.shape[1] + 2:  # leave-one-out needs points to spare beyond the linear part
-        return rbf(everything, 0.0)
+        return rbf(everything, 0.0), np.zeros_like(values)
     errors = []
     for smoothing in SMOOTHING:
-        error = 0.0
+        error = np.zeros_like(values)
         for i in range(len(unit)):
             keep = everything.copy()
             keep[i] = False
-            error += float(np.sum(((rbf(keep, smoothing)(unit[i:i + 1])[0] - values[i]) / scale) ** 2))
+            error[i] = rbf(keep, smoothing)(unit[i:i + 1])[0] - values[i]
         errors.append(error)
-    return rbf(everything, SMOOTHING[int(np.argmin(errors))])
+    best = int(np.argmin([np.sum((e / scale) ** 2) for e in errors]))
+    return rbf(everything, SMOOTHING[best]), errors[best]
 
 
 def _unit_design(dims: int, points: int, seed: int) -> np.ndarray:
@@ -370,7 +431,10 @@ def calibration_report(c: Calibration) -> str:
     prior = ", ".join(f"{k} = {v:.4g}" for k, v in c.prior_values.items())
     lo, hi = c.after.noise_band()
     rows = [("before (effect off)", c.before), (f"effect at the prior centre ({prior})", c.at_prior), (f"after the fit ({fitted})", c.after)]
-    lines = [f"# Calibration of {c.effect}", "", f"Fitted: {fitted} (1 sigma).", "",
+    alone = ", ".join(f"{k} +- {s:.2g}" for k, s in c.sigma_measured.items())
+    lines = [f"# Calibration of {c.effect}", "",
+             f"Fitted: {fitted} (1 sigma, the model's own scatter at the fit included; the measurements' noise "
+             f"alone would give {alone}).", "",
              "| model | chi2/n | points |", "|---|---|---|"]
     lines += [f"| {label} | {cmp.chi2_per_point:.3g} | {cmp.n} |" for label, cmp in rows]
     lines += ["", f"Noise alone gives chi2/n in {lo:.2f}-{hi:.2f} (95 %): the fitted model is "
