@@ -1,0 +1,94 @@
+#!/usr/bin/env bash
+# One card session's measurements for the GPU performance issue, planned to fit its 30 minutes:
+# the branches kept as patches in results/ are measured beside main on one card.
+#
+# Here, before asking for a card:
+#   bash benchmarks/card_session.sh prepare
+# writes (git-ignored) .whl/p0-p2 (the Warp wheel in three parts, DESIGN.md section 7) and the
+# checkouts .frozen_clusters and .frozen_wall: each branch's patch (results/*.patch) applied to
+# the commit it was made against, then merged with HEAD, package, kernels, scenarios and
+# benchmarks only. Then the device calls, one after another (the machine stays warm 30 s):
+#   1. carry [.whl/p0, .frozen_clusters, .frozen_wall]: mkdir -p /tmp/wp && cp .whl/p0/* /tmp/wp/
+#   2. carry [.whl/p1]:                                  cp .whl/p1/* /tmp/wp/
+#   3. carry [.whl/p2]: bash .whl/p2/install.sh && export PYTHONPATH=/tmp/site && bash benchmarks/card_session.sh cup
+#   4. (same machine)   export PYTHONPATH=/tmp/site && bash benchmarks/card_session.sh groups
+#   5. (same machine)   export PYTHONPATH=/tmp/site && bash benchmarks/card_session.sh branches
+# (the carried checkouts stay on the machine from call 1). Each job writes its log and a tarball
+# of its run directories to $OUT and prints the log's summary lines.
+#
+# cup: the paper's cup to 40 MPa with breakage, overlapped, on main and then on the clusters
+#   branch (WALL s each, default 150), their snapshots kept; main's 25 MPa packing then profiled
+#   kernel by kernel on both, in one world (1 and 8 threads a pair) and copied into ten worlds
+#   (groups A and B's size; 1, 2 and 4 threads a pair), float32 as CUDA runs by default.
+# groups: groups A and B as ten worlds of one state, overlapped, on main (GROUPS_WALL s, default
+#   300); then main's CUDA tests.
+# branches: the wall-contacts branch profiled on the 25 MPa packing beside main; then the
+#   clusters branch's CUDA tests (its cluster tests among them).
+set -uo pipefail
+repo=$(pwd)
+export PYTHONUNBUFFERED=1
+patches=("point_clusters:57c5508:.frozen_clusters" "wall_contacts:f7d6f22:.frozen_wall")
+snapshot=/tmp/cup_paper_25MPa.h5  # written by the cup job, read by the later ones
+summary() { grep -E "^== |^code: |^[0-9]+ steps of|^\{|passed|Error|error" "$1" | cut -c1-600; }
+
+case ${1:-} in
+  prepare)
+    [ -d .whl/p2 ] || bash ../shared/tools/warp-wheel-parts.sh 1.19.0
+    grep -qx '/.frozen\*/' .git/info/exclude 2>/dev/null || echo '/.frozen*/' >> .git/info/exclude
+    for entry in "${patches[@]}"; do
+      IFS=: read -r name base dir <<< "$entry"
+      tmp=$(mktemp -d)
+      git worktree add -q --detach "$tmp" "$base"
+      (cd "$tmp" && git apply --index "$repo/benchmarks/results/2026-12-17_$name.patch" \
+        && git -c user.name=card -c user.email=card@localhost commit -qm "$name" \
+        && git -c user.name=card -c user.email=card@localhost merge -q --no-edit "$(git -C "$repo" rev-parse HEAD)") \
+        || { echo "$name: the patch no longer applies or merges; refresh it" >&2; git worktree remove --force "$tmp"; exit 1; }
+      rm -rf "$dir" && mkdir -p "$dir"
+      git -C "$tmp" archive HEAD warpdem kernels benchmarks scenarios tests | tar -x -C "$dir"
+      rm -rf "$dir/benchmarks/results"
+      git worktree remove --force "$tmp"
+      echo "$dir: $name on $base, merged with $(git rev-parse --short HEAD)"
+    done ;;
+  cup)
+    log=$OUT/cup.log
+    {
+      date -u; nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
+      echo "== cup_paper main"
+      OUT=/tmp/runs/main OVERLAP=true SNAPSHOTS=true WALL=${WALL:-150} bash benchmarks/gpu_groups.sh cup_paper
+      echo "== cup_paper clusters"
+      (cd .frozen_clusters && OUT=/tmp/runs/clusters OVERLAP=true SNAPSHOTS=true WALL=${WALL:-150} bash ../benchmarks/gpu_groups.sh cup_paper)
+      snaps=(/tmp/runs/main/cup_paper/snapshots/step_*.h5)
+      cp "${snaps[5]}" "$snapshot" && echo "profiled: ${snaps[5]} (0.1, 5, 10, 15, 20, 25 MPa: the sixth level)"
+      for worlds in "1 8" "10 1 2 4"; do
+        set -- $worlds; n=$1; shift
+        echo "== profile, $n world(s), threads a pair $*: main, then clusters"
+        SNAPSHOT=$snapshot BEFORE="$repo/.frozen_clusters" PROFILE_ARGS="--narrow-phase-precision float32 --worlds $n --pair-parts $* --steps 20" \
+          timeout 150 bash benchmarks/gpu_groups.sh profile_snapshot
+      done
+      date -u
+    } > "$log" 2>&1
+    (cd /tmp/runs && tar czf "$OUT/cup_runs.tgz" --exclude=snapshots main clusters)
+    cp "$snapshot" "$OUT/"
+    summary "$log" ;;
+  groups)
+    log=$OUT/groups.log
+    {
+      date -u; echo "== groups_AB main"
+      OUT=/tmp/runs/groups OVERLAP=true WALL=${GROUPS_WALL:-300} bash benchmarks/gpu_groups.sh groups_AB
+      echo "== cuda_tests main"; timeout 170 bash benchmarks/gpu_groups.sh cuda_tests
+      date -u
+    } > "$log" 2>&1
+    (cd /tmp/runs && tar czf "$OUT/groups_run.tgz" groups)
+    summary "$log" ;;
+  branches)
+    log=$OUT/branches.log
+    {
+      date -u; echo "== profile, 1 world: main, then wall-contacts"
+      SNAPSHOT=$snapshot BEFORE="$repo/.frozen_wall" PROFILE_ARGS="--narrow-phase-precision float32 --pair-parts 1 8 --steps 20" \
+        timeout 200 bash benchmarks/gpu_groups.sh profile_snapshot
+      echo "== cuda_tests clusters"; (cd .frozen_clusters && timeout 200 bash benchmarks/gpu_groups.sh cuda_tests)
+      date -u
+    } > "$log" 2>&1
+    summary "$log" ;;
+  *) echo "usage: bash benchmarks/card_session.sh prepare|cup|groups|branches (see the top of this file)" >&2; exit 2 ;;
+esac
