@@ -17,7 +17,7 @@
 # of its run directories to $OUT and prints the log's summary lines.
 #
 # cup: the paper's cup to 40 MPa with breakage, overlapped, on main and then on the clusters
-#   branch (WALL s each, default 150), their snapshots kept; main's 25 MPa packing then profiled
+#   branch (WALL s each, default 200: a fresh machine compiles the kernels inside the first run), their snapshots kept; main's 25 MPa packing then profiled
 #   kernel by kernel on both, in one world (1 and 8 threads a pair) and copied into ten worlds
 #   (groups A and B's size; 1, 2 and 4 threads a pair), float32 as CUDA runs by default.
 # groups: groups A and B as ten worlds of one state, overlapped, on main (GROUPS_WALL s, default
@@ -54,9 +54,9 @@ case ${1:-} in
     {
       date -u; nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
       echo "== cup_paper main"
-      OUT=/tmp/runs/main OVERLAP=true SNAPSHOTS=true WALL=${WALL:-150} bash benchmarks/gpu_groups.sh cup_paper
+      OUT=/tmp/runs/main OVERLAP=true SNAPSHOTS=true WALL=${WALL:-200} bash benchmarks/gpu_groups.sh cup_paper
       echo "== cup_paper clusters"
-      (cd .frozen_clusters && OUT=/tmp/runs/clusters OVERLAP=true SNAPSHOTS=true WALL=${WALL:-150} bash ../benchmarks/gpu_groups.sh cup_paper)
+      (cd .frozen_clusters && OUT=/tmp/runs/clusters OVERLAP=true SNAPSHOTS=true WALL=${WALL:-200} bash ../benchmarks/gpu_groups.sh cup_paper)
       snaps=(/tmp/runs/main/cup_paper/snapshots/step_*.h5)
       cp "${snaps[5]}" "$snapshot" && echo "profiled: ${snaps[5]} (0.1, 5, 10, 15, 20, 25 MPa: the sixth level)"
       for worlds in "1 8" "10 1 2 4"; do
