@@ -17,9 +17,10 @@
 # of its run directories to $OUT and prints the log's summary lines.
 #
 # cup: the paper's cup to 40 MPa with breakage, overlapped, on main and then on the clusters
-#   branch (WALL s each, default 200: a fresh machine compiles the kernels inside the first run), their snapshots kept; main's 25 MPa packing then profiled
-#   kernel by kernel on both, in one world (1 and 8 threads a pair) and copied into ten worlds
-#   (groups A and B's size; 1, 2 and 4 threads a pair), float32 as CUDA runs by default.
+#   branch (WALL s each, default 200: a fresh machine compiles the kernels inside the first run),
+#   their snapshots kept; main's 25 MPa packing then profiled kernel by kernel on both, in one
+#   world (1 and 8 threads a pair) and copied into ten worlds (groups A and B's size; 1, 2 and 4
+#   threads a pair), float32 as CUDA runs by default.
 # groups: groups A and B as ten worlds of one state, overlapped, on main (GROUPS_WALL s, default
 #   300); then main's CUDA tests.
 # branches: the wall-contacts branch profiled on the 25 MPa packing beside main; then the
