@@ -63,8 +63,10 @@ def test_dem_hidden_effect_is_found_recovered_and_fitted(study, effect):
     0-0.6) and 0.02-0.21 for rolling resistance (0-0.5), with the truth within 3 sigmas in 15
     fits of 16. The fit's Jacobian alone had claimed 0.01-0.08, with the truth within 3 of
     them in 9 of 16. Other packings fail here where the fitted model, with the truth's value or
-    near it, sits above the noise band (5 fits of 16): a 40-grain cup's scatter is correlated
-    across stresses, and the band takes the points as independent."""
+    near it, sits above the noise band (5 fits of 16): at 0.5 MPa the cup is in its first jam,
+    whose state the truth's friction value can change and the perturbed replicas never do, and
+    the band takes the points as independent (benchmarks/RESULTS.md, "Calibrate's sigma counts
+    the model's own scatter")."""
     scenario, design, data = study
     d = diagnose(scenario, data[effect], design)
     report = diagnosis_report(d)
