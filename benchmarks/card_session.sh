@@ -7,24 +7,29 @@
 # writes (git-ignored) .whl/p0-p2 (the Warp wheel in three parts, DESIGN.md section 7) and the
 # checkouts .frozen_clusters and .frozen_wall: each branch's patch (results/*.patch) applied to
 # the commit it was made against, then merged with HEAD, package, kernels, scenarios and
-# benchmarks only. Then the device calls, one after another (the machine stays warm 30 s):
+# benchmarks only. Then the device calls, one after another (the machine stays warm 30 s), in
+# the order of what matters most should the session's device time run out; each job fits one
+# command's 600 s:
 #   1. carry [.whl/p0, .frozen_clusters, .frozen_wall]: mkdir -p /tmp/wp && cp .whl/p0/* /tmp/wp/
 #   2. carry [.whl/p1]:                                  cp .whl/p1/* /tmp/wp/
 #   3. carry [.whl/p2]: bash .whl/p2/install.sh && export PYTHONPATH=/tmp/site && bash benchmarks/card_session.sh cup
 #   4. (same machine)   export PYTHONPATH=/tmp/site && bash benchmarks/card_session.sh groups
-#   5. (same machine)   export PYTHONPATH=/tmp/site && bash benchmarks/card_session.sh branches
+#   5. (same machine)   export PYTHONPATH=/tmp/site && bash benchmarks/card_session.sh profiles
+#   6. (same machine)   export PYTHONPATH=/tmp/site && bash benchmarks/card_session.sh tests
 # (the carried checkouts stay on the machine from call 1). Each job writes its log and a tarball
 # of its run directories to $OUT and prints the log's summary lines.
 #
 # cup: the paper's cup to 40 MPa with breakage, overlapped, on main and then on the clusters
-#   branch (WALL s each, default 200: a fresh machine compiles the kernels inside the first run),
-#   their snapshots kept; main's 25 MPa packing then profiled kernel by kernel on both, in one
-#   world (1 and 8 threads a pair) and copied into ten worlds (groups A and B's size; 1, 2 and 4
-#   threads a pair), float32 as CUDA runs by default.
+#   branch (WALL s each, default 180: a fresh machine compiles the kernels inside the first
+#   run), their snapshots kept (main's 25 MPa one is what the profiles read).
 # groups: groups A and B as ten worlds of one state, overlapped, on main (GROUPS_WALL s, default
 #   300); then main's CUDA tests.
-# branches: the wall-contacts branch profiled on the 25 MPa packing beside main; then the
-#   clusters branch's CUDA tests (its cluster tests among them).
+# profiles: main's 25 MPa packing profiled kernel by kernel on main and the clusters branch, in
+#   one world (1 and 8 threads a pair) and copied into ten worlds (groups A and B's size; 1, 2
+#   and 4 threads a pair), float32 as CUDA runs by default, the neighbour list rebuilt from the
+#   hash grid and from each world's rows (the default on CUDA up to 8,192 rows a world); then
+#   the wall-contacts branch beside main in one world.
+# tests: the clusters branch's CUDA tests (its cluster tests among them).
 set -uo pipefail
 repo=$(pwd)
 export PYTHONUNBUFFERED=1
@@ -55,17 +60,11 @@ case ${1:-} in
     {
       date -u; nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
       echo "== cup_paper main"
-      OUT=/tmp/runs/main OVERLAP=true SNAPSHOTS=true WALL=${WALL:-200} bash benchmarks/gpu_groups.sh cup_paper
+      OUT=/tmp/runs/main OVERLAP=true SNAPSHOTS=true WALL=${WALL:-180} bash benchmarks/gpu_groups.sh cup_paper
       echo "== cup_paper clusters"
-      (cd .frozen_clusters && OUT=/tmp/runs/clusters OVERLAP=true SNAPSHOTS=true WALL=${WALL:-200} bash ../benchmarks/gpu_groups.sh cup_paper)
+      (cd .frozen_clusters && OUT=/tmp/runs/clusters OVERLAP=true SNAPSHOTS=true WALL=${WALL:-180} bash ../benchmarks/gpu_groups.sh cup_paper)
       snaps=(/tmp/runs/main/cup_paper/snapshots/step_*.h5)
-      cp "${snaps[5]}" "$snapshot" && echo "profiled: ${snaps[5]} (0.1, 5, 10, 15, 20, 25 MPa: the sixth level)"
-      for worlds in "1 8" "10 1 2 4"; do
-        set -- $worlds; n=$1; shift
-        echo "== profile, $n world(s), threads a pair $*: main, then clusters"
-        SNAPSHOT=$snapshot BEFORE="$repo/.frozen_clusters" PROFILE_ARGS="--narrow-phase-precision float32 --worlds $n --pair-parts $* --steps 20" \
-          timeout 150 bash benchmarks/gpu_groups.sh profile_snapshot
-      done
+      cp "${snaps[5]}" "$snapshot" && echo "profiled later: ${snaps[5]} (0.1, 5, 10, 15, 20, 25 MPa: the sixth level)"
       date -u
     } > "$log" 2>&1
     (cd /tmp/runs && tar czf "$OUT/cup_runs.tgz" --exclude=snapshots main clusters)
@@ -81,15 +80,28 @@ case ${1:-} in
     } > "$log" 2>&1
     (cd /tmp/runs && tar czf "$OUT/groups_run.tgz" groups)
     summary "$log" ;;
-  branches)
-    log=$OUT/branches.log
+  profiles)
+    log=$OUT/profiles.log
     {
-      date -u; echo "== profile, 1 world: main, then wall-contacts"
+      date -u
+      for worlds in "1 8" "10 1 2 4"; do
+        set -- $worlds; n=$1; shift
+        echo "== profile, $n world(s), threads a pair $*, the neighbour list from the grid and from each world's rows: main, then clusters"
+        SNAPSHOT=$snapshot BEFORE="$repo/.frozen_clusters" PROFILE_ARGS="--narrow-phase-precision float32 --worlds $n --pair-parts $* --neighbour-search grid all_pairs --steps 20" \
+          timeout 200 bash benchmarks/gpu_groups.sh profile_snapshot
+      done
+      echo "== profile, 1 world: main, then wall-contacts"
       SNAPSHOT=$snapshot BEFORE="$repo/.frozen_wall" PROFILE_ARGS="--narrow-phase-precision float32 --pair-parts 1 8 --steps 20" \
-        timeout 200 bash benchmarks/gpu_groups.sh profile_snapshot
-      echo "== cuda_tests clusters"; (cd .frozen_clusters && timeout 200 bash benchmarks/gpu_groups.sh cuda_tests)
+        timeout 150 bash benchmarks/gpu_groups.sh profile_snapshot
       date -u
     } > "$log" 2>&1
     summary "$log" ;;
-  *) echo "usage: bash benchmarks/card_session.sh prepare|cup|groups|branches (see the top of this file)" >&2; exit 2 ;;
+  tests)
+    log=$OUT/tests.log
+    {
+      date -u; echo "== cuda_tests clusters"; (cd .frozen_clusters && timeout 300 bash benchmarks/gpu_groups.sh cuda_tests)
+      date -u
+    } > "$log" 2>&1
+    summary "$log" ;;
+  *) echo "usage: bash benchmarks/card_session.sh prepare|cup|groups|profiles|tests (see the top of this file)" >&2; exit 2 ;;
 esac

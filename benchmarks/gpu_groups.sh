@@ -147,7 +147,7 @@ for job in "$@"; do
       # phase against its definition (one loop and 8 ranges) and, where planes tie, bitwise the
       # nearest of every plane, split pairs bitwise against one
       # thread a pair, the neighbour list's skin (bitwise against a rebuild every step, graphs replayed) and its
-      # all-pairs rebuild (bitwise against the grid's),
+      # all-pairs rebuild in one world and in two (bitwise against the grid's),
       # recorded graphs kept through a replacement and an append (bitwise the launched steps), and last
       # whether the grid built only for rebuilds (wp.capture_if) instantiates on the card
       (cd /tmp && PYTHONPATH="/tmp/pkg:/tmp/site:$repo/tests" python3 -c "
@@ -162,7 +162,9 @@ for precision in ('float64', 'float32'):
 print('split pairs on cuda:0, float64 and float32: passed')
 test_pair_parts.test_automatic_parts_fill_a_gpu_only_for_small_systems(); print('automatic parts on cuda:0: passed')
 test_neighbours.test_a_list_kept_within_its_skin_misses_no_contact('cuda:0'); print('neighbour skin on cuda:0: passed')
-test_neighbours.test_every_pair_of_rows_lists_what_the_grid_lists('cuda:0'); print('neighbours from all pairs on cuda:0: passed')
+for worlds in ('', test_neighbours.TWO_WORLDS):
+    test_neighbours.test_every_pair_of_rows_lists_what_the_grid_lists('cuda:0', worlds)
+print('neighbours from the rows of each world, one world and two, on cuda:0: passed')
 test_graphs.test_recordings_are_kept_when_grains_are_replaced_and_added_within_capacity('cuda:0'); print('recordings kept through a replacement on cuda:0: passed')
 # near the end: its bounds are twice what the CPU's rounding gave, and the card contracts float32 differently
 test_narrow_phase.test_the_float32_narrow_phase_is_the_definition_to_its_rounding('cuda:0'); print('float32 narrow phase on cuda:0: passed')

@@ -114,6 +114,8 @@ def build_neighbours(
 def build_neighbours_all_pairs(
     # Model:
     grains: GrainTable,
+    world_rows: wp.array(dtype=wp.int32),
+    world_row_span: wp.array(dtype=wp.vec2i),
     skin: scalar,
     tile_rows: int,
     # Data in:
@@ -126,20 +128,29 @@ def build_neighbours_all_pairs(
     overflow_out: wp.array(dtype=wp.int32),
     pair_count_out: wp.array(dtype=wp.int32),
 ):
-    """``build_neighbours`` without a grid: thread (i, tile) tests grain i against the rows of
-    its tile (``tile_rows`` rows) past i, of its world. The same pairs, by the same test. For a few thousand grains
-    on a GPU: no grid to build at every step (about 25 us of a 0.2 ms step on an H200, where
-    the build cannot sit in a conditional graph node), for a rebuild every few tens of steps."""
-    i, tile = wp.tid()
-    empty_pair_list(i + tile, pair_count_out)
-    if rebuild_in[0] == 0 or grains.world[i] == EMPTY_ROW:
+    """``build_neighbours`` without a grid: each row against every row of its world.
+
+    ``world_rows`` lists the rows in use world by world, each world's in ascending order (-1
+    past them), and ``world_row_span`` each world's (first, end) in that list. Thread (k, tile)
+    tests the k-th listed row i against the rows of its world in window ``tile`` of
+    ``tile_rows`` (listed after i, so of higher index): the same pairs, by the same test. For
+    a few thousand grains a world on a GPU: no grid to build at every step (about 25 us of a
+    0.2 ms step on an H200, where the build cannot sit in a conditional graph node), for a
+    rebuild every few tens of steps, and ten worlds test ten times one world's pairs, not a
+    hundred times."""
+    k, tile = wp.tid()
+    empty_pair_list(k + tile, pair_count_out)
+    if rebuild_in[0] == 0:
+        return
+    i = world_rows[k]
+    if i < 0:
         return
     x_i = pos_in[i]
     r_i = grains.bound_radius[i]
-    world = grains.world[i]
-    for j in range(wp.max(i + 1, tile * tile_rows), wp.min((tile + 1) * tile_rows, pos_in.shape[0])):
-        if grains.world[j] == world:
-            list_if_near(grains, skin, pos_in, i, j, x_i, r_i, neighbour_pairs_out, neighbour_fill_out, overflow_out)
+    span = world_row_span[grains.world[i]]
+    window = span[0] + tile * tile_rows
+    for listed in range(wp.max(k + 1, window), wp.min(window + tile_rows, span[1])):
+        list_if_near(grains, skin, pos_in, i, world_rows[listed], x_i, r_i, neighbour_pairs_out, neighbour_fill_out, overflow_out)
     if tile == 0:
         rebuild_pos_out[i] = x_i
 

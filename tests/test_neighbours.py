@@ -121,15 +121,21 @@ def test_a_full_row_drops_the_pair_from_both_rows():
     np.testing.assert_allclose(forces.sum(axis=0), 0.0, atol=1e-12 * np.abs(forces).max())
 
 
+# two worlds that break, so that their appended fragments' rows interleave
+TWO_WORLDS = '\n[[world]]\nname = "a"\nseed = 3\n\n[[world]]\nname = "b"\nseed = 4\n'
+
+
 @pytest.mark.parametrize("device", DEVICES)
-def test_every_pair_of_rows_lists_what_the_grid_lists(device):
-    """The neighbour list rebuilt from every pair of rows (CUDA's way up to ALL_PAIRS_ROWS
-    rows) or from the hash grid: the same pairs, so the same run bitwise, through deposition,
-    loading and breakage (fragments appended; 8 rows a thread, so several tiles of rows
-    whatever the realisation: the cup starts with 40 grains)."""
+@pytest.mark.parametrize("worlds", ["", TWO_WORLDS], ids=["one world", "two worlds"])
+def test_every_pair_of_rows_lists_what_the_grid_lists(device, worlds):
+    """The neighbour list rebuilt from every pair of rows of a world (CUDA's way while no world
+    has more than ALL_PAIRS_ROWS rows) or from the hash grid: the same pairs, so the same run
+    bitwise, through deposition, loading and breakage (fragments appended, in two worlds
+    interleaved; 8 rows a thread, so several windows of rows whatever the realisation: the cup
+    starts with 40 grains a world)."""
 
     def run(search):
-        scenario = parse_scenario(TINY_CUP, "tiny.toml", BREAKING)
+        scenario = parse_scenario(TINY_CUP + worlds, "tiny.toml", BREAKING)
         sim = build_simulation(scenario, device)
         sim = Simulation(sim.model, sim.data, sim.dt_safety, graphs=True, neighbour_search=search)
         sim.all_pairs_tile = 8
@@ -137,7 +143,10 @@ def test_every_pair_of_rows_lists_what_the_grid_lists(device):
 
     (grid, a), (all_pairs, b) = run("grid"), run("all_pairs")
     assert grid.neighbour_search == "grid" and all_pairs.neighbour_search == "all_pairs"
-    assert a.info["breakage_events"] > 0 and all_pairs.model.capacity > 4 * all_pairs.all_pairs_tile
+    world = all_pairs.model.grain_rows.world
+    assert a.info["breakage_events"] > 0 and np.bincount(world).min() > 4 * all_pairs.all_pairs_tile
+    if worlds:  # rows of the two worlds interleave past the first deposit's
+        assert np.any(np.diff(world) < 0)
     assert b.info["steps"] == a.info["steps"] and all_pairs.neighbour_builds() == grid.neighbour_builds()
     np.testing.assert_array_equal(all_pairs.positions(), grid.positions())
     np.testing.assert_array_equal(all_pairs.angular_momenta(), grid.angular_momenta())

@@ -136,17 +136,26 @@ def _checked_pair_parts(parts: int | None, point_ranges: int) -> int | None:
     return parts
 
 
-# On CUDA, up to this many rows the neighbour list is rebuilt by testing every pair of rows
-# (neighbours.build_neighbours_all_pairs), with no hash grid: the grid would be built at every
-# step, since its build cannot sit in a conditional graph node, for a rebuild every few tens of
-# steps. Above it, and on the CPU (where the grid is built only for a rebuild), the grid.
+# On CUDA, while no world has more than this many rows, the neighbour list is rebuilt by testing
+# each row against every row of its world (neighbours.build_neighbours_all_pairs), with no hash
+# grid: the grid would be built at every step, since its build cannot sit in a conditional graph
+# node, for a rebuild every few tens of steps. Past it, and on the CPU (where the grid is built
+# only for a rebuild), the grid.
 ALL_PAIRS_ROWS = 8192
 ALL_PAIRS_TILE = 128  # rows each thread of the all-pairs search tests
 NEIGHBOUR_SEARCHES = ("grid", "all_pairs")
 
 
-def automatic_neighbour_search(device: str, capacity: int) -> str:
-    return "all_pairs" if wp.get_device(device).is_cuda and capacity <= ALL_PAIRS_ROWS else "grid"
+def automatic_neighbour_search(device: str, largest_world_rows: int) -> str:
+    return "all_pairs" if wp.get_device(device).is_cuda and largest_world_rows <= ALL_PAIRS_ROWS else "grid"
+
+
+def world_row_order(world: np.ndarray, n_worlds: int) -> tuple[np.ndarray, np.ndarray]:
+    """The rows of ``world`` (each row's world index) world by world, each world's ascending,
+    and each world's (first, end) in that order: what the all-pairs search walks."""
+    rows = np.argsort(world, kind="stable").astype(np.int32)
+    ends = np.cumsum(np.bincount(world, minlength=n_worlds))
+    return rows, np.stack([np.concatenate([[0], ends[:-1]]), ends], axis=1).astype(np.int32)
 
 
 # On CUDA the points are tested against the planes in float32 unless told otherwise: on an H200
@@ -201,6 +210,7 @@ class Simulation:
         self._grid_when_flagged = wp.get_device(model.device).is_cpu
         self.fixed_neighbour_search = _checked_neighbour_search(neighbour_search)  # None: automatic, set with the views
         self.all_pairs_tile = ALL_PAIRS_TILE
+        self._all_pairs_reach = 0  # rows of one world the all-pairs search's windows cover (set with the views)
         self._graphs: dict[tuple[int, int], object] = {}  # (steps, parity of the first) -> recording
         self.recordings = 0  # graphs recorded so far (a diagnostic: each costs a step's launches on the host)
         self._launches: dict[int, list] = {}  # parity of the step -> its recorded kernel launches
@@ -275,7 +285,9 @@ class Simulation:
         if launches is None:
             m, d = self.model, self.data
             read, write = d.contacts[parity], d.contacts[1 - parity]
-            neighbour_list = _neighbour_launches(m, d, self.neighbour_skin_m, self.neighbour_search, self.all_pairs_tile)
+            tiles = -(-self._all_pairs_reach // self.all_pairs_tile)
+            world_rows = (self._world_rows, self._world_row_span)
+            neighbour_list = _neighbour_launches(m, d, self.neighbour_skin_m, self.neighbour_search, world_rows, tiles, self.all_pairs_tile)
             launches = [*neighbour_list,
                         *_contact_force_launches(m, d, read, write, self.point_ranges, self.pair_parts, self.narrow_phase_precision),
                         _integrate_launch(m, d, read, self.neighbour_skin_m), _end_step_launch(m, d)]
@@ -505,9 +517,10 @@ class Simulation:
         largest = float(m.grain_rows.bound_radius.max())
         same_rows = m.grain_table.world.shape[0] == m.capacity
         pair_parts = self.fixed_pair_parts or automatic_pair_parts(m.device, m.n_grains, self.point_ranges)
-        if same_rows and pair_parts == self.pair_parts and largest <= m.max_bound_radius:
+        if same_rows and pair_parts == self.pair_parts and largest <= m.max_bound_radius and self._same_neighbour_search():
             self._positions_changed()  # put_grains writes the new rows of the table
-        else:  # more rows (the state arrays grew too), another thread count a pair or a larger grain
+            self._write_world_rows()
+        else:  # more rows (the state arrays grew too), another thread count a pair, a larger grain or another search
             m.max_bound_radius = largest  # recorded again anyway: the grid and skin fit the grains as they are
             m.grain_table = grain_table(m.grain_rows, m.capacity, m.device)
             self._refresh_views()
@@ -583,7 +596,13 @@ class Simulation:
         if d.pair_list.size != slots_total // 2:
             d.pair_list = wp.zeros(slots_total // 2, dtype=wp.vec2i, device=self.model.device)
         self.pair_parts = self.fixed_pair_parts or automatic_pair_parts(self.model.device, self.model.n_grains, self.point_ranges)
-        self.neighbour_search = self.fixed_neighbour_search or automatic_neighbour_search(self.model.device, self.model.capacity)
+        largest_world = self._largest_world_rows()
+        self.neighbour_search = self.fixed_neighbour_search or automatic_neighbour_search(self.model.device, largest_world)
+        # room for a quarter more rows in the largest world before the launches are packed again
+        self._all_pairs_reach = min(self.model.capacity, largest_world + largest_world // 4 + 1)
+        self._world_rows = wp.full(self.model.capacity, -1, dtype=wp.int32, device=self.model.device)
+        self._world_row_span = wp.zeros(self.model.n_worlds, dtype=wp.vec2i, device=self.model.device)
+        self._write_world_rows()
         parts_size = d.pair_list.size * self.point_ranges if self.pair_parts > 1 else 0
         if d.contact_parts.size != parts_size:
             d.contact_parts = wp.zeros(parts_size, dtype=ContactPart, device=self.model.device)
@@ -597,6 +616,24 @@ class Simulation:
         self._cell = 2.0 * self.model.max_bound_radius
         self.neighbour_skin_m = self.neighbour_skin * self.model.max_bound_radius
         self._positions_changed()
+
+    def _largest_world_rows(self) -> int:
+        return int(np.bincount(self.model.grain_rows.world, minlength=self.model.n_worlds).max(initial=0))
+
+    def _same_neighbour_search(self) -> bool:
+        """Whether the packed launches still fit the rows after grains were added: the same
+        automatic search, and the all-pairs windows reach every row of the largest world."""
+        largest_world = self._largest_world_rows()
+        search = self.fixed_neighbour_search or automatic_neighbour_search(self.model.device, largest_world)
+        return search == self.neighbour_search and (search != "all_pairs" or largest_world <= self._all_pairs_reach)
+
+    def _write_world_rows(self) -> None:
+        """The all-pairs search's row order (``world_row_order``), in place: recorded steps keep it."""
+        if self.neighbour_search != "all_pairs":
+            return
+        rows, spans = world_row_order(self.model.grain_rows.world, self.model.n_worlds)
+        self._world_rows[: len(rows)].assign(rows)
+        self._world_row_span.assign(spans)
 
     def set_neighbour_search(self, search: str | None) -> None:
         """``NEIGHBOUR_SEARCHES`` entry from now on (None: ``automatic_neighbour_search``); for benchmarks."""
@@ -764,16 +801,16 @@ def _assign_rows(array: wp.array, rows, values) -> None:
     array.assign(host)
 
 
-def _neighbour_launches(m: Model, d: Data, skin_m: float, search: str, tile_rows: int) -> list:
-    """The neighbour list's rebuild, from the hash grid or from every pair of rows
-    (``NEIGHBOUR_SEARCHES``; ``tile_rows`` rows a thread), a no-op unless a rebuild is flagged;
-    the end of the step hands it over (``neighbours.hand_over_rebuild``)."""
+def _neighbour_launches(m: Model, d: Data, skin_m: float, search: str, world_rows: tuple, tiles: int, tile_rows: int) -> list:
+    """The neighbour list's rebuild, from the hash grid or from every pair of rows of a world
+    (``NEIGHBOUR_SEARCHES``; ``world_rows``: ``world_row_order``'s two arrays on the device,
+    ``tiles`` windows of ``tile_rows`` rows a row), a no-op unless a rebuild is flagged; the end
+    of the step hands it over (``neighbours.hand_over_rebuild``)."""
     outputs = [d.neighbour_pairs, d.neighbour_fill, d.rebuild_pos, d.overflow, d.pair_count]
     if search == "grid":
         return [wp.launch(neighbours.build_neighbours, dim=m.capacity, inputs=[m.grain_table, d.grid.id, m.max_bound_radius, skin_m,
                           d.pos, d.neighbour_rebuild], outputs=outputs, record_cmd=True)]
-    tiles = -(-m.capacity // tile_rows)
-    return [wp.launch(neighbours.build_neighbours_all_pairs, dim=(m.capacity, tiles), inputs=[m.grain_table, skin_m, tile_rows,
+    return [wp.launch(neighbours.build_neighbours_all_pairs, dim=(m.capacity, tiles), inputs=[m.grain_table, *world_rows, skin_m, tile_rows,
                       d.pos, d.neighbour_rebuild], outputs=outputs, record_cmd=True)]
 
 
