@@ -27,8 +27,9 @@
 # profiles: main's 25 MPa packing profiled kernel by kernel on main and the clusters branch, in
 #   one world (1 and 8 threads a pair) and copied into ten worlds (groups A and B's size; 1, 2
 #   and 4 threads a pair), float32 as CUDA runs by default, the neighbour list rebuilt from the
-#   hash grid and from each world's rows (the default on CUDA up to 8,192 rows a world); then
-#   the wall-contacts branch beside main in one world.
+#   hash grid and from each world's rows (the default on CUDA up to 8,192 rows a world); one
+#   rebuild timed each way (bench_rebuild.py); then the wall-contacts branch beside main in one
+#   world.
 # tests: the clusters branch's CUDA tests (its cluster tests among them).
 set -uo pipefail
 repo=$(pwd)
@@ -90,6 +91,8 @@ case ${1:-} in
         SNAPSHOT=$snapshot BEFORE="$repo/.frozen_clusters" PROFILE_ARGS="--narrow-phase-precision float32 --worlds $n --pair-parts $* --neighbour-search grid all_pairs --steps 20" \
           timeout 200 bash benchmarks/gpu_groups.sh profile_snapshot
       done
+      echo "== rebuild, 1 and 10 worlds: main"
+      SNAPSHOT=$snapshot timeout 60 bash benchmarks/gpu_groups.sh rebuild
       echo "== profile, 1 world: main, then wall-contacts"
       SNAPSHOT=$snapshot BEFORE="$repo/.frozen_wall" PROFILE_ARGS="--narrow-phase-precision float32 --pair-parts 1 8 --steps 20" \
         timeout 150 bash benchmarks/gpu_groups.sh profile_snapshot

@@ -9,7 +9,8 @@
 # bench: bench_steps.py on this checkout and on BEFORE (other checkouts), SIZES grains, ORDER (lattice and/or
 #   shuffled: the rows in random order); profile: per kernel;
 #   profile_snapshot: per kernel on a snapshot's packing (SNAPSHOT, default the newest coarse-sand one), with BEFORE;
-#   PROFILE_ARGS: more profile_step.py arguments (e.g. --neighbour-search grid all_pairs).
+#   PROFILE_ARGS: more profile_step.py arguments (e.g. --neighbour-search grid all_pairs);
+#   rebuild: one neighbour-list rebuild from the grid and from each world's rows, SNAPSHOT in 1 and 10 worlds.
 # cuda_tests: the tests parametrised over cuda:0 (narrow phase in float64 and float32, split pairs, neighbour skin), called directly.
 # pair_parts: bench_steps and profile_step --snapshot with 1, 2, 4 and 8 threads a pair.
 # register_caps: bench_steps (narrow phase in float64 and float32) on this checkout and on copies whose narrow
@@ -129,6 +130,10 @@ for job in "$@"; do
         echo "code: $tree, snapshot: $snapshot"
         (cd "$repo/benchmarks" && PYTHONPATH=/tmp/bench_pkg:/tmp/site python3 profile_step.py --snapshot "$snapshot" ${PROFILE_ARGS:-})
       done ;;
+    rebuild)
+      # one neighbour-list rebuild from the grid (its build included) and from each world's rows,
+      # on SNAPSHOT's packing in 1 and 10 worlds (bench_rebuild.py)
+      (cd "$repo/benchmarks" && python3 bench_rebuild.py --snapshot "$SNAPSHOT" --device cuda --worlds 1 10) ;;
     loaded_packing)
       # a loose LATTICE (fcc, or cubic) of GRAINS (default 1e6) 42-vertex grains loaded to 10 MPa by the
       # platen at SPEED m/s (default 0.2): memory per grain, time
