@@ -15,22 +15,23 @@
 #   3. carry [.whl/p2]: bash .whl/p2/install.sh && export PYTHONPATH=/tmp/site && bash benchmarks/card_session.sh cup
 #   4. (same machine)   export PYTHONPATH=/tmp/site && bash benchmarks/card_session.sh groups
 #   5. (same machine)   export PYTHONPATH=/tmp/site && bash benchmarks/card_session.sh profiles
-#   6. (same machine)   export PYTHONPATH=/tmp/site && bash benchmarks/card_session.sh tests
+#   6. (same machine)   export PYTHONPATH=/tmp/site && bash benchmarks/card_session.sh wall_and_tests
 # (the carried checkouts stay on the machine from call 1). Each job writes its log and a tarball
 # of its run directories to $OUT and prints the log's summary lines.
 #
 # cup: the paper's cup to 40 MPa with breakage, overlapped, on main and then on the clusters
-#   branch (WALL s each, default 180: a fresh machine compiles the kernels inside the first
-#   run), their snapshots kept (main's 25 MPa one is what the profiles read).
+#   branch (each stopped at WALL s if it has not reached 40 MPa, default 180: a fresh machine
+#   compiles the kernels inside the first run), their snapshots kept (main's 25 MPa one is what
+#   the profiles read).
 # groups: groups A and B as ten worlds of one state, overlapped, on main (GROUPS_WALL s, default
-#   300); then main's CUDA tests.
+#   300).
 # profiles: main's 25 MPa packing profiled kernel by kernel on main and the clusters branch, in
 #   one world (1 and 8 threads a pair) and copied into ten worlds (groups A and B's size; 1, 2
 #   and 4 threads a pair), float32 as CUDA runs by default, the neighbour list rebuilt from the
 #   hash grid and from each world's rows (the default on CUDA up to 8,192 rows a world); one
-#   rebuild timed each way (bench_rebuild.py); then the wall-contacts branch beside main in one
-#   world.
-# tests: the clusters branch's CUDA tests (its cluster tests among them).
+#   rebuild timed each way (bench_rebuild.py).
+# wall_and_tests: the wall-contacts branch profiled beside main in one world; main's CUDA tests, then the
+#   clusters branch's (its cluster tests among them).
 set -uo pipefail
 repo=$(pwd)
 export PYTHONUNBUFFERED=1
@@ -76,7 +77,6 @@ case ${1:-} in
     {
       date -u; echo "== groups_AB main"
       OUT=/tmp/runs/groups OVERLAP=true WALL=${GROUPS_WALL:-300} bash benchmarks/gpu_groups.sh groups_AB
-      echo "== cuda_tests main"; timeout 170 bash benchmarks/gpu_groups.sh cuda_tests
       date -u
     } > "$log" 2>&1
     (cd /tmp/runs && tar czf "$OUT/groups_run.tgz" groups)
@@ -89,22 +89,23 @@ case ${1:-} in
         set -- $worlds; n=$1; shift
         echo "== profile, $n world(s), threads a pair $*, the neighbour list from the grid and from each world's rows: main, then clusters"
         SNAPSHOT=$snapshot BEFORE="$repo/.frozen_clusters" PROFILE_ARGS="--narrow-phase-precision float32 --worlds $n --pair-parts $* --neighbour-search grid all_pairs --steps 20" \
-          timeout 200 bash benchmarks/gpu_groups.sh profile_snapshot
+          timeout $((n == 1 ? 150 : 260)) bash benchmarks/gpu_groups.sh profile_snapshot
       done
       echo "== rebuild, 1 and 10 worlds: main"
       SNAPSHOT=$snapshot timeout 60 bash benchmarks/gpu_groups.sh rebuild
-      echo "== profile, 1 world: main, then wall-contacts"
+      date -u
+    } > "$log" 2>&1
+    summary "$log" ;;
+  wall_and_tests)
+    log=$OUT/wall_and_tests.log
+    {
+      date -u; echo "== profile, 1 world: main, then wall-contacts"
       SNAPSHOT=$snapshot BEFORE="$repo/.frozen_wall" PROFILE_ARGS="--narrow-phase-precision float32 --pair-parts 1 8 --steps 20" \
         timeout 150 bash benchmarks/gpu_groups.sh profile_snapshot
+      echo "== cuda_tests main"; timeout 200 bash benchmarks/gpu_groups.sh cuda_tests
+      echo "== cuda_tests clusters"; (cd .frozen_clusters && timeout 250 bash benchmarks/gpu_groups.sh cuda_tests)
       date -u
     } > "$log" 2>&1
     summary "$log" ;;
-  tests)
-    log=$OUT/tests.log
-    {
-      date -u; echo "== cuda_tests clusters"; (cd .frozen_clusters && timeout 300 bash benchmarks/gpu_groups.sh cuda_tests)
-      date -u
-    } > "$log" 2>&1
-    summary "$log" ;;
-  *) echo "usage: bash benchmarks/card_session.sh prepare|cup|groups|profiles|tests (see the top of this file)" >&2; exit 2 ;;
+  *) echo "usage: bash benchmarks/card_session.sh prepare|cup|groups|profiles|wall_and_tests (see the top of this file)" >&2; exit 2 ;;
 esac
