@@ -210,7 +210,10 @@ class Simulation:
         self._grid_when_flagged = wp.get_device(model.device).is_cpu
         self.fixed_neighbour_search = _checked_neighbour_search(neighbour_search)  # None: automatic, set with the views
         self.all_pairs_tile = ALL_PAIRS_TILE
-        self._all_pairs_reach = 0  # rows of one world the all-pairs search's windows cover (set with the views)
+        # the all-pairs search's rows world by world (world_row_order) and the rows of one world
+        # its windows cover, set with the views
+        self._world_rows = self._world_row_span = None
+        self._all_pairs_reach = 0
         self._graphs: dict[tuple[int, int], object] = {}  # (steps, parity of the first) -> recording
         self.recordings = 0  # graphs recorded so far (a diagnostic: each costs a step's launches on the host)
         self._launches: dict[int, list] = {}  # parity of the step -> its recorded kernel launches
@@ -598,11 +601,12 @@ class Simulation:
         self.pair_parts = self.fixed_pair_parts or automatic_pair_parts(self.model.device, self.model.n_grains, self.point_ranges)
         largest_world = self._largest_world_rows()
         self.neighbour_search = self.fixed_neighbour_search or automatic_neighbour_search(self.model.device, largest_world)
-        # room for a quarter more rows in the largest world before the launches are packed again
-        self._all_pairs_reach = min(self.model.capacity, largest_world + largest_world // 4 + 1)
-        self._world_rows = wp.full(self.model.capacity, -1, dtype=wp.int32, device=self.model.device)
-        self._world_row_span = wp.zeros(self.model.n_worlds, dtype=wp.vec2i, device=self.model.device)
-        self._write_world_rows()
+        if self.neighbour_search == "all_pairs":
+            # room for a quarter more rows in the largest world before the launches are packed again
+            self._all_pairs_reach = min(self.model.capacity, largest_world + largest_world // 4 + 1)
+            self._world_rows = wp.full(self.model.capacity, -1, dtype=wp.int32, device=self.model.device)
+            self._world_row_span = wp.zeros(self.model.n_worlds, dtype=wp.vec2i, device=self.model.device)
+            self._write_world_rows()
         parts_size = d.pair_list.size * self.point_ranges if self.pair_parts > 1 else 0
         if d.contact_parts.size != parts_size:
             d.contact_parts = wp.zeros(parts_size, dtype=ContactPart, device=self.model.device)
