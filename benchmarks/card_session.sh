@@ -66,7 +66,9 @@ case ${1:-} in
       echo "== cup_paper clusters"
       (cd .frozen_clusters && OUT=/tmp/runs/clusters OVERLAP=true SNAPSHOTS=true WALL=${WALL:-180} bash ../benchmarks/gpu_groups.sh cup_paper)
       snaps=(/tmp/runs/main/cup_paper/snapshots/step_*.h5)
-      cp "${snaps[5]}" "$snapshot" && echo "profiled later: ${snaps[5]} (0.1, 5, 10, 15, 20, 25 MPa: the sixth level)"
+      # the sixth level (0.1, 5, 10, 15, 20, 25 MPa), or the last one reached
+      profiled=${snaps[5]:-${snaps[-1]}}
+      cp "$profiled" "$snapshot" && echo "profiled later: $profiled"
       date -u
     } > "$log" 2>&1
     (cd /tmp/runs && tar czf "$OUT/cup_runs.tgz" --exclude=snapshots main clusters)
