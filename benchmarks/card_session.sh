@@ -22,7 +22,8 @@
 # cup: the paper's cup to 40 MPa with breakage, overlapped, on main and then on the clusters
 #   branch (each stopped at WALL s if it has not reached 40 MPa, default 180: a fresh machine
 #   compiles the kernels inside the first run), their snapshots kept (main's 25 MPa one is what
-#   the profiles read).
+#   the profiles read). CLUSTERS_CUP=false runs main's alone, where device time is short (the
+#   profiles compare the branch kernel by kernel).
 # groups: groups A and B as ten worlds of one state, overlapped, on main (GROUPS_WALL s, default
 #   300).
 # profiles: main's 25 MPa packing profiled kernel by kernel on main and the clusters branch, in
@@ -63,15 +64,17 @@ case ${1:-} in
       date -u; nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
       echo "== cup_paper main"
       OUT=/tmp/runs/main OVERLAP=true SNAPSHOTS=true WALL=${WALL:-180} bash benchmarks/gpu_groups.sh cup_paper
-      echo "== cup_paper clusters"
-      (cd .frozen_clusters && OUT=/tmp/runs/clusters OVERLAP=true SNAPSHOTS=true WALL=${WALL:-180} bash ../benchmarks/gpu_groups.sh cup_paper)
+      if [ "${CLUSTERS_CUP:-true}" = true ]; then
+        echo "== cup_paper clusters"
+        (cd .frozen_clusters && OUT=/tmp/runs/clusters OVERLAP=true SNAPSHOTS=true WALL=${WALL:-180} bash ../benchmarks/gpu_groups.sh cup_paper)
+      fi
       snaps=(/tmp/runs/main/cup_paper/snapshots/step_*.h5)
       # the sixth level (0.1, 5, 10, 15, 20, 25 MPa), or the last one reached
       profiled=${snaps[5]:-${snaps[-1]}}
       cp "$profiled" "$snapshot" && echo "profiled later: $profiled"
       date -u
     } > "$log" 2>&1
-    (cd /tmp/runs && tar czf "$OUT/cup_runs.tgz" --exclude=snapshots main clusters)
+    (cd /tmp/runs && tar czf "$OUT/cup_runs.tgz" --exclude=snapshots main $([ -d clusters ] && echo clusters))
     cp "$snapshot" "$OUT/"
     summary "$log" ;;
   groups)
