@@ -23,6 +23,13 @@
    largest contact force and the grain's average stress tensor.
 No atomics on grain forces; only wall reactions are summed with atomics (a few walls per world).
 
+A frozen world (time step 0: one that has finished, ``Simulation.freeze``) costs none of this:
+its grains do not move, so its contacts and sums would come out as they were. Its pairs are
+not candidates, ``sum_forces`` leaves its rows' results as the last step left them, and
+``integrate`` carries its rows of the contact table over to the next (``neighbours.
+prepare_next_step``). In groups A and B the ten worlds reach the target tens of thousands of
+steps apart, and the last world's steps carried the finished ones' contacts too.
+
 The narrow phase takes the shape table's points and planes as its own arguments, in float64
 or as their float32 copies (``NARROW_PHASE_ARRAYS``, ``Simulation.narrow_phase_precision``):
 ``pair_contact_parts`` and ``pair_contacts`` are generic in them, compiled for both. In float32
@@ -146,6 +153,7 @@ def find_candidates(
     # Model:
     shapes: ShapeTable,
     grains: GrainTable,
+    worlds: WorldTable,
     # Data in:
     pos_in: wp.array(dtype=vec3),
     quat_in: wp.array(dtype=quat),
@@ -165,6 +173,8 @@ def find_candidates(
         return
     i = neighbour_pairs_in[p][0]
     j = neighbour_pairs_in[p][1]
+    if worlds.dt[grains.world[i]] == scalar(0.0):  # frozen: its contacts are carried over (module docstring)
+        return
     x_i = pos_in[i]
     x_j = pos_in[j]
     r_i = grains.bound_radius[i]
@@ -493,7 +503,7 @@ def sum_forces(
 ):
     i = wp.tid()
     world = grains.world[i]
-    if world == EMPTY_ROW:
+    if world == EMPTY_ROW or worlds.dt[world] == scalar(0.0):  # frozen: its sums stay the last step's
         return
     mat = worlds.material[world]
     x_i = pos_in[i]

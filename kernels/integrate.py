@@ -50,15 +50,22 @@ def integrate(
     force_in: wp.array(dtype=vec3),
     torque_in: wp.array(dtype=vec3),
     rebuild_pos_in: wp.array(dtype=vec3),
+    read_partner_in: wp.array2d(dtype=wp.int32),  # the contact table this step read, which the next one writes
+    read_shear_in: wp.array2d(dtype=vec3),
+    read_roll_in: wp.array2d(dtype=vec3),
     # Data in and out:
     pos: wp.array(dtype=vec3),
     vel: wp.array(dtype=vec3),
     orientation: wp.array(dtype=quat),
     angular_momentum: wp.array(dtype=vec3),
+    read_count: wp.array(dtype=wp.int32),  # cleared for the next step's candidates (kept in a frozen world)
     # Data out:
     omega_out: wp.array(dtype=vec3),
     world_kinetic_out: wp.array(dtype=scalar),
-    next_candidate_count_out: wp.array(dtype=wp.int32),  # the contact table the next step writes
+    written_partner_out: wp.array2d(dtype=wp.int32),  # the table this step wrote: a frozen world's rows carried over
+    written_shear_out: wp.array2d(dtype=vec3),
+    written_roll_out: wp.array2d(dtype=vec3),
+    written_count_out: wp.array(dtype=wp.int32),
     touching_count_out: wp.array(dtype=wp.int32),
     rebuild_next_out: wp.array(dtype=wp.int32),
 ):
@@ -67,7 +74,8 @@ def integrate(
     i = wp.tid()
     world = grains.world[i]
     if world == EMPTY_ROW:
-        prepare_next_step(i, half_skin, pos, rebuild_pos_in, next_candidate_count_out, touching_count_out, rebuild_next_out)
+        prepare_next_step(i, half_skin, False, pos, rebuild_pos_in, read_partner_in, read_shear_in, read_roll_in, read_count,
+                          written_partner_out, written_shear_out, written_roll_out, written_count_out, touching_count_out, rebuild_next_out)
         return
     mat = worlds.material[world]
     dt = worlds.dt[world]
@@ -92,4 +100,5 @@ def integrate(
     omega_out[i] = w_new
     kinetic = scalar(0.5) * (grains.mass[i] * wp.dot(v, v) + wp.dot(w_new, ang) / mat.density_scale)
     wp.atomic_add(world_kinetic_out, world, kinetic)
-    prepare_next_step(i, half_skin, pos, rebuild_pos_in, next_candidate_count_out, touching_count_out, rebuild_next_out)
+    prepare_next_step(i, half_skin, dt == scalar(0.0), pos, rebuild_pos_in, read_partner_in, read_shear_in, read_roll_in, read_count,
+                      written_partner_out, written_shear_out, written_roll_out, written_count_out, touching_count_out, rebuild_next_out)

@@ -32,18 +32,41 @@ from .tables import EMPTY_ROW, GrainTable
 def prepare_next_step(
     i: int,
     half_skin: scalar,
+    frozen: bool,
     pos_in: wp.array(dtype=vec3),
     rebuild_pos_in: wp.array(dtype=vec3),
-    next_candidate_count_out: wp.array(dtype=wp.int32),
+    # the contact table this step read, which the next one writes:
+    read_partner_in: wp.array2d(dtype=wp.int32),
+    read_shear_in: wp.array2d(dtype=vec3),
+    read_roll_in: wp.array2d(dtype=vec3),
+    read_count: wp.array(dtype=wp.int32),
+    # the table this step wrote, which the next one reads:
+    written_partner_out: wp.array2d(dtype=wp.int32),
+    written_shear_out: wp.array2d(dtype=vec3),
+    written_roll_out: wp.array2d(dtype=vec3),
+    written_count_out: wp.array(dtype=wp.int32),
     touching_count_out: wp.array(dtype=wp.int32),
     rebuild_next_out: wp.array(dtype=wp.int32),
 ):
     """Row ``i``'s part of the next step, at the end of this one (its position is final):
     find_candidates claims the next contact table's slots, and order_partners counts touching
     partners, with atomics from zero; the next step rebuilds the neighbour list when the grain
-    has moved more than half the skin since the last rebuild (``end_step`` raises the flag)."""
-    next_candidate_count_out[i] = 0
+    has moved more than half the skin since the last rebuild (``end_step`` raises the flag).
+
+    A ``frozen`` row (its world's time step 0) has no candidates: its contacts, as the last
+    step that computed them left them, are copied into the table this step wrote, and the
+    table it read keeps them for the step after. So both tables hold them while the world is
+    frozen, and ``Simulation`` clears the next table's row where the world starts again."""
     touching_count_out[i] = 0
+    if frozen:
+        count = read_count[i]
+        for k in range(count):
+            written_partner_out[i, k] = read_partner_in[i, k]
+            written_shear_out[i, k] = read_shear_in[i, k]
+            written_roll_out[i, k] = read_roll_in[i, k]
+        written_count_out[i] = count
+    else:
+        read_count[i] = 0
     if wp.length_sq(pos_in[i] - rebuild_pos_in[i]) > half_skin * half_skin:
         rebuild_next_out[0] = 1
 

@@ -16,12 +16,12 @@ def end_step(
     walls: WallTable,
     wall_force: wp.array2d(dtype=vec3),
     world_kinetic: wp.array(dtype=scalar),
+    wall_force_last: wp.array2d(dtype=vec3),
     # Data out:
     platen_force_sum_out: wp.array(dtype=scalar),
     bottom_force_sum_out: wp.array(dtype=scalar),
     sample_count_out: wp.array(dtype=wp.int32),
     kinetic_last_out: wp.array(dtype=scalar),
-    wall_force_last_out: wp.array2d(dtype=vec3),
     time_out: wp.array(dtype=scalar),
     # Data in and out (the neighbour list's, once a step; see neighbours.hand_over_rebuild):
     rebuild: wp.array(dtype=wp.int32),
@@ -34,6 +34,9 @@ def end_step(
     if w == 0:
         hand_over_rebuild(rebuild, rebuild_next, neighbour_fill, neighbour_builds, neighbour_count)
     dt = worlds.dt[w]
+    if dt == scalar(0.0):  # frozen: its grains' sums are not computed again; its walls bear what they bore
+        for k in range(worlds.wall_count[w]):
+            wall_force[w, k] = wall_force_last[w, k]
     top = platens.wall[w]
     bottom = platens.bottom_wall[w]
     # Grains push the platen up (+z) and the bottom plate down.
@@ -48,7 +51,7 @@ def end_step(
         walls.velocity[w, top] = vec3(scalar(0.0), scalar(0.0), speed)
     walls.point[w, top] = walls.point[w, top] + walls.velocity[w, top] * dt
     for k in range(worlds.wall_count[w]):
-        wall_force_last_out[w, k] = wall_force[w, k]
+        wall_force_last[w, k] = wall_force[w, k]
         wall_force[w, k] = vec3(scalar(0.0), scalar(0.0), scalar(0.0))
     kinetic_last_out[w] = world_kinetic[w]
     world_kinetic[w] = scalar(0.0)

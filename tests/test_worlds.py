@@ -92,3 +92,37 @@ def test_wall_time_limit_stops_every_world_and_keeps_the_run(tmp_path):
     result = run_scenario(scenario, device="cpu", out_dir=tmp_path / "run")
     assert [w["status"] for w in result.info["worlds"]] == ["stopped while depositing: wall time limit of 1e-06 s"] * 2
     assert (tmp_path / "run" / "run.json").exists() and (tmp_path / "run" / "curves.csv").exists()
+
+
+def test_a_frozen_world_is_skipped_and_resumes_as_if_it_had_not_waited():
+    """A world that has reached its target is frozen (time step 0). Its pairs are then no
+    candidates (the step's pair list stays empty), 400 steps past it leave its state, contacts
+    and forces bitwise as they were, and started again after them it moves bitwise as a copy
+    started at once (kernels/forces.py's docstring). In one state, a world that finished first
+    does not change the others either (test_two_worlds_in_one_state_match_each_run_alone)."""
+    (_, waited), (_, at_once) = _run(BASE + WORLD_A), _run(BASE + WORLD_A)
+
+    def state(sim):
+        d = sim.data
+        read = d.contacts[d.step % 2]  # the table the next step reads: 400 steps keep the parity
+        return [sim.positions(), sim.orientations(), sim.velocities(), d.angular_momentum.numpy(), read.partner.numpy(),
+                read.shear.numpy(), read.roll.numpy(), read.count.numpy(), d.contact_force.numpy(), d.force.numpy(),
+                d.wall_shear.numpy(), d.max_force.numpy(), d.wall_force_last.numpy()]
+
+    before = state(waited)
+    assert before[7].sum() > 0  # contacts to keep
+    waited.report()
+    waited.step(400)
+    held = waited.report()  # the platen bears what it bore when the world froze
+    assert int(waited.data.pair_count.numpy()[0]) == 0
+    for now, then in zip(state(waited), before):
+        np.testing.assert_array_equal(now, then)
+    top = waited.model.platen_table.wall.numpy()[0]
+    area = waited.model.containers[0].bottom_area_m2
+    assert held.platen_stress_Pa[0] == pytest.approx(before[-1][0, top, 2] / area, rel=1e-12) and held.platen_stress_Pa[0] > 1e5
+    for sim in (waited, at_once):
+        sim.freeze(0, frozen=False)
+        sim.step(300)
+    assert int(waited.data.pair_count.numpy()[0]) > 0
+    for a, b in zip(state(waited), state(at_once)):
+        np.testing.assert_array_equal(a, b)

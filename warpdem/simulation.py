@@ -293,7 +293,7 @@ class Simulation:
             neighbour_list = _neighbour_launches(m, d, self.neighbour_skin_m, self.neighbour_search, world_rows, tiles, self.all_pairs_tile)
             launches = [*neighbour_list,
                         *_contact_force_launches(m, d, read, write, self.point_ranges, self.pair_parts, self.narrow_phase_precision),
-                        _integrate_launch(m, d, read, self.neighbour_skin_m), _end_step_launch(m, d)]
+                        _integrate_launch(m, d, read, write, self.neighbour_skin_m), _end_step_launch(m, d)]
             self._launches[parity] = launches
         return launches
 
@@ -378,13 +378,23 @@ class Simulation:
         self._upload_dt()
 
     def freeze(self, world: int, frozen: bool = True) -> None:
-        """Stop a world's clock (time step 0): its grains and platen stay exactly where they are.
-        ``frozen=False`` starts it again."""
+        """Stop a world's clock (time step 0): its grains and platen stay exactly where they are,
+        and its contacts and sums are kept, not computed again (``kernels/forces.py``), so that a
+        finished world costs the steps of the others little. ``frozen=False`` starts it again,
+        bitwise as if it had not waited."""
         self._frozen[world] = frozen
         self._upload_dt()
 
     def _upload_dt(self) -> None:
-        self.model.world_table.dt.assign(np.where(self._frozen, 0.0, self.dt))
+        """The worlds' time steps to the device, 0 where frozen. A frozen world's rows keep their
+        contacts in both contact tables (``neighbours.prepare_next_step``): where one starts
+        again, the table the next step writes has its rows cleared, for the candidates to claim."""
+        m = self.model
+        dt = np.where(self._frozen, 0.0, self.dt)
+        starting = np.flatnonzero((m.world_table.dt.numpy() == 0.0) & (dt != 0.0))
+        if len(starting):
+            _assign_rows(self.data.contacts[1 - self.data.step % 2].count, np.flatnonzero(np.isin(m.grain_rows.world, starting)), 0)
+        m.world_table.dt.assign(dt)
 
     # ---- adding grains (breakage appends fragments) ----------------------------------------
     def add_shapes(self, shapes, rows_of_shapes: ShapeRows | None = None, new_table: bool = True) -> list[int] | None:
@@ -792,8 +802,11 @@ class Simulation:
                 wide = np.zeros((history.shape[0], 2 * slots, 3))
                 wide[:, :slots] = history
                 setattr(table, name, wp.array(wide, dtype=getattr(table, name).dtype, device=self.model.device))
-        for name in ("contact_force", "contact_torque", "contact_point"):
-            setattr(d, name, wp.zeros(d.contacts[0].partner.shape, dtype=getattr(d, name).dtype, device=self.model.device))
+        for name in ("contact_force", "contact_torque", "contact_point"):  # a frozen world's are not computed again
+            values = getattr(d, name).numpy()
+            wide = np.zeros((values.shape[0], 2 * values.shape[1], 3))
+            wide[:, : values.shape[1]] = values
+            setattr(d, name, wp.array(wide, dtype=getattr(d, name).dtype, device=self.model.device))
         d.overflow.zero_()
         self._refresh_views()
 
@@ -832,7 +845,8 @@ def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, p
     candidates = wp.launch(
         forces.find_candidates,
         dim=d.neighbour_pairs.shape[0],  # the list's capacity, likewise
-        inputs=[m.shape_table, m.grain_table, d.pos, d.quat, d.neighbour_pairs, d.neighbour_rebuild, d.neighbour_fill, d.neighbour_count],
+        inputs=[m.shape_table, m.grain_table, m.world_table, d.pos, d.quat, d.neighbour_pairs, d.neighbour_rebuild, d.neighbour_fill,
+                d.neighbour_count],
         outputs=[write.partner, write.count, d.pair_list, d.pair_count, d.overflow],
         record_cmd=True,
     )
@@ -884,15 +898,17 @@ def _contact_force_launches(m: Model, d: Data, read, write, point_ranges: int, p
     return [candidates, *pairs, order, sums]
 
 
-def _integrate_launch(m: Model, d: Data, read, skin_m: float):
+def _integrate_launch(m: Model, d: Data, read, write, skin_m: float):
     """The grains' motion, and their part of the next step: the next step writes the contact
-    table this one read (``read``), whose counts are cleared, and rebuilds the neighbour list
-    where a grain has moved more than half the skin."""
+    table this one read (``read``), whose counts are cleared (a frozen world's rows of it keep
+    their contacts, and are carried over into ``write``), and rebuilds the neighbour list where
+    a grain has moved more than half the skin."""
     return wp.launch(
         integrate.integrate,
         dim=m.capacity,
-        inputs=[m.grain_table, m.world_table, 0.5 * skin_m, d.force, d.torque, d.rebuild_pos, d.pos, d.vel, d.quat, d.angular_momentum],
-        outputs=[d.omega, d.world_kinetic, read.count, d.touching_count, d.neighbour_rebuild_next],
+        inputs=[m.grain_table, m.world_table, 0.5 * skin_m, d.force, d.torque, d.rebuild_pos, read.partner, read.shear, read.roll,
+                d.pos, d.vel, d.quat, d.angular_momentum, read.count],
+        outputs=[d.omega, d.world_kinetic, write.partner, write.shear, write.roll, write.count, d.touching_count, d.neighbour_rebuild_next],
         record_cmd=True,
     )
 
@@ -901,8 +917,8 @@ def _end_step_launch(m: Model, d: Data):
     return wp.launch(
         platen.end_step,
         dim=m.n_worlds,
-        inputs=[m.world_table, m.platen_table, m.wall_table, d.wall_force, d.world_kinetic],
-        outputs=[d.platen_force_sum, d.bottom_force_sum, d.sample_count, d.kinetic_last, d.wall_force_last, d.time,
+        inputs=[m.world_table, m.platen_table, m.wall_table, d.wall_force, d.world_kinetic, d.wall_force_last],
+        outputs=[d.platen_force_sum, d.bottom_force_sum, d.sample_count, d.kinetic_last, d.time,
                  d.neighbour_rebuild, d.neighbour_rebuild_next, d.neighbour_fill, d.neighbour_builds, d.neighbour_count],
         record_cmd=True,
     )
