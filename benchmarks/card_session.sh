@@ -19,15 +19,16 @@
 # (the carried checkouts stay on the machine from call 1). Each job writes its log and a tarball
 # of its run directories to $OUT and prints the log's summary lines.
 #
-# cup: the paper's cup to 40 MPa with breakage, overlapped, on main, then with partial density
-#   scaling to PARTIAL_DT s (default 3e-7: the fragments do not hold the time step below half the
-#   unbroken packing's 6.5e-7 s), then on the clusters branch where CLUSTERS_CUP=true (each
-#   stopped at WALL s if it has not reached 40 MPa, default 180: a fresh machine compiles the
-#   kernels inside the first run); main's snapshots kept (its 25 MPa one is what the profiles
-#   read).
+# cup: the tiny cup with breakage for at most 60 s, to compile the kernels (gpu_groups.sh warmup);
+#   then the paper's cup to 40 MPa with breakage, overlapped, on main with partial density scaling
+#   to PARTIAL_DT s (default 3e-7: the fragments do not hold the time step below half the unbroken
+#   packing's 6.5e-7 s), then without it, then on the clusters branch where CLUSTERS_CUP=true
+#   (each stopped at WALL s if it has not reached 40 MPa, default 180); the scaled run's snapshots
+#   kept (its 25 MPa one is what the profiles read). The scaled run goes first: it is the one
+#   that may meet the target, should the call be cut short.
 # groups: groups A and B as ten worlds of one state, overlapped, on main with partial density
-#   scaling as the cup's second run (GROUPS_WALL s, default 300).
-# profiles: main's 25 MPa packing profiled kernel by kernel on main and the clusters branch, in
+#   scaling as the cup's first run (GROUPS_WALL s, default 300).
+# profiles: the scaled cup's 25 MPa packing profiled kernel by kernel on main and the clusters branch, in
 #   one world (1 and 8 threads a pair) and copied into ten worlds (groups A and B's size; 1, 2
 #   and 4 threads a pair), float32 as CUDA runs by default, the neighbour list rebuilt from the
 #   hash grid and from each world's rows (the default on CUDA up to 8,192 rows a world); one
@@ -63,21 +64,23 @@ case ${1:-} in
     log=$OUT/cup.log
     {
       date -u; nvidia-smi --query-gpu=name,memory.total --format=csv,noheader
-      echo "== cup_paper main"
-      OUT=/tmp/runs/main OVERLAP=true SNAPSHOTS=true WALL=${WALL:-180} bash benchmarks/gpu_groups.sh cup_paper
+      echo "== warm-up (compiling), partial density scaling to ${PARTIAL_DT:-3e-7} s"
+      OUT=/tmp/runs/warmup OVERLAP=true PARTIAL_DT=${PARTIAL_DT:-3e-7} bash benchmarks/gpu_groups.sh warmup
       echo "== cup_paper main, partial density scaling to ${PARTIAL_DT:-3e-7} s"
-      OUT=/tmp/runs/partial OVERLAP=true PARTIAL_DT=${PARTIAL_DT:-3e-7} WALL=${WALL:-180} bash benchmarks/gpu_groups.sh cup_paper
+      OUT=/tmp/runs/partial OVERLAP=true SNAPSHOTS=true PARTIAL_DT=${PARTIAL_DT:-3e-7} WALL=${WALL:-180} bash benchmarks/gpu_groups.sh cup_paper
+      echo "== cup_paper main"
+      OUT=/tmp/runs/main OVERLAP=true WALL=${WALL:-180} bash benchmarks/gpu_groups.sh cup_paper
       if [ "${CLUSTERS_CUP:-false}" = true ]; then
         echo "== cup_paper clusters"
         (cd .frozen_clusters && OUT=/tmp/runs/clusters OVERLAP=true SNAPSHOTS=true WALL=${WALL:-180} bash ../benchmarks/gpu_groups.sh cup_paper)
       fi
-      snaps=(/tmp/runs/main/cup_paper/snapshots/step_*.h5)
+      snaps=(/tmp/runs/partial/cup_paper/snapshots/step_*.h5)
       # the sixth level (0.1, 5, 10, 15, 20, 25 MPa), or the last one reached
       profiled=${snaps[5]:-${snaps[-1]}}
       cp "$profiled" "$snapshot" && echo "profiled later: $profiled"
       date -u
     } > "$log" 2>&1
-    (cd /tmp/runs && tar czf "$OUT/cup_runs.tgz" --exclude=snapshots main partial $([ -d clusters ] && echo clusters))
+    (cd /tmp/runs && tar czf "$OUT/cup_runs.tgz" --exclude=snapshots warmup partial main $([ -d clusters ] && echo clusters))
     cp "$snapshot" "$OUT/"
     summary "$log" ;;
   groups)

@@ -16,6 +16,7 @@
 # register_caps: bench_steps (narrow phase in float64 and float32) on this checkout and on copies whose narrow
 #   phase and sums are compiled with cuda_max_registers CAPS (default 128 64; kernel_registers.py gives the spills).
 # loaded_packing: bench_loaded_packing.py, GRAINS (1e6) grains on a LATTICE (fcc) loaded to 10 MPa at SPEED, capped by WALL.
+# warmup: the tiny cup with breakage, run with the options below for at most 60 s, to compile the kernels.
 # cup_paper, groups_AB: the paper's cup with breakage alone, and groups A and B as one state
 #   (PROFILE=1: under cProfile, the pstats file $OUT/host.pstats).
 # PRECISION=float64 or float32: the narrow phase's precision in cup_paper, groups_AB and loaded_packing
@@ -145,6 +146,12 @@ for job in "$@"; do
       # the paper's cup calibration run (1,425 grains, to 40 MPa) with breakage, quasi-static scalings
       "${timed[@]}" "$repo/scenarios/cup.toml" --out "$OUT/cup_paper" --device cuda --every 50000 \
         "${scaled[@]}" "${run_options[@]}" --set breakage.enabled=true --set run.max_wall_time_s="$wall" ;;
+    warmup)
+      # the tiny cup with breakage (irregular grains, cut at 5 MPa), run as the cup and groups are (OVERLAP,
+      # PARTIAL_DT, PRECISION), capped at 60 s: compiles the kernels, so that the timed runs after it on a
+      # fresh machine do not count the compilation
+      "${timed[@]}" "$repo/examples/tiny_cup.toml" --out "$OUT/warmup" --device cuda --every 20000 "${run_options[@]}" \
+        --set 'grains.shape="irregular"' --set breakage.enabled=true --set breakage.sigma_lim0_MPa=5 --set run.max_wall_time_s=60 ;;
     groups_AB)
       # groups A and B as ten worlds of one state, against one of their runs alone (cup_paper)
       "${timed[@]}" "$repo/scenarios/groups_AB.toml" --out "$OUT/groups_AB" --device cuda --every 50000 \
