@@ -97,3 +97,18 @@ def test_bad_overrides_name_the_override(override, words):
     with pytest.raises(ScenarioError) as err:
         parse_scenario(GOOD, overrides=[override])
     assert f"--set {override}" in str(err.value) and words in str(err.value)
+
+
+def test_a_run_the_scaling_breaks_names_the_field_to_change_and_writes_nothing(tmp_path, capsys):
+    """Partial density scaling to 1 ms (1,700 times the tiny cup's stable step, 0.58 us) makes every grain
+    so heavy that the platen, at 0.25 m/s, runs through the sample: the error says what the
+    scaling added and which field to lower, and no run directory is left behind."""
+    out = tmp_path / "run"
+    argv = ["run", "examples/tiny_cup.toml", "--out", str(out), "--device", "cpu", "--quiet",
+            "--set", "loading.partial_density_scaling_time_step_s=1e-3"]
+    assert main(argv) != 0
+    err = capsys.readouterr().err
+    assert "the platen reached the bottom plate" in err
+    assert "inertial mass to 40 grains" in err and "[loading] partial_density_scaling_time_step_s" in err
+    assert "Traceback" not in err
+    assert not out.exists()

@@ -420,7 +420,13 @@ def _loading_check(sim, w, world, st, rep, levels, area, original_count, tables:
     stress = rep.stress_Pa[w]
     height = rep.platen_height_m[w]
     if height <= 0.0:
-        raise CompactionError(f"world {world.name!r}: the platen reached the bottom plate")
+        hint = ""
+        if world.loading.partial_density_scaling_time_step_s > 0.0:
+            scaling = _partial_density_scaling(world, sim.model.grain_rows, w)
+            hint = (f"; the grains let it through with partial density scaling to {scaling['time_step_s']:g} s, which added"
+                    f" {scaling['inertial_mass_added_percent']:.1f} % inertial mass to {scaling['grains_scaled']} grains:"
+                    " a shorter [loading] partial_density_scaling_time_step_s keeps the contacts resolved")
+        raise CompactionError(f"world {world.name!r}: the platen reached the bottom plate{hint}")
     while st.next_level < len(levels) and stress >= levels[st.next_level]:
         if st.initial_height_m is None:
             st.initial_height_m = height
