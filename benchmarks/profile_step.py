@@ -133,6 +133,9 @@ def main() -> None:
             from warpdem.snapshot import load_compaction
 
             sim = load_compaction(args.snapshot, args.device).sim if args.worlds == 1 else replicated_sim(args.snapshot, args.worlds, args.device)
+            if np.all(getattr(sim, "_frozen", False)):  # code from before frozen worlds steps every world
+                raise SystemExit(f"{args.snapshot}: every world of it had finished loading and stands still, so its steps"
+                                 " do no work: profile an earlier snapshot of the run")
         else:
             sim = lattice_sim(args.grains, args.device)
         if args.point_ranges is not None:
