@@ -74,13 +74,12 @@ def forget_contacts(
     partner: wp.array2d(dtype=wp.int32),  # a contact table's [row, slot]
     partner_count: wp.array(dtype=wp.int32),
 ):
-    """One thread per (row, slot): a replaced row's list is emptied, and the other rows' entries
-    for a replaced row become -1 (not touching: the pair's next contact starts from zero shear,
-    as in PFC when a ball is replaced). Only the slots below a row's count are ever read."""
+    """One thread per (row, slot): the other rows' entries for a replaced row become -1 (not
+    touching: the pair's next contact starts from zero shear, as in PFC when a ball is
+    replaced); the replaced row's own list ``put_grains`` emptied. Only the slots below a row's
+    count are ever read."""
     i, k = wp.tid()
     if replaced_in[i] != 0:
-        if k == 0:
-            partner_count[i] = 0
         return
     if k < partner_count[i]:
         j = partner[i, k]

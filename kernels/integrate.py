@@ -58,9 +58,9 @@ def integrate(
     vel: wp.array(dtype=vec3),
     orientation: wp.array(dtype=quat),
     angular_momentum: wp.array(dtype=vec3),
+    omega: wp.array(dtype=vec3),  # the last step's, for the local damping of the torque
     read_count: wp.array(dtype=wp.int32),  # cleared for the next step's candidates (kept in a frozen world)
     # Data out:
-    omega_out: wp.array(dtype=vec3),
     world_kinetic_out: wp.array(dtype=scalar),
     written_partner_out: wp.array2d(dtype=wp.int32),  # the table this step wrote: a frozen world's rows carried over
     written_shear_out: wp.array2d(dtype=vec3),
@@ -80,13 +80,13 @@ def integrate(
     mat = worlds.material[world]
     dt = worlds.dt[world]
     mass = grains.mass[i] * (mat.density_scale * grains.mass_scale[i])
-    moment_scale = mat.density_scale * grains.moment_scale[i]
-    inertia = grains.inertia[i] * moment_scale
+    moment_factor = mat.density_scale * grains.moment_scale[i]  # types.moment_factors
+    inertia = grains.inertia[i] * moment_factor
     f = force_in[i]
     t = torque_in[i]
     if mat.local_damping > scalar(0.0):
         f = local_damping(f, vel[i], mat.local_damping)
-        t = local_damping(t, omega_out[i], mat.local_damping)
+        t = local_damping(t, omega[i], mat.local_damping)
     v = vel[i] + f * (dt / mass)
     vel[i] = v
     pos[i] = pos[i] + v * dt
@@ -98,8 +98,8 @@ def integrate(
     q_new = rotate_by(q, w_mid, dt)
     orientation[i] = q_new
     w_new = angular_velocity(q_new, ang, inertia)
-    omega_out[i] = w_new
-    kinetic = scalar(0.5) * (grains.mass[i] * wp.dot(v, v) + wp.dot(w_new, ang) / moment_scale)
+    omega[i] = w_new
+    kinetic = scalar(0.5) * (grains.mass[i] * wp.dot(v, v) + wp.dot(w_new, ang) / moment_factor)
     wp.atomic_add(world_kinetic_out, world, kinetic)
     prepare_next_step(i, half_skin, dt == scalar(0.0), pos, rebuild_pos_in, read_partner_in, read_shear_in, read_roll_in, read_count,
                       written_partner_out, written_shear_out, written_roll_out, written_count_out, touching_count_out, rebuild_next_out)

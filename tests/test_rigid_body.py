@@ -1,12 +1,13 @@
 """Free rigid-body motion of a non-spherical grain (CPU)."""
 import contextlib
+import dataclasses
 
 import numpy as np
 import pytest
 
 from helpers import make_sim
 from warpdem.shapes import box_shape, sphere_shape
-from warpdem.types import quat_to_matrix
+from warpdem.types import MaterialParams, quat_to_matrix
 
 
 def _rotational_energy(sim):
@@ -35,6 +36,46 @@ def test_tumbling_grain_conserves_angular_momentum_and_energy():
     assert np.linalg.norm(sim.orientations()[0]) == pytest.approx(1.0, abs=1e-12)
     # free flight: the centroid moves at constant velocity
     assert sim.velocities()[0] == pytest.approx([0.01, 0, 0], abs=1e-15)
+
+
+# A block tumbling in free flight, for the tests of a change of the factor on its moments.
+TUMBLING = (box_shape([1.0, 2.0, 3.0]), 1e-3, (0, 0, 0.5), None, (0.01, 0, 0), np.array([2.0, 100.0, 2.0]))
+
+
+def _tumble(sim, steps, dt_s=1e-5):
+    sim.set_time_step(0, dt_s)
+    sim.step(steps)
+    return sim.angular_velocities()[0], sim.orientations()[0]
+
+
+def test_a_new_density_scale_or_partial_scaling_keeps_the_angular_velocity():
+    """``set_material`` to a density scale of 100 with partial density scaling (moments x 100 x
+    the scaling's factor): the block turns on as a block built with that material does, to
+    round-off (1e-12), since its angular momentum is scaled with its moments."""
+    scaled = MaterialParams(density_scale=100.0, partial_density_scaling_time_step_s=1e-5)
+    built = make_sim([TUMBLING], scaled)
+    assert built.model.grain_rows.moment_scale[0] > 2.0  # the scaling's factor is at work
+    changed = make_sim([TUMBLING])
+    _tumble(changed, 50)
+    _tumble(built, 50)
+    changed.set_material(0, scaled)
+    for a, b in zip(_tumble(changed, 200), _tumble(built, 200)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.linalg.norm(b))
+
+
+def test_a_world_state_set_where_the_moments_differ_keeps_the_angular_velocity():
+    """A world's grain state put into a Simulation whose contacts are 4 times stiffer, under
+    partial density scaling (so factors on the moments 4 times larger): the block turns on as
+    in its own Simulation, to round-off (1e-12)."""
+    soft = MaterialParams(partial_density_scaling_time_step_s=1e-5)
+    stiff = dataclasses.replace(soft, pp_modulus_Pa=4 * soft.pp_modulus_Pa, pw_modulus_Pa=4 * soft.pw_modulus_Pa)
+    source, target = make_sim([TUMBLING], soft), make_sim([(*TUMBLING[:5], (0, 0, 0))], stiff)
+    factors = target.model.grain_rows.moment_scale[0] / source.model.grain_rows.moment_scale[0]
+    assert factors == pytest.approx(4.0, rel=1e-12)
+    _tumble(source, 50)
+    target.set_world_grain_state(0, source.world_grain_state(0))
+    for a, b in zip(_tumble(target, 200), _tumble(source, 200)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * np.linalg.norm(b))
 
 
 def test_sphere_shape_mass_properties():

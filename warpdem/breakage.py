@@ -7,7 +7,9 @@ largest, the mean, or the octahedral shear stress.
 Cut: a plane through the point of that contact, of random orientation (or containing the force
 direction), splits the convex polyhedron exactly (manifold3d); each fragment gets its exact
 volume, centroid and inertia, its principal frame, and the parent's rigid-body velocity at its
-centroid, so mass, momentum and angular momentum are those of the parent.
+centroid, so mass, momentum and angular momentum are those of the parent. (Under partial density
+scaling a fragment gets factors of its own on its inertial mass and moments, so the inertial
+momenta the integrator keeps change at a cut; the physical ones do not.)
 
 Static fatigue (optional): a grain under stress accumulates damage at the rate
 d(omega)/dt = (sigma / sigma_lim)^n / t_ref (Charles' law of subcritical crack growth) and breaks
@@ -301,7 +303,7 @@ class Breaker:
         self.overlapped = overlapped
         self.rng = np.random.default_rng(seed)
         self.events: list[BreakageEvent] = []
-        self.refused = 0  # candidates left whole because every plane tried made a sliver
+        self.refused = 0  # candidates left whole: every plane tried made a sliver, or (replace) the spheres would be too small
         self.seconds = 0.0  # wall time spent in checks and in prepare, downloads and uploads included
         self.prepare_seconds = 0.0  # of which in prepare: while the device runs steps (overlapped)
         self.uniform = np.zeros(0)  # per-row Weibull draws; a fragment gets a new one
@@ -359,7 +361,8 @@ class Breaker:
         if random.any():  # weibull_threshold_Pa, from the threshold just computed
             threshold = np.where(random, threshold * weibull_factor(self.uniform[:n], weibull), threshold)
         threshold = threshold * (1.0 - self._fatigue(sim, enabled, stress / threshold))
-        # a grain below the minimum fragment size never breaks (both pieces would be smaller)
+        # grains under twice the minimum fragment diameter are not candidates; the cut itself
+        # refuses a plane that leaves a piece under the minimum
         over = enabled & (stress > threshold) & (diameter >= 2.0 * d_min)
         # grains just placed carry their parent's forces until the next steps
         over[[r for e in placed for r in (e.row, *e.new_rows)]] = False

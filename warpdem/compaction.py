@@ -136,7 +136,8 @@ class Compaction:
         worlds = scenario.worlds
         n_worlds = model.n_worlds
         rows = model.grain_rows
-        # of the grains as built: porosity uses the solid volume, broken_percent the count
+        # of the grains as built: the solid volume for run.json and snapshots (porosity sums the
+        # grains' volumes at each record), the count for broken_percent
         self.solid_volume = np.bincount(rows.world, weights=rows.volume, minlength=n_worlds)
         self.original_counts = np.bincount(rows.world, minlength=n_worlds)
         self.largest_radius = np.zeros(n_worlds)
@@ -353,8 +354,8 @@ def deposition_key(world) -> tuple | None:
 
     - ``none``: every world deposits itself;
     - ``identical``: worlds that would deposit exactly alike (same packing seed, container,
-      grains, deposition and contact sections, and density scale; breakage acts only in
-      loading): the same result for less work;
+      grains, deposition and contact sections, density scale and partial density scaling;
+      breakage acts only in loading): the same result for less work;
     - ``packing``: as ``identical``, but a variant made by ``derive_world`` deposits with the
       contact law of the world it was derived from (``WorldConfig.deposition_contact``), and its
       own contact and breakage properties act from the start of loading. This is PFC's practice

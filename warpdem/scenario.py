@@ -144,7 +144,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "sigma_lim0_MPa": Field(float, 55.0, positive=True, doc="strength of a grain of the reference size"),
         "weibull_modulus": Field(float, 3.0, positive=True, doc="m of the size effect (D/D0)^(-3/m)"),
         "reference_diameter_mm": Field(float, 0.6, positive=True, doc="D0"),
-        "min_fragment_diameter_mm": Field(float, 0.15, positive=True, doc="no fragment smaller; smaller grains do not break"),
+        "min_fragment_diameter_mm": Field(float, 0.15, positive=True, doc="no fragment smaller; grains under twice it do not break"),
         "plane": Field(str, "random", choices=("random", "force"), doc="cut plane orientation: random, or containing the force"),
         "max_tries": Field(int, 20, low=1, doc="planes drawn before a grain is left whole at this check"),
         "strength": Field(str, "deterministic", choices=("deterministic", "weibull"), doc="Eq. 5 threshold, or Weibull-random per grain"),

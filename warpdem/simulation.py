@@ -21,7 +21,7 @@ from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable
 from .scenario import SCHEMA
 from .scene import BOTTOM_WALL, FLOAT32_COPIES, PLATEN_WALL
 from .scene import grain_rows, grain_table, shape_rows, shape_table, update_shape_table
-from .types import GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, ShapeRows, grown, inertial_moments, widened, world_angular_momentum
+from .types import GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, ShapeRows, grown, inertial_moments, moment_factors, widened, world_angular_momentum
 
 
 @dataclass
@@ -30,7 +30,7 @@ class WorldGrainState:
     Simulation: per-grain arrays in the world's grain order, contact partners as indices within
     the world (-1: none), and the world's clock. ``Simulation.set_world_grain_state`` puts it
     into a world of another Simulation with the same grains, which then steps on bitwise as
-    this one would have."""
+    this one would have where their factors on the moments agree (``moment_factor``)."""
 
     shape: np.ndarray
     scale_m: np.ndarray
@@ -40,6 +40,10 @@ class WorldGrainState:
     roll: np.ndarray
     count: np.ndarray
     time_s: float
+    # each grain's factor on its moments (types.moment_factors) that its angular momentum goes
+    # with: a world whose factors differ (another contact law under partial density scaling)
+    # scales it, so that the grains keep their angular velocities
+    moment_factor: np.ndarray
 
 
 GRAIN_STATE_ARRAYS = ("pos", "quat", "vel", "omega", "angular_momentum", "wall_shear", "wall_roll")
@@ -89,16 +93,13 @@ def translation_and_rotation_steps(model: Model, rows=slice(None)) -> tuple[np.n
     return t_trans, t_rot
 
 
-def grain_time_steps(model: Model, rows=slice(None), mass_scaled: bool = True) -> np.ndarray:
+def grain_time_steps(model: Model, rows=slice(None)) -> np.ndarray:
     """Each grain's (of ``rows``) stable time step before the safety factor (s): the smaller of
-    its translation's and its rotation's (``translation_and_rotation_steps``), with
-    ``mass_scaled`` those of its partial density scaling (each step goes as the square root of
-    its factor)."""
+    its translation's and its rotation's (``translation_and_rotation_steps``), each with its
+    partial density scaling (a step goes as the square root of its factor)."""
     t_trans, t_rot = translation_and_rotation_steps(model, rows)
-    if mass_scaled:
-        g = model.grain_rows
-        t_trans, t_rot = t_trans * np.sqrt(g.mass_scale[rows]), t_rot * np.sqrt(g.moment_scale[rows])
-    return np.minimum(t_trans, t_rot)
+    g = model.grain_rows
+    return np.minimum(t_trans * np.sqrt(g.mass_scale[rows]), t_rot * np.sqrt(g.moment_scale[rows]))
 
 
 def partial_density_scales(model: Model, safety: float, rows=slice(None)) -> tuple[np.ndarray, np.ndarray]:
@@ -392,33 +393,38 @@ class Simulation:
             arr.assign(values)
 
     def set_material(self, world: int, material: MaterialParams) -> None:
-        """Change a world's contact law between steps (the time step is recomputed)."""
+        """Change a world's contact law between steps (the time step is recomputed). The grains
+        keep their velocities and angular velocities, whatever the density scales."""
         from .scene import material_struct
 
+        density_ratio = material.density_scale / self.model.materials[world].density_scale
         self.model.materials[world] = material
         self.model.world_table.material = wp.array(
             [material_struct(m) for m in self.model.materials], dtype=Material, device=self.model.device
         )
-        self._set_mass_scales(np.flatnonzero(self.model.grain_rows.world == world))
+        self._set_mass_scales(np.flatnonzero(self.model.grain_rows.world == world), density_ratio)
         self._grain_steps = grain_time_steps(self.model)
         self.dt = stable_time_step(self.model, self.dt_safety, self._grain_steps)
         self._upload_dt()
         self._refresh_views()
 
-    def _set_mass_scales(self, rows: np.ndarray) -> None:
+    def _set_mass_scales(self, rows: np.ndarray, density_ratio: float = 1.0) -> None:
         """The partial density scales of grains already on the device (``rows``), from their
-        worlds' materials as they are now. Where a grain's factor on its moments changes, its
+        worlds' materials as they are now; ``density_ratio``: their world's density scale over
+        the one their state was made with. Where a grain's factor on its moments changes, its
         angular momentum is scaled with them, so that it keeps its angular velocity."""
         m, d = self.model, self.data
         g = m.grain_rows
         mass_scales, moment_scales = partial_density_scales(m, self.dt_safety, rows)
+        turn = density_ratio * (moment_scales / g.moment_scale[rows])  # exactly 1 where nothing changes
+        if np.any(turn != 1.0):
+            momentum = d.angular_momentum.numpy()
+            momentum[rows] *= turn[:, None]
+            d.angular_momentum.assign(momentum)
         changed = (mass_scales != g.mass_scale[rows]) | (moment_scales != g.moment_scale[rows])
         if not changed.any():
             return
         rows, mass_scales, moment_scales = rows[changed], mass_scales[changed], moment_scales[changed]
-        momentum = d.angular_momentum.numpy()
-        momentum[rows] *= (moment_scales / g.moment_scale[rows])[:, None]
-        d.angular_momentum.assign(momentum)
         for name, scales in (("mass_scale", mass_scales), ("moment_scale", moment_scales)):
             getattr(g, name)[rows] = scales
             column = getattr(m.grain_table, name).numpy()
@@ -797,12 +803,14 @@ class Simulation:
             arrays={name: getattr(d, name).numpy()[rows] for name in GRAIN_STATE_ARRAYS},
             partner=np.where(partner >= 0, local[np.maximum(partner, 0)], -1),
             shear=current.shear.numpy()[rows], roll=current.roll.numpy()[rows], count=current.count.numpy()[rows],
-            time_s=float(d.time.numpy()[world]),
+            time_s=float(d.time.numpy()[world]), moment_factor=moment_factors(m, rows),
         )
 
     def set_world_grain_state(self, world: int, state: WorldGrainState) -> None:
         """Make world ``world`` continue from ``state``, taken from a world with the same grains
-        (shapes and sizes, in the same order) in this or another Simulation."""
+        (shapes and sizes, in the same order) in this or another Simulation. The grains keep
+        their velocities and angular velocities; with this world's factors on the moments the
+        same as the state's, it steps on bitwise as the state's world would have."""
         m, d = self.model, self.data
         rows = np.flatnonzero(m.grain_rows.world == world)
         g = m.grain_rows
@@ -810,8 +818,9 @@ class Simulation:
             raise ValueError(f"world {world}: its grains differ from those of the state to set (count, shapes or sizes)")
         while d.contacts[0].partner.shape[1] < state.partner.shape[1]:
             self.grow_contact_slots()
+        turn = moment_factors(m, rows) / state.moment_factor  # exactly 1 where they agree
         for name, values in state.arrays.items():
-            _assign_rows(getattr(d, name), rows, values)
+            _assign_rows(getattr(d, name), rows, values * turn[:, None] if name == "angular_momentum" else values)
         current = d.contacts[d.step % 2]
         slots = current.partner.shape[1]
         pad = ((0, 0), (0, slots - state.partner.shape[1]))  # this table may have more slots
@@ -952,8 +961,8 @@ def _integrate_launch(m: Model, d: Data, read, write, skin_m: float):
         integrate.integrate,
         dim=m.capacity,
         inputs=[m.grain_table, m.world_table, 0.5 * skin_m, d.force, d.torque, d.rebuild_pos, read.partner, read.shear, read.roll,
-                d.pos, d.vel, d.quat, d.angular_momentum, read.count],
-        outputs=[d.omega, d.world_kinetic, write.partner, write.shear, write.roll, write.count, d.touching_count, d.neighbour_rebuild_next],
+                d.pos, d.vel, d.quat, d.angular_momentum, d.omega, read.count],
+        outputs=[d.world_kinetic, write.partner, write.shear, write.roll, write.count, d.touching_count, d.neighbour_rebuild_next],
         record_cmd=True,
     )
 
@@ -969,5 +978,6 @@ def _end_step_launch(m: Model, d: Data):
     )
 
 
-__all__ = ["Simulation", "IntervalReport", "WorldGrainState", "stable_time_step", "grain_time_steps", "automatic_narrow_phase_precision",
+__all__ = ["Simulation", "IntervalReport", "WorldGrainState", "stable_time_step", "grain_time_steps", "partial_density_scales",
+           "translation_and_rotation_steps", "automatic_narrow_phase_precision",
            "BOTTOM_WALL", "PLATEN_WALL"]

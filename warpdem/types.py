@@ -80,8 +80,8 @@ class GrainRows:
     volume: np.ndarray
     # partial density scaling: the factors on the grain's inertial mass and on its inertial
     # moments beyond its world's density_scale, each 1 unless the stable step of that motion
-    # (translation, rotation) is below the world's partial_density_scaling_time_step_s
-    # (Simulation sets them; its weight is not scaled)
+    # (translation, rotation) times the time step's safety factor is below the world's
+    # partial_density_scaling_time_step_s (Simulation sets them; its weight is not scaled)
     mass_scale: np.ndarray
     moment_scale: np.ndarray
     # lineage: unique id, id of the original grain, id of the parent (-1), cuts since the original
@@ -341,12 +341,19 @@ def allocate_data(model: Model, pos, orientation, vel, omega, slots: int, max_wa
     )
 
 
-def inertial_moments(model: Model, rows=slice(None)) -> np.ndarray:
-    """The principal moments the grains of ``rows`` turn with (kg m^2): their own, times their
-    world's density scale and their partial density scale on the moments."""
+def moment_factors(model: Model, rows=slice(None)) -> np.ndarray:
+    """The factor on the moments of each grain of ``rows`` (dimensionless): its world's density
+    scale times its partial density scale on the moments. The state keeps angular momentum, so
+    a change of this factor leaves the angular velocity as it was only where the angular
+    momentum is scaled with it."""
     g = model.grain_rows
-    scale = np.array([m.density_scale for m in model.materials])[g.world[rows]] * g.moment_scale[rows]
-    return g.inertia[rows] * scale[:, None]
+    return np.array([m.density_scale for m in model.materials])[g.world[rows]] * g.moment_scale[rows]
+
+
+def inertial_moments(model: Model, rows=slice(None)) -> np.ndarray:
+    """The principal moments the grains of ``rows`` turn with (kg m^2): their own, times
+    ``moment_factors``."""
+    return model.grain_rows.inertia[rows] * moment_factors(model, rows)[:, None]
 
 
 def world_angular_momentum(orientation: np.ndarray, omega: np.ndarray, inertia: np.ndarray) -> np.ndarray:
