@@ -37,12 +37,17 @@ def test_dask_workers_match_one_state():
             np.testing.assert_allclose(spread.curves[column][b], alone.curves[column][a], rtol=1e-12, err_msg=f"{column} of v{k}")
 
 
+# weak grains: every world of the tiny cup breaks, so that each world's random draws (planes,
+# strengths) are its own whatever worlds share its state
+BREAKING = "[breakage]\nenabled = true\nsigma_lim0_MPa = 3\nmin_fragment_diameter_mm = 0.3\n"
+
+
 @pytest.fixture(scope="module")
 def three_worlds(tmp_path_factory):
-    """The tiny cup as three worlds of different seed and wall friction (a scenario file), and
-    their result run as one state."""
+    """The tiny cup with breakage as three worlds of different seed and wall friction (a
+    scenario file), and their result run as one state."""
     path = tmp_path_factory.mktemp("sweep") / "three.toml"
-    path.write_text(TINY_CUP + "".join(
+    path.write_text(TINY_CUP + BREAKING + "".join(
         f'\n[[world]]\nname = "w{k}"\nseed = {3 + k}\ncontact.wall_friction = {0.1 * k}\n' for k in range(3)))
     scenario = load_scenario(path)
     return scenario, run_scenario(scenario, device="cpu")
@@ -53,6 +58,7 @@ def _same_worlds(spread, alone):
     for k in range(len(alone.world_names)):
         a, b = alone.curves["world"] == k, spread.curves["world"] == k
         assert a.sum() >= 2 and a.sum() == b.sum()  # every level once, none lost or doubled
+        assert alone.curves["particle_count"][a][-1] > alone.curves["particle_count"][a][0], f"w{k} should break"
         for column in ("stress_MPa", "porosity_percent", "particle_count"):
             np.testing.assert_allclose(spread.curves[column][b], alone.curves[column][a], rtol=1e-12, err_msg=f"{column} of w{k}")
 

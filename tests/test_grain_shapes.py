@@ -6,8 +6,10 @@ from scipy.spatial import ConvexHull, HalfspaceIntersection
 from manifold3d import Manifold
 
 from warpdem.breakage import cut, random_unit_vectors
+from warpdem.compaction import Compaction
 from warpdem.sample import build_simulation
 from warpdem.scenario import ScenarioError, load_scenario, parse_scenario
+from warpdem.snapshot import load_compaction, write_snapshot
 from warpdem.shapes import axis_ratios, load_grain_mesh, principal_shape, read_grain_mesh, sand_grain_shape, sand_grain_shapes
 
 UNIT_VOLUME = np.pi / 6.0  # a shape of unit equivalent diameter
@@ -215,6 +217,11 @@ def test_mesh_scenario_takes_files_relative_to_it(tmp_path):
     sim = build_simulation(scenario, "cpu")
     assert sorted(len(s.vertices) for s in sim.model.shapes) == [8, 42]
     assert len(np.unique(sim.model.grain_rows.shape)) == 2
+    # a snapshot of it builds the same grains again (resume, load_compaction)
+    path = write_snapshot(tmp_path / "start.h5", Compaction(sim, scenario), "cpu")
+    loaded = load_compaction(path, device="cpu").sim
+    np.testing.assert_array_equal(loaded.positions(), sim.positions())
+    np.testing.assert_array_equal(loaded.model.grain_rows.shape, sim.model.grain_rows.shape)
     # a holed mesh: the scenario error names the scenario, the field and the mesh file
     ico = trimesh.creation.icosphere(1)
     trimesh.Trimesh(ico.vertices, ico.faces[1:]).export(tmp_path / "grains" / "c.stl")

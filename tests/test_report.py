@@ -161,6 +161,13 @@ def test_bad_input_names_the_file(tmp_path, monkeypatch):
         main_report([str(run)], None, with_breakage=[f"{run}:0"])
     with pytest.raises(RunDirError, match="no world 'sand'"):
         main_report([str(run)], None, with_breakage=[f"{run}:sand"], without_breakage=[f"{run}:0"])
+    # a row short of a field, or with one too many, is named by its line
+    curves = (run / "curves.csv").read_text().splitlines()
+    for line in (curves[1].rsplit(",", 1)[0], curves[1] + ",7"):
+        broken = synthetic_run(tmp_path / f"broken{len(line)}")
+        (broken / "curves.csv").write_text("\n".join([curves[0], curves[1], line, *curves[2:]]) + "\n")
+        with pytest.raises(RunDirError, match=r"curves\.csv: unreadable: line 3: not the \d+ fields of the header"):
+            load_run_dir(broken)
 
     # a figure failing while it is written leaves no file, finished or not, behind
     import matplotlib.figure

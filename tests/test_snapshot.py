@@ -67,6 +67,23 @@ def test_resume_from_any_snapshot_continues_the_same_way(uninterrupted, tmp_path
     assert [p.name for p in list_snapshots(tmp_path / "resumed")] == [p.name for p in snaps[1:]]
 
 
+def test_a_resume_into_its_own_directory_leaves_nothing_of_the_timeline_it_replaces(uninterrupted, tmp_path):
+    """Resumed in place from its first snapshot and stopped at once by the wall time limit, the
+    directory holds that snapshot and the short run's files: not the later snapshots, nor a pore
+    table or rerun recording an earlier run there had written."""
+    import shutil
+
+    out = tmp_path / "run"
+    shutil.copytree(uninterrupted[0], out)
+    (out / "pores.csv").write_text("world,stress_MPa,pore_count\n0,0.1,17\n")
+    (out / "run.rrd").write_bytes(b"an earlier recording")
+    first = list_snapshots(out)[0]
+    resume_run(first, out, device="cpu", max_wall_time_s=1e-9)
+    assert list_snapshots(out) == [first]
+    assert not (out / "pores.csv").exists() and not (out / "run.rrd").exists()
+    assert (out / "curves.csv").read_text() != (uninterrupted[0] / "curves.csv").read_text()
+
+
 def test_resume_with_cuts_pending_continues_the_same_way(tmp_path):
     """With the overlapped breaker a snapshot can hold grains chosen to break but not yet cut:
     resumed from it, the run cuts them at the next check as the uninterrupted run did."""

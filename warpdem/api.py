@@ -3,14 +3,15 @@ from __future__ import annotations
 
 import dataclasses
 import time
+from pathlib import Path
 
 import warp as wp
 
 from .compaction import Compaction, CompactionResult, Deposit, DepositCache, deposition_groups, run_compaction
-from .results import write_run
+from .results import RRD_NAME, write_run
 from .sample import build_simulation
 from .scenario import Scenario, load_scenario
-from .snapshot import SnapshotWriter
+from .snapshot import SnapshotWriter, remove_snapshots_after
 
 
 def default_device() -> str:
@@ -75,8 +76,14 @@ def run_on_workers(scenario: Scenario | str, client, device: str = "cpu", out_di
 
 def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, started_at: float) -> CompactionResult:
     """Run a compaction with what its run directory asks for: snapshots at every recorded level
-    and the rerun recording (``[run] snapshots``, ``[run] rerun``); neither without ``out_dir``."""
+    and the rerun recording (``[run] snapshots``, ``[run] rerun``); neither without ``out_dir``.
+    What an earlier run left in ``out_dir`` that this one would not replace goes first: the
+    snapshots after the step it starts from, and a rerun recording it will not write."""
     run = compaction.scenario.run
+    if out_dir is not None:
+        remove_snapshots_after(out_dir, compaction.sim.data.step)
+        if run.rerun == "off":
+            (Path(out_dir) / RRD_NAME).unlink(missing_ok=True)
     snapshots = SnapshotWriter(out_dir, str(wp.get_device(device))) if out_dir is not None and run.snapshots else None
     rerun_log = None
     if run.rerun != "off" and out_dir is not None:

@@ -298,10 +298,14 @@ class Breaker:
     placed at the next check (see the module docstring).
     """
 
-    def __init__(self, params: list[BreakageParams], seed: int = 0, overlapped: bool = False):
+    def __init__(self, params: list[BreakageParams], seed: int = 0, overlapped: bool = False, world_seeds=None):
         self.params = params
         self.overlapped = overlapped
-        self.rng = np.random.default_rng(seed)
+        # One generator a world, from ``seed`` and the world's own ints (``world_seeds[w]``,
+        # default its index): each world draws its cut planes and strengths in its own rows'
+        # order, so it breaks alike whatever worlds share its state (batch.run_spread).
+        world_seeds = [(w,) for w in range(len(params))] if world_seeds is None else world_seeds
+        self.rngs = [np.random.default_rng([seed, *np.atleast_1d(key).tolist()]) for key in world_seeds]
         self.events: list[BreakageEvent] = []
         self.refused = 0  # candidates left whole: every plane tried made a sliver, or (replace) the spheres would be too small
         self.seconds = 0.0  # wall time spent in checks and in prepare, downloads and uploads included
@@ -356,7 +360,7 @@ class Breaker:
         stress = particle_stress_Pa(criteria, g.world, force, diameter, tensor)
         threshold = breakage_threshold_Pa(diameter, sigma0, weibull, d0)
         if len(self.uniform) < n:
-            self.uniform = np.concatenate([self.uniform, 1.0 - self.rng.uniform(size=n - len(self.uniform))])
+            self.uniform = np.concatenate([self.uniform, self._survival_draws(g.world[len(self.uniform):n])])
         random = np.array([p.strength == "weibull" for p in self.params])[g.world]
         if random.any():  # weibull_threshold_Pa, from the threshold just computed
             threshold = np.where(random, threshold * weibull_factor(self.uniform[:n], weibull), threshold)
@@ -410,7 +414,8 @@ class Breaker:
         the fragments' shape rows are built here too, so that placing them only uploads."""
         g = m.grain_rows
         return PreparedCuts.of([
-            self._cut_one(m.shapes[g.shape[row]], g.scale[row], choice.point_body[k], choice.direction_body[k], self.params[g.world[row]])
+            self._cut_one(m.shapes[g.shape[row]], g.scale[row], choice.point_body[k], choice.direction_body[k], self.params[g.world[row]],
+                          self.rngs[g.world[row]])
             for k, row in enumerate(choice.rows)
         ])
 
@@ -483,12 +488,12 @@ class Breaker:
         direction = d.max_force_direction.numpy()[rows]
         children = []  # (parent k, child index, centre)
         for k, row in enumerate(rows):
-            p = self.params[g.world[row]]
+            p, rng = self.params[g.world[row]], self.rngs[g.world[row]]
             if p.plane == "force" and np.linalg.norm(direction[k]) > 0:
-                axis = plane_normal_containing(direction[k], self.rng)  # the pieces separate across the force
+                axis = plane_normal_containing(direction[k], rng)  # the pieces separate across the force
             else:
-                axis = random_unit_vectors(1, self.rng)[0]
-            centres = pos[k] + inner[k] * inscribed_offsets(counts[k], axis, self.rng)
+                axis = random_unit_vectors(1, rng)[0]
+            centres = pos[k] + inner[k] * inscribed_offsets(counts[k], axis, rng)
             children += [(k, j, c) for j, c in enumerate(centres)]
         k_of = np.array([k for k, _, _ in children])
         centre = np.array([c for _, _, c in children])
@@ -520,15 +525,24 @@ class Breaker:
         extra = max(0, sim.model.n_grains - len(self.uniform))
         self.uniform = np.concatenate([self.uniform, np.ones(extra)])
         self.damage = np.concatenate([self.damage, np.zeros(max(0, sim.model.n_grains - len(self.damage)))])
-        self.uniform[changed_rows] = 1.0 - self.rng.uniform(size=len(changed_rows))
+        self.uniform[changed_rows] = self._survival_draws(sim.model.grain_rows.world[changed_rows])
         self.damage[changed_rows] = 0.0
 
-    def _cut_one(self, shape, scale, point_body, direction_body, p: BreakageParams):
+    def _survival_draws(self, worlds: np.ndarray) -> np.ndarray:
+        """A draw of 1 - U(0, 1) for each row of ``worlds`` (their worlds, in the rows' order),
+        from its world's generator: the survival probabilities of their Weibull strengths."""
+        draws = np.empty(len(worlds))
+        for w in np.unique(worlds):
+            at = np.flatnonzero(worlds == w)
+            draws[at] = 1.0 - self.rngs[w].uniform(size=len(at))
+        return draws
+
+    def _cut_one(self, shape, scale, point_body, direction_body, p: BreakageParams, rng: np.random.Generator):
         for _ in range(p.max_tries):
             if p.plane == "force" and np.linalg.norm(direction_body) > 0:
-                normal = plane_normal_containing(direction_body, self.rng)
+                normal = plane_normal_containing(direction_body, rng)
             else:
-                normal = random_unit_vectors(1, self.rng)[0]
+                normal = random_unit_vectors(1, rng)[0]
             fragments = cut(shape, scale, point_body, normal, p.min_fragment_diameter_m)
             if fragments is not None:
                 return fragments

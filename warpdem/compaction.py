@@ -124,6 +124,15 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None, deposits:
     return Compaction(sim, scenario, deposits, deposit_only).run(progress, started_at, on_record)
 
 
+def breaker_of(scenario: Scenario) -> Breaker:
+    """The scenario's breaker, each world's random draws seeded by the run's seed and the
+    world's packing and perturbation seeds: what it draws is the world's own, whatever worlds
+    share its state, and worlds alike in those (a design's variants of one packing) draw
+    common random numbers."""
+    return Breaker([breakage_of(w) for w in scenario.worlds], seed=scenario.run.seed, overlapped=scenario.run.breaker_overlap,
+                   world_seeds=[(w.seed, w.loading.perturbation_seed) for w in scenario.worlds])
+
+
 class Compaction:
     """The protocol's state between checks: the Simulation, each world's progress, the rows
     recorded so far and the breaker. Everything a resumed run needs is here (see
@@ -144,7 +153,7 @@ class Compaction:
         np.maximum.at(self.largest_radius, rows.world, rows.bound_radius)
         self.states = [WorldProgress() for _ in worlds]
         self.tables = _Tables(sim, worlds, scenario.run)
-        self.breaker = Breaker([breakage_of(w) for w in worlds], seed=scenario.run.seed, overlapped=scenario.run.breaker_overlap)
+        self.breaker = breaker_of(scenario)
         # Where the host's time goes on a GPU: queueing an interval's steps ("launch"; a full
         # launch queue makes it wait too) and waiting for them at the check ("wait"). The breaker's
         # prepare runs between the two, so it overlaps only the steps still queued after "launch".

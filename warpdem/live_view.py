@@ -40,9 +40,9 @@ import rerun.blueprint as rrb
 from .compaction import CURVE_COLUMNS, DEPOSIT, LOAD
 from .export import GENERATION_PALETTE
 from .geometry import Packing, grain_mesh, packing_of
+from .results import RRD_NAME
 from .types import Container
 
-RRD_NAME = "run.rrd"
 PARTIAL_SUFFIX = ".partial"
 RERUN_MODES = ("off", "file", "live")
 

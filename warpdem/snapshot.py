@@ -49,7 +49,7 @@ import warp as wp
 from warpdem.kernels.tables import Material
 
 from .breakage import BreakageEvent, CutChoice
-from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, Compaction, CompactionResult, WorldProgress
+from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, Compaction, CompactionResult, WorldProgress, breaker_of
 from .geometry import Packing
 from .results import atomic_output, resolved_scenario, software_versions
 from .scenario import SCHEMA, WORLD_SECTIONS, Scenario, WorldConfig
@@ -91,6 +91,16 @@ class SnapshotWriter:
 def list_snapshots(run_dir) -> list[Path]:
     """The snapshots of a run directory, oldest first."""
     return sorted((Path(run_dir) / SNAPSHOT_DIR).glob("step_*.h5"))
+
+
+def remove_snapshots_after(run_dir, step: int) -> list[Path]:
+    """Remove a run directory's snapshots of steps after ``step``, the step a run into it starts
+    from: they are of an earlier run there (all of them for a new run, which starts at step 0)
+    or of the timeline a resume from an earlier snapshot replaces. Returns the paths removed."""
+    later = [p for p in list_snapshots(run_dir) if int(p.stem.removeprefix("step_")) > step]
+    for path in later:
+        path.unlink()
+    return later
 
 
 # ---- writing -------------------------------------------------------------------------------
@@ -208,7 +218,7 @@ def _write_resume(r: h5py.Group, c: Compaction) -> None:
     if b.prepared is not None:  # its cuts drew from the generator: the saved state would be past them
         raise RuntimeError("a snapshot is written at the end of a check, not between the breaker's prepare and check")
     breaker = r.create_group("breaker")
-    breaker.attrs["rng"] = json.dumps(b.rng.bit_generator.state)
+    breaker.attrs["rng"] = json.dumps([rng.bit_generator.state for rng in b.rngs])  # one a world
     breaker.attrs["refused"] = b.refused
     breaker.attrs["seconds"] = b.seconds
     breaker.attrs["prepare_seconds"] = b.prepare_seconds
@@ -348,8 +358,11 @@ def _scenario_from_file(f: h5py.File) -> Scenario:
     saved = json.loads(f.attrs["scenario"])
 
     def section(name, values):
-        # fields added since the snapshot was written take their defaults
-        return SimpleNamespace(**{**{k: field.default for k, field in SCHEMA[name].items()}, **values})
+        # fields added since the snapshot was written take their defaults; JSON's lists go back
+        # to the tuples the scenario keeps, so that sections stay hashable (sample.template_key)
+        fields = SCHEMA[name]
+        values = {k: tuple(v) if k in fields and fields[k].kind is tuple else v for k, v in values.items()}
+        return SimpleNamespace(**{**{k: field.default for k, field in fields.items()}, **values})
 
     worlds = []
     for entry in saved["worlds"]:
@@ -476,11 +489,11 @@ def _restore_tables(group: h5py.Group, sim: Simulation, scenario: Scenario):
 
 
 def _restore_breaker(group: h5py.Group, scenario: Scenario):
-    from .breakage import Breaker
-    from .sample import breakage_of
-
-    b = Breaker([breakage_of(w) for w in scenario.worlds], seed=scenario.run.seed, overlapped=scenario.run.breaker_overlap)
-    b.rng.bit_generator.state = json.loads(group.attrs["rng"])
+    b = breaker_of(scenario)
+    states = json.loads(group.attrs["rng"])
+    if isinstance(states, list):  # a snapshot of before one generator a world resumes with fresh ones
+        for rng, state in zip(b.rngs, states):
+            rng.bit_generator.state = state
     b.refused = int(group.attrs["refused"])
     b.seconds = float(group.attrs["seconds"])
     b.prepare_seconds = float(group.attrs.get("prepare_seconds", 0.0))  # absent before breaker_overlap
