@@ -1,7 +1,10 @@
 """PSD, Hardin relative breakage and generations against hand-computed values."""
+from types import SimpleNamespace
+
 import numpy as np
 import pytest
 
+from warpdem.compaction import record_levels
 from warpdem.measure import breakage_potential, generation_counts, percent_finer, relative_breakage
 
 MM = 1e-3
@@ -29,6 +32,25 @@ def test_relative_breakage_hand_computed():
     br = relative_breakage(b0, np.array([0.5, 0.5]) * MM, np.array([0.5, 0.5]), 0.15 * MM)
     assert br == pytest.approx(1 - np.log10(0.5 / 0.15) / np.log10(1 / 0.15), rel=1e-12)
     assert br == pytest.approx(0.36536, abs=1e-5)
+
+
+def test_relative_breakage_is_zero_where_no_grain_is_over_the_cut_off(rng):
+    """A fine sand all under the 0.15 mm cut-off has no breakage potential (and none of its
+    grains is ever cut): Br is 0, not a division by zero."""
+    d = rng.uniform(0.10, 0.14, 50) * MM
+    m = 2650 * np.pi / 6 * d**3
+    b0 = breakage_potential(d, m, 0.15 * MM)
+    assert b0 == 0.0 and relative_breakage(b0, d, m, 0.15 * MM) == 0.0
+
+
+@pytest.mark.parametrize("initial, target, every, expected", [
+    (0.1, 0.3, 0.1, [0.1, 0.2, 0.3]),  # 3 x 0.1 is 0.30000000000000004 unrounded: a fourth level
+    (0.3, 0.7, 0.1, [0.3, 0.4, 0.5, 0.6, 0.7]),
+    (0.1, 50.0, 2.5, [0.1, *np.arange(1, 21) * 2.5]),
+])
+def test_recorded_levels_are_each_stress_once(initial, target, every, expected):
+    world = SimpleNamespace(loading=SimpleNamespace(initial_stress_MPa=initial, target_stress_MPa=target, record_every_MPa=every))
+    np.testing.assert_allclose(record_levels(world), np.array(expected) * 1e6, rtol=1e-12)
 
 
 def test_breakage_potential_is_the_area_on_the_log_plot(rng):

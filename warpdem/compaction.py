@@ -105,7 +105,8 @@ def record_levels(world) -> np.ndarray:
     """Stresses (Pa) to record: the initial stress, multiples of the interval, the target."""
     ld = world.loading
     step = ld.record_every_MPa
-    k = np.arange(1, int(math.floor(ld.target_stress_MPa / step + 1e-9)) + 1) * step
+    # rounded to 1e-9 MPa, so that 3 x 0.1 is the target 0.3 and not a level of its own beside it
+    k = np.round(np.arange(1, int(math.floor(ld.target_stress_MPa / step + 1e-9)) + 1) * step, 9)
     levels = np.unique(np.concatenate([[ld.initial_stress_MPa], k[k > ld.initial_stress_MPa], [ld.target_stress_MPa]]))
     return levels * 1e6
 
@@ -265,7 +266,9 @@ class _Tables:
         self.sizes, self.initial_potential = [], []
         for w, cutoff in enumerate(self.cutoff):
             d, m = 2.0 * g.equiv_radius[g.world == w], g.mass[g.world == w]
-            self.sizes.append(np.geomspace(cutoff, d.max(), PSD_SIZES))
+            # from the cut-off (no fragment is smaller) to the largest grain; from the smallest
+            # grain where none is over the cut-off (then none ever breaks)
+            self.sizes.append(np.geomspace(cutoff if cutoff < d.max() else d.min(), d.max(), PSD_SIZES))
             self.initial_potential.append(breakage_potential(d, m, cutoff))
 
     def record(self, sim: Simulation, w: int, values: dict) -> None:

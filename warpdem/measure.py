@@ -26,7 +26,11 @@ def breakage_potential(diameters_m: np.ndarray, masses_kg: np.ndarray, cutoff_m:
 
 def relative_breakage(initial_potential: float, diameters_m: np.ndarray, masses_kg: np.ndarray, cutoff_m: float) -> float:
     """Hardin's Br = Bt / Bp: the area lost between the initial and current PSD over the initial
-    breakage potential (0: unchanged, 1: everything below the cut-off)."""
+    breakage potential (0: unchanged, 1: everything below the cut-off). 0 where no grain was
+    above the cut-off to start with: with no potential there is nothing to lose (a grain under
+    twice the cut-off is never cut)."""
+    if initial_potential <= 0.0:
+        return 0.0
     return 1.0 - breakage_potential(diameters_m, masses_kg, cutoff_m) / initial_potential
 
 
