@@ -27,7 +27,9 @@ def test_defaults_are_the_papers_table_1():
         (GOOD + "frction = 0.3\n", 6, "[grains] frction: unknown field"),
         (GOOD.replace("count = 10", "count = -3"), 5, "[grains] count: must be >= 1"),
         (GOOD.replace("count = 10", 'count = "many"'), 5, "[grains] count: must be int"),
-        (GOOD + "\n[contact]\nfriction = nan\n", 8, "[contact] friction: must be a number"),
+        (GOOD + "\n[contact]\nfriction = nan\n", 8, "[contact] friction: must be a finite number, got nan"),
+        (GOOD + "\n[container]\ndiameter_mm = inf\n", 8, "[container] diameter_mm: must be a finite number, got inf"),
+        (GOOD + "\n[[world]]\nname = 'a'\n\n[[world]]\nname = 'a'\n", 11, "[[world]] name: 'a' is taken by world 1"),
         (GOOD + "\n[[world]]\ncontact.friction = -1\n", 8, "[contact] friction: must be >= 0"),
         (GOOD + "\n[loading]\ntarget_stress_MPa = 0.05\n", 8, "must exceed initial_stress_MPa"),
     ],
@@ -39,6 +41,16 @@ def test_errors_name_the_line_and_field(tmp_path, text, line, words):
         load_scenario(path)
     assert f"bad.toml:{line}:" in str(err.value)
     assert words in str(err.value)
+
+
+def test_mesh_files_can_be_set_from_the_command_line(tmp_path):
+    import trimesh
+
+    for name in ("a.stl", "b.obj"):
+        trimesh.creation.icosphere(1).export(tmp_path / name)
+    (tmp_path / "sand.toml").write_text(GOOD)
+    s = load_scenario(tmp_path / "sand.toml", ['grains.shape="mesh"', 'grains.mesh_files=["a.stl", "b.obj"]'])
+    assert [p.rsplit("/", 1)[-1] for p in s.worlds[0].grains.mesh_files] == ["a.stl", "b.obj"]
 
 
 def test_unknown_section_and_bad_toml(tmp_path):
@@ -91,6 +103,7 @@ def test_overrides_replace_base_fields_and_worlds_still_override():
         ("loading.densty_scale=2", "[loading] densty_scale: unknown field"),
         ("loading.density_scale=-2", "[loading] density_scale: must be > 0"),
         ("breakage.plane=force", "is not a TOML value"),
+        ("grains.diameter_max_mm=inf", "[grains] diameter_max_mm: must be a finite number"),
     ],
 )
 def test_bad_overrides_name_the_override(override, words):

@@ -84,6 +84,29 @@ def test_a_resume_into_its_own_directory_leaves_nothing_of_the_timeline_it_repla
     assert (out / "curves.csv").read_text() != (uninterrupted[0] / "curves.csv").read_text()
 
 
+def test_a_run_into_a_directory_replaces_the_earlier_run_there_from_its_start(uninterrupted, tmp_path, monkeypatch):
+    """A new run into a run directory that fails at once leaves neither the earlier run's
+    tables nor its snapshots (a directory of one run, never two); an output path that cannot be
+    a directory fails before the run."""
+    import shutil
+
+    from warpdem.compaction import Compaction
+
+    out = tmp_path / "run"
+    shutil.copytree(uninterrupted[0], out)
+
+    def failing(self, *args, **kwargs):
+        raise RuntimeError("the run failed")
+
+    monkeypatch.setattr(Compaction, "run", failing)
+    with pytest.raises(RuntimeError, match="the run failed"):
+        warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", BREAKING), device="cpu", out_dir=out)
+    assert sorted(p.name for p in out.iterdir()) == ["snapshots"] and not list_snapshots(out)
+    (tmp_path / "a_file").write_text("")
+    with pytest.raises(FileExistsError):
+        warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", BREAKING), device="cpu", out_dir=tmp_path / "a_file")
+
+
 def test_resume_with_cuts_pending_continues_the_same_way(tmp_path):
     """With the overlapped breaker a snapshot can hold grains chosen to break but not yet cut:
     resumed from it, the run cuts them at the next check as the uninterrupted run did."""

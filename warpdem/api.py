@@ -2,13 +2,15 @@
 from __future__ import annotations
 
 import dataclasses
+import shutil
+import tempfile
 import time
 from pathlib import Path
 
 import warp as wp
 
 from .compaction import Compaction, CompactionResult, Deposit, DepositCache, deposition_groups, run_compaction
-from .results import RRD_NAME, write_run
+from .results import RUN_FILES, write_run
 from .sample import build_simulation
 from .scenario import Scenario, load_scenario
 from .snapshot import SnapshotWriter, remove_snapshots_after
@@ -65,6 +67,11 @@ def run_on_workers(scenario: Scenario | str, client, device: str = "cpu", out_di
     if device != "cpu" and not device.startswith("cuda"):
         raise ValueError(f"device must be 'cpu' or 'cuda' on workers, not {device!r}")
     start = time.perf_counter()
+    if out_dir is not None:
+        replace_earlier_run(out_dir, 0)
+        for earlier in Path(out_dir).glob("batch_*"):  # an earlier run's batches (more of them, perhaps)
+            if earlier.is_dir() and earlier.name.removeprefix("batch_").isdigit():
+                shutil.rmtree(earlier)
     result = run_spread(scenario, client, device=device, batches=batches, out_dir=out_dir)
     wall = time.perf_counter() - start
     result.info["wall_time_s"] = wall
@@ -77,13 +84,12 @@ def run_on_workers(scenario: Scenario | str, client, device: str = "cpu", out_di
 def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, started_at: float) -> CompactionResult:
     """Run a compaction with what its run directory asks for: snapshots at every recorded level
     and the rerun recording (``[run] snapshots``, ``[run] rerun``); neither without ``out_dir``.
-    What an earlier run left in ``out_dir`` that this one would not replace goes first: the
-    snapshots after the step it starts from, and a rerun recording it will not write."""
+    ``out_dir`` is made (or found writable) first, and what an earlier run left there goes
+    (``replace_earlier_run``); one this run made is removed again if it fails with nothing in it."""
     run = compaction.scenario.run
+    made = out_dir is not None and not Path(out_dir).exists()
     if out_dir is not None:
-        remove_snapshots_after(out_dir, compaction.sim.data.step)
-        if run.rerun == "off":
-            (Path(out_dir) / RRD_NAME).unlink(missing_ok=True)
+        replace_earlier_run(out_dir, compaction.sim.data.step)
     snapshots = SnapshotWriter(out_dir, str(wp.get_device(device))) if out_dir is not None and run.snapshots else None
     rerun_log = None
     if run.rerun != "off" and out_dir is not None:
@@ -95,9 +101,28 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
     try:
         return compaction.run(_chain(progress, rerun_log and rerun_log.check), started_at,
                               _chain(snapshots, rerun_log and rerun_log.on_record))
+    except BaseException:
+        if made and not any(p.is_file() for p in Path(out_dir).rglob("*")):
+            shutil.rmtree(out_dir)
+        raise
     finally:
         if rerun_log is not None:
             rerun_log.close()
+
+
+def replace_earlier_run(out_dir, step: int) -> None:
+    """Make ``out_dir`` for a run starting at ``step`` (0, or a resumed snapshot's), failing
+    before any stepping where it cannot be written, and remove what an earlier run left there:
+    its tables, run.json, figures and rerun recording, and its snapshots after ``step`` (all of
+    them for a new run; the timeline a resume from an earlier one replaces). So the directory
+    never mixes two runs, also where this one fails: then it holds this run's snapshots alone."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryFile(dir=out_dir):  # writable, or an OSError naming it now
+        pass
+    for name in RUN_FILES:
+        (out_dir / name).unlink(missing_ok=True)
+    remove_snapshots_after(out_dir, step)
 
 
 def _chain(*hooks):

@@ -21,6 +21,10 @@ from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COL
 from .scenario import WORLD_SECTIONS
 
 RRD_NAME = "run.rrd"  # a run directory's rerun recording (live_view)
+# what a run writes into its directory beside the snapshots: write_run's tables and run.json,
+# plots.plot_run's figures, the rerun recording
+RUN_FILES = ("curves.csv", "psd.csv", "generations.csv", "pores.csv", "run.json", "compaction.png", "psd.png", "generations.png",
+             RRD_NAME)
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -84,11 +88,12 @@ def read_curves(path) -> dict[str, np.ndarray]:
     with open(path, newline="") as f:
         reader = csv.DictReader(f)
         rows = list(reader)
+        header = reader.fieldnames  # read in the block: an empty file's is read from the file
     if not rows:
-        return {c: np.array([]) for c in reader.fieldnames or ()}
+        return {c: np.array([]) for c in header or ()}
     for line, row in enumerate(rows, start=2):  # DictReader: None for a missing field, a None key for extra ones
         if None in row or None in row.values():
-            raise ValueError(f"line {line}: not the {len(reader.fieldnames)} fields of the header")
+            raise ValueError(f"line {line}: not the {len(header)} fields of the header")
     out = {k: np.array([float(r[k]) for r in rows]) for k in rows[0]}
     for k in ("world", "particle_count", "step", "generation", "count"):
         if k in out:
@@ -142,8 +147,6 @@ def write_run(out_dir, result: CompactionResult, scenario, device: str, wall_tim
     atomic_write_text(out_dir / "generations.csv", table_csv(result.generations, GENERATION_COLUMNS))
     if result.pores is not None:
         atomic_write_text(out_dir / "pores.csv", table_csv(result.pores, PORE_COLUMNS))
-    else:  # an earlier run's in this directory would be read as this one's
-        (out_dir / "pores.csv").unlink(missing_ok=True)
     atomic_write_text(out_dir / "run.json", json.dumps(run, indent=2, default=_json_default) + "\n")
 
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import copy
 import glob
+import math
 import os
 import re
 import tomllib
@@ -240,7 +241,7 @@ def parse_scenario(text: str, path: str = "<scenario>", overrides: list[str] = (
             raise ScenarioError(f"{where(section)}: unknown section [{section}] (known: {', '.join(SCHEMA)}, world)")
     base = {s: _section(raw.get(s, {}), s, fields, where, require=True) for s, fields in SCHEMA.items()}
     world_tables = raw.get("world", [{}])
-    if not isinstance(world_tables, list) or not world_tables:
+    if not isinstance(world_tables, list) or not world_tables or not all(isinstance(t, dict) for t in world_tables):
         raise ScenarioError(f"{where('world')}: [[world]] must be an array of tables")
     worlds = []
     run_name = base["run"]["name"]
@@ -248,8 +249,10 @@ def parse_scenario(text: str, path: str = "<scenario>", overrides: list[str] = (
         default_name = run_name if len(world_tables) == 1 else f"{run_name}-{index + 1}"
         worlds.append(_world(table, index, base, where, default_name))
     names = [w.name for w in worlds]
-    if len(set(names)) != len(names):
-        raise ScenarioError(f"{path}: world names must be unique, got {names}")
+    for index, name in enumerate(names):
+        if name in names[:index]:
+            raise ScenarioError(f"{where('name', world=index)}: [[world]] name: {name!r} is taken by world {names.index(name) + 1};"
+                                " world names must be unique")
     return Scenario(path=path, raw=raw, run=SimpleNamespace(**base["run"]), worlds=worlds, overrides=tuple(overrides))
 
 
@@ -295,7 +298,8 @@ def _section(table, section: str, fields: dict[str, Field], where, require: bool
 
 def _value(value, f: Field, label: str):
     if f.kind is tuple:  # a list of strings in TOML, kept as a tuple so that sections stay hashable
-        if not isinstance(value, list) or not all(isinstance(v, str) for v in value):
+        # (a --set value comes here twice: as TOML's list, then as the tuple made of it)
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, str) for v in value):
             raise ScenarioError(f"{label}: must be a list of strings, got {value!r}")
         return tuple(value)
     if f.kind is float and isinstance(value, int) and not isinstance(value, bool):
@@ -305,8 +309,8 @@ def _value(value, f: Field, label: str):
     if f.choices and value not in f.choices:
         raise ScenarioError(f"{label}: must be one of {', '.join(map(str, f.choices))}, got {value!r}")
     if f.kind in (int, float) and not isinstance(value, bool):
-        if value != value:
-            raise ScenarioError(f"{label}: must be a number, got nan")
+        if not math.isfinite(value):
+            raise ScenarioError(f"{label}: must be a finite number, got {value!r}")
         if f.positive and not value > 0:
             raise ScenarioError(f"{label}: must be > 0, got {value!r}")
         if f.low is not None and value < f.low:
