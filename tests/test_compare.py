@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from warpdem.cli import main
-from warpdem.compare import ModelCurves, compare
+from warpdem.compare import CompareError, ModelCurves, compare
 from warpdem.measurements import MeasurementError, load_measurements, parse_measurements
 from warpdem.results import atomic_write_text, table_csv
 
@@ -142,3 +142,80 @@ def test_derived_observables_broken_fraction_and_stress_ratio():
     body = "broken_fraction,10,,0.05,0.01,lab\nbottom_to_platen_stress_ratio,10,,0.8181818182,0.01,lab\n"
     c = compare(synthetic_model(), parse_measurements(HEADER + body))
     np.testing.assert_allclose(c.points["model"], [0.05, 0.9 / 1.1], rtol=1e-9)
+
+
+def test_no_measured_point_inside_the_model_stresses_is_an_error(tmp_path, capsys):
+    """Every point above the model's last level: not 'Points compared: 0 ... nan' and exit 0,
+    but an error naming the CSV and both stress ranges, and no report written."""
+    data = parse_measurements(HEADER + _rows([35.0, 50.0], [20.0, 19.0], 0.3), "lab.csv")
+    with pytest.raises(CompareError, match=r"lab\.csv: no measured point .* \(0\.1-20 MPa, in this run\).* 35-50 MPa"):
+        compare(synthetic_model(), data)
+    (tmp_path / "lab.csv").write_text(HEADER + _rows([50.0], [19.0], 0.3))
+    out = tmp_path / "report"
+    assert main(["compare", str(_run_dir(tmp_path, synthetic_model())), str(tmp_path / "lab.csv"), "--out", str(out)]) == 2
+    assert "lab.csv: no measured point" in capsys.readouterr().err and not out.exists()
+
+
+def test_bad_run_directories_are_named_by_file(tmp_path, capsys):
+    """compare reads a run directory as report does: a bad file is named, never a KeyError;
+    a run without run.json (an older one) has worlds 'world N'."""
+    (tmp_path / "lab.csv").write_text(HEADER + _rows([5.0], [_porosity(5.0)], 0.3))
+    run = _run_dir(tmp_path, synthetic_model())
+
+    def error(*extra):
+        assert main(["compare", str(run), str(tmp_path / "lab.csv"), "--out", str(tmp_path / "out"), *extra]) == 2
+        return capsys.readouterr().err
+
+    (run / "run.json").write_text("{\n")
+    assert "run.json: unreadable: Expecting property name" in error()
+    (run / "run.json").write_text("[]")
+    assert "run.json: not a JSON object" in error()
+    (run / "run.json").unlink()
+    assert main(["compare", str(run), str(tmp_path / "lab.csv"), "--out", str(tmp_path / "out"), "--world", "world 0"]) == 0
+    curves = (run / "curves.csv").read_text()
+    (run / "curves.csv").write_text(curves.replace("porosity_percent", "porosity"))
+    assert "curves.csv: no column porosity_percent" in error()
+    (run / "curves.csv").write_text("")
+    assert "curves.csv: no column world" in error()
+    assert "Traceback" not in capsys.readouterr().err
+
+
+def test_an_observable_the_run_lacks_is_named_plainly(tmp_path):
+    """A pore, PSD or derived observable whose table or column the run does not have: the
+    message names the observable as written (not np.str_('pore_count')) and the run."""
+    model = synthetic_model()
+    del model.curves["bottom_stress_MPa"]
+    model.psd = None
+    for row, words in (("pore_count,5,,60,5,lab\n", "observable pore_count needs the pore analysis (pores.csv), which this run"),
+                       ("psd_percent_finer,5,0.3,50,1,lab\n", "observable psd_percent_finer needs the size distribution (psd.csv)"),
+                       ("bottom_to_platen_stress_ratio,5,,0.8,0.1,lab\n", "needs curves.csv column(s) bottom_stress_MPa,")):
+        with pytest.raises(CompareError) as err:
+            compare(model, parse_measurements(HEADER + row))
+        assert words in str(err.value)
+
+
+def test_excel_byte_order_mark_latin_1_and_a_repeated_column(tmp_path):
+    """Excel's "CSV UTF-8" starts with a byte-order mark: read as any UTF-8 file. A Latin-1
+    file is named with the line of its first non-UTF-8 byte; a column given twice is refused
+    (the reader would keep the last copy's values without a word)."""
+    path = tmp_path / "lab.csv"
+    path.write_bytes("\ufeff".encode() + (HEADER + _rows([5.0], [30.0], 0.5)).encode())
+    assert list(load_measurements(path).observable) == ["porosity"]
+    path.write_bytes((HEADER + "porosity,5,,30,0.5,lab\nporosity,6,,30,0.5,Universität\n").encode("latin-1"))
+    with pytest.raises(MeasurementError, match=r"lab\.csv:3: not UTF-8 text \(byte 0xe4\)"):
+        load_measurements(path)
+    path.write_text(HEADER.strip() + ",value\nporosity,5,,30,0.5,lab,31\n")
+    with pytest.raises(MeasurementError, match=r"lab\.csv:1: column\(s\) value appear more than once"):
+        load_measurements(path)
+
+
+def test_cli_names_the_option_and_the_path_it_cannot_write(tmp_path, capsys):
+    """--ranges that are not numbers name --ranges; an --out under a file is an error naming
+    the path (an OSError other than FileNotFoundError), not a traceback."""
+    (tmp_path / "lab.csv").write_text(HEADER + _rows([5.0], [_porosity(5.0)], 0.3))
+    run = str(_run_dir(tmp_path, synthetic_model()))
+    assert main(["compare", run, str(tmp_path / "lab.csv"), "--out", str(tmp_path / "out"), "--ranges", "a,b"]) == 2
+    assert "--ranges a,b: expected stress edges in MPa" in capsys.readouterr().err
+    (tmp_path / "afile").write_text("")
+    assert main(["compare", run, str(tmp_path / "lab.csv"), "--out", str(tmp_path / "afile" / "out")]) == 2
+    assert f"Not a directory: '{tmp_path / 'afile' / 'out'}'" in capsys.readouterr().err

@@ -11,9 +11,10 @@ import functools
 import numpy as np
 import pytest
 
-from warpdem.compare import ModelCurves
+from warpdem.compare import CompareError, ModelCurves
 from warpdem.diagnose import calibrate, diagnose, diagnosis_report, run_design
 from warpdem.effects import EFFECTS, with_priors
+from warpdem.measurements import parse_measurements
 from warpdem.scenario import derive_world, parse_scenario
 from warpdem.synthetic import synthetic_measurements
 
@@ -138,3 +139,50 @@ def test_the_stated_sigma_covers_the_truth_when_the_scatter_is_common_to_every_s
         pulls.append((fit.values[field] - true) / fit.sigma[field])
     pulls = np.abs(pulls)
     assert np.mean(pulls < 3) >= 0.85 and 0.4 < np.median(pulls) < 1.1, (np.mean(pulls < 3), np.median(pulls))
+
+
+def test_measurements_outside_the_loading_fail_before_the_design_runs():
+    """Every measured stress above the target: a CompareError naming the CSV and the stresses
+    the model records, before one design run (not a ZeroDivisionError after all of them)."""
+    scenario = parse_scenario(NO_BREAKAGE + "[loading]\ntarget_stress_MPa = 10.0\n", "cup.toml")
+    data = parse_measurements("observable,stress_MPa,diameter_mm,value,sigma,source\nporosity,50,,40,0.3,lab\n", "lab.csv")
+
+    def no_run(*args, **kwargs):
+        raise AssertionError("the design ran")
+
+    with pytest.raises(CompareError, match=r"lab\.csv: no measured point .* 0\.1-10 MPa .* of cup\.toml\); the measurements are at 50 MPa"):
+        diagnose(scenario, data, runner=no_run)
+    with pytest.raises(CompareError, match=r"lab\.csv: no measured point"):
+        calibrate(scenario, data, "wall_friction", runner=no_run)
+
+
+@pytest.mark.parametrize("stress, argv, words", [
+    (5, ["--replicas", "0"], "--replicas: must be >= 1, got 0"),
+    (5, ["--points", "0"], "--points: must be >= 3 for an effect of 2 parameter(s)"),
+    (5, ["--effects", "wall_friction", "--points", "1"], "--points: must be >= 2 for an effect of 1 parameter(s)"),
+    (5, ["--effects", "wall_friction,friction"], "--effects wall_friction,friction: unknown friction"),
+    (50, [], "no measured point lies within the stresses the model records, 0.1-40 MPa"),
+])
+def test_diagnose_checks_its_options_before_making_the_report_directory(tmp_path, capsys, stress, argv, words):
+    from warpdem.cli import main
+
+    (tmp_path / "cup.toml").write_text(NO_BREAKAGE)
+    (tmp_path / "lab.csv").write_text(f"observable,stress_MPa,diameter_mm,value,sigma,source\nporosity,{stress},,40,0.3,lab\n")
+    out = tmp_path / "report"
+    assert main(["diagnose", str(tmp_path / "cup.toml"), str(tmp_path / "lab.csv"), "--out", str(out), *argv]) == 2
+    assert words in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_calibrate_checks_its_options_before_making_the_report_directory(tmp_path, capsys):
+    from warpdem.cli import main
+
+    (tmp_path / "cup.toml").write_text(NO_BREAKAGE)
+    (tmp_path / "lab.csv").write_text("observable,stress_MPa,diameter_mm,value,sigma,source\nporosity,5,,40,0.3,lab\n")
+    out = tmp_path / "report"
+    for options, words in ((["--effect", "breakage", "--points", "2"], "--points: must be >= 3"),
+                           (["--effect", "friction"], "--effect friction: unknown friction"),
+                           (["--effect", "wall_friction", "--replicas", "0"], "--replicas: must be >= 1")):
+        assert main(["calibrate", str(tmp_path / "cup.toml"), str(tmp_path / "lab.csv"), "--out", str(out), *options]) == 2
+        assert words in capsys.readouterr().err
+        assert not out.exists()

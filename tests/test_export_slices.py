@@ -91,6 +91,24 @@ def test_unknown_suffix_is_refused_by_name_and_writes_nothing(three_grains, tmp_
     assert list(tmp_path.iterdir()) == []
 
 
+def test_export_checks_both_files_before_writing_either(three_grains, tmp_path, monkeypatch, capsys):
+    """``warpdem export SNAP grains.stl --container ...`` with a container path of the wrong
+    suffix, under a file, or that is a directory: an error naming it, and grains.stl is not
+    written either."""
+    import warpdem.cli
+
+    monkeypatch.setattr(warpdem.cli, "_packing", lambda source, world: three_grains)
+    (tmp_path / "afile").write_text("")
+    (tmp_path / "folder.stl").mkdir()
+    for container, words in (("c.xyz", "c.xyz: unknown mesh format '.xyz'"), ("afile/c.stl", f"{tmp_path / 'afile'} is not a directory"),
+                             ("folder.stl", "folder.stl: is a directory")):
+        assert warpdem.cli.main(["export", "snap.h5", str(tmp_path / "grains.stl"), "--container", str(tmp_path / container)]) == 2
+        assert words in capsys.readouterr().err
+        assert not (tmp_path / "grains.stl").exists()
+    assert warpdem.cli.main(["export", "snap.h5", str(tmp_path / "new" / "grains.stl"), "--container", str(tmp_path / "c.ply")]) == 0
+    assert (tmp_path / "new" / "grains.stl").is_file() and (tmp_path / "c.ply").is_file()
+
+
 def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(three_grains, tmp_path, monkeypatch):
     path = export_packing(three_grains, tmp_path / "grains.ply")
     before = path.read_bytes()
@@ -180,3 +198,6 @@ def test_slice_png_is_written_and_a_wrong_suffix_is_refused(three_grains, tmp_pa
     assert np.any(image.solid) and np.any(image.pore)
     with pytest.raises(ValueError, match=r"slice\.jpg"):
         save_slice_png(three_grains, tmp_path / "slice.jpg", (0, 0, 0), (0, 1, 0), 0.02)
+    # a plane that misses the sample is told in plain numbers, not np.float64(...)
+    with pytest.raises(ValueError, match=r"plane through \(0\.01, 0\.01, 0\.01\) m with normal \(0, 0, 1\) misses the sample$"):
+        slice_image(three_grains, (0.01, 0.01, 0.01), np.array([0.0, 0.0, 2.0]), 2e-5)

@@ -1,5 +1,6 @@
 """Pore network (PoreSpy SNOW2) and Stokes permeability (OpenPNM) on images of known pores."""
 import numpy as np
+import pytest
 
 from helpers import simple_cubic_image
 from warpdem.pores import pore_network
@@ -91,3 +92,24 @@ def test_a_run_writes_pores_csv_that_compare_reads(tmp_path):
     model = ModelCurves.from_run_dir(tmp_path)
     values = model.values("pore_count", pores["stress_MPa"], np.full(len(pores["stress_MPa"]), np.nan), [0])[0]
     np.testing.assert_allclose(values, pores["pore_count"])
+
+
+def test_update_names_a_damaged_pores_csv(tmp_path, monkeypatch):
+    """``pores --update`` reads the kept pores.csv as report does: a truncated row, a value
+    that is not a number or a missing column is an error naming the file, before any
+    extraction (the snapshots are not even opened)."""
+    import re
+
+    import warpdem.snapshot
+    from warpdem.pores import run_pores
+    from warpdem.rundir import RunDirError
+
+    monkeypatch.setattr(warpdem.snapshot, "list_snapshots", lambda run_dir: [tmp_path / "snapshots" / "step_0000000100.h5"])
+    header = "world,stress_MPa,pore_count,throat_count,mean_pore_radius_mm,mean_throat_radius_mm,permeability_m2,voxel_size_mm"
+    row = "0,0.1557598873,72,229,0.2441772131,0.09133513959,nan,0.1"
+    for text, words in ((f"{header}\n{row}\n{row[:20]}\n", r"unreadable: line 3: not the 8 fields of the header"),
+                        (f"{header}\n{row.replace('72', 'many')}\n", r"unreadable: line 2: pore_count 'many' is not a number"),
+                        (f"{header.rsplit(',', 1)[0]}\n{row.rsplit(',', 1)[0]}\n", r"no column voxel_size_mm")):
+        (tmp_path / "pores.csv").write_text(text)
+        with pytest.raises(RunDirError, match=re.escape(f"{tmp_path / 'pores.csv'}: ") + words):
+            run_pores(tmp_path, 1e-4, permeability=False, update=True)

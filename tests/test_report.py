@@ -163,10 +163,10 @@ def test_bad_input_names_the_file(tmp_path, monkeypatch):
         main_report([str(run)], None, with_breakage=[f"{run}:sand"], without_breakage=[f"{run}:0"])
     # a row short of a field, or with one too many, is named by its line
     curves = (run / "curves.csv").read_text().splitlines()
-    for line in (curves[1].rsplit(",", 1)[0], curves[1] + ",7"):
+    for line in (curves[1].rsplit(",", 1)[0], curves[1] + ",7", curves[1].replace(",", ",abc,", 1).rsplit(",", 1)[0]):
         broken = synthetic_run(tmp_path / f"broken{len(line)}")
         (broken / "curves.csv").write_text("\n".join([curves[0], curves[1], line, *curves[2:]]) + "\n")
-        with pytest.raises(RunDirError, match=r"curves\.csv: unreadable: line 3: not the \d+ fields of the header"):
+        with pytest.raises(RunDirError, match=r"curves\.csv: unreadable: line 3: (not the \d+ fields of the header|stress_MPa 'abc' is not a number)"):
             load_run_dir(broken)
 
     # a figure failing while it is written leaves no file, finished or not, behind
@@ -181,3 +181,26 @@ def test_bad_input_names_the_file(tmp_path, monkeypatch):
     with pytest.raises(OSError, match="disk full"):
         report([run], tmp_path / "failed")
     assert list((tmp_path / "failed").iterdir()) == []
+
+
+@pytest.mark.filterwarnings("ignore:No artists with labels found")  # the run with no level has empty axes
+def test_plot_names_a_bad_file_and_draws_nothing(tmp_path, capsys):
+    """``warpdem plot`` reads the run directory as report does: a curves.csv without a
+    column, a run.json that is not JSON or not an object, is an error naming the file, not a
+    KeyError, and no figure is drawn; a run.json without world_names, or a run that recorded no
+    level, still plots."""
+    from warpdem.cli import main
+
+    run = synthetic_run(tmp_path / "run")
+    curves = (run / "curves.csv").read_text()
+    for name, text, words in (("curves.csv", curves.replace("porosity_percent", "porosity"), "curves.csv: no column porosity_percent"),
+                              ("run.json", "{\n", "run.json: unreadable"), ("run.json", "[]", "run.json: not a JSON object")):
+        (run / name).write_text(text)
+        assert main(["plot", str(run)]) == 2
+        assert words in capsys.readouterr().err and not list(run.glob("*.png"))
+        synthetic_run(run)
+        (run / "run.json").unlink(missing_ok=True)
+    (run / "run.json").write_text("{}")
+    assert {p.name for p in plot_run(run)} == {"compaction.png", "psd.png", "generations.png"}
+    (run / "curves.csv").write_text(curves.splitlines()[0] + "\n")
+    assert {p.name for p in plot_run(run)} == {"compaction.png", "psd.png", "generations.png"}

@@ -120,12 +120,7 @@ def _plot(run_dir) -> None:
 
 
 def cmd_plot(args) -> int:
-    from pathlib import Path
-
-    run_dir = Path(args.run_dir)
-    if not (run_dir / "curves.csv").is_file():
-        raise ValueError(f"{run_dir}: not a run directory (no curves.csv); make one with 'warpdem run'")
-    _plot(run_dir)
+    _plot(args.run_dir)  # plot_run names a missing or bad file of the directory
     return 0
 
 
@@ -170,8 +165,11 @@ def _packing(source: str, world: str):
 
 
 def cmd_export(args) -> int:
-    from .export import export_container, export_packing
+    from .export import check_output, export_container, export_packing
 
+    # both files checked before either is written: a bad --container must not leave the packing's alone
+    for path in (args.path, args.container) if args.container else (args.path,):
+        check_output(path)
     packing = _packing(args.source, args.world)
     written = [export_packing(packing, args.path, args.unit)]
     if args.container:
@@ -191,6 +189,8 @@ def cmd_slice(args) -> int:
 
 
 def cmd_compare(args) -> int:
+    import math
+
     from .compare import ModelCurves, compare, report_text, write_report
     from .measurements import load_measurements
 
@@ -202,9 +202,12 @@ def cmd_compare(args) -> int:
         if unknown:
             raise ValueError(f"--world {', '.join(unknown)}: not in this run (worlds: {', '.join(model.world_names)})")
         worlds = [model.world_names.index(n) for n in args.world]
-    ranges = [float(x) for x in args.ranges.split(",")]
-    if any(b <= a for a, b in zip(ranges, ranges[1:])):
-        raise ValueError(f"--ranges {args.ranges}: stress edges must increase")
+    try:
+        ranges = [float(x) for x in args.ranges.split(",")]
+    except ValueError:
+        raise ValueError(f"--ranges {args.ranges}: expected stress edges in MPa separated by commas, e.g. 0,8,30") from None
+    if not all(math.isfinite(x) for x in ranges) or any(b <= a for a, b in zip(ranges, ranges[1:])):
+        raise ValueError(f"--ranges {args.ranges}: stress edges must be finite and increase")
     comparison = compare(model, data, worlds, ranges)
     paths = write_report(args.out, comparison, model)
     print(report_text(comparison), end="")
@@ -254,17 +257,33 @@ class _Workers:
             close_client(self.client)
 
 
-def _study_inputs(args):
+def _study_inputs(args, names, label: str):
+    """The scenario, measurements and effect catalogue (with --prior) of diagnose and calibrate,
+    and the report directory; ``names`` (None: every applicable effect) are the effects the
+    design will run, named by ``label`` in errors. Every input is checked before the directory
+    is made, and the design runs for minutes to hours after: bad input fails at once and
+    leaves nothing behind."""
     import json
     from pathlib import Path
 
+    from .diagnose import applicable, check_stresses
     from .effects import EFFECTS, with_priors
     from .measurements import load_measurements
     from .scenario import load_scenario
 
     scenario = load_scenario(args.scenario, args.set)
     data = load_measurements(args.measurements)
+    check_stresses(scenario, data)
     effects = with_priors(EFFECTS, _priors(args.prior))
+    if names is not None:
+        _check_effects(names, effects, label)
+    if args.replicas < 1:
+        raise ValueError(f"--replicas: must be >= 1, got {args.replicas}")
+    designed = applicable(scenario.worlds[0], effects) if names is None else names
+    need = max((len(effects[n].parameters) for n in designed), default=0) + 1
+    if args.points < need:
+        raise ValueError(f"--points: must be >= {need} for an effect of {need - 1} parameter(s) (the emulator's linear part"
+                         f" needs a run more), got {args.points}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     return scenario, data, effects, out, json
@@ -281,10 +300,9 @@ def cmd_diagnose(args) -> int:
     from .plots import plot_diagnosis
     from .results import atomic_write_text
 
-    scenario, data, effects, out, json = _study_inputs(args)
-    if args.effects:
-        names = [n.strip() for n in args.effects.split(",") if n.strip()]
-        _check_effects(names, effects, f"--effects {args.effects}")
+    names = [n.strip() for n in args.effects.split(",") if n.strip()] if args.effects else None
+    scenario, data, effects, out, json = _study_inputs(args, names, f"--effects {args.effects}")
+    if names is not None:
         effects = {n: effects[n] for n in names}
     with _Workers(args) as client:
         design = run_design(scenario, effects, replicas=args.replicas, points=args.points, device=args.device, client=client,
@@ -306,8 +324,7 @@ def cmd_calibrate(args) -> int:
     from .plots import plot_calibration
     from .results import atomic_write_text
 
-    scenario, data, effects, out, json = _study_inputs(args)
-    _check_effects([args.effect], effects, f"--effect {args.effect}")
+    scenario, data, effects, out, json = _study_inputs(args, [args.effect], f"--effect {args.effect}")
     with _Workers(args) as client:
         design = run_design(scenario, effects, names=[args.effect], replicas=args.replicas, points=args.points,
                             device=args.device, client=client, scatter=args.scatter)
@@ -441,7 +458,8 @@ def main(argv=None) -> int:
 
     try:
         return args.func(args)
-    except (ScenarioError, CompactionError, MeasurementError, CompareError, ValueError, FileNotFoundError) as exc:
+    # OSError: an unreadable input or an output that cannot be written (its message names the path)
+    except (ScenarioError, CompactionError, MeasurementError, CompareError, ValueError, OSError) as exc:
         print(f"warpdem: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -13,7 +13,6 @@ with |z| > 2, with the sign: the model too high or too low.
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -21,12 +20,11 @@ import numpy as np
 from scipy import stats
 
 from .measurements import Measurements
-from .results import read_curves
 
 DEFAULT_RANGES_MPA = (0.0, 8.0, 30.0)  # the paper's stages: rearrangement, weak, strong breakage
 FAIL_Z = 2.0
 
-# observable -> its values from the curves.csv columns
+# observable -> its values from the curves.csv columns (which an older run may lack: CURVE_NEEDS)
 CURVE_OBSERVABLES = {
     "porosity": lambda t: t["porosity_percent"],
     "void_ratio": lambda t: t["void_ratio"],
@@ -36,6 +34,8 @@ CURVE_OBSERVABLES = {
     "relative_breakage": lambda t: t["relative_breakage"],
     "bottom_to_platen_stress_ratio": lambda t: t["bottom_stress_MPa"] / t["platen_stress_MPa"],
 }
+CURVE_NEEDS = {"porosity": ("porosity_percent",), "broken_fraction": ("broken_percent",),
+               "bottom_to_platen_stress_ratio": ("bottom_stress_MPa", "platen_stress_MPa")}
 
 
 class CompareError(ValueError):
@@ -47,18 +47,19 @@ class ModelCurves:
     """What a run recorded, per world: curves, PSD and (when present) pore tables."""
 
     curves: dict[str, np.ndarray]
-    psd: dict[str, np.ndarray]
+    psd: dict[str, np.ndarray] | None  # None: the run has no psd.csv
     world_names: list[str]
     pores: dict[str, np.ndarray] | None = None
+    source: str = "this run"  # what errors name: the run directory, where it was read from one
 
     @classmethod
     def from_run_dir(cls, run_dir) -> ModelCurves:
-        run_dir = Path(run_dir)
-        if not (run_dir / "curves.csv").is_file():
-            raise CompareError(f"{run_dir}: not a run directory (no curves.csv)")
-        names = json.loads((run_dir / "run.json").read_text())["world_names"]
-        pores = read_curves(run_dir / "pores.csv") if (run_dir / "pores.csv").is_file() else None
-        return cls(read_curves(run_dir / "curves.csv"), read_curves(run_dir / "psd.csv"), names, pores)
+        """A run directory's tables, checked as ``warpdem report`` reads them (``RunDirError``
+        naming the missing or bad file)."""
+        from .rundir import load_run_dir
+
+        run = load_run_dir(run_dir)
+        return cls(run.curves, run.psd, run.world_names, run.pores, str(run.path))
 
     @classmethod
     def from_result(cls, result) -> ModelCurves:
@@ -67,18 +68,25 @@ class ModelCurves:
     def values(self, observable: str, stress_MPa: np.ndarray, diameter_mm: np.ndarray, worlds) -> np.ndarray:
         """Model values (len(worlds), n points); nan outside a world's recorded stresses."""
         out = np.full((len(worlds), len(stress_MPa)), np.nan)
+        observable = str(observable)  # a numpy string would print as np.str_('...') in the errors
         if observable in CURVE_OBSERVABLES:
+            missing = [c for c in CURVE_NEEDS.get(observable, (observable,)) if c not in self.curves]
+            if missing:
+                raise CompareError(f"observable {observable} needs curves.csv column(s) {', '.join(missing)},"
+                                   f" which {self.source} does not have")
             table = {"world": self.curves["world"], "stress_MPa": self.curves["stress_MPa"],
                      observable: CURVE_OBSERVABLES[observable](self.curves)}
         for i, w in enumerate(worlds):
             if observable in CURVE_OBSERVABLES:
                 out[i] = _interp_stress(table, w, observable, stress_MPa)
             elif observable == "psd_percent_finer":
+                if self.psd is None:
+                    raise CompareError(f"observable {observable} needs the size distribution (psd.csv), which {self.source} does not have")
                 out[i] = self._psd(w, stress_MPa, diameter_mm)
             elif self.pores is not None and observable in self.pores:
                 out[i] = _interp_stress(self.pores, w, observable, stress_MPa)
             else:
-                raise CompareError(f"observable {observable!r} needs the pore analysis (pores.csv), which this run does not have")
+                raise CompareError(f"observable {observable} needs the pore analysis (pores.csv), which {self.source} does not have")
         return out
 
     def _psd(self, world: int, stress_MPa, diameter_mm) -> np.ndarray:
@@ -154,6 +162,11 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
         mean[rows] = values.mean(axis=0)
         spread[rows] = values.std(axis=0, ddof=1) if len(worlds) > 1 else 0.0
     inside = np.isfinite(mean)
+    if not inside.any():
+        recorded = np.isin(model.curves["world"], worlds)
+        held = stress_span(model.curves["stress_MPa"][recorded]) if recorded.any() else "no level"
+        raise CompareError(f"{data.path}: no measured point lies within the stresses the model recorded ({held}, in {model.source});"
+                           f" the measurements are at {stress_span(data.stress_MPa)}")
     kept = data.select(inside)
     mean, spread = mean[inside], spread[inside]
     residual = mean - kept.value
@@ -171,6 +184,12 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
         ranges_MPa=tuple(ranges_MPa),
         worlds=[model.world_names[w] for w in worlds],
     )
+
+
+def stress_span(stress_MPa: np.ndarray) -> str:
+    """The range of some stresses (MPa) for a message: "0.5-0.9 MPa", or "50 MPa" for one."""
+    lo, hi = float(stress_MPa.min()), float(stress_MPa.max())
+    return f"{lo:g} MPa" if lo == hi else f"{lo:g}-{hi:g} MPa"
 
 
 def stress_ranges(stress_MPa: np.ndarray, ranges_MPa) -> tuple[np.ndarray, list[str]]:

@@ -51,8 +51,8 @@ from scipy import optimize, stats
 from scipy.interpolate import RBFInterpolator
 
 from .batch import merge, run_variants
-from .compaction import DepositCache
-from .compare import Comparison, ModelCurves, compare, stress_ranges
+from .compaction import DepositCache, record_levels
+from .compare import Comparison, CompareError, ModelCurves, compare, stress_ranges, stress_span
 from .effects import EFFECTS, Effect
 from .measurements import Measurements
 from .scenario import Scenario, derive_world
@@ -151,8 +151,20 @@ def applicable(base, effects: dict[str, Effect]) -> list[str]:
     return [n for n, e in effects.items() if not e.is_on(base) and all(EFFECTS[r].is_on(base) for r in e.requires)]
 
 
+def check_stresses(scenario: Scenario, data: Measurements) -> None:
+    """``CompareError`` when no measured point lies within the stresses the model (the first
+    world) will record, from its initial to its target stress: found before the design runs,
+    not after."""
+    levels = record_levels(scenario.worlds[0]) / 1e6
+    if not np.any((data.stress_MPa >= levels[0]) & (data.stress_MPa <= levels[-1])):
+        raise CompareError(f"{data.path}: no measured point lies within the stresses the model records, {levels[0]:g}-{levels[-1]:g} MPa"
+                           f" ([loading] initial_stress_MPa to target_stress_MPa of {scenario.path});"
+                           f" the measurements are at {stress_span(data.stress_MPa)}")
+
+
 def diagnose(scenario: Scenario, data: Measurements, design: Design | None = None, **design_args) -> Diagnosis:
     """Rank the effects that are off by how much of the misfit each removes (see module doc)."""
+    check_stresses(scenario, data)
     design = design or run_design(scenario, **design_args)
     base = scenario.worlds[0]
     baseline = compare(design.model, data, design.replicas)
@@ -177,6 +189,7 @@ def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Desig
     ``refine`` rounds of sequential design: the model is run at the fitted values (on the
     design's packing), the run joins the design, and the emulator is fitted again, so the fit
     does not rest on interpolation between design points far from it."""
+    check_stresses(scenario, data)
     if design is None or effect not in design.points:
         design = run_design(scenario, names=[effect], replicas=replicas, device=device, client=client, runner=runner, **design_args)
     e = design.effects[effect]

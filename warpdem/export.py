@@ -55,7 +55,7 @@ def export_packing(packing: Packing, path, unit: str = "mm") -> Path:
     """Write every grain of ``packing`` to ``path`` (.stl or .ply, by its suffix) in ``unit``
     ('m', 'mm' or 'um'); returns the path."""
     path = Path(path)
-    suffix = _format_of(path)
+    suffix = check_output(path)
     scale = _unit_scale(unit)
     if len(packing) == 0:
         raise ValueError(f"{path}: the packing has no grains to export")
@@ -83,7 +83,7 @@ def export_container(packing: Packing, path, unit: str = "mm", segments: int = 1
     one closed mesh in ``unit``: the region of interest that bounds the pore space. A cylinder
     is a prism of ``segments`` sides inscribed in it. Returns the path."""
     path = Path(path)
-    suffix = _format_of(path)
+    suffix = check_output(path)
     scale = _unit_scale(unit)
     container, height = packing.container, packing.platen_height_m
     if container.kind == "cylinder":
@@ -98,10 +98,21 @@ def export_container(packing: Packing, path, unit: str = "mm", segments: int = 1
     return path
 
 
-def _format_of(path: Path) -> str:
+def check_output(path) -> str:
+    """The format (".stl" or ".ply") of a mesh file to write at ``path``; ``ValueError`` if it
+    has another suffix, is a directory, or its directory cannot be made (a file stands where it
+    would be). Missing directories are made when the file is written."""
+    path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in FORMATS:
         raise ValueError(f"{path}: unknown mesh format {path.suffix!r}; use one of {', '.join(FORMATS)}")
+    folder = path.parent
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    if not folder.is_dir():
+        raise ValueError(f"{path}: {folder} is not a directory")
+    if path.is_dir():
+        raise ValueError(f"{path}: is a directory")
     return suffix
 
 

@@ -67,18 +67,28 @@ _ARRAYS = ("observable", "stress_MPa", "diameter_mm", "value", "sigma", "source"
 
 
 def load_measurements(path) -> Measurements:
-    """Read and check a measurement CSV."""
+    """Read and check a measurement CSV: UTF-8, with or without the byte-order mark that
+    Excel's "CSV UTF-8" puts first."""
     path = Path(path)
     try:
-        text = path.read_text()
+        data = path.read_bytes()
     except OSError as exc:
         raise MeasurementError(f"{path}: cannot read measurements: {exc.strerror}") from None
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise MeasurementError(f"{path}:{line}: not UTF-8 text (byte 0x{data[exc.start]:02x}); "
+                               "save it as CSV UTF-8") from None
     return parse_measurements(text, str(path))
 
 
 def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
     reader = csv.DictReader(text.splitlines())
     header = [h.strip() for h in (reader.fieldnames or [])]
+    twice = sorted({c for c in header if header.count(c) > 1})
+    if twice:  # DictReader would keep the last copy's values without a word
+        raise MeasurementError(f"{path}:1: column(s) {', '.join(twice)} appear more than once")
     missing = [c for c in COLUMNS if c not in header]
     if missing:
         raise MeasurementError(f"{path}:1: missing column(s) {', '.join(missing)} (need {','.join(COLUMNS)})")
@@ -155,5 +165,5 @@ def _check_psd_monotonic(m: Measurements) -> None:
             raise MeasurementError(
                 f"{m.path}:{m.line[b]}: value: psd_percent_finer must not fall with diameter "
                 f"({m.value[a]:g} % at {m.diameter_mm[a]:g} mm on line {m.line[a]}, {m.value[b]:g} % at "
-                f"{m.diameter_mm[b]:g} mm), source {source!r}, {stress:g} MPa"
+                f"{m.diameter_mm[b]:g} mm), source {str(source)!r}, {stress:g} MPa"
             )

@@ -11,12 +11,12 @@
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
 
-from .results import atomic_output, read_curves
+from .results import atomic_output
+from .rundir import REQUIRED_COLUMNS, REQUIRED_CURVE_COLUMNS, read_run_json, read_table, world_names
 
 MAX_PSD_PANELS = 10
 # figures of ``warpdem report``, meant for a paper: larger type than the run's quick-look figures
@@ -26,31 +26,26 @@ REPORT_DPI = 200
 
 
 def plot_run(run_dir) -> list[Path]:
-    """Write the run's figures next to its CSV files; returns their paths."""
+    """Write the run's figures next to its CSV files; returns their paths. Every table is read
+    and checked first (``rundir.RunDirError`` naming a missing or bad file), so a bad one
+    leaves no figure behind; a run that recorded no level gets empty axes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     run_dir = Path(run_dir)
-    curves = read_curves(run_dir / "curves.csv")
-    names = _world_names(run_dir, curves)
+    curves = read_table(run_dir / "curves.csv", REQUIRED_CURVE_COLUMNS, required=True)
+    names = world_names(run_dir, curves, read_run_json(run_dir / "run.json"))
+    psd, generations = (read_table(run_dir / name, REQUIRED_COLUMNS[name], required=False) for name in ("psd.csv", "generations.csv"))
     written = []
     with plt.rc_context({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}):
         written.append(save_figure(_compaction_figure(plt, curves, names), run_dir / "compaction.png"))
-        if (run_dir / "psd.csv").exists():
-            written.append(save_figure(_psd_figure(plt, read_curves(run_dir / "psd.csv"), names), run_dir / "psd.png"))
-        if (run_dir / "generations.csv").exists():
-            written.append(save_figure(_generation_figure(plt, read_curves(run_dir / "generations.csv"), names), run_dir / "generations.png"))
+        if psd is not None:
+            written.append(save_figure(_psd_figure(plt, psd, names), run_dir / "psd.png"))
+        if generations is not None:
+            written.append(save_figure(_generation_figure(plt, generations, names), run_dir / "generations.png"))
     return written
-
-
-def _world_names(run_dir: Path, curves) -> list[str]:
-    run = run_dir / "run.json"
-    if run.exists():
-        return json.loads(run.read_text())["world_names"]
-    count = int(curves["world"].max()) + 1 if len(curves["world"]) else 0
-    return [f"world {w}" for w in range(count)]
 
 
 def _compaction_figure(plt, curves, names):

@@ -163,10 +163,10 @@ def _level_key(stress_MPa: float) -> float:
 def _kept_rows(path: Path, voxel_size_m: float) -> list[tuple]:
     """The rows of an existing pores.csv, which must have been made at ``voxel_size_m``."""
     from .compaction import PORE_COLUMNS
-    from .results import read_curves
+    from .rundir import read_table
 
-    table = read_curves(path)
-    if len(table.get("world", [])) == 0:
+    table = read_table(path, PORE_COLUMNS, required=True)  # a damaged file is named, with its line or column
+    if len(table["world"]) == 0:
         return []
     made_at = np.unique(table["voxel_size_mm"])
     if len(made_at) != 1 or not np.isclose(made_at[0], voxel_size_m * 1e3, rtol=1e-6):

@@ -89,17 +89,12 @@ def load_run_dir(path) -> RunDir:
     path = Path(path)
     if not path.is_dir():
         raise RunDirError(f"{path}: no such run directory")
-    curves = _read(path / "curves.csv", REQUIRED_CURVE_COLUMNS, required=True)
+    curves = read_table(path / "curves.csv", REQUIRED_CURVE_COLUMNS, required=True)
     if not len(curves["world"]):
         raise RunDirError(f"{path / 'curves.csv'}: no recorded level")
-    tables = {name: _read(path / name, columns, required=False) for name, columns in REQUIRED_COLUMNS.items()}
-    run = _read_run_json(path / "run.json")
-    if run is not None and "world_names" in run:
-        names = list(run["world_names"])
-    else:
-        names = [f"world {w}" for w in range(int(curves["world"].max()) + 1)]
-    if int(curves["world"].max()) >= len(names):
-        raise RunDirError(f"{path / 'curves.csv'}: world {int(curves['world'].max())} is not in run.json's world_names")
+    tables = {name: read_table(path / name, columns, required=False) for name, columns in REQUIRED_COLUMNS.items()}
+    run = read_run_json(path / "run.json")
+    names = world_names(path, curves, run)
     resolved = (run or {}).get("resolved", {}).get("worlds", [])
     resolved = resolved if len(resolved) == len(names) else [None] * len(names)
     return RunDir(
@@ -158,7 +153,23 @@ def _levels(resolved_world: dict | None) -> np.ndarray | None:
     return record_levels(SimpleNamespace(loading=SimpleNamespace(**loading))) / 1e6
 
 
-def _read(path: Path, columns, required: bool) -> dict[str, np.ndarray] | None:
+def world_names(path: Path, curves: dict[str, np.ndarray], run: dict | None) -> list[str]:
+    """The names of the worlds of the run in ``path``: run.json's ``world_names``, or "world N"
+    for every world curves.csv has (none for a run that recorded no level)."""
+    count = int(curves["world"].max()) + 1 if len(curves["world"]) else 0
+    if run is None or "world_names" not in run:
+        return [f"world {w}" for w in range(count)]
+    names = run["world_names"]
+    if not isinstance(names, list) or not all(isinstance(n, str) for n in names):
+        raise RunDirError(f"{path / 'run.json'}: world_names must be a list of names, got {json.dumps(names)[:80]}")
+    if count > len(names):
+        raise RunDirError(f"{path / 'curves.csv'}: world {count - 1} is not in run.json's world_names")
+    return names
+
+
+def read_table(path: Path, columns, required: bool) -> dict[str, np.ndarray] | None:
+    """A CSV table of a run directory as numpy columns, which must include ``columns``; None
+    for a missing file unless ``required``. ``RunDirError`` naming the file otherwise."""
     if not path.is_file():
         if required:
             raise RunDirError(f"{path}: missing; {path.parent} is not a run directory (make one with 'warpdem run')")
@@ -173,10 +184,15 @@ def _read(path: Path, columns, required: bool) -> dict[str, np.ndarray] | None:
     return table
 
 
-def _read_run_json(path: Path) -> dict | None:
+def read_run_json(path: Path) -> dict | None:
+    """A run directory's run.json, None where there is none; ``RunDirError`` naming it if it is
+    not a JSON object."""
     if not path.is_file():
         return None
     try:
-        return json.loads(path.read_text())
+        run = json.loads(path.read_text())
     except (OSError, ValueError) as exc:
         raise RunDirError(f"{path}: unreadable: {exc}") from None
+    if not isinstance(run, dict):
+        raise RunDirError(f"{path}: not a JSON object (a run writes one with its world_names and settings)")
+    return run

@@ -94,7 +94,7 @@ def plane_axes(normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     n = np.asarray(normal, dtype=np.float64)
     length = np.linalg.norm(n)
     if not length > 0:
-        raise ValueError(f"slice normal must be a non-zero vector, got {tuple(normal)}")
+        raise ValueError(f"slice normal must be a non-zero vector, got {_plain(normal)}")
     n = n / length
     up = np.array([0.0, 0.0, 1.0])
     if abs(n[2]) > 1.0 - 1e-9:  # a horizontal plane: z has no direction in it
@@ -102,6 +102,11 @@ def plane_axes(normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     v = up - (up @ n) * n
     v /= np.linalg.norm(v)
     return np.cross(v, n), v, n
+
+
+def _plain(values) -> str:
+    """Numbers as "(0.1, 0, 1)" for a message (a tuple of numpy floats prints as np.float64(...))."""
+    return f"({', '.join(f'{float(x):g}' for x in values)})"
 
 
 def slice_image(packing: Packing, origin_m, normal, pixel_size_m: float, extent_m=None) -> SliceImage:
@@ -120,7 +125,7 @@ def slice_image(packing: Packing, origin_m, normal, pixel_size_m: float, extent_
         extent_m = _sample_box_section(packing, origin, u, v, n)
     u_min, u_max, v_min, v_max = (float(e) for e in extent_m)
     if not (u_max > u_min and v_max > v_min):
-        raise ValueError(f"slice extent must have u_max > u_min and v_max > v_min, got {tuple(extent_m)}")
+        raise ValueError(f"slice extent must have u_max > u_min and v_max > v_min, got {_plain(extent_m)}")
     # the small allowance keeps an extent that is a whole number of pixels from gaining one
     cols = max(int(np.ceil((u_max - u_min) / pixel_size_m - 1e-9)), 1)
     rows = max(int(np.ceil((v_max - v_min) / pixel_size_m - 1e-9)), 1)
@@ -149,7 +154,7 @@ def _sample_box_section(packing: Packing, origin, u, v, n) -> tuple[float, float
         t = np.where(d0 == d1, 0.0, d0 / (d0 - d1))
     points = start[crosses] + t[crosses, None] * (end - start)[crosses]
     if not len(points):
-        raise ValueError(f"the slice plane through {tuple(origin)} m with normal {tuple(n)} misses the sample")
+        raise ValueError(f"the slice plane through {_plain(origin)} m with normal {_plain(n)} misses the sample")
     a, b = (points - origin) @ u, (points - origin) @ v
     return float(a.min()), float(a.max()), float(b.min()), float(b.max())
 
