@@ -95,6 +95,7 @@ def test_points_outside_the_recorded_stresses_are_listed_not_compared():
         ("porosity,5,0.3,30,0.5,lab\n", "2: diameter_mm: only psd_percent_finer rows take a diameter"),
         ("psd_percent_finer,5,,30,0.5,lab\n", "2: diameter_mm: must be a number"),
         ("porosity,5,,130,0.5,lab\n", "2: value: porosity is a percentage"),
+        ("porosity,5,,0.41,0.005,lab\nporosity,10,,0.38,0.005,lab\n", "2: value: porosity is in %, and every porosity row is at most 1"),
         ("psd_percent_finer,5,0.2,30,1,lab\npsd_percent_finer,5,0.4,20,1,lab\n", "3: value: psd_percent_finer must not fall with diameter"),
     ],
 )

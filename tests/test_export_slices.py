@@ -186,6 +186,11 @@ def test_vertical_slice_marks_outside_above_the_platen_below_the_plate_and_past_
     assert np.any(image.outside & (np.hypot(y - 0.5 * MM, z - 1.9 * MM) < 0.3 * MM))
 
 
+def test_a_slice_too_large_to_hold_is_refused_before_it_is_made(three_grains):
+    with pytest.raises(ValueError, match=r"a pixel of 1e-06 mm makes \d+ x \d+ pixels, over the 1e\+08"):
+        slice_image(three_grains, (0, 0, 0), (0, 1, 0), 1e-9)
+
+
 def test_slice_png_is_written_and_a_wrong_suffix_is_refused(three_grains, tmp_path):
     """``save_slice_png`` (mm arguments) writes a PNG and nothing else; an oblique slice works
     the same; a .jpg path is refused before anything is computed."""

@@ -1,5 +1,6 @@
 """Voxelising a packing against analytic volumes and porosities."""
 import numpy as np
+import pytest
 
 from helpers import simple_cubic_image
 from warpdem.shapes import box_shape, sphere_shape
@@ -44,3 +45,10 @@ def test_cylinder_sample_is_the_disc_below_the_platen():
     volume = image.sample.sum() * image.voxel_size_m**3
     assert abs(volume / (np.pi * 4e-6 * 1e-3) - 1.0) < 0.01
     assert image.porosity == 1.0
+
+
+def test_an_image_too_large_to_hold_is_refused_before_it_is_made():
+    """A 1e-5 mm voxel in a 4 mm cup would be 1.6e20 voxels: a clear error, not a failed allocation."""
+    with pytest.raises(ValueError, match=r"a voxel of 1e-05 mm makes .* voxels .* over the 1e\+09 an image may hold"):
+        pore_image([sphere_shape(0)], [], [], np.zeros((0, 3)), np.zeros((0, 4)),
+                   Container("cylinder", height_m=5e-3, diameter_m=4e-3), 1e-3, 1e-8)

@@ -137,6 +137,10 @@ def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
         np.array(rows["source"]),
         np.array(rows["line"]),
     )
+    porosity = np.flatnonzero(m.observable == "porosity")
+    if len(porosity) and np.all(m.value[porosity] <= 1.0):  # a sand's porosity is tens of %, never all under 1 %
+        raise MeasurementError(f"{path}:{m.line[porosity[0]]}: value: porosity is in %, and every porosity row is at most 1:"
+                               " fractions? (write 35.2 for 0.352)")
     _check_psd_monotonic(m)
     return m
 

@@ -30,6 +30,7 @@ from .geometry import Packing
 from .results import atomic_write_bytes
 from .types import quat_to_matrix
 
+MAX_PIXELS = 1e8  # the largest slice made: about 30 B a pixel (labels, the pixels' centres)
 PORE = -1  # labels of pixels that show no grain
 OUTSIDE = -2
 PORE_RGB = (60, 110, 200)  # blue epoxy, as in a thin section
@@ -127,8 +128,12 @@ def slice_image(packing: Packing, origin_m, normal, pixel_size_m: float, extent_
     if not (u_max > u_min and v_max > v_min):
         raise ValueError(f"slice extent must have u_max > u_min and v_max > v_min, got {_plain(extent_m)}")
     # the small allowance keeps an extent that is a whole number of pixels from gaining one
-    cols = max(int(np.ceil((u_max - u_min) / pixel_size_m - 1e-9)), 1)
-    rows = max(int(np.ceil((v_max - v_min) / pixel_size_m - 1e-9)), 1)
+    cols = max(np.ceil((u_max - u_min) / pixel_size_m - 1e-9), 1.0)
+    rows = max(np.ceil((v_max - v_min) / pixel_size_m - 1e-9), 1.0)
+    if rows * cols > MAX_PIXELS:
+        raise ValueError(f"a pixel of {pixel_size_m * 1e3:g} mm makes {rows:.0f} x {cols:.0f} pixels, over the"
+                         f" {MAX_PIXELS:.0g} an image may hold: take a larger pixel")
+    rows, cols = int(rows), int(cols)
     extent = (u_min, u_min + cols * pixel_size_m, v_max - rows * pixel_size_m, v_max)
     image = SliceImage(np.full((rows, cols), PORE, dtype=np.int32), origin, n, u, v, float(pixel_size_m), extent)
     _draw_grains(image, packing)

@@ -71,6 +71,10 @@ def solid_voxels(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, 
     return solid.numpy().astype(bool)
 
 
+# The largest pore image made (voxels): PoreSpy's network extraction takes tens of bytes a voxel.
+MAX_VOXELS = 1e9
+
+
 def pore_image(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, container: Container, platen_height_m: float,
                voxel_size_m: float, device: str = "cpu") -> PoreImage:
     """The sample below the platen in ``container`` (centred on the z axis, bottom plate at
@@ -81,7 +85,12 @@ def pore_image(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, co
         half_x = half_y = 0.5 * container.diameter_m
     else:
         half_x, half_y = 0.5 * container.size_x_m, 0.5 * container.size_y_m
-    counts = np.maximum(np.round(np.array([2 * half_x, 2 * half_y, platen_height_m]) / voxel_size_m).astype(int), 1)
+    counts = np.maximum(np.round(np.array([2 * half_x, 2 * half_y, platen_height_m]) / voxel_size_m), 1)
+    if counts.prod() > MAX_VOXELS:
+        raise ValueError(f"a voxel of {voxel_size_m * 1e3:g} mm makes {counts.prod():.3g} voxels"
+                         f" ({' x '.join(f'{c:.0f}' for c in counts)}), over the {MAX_VOXELS:.0g} an image may hold:"
+                         " take a larger voxel (the median grain diameter / 25 converges porosity)")
+    counts = counts.astype(int)
     origin = np.array([-0.5 * counts[0] * voxel_size_m, -0.5 * counts[1] * voxel_size_m, 0.0])
     centres = [origin[a] + voxel_size_m * (np.arange(counts[a]) + 0.5) for a in range(3)]
     x, y = np.meshgrid(centres[0], centres[1], indexing="ij")
