@@ -30,6 +30,7 @@ def test_defaults_are_the_papers_table_1():
         (GOOD + "\n[contact]\nfriction = nan\n", 8, "[contact] friction: must be a finite number, got nan"),
         (GOOD + "\n[container]\ndiameter_mm = inf\n", 8, "[container] diameter_mm: must be a finite number, got inf"),
         (GOOD + "\n[[world]]\nname = 'a'\n\n[[world]]\nname = 'a'\n", 11, "[[world]] name: 'a' is taken by world 1"),
+        (GOOD + "\n[grains.sub]\nx = 1\n", 7, "[grains] sub: unknown field"),
         (GOOD + "\n[[world]]\ncontact.friction = -1\n", 8, "[contact] friction: must be >= 0"),
         (GOOD + "\n[loading]\ntarget_stress_MPa = 0.05\n", 8, "must exceed initial_stress_MPa"),
     ],

@@ -381,6 +381,8 @@ class _Locator:
                     world_seen += 1
                 if section is None and current == key:
                     return number
+                if section is not None and current in (f"{section}.{key}", f"world.{section}.{key}"):  # a sub-table given as a field
+                    return number
                 continue
             in_scope = (
                 (world is None and current == section)
