@@ -22,10 +22,11 @@ def angular_velocity(q: quat, angular_momentum: vec3, inertia: vec3):
 
 @wp.func
 def rotate_by(q: quat, omega: vec3, h: scalar):
-    """Orientation after turning at world-frame ``omega`` for time ``h``."""
+    """Orientation after turning at world-frame ``omega`` for time ``h``: ``q`` itself for
+    h = 0 (a frozen world), where a turn of angle 0 would still round its last bits."""
     speed = wp.length(omega)
     result = q
-    if speed > scalar(0.0):
+    if speed > scalar(0.0) and h != scalar(0.0):
         turn = wp.quat_from_axis_angle(omega / speed, speed * h)
         result = wp.normalize(turn * q)
     return result

@@ -94,25 +94,33 @@ def test_wall_time_limit_stops_every_world_and_keeps_the_run(tmp_path):
     assert (tmp_path / "run" / "run.json").exists() and (tmp_path / "run" / "curves.csv").exists()
 
 
-def test_a_frozen_world_is_skipped_and_resumes_as_if_it_had_not_waited():
+@pytest.mark.parametrize("frozen_steps", [400, 401])
+def test_a_frozen_world_is_skipped_and_resumes_as_if_it_had_not_waited(frozen_steps):
     """A world that has reached its target is frozen (time step 0). Its pairs are then no
-    candidates (the step's pair list stays empty), 400 steps past it leave its state, contacts
-    and forces bitwise as they were, and started again after them it moves bitwise as a copy
+    candidates (the step's pair list stays empty), 400 or 401 steps past it leave its state,
+    contacts and forces bitwise as they were (an odd count reads the other contact table, which
+    the frozen steps carried over), and started again after them it moves bitwise as a copy
     started at once (kernels/forces.py's docstring). In one state, a world that finished first
     does not change the others either (test_two_worlds_in_one_state_match_each_run_alone)."""
     (_, waited), (_, at_once) = _run(BASE + WORLD_A), _run(BASE + WORLD_A)
 
     def state(sim):
         d = sim.data
-        read = d.contacts[d.step % 2]  # the table the next step reads: 400 steps keep the parity
-        return [sim.positions(), sim.orientations(), sim.velocities(), d.angular_momentum.numpy(), read.partner.numpy(),
-                read.shear.numpy(), read.roll.numpy(), read.count.numpy(), d.contact_force.numpy(), d.force.numpy(),
+        read = d.contacts[d.step % 2]  # the table the next step reads
+        count = read.count.numpy()
+        listed = np.arange(read.partner.shape[1])[None, :] < count[:, None]  # the slots ever read
+
+        def slots(a):
+            return np.where(listed.reshape(listed.shape + (1,) * (a.ndim - 2)), a, 0)
+
+        return [sim.positions(), sim.orientations(), sim.velocities(), d.angular_momentum.numpy(), slots(read.partner.numpy()),
+                slots(read.shear.numpy()), slots(read.roll.numpy()), count, slots(d.contact_force.numpy()), d.force.numpy(),
                 d.wall_shear.numpy(), d.max_force.numpy(), d.wall_force_last.numpy()]
 
     before = state(waited)
     assert before[7].sum() > 0  # contacts to keep
     waited.report()
-    waited.step(400)
+    waited.step(frozen_steps)
     held = waited.report()  # the platen bears what it bore when the world froze
     assert int(waited.data.pair_count.numpy()[0]) == 0
     for now, then in zip(state(waited), before):
@@ -126,3 +134,29 @@ def test_a_frozen_world_is_skipped_and_resumes_as_if_it_had_not_waited():
     assert int(waited.data.pair_count.numpy()[0]) > 0
     for a, b in zip(state(waited), state(at_once)):
         np.testing.assert_array_equal(a, b)
+
+
+def test_a_world_without_grains_stands_until_it_has_some():
+    """A world built empty gets time step 0 (an infinite one made its platen NaN for good): its
+    clock and platen stand, a stress servo on it is refused by name, and once grains are added
+    it steps like any world."""
+    from warpdem.scene import SceneBuilder
+    from warpdem.shapes import sphere_shape
+    from warpdem.simulation import Simulation
+    from warpdem.types import Container, MaterialParams
+
+    b = SceneBuilder()
+    shape = b.add_shape(sphere_shape(1))
+    box = Container("box", height_m=1e-2, size_x_m=1e-2, size_y_m=1e-2)
+    full, empty = (b.add_world(box, MaterialParams(), 2650.0, (0.0, 0.0, -9.81)) for _ in range(2))
+    b.add_grains(full, shape, 5e-4, [[0.0, 0.0, 1e-3]])
+    sim = Simulation(*b.finalize("cpu"), 0.2)
+    assert sim.dt[full] > 0.0 and sim.dt[empty] == 0.0
+    with pytest.raises(ValueError, match="world 1 has no grains"):
+        sim.set_servo(empty, 1e5)
+    sim.step(10)
+    assert np.all(np.isfinite(sim.platen_height())) and sim.data.time.numpy()[empty] == 0.0
+    sim.add_grains(empty, shape, 5e-4, [[0.0, 0.0, 1e-3]], [[0.0, 0.0, 0.0, 1.0]])
+    sim.step(10)
+    assert sim.dt[empty] == sim.dt[full] and sim.data.time.numpy()[empty] == pytest.approx(10 * sim.dt[empty], rel=1e-12)
+    assert np.all(np.isfinite(sim.platen_height())) and np.all(np.isfinite(sim.positions()))

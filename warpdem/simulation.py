@@ -68,11 +68,13 @@ class IntervalReport:
 
 def stable_time_step(model: Model, safety: float, grain_steps: np.ndarray | None = None) -> np.ndarray:
     """Per-world time step (s): safety * min over its grains of their ``grain_time_steps``
-    (given, or computed for every grain)."""
+    (given, or computed for every grain); 0 for a world without grains, whose clock and platen
+    then stand until it has some (an infinite step would make its platen NaN for good)."""
     g = model.grain_rows
     per_grain = safety * (grain_time_steps(model) if grain_steps is None else grain_steps)
     dt = np.full(model.n_worlds, np.inf)
     np.minimum.at(dt, g.world, per_grain)
+    dt[np.isinf(dt)] = 0.0
     return dt
 
 
@@ -384,6 +386,8 @@ class Simulation:
         else:
             g = self.model.grain_rows
             in_world = g.world == world
+            if not in_world.any():
+                raise ValueError(f"world {world} has no grains: its platen has nothing to hold a stress on")
             top = self.data.pos.numpy()[: self.model.n_grains, 2][in_world] + g.bound_radius[in_world]
             touching = max(int(np.sum(top >= self.platen_height()[world] - g.bound_radius[in_world].max())), 1)
             kn = np.pi * np.median(g.equiv_radius[in_world]) * self.model.materials[world].pw_modulus_Pa
