@@ -69,9 +69,6 @@ def run_on_workers(scenario: Scenario | str, client, device: str = "cpu", out_di
     start = time.perf_counter()
     if out_dir is not None:
         replace_earlier_run(out_dir, 0)
-        for earlier in Path(out_dir).glob("batch_*"):  # an earlier run's batches (more of them, perhaps)
-            if earlier.is_dir() and earlier.name.removeprefix("batch_").isdigit():
-                shutil.rmtree(earlier)
     result = run_spread(scenario, client, device=device, batches=batches, out_dir=out_dir)
     wall = time.perf_counter() - start
     result.info["wall_time_s"] = wall
@@ -113,15 +110,19 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
 def replace_earlier_run(out_dir, step: int) -> None:
     """Make ``out_dir`` for a run starting at ``step`` (0, or a resumed snapshot's), failing
     before any stepping where it cannot be written, and remove what an earlier run left there:
-    its tables, run.json, figures and rerun recording, and its snapshots after ``step`` (all of
-    them for a new run; the timeline a resume from an earlier one replaces). So the directory
-    never mixes two runs, also where this one fails: then it holds this run's snapshots alone."""
+    its tables, run.json, figures and rerun recording, the batch directories of a sweep
+    (``run_on_workers``), and its snapshots after ``step`` (all of them for a new run; the
+    timeline a resume from an earlier one replaces). So the directory never mixes two runs,
+    also where this one fails: then it holds this run's snapshots alone."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryFile(dir=out_dir):  # writable, or an OSError naming it now
         pass
     for name in RUN_FILES:
         (out_dir / name).unlink(missing_ok=True)
+    for batch in out_dir.glob("batch_*"):
+        if batch.is_dir() and batch.name.removeprefix("batch_").isdigit():
+            shutil.rmtree(batch)
     remove_snapshots_after(out_dir, step)
 
 

@@ -157,7 +157,7 @@ def check_stresses(scenario: Scenario, data: Measurements) -> None:
     not after."""
     levels = record_levels(scenario.worlds[0]) / 1e6
     if not np.any((data.stress_MPa >= levels[0]) & (data.stress_MPa <= levels[-1])):
-        raise CompareError(f"{data.path}: no measured point lies within the stresses the model records, {levels[0]:g}-{levels[-1]:g} MPa"
+        raise CompareError(f"{data.path}: no measured point lies within the stresses the model records, {stress_span(levels)}"
                            f" ([loading] initial_stress_MPa to target_stress_MPa of {scenario.path});"
                            f" the measurements are at {stress_span(data.stress_MPa)}")
 

@@ -95,24 +95,16 @@ def read_curves(path) -> dict[str, np.ndarray]:
     for line, row in enumerate(rows, start=2):  # DictReader: None for a missing field, a None key for extra ones
         if None in row or None in row.values():
             raise ValueError(f"line {line}: not the {len(header)} fields of the header")
-        try:
-            values[line - 2] = [float(row[k]) for k in header]
-        except ValueError:
-            column = next(k for k in header if not _is_number(row[k]))
-            raise ValueError(f"line {line}: {column} {row[column]!r} is not a number") from None
+        for i, k in enumerate(header):
+            try:
+                values[line - 2, i] = float(row[k])
+            except ValueError:
+                raise ValueError(f"line {line}: {k} {row[k]!r} is not a number") from None
     out = {k: values[:, i].copy() for i, k in enumerate(header)}
     for k in ("world", "particle_count", "step", "generation", "count"):
         if k in out:
             out[k] = out[k].astype(int)
     return out
-
-
-def _is_number(text: str) -> bool:
-    try:
-        float(text)
-    except ValueError:
-        return False
-    return True
 
 
 def software_versions() -> dict[str, str]:

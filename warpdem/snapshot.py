@@ -93,14 +93,13 @@ def list_snapshots(run_dir) -> list[Path]:
     return sorted((Path(run_dir) / SNAPSHOT_DIR).glob("step_*.h5"))
 
 
-def remove_snapshots_after(run_dir, step: int) -> list[Path]:
+def remove_snapshots_after(run_dir, step: int) -> None:
     """Remove a run directory's snapshots of steps after ``step``, the step a run into it starts
     from: they are of an earlier run there (all of them for a new run, which starts at step 0)
-    or of the timeline a resume from an earlier snapshot replaces. Returns the paths removed."""
-    later = [p for p in list_snapshots(run_dir) if int(p.stem.removeprefix("step_")) > step]
-    for path in later:
-        path.unlink()
-    return later
+    or of the timeline a resume from an earlier snapshot replaces."""
+    for path in list_snapshots(run_dir):
+        if int(path.stem.removeprefix("step_")) > step:
+            path.unlink()
 
 
 # ---- writing -------------------------------------------------------------------------------
