@@ -46,6 +46,9 @@ def test_volume_and_mass_conserved_through_many_cuts(rng):
     for p in pieces:
         mesh = trimesh.Trimesh(p.vertices, p.faces, process=False)
         assert mesh.is_watertight and mesh.is_convex and mesh.volume > 0
+        # contact sample points: the vertices first, every other (cut faces') inside the piece
+        assert len(p.points) > len(p.vertices) and np.array_equal(p.points[: len(p.vertices)], p.vertices)
+        assert (p.points @ p.plane_normals.T - p.plane_offsets).max() <= 1e-9 * D
         # principal frame: centroid at the origin, diagonal inertia
         assert np.allclose(mesh.center_mass, 0.0, atol=1e-12)
         tensor = mesh.moment_inertia
@@ -79,6 +82,34 @@ def test_cut_of_moving_spinning_grain_conserves_momentum(rng):
         np.testing.assert_allclose(L, L_parent, rtol=1e-12, atol=1e-12 * np.linalg.norm(L_parent))
         # the fragments fill the parent: their centroids are the parent's, mass-weighted
         np.testing.assert_allclose((masses[:, None] * p_pos).sum(axis=0) / m, pos[k], rtol=0, atol=1e-15)
+
+
+def test_the_two_pieces_of_a_cut_pressed_together_bounce_apart():
+    """The halves of a cut icosphere driven into each other along the cut normal (0.1 m/s
+    relative, frictionless, damping ratio 0.5) bounce apart: momentum kept to 1e-12, and the
+    restitution within 10 % of the spring-dashpot's (spin takes a little: the contact point is
+    off the line of centres). With vertices alone as contact points, no point of one ever
+    entered the other: they went on through each other at their speed."""
+    from helpers import make_sim
+    from test_contact_law import spring_dashpot_impact
+    from warpdem.types import MaterialParams
+
+    shape = sphere_shape(1)
+    scale = D / shape.equivalent_diameter
+    normal = np.array([0.0, 0.0, 1.0])
+    a, b = cut(shape, scale, np.zeros(3), normal, 0.15e-3)
+    (pa, qa, _, _), (pb, qb, _, _) = fragment_states(np.array([0, 0, 1e-3]), np.array([0, 0, 0, 1.0]), np.zeros(3), np.zeros(3), [(a, b)])
+    up = 1.0 if pa[0, 2] > pb[0, 2] else -1.0  # +1 where a is above b
+    speed = 0.05
+    material = MaterialParams(pp_friction=0.0, damping_ratio=0.5)
+    sim = make_sim([(a.shape, 1.0, pa[0], qa[0], (0, 0, -up * speed), (0, 0, 0)),
+                    (b.shape, 1.0, pb[0], qb[0], (0, 0, up * speed), (0, 0, 0))], material, dt_safety=0.2)
+    sim.step(400)
+    v = sim.velocities()[:, 2] * up  # along the normal from b to a
+    mass = sim.model.grain_rows.mass
+    assert abs(mass @ v) <= 1e-12 * mass.sum() * speed
+    _, restitution = spring_dashpot_impact(1.0, 1.0, 0.5, 1.0)
+    assert (v[0] - v[1]) / (2 * speed) == pytest.approx(restitution, rel=0.1)
 
 
 def test_slivers_and_missed_planes_are_refused():

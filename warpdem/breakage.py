@@ -128,15 +128,42 @@ def cut(shape: Shape, scale: float, point: np.ndarray, normal: np.ndarray, min_d
     normal = normal / np.linalg.norm(normal)
     offset = float(normal @ np.asarray(point, dtype=np.float64))
     pieces = _manifold(shape, scale).split_by_plane(normal.tolist(), offset)
+    if any(piece.is_empty() or (6.0 * piece.volume() / np.pi) ** (1.0 / 3.0) < min_diameter_m for piece in pieces):
+        return None
     fragments = []
     for piece in pieces:
-        if piece.is_empty() or (6.0 * piece.volume() / np.pi) ** (1.0 / 3.0) < min_diameter_m:
-            return None
         mesh = piece.to_mesh64()
         vertices = np.asarray(mesh.vert_properties)[:, :3].copy()
         frag_shape, centroid, axes = principal_shape(vertices, faces=np.asarray(mesh.tri_verts).copy())
+        points = fragment_points(shape, scale, vertices, normal, offset)
+        frag_shape = dataclasses.replace(frag_shape, points=np.vstack([frag_shape.points, (points - centroid) @ axes]))
         fragments.append(Fragment(frag_shape, centroid, axes))
     return fragments[0], fragments[1]
+
+
+# A vertex of a piece within this share of the grain's scale of the cut plane is on the cut face
+# (manifold3d puts them there to rounding).
+CUT_FACE_TOLERANCE = 1e-9
+
+
+def fragment_points(shape: Shape, scale: float, vertices: np.ndarray, normal: np.ndarray, offset: float) -> np.ndarray:
+    """The contact sample points, besides its vertices, of the piece with ``vertices`` (parent
+    body frame, m) of a grain (``shape`` at ``scale``) cut by the plane ``normal . p = offset``:
+    points inside the cut face, its vertices' centroid and the points halfway from it to each,
+    and the parent's own such points (an earlier cut's face, edge points) on the piece's side.
+
+    Why: the two pieces meet face to face, and every vertex of the cut face lies on the other
+    piece's rim, never inside it, while each piece narrows away from the face: with vertices
+    alone no point of one ever entered the other, and pressed together they passed through
+    each other (siblings overlapped by 1 % of the solid volume of the CI cup at 20 MPa)."""
+    tolerance = CUT_FACE_TOLERANCE * scale
+    height = vertices @ normal - offset
+    rim = vertices[np.abs(height) <= tolerance]
+    centre = rim.mean(axis=0)
+    side = 1.0 if height.sum() > 0.0 else -1.0
+    inherited = shape.points[len(shape.vertices):] * scale
+    inherited = inherited[side * (inherited @ normal - offset) >= -tolerance]
+    return np.vstack([inherited, centre, 0.5 * (centre + rim)])
 
 
 def random_unit_vectors(count: int, rng: np.random.Generator) -> np.ndarray:

@@ -37,7 +37,7 @@ class Shape:
     faces: np.ndarray  # (F, 3) outward-wound triangles
     plane_normals: np.ndarray  # (P, 3) unit outward normals
     plane_offsets: np.ndarray  # (P,) inside: normals @ p <= offsets
-    points: np.ndarray  # (S, 3) contact sample points
+    points: np.ndarray  # (S, 3) contact sample points: the vertices first, then any others (edges, cut faces)
     volume: float  # shape units^3
     inertia: np.ndarray  # (3,) principal moments per unit density, shape units^5
 
