@@ -6,7 +6,7 @@ import pytest
 from scipy.integrate import solve_ivp
 
 from helpers import make_sim
-from warpdem.scene import BOTTOM_WALL
+from warpdem.scene import BOTTOM_WALL, PLATEN_WALL
 from warpdem.shapes import box_shape
 from warpdem.simulation import translation_and_rotation_steps
 from warpdem.types import MaterialParams, inertial_moments, world_angular_momentum
@@ -211,3 +211,28 @@ def test_grain_on_grain_sliding_uses_particle_friction():
     accel = (v1[:, 0] - v0[:, 0]) / (t1 - t0)
     assert abs(accel[0]) < 1e-3 * g  # the base sticks
     assert accel[1] == pytest.approx(g * (np.sin(angle) - mu * np.cos(angle)), rel=0.01)
+
+
+@pytest.mark.parametrize("damping_ratio", [0.0, 0.5])
+def test_servo_platen_holds_its_stress_on_a_damped_grain(damping_ratio):
+    """A cube between the bottom plate and the servo platen, no gravity: the platen comes to
+    rest at the target stress whatever the dashpot (its force counts in the gain: without it,
+    at beta 0.5 the platen speed flipped sign every step and the mean stress was 7 % short)."""
+    from warpdem.types import Container
+
+    target_Pa = 2e5
+    container = Container("box", height_m=MM + 1e-6, size_x_m=2 * MM, size_y_m=2 * MM)
+    material = MaterialParams(pw_friction=0.0, damping_ratio=damping_ratio)
+    sim = make_sim([(box_shape([1, 1, 1]), MM, (0, 0, 0.5 * MM), None, (0, 0, 0), (0, 0, 0))], material, container=container,
+                   dt_safety=0.2)
+    sim.set_servo(0, target_Pa)
+    sim.step(20000)
+    sim.report()
+    sim.step(2000)
+    held = sim.report().platen_stress_Pa[0]
+    speeds = []
+    for _ in range(4):
+        sim.step(1)
+        speeds.append(sim.model.wall_table.velocity.numpy()[0, PLATEN_WALL, 2])
+    assert held == pytest.approx(target_Pa, rel=1e-3)
+    assert np.abs(speeds).max() < 1e-3 * 0.05  # at rest, not bouncing between +-max_speed

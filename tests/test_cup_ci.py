@@ -9,6 +9,7 @@ from warpdem.api import run_scenario
 from warpdem.compaction import CURVE_COLUMNS
 from warpdem.results import read_curves, write_run
 from warpdem.scenario import load_scenario
+from warpdem.scene import PLATEN_WALL
 
 SCENARIO = Path(__file__).resolve().parents[1] / "scenarios" / "cup_ci.toml"
 
@@ -115,15 +116,18 @@ def test_platen_and_bottom_stress_agree_at_equilibrium(cup_run):
 
 
 def test_servo_holds_a_stress(cup_run):
-    """The servo platen unloads the sample from 20 MPa to 10 MPa and holds it within 5 %
-    (the servo acts on the instantaneous platen force, which is noisy)."""
+    """The servo platen unloads the sample from 20 MPa to 15 MPa and holds it within 5 %,
+    coming to rest: its speed at the end a tenth of its limit, not bouncing between the limits.
+    (The dashpots of the grains under it bound the gain: the approach takes a few 1e4 steps.)"""
     _, result, _ = cup_run
     sim = result.simulation
     sim.freeze(0, frozen=False)
-    sim.set_servo(0, 10e6, max_speed_m_s=0.2)
-    sim.step(8000)
+    sim.set_servo(0, 15e6, max_speed_m_s=0.2)
+    sim.step(12000)
     sim.report()
     sim.step(2000)
     rep = sim.report()
+    speed = sim.model.wall_table.velocity.numpy()[0, PLATEN_WALL, 2]
     sim.set_servo(0, None)
-    assert rep.platen_stress_Pa[0] == pytest.approx(10e6, rel=0.05)
+    assert rep.platen_stress_Pa[0] == pytest.approx(15e6, rel=0.05)
+    assert abs(speed) < 0.02

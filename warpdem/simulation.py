@@ -375,8 +375,11 @@ class Simulation:
     def set_servo(self, world: int, target_stress_Pa: float | None, max_speed_m_s: float = 0.05) -> None:
         """Hold the platen stress at a target (None switches the servo off and stops the platen).
 
-        The gain moves the platen by half the overlap change that would remove the stress error
-        in one step, estimated from the wall stiffness of the grains under the platen.
+        The gain moves the platen by half the speed that would remove the stress error in one
+        step. A platen speed v changes the force of each grain under it by (kn dt + cn) v within
+        the step, spring and dashpot: estimated from the median grain's wall stiffness and
+        inertial mass. (The spring alone gives the dashpot's share, beta / dt_safety, 2.5 at
+        the defaults, as loop gain: the platen's speed then flips sign every step.)
         """
         p = self.model.platen_table
         on, target, gain, vmax = (a.numpy() for a in (p.servo_on, p.servo_target, p.servo_gain, p.servo_max_speed))
@@ -390,9 +393,12 @@ class Simulation:
                 raise ValueError(f"world {world} has no grains: its platen has nothing to hold a stress on")
             top = self.data.pos.numpy()[: self.model.n_grains, 2][in_world] + g.bound_radius[in_world]
             touching = max(int(np.sum(top >= self.platen_height()[world] - g.bound_radius[in_world].max())), 1)
-            kn = np.pi * np.median(g.equiv_radius[in_world]) * self.model.materials[world].pw_modulus_Pa
+            material = self.model.materials[world]
+            kn = np.pi * np.median(g.equiv_radius[in_world]) * material.pw_modulus_Pa
+            inertial_mass = np.median(g.mass[in_world] * g.mass_scale[in_world]) * material.density_scale
+            cn = 2.0 * material.damping_ratio * np.sqrt(inertial_mass * kn)  # as forces.shear_stiffness_and_dashpots
             on[world], target[world], vmax[world] = 1, target_stress_Pa, max_speed_m_s
-            gain[world] = 0.5 * self.model.containers[world].bottom_area_m2 / (kn * touching * self.dt[world])
+            gain[world] = 0.5 * self.model.containers[world].bottom_area_m2 / (touching * (kn * self.dt[world] + cn))
         for arr, values in zip((p.servo_on, p.servo_target, p.servo_gain, p.servo_max_speed), (on, target, gain, vmax)):
             arr.assign(values)
 
