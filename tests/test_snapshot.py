@@ -84,6 +84,27 @@ def test_a_resume_into_its_own_directory_leaves_nothing_of_the_timeline_it_repla
     assert (out / "curves.csv").read_text() != (uninterrupted[0] / "curves.csv").read_text()
 
 
+def test_a_resume_into_another_runs_directory_keeps_none_of_its_snapshots(uninterrupted, tmp_path):
+    """Resumed into a directory of another run (here a copy, whose snapshots have the same
+    steps), none of that run's snapshots stay, even before the resumed step: the directory is
+    one run's. A directory above the snapshot's own (a sweep's, its batch directories holding
+    the snapshot) is refused, and nothing there is removed."""
+    import shutil
+
+    other = tmp_path / "other"
+    shutil.copytree(uninterrupted[0], other)
+    first = list_snapshots(uninterrupted[0])[0]
+    resume_run(first, other, device="cpu", max_wall_time_s=1e-9)
+    assert list_snapshots(other) == []
+
+    sweep = tmp_path / "sweep"
+    shutil.copytree(uninterrupted[0], sweep / "batch_0")
+    held = list_snapshots(sweep / "batch_0")
+    with pytest.raises(ValueError, match="it holds the snapshot resumed"):
+        resume_run(held[0], sweep, device="cpu", max_wall_time_s=1e-9)
+    assert list_snapshots(sweep / "batch_0") == held and (sweep / "batch_0" / "curves.csv").exists()
+
+
 def test_a_run_into_a_directory_replaces_the_earlier_run_there_from_its_start(uninterrupted, tmp_path, monkeypatch):
     """A new run into a run directory that fails at once leaves neither the earlier run's
     tables nor its snapshots (a directory of one run, never two); an output path that cannot be
@@ -177,6 +198,53 @@ def test_bad_snapshot_files_are_named(tmp_path):
         f["x"] = 1
     with pytest.raises(SnapshotError, match="other.h5: not a warpdem snapshot"):
         read_snapshot(tmp_path / "other.h5")
+
+
+def _damaged(source, target, damage):
+    import shutil
+
+    shutil.copy(source, target)
+    with h5py.File(target, "r+") as f:
+        damage(f)
+    return target
+
+
+def _short_positions(f):
+    pos = f["grains/pos_m"][()]
+    del f["grains/pos_m"]
+    f["grains/pos_m"] = pos[:-3]
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda f: f.__delitem__("resume/breaker"), "not a complete warpdem snapshot (KeyError"),
+    (lambda f: f.attrs.__setitem__("scenario", "{not json"), "not a complete warpdem snapshot (JSONDecodeError"),
+    (_short_positions, "grains datasets of different lengths"),
+])
+def test_a_damaged_snapshot_is_named_when_read_or_resumed(uninterrupted, tmp_path, damage, message):
+    """A snapshot with a group missing, a bad attribute or rows that do not match: a
+    SnapshotError naming the file, from reading and resuming alike, not a KeyError, a JSON
+    error without the file, or an export that fails on a short array."""
+    bad = _damaged(list_snapshots(uninterrupted[0])[-1], tmp_path / "bad.h5", damage)
+    with pytest.raises(SnapshotError, match=r"bad\.h5: .*" + message.replace("(", r"\(")):
+        resume_run(bad, device="cpu", max_wall_time_s=1e-9)
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["slice", "SRC", "a.png", "--pixel-mm", "-0.01"], "--pixel-mm: must be a finite number > 0, got -0.01"),
+    (["slice", "SRC", "a.png", "--pixel-mm", "nan"], "--pixel-mm: must be a finite number > 0, got nan"),
+    (["slice", "SRC", "a.png", "--extent-mm", "1", "0", "0", "1"], "--extent-mm 1 0 0 1: needs UMAX > UMIN"),
+    (["pores", "SRC", "--workers", "0"], "--workers: must be >= 1, got 0"),
+    (["resume", "SRC", "--out", "OUT", "--max-wall-time-s", "-5"], "--max-wall-time-s: must be >= 0"),
+])
+def test_bad_options_are_named_before_any_file_is_read(argv, message, tmp_path, capsys):
+    """The options are checked first, and their errors speak of the option in its own unit (the
+    source does not exist: an error about it would mean the option went unchecked)."""
+    from warpdem.cli import main
+
+    argv = [str(tmp_path / "missing") if a == "SRC" else str(tmp_path / "out") if a == "OUT" else a for a in argv]
+    assert main(argv) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "out").exists()
 
 
 def test_commands_read_a_run_directorys_snapshots(uninterrupted, tmp_path, capsys):

@@ -68,7 +68,7 @@ def run_on_workers(scenario: Scenario | str, client, device: str = "cpu", out_di
         raise ValueError(f"device must be 'cpu' or 'cuda' on workers, not {device!r}")
     start = time.perf_counter()
     if out_dir is not None:
-        replace_earlier_run(out_dir, 0)
+        replace_earlier_run(out_dir, -1)
     result = run_spread(scenario, client, device=device, batches=batches, out_dir=out_dir)
     wall = time.perf_counter() - start
     result.info["wall_time_s"] = wall
@@ -78,15 +78,17 @@ def run_on_workers(scenario: Scenario | str, client, device: str = "cpu", out_di
     return result
 
 
-def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, started_at: float) -> CompactionResult:
+def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, started_at: float,
+                     resumed_from=None) -> CompactionResult:
     """Run a compaction with what its run directory asks for: snapshots at every recorded level
     and the rerun recording (``[run] snapshots``, ``[run] rerun``); neither without ``out_dir``.
     ``out_dir`` is made (or found writable) first, and what an earlier run left there goes
-    (``replace_earlier_run``); one this run made is removed again if it fails with nothing in it."""
+    (``replace_earlier_run``); one this run made is removed again if it fails with nothing in it.
+    ``resumed_from``: the snapshot a resumed compaction was read from (``kept_snapshots_step``)."""
     run = compaction.scenario.run
     made = out_dir is not None and not Path(out_dir).exists()
     if out_dir is not None:
-        replace_earlier_run(out_dir, compaction.sim.data.step)
+        replace_earlier_run(out_dir, kept_snapshots_step(out_dir, resumed_from, compaction.sim.data.step))
     snapshots = SnapshotWriter(out_dir, str(wp.get_device(device))) if out_dir is not None and run.snapshots else None
     rerun_log = None
     if run.rerun != "off" and out_dir is not None:
@@ -107,12 +109,30 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
             rerun_log.close()
 
 
+def kept_snapshots_step(out_dir, snapshot, step: int) -> int:
+    """The last step of ``out_dir``'s snapshots that a run into it starting at ``step`` keeps:
+    ``step`` for a resume into the directory its snapshot ``snapshot`` is of (the timeline up to
+    it is this run's), -1 (none) for a new run (``snapshot`` None) or a resume into any other
+    directory, whose snapshots are of another run. A resume into a directory above the
+    snapshot's (a sweep's, whose batch directories hold it) is refused: it would remove them."""
+    if snapshot is None:
+        return -1
+    out_dir, snapshot = Path(out_dir).resolve(), Path(snapshot).resolve()
+    own = snapshot.parent.parent if snapshot.parent.name == "snapshots" else None
+    if own == out_dir:
+        return step
+    if out_dir in snapshot.parents:
+        raise ValueError(f"--out {out_dir}: it holds the snapshot resumed ({snapshot}), which a run there would remove; "
+                         f"resume into {own or 'another directory'}")
+    return -1
+
+
 def replace_earlier_run(out_dir, step: int) -> None:
-    """Make ``out_dir`` for a run starting at ``step`` (0, or a resumed snapshot's), failing
-    before any stepping where it cannot be written, and remove what an earlier run left there:
-    its tables, run.json, figures and rerun recording, the batch directories of a sweep
-    (``run_on_workers``), and its snapshots after ``step`` (all of them for a new run; the
-    timeline a resume from an earlier one replaces). So the directory never mixes two runs,
+    """Make ``out_dir`` for a run, failing before any stepping where it cannot be written, and
+    remove what an earlier run left there: its tables, run.json, figures and rerun recording,
+    the batch directories of a sweep (``run_on_workers``), and its snapshots after ``step``
+    (``kept_snapshots_step``: all of them for a new run; for a resume from one of them, the
+    timeline it replaces). So the directory never mixes two runs,
     also where this one fails: then it holds this run's snapshots alone."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)

@@ -37,6 +37,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
@@ -304,26 +305,44 @@ class Snapshot:
         return container_of(self.scenario.worlds[world])
 
 
+@contextmanager
+def _complete(path: Path):
+    """What a damaged file raises while it is read (a dataset or attribute missing, bad JSON,
+    a failed filter, rows that do not match) as a SnapshotError naming it."""
+    try:
+        yield
+    except SnapshotError:
+        raise
+    except (KeyError, OSError, ValueError, TypeError, IndexError) as exc:
+        raise SnapshotError(f"{path}: not a complete warpdem snapshot ({type(exc).__name__}: {exc})") from None
+
+
+def _check_rows(path: Path, group: str, arrays: dict) -> None:
+    """Every dataset of a per-grain or per-contact group has one row an item."""
+    lengths = {name: len(a) for name, a in arrays.items()}
+    if len(set(lengths.values())) > 1:
+        raise SnapshotError(f"{path}: {group} datasets of different lengths ({', '.join(f'{k} {n}' for k, n in lengths.items())})")
+
+
 def read_snapshot(path) -> Snapshot:
     """Read a snapshot file; a clear SnapshotError names the file when it is not one."""
     path = Path(path)
-    with _open(path) as f:
-        try:
-            shapes = _read_shapes(f["shapes"])
-            tables = {}
-            for table, columns in _TABLE_COLUMNS.items():
-                tables[table] = {c: f[table][c][()] for c in columns} if table in f else None
-            return Snapshot(
-                path=path, step=int(f.attrs["step"]), device=str(f.attrs["device"]),
-                software=json.loads(f.attrs["software"]), created_utc=str(f.attrs["created_utc"]),
-                scenario=_scenario_from_file(f), world_names=json.loads(f["worlds"].attrs["names"]),
-                time_s=f["worlds/time_s"][()], platen_height_m=f["worlds/platen_height_m"][()],
-                stress_MPa=f["worlds/stress_MPa"][()], shapes=shapes,
-                grains={k: v[()] for k, v in f["grains"].items()}, contacts={k: v[()] for k, v in f["contacts"].items()},
-                curves=tables["curves"], psd=tables["psd"], generations=tables["generations"], pores=tables["pores"],
-            )
-        except KeyError as exc:
-            raise SnapshotError(f"{path}: not a complete warpdem snapshot (missing {exc.args[0]})") from None
+    with _open(path) as f, _complete(path):
+        shapes = _read_shapes(f["shapes"])
+        tables = {}
+        for table, columns in _TABLE_COLUMNS.items():
+            tables[table] = {c: f[table][c][()] for c in columns} if table in f else None
+        grains, contacts = ({k: v[()] for k, v in f[group].items()} for group in ("grains", "contacts"))
+        _check_rows(path, "grains", grains)
+        _check_rows(path, "contacts", contacts)
+        return Snapshot(
+            path=path, step=int(f.attrs["step"]), device=str(f.attrs["device"]),
+            software=json.loads(f.attrs["software"]), created_utc=str(f.attrs["created_utc"]),
+            scenario=_scenario_from_file(f), world_names=json.loads(f["worlds"].attrs["names"]),
+            time_s=f["worlds/time_s"][()], platen_height_m=f["worlds/platen_height_m"][()],
+            stress_MPa=f["worlds/stress_MPa"][()], shapes=shapes, grains=grains, contacts=contacts,
+            curves=tables["curves"], psd=tables["psd"], generations=tables["generations"], pores=tables["pores"],
+        )
 
 
 def _open(path: Path) -> h5py.File:
@@ -393,7 +412,7 @@ def resume_run(path, out_dir=None, device: str | None = None, progress=None,
     device = _device_for(snap, device)
     start = time.perf_counter()
     compaction = load_compaction(path, device, snap)
-    result = run_with_outputs(compaction, out_dir, device, progress, start)
+    result = run_with_outputs(compaction, out_dir, device, progress, start, resumed_from=path)
     wall = time.perf_counter() - start
     result.info["wall_time_s"] = wall
     result.info["resumed_from"] = {"snapshot": str(path), "step": snap.step}
@@ -412,7 +431,7 @@ def load_compaction(path, device: str | None = None, snapshot: Snapshot | None =
     path = Path(path)
     snap = read_snapshot(path) if snapshot is None else snapshot
     sim = build_simulation(snap.scenario, _device_for(snap, device))
-    with _open(path) as f:
+    with _open(path) as f, _complete(path):
         return _restore(f, sim, snap)
 
 
