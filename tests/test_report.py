@@ -129,8 +129,12 @@ def test_report_of_a_real_pair(pair_run, tmp_path, capsys):
     printed = capsys.readouterr().out
     assert "This run against the paper" in printed and f"wrote {pair_run / 'report' / 'porosity.png'}" in printed
 
-    # plot_run (warpdem run, warpdem plot) still draws its three figures
-    assert {p.name for p in plot_run(pair_run)} == {"compaction.png", "psd.png", "generations.png"}
+    # plot_run (warpdem run, warpdem plot) still draws its three figures, each one a later run
+    # into this directory removes (results.RUN_FILES)
+    from warpdem.results import RUN_FILES
+
+    drawn = {p.name for p in plot_run(pair_run)}
+    assert drawn == {"compaction.png", "psd.png", "generations.png"} and drawn <= set(RUN_FILES)
 
 
 def test_explicit_pair_and_skipped_figures(pair_run, tmp_path):

@@ -4,6 +4,7 @@ and ``warpdem calibrate SCENARIO DATA.csv --effect NAME --out REPORT``."""
 from __future__ import annotations
 
 import argparse
+import math
 import sys
 
 
@@ -62,6 +63,8 @@ def _run_on_workers(scenario, args) -> int:
 def cmd_resume(args) -> int:
     from .snapshot import read_snapshot, resume_run
 
+    if args.max_wall_time_s is not None and not args.max_wall_time_s >= 0:
+        raise ValueError(f"--max-wall-time-s: must be >= 0 (0: no limit), got {args.max_wall_time_s}")
     scenario = read_snapshot(args.snapshot).scenario
     return _run_and_summarise(scenario, args, lambda progress: resume_run(args.snapshot, args.out, args.device, progress,
                                                                           args.max_wall_time_s))
@@ -141,6 +144,8 @@ def cmd_pores(args) -> int:
 
     if args.voxel_mm is not None and not args.voxel_mm > 0:
         raise ValueError(f"--voxel-mm: must be > 0, got {args.voxel_mm}")
+    if args.workers < 1:
+        raise ValueError(f"--workers: must be >= 1, got {args.workers}")
     voxel_m = None if args.voxel_mm is None else args.voxel_mm * 1e-3
     table = run_pores(args.run_dir, voxel_m, not args.no_permeability, args.device, args.workers, args.update)
     size = table["voxel_size_mm"][0] if len(table["voxel_size_mm"]) else float("nan")
@@ -181,6 +186,13 @@ def cmd_export(args) -> int:
 def cmd_slice(args) -> int:
     from .slices import save_slice_png
 
+    # checked here so that the errors speak of the options, in mm, not of slice_image's metres
+    if not 0 < args.pixel_mm < math.inf:
+        raise ValueError(f"--pixel-mm: must be a finite number > 0, got {args.pixel_mm}")
+    if args.extent_mm is not None:
+        u_min, u_max, v_min, v_max = args.extent_mm
+        if not (u_max > u_min and v_max > v_min):
+            raise ValueError(f"--extent-mm {' '.join(f'{x:g}' for x in args.extent_mm)}: needs UMAX > UMIN and VMAX > VMIN")
     packing = _packing(args.source, args.world)
     origin = args.origin_mm if args.origin_mm is not None else (0.0, 0.0, 0.5 * packing.platen_height_m * 1e3)
     image = save_slice_png(packing, args.path, origin, args.normal, args.pixel_mm, args.extent_mm)
@@ -189,8 +201,6 @@ def cmd_slice(args) -> int:
 
 
 def cmd_compare(args) -> int:
-    import math
-
     from .compare import ModelCurves, compare, report_text, write_report
     from .measurements import load_measurements
 

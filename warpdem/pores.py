@@ -10,6 +10,7 @@ the sample's cross-section (its voxels' mean area per layer).
 """
 from __future__ import annotations
 
+import logging
 from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
@@ -52,7 +53,14 @@ def pore_network(image: PoreImage, permeability: bool = True) -> PoreNetwork:
     # serial watershed: PoreSpy's parallel one (its default, settings.divs = 2) crops every axis
     # to a multiple of the divisions, which drops the top layer of an odd-height image, and with
     # it every top boundary pore, so the permeability came out 0
-    snow = ps.networks.snow2(pore, voxel_size=image.voxel_size_m, boundary_width=[0, 0, BOUNDARY_VOXELS], parallel_kw=None)
+    # its "Disabling paralelization" warning fires on every call, even asked for the serial one
+    snow_log = logging.getLogger("porespy.networks._snow2")
+    level = snow_log.level
+    snow_log.setLevel(logging.ERROR)
+    try:
+        snow = ps.networks.snow2(pore, voxel_size=image.voxel_size_m, boundary_width=[0, 0, BOUNDARY_VOXELS], parallel_kw=None)
+    finally:
+        snow_log.setLevel(level)
     net = snow.network
     low, high = _faces(net["pore.coords"], image)
     inner = ~(low | high)
