@@ -33,8 +33,25 @@ def test_simple_cubic_packing_porosity():
     d = 1e-3
     image, volume = simple_cubic_image(d, d / 20)
     exact = 1.0 - volume / d**3
-    assert image.sample.all()
+    # the sample: all of the image but its rim in plan, a voxel outside each wall
+    assert image.sample[1:-1, 1:-1].all() and not image.sample[[0, -1]].any() and not image.sample[:, [0, -1]].any()
     assert abs(image.porosity - exact) < 0.005, (image.porosity, exact)
+
+
+def test_a_boxs_walls_bound_the_pore_space():
+    """An empty 2 x 2 mm box (platen at 1 mm) of 0.05 mm voxels: the pore space's distance to
+    the nearest non-pore voxel (scipy's Euclidean transform, as PoreSpy's) is at most the half
+    width, 1 mm, from the walls: they are solid, not open faces of the image, which made pores
+    along a box's walls. The sample is the box to a voxel, though its side (2.03 mm) is no
+    whole number of voxels."""
+    from scipy.ndimage import distance_transform_edt
+
+    voxel = 5e-5
+    image = pore_image([sphere_shape(0)], [], [], np.zeros((0, 3)), np.zeros((0, 4)),
+                       Container("box", height_m=3e-3, size_x_m=2.03e-3, size_y_m=2.03e-3), 1e-3, voxel)
+    assert image.pore.sum() * voxel**2 / image.pore.shape[2] == pytest.approx(2.03e-3**2, rel=2 * voxel / 2.03e-3)
+    distance = distance_transform_edt(image.pore) * voxel
+    assert distance.max() == pytest.approx(1.015e-3, abs=voxel)
 
 
 def test_cylinder_sample_is_the_disc_below_the_platen():
@@ -49,6 +66,6 @@ def test_cylinder_sample_is_the_disc_below_the_platen():
 
 def test_an_image_too_large_to_hold_is_refused_before_it_is_made():
     """A 1e-5 mm voxel in a 4 mm cup would be 1.6e20 voxels: a clear error, not a failed allocation."""
-    with pytest.raises(ValueError, match=r"a voxel of 1e-05 mm makes .* voxels .* over the 1e\+09 an image may hold"):
+    with pytest.raises(ValueError, match=r"a voxel of 1e-05 mm makes .* voxels .* over the 2.5e\+08 an image may hold"):
         pore_image([sphere_shape(0)], [], [], np.zeros((0, 3)), np.zeros((0, 4)),
                    Container("cylinder", height_m=5e-3, diameter_m=4e-3), 1e-3, 1e-8)

@@ -3,8 +3,8 @@
 A voxel is solid when its centre lies inside a grain (every grain is a convex polyhedron, so
 "inside" is "behind all of its face planes"); it belongs to the sample when its centre lies
 inside the container and between the bottom plate (z = 0) and the platen. The image spans the
-sample's bounding box; voxels of the box outside the sample (the corners around a cylinder)
-are neither pore nor sample. The test runs on the device, one thread per voxel, over a hash
+sample's bounding box and a voxel more on each side in plan; its voxels outside the sample
+(that rim, the corners around a cylinder) are neither pore nor sample: solid to PoreSpy. The test runs on the device, one thread per voxel, over a hash
 grid of the grains.
 """
 from __future__ import annotations
@@ -71,8 +71,10 @@ def solid_voxels(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, 
     return solid.numpy().astype(bool)
 
 
-# The largest pore image made (voxels): PoreSpy's network extraction takes tens of bytes a voxel.
-MAX_VOXELS = 1e9
+# The largest pore image made (voxels): extracting its network took about 130 bytes a voxel
+# of the process's memory (SNOW2, 3.8e6 voxels of the CI cup), so 32 GB at this size; the
+# paper's cup at the default voxel (D/25) is 2.9e7.
+MAX_VOXELS = 2.5e8
 
 
 def pore_image(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, container: Container, platen_height_m: float,
@@ -85,10 +87,15 @@ def pore_image(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, co
         half_x = half_y = 0.5 * container.diameter_m
     else:
         half_x, half_y = 0.5 * container.size_x_m, 0.5 * container.size_y_m
-    counts = np.maximum(np.round(np.array([2 * half_x, 2 * half_y, platen_height_m]) / voxel_size_m), 1)
+    # In plan the whole container and a voxel outside it each side: PoreSpy takes an image's
+    # faces for open pore space, and a box's walls, imaged to its faces, made pores there (18 %
+    # more in a 3 mm box of the CI cup). The layers end at the platen: its face and the plate's
+    # are the network's boundary pores.
+    plan = np.ceil(np.array([2 * half_x, 2 * half_y]) / voxel_size_m - 1e-9) + 2
+    counts = np.maximum(np.append(plan, np.round(platen_height_m / voxel_size_m)), 1)
     if counts.prod() > MAX_VOXELS:
         raise ValueError(f"a voxel of {voxel_size_m * 1e3:g} mm makes {counts.prod():.3g} voxels"
-                         f" ({' x '.join(f'{c:.0f}' for c in counts)}), over the {MAX_VOXELS:.0g} an image may hold:"
+                         f" ({' x '.join(f'{c:.0f}' for c in counts)}), over the {MAX_VOXELS:.2g} an image may hold:"
                          " take a larger voxel (the median grain diameter / 25 converges porosity)")
     counts = counts.astype(int)
     origin = np.array([-0.5 * counts[0] * voxel_size_m, -0.5 * counts[1] * voxel_size_m, 0.0])
