@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from warpdem.compaction import record_levels
-from warpdem.measure import breakage_potential, generation_counts, percent_finer, relative_breakage
+from warpdem.measure import breakage_potential, generation_counts, percent_finer, relative_breakage, sieve_sizes
 
 MM = 1e-3
 
@@ -14,6 +14,21 @@ def test_percent_finer():
     d = np.array([0.2, 0.4, 0.6]) * MM
     m = np.array([1.0, 2.0, 1.0])
     np.testing.assert_allclose(percent_finer(d, m, np.array([0.1, 0.2, 0.5, 0.6, 1.0]) * MM), [0, 25, 75, 100, 100])
+
+
+@pytest.mark.parametrize("diameters_mm, cutoff_mm", [([0.5] * 3, 0.15), ([0.5] * 3, 0.5), ([0.5] * 3, 1.0), ([0.1, 0.12], 0.15)])
+def test_sieves_span_the_grains_and_read_100_percent_at_the_largest(diameters_mm, cutoff_mm):
+    """16 sieves from the cut-off (or, none over it, the smallest grain) to the largest grain:
+    none outside that range, increasing, and every grain finer than the last; a sample of one
+    size reads 100 % finer at every sieve of its size (it read 0 % at all but the ends)."""
+    d = np.array(diameters_mm) * MM
+    sizes = sieve_sizes(d, cutoff_mm * MM, 16)
+    low = cutoff_mm * MM if cutoff_mm * MM < d.max() else d.min()
+    assert len(sizes) == 16 and sizes[0] == low and sizes[-1] == d.max() and (np.diff(sizes) >= 0).all()
+    finer = percent_finer(d, np.ones(len(d)), sizes)
+    assert finer[-1] == 100.0
+    if low == d.max():  # one size at or under the cut-off: every sieve at that size
+        assert (finer == 100.0).all()
 
 
 def test_relative_breakage_zero_for_unchanged_psd(rng):

@@ -94,6 +94,32 @@ def test_a_run_writes_pores_csv_that_compare_reads(tmp_path):
     np.testing.assert_allclose(values, pores["pore_count"])
 
 
+def test_levels_recorded_from_one_state_share_one_extraction(monkeypatch):
+    """Levels that one check passes are recorded from one state: its network is extracted
+    once for them (a minute or two each for the paper's cup), and again after a step."""
+    from types import SimpleNamespace
+
+    from helpers import make_sim
+    from warpdem import compaction
+    from warpdem.compaction import CURVE_COLUMNS
+    from warpdem.shapes import sphere_shape
+    from warpdem.types import Container
+
+    extracted = []
+    monkeypatch.setattr(compaction, "pore_network", lambda image, *a: extracted.append(image) or pore_network(image, *a))
+    box = Container("box", height_m=2e-3, size_x_m=2e-3, size_y_m=2e-3)
+    sim = make_sim([(sphere_shape(1), 1e-3, (0, 0, 0.5e-3), None, (0, 0, 0), (0, 0, 0))], container=box)
+    world = SimpleNamespace(breakage=SimpleNamespace(min_fragment_diameter_mm=0.15))
+    tables = compaction._Tables(sim, [world], SimpleNamespace(pore_voxel_size_mm=0.1, pore_permeability=False))
+    values = {c: 0.0 for c in CURVE_COLUMNS if c != "relative_breakage"}
+    for stress in (1.0, 2.0):
+        tables.record(sim, 0, {**values, "stress_MPa": stress})
+    sim.step(1)
+    tables.record(sim, 0, {**values, "stress_MPa": 3.0})
+    assert len(extracted) == 2 and [row[1] for row in tables.pores] == [1.0, 2.0, 3.0]
+    assert tables.pores[0][2:] == tables.pores[1][2:]
+
+
 def test_update_names_a_damaged_pores_csv(tmp_path, monkeypatch):
     """``pores --update`` reads the kept pores.csv as report does: a truncated row, a value
     that is not a number or a missing column is an error naming the file, before any

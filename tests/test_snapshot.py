@@ -53,6 +53,21 @@ def test_snapshot_reads_back_as_arrays(uninterrupted):
     assert last.scenario.worlds[0].breakage.sigma_lim0_MPa == 3.0 and last.software["warpdem"]
 
 
+def test_the_default_voxel_is_of_the_original_grains_in_any_snapshot(uninterrupted):
+    """``pores``' default voxel comes from the original grains' median diameter, which every
+    snapshot gives alike (each original's volume is its pieces'): that of the grains as built,
+    where the unbroken grains' (the rule before) differ once some have broken."""
+    from warpdem.pores import original_median_diameter_m
+    from warpdem.sample import build_simulation
+
+    built = build_simulation(load_scenario("examples/tiny_cup.toml", BREAKING), "cpu").model.grain_rows
+    median = np.median(2.0 * built.equiv_radius)
+    for path in list_snapshots(uninterrupted[0]):
+        assert original_median_diameter_m(read_snapshot(path).grains) == pytest.approx(median, rel=1e-12)
+    last = read_snapshot(path).grains
+    assert np.median(2.0 * last["equiv_radius_m"][last["generation"] == 0]) != pytest.approx(median, rel=1e-6)
+
+
 def test_resume_from_any_snapshot_continues_the_same_way(uninterrupted, tmp_path):
     out, result = uninterrupted
     snaps = list_snapshots(out)

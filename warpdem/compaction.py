@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .breakage import Breaker
-from .measure import breakage_potential, generation_counts, percent_finer, relative_breakage
+from .measure import breakage_potential, generation_counts, percent_finer, relative_breakage, sieve_sizes
 from .pores import pore_network, pore_row
 from .sample import breakage_of
 from .scenario import Scenario, WorldConfig
@@ -262,13 +262,14 @@ class _Tables:
         self.generations: list[tuple] = []
         self.pores: list[tuple] = []
         self.voxel_m, self.permeability = run.pore_voxel_size_mm * 1e-3, run.pore_permeability
+        # (world, step) and the pore network of the last extraction: the levels one check passes
+        # share one state, and an extraction of the paper's cup takes a minute or two
+        self._network: tuple[tuple[int, int] | None, object] = (None, None)
         self.cutoff = [w.breakage.min_fragment_diameter_mm * 1e-3 for w in worlds]
         self.sizes, self.initial_potential = [], []
         for w, cutoff in enumerate(self.cutoff):
             d, m = 2.0 * g.equiv_radius[g.world == w], g.mass[g.world == w]
-            # from the cut-off (no fragment is smaller) to the largest grain; from the smallest
-            # grain where none is over the cut-off (then none ever breaks)
-            self.sizes.append(np.geomspace(cutoff if cutoff < d.max() else d.min(), d.max(), PSD_SIZES))
+            self.sizes.append(sieve_sizes(d, cutoff, PSD_SIZES))
             self.initial_potential.append(breakage_potential(d, m, cutoff))
 
     def record(self, sim: Simulation, w: int, values: dict) -> None:
@@ -284,8 +285,10 @@ class _Tables:
         for gen, n in zip(*generation_counts(g.generation[in_world])):
             self.generations.append((w, stress_MPa, int(gen), int(n)))
         if self.voxel_m > 0:
-            net = pore_network(simulation_pore_image(sim, w, self.voxel_m), self.permeability)
-            self.pores.append(pore_row(w, stress_MPa, net))
+            state = (w, int(sim.data.step))
+            if self._network[0] != state:
+                self._network = (state, pore_network(simulation_pore_image(sim, w, self.voxel_m), self.permeability))
+            self.pores.append(pore_row(w, stress_MPa, self._network[1]))
 
 
 def _columns(rows: list[tuple], names, integer) -> dict[str, np.ndarray]:

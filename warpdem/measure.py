@@ -16,6 +16,15 @@ def percent_finer(diameters_m: np.ndarray, masses_kg: np.ndarray, sizes_m: np.nd
     return 100.0 * finer / cum[-1]
 
 
+def sieve_sizes(diameters_m: np.ndarray, cutoff_m: float, count: int) -> np.ndarray:
+    """``count`` sieve sizes (m), log-spaced from the cut-off (no fragment is smaller) to the
+    largest grain; from the smallest grain where none is over the cut-off (then none ever
+    breaks). Clipped to that range: geomspace over one size gives sizes a rounding below it,
+    finer than every grain, so that a sample of one size read 0 % finer at its own size."""
+    low = cutoff_m if cutoff_m < diameters_m.max() else diameters_m.min()
+    return np.clip(np.geomspace(low, diameters_m.max(), count), low, diameters_m.max())
+
+
 def breakage_potential(diameters_m: np.ndarray, masses_kg: np.ndarray, cutoff_m: float) -> float:
     """Hardin's breakage potential: the area between the PSD curve and 100 % finer, on the
     (log10 d, fraction finer) plane, from the cut-off size up. For a PSD made of grains this

@@ -121,6 +121,16 @@ def _permeability(net: dict, image: PoreImage, bottom: np.ndarray, top: np.ndarr
     return rate * WATER_VISCOSITY_PA_S * length / (area * PRESSURE_DROP_PA)
 
 
+def original_median_diameter_m(grains: dict) -> float:
+    """The median equivalent diameter (m) of the grains a run started with, from any of its
+    snapshots' ``grains``: each original's volume is its pieces' (cutting keeps it). So the
+    default voxel is one size whichever snapshots a directory holds (a resumed run's start
+    later; there the unbroken grains alone were fewer and smaller, or none)."""
+    _, original = np.unique(np.stack([grains["world"], grains["original"]], axis=1), axis=0, return_inverse=True)
+    volume = np.bincount(original.ravel(), weights=grains["volume_m3"])
+    return float(np.median(np.cbrt(6.0 * volume / np.pi)))
+
+
 def run_pores(run_dir, voxel_size_m: float | None = None, permeability: bool = True, device: str = "cpu",
               workers: int = 1, update: bool = False) -> dict[str, np.ndarray]:
     """The pore network of every world at every level recorded in a run's snapshots, after the
@@ -141,8 +151,7 @@ def run_pores(run_dir, voxel_size_m: float | None = None, permeability: bool = T
     if voxel_size_m is None:
         from .snapshot import read_snapshot
 
-        grains = read_snapshot(snapshots[0]).grains
-        voxel_size_m = float(np.median(2.0 * grains["equiv_radius_m"][grains["generation"] == 0])) / VOXELS_PER_DIAMETER
+        voxel_size_m = original_median_diameter_m(read_snapshot(snapshots[0]).grains) / VOXELS_PER_DIAMETER
     out = Path(run_dir) / "pores.csv"
     kept = _kept_rows(out, voxel_size_m) if update and out.is_file() else []
     # counted, not a set: levels passed in one check are recorded at one stress, a row each
