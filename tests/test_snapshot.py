@@ -203,6 +203,26 @@ def test_an_interrupted_write_leaves_the_last_good_snapshot(uninterrupted, tmp_p
     assert read_snapshot(target).step == read_snapshot(good).step
 
 
+def test_a_disk_that_refuses_a_snapshot_gives_an_error_naming_it(tmp_path):
+    """A run whose files may not pass 150 kB (RLIMIT_FSIZE, as a full disk refuses a write):
+    'warpdem: error:' naming the snapshot, exit 2, and no partial file left. HDF5 writing the
+    file itself crashed the process (a segmentation fault inside h5py, 400 lines of
+    tracebacks) and left its temporary file."""
+    import resource
+    import subprocess
+    import sys
+
+    def limit():
+        resource.setrlimit(resource.RLIMIT_FSIZE, (150_000, 150_000))
+
+    out = tmp_path / "run"
+    run = subprocess.run([sys.executable, "-m", "warpdem.cli", "run", "examples/tiny_cup.toml", "--out", str(out), "--device", "cpu",
+                          "--quiet", "--set", "run.snapshots=true"], preexec_fn=limit, capture_output=True, text=True, timeout=300)
+    assert run.returncode == 2, run.stderr[-2000:]
+    assert "warpdem: error: [Errno 27] File too large: " in run.stderr and "step_" in run.stderr and "Traceback" not in run.stderr
+    assert not out.exists() or not [p for p in out.rglob("*") if p.is_file()]
+
+
 def test_bad_snapshot_files_are_named(tmp_path):
     with pytest.raises(SnapshotError, match="no such snapshot"):
         read_snapshot(tmp_path / "missing.h5")

@@ -21,10 +21,11 @@ from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COL
 from .scenario import WORLD_SECTIONS
 
 RRD_NAME = "run.rrd"  # a run directory's rerun recording (live_view)
+PARTIAL_SUFFIX = ".partial"  # of the recording while it is written: run.rrd.partial
 # what a run writes into its directory beside the snapshots: write_run's tables and run.json,
-# plots.plot_run's figures, the rerun recording
+# plots.plot_run's figures, the rerun recording (or what an interrupted one left)
 RUN_FILES = ("curves.csv", "psd.csv", "generations.csv", "pores.csv", "run.json", "compaction.png", "psd.png", "generations.png",
-             RRD_NAME)
+             RRD_NAME, RRD_NAME + PARTIAL_SUFFIX)
 
 
 def atomic_write_text(path: Path, text: str) -> None:
@@ -43,15 +44,21 @@ def atomic_output(path):
     block ends it is renamed to ``path`` with the usual permissions, and on any failure it is
     removed, so a reader only ever finds the old file or the whole new one."""
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    os.close(fd)
+    tmp = None
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        os.close(fd)
         yield Path(tmp)
         os.chmod(tmp, _FILE_MODE)  # mkstemp makes it private to its owner
         os.replace(tmp, path)
+    except OSError as exc:
+        # a failed write or the temporary file: named by the file asked for
+        if exc.errno is not None and exc.filename in (None, tmp):
+            raise OSError(exc.errno, exc.strerror, str(path)) from None
+        raise
     finally:
-        if os.path.exists(tmp):
+        if tmp is not None and os.path.exists(tmp):
             os.unlink(tmp)
 
 

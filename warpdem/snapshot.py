@@ -52,7 +52,7 @@ from warpdem.kernels.tables import Material
 from .breakage import BreakageEvent, CutChoice
 from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, Compaction, CompactionResult, WorldProgress, breaker_of
 from .geometry import Packing
-from .results import atomic_output, resolved_scenario, software_versions
+from .results import atomic_write_bytes, resolved_scenario, software_versions
 from .scenario import SCHEMA, WORLD_SECTIONS, Scenario, WorldConfig
 from .scene import grain_table, material_struct, shape_rows, shape_table
 from .shapes import Shape
@@ -105,11 +105,16 @@ def remove_snapshots_after(run_dir, step: int) -> None:
 
 # ---- writing -------------------------------------------------------------------------------
 def write_snapshot(path, compaction: Compaction, device: str) -> Path:
-    """Write the state of a run between checks to ``path`` (HDF5), atomically."""
+    """Write the state of a run between checks to ``path`` (HDF5), atomically. The file is made
+    in memory (HDF5's core driver) and written out by Python: where the disk refuses a write
+    (full, or over a size limit), HDF5 writing to it itself crashed the process inside h5py,
+    with no error to report; now it is an OSError naming the file, the last snapshot kept."""
     path = Path(path)
-    with atomic_output(path) as tmp:
-        with h5py.File(tmp, "w") as f:
-            _write(f, compaction, device)
+    with h5py.File(path.name, "w", driver="core", backing_store=False) as f:
+        _write(f, compaction, device)
+        f.flush()
+        image = f.id.get_file_image()
+    atomic_write_bytes(path, image)
     return path
 
 
