@@ -20,6 +20,19 @@ def make_sim(grains, material=None, gravity=(0.0, 0.0, 0.0), container=OPEN_BOX,
     return Simulation(model, data, dt_safety)
 
 
+def one_grain_and_an_empty_world():
+    """(sim, full, empty): a world with one icosphere 1 mm up in a 1 cm box under gravity, and
+    a world like it built without grains (the API allows it); the icosphere is template 0."""
+    from warpdem.shapes import sphere_shape
+
+    b = SceneBuilder()
+    shape = b.add_shape(sphere_shape(1))
+    box = Container("box", height_m=1e-2, size_x_m=1e-2, size_y_m=1e-2)
+    full, empty = (b.add_world(box, MaterialParams(), 2650.0, (0.0, 0.0, -9.81)) for _ in range(2))
+    b.add_grains(full, shape, 5e-4, [[0.0, 0.0, 1e-3]])
+    return Simulation(*b.finalize("cpu"), 0.2), full, empty
+
+
 # 40 coarse icospheres in a 3 mm cup, deposited under 20 g and loaded fast to 1 MPa: about 20 s on one core.
 TINY_CUP = """
 [run]

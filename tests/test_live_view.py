@@ -162,3 +162,72 @@ def test_on_record_logs_each_new_level_once(sim, tmp_path):
     porosity = sorted(rows_by_entity(tmp_path / RRD_NAME)[f"/series/porosity_percent/{ENTITY}"], key=lambda r: r["record"])
     assert [r["record"] for r in porosity] == [0, 1, 2]
     np.testing.assert_allclose([r["Scalars:scalars"][0] for r in porosity], POROSITY, rtol=1e-12)
+
+
+def test_live_without_a_display_is_refused_before_the_earlier_run_goes(tmp_path, monkeypatch, capsys):
+    """``rerun = "live"`` where there is no display: 'warpdem: error:' saying so, exit 2,
+    before the run replaces what an earlier one left in its directory (it was a RuntimeError
+    traceback, after the earlier run's files had gone)."""
+    from warpdem.cli import main
+
+    monkeypatch.setattr("sys.platform", "linux")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    (tmp_path / "curves.csv").write_text("an earlier run's\n")
+    assert main(["run", "examples/tiny_cup.toml", "--out", str(tmp_path), "--device", "cpu", "--quiet",
+                 "--set", 'run.rerun="live"']) == 2
+    assert "warpdem: error: rerun = 'live' needs a display" in capsys.readouterr().err
+    assert (tmp_path / "curves.csv").read_text() == "an earlier run's\n"
+
+
+def test_a_new_run_removes_what_an_interrupted_one_left(tmp_path):
+    """A killed run's half-written recording and snapshot are removed by the next run into its
+    directory (``warpdem view`` offered the recording as this directory's)."""
+    from warpdem.api import replace_earlier_run
+
+    (tmp_path / "snapshots").mkdir()
+    left = [tmp_path / (RRD_NAME + PARTIAL_SUFFIX), tmp_path / "snapshots" / ".step_0000030700.h5.x1y2z3.tmp"]
+    for path in left:
+        path.write_bytes(b"half")
+    replace_earlier_run(tmp_path, -1)
+    assert not any(path.exists() for path in left)
+
+
+def test_a_world_without_grains_is_logged_with_an_empty_mesh(tmp_path):
+    """A state whose second world has no grains (the API allows it): its level is logged, its
+    grains an empty mesh (grain_mesh failed on concatenating nothing)."""
+    from helpers import one_grain_and_an_empty_world
+
+    two, full, empty = one_grain_and_an_empty_world()
+    two.step(10)
+    two.report()
+    mesh = grain_mesh(packing_of(two, empty))
+    assert mesh.vertices_m.shape == (0, 3) and mesh.triangles.shape == (0, 3)
+    with RerunLog(["full", "empty"], tmp_path / RRD_NAME) as log:
+        for world in (full, empty):
+            log.record(two, world, {**level_values(0, two), "particle_count": 1 - world})
+    rows = rows_by_entity(tmp_path / RRD_NAME)
+    assert rows["/series/particle_count/empty"][0]["Scalars:scalars"] == [0.0] and "/world/empty/grains" in rows
+
+
+def test_a_resumed_runs_levels_keep_their_place_on_the_record_timeline(tmp_path):
+    """Resumed from a snapshot, a run logs its new levels at the record numbers they have in
+    the uninterrupted run's log (they began again at 0)."""
+    import shutil
+
+    import warpdem
+    from warpdem.snapshot import list_snapshots, resume_run
+
+    full = tmp_path / "full"
+    warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", ['run.rerun="file"']), device="cpu", out_dir=full)
+    resumed = tmp_path / "resumed"
+    shutil.copytree(full, resumed)
+    resume_run(list_snapshots(resumed)[1], resumed, device="cpu")
+
+    def records(run):
+        rows = next(rows for path, rows in rows_by_entity(run / RRD_NAME).items() if path.startswith("/series/porosity_percent/"))
+        return {round(row["Scalars:scalars"][0], 9): row["record"] for row in rows if row.get("record") is not None}
+
+    before, after = records(full), records(resumed)
+    assert len(after) >= 2 and all(before[porosity] == record for porosity, record in after.items())
+    assert min(after.values()) == 2

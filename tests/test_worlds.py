@@ -140,23 +140,15 @@ def test_a_world_without_grains_stands_until_it_has_some():
     """A world built empty gets time step 0 (an infinite one made its platen NaN for good): its
     clock and platen stand, a stress servo on it is refused by name, and once grains are added
     it steps like any world."""
-    from warpdem.scene import SceneBuilder
-    from warpdem.shapes import sphere_shape
-    from warpdem.simulation import Simulation
-    from warpdem.types import Container, MaterialParams
+    from helpers import one_grain_and_an_empty_world
 
-    b = SceneBuilder()
-    shape = b.add_shape(sphere_shape(1))
-    box = Container("box", height_m=1e-2, size_x_m=1e-2, size_y_m=1e-2)
-    full, empty = (b.add_world(box, MaterialParams(), 2650.0, (0.0, 0.0, -9.81)) for _ in range(2))
-    b.add_grains(full, shape, 5e-4, [[0.0, 0.0, 1e-3]])
-    sim = Simulation(*b.finalize("cpu"), 0.2)
+    sim, full, empty = one_grain_and_an_empty_world()
     assert sim.dt[full] > 0.0 and sim.dt[empty] == 0.0
     with pytest.raises(ValueError, match="world 1 has no grains"):
         sim.set_servo(empty, 1e5)
     sim.step(10)
     assert np.all(np.isfinite(sim.platen_height())) and sim.data.time.numpy()[empty] == 0.0
-    sim.add_grains(empty, shape, 5e-4, [[0.0, 0.0, 1e-3]], [[0.0, 0.0, 0.0, 1.0]])
+    sim.add_grains(empty, 0, 5e-4, [[0.0, 0.0, 1e-3]], [[0.0, 0.0, 0.0, 1.0]])  # the one template
     sim.step(10)
     assert sim.dt[empty] == sim.dt[full] and sim.data.time.numpy()[empty] == pytest.approx(10 * sim.dt[empty], rel=1e-12)
     assert np.all(np.isfinite(sim.platen_height())) and np.all(np.isfinite(sim.positions()))

@@ -88,6 +88,10 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
     run = compaction.scenario.run
     made = out_dir is not None and not Path(out_dir).exists()
     if out_dir is not None:
+        if run.rerun == "live":
+            from .live_view import check_display
+
+            check_display()
         replace_earlier_run(out_dir, kept_snapshots_step(out_dir, resumed_from, compaction.sim.data.step))
     snapshots = SnapshotWriter(out_dir, str(wp.get_device(device))) if out_dir is not None and run.snapshots else None
     rerun_log = None
@@ -96,7 +100,7 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
 
         rerun_log = open_run_log(run.rerun, out_dir, [w.name for w in compaction.scenario.worlds], run.name)
     if rerun_log is not None:
-        rerun_log.rows_logged = len(compaction.tables.curves)  # a resumed run logs only its new levels
+        rerun_log.start_after(compaction.tables.curves)  # a resumed run logs only its new levels
     try:
         return compaction.run(_chain(progress, rerun_log and rerun_log.check), started_at,
                               _chain(snapshots, rerun_log and rerun_log.on_record))
@@ -130,9 +134,9 @@ def kept_snapshots_step(out_dir, snapshot, step: int) -> int:
 def replace_earlier_run(out_dir, step: int) -> None:
     """Make ``out_dir`` for a run, failing before any stepping where it cannot be written, and
     remove what an earlier run left there: its tables, run.json, figures and rerun recording,
-    the batch directories of a sweep (``run_on_workers``), and its snapshots after ``step``
-    (``kept_snapshots_step``: all of them for a new run; for a resume from one of them, the
-    timeline it replaces). So the directory never mixes two runs,
+    the batch directories of a sweep (``run_on_workers``), a killed run's temporary files, and
+    its snapshots after ``step`` (``kept_snapshots_step``: all of them for a new run; for a
+    resume from one of them, the timeline it replaces). So the directory never mixes two runs,
     also where this one fails: then it holds this run's snapshots alone."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -144,6 +148,8 @@ def replace_earlier_run(out_dir, step: int) -> None:
         if batch.is_dir() and batch.name.removeprefix("batch_").isdigit():
             shutil.rmtree(batch)
     remove_snapshots_after(out_dir, step)
+    for partial in (out_dir / "snapshots").glob(".step_*.tmp"):  # a killed run's half-written one
+        partial.unlink()
 
 
 def _chain(*hooks):

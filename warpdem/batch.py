@@ -12,6 +12,7 @@ import dataclasses
 import platform
 import time
 from pathlib import Path
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -82,6 +83,8 @@ def run_spread(scenario: Scenario, client, worlds=None, device: str = "cpu", bat
     # runs until its slowest world is done, so spreading each family evens out the states.
     groups = [list(range(len(worlds)))[k::batches] for k in range(batches)]
     dirs = [None if out_dir is None else Path(out_dir) / f"batch_{k}" for k in range(batches)]
+    if scenario.run.rerun == "live":  # a viewer per worker, on the workers' hosts: each batch records to its file
+        scenario = dataclasses.replace(scenario, run=SimpleNamespace(**{**vars(scenario.run), "rerun": "file"}))
     futures = client.map(run_batch, [scenario] * batches, [[worlds[i] for i in g] for g in groups],
                          [device] * batches, [deposits] * batches, dirs, pure=False)
     parts = client.gather(futures)

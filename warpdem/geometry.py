@@ -91,6 +91,8 @@ class GrainMesh:
 def grain_mesh(packing: Packing) -> GrainMesh:
     """The grains of ``packing`` as one mesh, built by numpy gathers from the templates in use
     instead of a trimesh object per grain (5x faster for 1e4 fragments of distinct shapes)."""
+    if len(packing) == 0:  # a world without grains: an empty mesh (there is nothing to concatenate)
+        return GrainMesh(np.zeros((0, 3)), np.zeros((0, 3), dtype=np.int64), np.zeros(0, dtype=np.int64))
     used, template = np.unique(packing.shape_index, return_inverse=True)
     shapes = [packing.shapes[int(s)] for s in used]
     template_vertex_counts = np.array([len(s.vertices) for s in shapes], dtype=np.int64)

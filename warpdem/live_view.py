@@ -40,10 +40,9 @@ import rerun.blueprint as rrb
 from .compaction import CURVE_COLUMNS, DEPOSIT, LOAD
 from .export import GENERATION_PALETTE
 from .geometry import Packing, grain_mesh, packing_of
-from .results import RRD_NAME
+from .results import PARTIAL_SUFFIX, RRD_NAME
 from .types import Container
 
-PARTIAL_SUFFIX = ".partial"
 RERUN_MODES = ("off", "file", "live")
 
 # Breakage generation -> RGB, the palette of the exported meshes and slices, so that pictures
@@ -120,7 +119,7 @@ class RerunLog:
         self.rec = rr.RecordingStream("warpdem", recording_id=uuid.uuid4(), batcher_config=rr.ChunkBatcherConfig(flush_tick=1.0))
         sinks = []
         if spawn:
-            _check_display()
+            check_display()
             port = _free_port()
             rr.spawn(port=port, connect=False)
             sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
@@ -150,10 +149,18 @@ class RerunLog:
             if quantity in values:
                 self.rec.log(self._series_path(quantity, world), rr.Scalars(float(values[quantity])))
 
+    def start_after(self, rows: list[tuple]) -> None:
+        """A resumed run's log: the ``compaction.tables.curves`` rows it starts with are not
+        logged again (their grains are gone), and its levels go on each world's ``record``
+        timeline after them, as in the uninterrupted run's log."""
+        worlds = np.array([int(row[CURVE_COLUMNS.index("world")]) for row in rows], dtype=np.int64)
+        self._records = np.bincount(worlds, minlength=len(self.world_names)).tolist()
+        self.rows_logged = len(rows)
+
     def on_record(self, compaction) -> None:
         """The ``on_record(compaction)`` hook of ``run_compaction``: ``record`` every level
-        recorded since the last call (``compaction.tables.curves`` rows past ``rows_logged``).
-        A resumed run sets ``rows_logged`` to the rows it starts with, whose grains are gone."""
+        recorded since the last call (``compaction.tables.curves`` rows past ``rows_logged``;
+        a resumed run's start: ``start_after``)."""
         rows = compaction.tables.curves
         for row in rows[self.rows_logged :]:
             values = dict(zip(CURVE_COLUMNS, row))
@@ -299,10 +306,15 @@ def view_run(run_dir, web: bool = False) -> int:
     return subprocess.run(command).returncode
 
 
-def _check_display() -> None:
-    """A live viewer needs a display; say so before spawning one that would exit at once."""
+class LiveViewError(ValueError):
+    pass
+
+
+def check_display() -> None:
+    """A live viewer needs a display; say so (LiveViewError) before spawning one that would
+    exit at once, and before a run into a directory removes the earlier run there."""
     if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        raise RuntimeError("rerun = 'live' needs a display (DISPLAY / WAYLAND_DISPLAY is not set): record with"
+        raise LiveViewError("rerun = 'live' needs a display (DISPLAY / WAYLAND_DISPLAY is not set): record with"
                            " rerun = 'file' and open DIR/run.rrd with 'warpdem view DIR' where there is one")
 
 
