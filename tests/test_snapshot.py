@@ -160,6 +160,19 @@ def test_resume_with_cuts_pending_continues_the_same_way(tmp_path):
     assert resumed.info["breakage_events"] == result.info["breakage_events"] > 0
 
 
+def test_resume_of_irregular_breaking_grains_continues_the_same_way(tmp_path):
+    """Irregular grains breaking: resumed from a snapshot (whose Simulation is built on
+    placeholder icospheres, then given the file's shapes and grains), the run goes on bitwise
+    as the uninterrupted one."""
+    scenario = load_scenario("examples/tiny_cup.toml", [*BREAKING, 'grains.shape="irregular"', "loading.target_stress_MPa=1.0"])
+    result = warpdem.run_scenario(scenario, device="cpu", out_dir=tmp_path / "run")
+    snaps = list_snapshots(tmp_path / "run")
+    assert len(snaps) >= 2 and result.info["breakage_events"]
+    resumed = resume_run(snaps[0], tmp_path / "resumed", device="cpu")
+    assert (tmp_path / "resumed" / "curves.csv").read_text() == (tmp_path / "run" / "curves.csv").read_text()
+    np.testing.assert_array_equal(resumed.simulation.positions(), result.simulation.positions())
+
+
 def test_resume_with_partial_density_scaling_continues_the_same_way(tmp_path):
     """With partial density scaling (to 2.5e-7 s; the unbroken cup's step is 5.8e-7) the
     fragments' mass and moment scales are part of the state: a run resumed from a snapshot
@@ -269,6 +282,7 @@ def test_a_damaged_snapshot_is_named_when_read_or_resumed(uninterrupted, tmp_pat
     (["slice", "SRC", "a.png", "--pixel-mm", "nan"], "--pixel-mm: must be a finite number > 0, got nan"),
     (["slice", "SRC", "a.png", "--extent-mm", "1", "0", "0", "1"], "--extent-mm 1 0 0 1: needs UMAX > UMIN"),
     (["pores", "SRC", "--workers", "0"], "--workers: must be >= 1, got 0"),
+    (["pores", "SRC", "--device", "gpu"], "device must be 'cpu', 'cuda', 'cuda:N' or 'auto', not 'gpu'"),
     (["resume", "SRC", "--out", "OUT", "--max-wall-time-s", "-5"], "--max-wall-time-s: must be >= 0"),
 ])
 def test_bad_options_are_named_before_any_file_is_read(argv, message, tmp_path, capsys):

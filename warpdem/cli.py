@@ -467,6 +467,10 @@ def main(argv=None) -> int:
     from .scenario import ScenarioError
 
     try:
+        if getattr(args, "device", None) is not None:  # a CUDA device asked for where there is none: said so, not Warp's traceback
+            from .api import resolve_device
+
+            args.device = resolve_device(args.device)
         return args.func(args)
     # OSError: an unreadable input or an output that cannot be written (its message names the path)
     except (ScenarioError, CompactionError, MeasurementError, CompareError, ValueError, OSError) as exc:
