@@ -219,9 +219,13 @@ def test_mesh_scenario_takes_files_relative_to_it(tmp_path):
     assert len(np.unique(sim.model.grain_rows.shape)) == 2
     # a snapshot of it builds the same grains again (resume, load_compaction)
     path = write_snapshot(tmp_path / "start.h5", Compaction(sim, scenario), "cpu")
+    # ... also where its mesh files are not (a run directory copied to another machine)
+    (tmp_path / "grains").rename(tmp_path / "elsewhere")
     loaded = load_compaction(path, device="cpu").sim
+    (tmp_path / "elsewhere").rename(tmp_path / "grains")
     np.testing.assert_array_equal(loaded.positions(), sim.positions())
     np.testing.assert_array_equal(loaded.model.grain_rows.shape, sim.model.grain_rows.shape)
+    assert [len(s.vertices) for s in loaded.model.shapes] == [len(s.vertices) for s in sim.model.shapes]
     # a holed mesh: the scenario error names the scenario, the field and the mesh file
     ico = trimesh.creation.icosphere(1)
     trimesh.Trimesh(ico.vertices, ico.faces[1:]).export(tmp_path / "grains" / "c.stl")

@@ -75,16 +75,19 @@ def template_key(world: WorldConfig) -> tuple:
     return (g.shape, g.edge_points) + tuple(getattr(g, f) for f in fields)
 
 
-def build_simulation(scenario: Scenario, device: str | None = None) -> Simulation:
-    """Every world of the scenario as grains on a loose lattice in its container, at rest."""
+def build_simulation(scenario: Scenario, device: str | None = None, placeholder_shapes: bool = False) -> Simulation:
+    """Every world of the scenario as grains on a loose lattice in its container, at rest.
+    ``placeholder_shapes``: icospheres for every template, for a Simulation whose shapes and
+    grains a snapshot then replaces (no template built, no grain mesh file read: a copied run
+    directory resumes where the mesh files are not)."""
     builder = SceneBuilder()
     templates: dict[tuple, list[int]] = {}
     for world in scenario.worlds:
         g = world.grains
-        key = template_key(world)
+        key = ("placeholder",) if placeholder_shapes else template_key(world)
         if key not in templates:
             try:
-                shapes = grain_templates(world)
+                shapes = [sphere_shape(0)] if placeholder_shapes else grain_templates(world)
             except ValueError as exc:  # e.g. a grain mesh file that cannot be used; the message names it
                 field = "mesh_files" if g.shape == "mesh" else "shape"
                 raise ScenarioError(f"{scenario.path}: world {world.name!r}: [grains] {field}: {exc}") from None

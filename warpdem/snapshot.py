@@ -435,7 +435,7 @@ def load_compaction(path, device: str | None = None, snapshot: Snapshot | None =
 
     path = Path(path)
     snap = read_snapshot(path) if snapshot is None else snapshot
-    sim = build_simulation(snap.scenario, _device_for(snap, device))
+    sim = build_simulation(snap.scenario, _device_for(snap, device), placeholder_shapes=True)  # the file's shapes replace them
     with _open(path) as f, _complete(path):
         return _restore(f, sim, snap)
 
