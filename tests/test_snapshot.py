@@ -296,6 +296,20 @@ def test_bad_options_are_named_before_any_file_is_read(argv, message, tmp_path, 
     assert not (tmp_path / "out").exists()
 
 
+@pytest.mark.parametrize("argv", [["pores", "DIR"], ["export", "DIR", "out.ply"], ["slice", "DIR", "out.png"], ["view", "DIR"]])
+def test_commands_on_a_sweeps_directory_point_at_its_batches(argv, tmp_path, capsys):
+    """A sweep's directory (run --workers) keeps its snapshots and recording in its batches'
+    directories: the commands that read them say so, naming batch_0 and batch_10 in order
+    (they advised running with snapshots, which the sweep had)."""
+    from warpdem.cli import main
+
+    for name in ("batch_10", "batch_0", "batch_notes"):
+        (tmp_path / name).mkdir()
+    assert main([str(tmp_path) if a == "DIR" else str(tmp_path / a) if "." in a else a for a in argv]) == 2
+    assert "It is a sweep's directory (run --workers): each batch's snapshots and recording are in its own, batch_0, batch_10;" \
+        in capsys.readouterr().err
+
+
 def test_commands_read_a_run_directorys_snapshots(uninterrupted, tmp_path, capsys):
     """export, slice and pores take a run directory (its last snapshot, or all of them)."""
     import trimesh

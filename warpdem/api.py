@@ -10,7 +10,7 @@ from pathlib import Path
 import warp as wp
 
 from .compaction import Compaction, CompactionResult, Deposit, DepositCache, deposition_groups, run_compaction
-from .results import RUN_FILES, write_run
+from .results import RUN_FILES, batch_dirs, write_run
 from .sample import build_simulation
 from .scenario import Scenario, load_scenario
 from .snapshot import SnapshotWriter, remove_snapshots_after
@@ -144,9 +144,8 @@ def replace_earlier_run(out_dir, step: int) -> None:
         pass
     for name in RUN_FILES:
         (out_dir / name).unlink(missing_ok=True)
-    for batch in out_dir.glob("batch_*"):
-        if batch.is_dir() and batch.name.removeprefix("batch_").isdigit():
-            shutil.rmtree(batch)
+    for batch in batch_dirs(out_dir):
+        shutil.rmtree(batch)
     remove_snapshots_after(out_dir, step)
     for partial in (out_dir / "snapshots").glob(".step_*.tmp"):  # a killed run's half-written one
         partial.unlink()

@@ -157,13 +157,15 @@ def _packing(source: str, world: str):
     """The packing of one world of a snapshot file, or of a run directory's last snapshot."""
     from pathlib import Path
 
+    from .results import sweep_note
     from .snapshot import SnapshotError, list_snapshots, read_snapshot
 
     path = Path(source)
     if path.is_dir():
         snapshots = list_snapshots(path)
         if not snapshots:
-            raise SnapshotError(f"{path}: no snapshots in this directory (a run writes them with [run] snapshots = true)")
+            raise SnapshotError(f"{path}: no snapshots in this directory (a run writes them with [run] snapshots = true)."
+                                f"{sweep_note(path)}")
         path = snapshots[-1]
     snap = read_snapshot(path)
     return snap.packing(int(world) if world.isdigit() else world)

@@ -40,7 +40,7 @@ import rerun.blueprint as rrb
 from .compaction import CURVE_COLUMNS, DEPOSIT, LOAD
 from .export import GENERATION_PALETTE
 from .geometry import Packing, grain_mesh, packing_of
-from .results import PARTIAL_SUFFIX, RRD_NAME
+from .results import PARTIAL_SUFFIX, RRD_NAME, sweep_note
 from .types import Container
 
 RERUN_MODES = ("off", "file", "live")
@@ -301,7 +301,8 @@ def view_run(run_dir, web: bool = False) -> int:
                  if partial.is_file() else "")
         raise FileNotFoundError(
             f"{path}: no rerun recording in {run_dir}.{found} Record one by running the scenario with"
-            f" [run] rerun = \"file\" (or \"live\"), e.g. warpdem run SCENARIO --out {run_dir} --set 'run.rerun=\"file\"'.")
+            f" [run] rerun = \"file\" (or \"live\"), e.g. warpdem run SCENARIO --out {run_dir} --set 'run.rerun=\"file\"'."
+            f"{sweep_note(run_dir)}")
     command = [sys.executable, "-m", "rerun", str(path)] + (["--web-viewer"] if web else [])
     return subprocess.run(command).returncode
 

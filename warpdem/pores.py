@@ -142,12 +142,12 @@ def run_pores(run_dir, voxel_size_m: float | None = None, permeability: bool = T
     columns (``compaction.PORE_COLUMNS``)."""
     # imported here: compaction, which snapshot needs, itself uses this module
     from .compaction import PORE_COLUMNS
-    from .results import atomic_write_text, table_csv
+    from .results import atomic_write_text, sweep_note, table_csv
     from .snapshot import SnapshotError, list_snapshots
 
     snapshots = list_snapshots(run_dir)
     if not snapshots:
-        raise SnapshotError(f"{run_dir}: no snapshots (run with [run] snapshots = true and an output directory)")
+        raise SnapshotError(f"{run_dir}: no snapshots (run with [run] snapshots = true and an output directory).{sweep_note(run_dir)}")
     if voxel_size_m is None:
         from .snapshot import read_snapshot
 

@@ -28,6 +28,22 @@ RUN_FILES = ("curves.csv", "psd.csv", "generations.csv", "pores.csv", "run.json"
              RRD_NAME, RRD_NAME + PARTIAL_SUFFIX)
 
 
+def batch_dirs(run_dir) -> list[Path]:
+    """The batch directories of a sweep's run directory (``run --workers``: ``DIR/batch_K``, each
+    a batch's own run directory, snapshots and recording included), in order."""
+    found = [p for p in Path(run_dir).glob("batch_*") if p.is_dir() and p.name.removeprefix("batch_").isdigit()]
+    return sorted(found, key=lambda p: int(p.name.removeprefix("batch_")))
+
+
+def sweep_note(run_dir) -> str:
+    """For a message about what a directory lacks: where a sweep keeps it, if it is one."""
+    batches = batch_dirs(run_dir)
+    if not batches:
+        return ""
+    return (f" It is a sweep's directory (run --workers): each batch's snapshots and recording are in its own,"
+            f" {', '.join(p.name for p in batches)}; give the command one of those.")
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
