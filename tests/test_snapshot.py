@@ -79,7 +79,9 @@ def test_resume_from_any_snapshot_continues_the_same_way(uninterrupted, tmp_path
     np.testing.assert_array_equal(resumed.simulation.model.grain_rows.uid, result.simulation.model.grain_rows.uid)
     assert resumed.info["breakage_events"] == result.info["breakage_events"]
     assert (tmp_path / "resumed" / "curves.csv").read_text() == (out / "curves.csv").read_text()
-    assert [p.name for p in list_snapshots(tmp_path / "resumed")] == [p.name for p in snaps[1:]]
+    # the snapshots up to the one resumed come along: the directory holds the whole run
+    assert [p.name for p in list_snapshots(tmp_path / "resumed")] == [p.name for p in snaps]
+    assert (tmp_path / "resumed" / "snapshots" / snaps[0].name).read_bytes() == snaps[0].read_bytes()
 
 
 def test_a_resume_into_its_own_directory_leaves_nothing_of_the_timeline_it_replaces(uninterrupted, tmp_path):
@@ -100,17 +102,19 @@ def test_a_resume_into_its_own_directory_leaves_nothing_of_the_timeline_it_repla
 
 
 def test_a_resume_into_another_runs_directory_keeps_none_of_its_snapshots(uninterrupted, tmp_path):
-    """Resumed into a directory of another run (here a copy, whose snapshots have the same
-    steps), none of that run's snapshots stay, even before the resumed step: the directory is
-    one run's. A directory above the snapshot's own (a sweep's, its batch directories holding
-    the snapshot) is refused, and nothing there is removed."""
+    """Resumed into a directory of another run, none of that run's snapshots stay, even before
+    the resumed step: the directory is one run's, the resumed run's snapshots up to its start
+    brought along. A directory above the snapshot's own (a sweep's, its batch directories
+    holding the snapshot) is refused, and nothing there is removed."""
     import shutil
 
     other = tmp_path / "other"
     shutil.copytree(uninterrupted[0], other)
+    (other / "snapshots" / "step_0000000001.h5").write_bytes(b"another run's")
     first = list_snapshots(uninterrupted[0])[0]
     resume_run(first, other, device="cpu", max_wall_time_s=1e-9)
-    assert list_snapshots(other) == []
+    assert [p.name for p in list_snapshots(other)] == [first.name]
+    assert (other / "snapshots" / first.name).read_bytes() == first.read_bytes()
 
     sweep = tmp_path / "sweep"
     shutil.copytree(uninterrupted[0], sweep / "batch_0")

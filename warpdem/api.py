@@ -13,7 +13,7 @@ from .compaction import Compaction, CompactionResult, Deposit, DepositCache, dep
 from .results import RUN_FILES, batch_dirs, write_run
 from .sample import build_simulation
 from .scenario import Scenario, load_scenario
-from .snapshot import SnapshotWriter, remove_snapshots_after
+from .snapshot import SNAPSHOT_DIR, SnapshotWriter, list_snapshots, remove_snapshots_after
 
 
 def default_device() -> str:
@@ -93,6 +93,8 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
 
             check_display()
         replace_earlier_run(out_dir, kept_snapshots_step(out_dir, resumed_from, compaction.sim.data.step))
+        if resumed_from is not None:
+            bring_earlier_snapshots(resumed_from, out_dir)
     snapshots = SnapshotWriter(out_dir, str(wp.get_device(device))) if out_dir is not None and run.snapshots else None
     rerun_log = None
     if run.rerun != "off" and out_dir is not None:
@@ -122,13 +124,28 @@ def kept_snapshots_step(out_dir, snapshot, step: int) -> int:
     if snapshot is None:
         return -1
     out_dir, snapshot = Path(out_dir).resolve(), Path(snapshot).resolve()
-    own = snapshot.parent.parent if snapshot.parent.name == "snapshots" else None
+    own = snapshot.parent.parent if snapshot.parent.name == SNAPSHOT_DIR else None
     if own == out_dir:
         return step
     if out_dir in snapshot.parents:
         raise ValueError(f"--out {out_dir}: it holds the snapshot resumed ({snapshot}), which a run there would remove; "
                          f"resume into {own or 'another directory'}")
     return -1
+
+
+def bring_earlier_snapshots(snapshot, out_dir) -> None:
+    """A resume into another directory than its snapshot's: the snapshots of that run up to
+    the one resumed are copied along, so that the directory holds the whole run (``pores``
+    then has a snapshot for every level of its curves.csv, and ``report`` pairs them)."""
+    snapshot = Path(snapshot).resolve()
+    if snapshot.parent.name != SNAPSHOT_DIR or snapshot.parent.parent == Path(out_dir).resolve():
+        return
+    step = int(snapshot.stem.removeprefix("step_"))
+    target = Path(out_dir) / SNAPSHOT_DIR
+    target.mkdir(exist_ok=True)
+    for path in list_snapshots(snapshot.parent.parent):
+        if int(path.stem.removeprefix("step_")) <= step:
+            shutil.copy2(path, target / path.name)
 
 
 def replace_earlier_run(out_dir, step: int) -> None:
@@ -147,7 +164,7 @@ def replace_earlier_run(out_dir, step: int) -> None:
     for batch in batch_dirs(out_dir):
         shutil.rmtree(batch)
     remove_snapshots_after(out_dir, step)
-    for partial in (out_dir / "snapshots").glob(".step_*.tmp"):  # a killed run's half-written one
+    for partial in (out_dir / SNAPSHOT_DIR).glob(".step_*.tmp"):  # a killed run's half-written one
         partial.unlink()
 
 
