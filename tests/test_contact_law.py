@@ -236,3 +236,25 @@ def test_servo_platen_holds_its_stress_on_a_damped_grain(damping_ratio):
         speeds.append(sim.model.wall_table.velocity.numpy()[0, PLATEN_WALL, 2])
     assert held == pytest.approx(target_Pa, rel=1e-3)
     assert np.abs(speeds).max() < 1e-3 * 0.05  # at rest, not bouncing between +-max_speed
+
+
+@pytest.mark.parametrize("face_points", [False, True])
+def test_equal_boxes_face_to_face_collide_with_face_points(face_points):
+    """Two equal 1 mm cubes face on, exactly aligned, at 0.1 m/s each, frictionless and
+    undamped: every vertex of each lies on the other's surface, so with vertices alone no
+    point enters and they pass through each other; with a point at each face's centre they
+    bounce back elastically (speeds reversed to 1 %)."""
+    from warpdem.shapes import with_face_points
+
+    cube = box_shape([1, 1, 1])
+    cube = with_face_points(cube) if face_points else cube
+    assert len(cube.points) == 8 + 6 * face_points
+    sim = make_sim([(cube, MM, (-0.5 * MM - 1e-8, 0, 0.5), None, (0.1, 0, 0), (0, 0, 0)),
+                    (cube, MM, (0.5 * MM + 1e-8, 0, 0.5), None, (-0.1, 0, 0), (0, 0, 0))],
+                   MaterialParams(pp_friction=0.0, damping_ratio=0.0), dt_safety=0.05)
+    sim.step(4000)
+    vx = sim.velocities()[:, 0]
+    if face_points:
+        np.testing.assert_allclose(vx, [-0.1, 0.1], rtol=0.01)
+    else:
+        np.testing.assert_array_equal(vx, [0.1, -0.1])  # the known limit: through each other

@@ -277,3 +277,19 @@ def test_cuts_of_irregular_grains_conserve_volume(rng):
         for p in pieces:
             mesh = trimesh.Trimesh(p.vertices, p.faces, process=False)
             assert mesh.is_watertight and mesh.is_convex and mesh.volume > 0
+
+
+def test_face_points_put_a_point_at_every_face_centre():
+    """``[grains] face_points``: each template gets a point at the centre of each face plane,
+    on that plane and inside every other (an icosphere's 80 triangles, a box's 6 faces)."""
+    from warpdem.sample import grain_templates
+    from warpdem.shapes import box_shape, with_face_points
+
+    scenario = load_scenario("examples/tiny_cup.toml", ["grains.face_points=true", "grains.sphere_subdivisions=1"])
+    (shape,) = grain_templates(scenario.worlds[0])
+    assert len(shape.points) == 42 + 80
+    extra = shape.points[42:]
+    distance = extra @ shape.plane_normals.T - shape.plane_offsets
+    assert np.abs(distance.max(axis=1)).max() <= 1e-12 and (np.abs(distance) <= 1e-12).sum(axis=1).tolist() == [1] * 80
+    box = with_face_points(box_shape([1, 2, 3]))
+    np.testing.assert_allclose(np.sort(np.abs(box.points[8:]).sum(axis=1)), [0.5, 0.5, 1.0, 1.0, 1.5, 1.5], atol=1e-12)

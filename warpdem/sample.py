@@ -7,7 +7,7 @@ from .breakage import BreakageParams
 from .packing import draw_diameters, lattice_positions, random_orientations
 from .scenario import Scenario, ScenarioError, WorldConfig
 from .scene import SceneBuilder
-from .shapes import Shape, load_grain_mesh, sand_grain_shapes, sphere_shape
+from .shapes import Shape, load_grain_mesh, sand_grain_shapes, sphere_shape, with_face_points
 from .simulation import Simulation
 from .types import Container, MaterialParams
 
@@ -58,10 +58,13 @@ def grain_templates(world: WorldConfig) -> list[Shape]:
     """Shapes of unit equivalent diameter the world's grains take (each grain one, at random)."""
     g = world.grains
     if g.shape == "irregular":
-        return sand_grain_shapes(g.shape_variants, np.random.default_rng(g.shape_seed), g.elongation, g.flatness, g.angularity, g.edge_points)
-    if g.shape == "mesh":
-        return [load_grain_mesh(path, g.edge_points) for path in g.mesh_files]
-    return [sphere_shape(g.sphere_subdivisions, g.edge_points)]
+        shapes = sand_grain_shapes(g.shape_variants, np.random.default_rng(g.shape_seed), g.elongation, g.flatness, g.angularity,
+                                   g.edge_points)
+    elif g.shape == "mesh":
+        shapes = [load_grain_mesh(path, g.edge_points) for path in g.mesh_files]
+    else:
+        shapes = [sphere_shape(g.sphere_subdivisions, g.edge_points)]
+    return [with_face_points(s) for s in shapes] if g.face_points else shapes
 
 
 def template_key(world: WorldConfig) -> tuple:
@@ -72,7 +75,7 @@ def template_key(world: WorldConfig) -> tuple:
         "irregular": ("elongation", "flatness", "angularity", "shape_variants", "shape_seed"),
         "mesh": ("mesh_files",),
     }[g.shape]
-    return (g.shape, g.edge_points) + tuple(getattr(g, f) for f in fields)
+    return (g.shape, g.edge_points, g.face_points) + tuple(getattr(g, f) for f in fields)
 
 
 def build_simulation(scenario: Scenario, device: str | None = None, placeholder_shapes: bool = False) -> Simulation:

@@ -100,6 +100,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
                 "random; closed meshes only, used as their convex hulls",
         ),
         "edge_points": Field(int, 0, low=0, high=4, doc="extra contact points per edge"),
+        "face_points": Field(bool, False, doc="a contact point at the centre of every face: equal flat faces flush with "
+                                               "each other (boxes side by side) otherwise pass through each other"),
         "density_kg_m3": Field(float, 2650.0, positive=True),
         "lattice_gap": Field(float, 0.15, low=0.0, high=2.0, doc="initial gap between grains, fraction of their size"),
     },

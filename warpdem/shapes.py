@@ -11,6 +11,7 @@ grains (``load_grain_mesh``).
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from functools import cache, cached_property
 from pathlib import Path
@@ -176,6 +177,17 @@ def convex_shape(points: np.ndarray, edge_points: int = 0) -> Shape:
     sample points, so that edge-edge contacts are caught sooner.
     """
     return principal_shape(points, edge_points)[0]
+
+
+def with_face_points(shape: Shape) -> Shape:
+    """``shape`` with a contact sample point at the centre (the vertices' mean) of each of its
+    face planes. Two equal faces flush with each other (equal boxes side by side at one height)
+    have every vertex on the other's surface, never inside it: with vertices alone they pass
+    through each other; a face's centre enters the other grain as soon as they overlap."""
+    size = np.abs(shape.vertices).max()
+    on_plane = np.abs(shape.vertices @ shape.plane_normals.T - shape.plane_offsets) <= COPLANAR_OFFSET * size  # (V, P)
+    centres = (on_plane.T @ shape.vertices) / np.maximum(on_plane.sum(axis=0), 1)[:, None]
+    return dataclasses.replace(shape, points=np.vstack([shape.points, centres[on_plane.any(axis=0)]]))
 
 
 def principal_shape(points: np.ndarray, edge_points: int = 0, faces: np.ndarray | None = None) -> tuple[Shape, np.ndarray, np.ndarray]:
