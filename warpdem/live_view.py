@@ -308,7 +308,7 @@ def view_run(run_dir, web: bool = False) -> int:
 
 
 class LiveViewError(ValueError):
-    pass
+    """The live viewer cannot run here; the message says why and what to do instead."""
 
 
 def check_display() -> None:
