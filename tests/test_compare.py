@@ -97,6 +97,10 @@ def test_points_outside_the_recorded_stresses_are_listed_not_compared():
         ("porosity,5,,130,0.5,lab\n", "2: value: porosity is a percentage"),
         ("porosity,5,,0.41,0.005,lab\nporosity,10,,0.38,0.005,lab\n", "2: value: porosity is in %, and every porosity row is at most 1"),
         ("psd_percent_finer,5,0.2,30,1,lab\npsd_percent_finer,5,0.4,20,1,lab\n", "3: value: psd_percent_finer must not fall with diameter"),
+        # a decimal comma: a field too many, read before as value 35 with sigma 2
+        ("porosity,1,,35,2,0.3,lab\n", "2: 7 fields, the header has 6"),
+        # a blank line counts: the bad row is the file's fourth line
+        ("porosity,5,,30,0.5,lab\n\nporosity,6,,30,-1,lab\n", "4: sigma: must be > 0"),
     ],
 )
 def test_bad_measurement_files_name_the_line(tmp_path, body, words):
@@ -220,3 +224,28 @@ def test_cli_names_the_option_and_the_path_it_cannot_write(tmp_path, capsys):
     (tmp_path / "afile").write_text("")
     assert main(["compare", run, str(tmp_path / "lab.csv"), "--out", str(tmp_path / "afile" / "out")]) == 2
     assert f"Not a directory: '{tmp_path / 'afile' / 'out'}'" in capsys.readouterr().err
+
+
+def test_a_written_data_set_reads_back_with_a_comma_in_its_source():
+    """``synthetic.measurements_csv`` quotes a source holding commas (make_measurements.py
+    names its --set overrides so): read back, every row and its source are what was written
+    (the unquoted source was cut at its first comma, now a field too many)."""
+    from warpdem.measurements import Measurements
+    from warpdem.synthetic import measurements_csv
+
+    source = "model with contact.wall_friction=0.4, breakage.enabled=true"
+    m = Measurements("<written>", np.array(["porosity", "psd_percent_finer"]), np.array([5.0, 10.0]), np.array([np.nan, 0.3]),
+                     np.array([40.0, 55.5]), np.array([0.3, 1.0]), np.array([source] * 2), np.array([2, 3]))
+    back = parse_measurements(measurements_csv(m), "written.csv")
+    assert list(back.source) == [source] * 2 and list(back.observable) == list(m.observable)
+    np.testing.assert_array_equal(back.value, m.value)
+    np.testing.assert_array_equal(back.diameter_mm, m.diameter_mm)
+
+
+def test_stresses_below_the_first_range_edge_get_a_range_of_their_own():
+    """``--ranges 5,8,30``: 0.1 and 2.5 MPa fall in 0-5 MPa, 7.5 in 5-8 (all three were
+    labelled 5-8 MPa); 40 MPa in the last, open range."""
+    from warpdem.compare import stress_ranges
+
+    index, labels = stress_ranges(np.array([0.1, 2.5, 7.5, 40.0]), [5.0, 8.0, 30.0])
+    assert [labels[i] for i in index] == ["0-5 MPa", "0-5 MPa", "5-8 MPa", ">= 30 MPa"]

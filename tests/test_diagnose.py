@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from warpdem.compare import CompareError, ModelCurves
-from warpdem.diagnose import calibrate, diagnose, diagnosis_report, run_design
+from warpdem.diagnose import calibrate, calibration_report, diagnose, diagnosis_report, run_design
 from warpdem.effects import EFFECTS, with_priors
 from warpdem.measurements import parse_measurements
 from warpdem.scenario import derive_world, parse_scenario
@@ -141,6 +141,19 @@ def test_the_stated_sigma_covers_the_truth_when_the_scatter_is_common_to_every_s
     assert np.mean(pulls < 3) >= 0.85 and 0.4 < np.median(pulls) < 1.1, (np.mean(pulls < 3), np.median(pulls))
 
 
+def test_a_parameter_the_data_cannot_see_gets_no_finite_sigma():
+    """Static fatigue with breakage on but a strength no stress reaches (60 MPa against 10):
+    the effect changes nothing the data measure, so calibrate's sigma is infinite, not the
+    "+- 0" a pseudo-inverse of a zero Fisher matrix gave; with breakage off calibrate refuses."""
+    scenario, data = _measure(STRONG.replace("sigma_lim0_MPa = 5.0", "sigma_lim0_MPa = 60.0"), {})
+    fit = calibrate(scenario, data, "static_fatigue", replicas=3, runner=analytic_model, points=5)
+    assert fit.sigma["breakage.fatigue_time_s"] == np.inf
+    assert "The measurements do not constrain breakage.fatigue_time_s" in calibration_report(fit)
+    scenario, data = _measure(NO_BREAKAGE, {})
+    with pytest.raises(CompareError, match="static_fatigue needs breakage on in"):
+        calibrate(scenario, data, "static_fatigue", replicas=3, runner=analytic_model, points=5)
+
+
 def test_measurements_outside_the_loading_fail_before_the_design_runs():
     """Every measured stress above the target: a CompareError naming the CSV and the stresses
     the model records, before one design run (not a ZeroDivisionError after all of them)."""
@@ -182,7 +195,8 @@ def test_calibrate_checks_its_options_before_making_the_report_directory(tmp_pat
     out = tmp_path / "report"
     for options, words in ((["--effect", "breakage", "--points", "2"], "--points: must be >= 3"),
                            (["--effect", "friction"], "--effect friction: unknown friction"),
-                           (["--effect", "wall_friction", "--replicas", "0"], "--replicas: must be >= 1")):
+                           (["--effect", "wall_friction", "--replicas", "0"], "--replicas: must be >= 1"),
+                           (["--effect", "static_fatigue"], "static_fatigue needs breakage on in")):
         assert main(["calibrate", str(tmp_path / "cup.toml"), str(tmp_path / "lab.csv"), "--out", str(out), *options]) == 2
         assert words in capsys.readouterr().err
         assert not out.exists()

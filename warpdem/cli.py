@@ -269,16 +269,17 @@ class _Workers:
             close_client(self.client)
 
 
-def _study_inputs(args, names, label: str):
+def _study_inputs(args, names, label: str, calibrating: bool = False):
     """The scenario, measurements and effect catalogue (with --prior) of diagnose and calibrate,
     and the report directory; ``names`` (None: every applicable effect) are the effects the
-    design will run, named by ``label`` in errors. Every input is checked before the directory
+    design will run, named by ``label`` in errors (``calibrating``: each must be able to act;
+    diagnose reports one that cannot as not tried). Every input is checked before the directory
     is made, and the design runs for minutes to hours after: bad input fails at once and
     leaves nothing behind."""
     import json
     from pathlib import Path
 
-    from .diagnose import applicable, check_stresses
+    from .diagnose import applicable, check_prerequisites, check_stresses
     from .effects import EFFECTS, with_priors
     from .measurements import load_measurements
     from .scenario import load_scenario
@@ -289,6 +290,8 @@ def _study_inputs(args, names, label: str):
     effects = with_priors(EFFECTS, _priors(args.prior))
     if names is not None:
         _check_effects(names, effects, label)
+    for name in names if calibrating else ():
+        check_prerequisites(scenario, name)
     if args.replicas < 1:
         raise ValueError(f"--replicas: must be >= 1, got {args.replicas}")
     designed = applicable(scenario.worlds[0], effects) if names is None else names
@@ -336,7 +339,7 @@ def cmd_calibrate(args) -> int:
     from .plots import plot_calibration
     from .results import atomic_write_text
 
-    scenario, data, effects, out, json = _study_inputs(args, [args.effect], f"--effect {args.effect}")
+    scenario, data, effects, out, json = _study_inputs(args, [args.effect], f"--effect {args.effect}", calibrating=True)
     with _Workers(args) as client:
         design = run_design(scenario, effects, names=[args.effect], replicas=args.replicas, points=args.points,
                             device=args.device, client=client, scatter=args.scatter)
@@ -344,7 +347,10 @@ def cmd_calibrate(args) -> int:
     text = calibration_report(c)
     atomic_write_text(out / "calibration.md", text)
     atomic_write_text(out / "calibration.json", json.dumps({
-        "effect": c.effect, "values": c.values, "sigma": c.sigma, "sigma_measured": c.sigma_measured,
+        "effect": c.effect, "values": c.values,
+        # an unconstrained parameter's infinite sigma as null: JSON has no Infinity
+        "sigma": {k: s if math.isfinite(s) else None for k, s in c.sigma.items()},
+        "sigma_measured": {k: s if math.isfinite(s) else None for k, s in c.sigma_measured.items()},
         "prior_values": c.prior_values,
         "chi2_per_point": {"before": c.before.chi2_per_point, "at_prior": c.at_prior.chi2_per_point, "after": c.after.chi2_per_point},
         "history": c.history}, indent=2) + "\n")

@@ -195,6 +195,8 @@ def stress_span(stress_MPa: np.ndarray) -> str:
 def stress_ranges(stress_MPa: np.ndarray, ranges_MPa) -> tuple[np.ndarray, list[str]]:
     """Index of each stress's range (edges ``ranges_MPa``, the last open) and the range labels."""
     edges = np.asarray(ranges_MPa, dtype=float)
+    if edges[0] > 0.0:  # stresses below the first edge get a range of their own, not the first one's label
+        edges = np.r_[0.0, edges]
     labels = [f"{edges[i]:g}-{edges[i + 1]:g} MPa" for i in range(len(edges) - 1)] + [f">= {edges[-1]:g} MPa"]
     return np.clip(np.searchsorted(edges, stress_MPa, side="right") - 1, 0, len(edges) - 1), labels
 

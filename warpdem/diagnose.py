@@ -151,6 +151,14 @@ def applicable(base, effects: dict[str, Effect]) -> list[str]:
     return [n for n, e in effects.items() if not e.is_on(base) and all(EFFECTS[r].is_on(base) for r in e.requires)]
 
 
+def check_prerequisites(scenario: Scenario, effect: str) -> None:
+    """``CompareError`` when an effect to calibrate needs another that is off in the scenario
+    (static fatigue without breakage): it would change nothing, and its fit would mean nothing."""
+    missing = [r for r in EFFECTS[effect].requires if not EFFECTS[r].is_on(scenario.worlds[0])] if effect in EFFECTS else []
+    if missing:
+        raise CompareError(f"{effect} needs {', '.join(missing)} on in {scenario.path}: with it off the effect changes nothing to fit")
+
+
 def check_stresses(scenario: Scenario, data: Measurements) -> None:
     """``CompareError`` when no measured point lies within the stresses the model (the first
     world) will record, from its initial to its target stress: found before the design runs,
@@ -190,6 +198,7 @@ def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Desig
     design's packing), the run joins the design, and the emulator is fitted again, so the fit
     does not rest on interpolation between design points far from it."""
     check_stresses(scenario, data)
+    check_prerequisites(scenario, effect)
     if design is None or effect not in design.points:
         design = run_design(scenario, names=[effect], replicas=replicas, device=device, client=client, runner=runner, **design_args)
     e = design.effects[effect]
@@ -305,7 +314,10 @@ class _Fit:
         square root of the emulated chi2 per degree of freedom where that is above 1 (a misfit
         the noise does not explain)."""
         jacobian = best.jacobian
-        gain = np.linalg.pinv(jacobian.T @ jacobian) @ jacobian.T / self.scale  # data shift -> parameter shift
+        fisher = jacobian.T @ jacobian
+        if np.linalg.matrix_rank(fisher, tol=1e-12 * max(np.trace(fisher), 1e-300)) < len(best.u):
+            return np.full(len(best.u), np.inf)  # the data do not constrain the parameter(s): no finite sigma
+        gain = np.linalg.solve(fisher, jacobian.T) / self.scale  # data shift -> parameter shift
         misfit = max(best.chi2 / max(self.n - len(best.u), 1), 1.0)
         return np.sqrt(np.maximum(np.diag(gain @ covariance @ gain.T), 0.0) * misfit)
 
@@ -447,8 +459,12 @@ def calibration_report(c: Calibration) -> str:
     alone = ", ".join(f"{k} +- {s:.2g}" for k, s in c.sigma_measured.items())
     lines = [f"# Calibration of {c.effect}", "",
              f"Fitted: {fitted} (1 sigma, the model's own scatter at the fit included; the measurements' noise "
-             f"alone would give {alone}).", "",
-             "| model | chi2/n | points |", "|---|---|---|"]
+             f"alone would give {alone}).", ""]
+    unseen = [k for k, s in c.sigma.items() if not np.isfinite(s)]
+    if unseen:
+        lines += [f"The measurements do not constrain {', '.join(unseen)}: over its prior the effect changes nothing they"
+                  " measure (its sigma is infinite). Measure where it acts, or leave it out.", ""]
+    lines += ["| model | chi2/n | points |", "|---|---|---|"]
     lines += [f"| {label} | {cmp.chi2_per_point:.3g} | {cmp.n} |" for label, cmp in rows]
     lines += ["", f"Noise alone gives chi2/n in {lo:.2f}-{hi:.2f} (95 %): the fitted model is "
               + ("at the noise level." if c.after.at_noise_level() else "still above the noise level.")]

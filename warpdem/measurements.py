@@ -96,11 +96,15 @@ def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
     if unknown:
         raise MeasurementError(f"{path}:1: unknown column(s) {', '.join(unknown)} (need {','.join(COLUMNS)})")
     rows = {f: [] for f in _ARRAYS}
-    for line, raw in enumerate(reader, start=2):
+    for raw in reader:
+        line = reader.line_num  # csv skips blank lines: count the file's lines, not the rows
+        where = f"{path}:{line}"
+        if raw.get(None):
+            raise MeasurementError(f"{where}: {len(header) + len(raw[None])} fields, the header has {len(header)}"
+                                   f" (a decimal comma, or a comma in source? quote it)")
         row = {k.strip(): (v or "").strip() for k, v in raw.items() if k is not None}
         if not any(row.values()):
             continue
-        where = f"{path}:{line}"
         name = row["observable"]
         if name not in OBSERVABLES:
             raise MeasurementError(f"{where}: observable: unknown {name!r} (known: {', '.join(OBSERVABLES)})")

@@ -4,6 +4,9 @@ workflow on data whose cause is known (hidden-effect tests), and for planning ex
 """
 from __future__ import annotations
 
+import csv
+import io
+
 import numpy as np
 
 from .compare import ModelCurves
@@ -62,8 +65,11 @@ def synthetic_measurements(model: ModelCurves, world: int, stresses_MPa, sigma: 
 
 
 def measurements_csv(m: Measurements) -> str:
-    """The tidy CSV of ``m`` (for writing a synthetic data set to a file)."""
-    rows = ["observable,stress_MPa,diameter_mm,value,sigma,source"]
+    """The tidy CSV of ``m`` (for writing a synthetic data set to a file); a source with a comma
+    is quoted (csv's rules, as load_measurements reads them)."""
+    out = io.StringIO()
+    writer = csv.writer(out, lineterminator="\n")
+    writer.writerow(["observable", "stress_MPa", "diameter_mm", "value", "sigma", "source"])
     for o, s, d, v, e, src in zip(m.observable, m.stress_MPa, m.diameter_mm, m.value, m.sigma, m.source):
-        rows.append(f"{o},{s:g},{'' if np.isnan(d) else f'{d:g}'},{v:.8g},{e:g},{src}")
-    return "\n".join(rows) + "\n"
+        writer.writerow([o, f"{s:g}", "" if np.isnan(d) else f"{d:g}", f"{v:.8g}", f"{e:g}", src])
+    return out.getvalue()
