@@ -83,3 +83,20 @@ def test_a_cached_deposit_serves_a_later_run():
     own, cached = _sorted_curves(first), _sorted_curves(second)
     for column in own:
         np.testing.assert_array_equal(cached[column][cached["world"] == 0], own[column], err_msg=column)
+
+
+def test_a_derived_world_alone_deposits_with_the_contact_law_it_shares():
+    """A world derived with wall friction 0.4 under share = "packing", run alone and without a
+    cache, deposits with its parent's contact law as it does beside others or from a cache:
+    the same curves to the last bit (alone, it deposited with its own friction: another
+    packing; on examples/tiny_cup.toml 0.8 points of porosity apart at the first level).
+    make_measurements.py's truth is such a world."""
+    scenario = parse_scenario(SMALL_CUP)
+    base = derive_world(scenario.worlds[0], "base", 1, {"deposition.share": "packing"})
+    truth = derive_world(base, "truth", 1, {"contact.wall_friction": 0.4})
+    assert truth.deposition_contact.wall_friction != truth.contact.wall_friction
+    alone = run_scenario(dataclasses.replace(scenario, worlds=[truth]), device="cpu")
+    cached = run_scenario(dataclasses.replace(scenario, worlds=[truth]), device="cpu", deposits=DepositCache())
+    assert alone.info["worlds"][0]["deposited_as"] == cached.info["worlds"][0]["deposited_as"]
+    for column, values in _sorted_curves(cached).items():
+        np.testing.assert_array_equal(_sorted_curves(alone)[column], values, err_msg=column)

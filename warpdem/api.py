@@ -187,7 +187,9 @@ def _shared_deposits(scenario: Scenario, device: str, progress, started_at: floa
     every group that the cache does not hold (a state of those alone, so that loading then
     starts everywhere at once); world index -> its Deposit."""
     groups = deposition_groups(scenario.worlds)
-    if cache is None and len(groups) == len(scenario.worlds):
+    # a world alone in its group deposits itself, unless it deposits under another contact law
+    # than it loads with (share = "packing", a derived world): that deposit is made here too
+    if cache is None and len(groups) == len(scenario.worlds) and all(w.deposition_contact is w.contact for w in scenario.worlds):
         return {}
     cache = DepositCache() if cache is None else cache
     found = {k: cache.get(device, scenario.worlds[g[0]]) for k, g in enumerate(groups)}
