@@ -97,6 +97,32 @@ def test_hidden_effect_is_ranked_first_recovered_and_fitted_to_noise(effect, bas
     assert fit.history[-1] < fit.history[0]
 
 
+def _zigzag(scenario, worlds, **kwargs):
+    """The stand-in with a wall friction that acts unevenly (its packings differ from one value
+    to the next, as the DEM's do when each variant deposits its own): +4, +8, +1 and +3 points
+    of porosity at 0.15, 0.3, 0.45 and 0.6, where the smoothing emulator cannot follow it."""
+    model = analytic_model(scenario, worlds, **kwargs)
+    for w, world in enumerate(worlds):
+        friction = world.contact.wall_friction
+        model.curves["porosity_percent"][model.curves["world"] == w] += (
+            -5.0 * friction + np.interp(friction, [0.0, 0.15, 0.3, 0.45, 0.6], [0.0, 4.0, 8.0, 1.0, 3.0]))
+    return model
+
+
+def test_a_design_run_that_fits_better_than_the_emulator_is_the_evidence():
+    """Hidden wall friction 0.45, which a design run hits, while the emulator smooths the
+    uneven response: diagnose names wall friction at 0.45 (the emulator alone named rolling
+    resistance, and credited wall friction with -167 % of the misfit removed)."""
+    scenario = parse_scenario(NO_BREAKAGE)
+    truth = derive_world(scenario.worlds[0], "truth", 77, {"contact.wall_friction": 0.45})
+    data = synthetic_measurements(_zigzag(scenario, [truth]), 0, LEVELS[1:], {"porosity": 0.3}, seed=77)
+    chosen = {k: PRIORS[k] for k in ("wall_friction", "rolling_resistance")}
+    d = diagnose(scenario, data, run_design(scenario, chosen, replicas=4, points=5, runner=_zigzag))
+    assert d.missing == "wall_friction", diagnosis_report(d)
+    assert d.scores[0].best["contact.wall_friction"] == pytest.approx(0.45) and d.scores[0].removed_percent > 80
+    assert all(s.removed_percent >= 0.0 for s in d.scores)  # each contains its own baseline
+
+
 def test_no_hidden_effect_needs_no_effect():
     scenario, data = _measure(STRONG, {})
     d = diagnose(scenario, data, run_design(scenario, PRIORS, replicas=4, points=7, runner=analytic_model))

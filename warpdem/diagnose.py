@@ -326,6 +326,14 @@ class _Fit:
         best = self.least_squares(name)
         u, emulator = best.u, best.emulator
         model = emulator(np.atleast_2d(u))[0]
+        # The emulator smooths between design runs, and may miss a run far more than the noise:
+        # a design run that fits better than the emulator's best is the evidence (the effect is
+        # credited with at least what it did, never less than the baseline it contains).
+        _, unit, values, _ = self._emulator(name)
+        run_chi2 = np.sum(((values - self.measured) / self.scale) ** 2, axis=1)
+        k = int(np.argmin(run_chi2))
+        if run_chi2[k] < float(np.sum(((model - self.measured) / self.scale) ** 2)):
+            u, model = unit[k], values[k]
         z = (model - self.measured) / self.scale
         chi2, chi2_0 = float(z @ z), self.baseline.chi2
         signature = (model - self.model0) / self.scale
