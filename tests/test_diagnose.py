@@ -193,6 +193,13 @@ def test_measurements_outside_the_loading_fail_before_the_design_runs():
         diagnose(scenario, data, runner=no_run)
     with pytest.raises(CompareError, match=r"lab\.csv: no measured point"):
         calibrate(scenario, data, "wall_friction", runner=no_run)
+    # a pore observable while the runs extract no pore network: named by its line, before any run
+    # (it was found after the whole design, as "which this run does not have")
+    data = parse_measurements("observable,stress_MPa,diameter_mm,value,sigma,source\nporosity,5,,40,0.3,lab\n"
+                              "pore_count,5,,300,20,lab\n", "lab.csv")
+    for study in (lambda: diagnose(scenario, data, runner=no_run), lambda: calibrate(scenario, data, "wall_friction", runner=no_run)):
+        with pytest.raises(CompareError, match=r"lab\.csv:3: observable pore_count needs the pore network of every run: set \[run\] pore_voxel_size_mm"):
+            study()
 
 
 @pytest.mark.parametrize("stress, argv, words", [

@@ -279,14 +279,14 @@ def _study_inputs(args, names, label: str, calibrating: bool = False):
     import json
     from pathlib import Path
 
-    from .diagnose import applicable, check_prerequisites, check_stresses
+    from .diagnose import applicable, check_inputs, check_prerequisites
     from .effects import EFFECTS, with_priors
     from .measurements import load_measurements
     from .scenario import load_scenario
 
     scenario = load_scenario(args.scenario, args.set)
     data = load_measurements(args.measurements)
-    check_stresses(scenario, data)
+    check_inputs(scenario, data)
     effects = with_priors(EFFECTS, _priors(args.prior))
     if names is not None:
         _check_effects(names, effects, label)

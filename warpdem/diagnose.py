@@ -52,7 +52,7 @@ from scipy.interpolate import RBFInterpolator
 
 from .batch import merge, run_variants
 from .compaction import DepositCache, record_levels
-from .compare import Comparison, CompareError, ModelCurves, compare, stress_ranges, stress_span
+from .compare import CURVE_OBSERVABLES, Comparison, CompareError, ModelCurves, compare, stress_ranges, stress_span
 from .effects import EFFECTS, Effect
 from .measurements import Measurements
 from .scenario import Scenario, derive_world
@@ -159,11 +159,17 @@ def check_prerequisites(scenario: Scenario, effect: str) -> None:
         raise CompareError(f"{effect} needs {', '.join(missing)} on in {scenario.path}: with it off the effect changes nothing to fit")
 
 
-def check_stresses(scenario: Scenario, data: Measurements) -> None:
-    """``CompareError`` when no measured point lies within the stresses the model (the first
-    world) will record, from its initial to its target stress: found before the design runs,
-    not after."""
+def check_inputs(scenario: Scenario, data: Measurements) -> None:
+    """``CompareError`` when the model's runs cannot give what the measurements need, found
+    before the design runs, not after: no measured point lies within the stresses the model (the
+    first world) will record, from its initial to its target stress; or a pore observable is
+    measured while the runs extract no pore network."""
     levels = record_levels(scenario.worlds[0]) / 1e6
+    pores = [k for k, name in enumerate(data.observable) if name not in CURVE_OBSERVABLES and name != "psd_percent_finer"]
+    if pores and not scenario.run.pore_voxel_size_mm > 0:
+        k = pores[0]
+        raise CompareError(f"{data.path}:{data.line[k]}: observable {data.observable[k]} needs the pore network of every run:"
+                           f" set [run] pore_voxel_size_mm in {scenario.path} (e.g. --set run.pore_voxel_size_mm=0.03)")
     if not np.any((data.stress_MPa >= levels[0]) & (data.stress_MPa <= levels[-1])):
         raise CompareError(f"{data.path}: no measured point lies within the stresses the model records, {stress_span(levels)}"
                            f" ([loading] initial_stress_MPa to target_stress_MPa of {scenario.path});"
@@ -172,7 +178,7 @@ def check_stresses(scenario: Scenario, data: Measurements) -> None:
 
 def diagnose(scenario: Scenario, data: Measurements, design: Design | None = None, **design_args) -> Diagnosis:
     """Rank the effects that are off by how much of the misfit each removes (see module doc)."""
-    check_stresses(scenario, data)
+    check_inputs(scenario, data)
     design = design or run_design(scenario, **design_args)
     base = scenario.worlds[0]
     baseline = compare(design.model, data, design.replicas)
@@ -197,7 +203,7 @@ def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Desig
     ``refine`` rounds of sequential design: the model is run at the fitted values (on the
     design's packing), the run joins the design, and the emulator is fitted again, so the fit
     does not rest on interpolation between design points far from it."""
-    check_stresses(scenario, data)
+    check_inputs(scenario, data)
     check_prerequisites(scenario, effect)
     if design is None or effect not in design.points:
         design = run_design(scenario, names=[effect], replicas=replicas, device=device, client=client, runner=runner, **design_args)
