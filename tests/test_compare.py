@@ -99,6 +99,7 @@ def test_points_outside_the_recorded_stresses_are_listed_not_compared():
         ("psd_percent_finer,5,0.2,30,1,lab\npsd_percent_finer,5,0.4,20,1,lab\n", "3: value: psd_percent_finer must not fall with diameter"),
         # a decimal comma: a field too many, read before as value 35 with sigma 2
         ("porosity,1,,35,2,0.3,lab\n", "2: 7 fields, the header has 6"),
+        ("particle_count,5,,-3,1,lab\n", "2: value: particle_count cannot be negative, got -3"),
         # a blank line counts: the bad row is the file's fourth line
         ("porosity,5,,30,0.5,lab\n\nporosity,6,,30,-1,lab\n", "4: sigma: must be > 0"),
     ],

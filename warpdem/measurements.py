@@ -36,6 +36,10 @@ OBSERVABLES = {
     "permeability_m2": "m^2",
 }
 BOUNDED_PERCENT = ("porosity", "psd_percent_finer")
+# counts, sizes and ratios: no negative value is a measurement of them (every observable is
+# one of these or bounded, BOUNDED_PERCENT and FRACTIONS)
+NON_NEGATIVE = ("void_ratio", "particle_count", "bottom_to_platen_stress_ratio", "pore_count", "throat_count",
+                "mean_pore_radius_mm", "mean_throat_radius_mm", "permeability_m2")
 FRACTIONS = ("broken_fraction", "relative_breakage", "axial_strain")
 
 
@@ -127,6 +131,8 @@ def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
             raise MeasurementError(f"{where}: value: {name} is a percentage, got {value:g}")
         if name in FRACTIONS and not 0.0 <= value <= 1.0:
             raise MeasurementError(f"{where}: value: {name} is a fraction in [0, 1], got {value:g}")
+        if name in NON_NEGATIVE and value < 0.0:
+            raise MeasurementError(f"{where}: value: {name} cannot be negative, got {value:g}")
         for field, v in zip(_ARRAYS, (name, stress, diameter, value, sigma, row["source"], line)):
             rows[field].append(v)
     if not rows["value"]:
