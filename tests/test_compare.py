@@ -198,6 +198,10 @@ def test_an_observable_the_run_lacks_is_named_plainly(tmp_path):
         with pytest.raises(CompareError) as err:
             compare(model, parse_measurements(HEADER + row))
         assert words in str(err.value)
+    # a pores.csv without the permeability (pores --no-permeability): the column is named, not the file
+    model.pores = {"world": np.zeros(2), "stress_MPa": np.array([1.0, 10.0]), "pore_count": np.array([90.0, 60.0])}
+    with pytest.raises(CompareError, match=r"permeability_m2: the pores.csv of this run has no such column \(extracted with --no-permeability\?\)"):
+        compare(model, parse_measurements(HEADER + "permeability_m2,5,,1e-10,1e-11,lab\n"))
 
 
 def test_excel_byte_order_mark_latin_1_and_a_repeated_column(tmp_path):

@@ -85,6 +85,9 @@ class ModelCurves:
                 out[i] = self._psd(w, stress_MPa, diameter_mm)
             elif self.pores is not None and observable in self.pores:
                 out[i] = _interp_stress(self.pores, w, observable, stress_MPa)
+            elif self.pores is not None:
+                raise CompareError(f"observable {observable}: the pores.csv of {self.source} has no such column"
+                                   + (" (extracted with --no-permeability?)" if observable == "permeability_m2" else ""))
             else:
                 raise CompareError(f"observable {observable} needs the pore analysis (pores.csv), which {self.source} does not have")
         return out
