@@ -13,6 +13,8 @@ from __future__ import annotations
 import argparse
 import dataclasses
 
+import numpy as np
+
 from warpdem.api import run_scenario
 from warpdem.compare import ModelCurves
 from warpdem.results import atomic_write_text
@@ -28,12 +30,15 @@ def main() -> None:
     p.add_argument("--out", required=True)
     p.add_argument("--device", default="cpu")
     args = p.parse_args()
-    scenario = load_scenario(args.scenario)
-    hidden = {f"{s}.{f}": v for s, f, v in map(parse_override, args.set)}
+    try:
+        scenario = load_scenario(args.scenario)
+        hidden = {f"{s}.{f}": v for s, f, v in map(parse_override, args.set)}
+    except ValueError as exc:  # ScenarioError: the file, field or --set named
+        p.error(str(exc))
     world = derive_world(scenario.worlds[0], "measured", args.seed, hidden)
     result = run_scenario(dataclasses.replace(scenario, worlds=[world]), device=args.device)
     model = ModelCurves.from_result(result)
-    stresses = result.world(0)["stress_MPa"][1:]
+    stresses = np.unique(result.world(0)["stress_MPa"][1:])  # two levels passed in one check share a stress: one row
     sigma = {k: DEFAULT_SIGMA[k] for k in ("porosity", "axial_strain", "particle_count", "bottom_to_platen_stress_ratio")}
     data = synthetic_measurements(model, 0, stresses, sigma, seed=args.seed, source=f"model with {', '.join(args.set) or 'nothing'} hidden")
     atomic_write_text(args.out, measurements_csv(data))

@@ -254,3 +254,15 @@ def test_stresses_below_the_first_range_edge_get_a_range_of_their_own():
 
     index, labels = stress_ranges(np.array([0.1, 2.5, 7.5, 40.0]), [5.0, 8.0, 30.0])
     assert [labels[i] for i in index] == ["0-5 MPa", "0-5 MPa", "5-8 MPa", ">= 30 MPa"]
+
+
+def test_synthetic_measurements_outside_the_recorded_stresses_are_refused():
+    """Synthetic data asked for at a stress the world did not reach: an error naming the
+    observable, the world and the stresses (it wrote nan values, which its own CSV then
+    failed to load)."""
+    from warpdem.synthetic import synthetic_measurements
+
+    model = synthetic_model()
+    top = float(model.curves["stress_MPa"].max())
+    with pytest.raises(ValueError, match=rf"porosity of world .* has no value at {top + 5:g} MPa"):
+        synthetic_measurements(model, 0, [1.0, top + 5.0], {"porosity": 0.3})

@@ -39,6 +39,10 @@ def synthetic_measurements(model: ModelCurves, world: int, stresses_MPa, sigma: 
         if name == "psd_percent_finer":
             continue
         v = model.values(name, stresses, np.full(len(stresses), np.nan), [world])[0]
+        if not np.isfinite(v).all():  # outside the stresses the world recorded: no value to measure
+            outside = ", ".join(f"{x:g}" for x in stresses[~np.isfinite(v)])
+            raise ValueError(f"synthetic measurements: {name} of world {model.world_names[world]!r} has no value at {outside} MPa"
+                             " (outside the stresses it recorded)")
         v = v + rng.normal(0.0, s, len(v))
         if name in FRACTIONS:
             v = np.clip(v, 0.0, 1.0)
