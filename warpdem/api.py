@@ -13,7 +13,7 @@ from .compaction import Compaction, CompactionResult, Deposit, DepositCache, dep
 from .results import RUN_FILES, batch_dirs, write_run
 from .sample import build_simulation
 from .scenario import Scenario, load_scenario
-from .snapshot import SNAPSHOT_DIR, SnapshotWriter, list_snapshots, remove_snapshots_after
+from .snapshot import SNAPSHOT_DIR, SnapshotWriter, list_snapshots, remove_snapshots_after, run_dir_of, snapshot_step
 
 
 def default_device() -> str:
@@ -123,8 +123,7 @@ def kept_snapshots_step(out_dir, snapshot, step: int) -> int:
     snapshot's (a sweep's, whose batch directories hold it) is refused: it would remove them."""
     if snapshot is None:
         return -1
-    out_dir, snapshot = Path(out_dir).resolve(), Path(snapshot).resolve()
-    own = snapshot.parent.parent if snapshot.parent.name == SNAPSHOT_DIR else None
+    out_dir, snapshot, own = Path(out_dir).resolve(), Path(snapshot).resolve(), run_dir_of(snapshot)
     if own == out_dir:
         return step
     if out_dir in snapshot.parents:
@@ -137,14 +136,13 @@ def bring_earlier_snapshots(snapshot, out_dir) -> None:
     """A resume into another directory than its snapshot's: the snapshots of that run up to
     the one resumed are copied along, so that the directory holds the whole run (``pores``
     then has a snapshot for every level of its curves.csv, and ``report`` pairs them)."""
-    snapshot = Path(snapshot).resolve()
-    if snapshot.parent.name != SNAPSHOT_DIR or snapshot.parent.parent == Path(out_dir).resolve():
+    own = run_dir_of(snapshot)
+    if own is None or own == Path(out_dir).resolve():
         return
-    step = int(snapshot.stem.removeprefix("step_"))
     target = Path(out_dir) / SNAPSHOT_DIR
     target.mkdir(exist_ok=True)
-    for path in list_snapshots(snapshot.parent.parent):
-        if int(path.stem.removeprefix("step_")) <= step:
+    for path in list_snapshots(own):
+        if snapshot_step(path) <= snapshot_step(snapshot):
             shutil.copy2(path, target / path.name)
 
 

@@ -51,8 +51,8 @@ from scipy import optimize, stats
 from scipy.interpolate import RBFInterpolator
 
 from .batch import merge, run_variants
-from .compaction import DepositCache, record_levels
-from .compare import CURVE_OBSERVABLES, Comparison, CompareError, ModelCurves, compare, stress_ranges, stress_span
+from .compaction import PORE_COLUMNS, DepositCache, record_levels
+from .compare import Comparison, CompareError, ModelCurves, compare, stress_ranges, stress_span
 from .effects import EFFECTS, Effect
 from .measurements import Measurements
 from .scenario import Scenario, derive_world
@@ -165,7 +165,7 @@ def check_inputs(scenario: Scenario, data: Measurements) -> None:
     first world) will record, from its initial to its target stress; or a pore observable is
     measured while the runs extract no pore network."""
     levels = record_levels(scenario.worlds[0]) / 1e6
-    pores = [k for k, name in enumerate(data.observable) if name not in CURVE_OBSERVABLES and name != "psd_percent_finer"]
+    pores = [k for k, name in enumerate(data.observable) if name in PORE_COLUMNS]
     if pores and not scenario.run.pore_voxel_size_mm > 0:
         k = pores[0]
         raise CompareError(f"{data.path}:{data.line[k]}: observable {data.observable[k]} needs the pore network of every run:"
@@ -282,7 +282,8 @@ class _Fit:
             values[:, sel] = model.values(o, stress[sel], diameter[sel], list(worlds))
         return values
 
-    def _emulator(self, name: str):
+    def _design_values(self, name: str) -> tuple[np.ndarray, np.ndarray]:
+        """(unit parameters, values at the compared points) of every design run of ``name``."""
         unit, worlds = self.design.points[name]
         # baseline replica 0 shares the design runs' packing (common random numbers): the
         # difference is the effect's alone, and added to the replicas' mean it is the model
@@ -290,7 +291,10 @@ class _Fit:
         values = self.values(self.design.model, [self.design.replicas[0], *worlds])
         change = values[1:] - values[0]
         # a design run that stopped short has no value at a point: no change there
-        values = self.model0 + np.where(np.isfinite(change), change, 0.0)
+        return unit, self.model0 + np.where(np.isfinite(change), change, 0.0)
+
+    def _emulator(self, name: str):
+        unit, values = self._design_values(name)
         emulator, left_out_errors = _smooth_emulator(unit, values, self.scale)
         return emulator, unit, values, left_out_errors
 
@@ -335,7 +339,7 @@ class _Fit:
         # The emulator smooths between design runs, and may miss a run far more than the noise:
         # a design run that fits better than the emulator's best is the evidence (the effect is
         # credited with at least what it did, never less than the baseline it contains).
-        _, unit, values, _ = self._emulator(name)
+        unit, values = self._design_values(name)
         run_chi2 = np.sum(((values - self.measured) / self.scale) ** 2, axis=1)
         k = int(np.argmin(run_chi2))
         if run_chi2[k] < float(np.sum(((model - self.measured) / self.scale) ** 2)):

@@ -94,12 +94,24 @@ def list_snapshots(run_dir) -> list[Path]:
     return sorted((Path(run_dir) / SNAPSHOT_DIR).glob("step_*.h5"))
 
 
+def snapshot_step(path) -> int:
+    """The step of a snapshot, from its file name (``SnapshotWriter``'s step_N.h5)."""
+    return int(Path(path).stem.removeprefix("step_"))
+
+
+def run_dir_of(snapshot) -> Path | None:
+    """The run directory a snapshot file is in (DIR of DIR/snapshots/step_N.h5), resolved;
+    None for a snapshot outside one."""
+    snapshot = Path(snapshot).resolve()
+    return snapshot.parent.parent if snapshot.parent.name == SNAPSHOT_DIR else None
+
+
 def remove_snapshots_after(run_dir, step: int) -> None:
     """Remove a run directory's snapshots of steps after ``step``, the step a run into it starts
     from: they are of an earlier run there (all of them for a new run, which starts at step 0)
     or of the timeline a resume from an earlier snapshot replaces."""
     for path in list_snapshots(run_dir):
-        if int(path.stem.removeprefix("step_")) > step:
+        if snapshot_step(path) > step:
             path.unlink()
 
 

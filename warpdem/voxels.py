@@ -4,8 +4,8 @@ A voxel is solid when its centre lies inside a grain (every grain is a convex po
 "inside" is "behind all of its face planes"); it belongs to the sample when its centre lies
 inside the container and between the bottom plate (z = 0) and the platen. The image spans the
 sample's bounding box and a voxel more on each side in plan; its voxels outside the sample
-(that rim, the corners around a cylinder) are neither pore nor sample: solid to PoreSpy. The test runs on the device, one thread per voxel, over a hash
-grid of the grains.
+(that rim, the corners around a cylinder) are neither pore nor sample: solid to PoreSpy. The
+test runs on the device, one thread per voxel, over a hash grid of the grains.
 """
 from __future__ import annotations
 
