@@ -140,6 +140,13 @@ def test_cli_writes_the_report(tmp_path, capsys):
         assert (out / name).stat().st_size > 0
     assert main(["compare", str(tmp_path / "run"), str(tmp_path / "lab.csv"), "--out", str(out), "--world", "w7"]) == 2
     assert "--world w7: not in this run" in capsys.readouterr().err
+    # a world by its index, as every other command takes it: the same report as by its name
+    for world, report_dir in (("w1", "by_name"), ("1", "by_index")):
+        assert main(["compare", str(tmp_path / "run"), str(tmp_path / "lab.csv"), "--out", str(tmp_path / report_dir), "--world", world]) == 0
+    assert (tmp_path / "by_index" / "comparison.csv").read_text() == (tmp_path / "by_name" / "comparison.csv").read_text()
+    assert (tmp_path / "by_name" / "comparison.csv").read_text() != (out / "comparison.csv").read_text()  # one world, not both
+    assert main(["compare", str(tmp_path / "run"), str(tmp_path / "lab.csv"), "--out", str(out), "--world", "2"]) == 2
+    assert "--world 2: not in this run (worlds: w0, w1)" in capsys.readouterr().err
 
 
 def test_derived_observables_broken_fraction_and_stress_ratio():

@@ -99,6 +99,9 @@ def test_difference_rates_match_levels_not_measured_stress():
     assert r["porosity_difference_rate_percent"][1] == pytest.approx(100.0 * (46.0 - 46.92) / 46.0, rel=1e-12)
     with pytest.raises(DifferenceError, match="no stress level common"):
         difference_rates({**with_breakage, "level_MPa": np.array([2.0, 3.0, 4.0])}, without)
+    # a run of one level is named by that level, not as a range from it to itself
+    with pytest.raises(DifferenceError, match=r"with breakage: 5 MPa; without: 0.1-1.5 MPa\)"):
+        difference_rates({"level_MPa": np.array([5.0]), "stress_MPa": np.array([5.1]), "porosity_percent": np.array([40.0])}, without)
 
 
 def test_report_of_a_real_pair(pair_run, tmp_path, capsys):

@@ -205,15 +205,16 @@ def cmd_slice(args) -> int:
 def cmd_compare(args) -> int:
     from .compare import ModelCurves, compare, report_text, write_report
     from .measurements import load_measurements
+    from .results import world_index
 
     model = ModelCurves.from_run_dir(args.run_dir)
     data = load_measurements(args.measurements)
     worlds = None
     if args.world:
-        unknown = [n for n in args.world if n not in model.world_names]
+        worlds = [world_index(model.world_names, n) for n in args.world]
+        unknown = [n for n, w in zip(args.world, worlds) if w is None]
         if unknown:
             raise ValueError(f"--world {', '.join(unknown)}: not in this run (worlds: {', '.join(model.world_names)})")
-        worlds = [model.world_names.index(n) for n in args.world]
     try:
         ranges = [float(x) for x in args.ranges.split(",")]
     except ValueError:
@@ -456,7 +457,7 @@ def main(argv=None) -> int:
     cmp.add_argument("run_dir", help="directory written by 'warpdem run'")
     cmp.add_argument("measurements", help="tidy CSV: observable,stress_MPa,diameter_mm,value,sigma,source")
     cmp.add_argument("--out", required=True, help="report directory (comparison.csv, summary.csv, report.md, compare.png)")
-    cmp.add_argument("--world", action="append", help="world(s) to use (default: all, as replicas); repeatable")
+    cmp.add_argument("--world", action="append", help="world(s) to use, by name or index (default: all, as replicas); repeatable")
     cmp.add_argument("--ranges", default="0,8,30", help="stress range edges in MPa for the summary (default: the paper's stages 0,8,30)")
     cmp.set_defaults(func=cmd_compare)
     diag = sub.add_parser("diagnose", help="rank the effects that are off by how much of the misfit each removes")

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .compare import stress_span
 from .results import atomic_write_text, table_csv
 from .rundir import RunDir, find_world
 
@@ -103,7 +104,7 @@ def difference_rates(with_breakage: dict[str, np.ndarray], without_breakage: dic
 
 
 def _span(levels: np.ndarray) -> str:
-    return f"{levels.min():g}-{levels.max():g} MPa" if len(levels) else "no level recorded"
+    return stress_span(levels) if len(levels) else "no level recorded"
 
 
 def rate_names(rates: dict[str, np.ndarray]) -> list[str]:

@@ -44,6 +44,18 @@ def sweep_note(run_dir) -> str:
             f" {', '.join(p.name for p in batches)}; give the command one of those.")
 
 
+def world_index(world_names: list[str], world: str | int) -> int | None:
+    """Index of a world by its name, or by its index (an int or a string of digits); None where
+    the run has no such world. A name wins over an index where a world is named by digits."""
+    if isinstance(world, str) and world in world_names:
+        return world_names.index(world)
+    try:
+        index = int(world)
+    except ValueError:
+        return None
+    return index if 0 <= index < len(world_names) else None
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 

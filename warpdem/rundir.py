@@ -16,7 +16,7 @@ from types import SimpleNamespace
 import numpy as np
 
 from .compaction import record_levels
-from .results import read_curves
+from .results import read_curves, world_index
 
 REQUIRED_CURVE_COLUMNS = ("world", "stress_MPa", "porosity_percent", "void_ratio", "particle_count", "broken_percent",
                           "relative_breakage")
@@ -46,13 +46,8 @@ class RunDir:
 
     def world_index(self, world: str | int) -> int:
         """A world by name, or by index (an int or a string of digits)."""
-        if isinstance(world, str) and world in self.world_names:
-            return self.world_names.index(world)
-        try:
-            index = int(world)
-        except ValueError:
-            index = -1
-        if 0 <= index < len(self.world_names):
+        index = world_index(self.world_names, world)
+        if index is not None:
             return index
         raise RunDirError(f"{self.path}: no world {world!r} (worlds: {', '.join(self.world_names)})")
 

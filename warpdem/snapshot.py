@@ -52,7 +52,7 @@ from warpdem.kernels.tables import Material
 from .breakage import BreakageEvent, CutChoice
 from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, Compaction, CompactionResult, WorldProgress, breaker_of
 from .geometry import Packing
-from .results import atomic_write_bytes, resolved_scenario, software_versions
+from .results import atomic_write_bytes, resolved_scenario, software_versions, world_index
 from .scenario import SCHEMA, WORLD_SECTIONS, Scenario, WorldConfig
 from .scene import grain_table, material_struct, shape_rows, shape_table
 from .shapes import Shape
@@ -296,13 +296,11 @@ class Snapshot:
     pores: dict[str, np.ndarray] | None
 
     def world_index(self, world: int | str) -> int:
-        if isinstance(world, str):
-            if world not in self.world_names:
-                raise SnapshotError(f"{self.path}: no world {world!r} (worlds: {', '.join(self.world_names)})")
-            return self.world_names.index(world)
-        if not 0 <= world < len(self.world_names):
-            raise SnapshotError(f"{self.path}: no world {world} ({len(self.world_names)} worlds)")
-        return int(world)
+        """A world by name, or by index (an int or a string of digits)."""
+        index = world_index(self.world_names, world)
+        if index is None:
+            raise SnapshotError(f"{self.path}: no world {world!r} (worlds: {', '.join(self.world_names)})")
+        return index
 
     def packing(self, world: int | str = 0) -> Packing:
         """One world's grains as a Packing (for export, slices, voxels)."""
