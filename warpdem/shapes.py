@@ -199,12 +199,16 @@ def principal_shape(points: np.ndarray, edge_points: int = 0, faces: np.ndarray 
     points = np.asarray(points, dtype=np.float64)
     if faces is None:
         hull = trimesh.Trimesh(points).convex_hull
-    else:
-        hull = trimesh.Trimesh(points, np.asarray(faces, dtype=np.int64), process=False)
-    if hull.volume <= 0.0:
+        points, faces = np.asarray(hull.vertices), hull.faces
+    faces = np.asarray(faces, dtype=np.int64)
+    # trimesh's mass properties of the triangles, as a Trimesh would give them, without making
+    # one: its cache's bookkeeping took half of a cut fragment's shape (a breaker cost)
+    triangles = points[faces]
+    mass = trimesh.triangles.mass_properties(triangles, crosses=trimesh.triangles.cross(triangles))
+    if mass.volume <= 0.0:
         raise ValueError("grain shape: the points span no volume (fewer than 4 or coplanar)")
-    center = hull.center_mass
-    tensor = hull.moment_inertia
+    center = mass.center_mass
+    tensor = mass.inertia
     if np.abs(tensor - np.diag(np.diag(tensor))).max() <= 1e-12 * np.trace(tensor):
         # Already principal (e.g. an axis-aligned box): keep the axes as given, since eigh would
         # pick an arbitrary basis for equal moments.
@@ -213,8 +217,7 @@ def principal_shape(points: np.ndarray, edge_points: int = 0, faces: np.ndarray 
         moments, axes = np.linalg.eigh(tensor)
         if np.linalg.det(axes) < 0.0:
             axes[:, 2] = -axes[:, 2]
-    vertices = (hull.vertices - center) @ axes
-    faces = np.asarray(hull.faces, dtype=np.int64)
+    vertices = (points - center) @ axes
     normals, offsets = _face_planes(vertices, faces)
     samples = [vertices]
     if edge_points > 0:
@@ -228,7 +231,7 @@ def principal_shape(points: np.ndarray, edge_points: int = 0, faces: np.ndarray 
         plane_normals=normals,
         plane_offsets=offsets,
         points=np.concatenate(samples),
-        volume=float(hull.volume),  # a rotation about the centroid keeps it
+        volume=float(mass.volume),  # a rotation about the centroid keeps it
         inertia=np.asarray(moments, dtype=np.float64),
     )
     return shape, np.asarray(center, dtype=np.float64), axes
