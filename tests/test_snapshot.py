@@ -1,5 +1,7 @@
 """HDF5 snapshots: written at every recorded level, read back as numpy arrays, atomic, and a run
 resumed from one continues exactly as the uninterrupted run (bitwise, on the CPU)."""
+import json
+
 import h5py
 import numpy as np
 import pytest
@@ -28,6 +30,21 @@ def test_a_snapshot_at_every_recorded_level(uninterrupted):
     steps = np.unique(result.curves["step"])
     assert [read_snapshot(p).step for p in snaps] == list(steps)
     assert not list((out / "snapshots").glob(".*"))  # no temporary file left behind
+
+
+def test_a_deposition_cut_short_is_snapshotted_and_warned_of(tmp_path, capsys):
+    """Deposition ended by its time limit before the fall was over: the run goes on, its
+    snapshots record that the deposit was not at rest (a numpy bool there had crashed the
+    snapshot's JSON with a traceback and no output), and the summary warns of it."""
+    from warpdem.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "examples/tiny_cup.toml", "--out", str(out), "--device", "cpu", "--quiet", "--no-plots",
+                 "--set", "deposition.max_time_s=0.001", "--set", "loading.target_stress_MPa=0.5"]) == 0
+    printed = capsys.readouterr().out
+    assert "warning: tiny_cup: deposition ended at its time limit (0.00105 s) before the grains came to rest" in printed
+    with h5py.File(list_snapshots(out)[-1]) as f:
+        assert json.loads(f["resume"].attrs["progress"])[0]["deposition_at_rest"] is False
 
 
 def test_snapshot_reads_back_as_arrays(uninterrupted):

@@ -92,6 +92,10 @@ def _summarise(scenario, result, out) -> None:
                 f" deposition gravity x{world.deposition.gravity_scale:g} (recorded in run.json)"
             )
     for world, facts in zip(scenario.worlds, result.info["worlds"]):
+        if not facts["deposition_at_rest"] and math.isfinite(facts["deposition_time_s"]):
+            print(f"warning: {world.name}: deposition ended at its time limit ({facts['deposition_time_s']:.3g} s) before the grains"
+                  f" came to rest (rms speed under {world.deposition.rest_velocity_m_s:g} m/s after the fall): the loading"
+                  " started from a packing still moving; a longer [deposition] max_time_s lets it settle")
         scaling = facts["partial_density_scaling"]
         if scaling["time_step_s"] > 0.0:
             added = {"mass": scaling["inertial_mass_added_percent"], "moments": scaling["inertial_moments_added_percent"]}

@@ -331,7 +331,7 @@ def _deposition_check(sim, w, world, st: WorldProgress, rep: IntervalReport, lar
     # the grain table of a world still depositing may have grown through another world's breakage
     g = sim.model.grain_rows
     v_rms = math.sqrt(2.0 * rep.kinetic_energy_J[w] / g.mass[g.world == w].sum())
-    at_rest = rep.time_s[w] >= st.fall_time_s and v_rms < dep.rest_velocity_m_s
+    at_rest = bool(rep.time_s[w] >= st.fall_time_s and v_rms < dep.rest_velocity_m_s)  # a numpy bool is no JSON
     if not (at_rest or rep.time_s[w] >= dep.max_time_s):
         return
     if deposit_only:
