@@ -357,7 +357,9 @@ def cmd_calibrate(args) -> int:
         "sigma": {k: s if math.isfinite(s) else None for k, s in c.sigma.items()},
         "sigma_measured": {k: s if math.isfinite(s) else None for k, s in c.sigma_measured.items()},
         "prior_values": c.prior_values,
-        "chi2_per_point": {"before": c.before.chi2_per_point, "at_prior": c.at_prior.chi2_per_point, "after": c.after.chi2_per_point},
+        "chi2_per_point": {"before": c.before.chi2_per_point, "at_prior": c.at_prior.chi2_per_point, "after": c.after.chi2_per_point,
+                           "emulated_at_fit": c.emulated_chi2_per_point},
+        "fit_failed": c.fit_failed(),
         "history": c.history}, indent=2) + "\n")
     plot_calibration(c, out / "calibration.png")
     print(text, end="")

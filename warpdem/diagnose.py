@@ -114,6 +114,12 @@ class Calibration:
     prior_values: dict
     history: list[float]  # emulated chi2 / n at each evaluation of the fit
     sigma_measured: dict = field(default_factory=dict)  # field -> the 1-sigma the measurements' noise alone gives
+    emulated_chi2_per_point: float = float("nan")  # what the emulator predicted at the fit (``after`` is the model's)
+
+    def fit_failed(self) -> bool:
+        """Whether the model run at the fit misfits the data more than with the effect off or at
+        the prior's centre: the emulator led the fit astray, and the values are not to be used."""
+        return self.after.chi2_per_point > min(self.before.chi2_per_point, self.at_prior.chi2_per_point)
 
 
 def run_design(scenario: Scenario, effects: dict[str, Effect] | None = None, names=None, replicas: int = 3,
@@ -235,7 +241,7 @@ def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Desig
     u_sigma_measured = fit.sigma(best, np.diag(baseline.points["sigma"] ** 2))
     sigma = {p.field: _value_sigma(p, u, s) for p, u, s in zip(e.parameters, best.u, u_sigma)}
     sigma_measured = {p.field: _value_sigma(p, u, s) for p, u, s in zip(e.parameters, best.u, u_sigma_measured)}
-    return Calibration(effect, values, sigma, baseline, at_prior, after, prior, history, sigma_measured)
+    return Calibration(effect, values, sigma, baseline, at_prior, after, prior, history, sigma_measured, best.chi2 / fit.n)
 
 
 @dataclass
@@ -482,8 +488,17 @@ def calibration_report(c: Calibration) -> str:
     if unseen:
         lines += [f"The measurements do not constrain {', '.join(unseen)}: over its prior the effect changes nothing they"
                   " measure (its sigma is infinite). Measure where it acts, or leave it out.", ""]
+    if c.fit_failed():
+        worse = "the prior's centre" if c.at_prior.chi2_per_point <= c.before.chi2_per_point else "the effect off"
+        lines += [f"**The fit failed: the model run at the fitted values misfits the data more than at {worse}** (chi2/n"
+                  f" {c.after.chi2_per_point:.3g} against {min(c.at_prior.chi2_per_point, c.before.chi2_per_point):.3g}),"
+                  f" where the emulator predicted {c.emulated_chi2_per_point:.3g}. The model's response to {c.effect} is"
+                  " rougher between the design runs than they resolve (granular flow is chaotic, the more so in a small"
+                  " sample). Do not use the fitted values: run more design points (--points) or replicas (--replicas), a"
+                  " narrower prior (--prior), or a larger sample.", ""]
     lines += ["| model | chi2/n | points |", "|---|---|---|"]
     lines += [f"| {label} | {cmp.chi2_per_point:.3g} | {cmp.n} |" for label, cmp in rows]
+    lines += [f"| the emulator's prediction at the fit | {c.emulated_chi2_per_point:.3g} | {c.after.n} |"]
     lines += ["", f"Noise alone gives chi2/n in {lo:.2f}-{hi:.2f} (95 %): the fitted model is "
               + ("at the noise level." if c.after.at_noise_level() else "still above the noise level.")]
     return "\n".join(lines) + "\n"
