@@ -173,7 +173,7 @@ def test_bad_input_names_the_file(tmp_path, monkeypatch):
     for line in (curves[1].rsplit(",", 1)[0], curves[1] + ",7", curves[1].replace(",", ",abc,", 1).rsplit(",", 1)[0]):
         broken = synthetic_run(tmp_path / f"broken{len(line)}")
         (broken / "curves.csv").write_text("\n".join([curves[0], curves[1], line, *curves[2:]]) + "\n")
-        with pytest.raises(RunDirError, match=r"curves\.csv: unreadable: line 3: (not the \d+ fields of the header|stress_MPa 'abc' is not a number)"):
+        with pytest.raises(RunDirError, match=r"curves\.csv: unreadable: line 3: (not the \d+ fields of the header|level_MPa 'abc' is not a number)"):
             load_run_dir(broken)
 
     # a figure failing while it is written leaves no file, finished or not, behind

@@ -47,6 +47,28 @@ def test_a_deposition_cut_short_is_snapshotted_and_warned_of(tmp_path, capsys):
         assert json.loads(f["resume"].attrs["progress"])[0]["deposition_at_rest"] is False
 
 
+def test_each_row_names_its_level_and_levels_passed_in_one_check_are_noted(tmp_path, capsys):
+    """The tiny cup's stress rises past two levels within a check twice: curves.csv has a row
+    per level, each naming its level (level_MPa) at or below the stress measured, and the
+    summary says which levels were recorded at a later state (they had been repeated rows
+    with nothing to tell them apart)."""
+    from warpdem.cli import main
+    from warpdem.compaction import record_levels
+    from warpdem.results import read_curves
+
+    out = tmp_path / "run"
+    assert main(["run", "examples/tiny_cup.toml", "--out", str(out), "--device", "cpu", "--quiet", "--no-plots"]) == 0
+    curves = read_curves(out / "curves.csv")
+    levels = record_levels(load_scenario("examples/tiny_cup.toml").worlds[0]) / 1e6
+    np.testing.assert_allclose(curves["level_MPa"], levels)
+    assert np.all(curves["stress_MPa"] >= curves["level_MPa"])
+    late = np.flatnonzero(np.diff(curves["step"]) == 0)
+    assert len(late) == 2
+    printed = capsys.readouterr().out
+    assert (f"note: tiny_cup: 2 of {len(levels)} levels recorded at the state of the check after a higher level"
+            f" ({curves['level_MPa'][late[0]]:g} MPa at {curves['stress_MPa'][late[0]]:.3g}") in printed
+
+
 def test_snapshot_reads_back_as_arrays(uninterrupted):
     out, result = uninterrupted
     last = read_snapshot(list_snapshots(out)[-1])
@@ -267,6 +289,10 @@ def test_bad_snapshot_files_are_named(tmp_path):
         f["x"] = 1
     with pytest.raises(SnapshotError, match="other.h5: not a warpdem snapshot"):
         read_snapshot(tmp_path / "other.h5")
+    with h5py.File(tmp_path / "older.h5", "w") as f:  # its tables have a column fewer: never read as this format
+        f.attrs["format"] = snapshot.FORMAT - 1
+    with pytest.raises(SnapshotError, match=f"older.h5: a snapshot of format {snapshot.FORMAT - 1}, from an earlier warpdem"):
+        resume_run(tmp_path / "older.h5")
 
 
 def _damaged(source, target, damage):

@@ -85,6 +85,8 @@ def _run_and_summarise(scenario, args, run) -> int:
 
 
 def _summarise(scenario, result, out) -> None:
+    import numpy as np
+
     for world in scenario.worlds:
         if world.loading.density_scale != 1.0 or world.deposition.gravity_scale != 1.0:
             print(
@@ -108,6 +110,13 @@ def _summarise(scenario, result, out) -> None:
             )
     for w, name in enumerate(result.world_names):
         c = result.world(w)
+        late = np.flatnonzero(np.diff(c["step"]) == 0)  # rows of the same check as the row after
+        if len(late):
+            examples = ", ".join(f"{c['level_MPa'][k]:g} MPa at {c['stress_MPa'][k]:.3g}" for k in late[:3])
+            print(f"note: {name}: {len(late)} of {len(c['step'])} levels recorded at the state of the check after a"
+                  f" higher level ({examples}{', ...' if len(late) > 3 else ''}): the stress rose past several levels"
+                  f" within one check ([run] check_interval = {scenario.run.check_interval} steps); a shorter check interval"
+                  " or a slower platen records each apart (level_MPa says which level a row stands for)")
         status = result.info["worlds"][w]["status"]
         if len(c["stress_MPa"]):
             print(

@@ -35,6 +35,7 @@ PSD_SIZES = 16  # sieve sizes per record, log-spaced from the cut-off to the lar
 
 CURVE_COLUMNS = (
     "world",
+    "level_MPa",  # the recorded level the row stands for; stress_MPa is the stress measured there
     "stress_MPa",
     "axial_strain",
     "porosity_percent",
@@ -465,6 +466,7 @@ def _loading_check(sim, w, world, st, rep, levels, area, original_count, tables:
             w,
             {
                 "world": w,
+                "level_MPa": levels[st.next_level] / 1e6,
                 "stress_MPa": stress / 1e6,
                 "axial_strain": (h0 - height) / h0,
                 "porosity_percent": porosity,

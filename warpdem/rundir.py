@@ -65,10 +65,11 @@ class RunDir:
         """One world's curve columns, a row per recorded level, with ``level_MPa`` (the nominal
         level of the row) and, when the run extracted pore networks, the pores.csv columns."""
         table = self.world_rows(self.curves, w)
-        levels = self.levels_MPa[w]
         rows = len(table["stress_MPa"])
-        # without run.json, or if the rows do not follow the levels, the measured stress is the level
-        table["level_MPa"] = levels[:rows] if levels is not None and rows <= len(levels) else table["stress_MPa"].copy()
+        if "level_MPa" not in table:  # a run of before the column: its rows follow the levels
+            levels = self.levels_MPa[w]
+            # without run.json, or if the rows do not follow the levels, the measured stress is the level
+            table["level_MPa"] = levels[:rows] if levels is not None and rows <= len(levels) else table["stress_MPa"].copy()
         pores = self.world_rows(self.pores, w)
         if pores is not None:
             if len(pores["stress_MPa"]) != rows:

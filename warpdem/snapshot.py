@@ -61,7 +61,7 @@ from .types import GRAIN_ROW_FIELDS, GrainRows, MaterialParams
 
 PENDING_FIELDS = tuple(f.name for f in dataclasses.fields(CutChoice))  # the breaker's pending cuts, saved field by field
 
-FORMAT = 1
+FORMAT = 2  # 2: curves have a level_MPa column
 SNAPSHOT_DIR = "snapshots"
 # Data arrays that carry state from one step to the next, besides the contact tables: the
 # force and report sums are rebuilt every step, but the report means are taken over a check.
@@ -368,7 +368,11 @@ def _open(path: Path) -> h5py.File:
     except OSError as exc:
         raise SnapshotError(f"{path}: not an HDF5 file ({exc})") from None
     if f.attrs.get("format") != FORMAT:
+        found = f.attrs.get("format")
         f.close()
+        if found is not None and int(found) < FORMAT:
+            raise SnapshotError(f"{path}: a snapshot of format {int(found)}, from an earlier warpdem; this one reads format"
+                                f" {FORMAT} (run the scenario again, or read it with the warpdem that wrote it)")
         raise SnapshotError(f"{path}: not a warpdem snapshot of format {FORMAT}")
     return f
 
