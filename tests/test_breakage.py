@@ -55,6 +55,31 @@ def test_volume_and_mass_conserved_through_many_cuts(rng):
         assert np.abs(tensor - np.diag(np.diag(tensor))).max() < 1e-9 * np.trace(tensor)
 
 
+@pytest.mark.parametrize("diameter_m", [0.6e-3, 0.15e-3])
+def test_a_plane_grazing_a_vertex_still_splits_the_volume_exactly(diameter_m):
+    """A cut plane through the grain's middle that passes 1e-13 to 1e-6 of its diameter beside a
+    vertex: the pieces' volumes add up to the grain's to 1e-12 (VOLUME_CONSERVED; rounding gives
+    3e-16). At manifold3d's default precision for a hull (float32's epsilon) it merged the vertex
+    into the cut face and lost the sliver between (1.3e-9 of the volume at 1e-8 D, 9.4e-9 at
+    5e-8 D; 3e-7 in a run's cut)."""
+    from warpdem.breakage import VOLUME_CONSERVED
+
+    shape = sphere_shape(1).scaled_to_diameter(diameter_m)
+    top = shape.vertices[np.argmax(shape.vertices[:, 2])]
+    along = top / np.linalg.norm(top)
+    tilt = np.array([0.3, 0.2, 0.93])
+    normal = np.cross(along, np.cross(tilt, along))  # a plane containing the centre-to-vertex line
+    normal /= np.linalg.norm(normal)
+    for relative in (1e-13, 1e-11, 1e-9, 1e-8, 5e-8, 1e-7, 2e-7, 1e-6):
+        point = top - relative * diameter_m * normal
+        pieces = cut(shape, 1.0, point, normal, min_diameter_m=1e-6)
+        assert pieces is not None
+        total = sum(f.shape.volume for f in pieces)
+        assert abs(total - shape.volume) <= VOLUME_CONSERVED * shape.volume, relative
+        # the plane where it was asked: each piece is half the grain
+        assert abs(pieces[0].shape.volume - pieces[1].shape.volume) <= 1e-5 * shape.volume
+
+
 def test_cut_of_moving_spinning_grain_conserves_momentum(rng):
     """Linear and angular momentum (about the origin) of the fragments equal the parent's to
     1e-12 relative, for each of two parents placed in one call."""

@@ -44,6 +44,25 @@ def test_replaced_grain_becomes_inscribed_spheres_moving_with_it(count):
     assert rows.volume.sum() < (1.0 - {2: 0.75, 3: 0.70, 4: 0.64}[count]) * volume
 
 
+@pytest.mark.parametrize("count", [2, 3, 4])
+def test_inscribed_spheres_put_one_centre_on_the_axis(count):
+    """The first centre lies on ``axis`` (the force direction with ``plane = "force"``), the
+    others at the pattern's angles to it: 180 degrees (pair), 120 (triangle), arccos(-1/3)
+    (tetrahedron); all tangent and inside the unit sphere. The triangle had its first centre
+    at right angles to the axis."""
+    from warpdem.breakage import inscribed_offsets
+
+    axis = np.array([0.2, -0.5, 0.84])
+    centres = inscribed_offsets(count, axis, np.random.default_rng(0))
+    cos = centres @ axis / (np.linalg.norm(centres, axis=1) * np.linalg.norm(axis))
+    others = {2: -1.0, 3: -0.5, 4: -1.0 / 3.0}[count]
+    np.testing.assert_allclose(cos, [1.0] + [others] * (count - 1), atol=1e-12)
+    radius = INSCRIBED_RATIO[count]
+    np.testing.assert_allclose(np.linalg.norm(centres, axis=1) + radius, 1.0, rtol=1e-12)
+    gaps = np.linalg.norm(centres[:, None] - centres[None], axis=2)[np.triu_indices(count, 1)]
+    np.testing.assert_allclose(gaps.min(), 2.0 * radius, rtol=1e-12)
+
+
 def test_grain_whose_spheres_would_be_too_small_stays_whole():
     shape = sphere_shape(1)
     sim = make_sim([(shape, D, (0, 0, 0.5 * D - 1e-6), None, (0, 0, 0), (0, 0, 0))], gravity=(0, 0, -9.81))

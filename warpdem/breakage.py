@@ -37,7 +37,7 @@ import time
 from dataclasses import dataclass
 
 import numpy as np
-from manifold3d import Manifold
+from manifold3d import MIN_RELATIVE_PRECISION, Manifold
 
 from .scene import shape_rows
 from .shapes import Shape, principal_shape
@@ -113,8 +113,13 @@ class Fragment:
 
 def _manifold(shape: Shape, scale: float) -> Manifold:
     # The grain is convex: manifold3d's own hull of its vertices is the grain, and is a valid
-    # manifold even where qhull's triangulation has near-degenerate faces.
+    # manifold even where qhull's triangulation has near-degenerate faces. A hull's precision is
+    # float32's epsilon of its size, within which manifold3d merges what it takes as coplanar or
+    # degenerate: a plane passing a vertex that near, or cutting nearly coplanar faces, lost a
+    # sliver of the grain (up to 3e-7 of its volume, and the mass and momentum with it; 5 cuts
+    # of 318 in the tiny cup lost 1e-9 to 3e-8). At the finest precision the cut is exact.
     solid = Manifold.hull_points(np.ascontiguousarray(shape.vertices * scale, dtype=np.float64))
+    solid = solid.with_precision(MIN_RELATIVE_PRECISION)
     if solid.is_empty():
         raise ValueError(f"grain shape spans no volume ({solid.status()})")
     return solid
@@ -123,11 +128,15 @@ def _manifold(shape: Shape, scale: float) -> Manifold:
 def cut(shape: Shape, scale: float, point: np.ndarray, normal: np.ndarray, min_diameter_m: float) -> tuple[Fragment, Fragment] | None:
     """Split a grain (``shape`` at ``scale`` m per unit) by the plane through ``point`` with
     ``normal`` (both in its body frame, m). None if the plane misses the grain or a piece would
-    be smaller than ``min_diameter_m`` (equivalent diameter): slivers are never made."""
+    be smaller than ``min_diameter_m`` (equivalent diameter): slivers are never made. The
+    pieces' volumes add up to the grain's to VOLUME_CONSERVED."""
     normal = np.asarray(normal, dtype=np.float64)
     normal = normal / np.linalg.norm(normal)
     offset = float(normal @ np.asarray(point, dtype=np.float64))
-    pieces = _manifold(shape, scale).split_by_plane(normal.tolist(), offset)
+    solid = _manifold(shape, scale)
+    pieces = solid.split_by_plane(normal.tolist(), offset)
+    if not _split_exactly(solid, pieces):
+        return None  # not met since the finest precision (_manifold): another plane is tried
     if any(piece.is_empty() or (6.0 * piece.volume() / np.pi) ** (1.0 / 3.0) < min_diameter_m for piece in pieces):
         return None
     fragments = []
@@ -139,6 +148,14 @@ def cut(shape: Shape, scale: float, point: np.ndarray, normal: np.ndarray, min_d
         frag_shape = dataclasses.replace(frag_shape, points=np.vstack([frag_shape.points, (points - centroid) @ axes]))
         fragments.append(Fragment(frag_shape, centroid, axes))
     return fragments[0], fragments[1]
+
+
+# How exactly the pieces' volumes must add up to the grain's (rounding gives some 1e-16).
+VOLUME_CONSERVED = 1e-12
+
+
+def _split_exactly(solid: Manifold, pieces) -> bool:
+    return abs(pieces[0].volume() + pieces[1].volume() - solid.volume()) <= VOLUME_CONSERVED * solid.volume()
 
 
 # A vertex of a piece within this share of the grain's scale of the cut plane is on the cut face
@@ -219,7 +236,7 @@ def inscribed_offsets(count: int, axis: np.ndarray, rng: np.random.Generator) ->
     elif count == 3:
         angles = 2.0 * np.pi * np.arange(3) / 3.0
         local = np.stack([np.cos(angles), np.sin(angles), np.zeros(3)], axis=1)
-        local = local[:, [2, 0, 1]]  # the triangle's first centre on the axis
+        local = local[:, [1, 2, 0]]  # the triangle's first centre on the axis
     else:
         local = np.array([[0.0, 0.0, 3.0], [np.sqrt(8.0), 0.0, -1.0], [-np.sqrt(2.0), np.sqrt(6.0), -1.0], [-np.sqrt(2.0), -np.sqrt(6.0), -1.0]]) / 3.0
     e3 = axis / np.linalg.norm(axis)
