@@ -1,23 +1,31 @@
-import sys, numpy as np
-sys.argv = ["state_hash.py", "examples/tiny_cup.toml", "--set", 'grains.shape="irregular"', "--set", "breakage.enabled=true", "--set", "breakage.sigma_lim0_MPa=5"]
-import warpdem.breakage as b
-orig = None
-calls = {"cuts": 0}
-def wrapped(v, n, off):
-    h = np.sort(np.abs(v @ n - off)) / np.abs(v).max()
-    r = orig(v, n, off)
-    print("re-cut: nearest vertex heights (share of size)", h[:3], "shift", None if r is None else (r - off) / np.abs(v).max())
-    return r
+"""How many of the tiny cup's cuts split inexactly (pieces' volumes not adding up to the grain's
+to breakage.VOLUME_CONSERVED): the state-hash run with every split checked.
 
-oex = b._split_exactly
-def ex(solid, pieces):
-    ok = oex(solid, pieces)
-    if not ok: print("inexact split: relative error", (pieces[0].volume() + pieces[1].volume() - solid.volume()) / solid.volume())
-    return ok
-b._split_exactly = ex
-ocut = b.cut
-def c(*a, **k):
-    calls["cuts"] += 1; return ocut(*a, **k)
-b.cut = c
-import runpy; runpy.run_path("benchmarks/state_hash.py", run_name="__main__")
-print("cuts tried", calls["cuts"])
+    python benchmarks/results/2026-12-18_inexact_cuts_tiny_cup.py
+
+At f60152f's parent (manifold3d's default precision, where the check did not exist) the same
+wrapper around a copy of its ``cut`` found 5 of 318 cuts off by 1e-9 to 3e-8; at f60152f, none.
+"""
+import runpy
+import sys
+
+import warpdem.breakage as breakage
+
+sys.argv = ["state_hash.py", "examples/tiny_cup.toml", "--set", 'grains.shape="irregular"', "--set", "breakage.enabled=true",
+            "--set", "breakage.sigma_lim0_MPa=5"]
+checked = {"splits": 0, "inexact": 0}
+exact = breakage._split_exactly
+
+
+def counted(solid, pieces):
+    checked["splits"] += 1
+    if not exact(solid, pieces):
+        checked["inexact"] += 1
+        print("inexact split: relative error", (pieces[0].volume() + pieces[1].volume() - solid.volume()) / solid.volume())
+        return False
+    return True
+
+
+breakage._split_exactly = counted
+runpy.run_path("benchmarks/state_hash.py", run_name="__main__")
+print(checked)
