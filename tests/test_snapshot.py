@@ -69,6 +69,22 @@ def test_each_row_names_its_level_and_levels_passed_in_one_check_are_noted(tmp_p
             f" ({curves['level_MPa'][late[0]]:g} MPa at {curves['stress_MPa'][late[0]]:.3g}") in printed
 
 
+def test_plates_far_apart_are_warned_of(capsys):
+    """A weak sample collapsing under a fast platen: the stress, the mean of the two plates, read
+    'reached target' with the platen at 0.64 MPa and the bottom at 6.44 (a reviewer's run); the
+    summary warns where they are more than a factor 1.5 apart, and only there."""
+    from warpdem.cli import _warn_of_disequilibrium
+
+    rows = {"level_MPa": np.array([0.1, 1.0, 2.0]), "platen_stress_MPa": np.array([0.09, 0.9, 0.636]),
+            "bottom_stress_MPa": np.array([0.11, 1.1, 6.44])}
+    _warn_of_disequilibrium("b", rows, 0.25)
+    printed = capsys.readouterr().out
+    assert printed.startswith("warning: b: at 1 of 3 levels the platen and the bottom plate disagree by more than a factor 1.5"
+                              " (worst at 2 MPa: platen 0.636 MPa, bottom 6.44 MPa)")
+    _warn_of_disequilibrium("a", {**rows, "platen_stress_MPa": np.array([0.09, 0.9, 4.4])}, 0.25)  # wall friction's share
+    assert capsys.readouterr().out == ""
+
+
 def test_snapshot_reads_back_as_arrays(uninterrupted):
     out, result = uninterrupted
     last = read_snapshot(list_snapshots(out)[-1])

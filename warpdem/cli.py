@@ -117,6 +117,7 @@ def _summarise(scenario, result, out) -> None:
                   f" higher level ({examples}{', ...' if len(late) > 3 else ''}): the stress rose past several levels"
                   f" within one check ([run] check_interval = {scenario.run.check_interval} steps); a shorter check interval"
                   " or a slower platen records each apart (level_MPa says which level a row stands for)")
+        _warn_of_disequilibrium(name, c, scenario.worlds[w].loading.platen_velocity_m_s)
         status = result.info["worlds"][w]["status"]
         if len(c["stress_MPa"]):
             print(
@@ -126,6 +127,27 @@ def _summarise(scenario, result, out) -> None:
         else:
             print(f"{name}: {status}; no level recorded")
     print(f"wrote {out}/curves.csv, psd.csv, generations.csv and run.json ({result.info['wall_time_s']:.1f} s)")
+
+
+# Platen and bottom-plate stresses further apart than this ratio at a recorded level: the
+# sample is far from quasi-static equilibrium (wall friction alone takes some 10-30 % off the
+# bottom's; a platen that has lost its grains reads far less than the bottom).
+EQUILIBRIUM_RATIO = 2.0 / 3.0
+
+
+def _warn_of_disequilibrium(name: str, c: dict, platen_velocity_m_s: float) -> None:
+    import numpy as np
+
+    platen, bottom = c["platen_stress_MPa"], c["bottom_stress_MPa"]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.minimum(platen, bottom) / np.maximum(platen, bottom)
+    apart = np.flatnonzero(ratio < EQUILIBRIUM_RATIO)
+    if len(apart):
+        k = apart[np.argmin(ratio[apart])]
+        print(f"warning: {name}: at {len(apart)} of {len(ratio)} levels the platen and the bottom plate disagree by more than"
+              f" a factor {1 / EQUILIBRIUM_RATIO:g} (worst at {c['level_MPa'][k]:g} MPa: platen {platen[k]:.3g} MPa, bottom"
+              f" {bottom[k]:.3g} MPa): the sample is far from quasi-static equilibrium there, its stress the mean of the two;"
+              f" a slower platen (loading.platen_velocity_m_s, now {platen_velocity_m_s:g} m/s) lets it follow")
 
 
 def _plot(run_dir) -> None:
