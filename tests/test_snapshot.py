@@ -85,6 +85,21 @@ def test_plates_far_apart_are_warned_of(capsys):
     assert capsys.readouterr().out == ""
 
 
+@pytest.mark.parametrize("command, resumable", [("run", True), ("pores", False)])
+def test_an_interrupt_offers_resume_only_where_it_applies(command, resumable, monkeypatch, capsys):
+    from warpdem import cli
+
+    def interrupted(args):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, f"cmd_{command}", interrupted)
+    argv = {"run": ["run", "examples/tiny_cup.toml", "--out", "unused"], "pores": ["pores", "unused"]}[command]
+    assert cli.main(argv) == 130
+    err = capsys.readouterr().err
+    assert err.startswith("warpdem: interrupted; no partial output was written")
+    assert ("warpdem resume" in err) == resumable
+
+
 def test_snapshot_reads_back_as_arrays(uninterrupted):
     out, result = uninterrupted
     last = read_snapshot(list_snapshots(out)[-1])
@@ -137,6 +152,25 @@ def test_resume_from_any_snapshot_continues_the_same_way(uninterrupted, tmp_path
     # the snapshots up to the one resumed come along: the directory holds the whole run
     assert [p.name for p in list_snapshots(tmp_path / "resumed")] == [p.name for p in snaps]
     assert (tmp_path / "resumed" / "snapshots" / snaps[0].name).read_bytes() == snaps[0].read_bytes()
+
+
+def test_a_run_stopped_by_its_wall_time_goes_on_from_where_it_stopped(uninterrupted, tmp_path):
+    """The wall time limit stops a run between two levels: a snapshot of where it stopped is
+    written (its worlds still loading), and the run resumed from it ends as the uninterrupted
+    one, bit for bit. Before, the last snapshot was the last level's, and the work since was
+    lost to a resume."""
+    out, result = uninterrupted
+    stopped_dir = tmp_path / "stopped"
+    limit = 0.4 * result.info["wall_time_s"]  # some way into the loading, on a fast machine or a slow one
+    stopped = warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", [*BREAKING, f"run.max_wall_time_s={limit}"]),
+                                   device="cpu", out_dir=stopped_dir)
+    assert "wall time limit" in stopped.info["worlds"][0]["status"]
+    last = list_snapshots(stopped_dir)[-1]
+    assert snapshot.snapshot_step(last) == stopped.info["steps"]  # where it stopped, not the last level
+    resumed = resume_run(last, stopped_dir, device="cpu", max_wall_time_s=0)
+    for column, values in result.curves.items():
+        np.testing.assert_array_equal(resumed.curves[column], values, err_msg=column)
+    np.testing.assert_array_equal(resumed.simulation.positions(), result.simulation.positions())
 
 
 def test_a_resume_into_its_own_directory_leaves_nothing_of_the_timeline_it_replaces(uninterrupted, tmp_path):

@@ -127,6 +127,10 @@ def _summarise(scenario, result, out) -> None:
         else:
             print(f"{name}: {status}; no level recorded")
     print(f"wrote {out}/curves.csv, psd.csv, generations.csv and run.json ({result.info['wall_time_s']:.1f} s)")
+    if any("wall time limit" in facts["status"] for facts in result.info["worlds"]) and scenario.run.snapshots:
+        from .snapshot import list_snapshots
+
+        print(f"continue with: warpdem resume {list_snapshots(out)[-1]} --out {out}")
 
 
 # Platen and bottom-plate stresses further apart than this ratio at a recorded level: the
@@ -523,8 +527,10 @@ def main(argv=None) -> int:
         print(f"warpdem: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        print("warpdem: interrupted; no partial output was written (snapshots written so far are whole:"
-              " continue with 'warpdem resume DIR/snapshots/step_N.h5 --out DIR')", file=sys.stderr)
+        resumable = args.command in ("run", "resume")
+        print("warpdem: interrupted; no partial output was written" + (
+            " (snapshots written so far are whole: continue with 'warpdem resume DIR/snapshots/step_N.h5 --out DIR')"
+            if resumable else ""), file=sys.stderr)
         return 130
 
 

@@ -181,10 +181,14 @@ class Compaction:
         check = self.scenario.run.check_interval
         start = time.perf_counter() if started_at is None else started_at
         wall_limit = self.scenario.run.max_wall_time_s
+        stepped = False
         while any(s.phase != DONE for s in states):
             if wall_limit > 0 and time.perf_counter() - start > wall_limit:
+                if on_record is not None and stepped:
+                    on_record(self)  # the state where it stopped, its worlds still going: a resume goes on from here
                 _stop_all(sim, states, f"wall time limit of {wall_limit:g} s")
                 break
+            stepped = True
             queued = time.perf_counter()
             sim.step(check)
             self.host_seconds["launch"] += time.perf_counter() - queued
