@@ -57,6 +57,7 @@ def test_each_row_names_its_level_and_levels_passed_in_one_check_are_noted(tmp_p
     from warpdem.results import read_curves
 
     out = tmp_path / "run"
+    (out / "report").mkdir(parents=True)  # an earlier run's report, which a new run leaves, and names
     assert main(["run", "examples/tiny_cup.toml", "--out", str(out), "--device", "cpu", "--quiet", "--no-plots"]) == 0
     curves = read_curves(out / "curves.csv")
     levels = record_levels(load_scenario("examples/tiny_cup.toml").worlds[0]) / 1e6
@@ -67,6 +68,7 @@ def test_each_row_names_its_level_and_levels_passed_in_one_check_are_noted(tmp_p
     printed = capsys.readouterr().out
     assert (f"note: tiny_cup: 2 of {len(levels)} levels recorded at the state of the check after a higher level"
             f" ({curves['level_MPa'][late[0]]:g} MPa at {curves['stress_MPa'][late[0]]:.3g}") in printed
+    assert f"note: {out} also holds report/, made before this run and left as they were" in printed
 
 
 def test_plates_far_apart_are_warned_of(capsys):

@@ -127,6 +127,12 @@ def _summarise(scenario, result, out) -> None:
         else:
             print(f"{name}: {status}; no level recorded")
     print(f"wrote {out}/curves.csv, psd.csv, generations.csv and run.json ({result.info['wall_time_s']:.1f} s)")
+    from .results import not_of_a_run
+
+    others = not_of_a_run(out)
+    if others:
+        print(f"note: {out} also holds {', '.join(others)}, made before this run and left as they were: they may be of the"
+              " run it replaced")
     if any("wall time limit" in facts["status"] for facts in result.info["worlds"]) and scenario.run.snapshots:
         from .snapshot import list_snapshots
 

@@ -35,6 +35,15 @@ def batch_dirs(run_dir) -> list[Path]:
     return sorted(found, key=lambda p: int(p.name.removeprefix("batch_")))
 
 
+def not_of_a_run(run_dir) -> list[str]:
+    """What a run directory holds besides a run's outputs (RUN_FILES, snapshots, a sweep's
+    batches): a report or comparison made into it, a user's own files. A new run leaves them be,
+    and says so, since they may be of the run it replaced."""
+    run_dir = Path(run_dir)
+    ours = set(RUN_FILES) | {"snapshots"} | {p.name for p in batch_dirs(run_dir)}
+    return sorted(p.name + ("/" if p.is_dir() else "") for p in run_dir.iterdir() if p.name not in ours) if run_dir.is_dir() else []
+
+
 def sweep_note(run_dir) -> str:
     """For a message about what a directory lacks: where a sweep keeps it, if it is one."""
     batches = batch_dirs(run_dir)
