@@ -44,6 +44,33 @@ def test_errors_name_the_line_and_field(tmp_path, text, line, words):
     assert words in str(err.value)
 
 
+def test_a_value_a_set_gave_is_named_by_its_set_not_the_files_line(tmp_path):
+    """A cross-field check names where each value came from: the --set that replaced the file's
+    value (the error had named the file's line of the value the --set replaced), the file's line
+    where the --set gave the other field, a world's own line before either."""
+    path = tmp_path / "sand.toml"
+    path.write_text(GOOD + "\n[loading]\ntarget_stress_MPa = 3.0\n")
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path, ["loading.target_stress_MPa=0.05"])
+    assert str(err.value) == ("--set loading.target_stress_MPa=0.05: [loading] target_stress_MPa: must exceed initial_stress_MPa"
+                              " (0.05 against 0.1, from " + str(path) + ")")
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path, ["loading.initial_stress_MPa=5"])
+    assert str(err.value).startswith(f"{path}:8: [loading] target_stress_MPa: must exceed initial_stress_MPa (3 against 5,"
+                                     " from --set loading.initial_stress_MPa=5)")
+    path.write_text(GOOD + "\n[[world]]\nloading.target_stress_MPa = 0.05\n")
+    with pytest.raises(ScenarioError, match=r"sand\.toml:8: \[loading\] target_stress_MPa: must exceed"):
+        load_scenario(path, ["loading.target_stress_MPa=3"])
+
+
+def test_a_prior_outside_its_fields_values_is_refused_before_any_run():
+    from warpdem.effects import EFFECTS, with_priors
+
+    with pytest.raises(ScenarioError, match=r"prior for contact.wall_friction \(-1:0.5\), its low end: \[contact\] wall_friction:"
+                                            r" must be >= 0.0, got -1.0"):
+        with_priors(EFFECTS, {"contact.wall_friction": (-1.0, 0.5)})
+
+
 def test_mesh_files_can_be_set_from_the_command_line(tmp_path):
     import trimesh
 

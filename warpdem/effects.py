@@ -24,6 +24,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .scenario import check_value
+
 
 @dataclass(frozen=True)
 class Parameter:
@@ -108,6 +110,10 @@ def with_priors(effects: dict[str, Effect], priors: dict[str, tuple[float, float
             low, high = priors.get(p.field, (p.low, p.high))
             if not high > low or (p.log and low <= 0):
                 raise ValueError(f"prior for {p.field}: need low < high{' and low > 0 (log prior)' if p.log else ''}, got {low:g}:{high:g}")
+            if p.field in priors:  # both ends must be values the field takes (a design runs at them)
+                section, field_name = p.field.split(".")
+                for end, value in (("low", low), ("high", high)):
+                    check_value(section, field_name, value, f"prior for {p.field} ({low:g}:{high:g}), its {end} end")
             params.append(Parameter(p.field, float(low), float(high), p.unit, p.log))
         out[name] = Effect(e.name, tuple(params), e.switch_on, e.off, e.requires, e.acts_on)
     return out

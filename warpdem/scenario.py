@@ -232,12 +232,14 @@ def parse_scenario(text: str, path: str = "<scenario>", overrides: list[str] = (
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
         raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
-    for section, name, value in map(parse_override, overrides):
+    set_by = {}
+    for text_of_set, (section, name, value) in zip(overrides, map(parse_override, overrides)):
         table = raw.setdefault(section, {})
         if not isinstance(table, dict):
             raise ScenarioError(f"{path}: [{section}] must be a table to take --set {section}.{name}")
         table[name] = value
-    where = _Locator(text, path)
+        set_by[section, name] = f"--set {text_of_set}"
+    where = _Locator(text, path, set_by)
     for section in raw:
         if section != "world" and section not in SCHEMA:
             raise ScenarioError(f"{where(section)}: unknown section [{section}] (known: {', '.join(SCHEMA)}, world)")
@@ -298,6 +300,12 @@ def _section(table, section: str, fields: dict[str, Field], where, require: bool
     return out
 
 
+def check_value(section: str, name: str, value, label: str):
+    """``value`` for field ``[section] name`` as a scenario would take it, or a ScenarioError
+    starting with ``label``."""
+    return _value(value, SCHEMA[section][name], f"{label}: [{section}] {name}")
+
+
 def _value(value, f: Field, label: str):
     if f.kind is tuple:  # a list of strings in TOML, kept as a tuple so that sections stay hashable
         # (a --set value comes here twice: as TOML's list, then as the tuple made of it)
@@ -330,11 +338,14 @@ def _check_section(values: dict, section: str, where, world: int | None) -> None
         if values["diameter_max_mm"] < values["diameter_min_mm"]:
             raise ScenarioError(
                 f"{where('diameter_max_mm', 'grains', world)}: [grains] diameter_max_mm: must be >= diameter_min_mm"
+                f" ({values['diameter_max_mm']:g} against {values['diameter_min_mm']:g}, from {where('diameter_min_mm', 'grains', world)})"
             )
         values["mesh_files"] = _mesh_files(values, where, world)
     if section == "loading" and values["initial_stress_MPa"] >= values["target_stress_MPa"]:
         raise ScenarioError(
             f"{where('target_stress_MPa', 'loading', world)}: [loading] target_stress_MPa: must exceed initial_stress_MPa"
+            f" ({values['target_stress_MPa']:g} against {values['initial_stress_MPa']:g}, from"
+            f" {where('initial_stress_MPa', 'loading', world)})"
         )
 
 
@@ -361,14 +372,20 @@ def _mesh_files(values: dict, where, world: int | None) -> tuple[str, ...]:
 
 
 class _Locator:
-    """Finds the line of a key (or section header) in the TOML text, for error messages."""
+    """Where a key's value came from, for error messages: its line in the TOML text (a world's
+    own table first), or the ``--set`` that gave it (``set_by``: (section, key) -> its text)."""
 
-    def __init__(self, text: str, path: str):
+    def __init__(self, text: str, path: str, set_by: dict | None = None):
         self.lines = text.splitlines()
         self.path = path
+        self.set_by = set_by or {}
 
     def __call__(self, key: str, section: str | None = None, world: int | None = None) -> str:
         line = self._find(key, section, world)
+        if section is not None and (world is None or line is None):  # not a world's own value: the base section's
+            if (section, key) in self.set_by:  # which a --set replaced
+                return self.set_by[section, key]
+            line = line or self._find(key, section, None)
         return f"{self.path}:{line}" if line else self.path
 
     def _find(self, key, section, world):
