@@ -395,6 +395,23 @@ def test_bad_options_are_named_before_any_file_is_read(argv, message, tmp_path, 
     assert not (tmp_path / "out").exists()
 
 
+def test_a_wrong_kind_of_path_is_named_as_such(uninterrupted, tmp_path, capsys):
+    """pores given a directory that does not exist or a snapshot file, run given an existing
+    file as its directory: said as such (they had read 'no snapshots' and '[Errno 17] File
+    exists')."""
+    from warpdem.cli import main
+
+    snap = list_snapshots(uninterrupted[0])[-1]
+    (tmp_path / "a_file").write_text("")
+    for argv, message in ((["pores", str(tmp_path / "missing")], "missing: no such run directory"),
+                          (["pores", str(snap)], f"{snap}: a file, not a run directory (a snapshot's run directory is the folder"
+                                                  " above its snapshots/)"),
+                          (["run", "examples/tiny_cup.toml", "--out", str(tmp_path / "a_file")],
+                           "a_file: exists and is not a directory")):
+        assert main(argv) == 2
+        assert message in capsys.readouterr().err
+
+
 @pytest.mark.parametrize("argv", [["pores", "DIR"], ["export", "DIR", "out.ply"], ["slice", "DIR", "out.png"], ["view", "DIR"]])
 def test_commands_on_a_sweeps_directory_point_at_its_batches(argv, tmp_path, capsys):
     """A sweep's directory (run --workers) keeps its snapshots and recording in its batches'

@@ -154,6 +154,8 @@ def replace_earlier_run(out_dir, step: int) -> None:
     resume from one of them, the timeline it replaces). So the directory never mixes two runs,
     also where this one fails: then it holds this run's snapshots alone."""
     out_dir = Path(out_dir)
+    if out_dir.exists() and not out_dir.is_dir():
+        raise OSError(f"{out_dir}: exists and is not a directory (a run directory is written there)")
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryFile(dir=out_dir):  # writable, or an OSError naming it now
         pass

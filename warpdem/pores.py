@@ -145,6 +145,10 @@ def run_pores(run_dir, voxel_size_m: float | None = None, permeability: bool = T
     from .results import atomic_write_text, sweep_note, table_csv
     from .snapshot import SnapshotError, list_snapshots
 
+    if not Path(run_dir).is_dir():
+        what = "a file, not a run directory" + (" (a snapshot's run directory is the folder above its snapshots/)"
+                                               if Path(run_dir).is_file() else "")
+        raise SnapshotError(f"{run_dir}: {what if Path(run_dir).exists() else 'no such run directory'}")
     snapshots = list_snapshots(run_dir)
     if not snapshots:
         raise SnapshotError(f"{run_dir}: no snapshots (run with [run] snapshots = true and an output directory).{sweep_note(run_dir)}")
