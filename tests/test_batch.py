@@ -74,6 +74,13 @@ def test_run_on_workers_writes_one_run_directory_as_one_state(three_worlds, tmp_
     finally:
         close_client(client)
     _same_worlds(spread, alone)
+    # row for row, as the README says: world by world in scenario order in both (the one state
+    # had listed its rows in the order the worlds recorded them)
+    for table in ("curves", "psd", "generations"):
+        a, b = getattr(alone, table), getattr(spread, table)
+        np.testing.assert_array_equal(a["world"], np.sort(a["world"], kind="stable"), err_msg=table)
+        np.testing.assert_array_equal(b["world"], a["world"], err_msg=table)
+        np.testing.assert_allclose(b["stress_MPa"], a["stress_MPa"], rtol=1e-12, err_msg=table)
     written = read_curves(tmp_path / "run" / "curves.csv")
     np.testing.assert_allclose(written["porosity_percent"], spread.curves["porosity_percent"], rtol=1e-9)
     run = json.loads((tmp_path / "run" / "run.json").read_text())

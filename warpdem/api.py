@@ -155,7 +155,7 @@ def replace_earlier_run(out_dir, step: int) -> None:
     also where this one fails: then it holds this run's snapshots alone."""
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
-        raise OSError(f"{out_dir}: exists and is not a directory (a run directory is written there)")
+        raise FileExistsError(f"{out_dir}: exists and is not a directory (a run directory is written there)")
     out_dir.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryFile(dir=out_dir):  # writable, or an OSError naming it now
         pass

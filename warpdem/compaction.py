@@ -297,6 +297,10 @@ class _Tables:
 
 
 def _columns(rows: list[tuple], names, integer) -> dict[str, np.ndarray]:
+    """A table's columns from its rows, world by world in scenario order (each world's rows in
+    the order recorded), as a sweep's batches joined give them: the worlds record at their own
+    steps, interleaved."""
+    rows = sorted(rows, key=lambda row: row[names.index("world")])  # stable: each world's order kept
     cols = {name: np.array([r[i] for r in rows]) for i, name in enumerate(names)}
     for name in integer:
         cols[name] = cols[name].astype(int)
