@@ -149,6 +149,14 @@ def test_cli_writes_the_report(tmp_path, capsys):
     assert "--world 2: not in this run (worlds: w0, w1)" in capsys.readouterr().err
 
 
+def test_a_failure_at_one_stress_is_named_by_that_stress(tmp_path):
+    """One failing point reads "2.5 MPa", not "2.5-2.5 MPa"."""
+    from warpdem.compare import report_text
+
+    data = parse_measurements(HEADER + _rows([2.5], [_porosity(2.5) + 3.0], 0.3), "lab.csv")
+    assert "- porosity: 2.5 MPa: model too low (1 points" in report_text(compare(synthetic_model(), data))
+
+
 def test_derived_observables_broken_fraction_and_stress_ratio():
     """broken_fraction is broken_percent / 100; the bottom-to-platen stress ratio is the ratio
     of the two reactions (0.9 / 1.1 in the synthetic run)."""

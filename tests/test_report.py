@@ -104,6 +104,20 @@ def test_difference_rates_match_levels_not_measured_stress():
         difference_rates({"level_MPa": np.array([5.0]), "stress_MPa": np.array([5.1]), "porosity_percent": np.array([40.0])}, without)
 
 
+def test_a_quantity_without_any_value_is_not_drawn():
+    """Permeability skipped ([run] pore_permeability = false) is nan throughout: no panel of
+    breakage_comparison.png and no legend entry of difference_rates.png for it (both had one,
+    empty)."""
+    from warpdem.difference import rate_names
+
+    levels = np.array([0.1, 1.0])
+    run = {"level_MPa": levels, "stress_MPa": levels, "porosity_percent": np.array([50.0, 46.0]),
+           "pore_count": np.array([30, 40]), "permeability_m2": np.array([np.nan, np.nan])}
+    rates = difference_rates(run, {**run, "porosity_percent": np.array([50.0, 47.0])})
+    assert "permeability_difference_rate_percent" in rates  # in the table, as nan
+    assert "permeability" not in rate_names(rates) and {"porosity", "pore_count"} <= set(rate_names(rates))
+
+
 def test_report_of_a_real_pair(pair_run, tmp_path, capsys):
     out = tmp_path / "report"
     notes = []

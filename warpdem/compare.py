@@ -191,8 +191,12 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
 
 def stress_span(stress_MPa: np.ndarray) -> str:
     """The range of some stresses (MPa) for a message: "0.5-0.9 MPa", or "50 MPa" for one."""
-    lo, hi = float(stress_MPa.min()), float(stress_MPa.max())
-    return f"{lo:g} MPa" if lo == hi else f"{lo:g}-{hi:g} MPa"
+    return value_range(float(stress_MPa.min()), float(stress_MPa.max()), "MPa")
+
+
+def value_range(lo: float, hi: float, unit: str, spec: str = "g") -> str:
+    """"lo-hi unit", or "lo unit" where they are one value (not "5-5 MPa")."""
+    return f"{lo:{spec}} {unit}" if f"{lo:{spec}}" == f"{hi:{spec}}" else f"{lo:{spec}}-{hi:{spec}} {unit}"
 
 
 def stress_ranges(stress_MPa: np.ndarray, ranges_MPa) -> tuple[np.ndarray, list[str]]:
@@ -275,9 +279,9 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
     if not c.failures:
         lines.append("Nowhere: every point is within 2 sigma.")
     for f in c.failures:
-        sizes = f", sizes {f['diameter_from_mm']:.3g}-{f['diameter_to_mm']:.3g} mm" if "diameter_from_mm" in f else ""
+        sizes = f", sizes {value_range(f['diameter_from_mm'], f['diameter_to_mm'], 'mm', '.3g')}" if "diameter_from_mm" in f else ""
         lines.append(
-            f"- {f['observable']}: {f['stress_from_MPa']:.3g}-{f['stress_to_MPa']:.3g} MPa{sizes}: model {f['model']} "
+            f"- {f['observable']}: {value_range(f['stress_from_MPa'], f['stress_to_MPa'], 'MPa', '.3g')}{sizes}: model {f['model']} "
             f"({f['points']} points, mean z {f['mean_z']:+.2f})"
         )
     if c.outside:

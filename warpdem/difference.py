@@ -108,8 +108,9 @@ def _span(levels: np.ndarray) -> str:
 
 
 def rate_names(rates: dict[str, np.ndarray]) -> list[str]:
-    """The quantities a difference_rates() table holds, in QUANTITIES order."""
-    return [name for name, *_ in QUANTITIES if f"{name}_difference_rate_percent" in rates]
+    """The quantities a difference_rates() table holds a value of, in QUANTITIES order (a
+    permeability skipped, all nan, is none)."""
+    return [name for name, *_ in QUANTITIES if np.isfinite(rates.get(f"{name}_difference_rate_percent", [np.nan])).any()]
 
 
 def run_pair(runs: list[RunDir], with_ref: tuple[str, str], without_ref: tuple[str, str]) -> DifferencePair:

@@ -15,6 +15,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .measurements import OBSERVABLES
 from .results import atomic_output
 from .rundir import REQUIRED_COLUMNS, REQUIRED_CURVE_COLUMNS, read_run_json, read_table, world_names
 
@@ -63,6 +64,8 @@ def _compaction_figure(plt, curves, names):
                 ax.plot(curves["stress_MPa"][sel], curves[column][sel], marker="o", markersize=3, label=name)
         if xscale == "log":
             plain_log_axis(ax)
+        if column == "relative_breakage":
+            ax.set_ylim(bottom=0.0)  # Br is never negative; autoscale put the unbroken zero line mid-axis
         ax.set_xlabel("vertical stress (MPa)" + (", log scale" if xscale == "log" else ""))
         ax.set_ylabel(label)
     axes[0, 0].legend(fontsize=7)
@@ -80,7 +83,9 @@ def psd_figure(plt, panels):
     ``(title, psd.csv rows of one world)``, a colour per stress."""
     cols = min(len(panels), 5) or 1
     rows = (len(panels) + cols - 1) // cols or 1
-    fig, axes = plt.subplots(rows, cols, figsize=(3.2 * cols, 2.8 * rows), squeeze=False, constrained_layout=True, sharey=True)
+    # one panel gets the width its title needs
+    fig, axes = plt.subplots(rows, cols, figsize=(max(3.2 * cols, 5.6), 2.8 * rows + 0.4), squeeze=False, constrained_layout=True,
+                             sharey=True)
     cmap = plt.get_cmap("viridis")
     for ax in axes.flat[len(panels):]:
         ax.set_visible(False)
@@ -190,9 +195,9 @@ def plot_comparison(model, comparison, path) -> Path:
                 x = np.geomspace(d.min(), d.max(), 100)
                 curve = model.values(name, np.full_like(x, stress), x, worlds)
                 xdata, xlabel = d, "equivalent diameter (mm)"
-                ax.set_xscale("log")
+                plain_log_axis(ax)
             mean = curve.mean(axis=0)
-            ax.plot(x, mean, color="C0", label="model")
+            ax.plot(x, mean, color="C0", marker="s" if x[0] == x[-1] else None, label="model")  # a point where one stress is measured
             if len(worlds) > 1:
                 spread = curve.std(axis=0, ddof=1)
                 ax.fill_between(x, mean - spread, mean + spread, color="C0", alpha=0.2, label="model scatter")
@@ -200,7 +205,9 @@ def plot_comparison(model, comparison, path) -> Path:
             ax.errorbar(xdata[~failing], pts["measured"][sel][~failing], yerr=pts["sigma"][sel][~failing], fmt="o", ms=3, color="k", label="measured")
             ax.errorbar(xdata[failing], pts["measured"][sel][failing], yerr=pts["sigma"][sel][failing], fmt="o", ms=3, color="C3", label="|z| > 2")
             ax.set_xlabel(xlabel)
-            ax.set_title(name if stress is None else f"{name} at {stress:g} MPa", fontsize=9)
+            unit = OBSERVABLES[str(name)]
+            ax.set_ylabel(name.replace("_", " ") + ("" if unit == "-" else f" ({unit})"))
+            ax.set_title(name.replace("_", " ") if stress is None else f"PSD at {stress:g} MPa", fontsize=9)
         axes.flat[0].legend(fontsize=7)
         fig.suptitle(f"Model against measurements: chi2/n = {comparison.chi2_per_point:.3g} over {comparison.n} points")
         return save_figure(fig, Path(path))
@@ -226,11 +233,13 @@ def plot_diagnosis(diagnosis, path) -> Path:
             ax.plot(np.arange(len(order)), score.signature[order], "o-", ms=2, color="C3", label=f"{score.effect} at best fit")
             ax.set_title(f"{score.effect}: cosine {score.signature_cosine:+.2f}, delta-BIC {score.delta_bic:+.1f}", fontsize=8)
             ax.axhline(0.0, color="k", lw=0.5)
+            ax.set_ylabel("shift / sigma")
+            ax.legend(fontsize=7, loc="upper right")  # each panel's own effect
         ax = axes[-1, 0]
         names = b["observable"][order]
         starts = [i for i in range(len(names)) if i == 0 or names[i] != names[i - 1]]
         ax.set_xticks(starts, [names[i] for i in starts], rotation=20, ha="right")
-        axes[0, 0].legend(fontsize=7, loc="upper right")
+        ax.set_xlabel("compared points, by observable, then stress and size")
         fig.suptitle(diagnosis.verdict[:110] + ("..." if len(diagnosis.verdict) > 110 else ""), fontsize=8)
         return save_figure(fig, Path(path))
 
