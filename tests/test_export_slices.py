@@ -204,5 +204,5 @@ def test_slice_png_is_written_and_a_wrong_suffix_is_refused(three_grains, tmp_pa
     with pytest.raises(ValueError, match=r"slice\.jpg"):
         save_slice_png(three_grains, tmp_path / "slice.jpg", (0, 0, 0), (0, 1, 0), 0.02)
     # a plane that misses the sample is told in plain numbers, not np.float64(...)
-    with pytest.raises(ValueError, match=r"plane through \(0\.01, 0\.01, 0\.01\) m with normal \(0, 0, 1\) misses the sample$"):
+    with pytest.raises(ValueError, match=r"plane through \(10, 10, 10\) mm with normal \(0, 0, 1\) misses the sample$"):
         slice_image(three_grains, (0.01, 0.01, 0.01), np.array([0.0, 0.0, 2.0]), 2e-5)

@@ -10,7 +10,7 @@ from rerun.chunk import RrdReader
 
 from warpdem.compaction import CURVE_COLUMNS
 from warpdem.geometry import packing_of
-from warpdem.live_view import (GENERATION_COLOURS, PARTIAL_SUFFIX, RRD_NAME, RerunLog, grain_mesh, open_run_log,
+from warpdem.live_view import (GENERATION_COLOURS, PARTIAL_SUFFIX, RRD_NAME, LiveViewError, RerunLog, grain_mesh, open_run_log,
                                view_run)
 from warpdem.sample import build_simulation
 from warpdem.scenario import load_scenario
@@ -147,6 +147,13 @@ def test_view_run_opens_the_recording(tmp_path, monkeypatch):
     monkeypatch.setattr("warpdem.live_view.subprocess.run", lambda command: launched.append(command) or SimpleNamespace(returncode=3))
     assert view_run(tmp_path, web=True) == 3
     assert launched[0][1:] == ["-m", "rerun", str(tmp_path / RRD_NAME), "--web-viewer"]
+    # without a display the native viewer would fail with rerun's own error: --web is offered
+    monkeypatch.setattr("sys.platform", "linux")
+    monkeypatch.delenv("DISPLAY", raising=False)
+    monkeypatch.delenv("WAYLAND_DISPLAY", raising=False)
+    with pytest.raises(LiveViewError, match="serves it to a browser instead") as err:
+        view_run(tmp_path)
+    assert f"'warpdem view {tmp_path} --web'" in str(err.value) and len(launched) == 1
 
 
 def test_on_record_logs_each_new_level_once(sim, tmp_path):

@@ -1,4 +1,5 @@
 """Scenario validation: clear errors naming file, line and field; nothing written on failure."""
+import numpy as np
 import pytest
 
 from warpdem.cli import main
@@ -69,6 +70,20 @@ def test_a_prior_outside_its_fields_values_is_refused_before_any_run():
     with pytest.raises(ScenarioError, match=r"prior for contact.wall_friction \(-1:0.5\), its low end: \[contact\] wall_friction:"
                                             r" must be >= 0.0, got -1.0"):
         with_priors(EFFECTS, {"contact.wall_friction": (-1.0, 0.5)})
+
+
+def test_version_and_a_packing_print_briefly(capsys):
+    from warpdem.cli import main
+    from warpdem.geometry import Packing
+    from warpdem.shapes import sphere_shape
+    from warpdem.types import Container
+
+    with pytest.raises(SystemExit):
+        main(["--version"])
+    assert capsys.readouterr().out.startswith("warpdem ")
+    packing = Packing([sphere_shape(1)], np.zeros(3, int), np.full(3, 1e-3), np.zeros((3, 3)), np.tile([0.0, 0, 0, 1], (3, 1)),
+                      np.zeros(3, int), np.arange(3), np.arange(3), Container(kind="cylinder", diameter_m=3e-3, height_m=5e-3), 4e-3)
+    assert repr(packing) == "Packing(3 grains of 1 shapes, cylinder container, platen at 4 mm, nan MPa)"
 
 
 def test_mesh_files_can_be_set_from_the_command_line(tmp_path):

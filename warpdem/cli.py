@@ -160,11 +160,25 @@ def _warn_of_disequilibrium(name: str, c: dict, platen_velocity_m_s: float) -> N
               f" a slower platen (loading.platen_velocity_m_s, now {platen_velocity_m_s:g} m/s) lets it follow")
 
 
+def _version() -> str:
+    from importlib.metadata import PackageNotFoundError, version
+
+    try:
+        return version("warpdem")
+    except PackageNotFoundError:  # run from a checkout that was not installed
+        return "(not installed)"
+
+
 def _plot(run_dir) -> None:
     from .plots import plot_run
 
     paths = plot_run(run_dir)
     print(f"wrote {', '.join(str(p) for p in paths)}")
+    from pathlib import Path
+
+    missing = [table for table in ("psd.csv", "generations.csv") if not (Path(run_dir) / table).is_file()]
+    if missing:
+        print(f"note: no {' or '.join(missing)} in {run_dir}: " + " and ".join(t.replace(".csv", ".png") for t in missing) + " not drawn")
 
 
 def cmd_plot(args) -> int:
@@ -243,7 +257,7 @@ def cmd_slice(args) -> int:
     packing = _packing(args.source, args.world)
     origin = args.origin_mm if args.origin_mm is not None else (0.0, 0.0, 0.5 * packing.platen_height_m * 1e3)
     image = save_slice_png(packing, args.path, origin, args.normal, args.pixel_mm, args.extent_mm)
-    print(f"wrote {args.path}: slice porosity {image.porosity:.3f} at {packing.stress_MPa:.3g} MPa")
+    print(f"wrote {args.path}: slice porosity {100.0 * image.porosity:.1f} % at {packing.stress_MPa:.3g} MPa")
     return 0
 
 
@@ -427,6 +441,7 @@ def _study_arguments(p) -> None:
 
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="warpdem", description="Polyhedral DEM compaction of sand on NVIDIA Warp")
+    parser.add_argument("--version", action="version", version=f"warpdem {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
     run = sub.add_parser("run", help="deposit and load the samples of a scenario file")
     run.add_argument("scenario", help="scenario TOML file (see scenarios/)")

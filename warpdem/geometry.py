@@ -36,6 +36,10 @@ class Packing:
     def __len__(self) -> int:
         return len(self.shape_index)
 
+    def __repr__(self) -> str:  # the dataclass's would print every array and shape
+        return (f"Packing({len(self)} grains of {len(self.shapes)} shapes, {self.container.kind} container,"
+                f" platen at {self.platen_height_m * 1e3:.4g} mm, {self.stress_MPa:.3g} MPa)")
+
     def vertices(self, grain: int) -> np.ndarray:
         """(V, 3) vertices of one grain in the world frame (m)."""
         shape = self.shapes[int(self.shape_index[grain])]

@@ -303,6 +303,9 @@ def view_run(run_dir, web: bool = False) -> int:
             f"{path}: no rerun recording in {run_dir}.{found} Record one by running the scenario with"
             f" [run] rerun = \"file\" (or \"live\"), e.g. warpdem run SCENARIO --out {run_dir} --set 'run.rerun=\"file\"'."
             f"{sweep_note(run_dir)}")
+    if not web and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+        raise LiveViewError(f"the viewer needs a display (DISPLAY / WAYLAND_DISPLAY is not set): 'warpdem view {run_dir} --web'"
+                            " serves it to a browser instead")
     command = [sys.executable, "-m", "rerun", str(path)] + (["--web-viewer"] if web else [])
     return subprocess.run(command).returncode
 

@@ -159,7 +159,7 @@ def _sample_box_section(packing: Packing, origin, u, v, n) -> tuple[float, float
         t = np.where(d0 == d1, 0.0, d0 / (d0 - d1))
     points = start[crosses] + t[crosses, None] * (end - start)[crosses]
     if not len(points):
-        raise ValueError(f"the slice plane through {_plain(origin)} m with normal {_plain(n)} misses the sample")
+        raise ValueError(f"the slice plane through {_plain(origin * 1e3)} mm with normal {_plain(n)} misses the sample")
     a, b = (points - origin) @ u, (points - origin) @ v
     return float(a.min()), float(a.max()), float(b.min()), float(b.max())
 
