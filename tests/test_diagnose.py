@@ -103,20 +103,27 @@ def test_a_fit_the_model_does_not_bear_out_is_reported_as_failed():
     stand-in that shifts the porosity of the runs at the fitted values alone, as the tiny cup's
     chaotic response to wall friction did to a README example: chi2/n 4.47 at the fit, 0.87 at
     the prior's centre, 1.83 predicted): the report says the fit failed and not to use it."""
-    def astray(scenario, worlds, **kwargs):
-        model = analytic_model(scenario, worlds, **kwargs)
-        for w, world in enumerate(worlds):
-            if world.name.startswith("fit-"):
-                model.curves["porosity_percent"][model.curves["world"] == w] += 3.0
-        return model
+    def astray(shift):
+        def runner(scenario, worlds, **kwargs):
+            model = analytic_model(scenario, worlds, **kwargs)
+            for w, world in enumerate(worlds):
+                if world.name.startswith("fit-"):
+                    model.curves["porosity_percent"][model.curves["world"] == w] += shift
+            return model
+        return runner
 
     scenario, data = _measure(NO_BREAKAGE, {"contact.wall_friction": 0.35})
-    fit = calibrate(scenario, data, "wall_friction", replicas=3, runner=astray, points=5)
+    fit = calibrate(scenario, data, "wall_friction", replicas=3, runner=astray(3.0), points=5)
     assert fit.after.chi2_per_point > fit.at_prior.chi2_per_point and fit.fit_failed()
     assert fit.emulated_chi2_per_point < 2.0  # the emulator saw nothing wrong
     text = calibration_report(fit)
     assert "**The fit failed: the model run at the fitted values misfits the data more than at" in text
     assert "Do not use the fitted values" in text and "the emulator's prediction at the fit" in text
+    # a fit at the noise level a little above the prior's centre (the scatter of the runs, a
+    # reviewer's case: 0.550 against 0.532) has not failed
+    fit = calibrate(scenario, data, "wall_friction", replicas=3, runner=astray(0.25), points=5)
+    assert fit.after.chi2_per_point > fit.at_prior.chi2_per_point and fit.after.at_noise_level(), fit.after.chi2_per_point
+    assert not fit.fit_failed() and "The fit failed" not in calibration_report(fit)
 
 
 def _zigzag(scenario, worlds, **kwargs):

@@ -54,13 +54,17 @@ def test_a_value_a_set_gave_is_named_by_its_set_not_the_files_line(tmp_path):
     with pytest.raises(ScenarioError) as err:
         load_scenario(path, ["loading.target_stress_MPa=0.05"])
     assert str(err.value) == ("--set loading.target_stress_MPa=0.05: [loading] target_stress_MPa: must exceed initial_stress_MPa"
-                              " (0.05 against 0.1, from " + str(path) + ")")
+                              " (0.05 against 0.1, its default)")
     with pytest.raises(ScenarioError) as err:
         load_scenario(path, ["loading.initial_stress_MPa=5"])
     assert str(err.value).startswith(f"{path}:8: [loading] target_stress_MPa: must exceed initial_stress_MPa (3 against 5,"
                                      " from --set loading.initial_stress_MPa=5)")
     path.write_text(GOOD + "\n[[world]]\nloading.target_stress_MPa = 0.05\n")
     with pytest.raises(ScenarioError, match=r"sand\.toml:8: \[loading\] target_stress_MPa: must exceed"):
+        load_scenario(path, ["loading.target_stress_MPa=3"])
+    # a world's own value in an inline table, where no line is found for it: still the file's
+    path.write_text(GOOD + "\n[[world]]\nloading = { target_stress_MPa = 0.05 }\n")
+    with pytest.raises(ScenarioError, match=r"sand\.toml: \[loading\] target_stress_MPa: must exceed"):
         load_scenario(path, ["loading.target_stress_MPa=3"])
 
 

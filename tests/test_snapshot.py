@@ -175,6 +175,19 @@ def test_a_run_stopped_by_its_wall_time_goes_on_from_where_it_stopped(uninterrup
     np.testing.assert_array_equal(resumed.simulation.positions(), result.simulation.positions())
 
 
+def test_a_run_stopped_before_its_first_check_ends_cleanly(tmp_path, capsys):
+    """A wall time limit passed before the first check: no snapshot to resume from, and the
+    summary says nothing of one (it had indexed an empty list: a traceback, exit 1)."""
+    from warpdem.cli import main
+
+    out = tmp_path / "run"
+    assert main(["run", "examples/tiny_cup.toml", "--out", str(out), "--device", "cpu", "--quiet", "--no-plots",
+                 "--set", "run.max_wall_time_s=1e-6"]) == 0
+    printed = capsys.readouterr().out
+    assert "stopped while depositing: wall time limit" in printed and "continue with" not in printed
+    assert not list_snapshots(out)
+
+
 def test_a_resume_into_its_own_directory_leaves_nothing_of_the_timeline_it_replaces(uninterrupted, tmp_path):
     """Resumed in place from its first snapshot and stopped at once by the wall time limit, the
     directory holds that snapshot and the short run's files: not the later snapshots, nor a pore
@@ -341,10 +354,28 @@ def test_bad_snapshot_files_are_named(tmp_path):
         f["x"] = 1
     with pytest.raises(SnapshotError, match="other.h5: not a warpdem snapshot"):
         read_snapshot(tmp_path / "other.h5")
-    with h5py.File(tmp_path / "older.h5", "w") as f:  # its tables have a column fewer: never read as this format
-        f.attrs["format"] = snapshot.FORMAT - 1
-    with pytest.raises(SnapshotError, match=f"older.h5: a snapshot of format {snapshot.FORMAT - 1}, from an earlier warpdem"):
-        resume_run(tmp_path / "older.h5")
+
+
+def test_a_snapshot_of_before_rows_named_their_level_reads_but_does_not_resume(uninterrupted, tmp_path):
+    """Format 1 (curves without level_MPa): read, its levels rebuilt from its scenario as the
+    rows follow them, so pores, export and slice still work on an earlier run; a resume, whose
+    tables would be a column short, is refused by name."""
+    import shutil
+
+    newest = list_snapshots(uninterrupted[0])[-1]
+    older = tmp_path / "older.h5"
+    shutil.copy(newest, older)
+    with h5py.File(older, "r+") as f:
+        del f["curves/level_MPa"]
+        f.attrs["format"] = 1
+    np.testing.assert_array_equal(read_snapshot(older).curves["level_MPa"], read_snapshot(newest).curves["level_MPa"])
+    with pytest.raises(SnapshotError, match="older.h5: a snapshot of format 1, from an earlier warpdem, which reads but does not"
+                                            " resume"):
+        resume_run(older, tmp_path / "resumed", device="cpu")
+    with h5py.File(older, "r+") as f:
+        f.attrs["format"] = 7
+    with pytest.raises(SnapshotError, match="older.h5: not a warpdem snapshot of format 1, 2"):
+        read_snapshot(older)
 
 
 def _damaged(source, target, damage):

@@ -134,9 +134,13 @@ def _summarise(scenario, result, out) -> None:
         print(f"note: {out} also holds {', '.join(others)}, made before this run and left as they were: they may be of the"
               " run it replaced")
     if any("wall time limit" in facts["status"] for facts in result.info["worlds"]) and scenario.run.snapshots:
+        from .results import batch_dirs
         from .snapshot import list_snapshots
 
-        print(f"continue with: warpdem resume {list_snapshots(out)[-1]} --out {out}")
+        for run_dir in batch_dirs(out) or [out]:  # a sweep's batches keep their own snapshots
+            snapshots = list_snapshots(run_dir)
+            if snapshots:  # none where it stopped before its first check
+                print(f"continue with: warpdem resume {snapshots[-1]} --out {run_dir}")
 
 
 # Platen and bottom-plate stresses further apart than this ratio at a recorded level: the

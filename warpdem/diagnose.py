@@ -117,9 +117,13 @@ class Calibration:
     emulated_chi2_per_point: float = float("nan")  # what the emulator predicted at the fit (``after`` is the model's)
 
     def fit_failed(self) -> bool:
-        """Whether the model run at the fit misfits the data more than with the effect off or at
-        the prior's centre: the emulator led the fit astray, and the values are not to be used."""
-        return self.after.chi2_per_point > min(self.before.chi2_per_point, self.at_prior.chi2_per_point)
+        """Whether the model run at the fit misfits the data, above the noise level, more than
+        with the effect off or at the prior's centre by more than noise moves a chi2/n (half the
+        width of its 95 % band): the emulator led the fit astray, and the values are not to be
+        used. A fit at the noise level has not failed, whatever the runs beside it read."""
+        lo, hi = self.after.noise_band()
+        best_other = min(self.before.chi2_per_point, self.at_prior.chi2_per_point)
+        return not self.after.at_noise_level() and self.after.chi2_per_point - best_other > 0.5 * (hi - lo)
 
 
 def run_design(scenario: Scenario, effects: dict[str, Effect] | None = None, names=None, replicas: int = 3,

@@ -239,7 +239,7 @@ def parse_scenario(text: str, path: str = "<scenario>", overrides: list[str] = (
             raise ScenarioError(f"{path}: [{section}] must be a table to take --set {section}.{name}")
         table[name] = value
         set_by[section, name] = f"--set {text_of_set}"
-    where = _Locator(text, path, set_by)
+    where = _Locator(text, path, set_by, raw.get("world"))
     for section in raw:
         if section != "world" and section not in SCHEMA:
             raise ScenarioError(f"{where(section)}: unknown section [{section}] (known: {', '.join(SCHEMA)}, world)")
@@ -338,14 +338,14 @@ def _check_section(values: dict, section: str, where, world: int | None) -> None
         if values["diameter_max_mm"] < values["diameter_min_mm"]:
             raise ScenarioError(
                 f"{where('diameter_max_mm', 'grains', world)}: [grains] diameter_max_mm: must be >= diameter_min_mm"
-                f" ({values['diameter_max_mm']:g} against {values['diameter_min_mm']:g}, from {where('diameter_min_mm', 'grains', world)})"
+                f" ({values['diameter_max_mm']:g} against {values['diameter_min_mm']:g}, {where.source('diameter_min_mm', 'grains', world)})"
             )
         values["mesh_files"] = _mesh_files(values, where, world)
     if section == "loading" and values["initial_stress_MPa"] >= values["target_stress_MPa"]:
         raise ScenarioError(
             f"{where('target_stress_MPa', 'loading', world)}: [loading] target_stress_MPa: must exceed initial_stress_MPa"
-            f" ({values['target_stress_MPa']:g} against {values['initial_stress_MPa']:g}, from"
-            f" {where('initial_stress_MPa', 'loading', world)})"
+            f" ({values['target_stress_MPa']:g} against {values['initial_stress_MPa']:g},"
+            f" {where.source('initial_stress_MPa', 'loading', world)})"
         )
 
 
@@ -375,18 +375,32 @@ class _Locator:
     """Where a key's value came from, for error messages: its line in the TOML text (a world's
     own table first), or the ``--set`` that gave it (``set_by``: (section, key) -> its text)."""
 
-    def __init__(self, text: str, path: str, set_by: dict | None = None):
+    def __init__(self, text: str, path: str, set_by: dict | None = None, world_tables=None):
         self.lines = text.splitlines()
         self.path = path
         self.set_by = set_by or {}
+        self.world_tables = world_tables if isinstance(world_tables, list) else []
 
     def __call__(self, key: str, section: str | None = None, world: int | None = None) -> str:
         line = self._find(key, section, world)
-        if section is not None and (world is None or line is None):  # not a world's own value: the base section's
+        if section is not None and (world is None or not self._world_sets(world, section, key)):  # the base section's value
             if (section, key) in self.set_by:  # which a --set replaced
                 return self.set_by[section, key]
             line = line or self._find(key, section, None)
         return f"{self.path}:{line}" if line else self.path
+
+    def source(self, key: str, section: str, world: int | None = None) -> str:
+        """"from" where a value came from, or "its default" where neither the file nor a --set gave it."""
+        given = ((section, key) in self.set_by or self._find(key, section, None) is not None
+                 or (world is not None and self._world_sets(world, section, key)))
+        return f"from {self(key, section, world)}" if given else "its default"
+
+    def _world_sets(self, world: int, section: str, key: str) -> bool:
+        """Whether [[world]] number ``world`` gives ``[section] key`` itself (dotted, in a
+        sub-table or an inline table alike)."""
+        table = self.world_tables[world] if 0 <= world < len(self.world_tables) else {}
+        own = table.get(section) if isinstance(table, dict) else None
+        return isinstance(own, dict) and key in own
 
     def _find(self, key, section, world):
         current, world_seen = None, -1

@@ -1,7 +1,8 @@
 """HDF5 snapshots of a run, their reader, and resuming a run from one.
 
 A run with an output directory writes ``DIR/snapshots/step_NNNNNNNNNN.h5`` at the end of
-every check in which a world recorded a stress level (``[run] snapshots``). Each file is
+every check in which a world recorded a stress level (``[run] snapshots``), and where its wall
+time limit stops it. Each file is
 written under a temporary name and renamed into place, so an interrupted run leaves every
 earlier snapshot whole and readable.
 
@@ -62,6 +63,7 @@ from .types import GRAIN_ROW_FIELDS, GrainRows, MaterialParams
 PENDING_FIELDS = tuple(f.name for f in dataclasses.fields(CutChoice))  # the breaker's pending cuts, saved field by field
 
 FORMAT = 2  # 2: curves have a level_MPa column
+READABLE_FORMATS = (1, 2)  # a format-1 snapshot reads (its levels rebuilt from its scenario) but does not resume
 SNAPSHOT_DIR = "snapshots"
 # Data arrays that carry state from one step to the next, besides the contact tables: the
 # force and report sums are rebuilt every step, but the report means are taken over a check.
@@ -346,34 +348,51 @@ def read_snapshot(path) -> Snapshot:
         shapes = _read_shapes(f["shapes"])
         tables = {}
         for table, columns in _TABLE_COLUMNS.items():
-            tables[table] = {c: f[table][c][()] for c in columns} if table in f else None
+            # only format 1 lacks a column (level_MPa); any other missing is a damaged file (_complete)
+            tables[table] = {c: f[table][c][()] for c in columns if c in f[table] or c != "level_MPa"} if table in f else None
+        scenario = _scenario_from_file(f)
+        if "level_MPa" not in tables["curves"]:  # format 1: each world's rows follow its levels
+            tables["curves"]["level_MPa"] = _levels_of_rows(tables["curves"]["world"], scenario)
         grains, contacts = ({k: v[()] for k, v in f[group].items()} for group in ("grains", "contacts"))
         _check_rows(path, "grains", grains)
         _check_rows(path, "contacts", contacts)
         return Snapshot(
             path=path, step=int(f.attrs["step"]), device=str(f.attrs["device"]),
             software=json.loads(f.attrs["software"]), created_utc=str(f.attrs["created_utc"]),
-            scenario=_scenario_from_file(f), world_names=json.loads(f["worlds"].attrs["names"]),
+            scenario=scenario, world_names=json.loads(f["worlds"].attrs["names"]),
             time_s=f["worlds/time_s"][()], platen_height_m=f["worlds/platen_height_m"][()],
             stress_MPa=f["worlds/stress_MPa"][()], shapes=shapes, grains=grains, contacts=contacts,
             curves=tables["curves"], psd=tables["psd"], generations=tables["generations"], pores=tables["pores"],
         )
 
 
-def _open(path: Path) -> h5py.File:
+def _levels_of_rows(world: np.ndarray, scenario: Scenario) -> np.ndarray:
+    """The level (MPa) of each curves row of a snapshot written before rows named theirs: the
+    k-th row of a world is its k-th level (``compaction.record_levels``)."""
+    from .compaction import record_levels
+
+    level = np.empty(len(world))
+    for w, config in enumerate(scenario.worlds):
+        rows = np.flatnonzero(world == w)
+        level[rows] = record_levels(config)[: len(rows)] / 1e6
+    return level
+
+
+def _open(path: Path, formats=READABLE_FORMATS) -> h5py.File:
     if not path.exists():
         raise SnapshotError(f"{path}: no such snapshot")
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
         raise SnapshotError(f"{path}: not an HDF5 file ({exc})") from None
-    if f.attrs.get("format") != FORMAT:
-        found = f.attrs.get("format")
+    found = f.attrs.get("format")
+    if found not in formats:
         f.close()
-        if found is not None and int(found) < FORMAT:
-            raise SnapshotError(f"{path}: a snapshot of format {int(found)}, from an earlier warpdem; this one reads format"
-                                f" {FORMAT} (run the scenario again, or read it with the warpdem that wrote it)")
-        raise SnapshotError(f"{path}: not a warpdem snapshot of format {FORMAT}")
+        if found in READABLE_FORMATS:
+            raise SnapshotError(f"{path}: a snapshot of format {int(found)}, from an earlier warpdem, which reads but does not"
+                                f" resume (this one resumes format {FORMAT}): run the scenario again, or resume it with the"
+                                " warpdem that wrote it")
+        raise SnapshotError(f"{path}: not a warpdem snapshot of format {', '.join(map(str, formats))}")
     return f
 
 
@@ -450,7 +469,7 @@ def load_compaction(path, device: str | None = None, snapshot: Snapshot | None =
     path = Path(path)
     snap = read_snapshot(path) if snapshot is None else snapshot
     sim = build_simulation(snap.scenario, _device_for(snap, device), placeholder_shapes=True)  # the file's shapes replace them
-    with _open(path) as f, _complete(path):
+    with _open(path, formats=(FORMAT,)) as f, _complete(path):
         return _restore(f, sim, snap)
 
 
