@@ -175,6 +175,25 @@ def test_a_run_stopped_by_its_wall_time_goes_on_from_where_it_stopped(uninterrup
     np.testing.assert_array_equal(resumed.simulation.positions(), result.simulation.positions())
 
 
+def test_a_finished_run_loads_on_to_a_higher_target_as_one_run_to_it(uninterrupted, tmp_path):
+    """A run to 1 MPa resumed from its last snapshot with a target of 1.5 MPa (``resume
+    --target-stress-MPa``) records the levels beyond and ends bit for bit as the run straight to
+    1.5 MPa, grains broken on the way included; a target not above the run's is refused."""
+    out, result = uninterrupted
+    short_dir = tmp_path / "short"
+    short = [o.replace("loading.target_stress_MPa=1.5", "loading.target_stress_MPa=1.0") for o in BREAKING]
+    warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", short), device="cpu", out_dir=short_dir)
+    last = list_snapshots(short_dir)[-1]
+    with pytest.raises(ValueError, match=r"target stress 1 MPa: must be above every world's target \(tiny_cup 1 MPa\)"):
+        resume_run(last, short_dir, device="cpu", target_stress_MPa=1.0)
+    longer = resume_run(last, short_dir, device="cpu", target_stress_MPa=1.5)
+    for column, values in result.curves.items():
+        np.testing.assert_array_equal(longer.curves[column], values, err_msg=column)
+    np.testing.assert_array_equal(longer.simulation.positions(), result.simulation.positions())
+    assert longer.info["breakage_events"] == result.info["breakage_events"] > 0
+    assert longer.info["worlds"][0]["status"] == "reached target"
+
+
 def test_a_run_stopped_before_its_first_check_ends_cleanly(tmp_path, capsys):
     """A wall time limit passed before the first check: no snapshot to resume from, and the
     summary says nothing of one (it had indexed an empty list: a traceback, exit 1)."""
@@ -414,6 +433,7 @@ def test_a_damaged_snapshot_is_named_when_read_or_resumed(uninterrupted, tmp_pat
     (["pores", "SRC", "--workers", "0"], "--workers: must be >= 1, got 0"),
     (["pores", "SRC", "--device", "gpu"], "device must be 'cpu', 'cuda', 'cuda:N' or 'auto', not 'gpu'"),
     (["resume", "SRC", "--out", "OUT", "--max-wall-time-s", "-5"], "--max-wall-time-s: must be >= 0"),
+    (["resume", "SRC", "--out", "OUT", "--target-stress-MPa", "nan"], "--target-stress-MPa: must be a finite stress > 0, got nan"),
 ])
 def test_bad_options_are_named_before_any_file_is_read(argv, message, tmp_path, capsys):
     """The options are checked first, and their errors speak of the option in its own unit (the

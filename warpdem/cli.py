@@ -65,9 +65,11 @@ def cmd_resume(args) -> int:
 
     if args.max_wall_time_s is not None and not args.max_wall_time_s >= 0:
         raise ValueError(f"--max-wall-time-s: must be >= 0 (0: no limit), got {args.max_wall_time_s}")
+    if args.target_stress_mpa is not None and not (math.isfinite(args.target_stress_mpa) and args.target_stress_mpa > 0):
+        raise ValueError(f"--target-stress-MPa: must be a finite stress > 0, got {args.target_stress_mpa}")
     scenario = read_snapshot(args.snapshot).scenario
     return _run_and_summarise(scenario, args, lambda progress: resume_run(args.snapshot, args.out, args.device, progress,
-                                                                          args.max_wall_time_s))
+                                                                          args.max_wall_time_s, args.target_stress_mpa))
 
 
 def _run_and_summarise(scenario, args, run) -> int:
@@ -472,6 +474,8 @@ def main(argv=None) -> int:
     res.add_argument("--device", help="cpu or cuda (default: the device that wrote the snapshot)")
     res.add_argument("--max-wall-time-s", type=float, metavar="S",
                      help="stop after S seconds of wall time (0: no limit; default: the run's [run] max_wall_time_s)")
+    res.add_argument("--target-stress-MPa", dest="target_stress_mpa", type=float, metavar="MPA",
+                     help="load on to this stress, above every world's target: a finished run goes on from its snapshot")
     res.add_argument("--quiet", action="store_true", help="no progress bar")
     res.add_argument("--no-plots", action="store_true", help="write the tables only")
     res.set_defaults(func=cmd_resume)

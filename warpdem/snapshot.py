@@ -37,6 +37,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -431,12 +432,14 @@ def _scenario_from_file(f: h5py.File) -> Scenario:
 
 # ---- resuming ------------------------------------------------------------------------------
 def resume_run(path, out_dir=None, device: str | None = None, progress=None,
-               max_wall_time_s: float | None = None) -> CompactionResult:
+               max_wall_time_s: float | None = None, target_stress_MPa: float | None = None) -> CompactionResult:
     """Continue the run a snapshot was taken from, to its end; write ``out_dir`` as a run
     would (with snapshots when the scenario asks for them). On the device that wrote the
     snapshot, the continued run is bit for bit the uninterrupted one; the wall time limit
     (``[run] max_wall_time_s``, or ``max_wall_time_s`` when given; 0 = none) counts from the
-    resume."""
+    resume. ``target_stress_MPa``, above every world's target, loads on to it: the worlds that
+    had reached theirs start again where they stopped, recording the levels beyond (every
+    ``record_every_MPa`` and the new target), bit for bit as a run to that target would have."""
     from .api import run_with_outputs
     from .results import write_run
 
@@ -447,9 +450,13 @@ def resume_run(path, out_dir=None, device: str | None = None, progress=None,
             raise ValueError(f"max_wall_time_s must be >= 0 (0 = no limit), not {max_wall_time_s:g}")
         run = SimpleNamespace(**{**vars(snap.scenario.run), "max_wall_time_s": float(max_wall_time_s)})
         snap = dataclasses.replace(snap, scenario=dataclasses.replace(snap.scenario, run=run))
+    if target_stress_MPa is not None:
+        snap = _with_target(snap, target_stress_MPa)
     device = _device_for(snap, device)
     start = time.perf_counter()
     compaction = load_compaction(path, device, snap)
+    if target_stress_MPa is not None:
+        _load_on(compaction)
     result = run_with_outputs(compaction, out_dir, device, progress, start, resumed_from=path)
     wall = time.perf_counter() - start
     result.info["wall_time_s"] = wall
@@ -458,6 +465,35 @@ def resume_run(path, out_dir=None, device: str | None = None, progress=None,
     if out_dir is not None:
         write_run(out_dir, result, snap.scenario, str(wp.get_device(device)), wall)
     return result
+
+
+def _with_target(snap: Snapshot, target_stress_MPa: float) -> Snapshot:
+    """``snap`` with every world's target raised to ``target_stress_MPa``, which must be above
+    each world's own (a lower one would leave recorded levels beyond the target)."""
+    below = [w.name for w in snap.scenario.worlds if not target_stress_MPa > w.loading.target_stress_MPa]
+    if below or not math.isfinite(target_stress_MPa):
+        targets = ", ".join(f"{w.name} {w.loading.target_stress_MPa:g} MPa" for w in snap.scenario.worlds)
+        raise ValueError(f"target stress {target_stress_MPa:g} MPa: must be above every world's target ({targets})")
+    worlds = [dataclasses.replace(w, loading=SimpleNamespace(**{**vars(w.loading), "target_stress_MPa": float(target_stress_MPa)}))
+              for w in snap.scenario.worlds]
+    return dataclasses.replace(snap, scenario=dataclasses.replace(snap.scenario, worlds=worlds))
+
+
+def _load_on(c: Compaction) -> None:
+    """The worlds that had reached their target load on to the scenario's (raised) one: their
+    clock and platen start again as they stood, and their next level is the first one above
+    the last they recorded."""
+    from .compaction import DONE, LOAD, record_levels
+
+    curves = c.tables.curves
+    for w, (world, st) in enumerate(zip(c.scenario.worlds, c.states)):
+        if st.phase != DONE or st.status != "reached target":
+            continue
+        recorded = [row[CURVE_COLUMNS.index("level_MPa")] for row in curves if row[CURVE_COLUMNS.index("world")] == w]
+        st.next_level = int(np.searchsorted(record_levels(world) / 1e6, max(recorded), side="right"))
+        st.phase, st.status = LOAD, "running"
+        c.sim.set_platen(w, velocity_m_s=-world.loading.platen_velocity_m_s)
+        c.sim.freeze(w, False)
 
 
 def load_compaction(path, device: str | None = None, snapshot: Snapshot | None = None) -> Compaction:
