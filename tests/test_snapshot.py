@@ -69,6 +69,10 @@ def test_each_row_names_its_level_and_levels_passed_in_one_check_are_noted(tmp_p
     assert (f"note: tiny_cup: 2 of {len(levels)} levels recorded at the state of the check after a higher level"
             f" ({curves['level_MPa'][late[0]]:g} MPa at {curves['stress_MPa'][late[0]]:.3g}") in printed
     assert f"note: {out} also holds report/, made before this run and left as they were" in printed
+    assert "holds an earlier run" not in printed  # only report/ was there
+    assert main(["run", "examples/tiny_cup.toml", "--out", str(out), "--device", "cpu", "--quiet", "--no-plots",
+                 "--set", "loading.target_stress_MPa=0.5"]) == 0
+    assert f"note: {out} holds an earlier run (curves.csv, psd.csv, generations.csv, ...): this run replaces it" in capsys.readouterr().out
 
 
 def test_plates_far_apart_are_warned_of(capsys):

@@ -37,6 +37,14 @@ def cmd_run(args) -> int:
     if args.batches < 0:
         raise ValueError(f"--batches: must be >= 1 (0: one per worker), got {args.batches}")
     scenario = load_scenario(args.scenario, args.set)
+    from pathlib import Path
+
+    from .results import RUN_FILES
+
+    earlier = [name for name in RUN_FILES if (Path(args.out) / name).is_file()]
+    if earlier:
+        print(f"note: {args.out} holds an earlier run ({', '.join(earlier[:3])}{', ...' if len(earlier) > 3 else ''}): this run"
+              " replaces it, snapshots included")
     if args.workers > 1 or args.scheduler:
         return _run_on_workers(scenario, args)
     return _run_and_summarise(scenario, args, lambda progress: run_scenario(scenario, device=args.device, out_dir=args.out,
