@@ -73,6 +73,12 @@ def test_each_row_names_its_level_and_levels_passed_in_one_check_are_noted(tmp_p
     assert main(["run", "examples/tiny_cup.toml", "--out", str(out), "--device", "cpu", "--quiet", "--no-plots",
                  "--set", "loading.target_stress_MPa=0.5"]) == 0
     assert f"note: {out} holds an earlier run (curves.csv, psd.csv, generations.csv, ...): this run replaces it" in capsys.readouterr().out
+    for path in out.iterdir():  # what an interrupted run leaves: its snapshots alone
+        if path.is_file():
+            path.unlink()
+    assert main(["run", "examples/tiny_cup.toml", "--out", str(out), "--device", "cpu", "--quiet", "--no-plots",
+                 "--set", "loading.target_stress_MPa=0.5"]) == 0
+    assert f"note: {out} holds an earlier run (snapshots/): this run replaces it" in capsys.readouterr().out
 
 
 def test_plates_far_apart_are_warned_of(capsys):
@@ -450,6 +456,20 @@ def test_bad_options_are_named_before_any_file_is_read(argv, message, tmp_path, 
     assert not (tmp_path / "out").exists()
 
 
+def test_a_users_batch_folder_is_not_a_sweeps_batch(tmp_path):
+    """A folder named batch_7 holding a user's notes is not a sweep's batch (no run.json or
+    snapshots): a run into the directory leaves it, where it had removed it with the batches."""
+    from warpdem.api import replace_earlier_run
+    from warpdem.results import batch_dirs
+
+    (tmp_path / "batch_7").mkdir()
+    (tmp_path / "batch_7" / "notes.txt").write_text("keep")
+    (tmp_path / "batch_0" / "snapshots").mkdir(parents=True)  # a sweep's batch killed before its run.json
+    assert batch_dirs(tmp_path) == [tmp_path / "batch_0"]
+    replace_earlier_run(tmp_path, -1)
+    assert (tmp_path / "batch_7" / "notes.txt").read_text() == "keep" and not (tmp_path / "batch_0").exists()
+
+
 def test_a_wrong_kind_of_path_is_named_as_such(uninterrupted, tmp_path, capsys):
     """pores given a directory that does not exist or a snapshot file, run given an existing
     file as its directory: said as such (they had read 'no snapshots' and '[Errno 17] File
@@ -476,6 +496,8 @@ def test_commands_on_a_sweeps_directory_point_at_its_batches(argv, tmp_path, cap
 
     for name in ("batch_10", "batch_0", "batch_notes"):
         (tmp_path / name).mkdir()
+    for name in ("batch_10", "batch_0"):  # a batch is a run directory
+        (tmp_path / name / "run.json").write_text("{}")
     assert main([str(tmp_path) if a == "DIR" else str(tmp_path / a) if "." in a else a for a in argv]) == 2
     assert "It is a sweep's directory (run --workers): each batch's snapshots and recording are in its own, batch_0, batch_10;" \
         in capsys.readouterr().err

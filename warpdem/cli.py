@@ -41,7 +41,10 @@ def cmd_run(args) -> int:
 
     from .results import RUN_FILES
 
-    earlier = [name for name in RUN_FILES if (Path(args.out) / name).is_file()]
+    from .snapshot import SNAPSHOT_DIR, list_snapshots
+
+    earlier = [name for name in RUN_FILES if (Path(args.out) / name).is_file()] + (
+        [f"{SNAPSHOT_DIR}/"] if list_snapshots(args.out) else [])  # an interrupted run leaves its snapshots alone
     if earlier:
         print(f"note: {args.out} holds an earlier run ({', '.join(earlier[:3])}{', ...' if len(earlier) > 3 else ''}): this run"
               " replaces it, snapshots included")
@@ -69,13 +72,15 @@ def _run_on_workers(scenario, args) -> int:
 
 
 def cmd_resume(args) -> int:
-    from .snapshot import read_snapshot, resume_run
+    from .snapshot import read_snapshot, resume_run, with_target
 
     if args.max_wall_time_s is not None and not args.max_wall_time_s >= 0:
         raise ValueError(f"--max-wall-time-s: must be >= 0 (0: no limit), got {args.max_wall_time_s}")
     if args.target_stress_mpa is not None and not (math.isfinite(args.target_stress_mpa) and args.target_stress_mpa > 0):
         raise ValueError(f"--target-stress-MPa: must be a finite stress > 0, got {args.target_stress_mpa}")
-    scenario = read_snapshot(args.snapshot).scenario
+    snap = read_snapshot(args.snapshot)
+    # the progress bar runs to the target the resume loads to
+    scenario = (snap if args.target_stress_mpa is None else with_target(snap, args.target_stress_mpa)).scenario
     return _run_and_summarise(scenario, args, lambda progress: resume_run(args.snapshot, args.out, args.device, progress,
                                                                           args.max_wall_time_s, args.target_stress_mpa))
 

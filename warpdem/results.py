@@ -31,7 +31,10 @@ RUN_FILES = ("curves.csv", "psd.csv", "generations.csv", "pores.csv", "run.json"
 def batch_dirs(run_dir) -> list[Path]:
     """The batch directories of a sweep's run directory (``run --workers``: ``DIR/batch_K``, each
     a batch's own run directory, snapshots and recording included), in order."""
-    found = [p for p in Path(run_dir).glob("batch_*") if p.is_dir() and p.name.removeprefix("batch_").isdigit()]
+    # a batch is a run directory (run.json, or the snapshots of one killed early): a user's own
+    # batch_7 folder is none, and is never removed with a sweep's batches
+    found = [p for p in Path(run_dir).glob("batch_*") if p.is_dir() and p.name.removeprefix("batch_").isdigit()
+             and ((p / "run.json").is_file() or (p / "snapshots").is_dir())]
     return sorted(found, key=lambda p: int(p.name.removeprefix("batch_")))
 
 

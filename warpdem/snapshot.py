@@ -451,7 +451,7 @@ def resume_run(path, out_dir=None, device: str | None = None, progress=None,
         run = SimpleNamespace(**{**vars(snap.scenario.run), "max_wall_time_s": float(max_wall_time_s)})
         snap = dataclasses.replace(snap, scenario=dataclasses.replace(snap.scenario, run=run))
     if target_stress_MPa is not None:
-        snap = _with_target(snap, target_stress_MPa)
+        snap = with_target(snap, target_stress_MPa)
     device = _device_for(snap, device)
     start = time.perf_counter()
     compaction = load_compaction(path, device, snap)
@@ -467,7 +467,7 @@ def resume_run(path, out_dir=None, device: str | None = None, progress=None,
     return result
 
 
-def _with_target(snap: Snapshot, target_stress_MPa: float) -> Snapshot:
+def with_target(snap: Snapshot, target_stress_MPa: float) -> Snapshot:
     """``snap`` with every world's target raised to ``target_stress_MPa``, which must be above
     each world's own (a lower one would leave recorded levels beyond the target)."""
     below = [w.name for w in snap.scenario.worlds if not target_stress_MPa > w.loading.target_stress_MPa]
