@@ -99,6 +99,10 @@ def integrate(
     q_new = rotate_by(q, w_mid, dt)
     orientation[i] = q_new
     w_new = angular_velocity(q_new, ang, inertia)
+    if dt == scalar(0.0):
+        # a frozen world keeps its angular velocity bitwise: a body put with omega (a cut, a
+        # restored state) has L = R I R^T omega from the host, which R I^-1 R^T L only rounds back
+        w_new = omega[i]
     omega[i] = w_new
     kinetic = scalar(0.5) * (grains.mass[i] * wp.dot(v, v) + wp.dot(w_new, ang) / moment_factor)
     wp.atomic_add(world_kinetic_out, world, kinetic)

@@ -5,6 +5,8 @@ import pytest
 from helpers import TINY_CUP as BASE
 from warpdem.api import run_scenario
 from warpdem.scenario import parse_scenario
+from warpdem.simulation import Simulation
+from warpdem.types import MaterialParams
 
 WORLD_A = """
 [[world]]
@@ -113,12 +115,13 @@ def test_a_frozen_world_is_skipped_and_resumes_as_if_it_had_not_waited(frozen_st
         def slots(a):
             return np.where(listed.reshape(listed.shape + (1,) * (a.ndim - 2)), a, 0)
 
-        return [sim.positions(), sim.orientations(), sim.velocities(), d.angular_momentum.numpy(), slots(read.partner.numpy()),
+        return [sim.positions(), sim.orientations(), sim.velocities(), d.angular_momentum.numpy(), sim.angular_velocities(),
+                slots(read.partner.numpy()),
                 slots(read.shear.numpy()), slots(read.roll.numpy()), count, slots(d.contact_force.numpy()), d.force.numpy(),
                 d.wall_shear.numpy(), d.max_force.numpy(), d.wall_force_last.numpy()]
 
     before = state(waited)
-    assert before[7].sum() > 0  # contacts to keep
+    assert before[8].sum() > 0  # contacts to keep
     waited.report()
     waited.step(frozen_steps)
     held = waited.report()  # the platen bears what it bore when the world froze
@@ -152,3 +155,30 @@ def test_a_world_without_grains_stands_until_it_has_some():
     sim.step(10)
     assert sim.dt[empty] == sim.dt[full] and sim.data.time.numpy()[empty] == pytest.approx(10 * sim.dt[empty], rel=1e-12)
     assert np.all(np.isfinite(sim.platen_height())) and np.all(np.isfinite(sim.positions()))
+
+
+def test_a_grain_put_into_a_world_that_then_freezes_keeps_its_spin_bitwise():
+    """A cut and the freeze at one check (the world's last level reached as its grain broke):
+    the fragment is put with the parent's omega and L = R I R^T omega from the host, and a frozen
+    step had worked omega out again from L, which R I^-1 R^T only rounds back (2.7e-15 here,
+    4.5e-12 rad/s in a cup), so a world loaded on later went on from another spin. Now a frozen
+    world's omega stays as put, for an anisotropic grain too."""
+    from warpdem.scene import SceneBuilder
+    from warpdem.shapes import sand_grain_shape
+    from warpdem.types import Container
+
+    rng = np.random.default_rng(0)
+    box = Container("box", height_m=1e-2, size_x_m=1e-2, size_y_m=1e-2)
+    b = SceneBuilder()
+    shape = b.add_shape(sand_grain_shape(rng))  # principal moments all different
+    world = b.add_world(box, MaterialParams(), 2650.0, (0.0, 0.0, 0.0))
+    q = rng.normal(size=4)
+    b.add_grains(world, shape, 5e-4, [[-3e-3, 0, 3e-3]], [q / np.linalg.norm(q)], [[0, 0, 0]], [[3.0, -2.0, 1.0]])
+    sim = Simulation(*b.finalize("cpu"), 0.2)
+    sim.step(5)
+    rows = sim.add_grains(0, shape, 3e-4, [[2e-3, -2e-3, 3e-3]], [q / np.linalg.norm(q)], [[0, 0, 0]], [[3.0, -2.0, 1.0]])
+    sim.freeze(0)
+    put = sim.angular_velocities()[rows], sim.angular_momenta()[rows]
+    sim.step(3)
+    np.testing.assert_array_equal(sim.angular_velocities()[rows], put[0])
+    np.testing.assert_array_equal(sim.angular_momenta()[rows], put[1])
