@@ -40,7 +40,6 @@ def cmd_run(args) -> int:
     from pathlib import Path
 
     from .results import RUN_FILES
-
     from .snapshot import SNAPSHOT_DIR, list_snapshots
 
     earlier = [name for name in RUN_FILES if (Path(args.out) / name).is_file()] + (

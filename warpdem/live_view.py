@@ -303,7 +303,7 @@ def view_run(run_dir, web: bool = False) -> int:
             f"{path}: no rerun recording in {run_dir}.{found} Record one by running the scenario with"
             f" [run] rerun = \"file\" (or \"live\"), e.g. warpdem run SCENARIO --out {run_dir} --set 'run.rerun=\"file\"'."
             f"{sweep_note(run_dir)}")
-    if not web and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    if not web and not _has_display():
         raise LiveViewError(f"the viewer needs a display (DISPLAY / WAYLAND_DISPLAY is not set): 'warpdem view {run_dir} --web'"
                             " serves it to a browser instead")
     command = [sys.executable, "-m", "rerun", str(path)] + (["--web-viewer"] if web else [])
@@ -314,10 +314,15 @@ class LiveViewError(ValueError):
     """The live viewer cannot run here; the message says why and what to do instead."""
 
 
+def _has_display() -> bool:
+    """False on a Linux machine without X or Wayland, where a native viewer exits at once."""
+    return not sys.platform.startswith("linux") or bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
+
+
 def check_display() -> None:
     """A live viewer needs a display; say so (LiveViewError) before spawning one that would
     exit at once, and before a run into a directory removes the earlier run there."""
-    if sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
+    if not _has_display():
         raise LiveViewError("rerun = 'live' needs a display (DISPLAY / WAYLAND_DISPLAY is not set): record with"
                            " rerun = 'file' and open DIR/run.rrd with 'warpdem view DIR' where there is one")
 
