@@ -169,6 +169,24 @@ def test_explicit_pair_and_skipped_figures(pair_run, tmp_path):
     assert any("no run has pores.csv" in n for n in alone)
 
 
+def test_rows_of_a_run_before_the_level_column_get_their_levels(pair_run, tmp_path):
+    """A curves.csv written before rows named their level: each world's k-th row is its k-th
+    level of run.json's scenario, as the rows of today's run say; without run.json (or with more
+    rows than levels) the measured stress stands for the level."""
+    import shutil
+
+    newest = load_run_dir(pair_run).curves
+    older = tmp_path / "older"
+    shutil.copytree(pair_run, older)
+    columns = [c for c in CURVE_COLUMNS if c != "level_MPa"]
+    atomic_write_text(older / "curves.csv", table_csv({c: newest[c] for c in columns}, columns))
+    assert "level_MPa" not in (older / "curves.csv").read_text()
+    np.testing.assert_array_equal(load_run_dir(older).curves["level_MPa"], newest["level_MPa"])
+    assert not np.array_equal(newest["level_MPa"], newest["stress_MPa"])  # else the test could not tell the two apart
+    (older / "run.json").unlink()
+    np.testing.assert_array_equal(load_run_dir(older).curves["level_MPa"], newest["stress_MPa"])
+
+
 def test_bad_input_names_the_file(tmp_path, monkeypatch):
     with pytest.raises(RunDirError, match=f"{tmp_path / 'nowhere'}: no such run directory"):
         report([tmp_path / "nowhere"], tmp_path / "out")

@@ -81,7 +81,7 @@ def cmd_resume(args) -> int:
     # the progress bar runs to the target the resume loads to
     scenario = (snap if args.target_stress_mpa is None else with_target(snap, args.target_stress_mpa)).scenario
     return _run_and_summarise(scenario, args, lambda progress: resume_run(args.snapshot, args.out, args.device, progress,
-                                                                          args.max_wall_time_s, args.target_stress_mpa))
+                                                                          args.max_wall_time_s, args.target_stress_mpa, snap))
 
 
 def _run_and_summarise(scenario, args, run) -> int:
@@ -192,9 +192,8 @@ def _plot(run_dir) -> None:
 
     paths = plot_run(run_dir)
     print(f"wrote {', '.join(str(p) for p in paths)}")
-    from pathlib import Path
-
-    missing = [table for table in ("psd.csv", "generations.csv") if not (Path(run_dir) / table).is_file()]
+    drawn = {p.name for p in paths}  # plot_run skips the figure of a table the run did not write
+    missing = [table for table in ("psd.csv", "generations.csv") if table.replace(".csv", ".png") not in drawn]
     if missing:
         print(f"note: no {' or '.join(missing)} in {run_dir}: " + " and ".join(t.replace(".csv", ".png") for t in missing) + " not drawn")
 

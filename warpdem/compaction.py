@@ -112,6 +112,19 @@ def record_levels(world) -> np.ndarray:
     return levels * 1e6
 
 
+def levels_of_rows(world: np.ndarray, stress_MPa: np.ndarray, levels_MPa: list) -> np.ndarray:
+    """The nominal level (MPa) of each curves row written before rows named theirs: a world's
+    k-th row is its k-th level of ``levels_MPa[world]`` (``record_levels``, in MPa). Where a
+    world's levels are unknown (None) or its rows outnumber them, its rows' measured stress
+    stands for the level."""
+    level = np.asarray(stress_MPa, dtype=float).copy()
+    for w, levels in enumerate(levels_MPa):
+        rows = np.flatnonzero(world == w)
+        if levels is not None and len(rows) <= len(levels):
+            level[rows] = levels[: len(rows)]
+    return level
+
+
 def run_compaction(sim: Simulation, scenario: Scenario, progress=None, deposits: dict[int, Deposit] | None = None,
                    deposit_only: bool = False, started_at: float | None = None, on_record=None) -> CompactionResult:
     """Deposit and load every world of ``sim`` (built from ``scenario``) to its target stress.

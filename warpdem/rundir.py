@@ -15,7 +15,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .compaction import record_levels
+from .compaction import levels_of_rows, record_levels
 from .results import read_curves, world_index
 
 REQUIRED_CURVE_COLUMNS = ("world", "stress_MPa", "porosity_percent", "void_ratio", "particle_count", "broken_percent",
@@ -42,7 +42,6 @@ class RunDir:
     pores: dict[str, np.ndarray] | None
     breakage_enabled: list[bool | None]  # per world, from run.json; None where it does not say
     samples: list[str | None]  # per world: the resolved scenario without name and breakage (JSON), for pairing
-    levels_MPa: list[np.ndarray | None]  # per world: the stresses it records at, None without run.json
 
     def world_index(self, world: str | int) -> int:
         """A world by name, or by index (an int or a string of digits)."""
@@ -66,10 +65,6 @@ class RunDir:
         level of the row) and, when the run extracted pore networks, the pores.csv columns."""
         table = self.world_rows(self.curves, w)
         rows = len(table["stress_MPa"])
-        if "level_MPa" not in table:  # a run of before the column: its rows follow the levels
-            levels = self.levels_MPa[w]
-            # without run.json, or if the rows do not follow the levels, the measured stress is the level
-            table["level_MPa"] = levels[:rows] if levels is not None and rows <= len(levels) else table["stress_MPa"].copy()
         pores = self.world_rows(self.pores, w)
         if pores is not None:
             if len(pores["stress_MPa"]) != rows:
@@ -93,6 +88,8 @@ def load_run_dir(path) -> RunDir:
     names = world_names(path, curves, run)
     resolved = (run or {}).get("resolved", {}).get("worlds", [])
     resolved = resolved if len(resolved) == len(names) else [None] * len(names)
+    if "level_MPa" not in curves:  # a run of before the column: each world's rows follow its levels
+        curves["level_MPa"] = levels_of_rows(curves["world"], curves["stress_MPa"], [_levels(r) for r in resolved])
     return RunDir(
         path=path,
         label=path.resolve().name,
@@ -104,7 +101,6 @@ def load_run_dir(path) -> RunDir:
         breakage_enabled=[None if r is None else r.get("breakage", {}).get("enabled") for r in resolved],
         samples=[None if r is None else json.dumps({k: v for k, v in r.items() if k not in ("name", "breakage")}, sort_keys=True)
                  for r in resolved],
-        levels_MPa=[_levels(r) for r in resolved],
     )
 
 

@@ -52,7 +52,8 @@ import warp as wp
 from warpdem.kernels.tables import Material
 
 from .breakage import BreakageEvent, CutChoice
-from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, Compaction, CompactionResult, WorldProgress, breaker_of
+from .compaction import (CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, Compaction, CompactionResult, WorldProgress,
+                         breaker_of, levels_of_rows, record_levels)
 from .geometry import Packing
 from .results import atomic_write_bytes, resolved_scenario, software_versions, world_index
 from .scenario import SCHEMA, WORLD_SECTIONS, Scenario, WorldConfig
@@ -353,7 +354,8 @@ def read_snapshot(path) -> Snapshot:
             tables[table] = {c: f[table][c][()] for c in columns if c in f[table] or c != "level_MPa"} if table in f else None
         scenario = _scenario_from_file(f)
         if "level_MPa" not in tables["curves"]:  # format 1: each world's rows follow its levels
-            tables["curves"]["level_MPa"] = _levels_of_rows(tables["curves"]["world"], scenario)
+            curves = tables["curves"]
+            curves["level_MPa"] = levels_of_rows(curves["world"], curves["stress_MPa"], [record_levels(w) / 1e6 for w in scenario.worlds])
         grains, contacts = ({k: v[()] for k, v in f[group].items()} for group in ("grains", "contacts"))
         _check_rows(path, "grains", grains)
         _check_rows(path, "contacts", contacts)
@@ -365,18 +367,6 @@ def read_snapshot(path) -> Snapshot:
             stress_MPa=f["worlds/stress_MPa"][()], shapes=shapes, grains=grains, contacts=contacts,
             curves=tables["curves"], psd=tables["psd"], generations=tables["generations"], pores=tables["pores"],
         )
-
-
-def _levels_of_rows(world: np.ndarray, scenario: Scenario) -> np.ndarray:
-    """The level (MPa) of each curves row of a snapshot written before rows named theirs: the
-    k-th row of a world is its k-th level (``compaction.record_levels``)."""
-    from .compaction import record_levels
-
-    level = np.empty(len(world))
-    for w, config in enumerate(scenario.worlds):
-        rows = np.flatnonzero(world == w)
-        level[rows] = record_levels(config)[: len(rows)] / 1e6
-    return level
 
 
 def _open(path: Path, formats=READABLE_FORMATS) -> h5py.File:
@@ -432,19 +422,21 @@ def _scenario_from_file(f: h5py.File) -> Scenario:
 
 # ---- resuming ------------------------------------------------------------------------------
 def resume_run(path, out_dir=None, device: str | None = None, progress=None,
-               max_wall_time_s: float | None = None, target_stress_MPa: float | None = None) -> CompactionResult:
+               max_wall_time_s: float | None = None, target_stress_MPa: float | None = None,
+               snapshot: Snapshot | None = None) -> CompactionResult:
     """Continue the run a snapshot was taken from, to its end; write ``out_dir`` as a run
     would (with snapshots when the scenario asks for them). On the device that wrote the
     snapshot, the continued run is bit for bit the uninterrupted one; the wall time limit
     (``[run] max_wall_time_s``, or ``max_wall_time_s`` when given; 0 = none) counts from the
     resume. ``target_stress_MPa``, above every world's target, loads on to it: the worlds that
     had reached theirs start again where they stopped, recording the levels beyond (every
-    ``record_every_MPa`` and the new target), bit for bit as a run to that target would have."""
+    ``record_every_MPa`` and the new target), bit for bit as a run to that target would have.
+    ``snapshot`` is the file's ``read_snapshot``, where the caller has it already."""
     from .api import run_with_outputs
     from .results import write_run
 
     path = Path(path)
-    snap = read_snapshot(path)
+    snap = read_snapshot(path) if snapshot is None else snapshot
     if max_wall_time_s is not None:
         if max_wall_time_s < 0:
             raise ValueError(f"max_wall_time_s must be >= 0 (0 = no limit), not {max_wall_time_s:g}")
@@ -483,7 +475,7 @@ def _load_on(c: Compaction) -> None:
     """The worlds that had reached their target load on to the scenario's (raised) one: their
     clock and platen start again as they stood, and their next level is the first one above
     the last they recorded."""
-    from .compaction import DONE, LOAD, record_levels
+    from .compaction import DONE, LOAD
 
     curves = c.tables.curves
     for w, (world, st) in enumerate(zip(c.scenario.worlds, c.states)):
