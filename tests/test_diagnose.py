@@ -114,7 +114,7 @@ def test_a_fit_the_model_does_not_bear_out_is_reported_as_failed():
 
     scenario, data = _measure(NO_BREAKAGE, {"contact.wall_friction": 0.35})
     fit = calibrate(scenario, data, "wall_friction", replicas=3, runner=astray(3.0), points=5)
-    assert fit.after.chi2_per_point > fit.at_prior.chi2_per_point and fit.fit_failed()
+    assert fit.after.chi2_per_point > fit.at_prior.chi2_per_point and fit.fit_failed() is True  # a bool calibration.json can hold
     assert fit.emulated_chi2_per_point < 2.0  # the emulator saw nothing wrong
     text = calibration_report(fit)
     assert "**The fit failed: the model run at the fitted values misfits the data more than at" in text
@@ -262,3 +262,17 @@ def test_calibrate_checks_its_options_before_making_the_report_directory(tmp_pat
         assert main(["calibrate", str(tmp_path / "cup.toml"), str(tmp_path / "lab.csv"), "--out", str(out), *options]) == 2
         assert words in capsys.readouterr().err
         assert not out.exists()
+
+
+def test_study_json_is_strict_json():
+    """diagnosis.json and calibration.json hold an effect not tried (nan scores), an
+    unconstrained sigma (inf) and numpy values: strict JSON has null for the first two (the
+    files had held NaN, which jq and JavaScript refuse), and calibrate had crashed on a numpy bool."""
+    import json
+
+    from warpdem.results import json_text
+
+    text = json_text({"nan": float("nan"), "inf": np.float64(np.inf), "failed": np.bool_(True), "values": np.array([1.5, np.nan]),
+                      "rows": [{"chi2": np.float32(2.0), "count": np.int64(3)}]})
+    assert json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in strict JSON")) == {
+        "nan": None, "inf": None, "failed": True, "values": [1.5, None], "rows": [{"chi2": 2.0, "count": 3}]}

@@ -125,6 +125,23 @@ def test_a_failed_write_keeps_the_old_file_and_leaves_no_temporary(three_grains,
     assert os.listdir(tmp_path) == ["grains.ply"]
 
 
+def test_a_directory_that_cannot_be_written_is_named_not_the_temporary_file(three_grains, tmp_path, monkeypatch):
+    """Where the temporary file cannot be made (a read-only directory), the error names the
+    file asked for, and a run directory's check names the directory (both had named a random
+    temporary name)."""
+    from warpdem.api import prepare_run_dir
+
+    def refused(*args, dir=None, **kwargs):
+        raise PermissionError(13, "Permission denied", os.path.join(dir, ".grains.ply.2f6c77jv.tmp"))
+
+    monkeypatch.setattr(warpdem.results.tempfile, "mkstemp", refused)
+    with pytest.raises(PermissionError, match=f"Permission denied: '{tmp_path / 'grains.ply'}'"):
+        export_packing(three_grains, tmp_path / "grains.ply")
+    monkeypatch.setattr(warpdem.api.tempfile, "TemporaryFile", refused)
+    with pytest.raises(PermissionError, match=f"a run cannot write into this directory: '{tmp_path / 'run'}'"):
+        prepare_run_dir(tmp_path / "run")
+
+
 def test_horizontal_slice_through_a_turned_cube_has_its_cross_section():
     """A 1 mm cube turned 30 degrees about z, cut through its centre by a horizontal plane at
     10 um pixels: grain area 1 mm^2 within perimeter x pixel; its pixels' centroid at the

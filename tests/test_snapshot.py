@@ -97,19 +97,56 @@ def test_plates_far_apart_are_warned_of(capsys):
     assert capsys.readouterr().out == ""
 
 
-@pytest.mark.parametrize("command, resumable", [("run", True), ("pores", False)])
-def test_an_interrupt_offers_resume_only_where_it_applies(command, resumable, monkeypatch, capsys):
+def test_an_interrupt_says_where_to_continue(tmp_path, monkeypatch, capsys):
+    """Interrupted, run names the last snapshot it wrote itself, or, having written none, that
+    the earlier run in its directory is left (not an earlier run's snapshot, nor a resume of a
+    snapshot that is not there); pores, which writes no snapshots, offers no resume."""
+    import os
+
     from warpdem import cli
+
+    out = tmp_path / "run"
+    (out / "snapshots").mkdir(parents=True)
+    earlier = out / "snapshots" / "step_0000000100.h5"
+    earlier.write_bytes(b"an earlier run's")
+    os.utime(earlier, (1e9, 1e9))
+    (out / "curves.csv").write_text("an earlier run's\n")
 
     def interrupted(args):
         raise KeyboardInterrupt
 
-    monkeypatch.setattr(cli, f"cmd_{command}", interrupted)
-    argv = {"run": ["run", "examples/tiny_cup.toml", "--out", "unused"], "pores": ["pores", "unused"]}[command]
-    assert cli.main(argv) == 130
-    err = capsys.readouterr().err
-    assert err.startswith("warpdem: interrupted; no partial output was written")
-    assert ("warpdem resume" in err) == resumable
+    def interrupted_after_a_snapshot(args):
+        (out / "snapshots" / "step_0000000200.h5").write_bytes(b"this run's")
+        raise KeyboardInterrupt
+
+    for command, argv, expected in [
+        (interrupted, ["run", "examples/tiny_cup.toml", "--out", str(out)], f"before its first snapshot: the earlier run in {out} is left as it was"),
+        (interrupted_after_a_snapshot, ["run", "examples/tiny_cup.toml", "--out", str(out)],
+         f"continue with 'warpdem resume {out}/snapshots/step_0000000200.h5 --out {out}'"),
+        (interrupted, ["pores", str(out)], None),
+    ]:
+        monkeypatch.setattr(cli, f"cmd_{argv[0]}", command)
+        assert cli.main(argv) == 130
+        err = capsys.readouterr().err
+        assert err.startswith("warpdem: interrupted; no partial output was written")
+        assert (expected in err) if expected else "resume" not in err, err
+
+
+def test_an_interrupt_while_drawing_says_the_run_is_complete(monkeypatch, capsys):
+    """Interrupted while its figures are drawn, a run is complete: said so, with the command
+    that draws them (it had offered a resume)."""
+    from types import SimpleNamespace
+
+    from warpdem import cli
+
+    def interrupted(run_dir):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_summarise", lambda *args: None)
+    monkeypatch.setattr(cli, "_plot", interrupted)
+    args = SimpleNamespace(quiet=True, no_plots=False, out="runs/x")
+    assert cli._run_and_summarise(None, args, lambda progress: None) == 130
+    assert "the run is complete and its tables are written: 'warpdem plot runs/x' draws them" in capsys.readouterr().err
 
 
 def test_snapshot_reads_back_as_arrays(uninterrupted):
@@ -257,16 +294,20 @@ def test_a_resume_into_another_runs_directory_keeps_none_of_its_snapshots(uninte
     assert list_snapshots(sweep / "batch_0") == held and (sweep / "batch_0" / "curves.csv").exists()
 
 
-def test_a_run_into_a_directory_replaces_the_earlier_run_there_from_its_start(uninterrupted, tmp_path, monkeypatch):
-    """A new run into a run directory that fails at once leaves neither the earlier run's
-    tables nor its snapshots (a directory of one run, never two); an output path that cannot be
-    a directory fails before the run."""
+def test_a_run_into_a_directory_replaces_the_earlier_run_there_at_its_first_output(uninterrupted, tmp_path, monkeypatch):
+    """A new run into a run directory that fails before its first output leaves the earlier run
+    there as it was (it had removed it at its start, leaving nothing); one that writes a
+    snapshot replaces it whole, snapshots and a killed writer's temporary files included. An
+    output path that cannot be a directory fails before the run."""
     import shutil
 
     from warpdem.compaction import Compaction
 
     out = tmp_path / "run"
     shutil.copytree(uninterrupted[0], out)
+    (out / ".psd.png.w35e_kyi.tmp").write_bytes(b"")  # what a killed figure writer leaves
+    before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
+    real_run = Compaction.run
 
     def failing(self, *args, **kwargs):
         raise RuntimeError("the run failed")
@@ -274,7 +315,17 @@ def test_a_run_into_a_directory_replaces_the_earlier_run_there_from_its_start(un
     monkeypatch.setattr(Compaction, "run", failing)
     with pytest.raises(RuntimeError, match="the run failed"):
         warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", BREAKING), device="cpu", out_dir=out)
-    assert sorted(p.name for p in out.iterdir()) == ["snapshots"] and not list_snapshots(out)
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+
+    def failing_after_a_level(self, progress, started_at, on_record):
+        on_record(self)  # the first level's snapshot, then a failure
+        raise RuntimeError("the run failed later")
+
+    monkeypatch.setattr(Compaction, "run", failing_after_a_level)
+    with pytest.raises(RuntimeError, match="failed later"):
+        warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", BREAKING), device="cpu", out_dir=out)
+    assert [p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()] == [f"snapshots/{list_snapshots(out)[0].name}"]
+    monkeypatch.setattr(Compaction, "run", real_run)
     (tmp_path / "a_file").write_text("")
     with pytest.raises(FileExistsError):
         warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", BREAKING), device="cpu", out_dir=tmp_path / "a_file")

@@ -10,7 +10,7 @@ from pathlib import Path
 import warp as wp
 
 from .compaction import Compaction, CompactionResult, Deposit, DepositCache, deposition_groups, run_compaction
-from .results import RUN_FILES, batch_dirs, write_run
+from .results import PARTIAL_SUFFIX, RRD_NAME, RUN_FILES, TEMPORARY_SUFFIX, batch_dirs, temporary_files, write_run
 from .sample import build_simulation
 from .scenario import Scenario, load_scenario
 from .snapshot import SNAPSHOT_DIR, SnapshotWriter, list_snapshots, remove_snapshots_after, run_dir_of, snapshot_step
@@ -67,7 +67,8 @@ def run_on_workers(scenario: Scenario | str, client, device: str = "cpu", out_di
     if device != "cpu" and not device.startswith("cuda"):
         raise ValueError(f"device must be 'cpu' or 'cuda' on workers, not {device!r}")
     start = time.perf_counter()
-    if out_dir is not None:
+    if out_dir is not None:  # the batches write into it from their start
+        prepare_run_dir(out_dir)
         replace_earlier_run(out_dir, -1)
     result = run_spread(scenario, client, device=device, batches=batches, out_dir=out_dir)
     wall = time.perf_counter() - start
@@ -82,19 +83,21 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
                      resumed_from=None) -> CompactionResult:
     """Run a compaction with what its run directory asks for: snapshots at every recorded level
     and the rerun recording (``[run] snapshots``, ``[run] rerun``); neither without ``out_dir``.
-    ``out_dir`` is made (or found writable) first, and what an earlier run left there goes
-    (``replace_earlier_run``); one this run made is removed again if it fails with nothing in it.
+    ``out_dir`` is made (or found writable) first; what an earlier run left there goes when
+    this run writes its first snapshot, or its tables (``_EarlierRun``), so a run that fails
+    before leaves it; a directory this run made is removed again if it fails with nothing in it.
     ``resumed_from``: the snapshot a resumed compaction was read from (``kept_snapshots_step``)."""
     run = compaction.scenario.run
     made = out_dir is not None and not Path(out_dir).exists()
+    earlier = None
     if out_dir is not None:
         if run.rerun == "live":
             from .live_view import check_display
 
             check_display()
-        replace_earlier_run(out_dir, kept_snapshots_step(out_dir, resumed_from, compaction.sim.data.step))
-        if resumed_from is not None:
-            bring_earlier_snapshots(resumed_from, out_dir)
+        prepare_run_dir(out_dir)
+        earlier = _EarlierRun(out_dir, kept_snapshots_step(out_dir, resumed_from, compaction.sim.data.step), resumed_from,
+                              recording=run.rerun != "off")
     snapshots = SnapshotWriter(out_dir, str(wp.get_device(device))) if out_dir is not None and run.snapshots else None
     rerun_log = None
     if run.rerun != "off" and out_dir is not None:
@@ -104,9 +107,14 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
     if rerun_log is not None:
         rerun_log.start_after(compaction.tables.curves)  # a resumed run logs only its new levels
     try:
-        return compaction.run(_chain(progress, rerun_log and rerun_log.check), started_at,
-                              _chain(snapshots, rerun_log and rerun_log.on_record))
+        result = compaction.run(_chain(progress, rerun_log and rerun_log.check), started_at,
+                                _chain(earlier, snapshots, rerun_log and rerun_log.on_record))
+        if earlier is not None:
+            earlier()  # its tables are written next
+        return result
     except BaseException:
+        if rerun_log is not None and not earlier.replaced:
+            rerun_log.close(discard=True)  # the directory stays as the earlier run left it
         if made and not any(p.is_file() for p in Path(out_dir).rglob("*")):
             shutil.rmtree(out_dir)
         raise
@@ -146,26 +154,57 @@ def bring_earlier_snapshots(snapshot, out_dir) -> None:
             shutil.copy2(path, target / path.name)
 
 
-def replace_earlier_run(out_dir, step: int) -> None:
-    """Make ``out_dir`` for a run, failing before any stepping where it cannot be written, and
-    remove what an earlier run left there: its tables, run.json, figures and rerun recording,
-    the batch directories of a sweep (``run_on_workers``), a killed run's temporary files, and
-    its snapshots after ``step`` (``kept_snapshots_step``: all of them for a new run; for a
-    resume from one of them, the timeline it replaces). So the directory never mixes two runs,
-    also where this one fails: then it holds this run's snapshots alone."""
+def prepare_run_dir(out_dir) -> None:
+    """Make ``out_dir`` for a run, or find it a writable directory, before any stepping: an
+    OSError naming it otherwise."""
     out_dir = Path(out_dir)
     if out_dir.exists() and not out_dir.is_dir():
         raise FileExistsError(f"{out_dir}: exists and is not a directory (a run directory is written there)")
     out_dir.mkdir(parents=True, exist_ok=True)
-    with tempfile.TemporaryFile(dir=out_dir):  # writable, or an OSError naming it now
-        pass
+    try:
+        with tempfile.TemporaryFile(dir=out_dir):
+            pass
+    except OSError as exc:
+        raise OSError(exc.errno, f"{exc.strerror}: a run cannot write into this directory", str(out_dir)) from None
+
+
+def replace_earlier_run(out_dir, step: int, keep=()) -> None:
+    """Remove what an earlier run left in ``out_dir``: its tables, run.json, figures and rerun
+    recording (but the files named in ``keep``), the batch directories of a sweep
+    (``run_on_workers``), a killed run's temporary files, and its snapshots after ``step``
+    (``kept_snapshots_step``: all of them for a new run; for a resume from one of them, the
+    timeline it replaces). So the directory never mixes two runs."""
+    out_dir = Path(out_dir)
     for name in RUN_FILES:
-        (out_dir / name).unlink(missing_ok=True)
+        if name not in keep:
+            (out_dir / name).unlink(missing_ok=True)
+        for partial in temporary_files(out_dir / name):  # a killed writer's
+            partial.unlink()
     for batch in batch_dirs(out_dir):
         shutil.rmtree(batch)
     remove_snapshots_after(out_dir, step)
-    for partial in (out_dir / SNAPSHOT_DIR).glob(".step_*.tmp"):  # a killed run's half-written one
+    for partial in (out_dir / SNAPSHOT_DIR).glob(f".step_*{TEMPORARY_SUFFIX}"):  # a killed run's half-written one
         partial.unlink()
+
+
+class _EarlierRun:
+    """Called when a run into ``out_dir`` is about to write its first output (a snapshot, or
+    its tables at the end), once: the earlier run there goes then (``replace_earlier_run``),
+    and a resume into another directory brings its snapshots along. A run that fails before
+    leaves the earlier one as it was."""
+
+    def __init__(self, out_dir, step: int, resumed_from, recording: bool):
+        self.out_dir, self.step, self.resumed_from = out_dir, step, resumed_from
+        self.keep = (RRD_NAME + PARTIAL_SUFFIX,) if recording else ()  # this run's own recording, being written
+        self.replaced = False
+
+    def __call__(self, *_) -> None:
+        if self.replaced:
+            return
+        replace_earlier_run(self.out_dir, self.step, self.keep)
+        if self.resumed_from is not None:
+            bring_earlier_snapshots(self.resumed_from, self.out_dir)
+        self.replaced = True
 
 
 def _chain(*hooks):

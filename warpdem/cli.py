@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import time
 
 
 def _progress_bar(scenario):
@@ -44,10 +45,13 @@ def cmd_run(args) -> int:
 
     earlier = [name for name in RUN_FILES if (Path(args.out) / name).is_file()] + (
         [f"{SNAPSHOT_DIR}/"] if list_snapshots(args.out) else [])  # an interrupted run leaves its snapshots alone
+    sweep = args.workers > 1 or args.scheduler
     if earlier:
+        # a sweep's batches write into the directory from their start; a run's first output is a snapshot or its tables
+        when = "" if sweep else " once it writes its first snapshot or its tables (stopped or failed before, it leaves it as it is)"
         print(f"note: {args.out} holds an earlier run ({', '.join(earlier[:3])}{', ...' if len(earlier) > 3 else ''}): this run"
-              " replaces it, snapshots included")
-    if args.workers > 1 or args.scheduler:
+              f" replaces it, snapshots included{when}")
+    if sweep:
         return _run_on_workers(scenario, args)
     return _run_and_summarise(scenario, args, lambda progress: run_scenario(scenario, device=args.device, out_dir=args.out,
                                                                            progress=progress))
@@ -94,7 +98,12 @@ def _run_and_summarise(scenario, args, run) -> int:
             bar.close()
     _summarise(scenario, result, args.out)
     if not args.no_plots:
-        _plot(args.out)
+        try:
+            _plot(args.out)
+        except KeyboardInterrupt:
+            print(f"warpdem: interrupted while drawing the figures; the run is complete and its tables are written:"
+                  f" 'warpdem plot {args.out}' draws them", file=sys.stderr)
+            return 130
     return 0
 
 
@@ -353,7 +362,6 @@ def _study_inputs(args, names, label: str, calibrating: bool = False):
     diagnose reports one that cannot as not tried). Every input is checked before the directory
     is made, and the design runs for minutes to hours after: bad input fails at once and
     leaves nothing behind."""
-    import json
     from pathlib import Path
 
     from .diagnose import applicable, check_inputs, check_prerequisites
@@ -378,7 +386,7 @@ def _study_inputs(args, names, label: str, calibrating: bool = False):
                          f" needs a run more), got {args.points}")
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    return scenario, data, effects, out, json
+    return scenario, data, effects, out
 
 
 def _check_effects(names, effects, label: str) -> None:
@@ -390,10 +398,10 @@ def _check_effects(names, effects, label: str) -> None:
 def cmd_diagnose(args) -> int:
     from .diagnose import diagnose, diagnosis_report, run_design
     from .plots import plot_diagnosis
-    from .results import atomic_write_text
+    from .results import atomic_write_text, json_text
 
     names = [n.strip() for n in args.effects.split(",") if n.strip()] if args.effects else None
-    scenario, data, effects, out, json = _study_inputs(args, names, f"--effects {args.effects}")
+    scenario, data, effects, out = _study_inputs(args, names, f"--effects {args.effects}")
     if names is not None:
         effects = {n: effects[n] for n in names}
     with _Workers(args) as client:
@@ -403,8 +411,8 @@ def cmd_diagnose(args) -> int:
     text = diagnosis_report(d)
     rows = [{k: v for k, v in vars(s).items() if k != "signature"} for s in d.scores]
     atomic_write_text(out / "diagnosis.md", text)
-    atomic_write_text(out / "diagnosis.json", json.dumps({"verdict": d.verdict, "missing": d.missing, "scores": rows,
-                                                          "baseline_chi2_per_point": d.baseline.chi2_per_point}, indent=2) + "\n")
+    atomic_write_text(out / "diagnosis.json", json_text({"verdict": d.verdict, "missing": d.missing, "scores": rows,
+                                                         "baseline_chi2_per_point": d.baseline.chi2_per_point}))
     plot_diagnosis(d, out / "diagnosis.png")
     print(text, end="")
     print(f"wrote {out}/diagnosis.md, diagnosis.json, diagnosis.png")
@@ -414,25 +422,23 @@ def cmd_diagnose(args) -> int:
 def cmd_calibrate(args) -> int:
     from .diagnose import calibrate, calibration_report, run_design
     from .plots import plot_calibration
-    from .results import atomic_write_text
+    from .results import atomic_write_text, json_text
 
-    scenario, data, effects, out, json = _study_inputs(args, [args.effect], f"--effect {args.effect}", calibrating=True)
+    scenario, data, effects, out = _study_inputs(args, [args.effect], f"--effect {args.effect}", calibrating=True)
     with _Workers(args) as client:
         design = run_design(scenario, effects, names=[args.effect], replicas=args.replicas, points=args.points,
                             device=args.device, client=client, scatter=args.scatter)
         c = calibrate(scenario, data, args.effect, design, replicas=args.replicas, device=args.device, client=client)
     text = calibration_report(c)
     atomic_write_text(out / "calibration.md", text)
-    atomic_write_text(out / "calibration.json", json.dumps({
+    atomic_write_text(out / "calibration.json", json_text({
         "effect": c.effect, "values": c.values,
-        # an unconstrained parameter's infinite sigma as null: JSON has no Infinity
-        "sigma": {k: s if math.isfinite(s) else None for k, s in c.sigma.items()},
-        "sigma_measured": {k: s if math.isfinite(s) else None for k, s in c.sigma_measured.items()},
+        "sigma": c.sigma, "sigma_measured": c.sigma_measured,  # an unconstrained parameter's (infinite) as null
         "prior_values": c.prior_values,
         "chi2_per_point": {"before": c.before.chi2_per_point, "at_prior": c.at_prior.chi2_per_point, "after": c.after.chi2_per_point,
                            "emulated_at_fit": c.emulated_chi2_per_point},
         "fit_failed": c.fit_failed(),
-        "history": c.history}, indent=2) + "\n")
+        "history": c.history}))
     plot_calibration(c, out / "calibration.png")
     print(text, end="")
     print(f"wrote {out}/calibration.md, calibration.json, calibration.png")
@@ -556,6 +562,7 @@ def main(argv=None) -> int:
     from .measurements import MeasurementError
     from .scenario import ScenarioError
 
+    started = time.time()
     try:
         if getattr(args, "device", None) is not None:  # a CUDA device asked for where there is none: said so, not Warp's traceback
             from .api import resolve_device
@@ -567,11 +574,30 @@ def main(argv=None) -> int:
         print(f"warpdem: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
-        resumable = args.command in ("run", "resume")
         print("warpdem: interrupted; no partial output was written" + (
-            " (snapshots written so far are whole: continue with 'warpdem resume DIR/snapshots/step_N.h5 --out DIR')"
-            if resumable else ""), file=sys.stderr)
+            _where_to_continue(args, started) if args.command in ("run", "resume") else ""), file=sys.stderr)
         return 130
+
+
+def _where_to_continue(args, started: float) -> str:
+    """For an interrupted run or resume: the snapshot it wrote last (``started``: when the
+    command began, time.time()), or what is left where it wrote none."""
+    from pathlib import Path
+
+    from .results import RUN_FILES, batch_dirs
+    from .snapshot import list_snapshots
+
+    out = Path(args.out)
+    if batch_dirs(out):
+        return f" (each batch's snapshots are in its own directory, {out}/batch_K/snapshots: resume them one by one)"
+    written = [p for p in list_snapshots(out) if p.stat().st_mtime >= started]
+    if written:
+        return f"; the snapshots written so far are whole: continue with 'warpdem resume {written[-1]} --out {out}'"
+    if args.command == "resume":
+        return f" before its first snapshot: resume {args.snapshot} again"
+    if any((out / name).is_file() for name in RUN_FILES):
+        return f" before its first snapshot: the earlier run in {out} is left as it was"
+    return " before its first snapshot: nothing to resume"
 
 
 if __name__ == "__main__":

@@ -123,7 +123,7 @@ class Calibration:
         used. A fit at the noise level has not failed, whatever the runs beside it read."""
         lo, hi = self.after.noise_band()
         best_other = min(self.before.chi2_per_point, self.at_prior.chi2_per_point)
-        return not self.after.at_noise_level() and self.after.chi2_per_point - best_other > 0.5 * (hi - lo)
+        return bool(not self.after.at_noise_level() and self.after.chi2_per_point - best_other > 0.5 * (hi - lo))
 
 
 def run_design(scenario: Scenario, effects: dict[str, Effect] | None = None, names=None, replicas: int = 3,

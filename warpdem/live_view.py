@@ -195,9 +195,9 @@ class RerunLog:
         if time.monotonic() - self._last_send >= CHECK_SEND_INTERVAL_S:
             self._send_checks()
 
-    def close(self) -> None:
+    def close(self, discard: bool = False) -> None:
         """Send what is pending, end the stream (writes the footer) and move the file to
-        ``rrd_path``."""
+        ``rrd_path``; ``discard``: remove it instead."""
         if self.closed:
             return
         self.closed = True
@@ -210,7 +210,10 @@ class RerunLog:
             warnings.warn(f"rerun: {exc}", RuntimeWarning, stacklevel=2)
         self.rec.disconnect()
         if self._partial is not None:
-            os.replace(self._partial, self.rrd_path)
+            if discard:
+                self._partial.unlink(missing_ok=True)
+            else:
+                os.replace(self._partial, self.rrd_path)
 
     def __enter__(self) -> RerunLog:
         return self

@@ -78,16 +78,21 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
+TEMPORARY_SUFFIX = ".tmp"
+
+
 @contextmanager
 def atomic_output(path):
     """``with atomic_output(path) as tmp:`` write the file at ``tmp`` (beside ``path``); when the
     block ends it is renamed to ``path`` with the usual permissions, and on any failure it is
     removed, so a reader only ever finds the old file or the whole new one."""
     path = Path(path)
-    tmp = None
+    path.parent.mkdir(parents=True, exist_ok=True)  # a failure names the directory
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=TEMPORARY_SUFFIX, dir=path.parent)
+    except OSError as exc:  # named by the file asked for, not the temporary one's random name
+        raise OSError(exc.errno, exc.strerror, str(path)) from None
+    try:
         os.close(fd)
         yield Path(tmp)
         os.chmod(tmp, _FILE_MODE)  # mkstemp makes it private to its owner
@@ -98,8 +103,14 @@ def atomic_output(path):
             raise OSError(exc.errno, exc.strerror, str(path)) from None
         raise
     finally:
-        if tmp is not None and os.path.exists(tmp):
+        if os.path.exists(tmp):
             os.unlink(tmp)
+
+
+def temporary_files(path) -> list[Path]:
+    """What a killed writer of ``path`` (``atomic_output``) left beside it."""
+    path = Path(path)
+    return sorted(path.parent.glob(f".{path.name}.*{TEMPORARY_SUFFIX}"))
 
 
 def _file_mode() -> int:
@@ -200,12 +211,23 @@ def write_run(out_dir, result: CompactionResult, scenario, device: str, wall_tim
     atomic_write_text(out_dir / "generations.csv", table_csv(result.generations, GENERATION_COLUMNS))
     if result.pores is not None:
         atomic_write_text(out_dir / "pores.csv", table_csv(result.pores, PORE_COLUMNS))
-    atomic_write_text(out_dir / "run.json", json.dumps(run, indent=2, default=_json_default) + "\n")
+    atomic_write_text(out_dir / "run.json", json_text(run))
 
 
-def _json_default(value):
+def json_text(value) -> str:
+    """Strict JSON (RFC 8259, which jq and JavaScript read) of ``value``: numpy scalars and
+    arrays as plain values, and a number that is not finite (nan, inf), which JSON lacks, as
+    null."""
+    return json.dumps(_plain(value), indent=2, allow_nan=False) + "\n"
+
+
+def _plain(value):
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple, np.ndarray)):
+        return [_plain(v) for v in value]
     if isinstance(value, np.generic):
-        return value.item()
-    if isinstance(value, np.ndarray):
-        return value.tolist()
-    raise TypeError(f"not JSON serialisable: {type(value).__name__}")
+        value = value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return None
+    return value
