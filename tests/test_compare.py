@@ -117,6 +117,13 @@ def test_bad_header_and_empty_file():
         parse_measurements("observable,stress_MPa,value\nporosity,1,30\n", "x.csv")
     with pytest.raises(MeasurementError, match="no measurement rows"):
         parse_measurements(HEADER, "x.csv")
+    # a spreadsheet's export where the decimal mark is a comma, and a trailing comma (a review:
+    # they had read "missing column(s)" of columns that are there, and an unknown column "")
+    for separator, name in ((";", "semicolons"), ("\t", "tabs")):
+        with pytest.raises(MeasurementError, match=f"x.csv:1: columns separated by {name}: save it as CSV with commas"):
+            parse_measurements(HEADER.replace(",", separator) + "porosity;1,0;;60,0;0,3;lab\n", "x.csv")
+    with pytest.raises(MeasurementError, match="x.csv:1: an empty column name \\(column 7: a comma at the end of the line\\?\\)"):
+        parse_measurements(HEADER.rstrip("\n") + ",\n", "x.csv")
 
 
 def _run_dir(tmp_path, model: ModelCurves):

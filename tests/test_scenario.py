@@ -34,6 +34,16 @@ def test_defaults_are_the_papers_table_1():
         (GOOD + "\n[grains.sub]\nx = 1\n", 7, "[grains] sub: unknown field"),
         (GOOD + "\n[[world]]\ncontact.friction = -1\n", 8, "[contact] friction: must be >= 0"),
         (GOOD + "\n[loading]\ntarget_stress_MPa = 0.05\n", 8, "must exceed initial_stress_MPa"),
+        # found by a review: no line, a misleading message, or a traceback from deep inside
+        ("target_stress_MPa = 2.0\n" + GOOD, 1, "target_stress_MPa: a field outside any section: put it under [loading]"),
+        (GOOD + "\n[[world]]\nname = 'a'\ncontact = {damping_ratio = 0.1, friction = -0.3}\n", 9, "[contact] friction: must be >= 0"),
+        (GOOD + "\n[[world]]\nname = 'a'\nrun.seed = 3\n", 9, "[[world]] run: unknown"),
+        (GOOD + 'distribution = "gaussian"\ndiameter_min_mm = 0.65\ndiameter_max_mm = 0.65\n', 8, "must exceed diameter_min_mm for"),
+        (GOOD + 'distribution = "gaussian"\ndiameter_mean_mm = 6.5\n', 7, "diameter_mean_mm: must lie within diameter_min_mm-diameter_max_mm"),
+        (GOOD + "\n[loading]\nrecord_every_MPa = 1e-12\n", 8, "record_every_MPa: 1e-12 MPa makes over 10,000 levels"),
+        (GOOD.replace('name = "t"', 'name = "t"\npore_voxel_size_mm = 0.0001').replace("count = 10", "count = 1000"), 3,
+         "[run] pore_voxel_size_mm: 0.0001 mm images world 't' in at least"),
+        (GOOD.replace('name = "t"', 'name = "t"\nseed = 9223372036854775807'), 3, "[run] seed: must be <= 2147483647"),
     ],
 )
 def test_errors_name_the_line_and_field(tmp_path, text, line, words):
@@ -43,6 +53,20 @@ def test_errors_name_the_line_and_field(tmp_path, text, line, words):
         load_scenario(path)
     assert f"bad.toml:{line}:" in str(err.value)
     assert words in str(err.value)
+
+
+def test_a_file_that_is_not_utf8_text_is_named_and_a_bom_is_read(tmp_path):
+    """A scenario saved with a byte-order mark (Windows editors) reads; one in another encoding
+    names its line; a snapshot given by mistake is named as one (they had read 'not valid TOML'
+    at line 1, and a codec's message without a file)."""
+    (tmp_path / "bom.toml").write_bytes(b"\xef\xbb\xbf" + GOOD.encode())
+    assert load_scenario(tmp_path / "bom.toml").run.name == "t"
+    (tmp_path / "latin1.toml").write_bytes(GOOD.encode() + "# dépôt\n".encode("latin-1"))
+    with pytest.raises(ScenarioError, match=r"latin1\.toml:6: not UTF-8 text \(byte 0xe9\): save the file as UTF-8"):
+        load_scenario(tmp_path / "latin1.toml")
+    (tmp_path / "step_0000000100.h5").write_bytes(b"\x89HDF\r\n\x1a\n" + bytes(64))
+    with pytest.raises(ScenarioError, match="an HDF5 file \\(a snapshot\\?\\), not a scenario: continue a snapshot with 'warpdem resume"):
+        load_scenario(tmp_path / "step_0000000100.h5")
 
 
 def test_a_value_a_set_gave_is_named_by_its_set_not_the_files_line(tmp_path):
@@ -62,9 +86,9 @@ def test_a_value_a_set_gave_is_named_by_its_set_not_the_files_line(tmp_path):
     path.write_text(GOOD + "\n[[world]]\nloading.target_stress_MPa = 0.05\n")
     with pytest.raises(ScenarioError, match=r"sand\.toml:8: \[loading\] target_stress_MPa: must exceed"):
         load_scenario(path, ["loading.target_stress_MPa=3"])
-    # a world's own value in an inline table, where no line is found for it: still the file's
+    # a world's own value in an inline table: the file's, at its line
     path.write_text(GOOD + "\n[[world]]\nloading = { target_stress_MPa = 0.05 }\n")
-    with pytest.raises(ScenarioError, match=r"sand\.toml: \[loading\] target_stress_MPa: must exceed"):
+    with pytest.raises(ScenarioError, match=r"sand\.toml:8: \[loading\] target_stress_MPa: must exceed"):
         load_scenario(path, ["loading.target_stress_MPa=3"])
 
 
@@ -173,3 +197,22 @@ def test_a_run_the_scaling_breaks_names_the_field_to_change_and_writes_nothing(t
     assert "[loading] partial_density_scaling_time_step_s" in err
     assert "Traceback" not in err
     assert not out.exists()
+
+
+def test_a_run_that_cannot_hold_its_grains_names_the_fields(tmp_path, capsys):
+    """Found by a review: grains too large for the container named no field; grains so soft
+    that they overlapped by more than the pore space ran to the target and reported a porosity
+    of -29 % as a success. Both now name the fields to change, and leave no run directory."""
+    out = tmp_path / "run"
+    base = ["run", "examples/tiny_cup.toml", "--out", str(out), "--device", "cpu", "--quiet", "--no-plots", "--set"]
+    assert main([*base, "grains.diameter_min_mm=5", "--set", "grains.diameter_max_mm=6"]) == 2
+    assert ("container too small for grains of bounding diameter 7.45 mm: [grains] diameter_max_mm 6 (with lattice_gap 0.05)"
+            " does not fit [container] diameter_mm 3") in capsys.readouterr().err
+    assert main([*base, "contact.particle_modulus_GPa=1e-9"]) == 2
+    err = capsys.readouterr().err
+    assert "the grains overlap by more than the pore space" in err and "[contact] particle_modulus_GPa (now 1e-09)" in err, err
+    assert "[loading] platen_velocity_m_s (now 0.25)" in err and "Traceback" not in err
+    assert not out.exists()
+    # a voxel fine enough for the grains' solid volume, too fine for the sample they make
+    assert main([*base, "run.pore_voxel_size_mm=0.0032"]) == 2
+    assert "[run] pore_voxel_size_mm: a voxel of 0.0032 mm makes 6.01e+08 voxels" in capsys.readouterr().err

@@ -305,7 +305,12 @@ class _Tables:
         if self.voxel_m > 0:
             state = (w, int(sim.data.step))
             if self._network[0] != state:
-                self._network = (state, pore_network(simulation_pore_image(sim, w, self.voxel_m), self.permeability))
+                try:
+                    image = simulation_pore_image(sim, w, self.voxel_m)
+                except ValueError as exc:  # too many voxels for the sample as it stands
+                    raise CompactionError(f"[run] pore_voxel_size_mm: {exc}; or 0 here and 'warpdem pores DIR --voxel-mm V'"
+                                          " on the run's snapshots afterwards") from None
+                self._network = (state, pore_network(image, self.permeability))
             self.pores.append(pore_row(w, stress_MPa, self._network[1]))
 
 
@@ -462,11 +467,18 @@ class DepositCache:
         self.made.update(other.made)
 
 
+def _overlap_causes(world) -> str:
+    """What lets grains pass into each other or through the platen, for a message."""
+    return (f"the contacts are too soft or too fast for this stress: a stiffer [contact] particle_modulus_GPa"
+            f" (now {world.contact.particle_modulus_GPa:g}), a slower [loading] platen_velocity_m_s (now"
+            f" {world.loading.platen_velocity_m_s:g}) or a smaller [run] dt_safety keeps them resolved")
+
+
 def _loading_check(sim, w, world, st, rep, levels, area, original_count, tables: _Tables) -> None:
     stress = rep.stress_Pa[w]
     height = rep.platen_height_m[w]
     if height <= 0.0:
-        hint = ""
+        hint = f"; {_overlap_causes(world)}"
         if world.loading.partial_density_scaling_time_step_s > 0.0:
             scaling = _partial_density_scaling(world, sim.model.grain_rows, w)
             hint = (f"; the grains let it through with partial density scaling to {scaling['time_step_s']:g} s, which added"
@@ -481,6 +493,9 @@ def _loading_check(sim, w, world, st, rep, levels, area, original_count, tables:
         g = sim.model.grain_rows
         in_world = g.world == w
         porosity = (1.0 - g.volume[in_world].sum() / (area * height)) * 100.0
+        if not porosity > 0.0:
+            raise CompactionError(f"world {world.name!r}: porosity {porosity:.1f} % at {stress / 1e6:.3g} MPa: the grains overlap by"
+                                  f" more than the pore space, which rigid grains cannot; {_overlap_causes(world)}")
         broken_originals = len(np.unique(g.original[in_world & (g.generation > 0)]))
         tables.record(
             sim,

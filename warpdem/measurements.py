@@ -90,6 +90,12 @@ def load_measurements(path) -> Measurements:
 def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
     reader = csv.DictReader(text.splitlines())
     header = [h.strip() for h in (reader.fieldnames or [])]
+    for separator, name in ((";", "semicolons"), ("\t", "tabs")):
+        if len(header) == 1 and separator in header[0]:  # a spreadsheet's export in a locale with decimal commas
+            raise MeasurementError(f"{path}:1: columns separated by {name}: save it as CSV with commas between columns"
+                                   " (and points as decimal marks)")
+    if "" in header:
+        raise MeasurementError(f"{path}:1: an empty column name (column {header.index('') + 1}: a comma at the end of the line?)")
     twice = sorted({c for c in header if header.count(c) > 1})
     if twice:  # DictReader would keep the last copy's values without a word
         raise MeasurementError(f"{path}:1: column(s) {', '.join(twice)} appear more than once")

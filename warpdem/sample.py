@@ -109,7 +109,10 @@ def build_simulation(scenario: Scenario, device: str | None = None, placeholder_
         try:
             pos = lattice_positions(container, g.count, spacing, rng)
         except ValueError as exc:
-            raise ScenarioError(f"{scenario.path}: world {world.name!r}: {exc}") from None
+            c = world.container
+            width = f"diameter_mm {c.diameter_mm:g}" if c.kind == "cylinder" else f"size_x_mm {c.size_x_mm:g}, size_y_mm {c.size_y_mm:g}"
+            raise ScenarioError(f"{scenario.path}: world {world.name!r}: {exc}: [grains] diameter_max_mm {g.diameter_max_mm:g}"
+                                f" (with lattice_gap {g.lattice_gap:g}) does not fit [container] {width}") from None
         orientations = random_orientations(g.count, rng)
         # drawn last: a seed gives the same sizes, places and orientations whatever the templates
         template_of = rng.integers(len(shape_ids), size=g.count)

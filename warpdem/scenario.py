@@ -42,10 +42,12 @@ class Field:
     doc: str = ""
 
 
+MAX_SEED = 2**31 - 1  # Warp's seeds are 32-bit signed; a world's is the run's plus its index
+
 SCHEMA: dict[str, dict[str, Field]] = {
     "run": {
         "name": Field(str, "sample", doc="run name"),
-        "seed": Field(int, 1, low=0, doc="random seed of the packing"),
+        "seed": Field(int, 1, low=0, high=MAX_SEED, doc="random seed of the packing (world k's: this + k)"),
         "check_interval": Field(int, 100, low=1, doc="steps between host checks (records, breakage)"),
         "dt_safety": Field(float, 0.2, positive=True, high=1.0, doc="time step as a fraction of the critical one"),
         "contact_slots": Field(int, 32, low=4, doc="candidate neighbours kept per grain (doubled at a check when a row is over 3/4 full)"),
@@ -162,6 +164,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
     },
 }
 WORLD_SECTIONS = ("container", "grains", "contact", "deposition", "loading", "breakage")
+MAX_RECORDED_LEVELS = 10_000  # a run records a row, a PSD and a snapshot at each
 
 
 @dataclass
@@ -198,12 +201,20 @@ class Scenario:
 
 
 def load_scenario(path, overrides: list[str] = ()) -> Scenario:
-    """Read and validate a scenario file; ``overrides`` are ``section.field=value`` strings."""
+    """Read and validate a scenario file (UTF-8, with or without the byte-order mark some
+    Windows editors put first); ``overrides`` are ``section.field=value`` strings."""
     path = Path(path)
     try:
-        text = path.read_text()
+        data = path.read_bytes()
     except OSError as exc:
         raise ScenarioError(f"{path}: cannot read scenario: {exc.strerror}") from None
+    if data.startswith(b"\x89HDF"):
+        raise ScenarioError(f"{path}: an HDF5 file (a snapshot?), not a scenario: continue a snapshot with 'warpdem resume {path}'")
+    try:
+        text = data.decode("utf-8-sig")
+    except UnicodeDecodeError as exc:
+        line = data[: exc.start].count(b"\n") + 1
+        raise ScenarioError(f"{path}:{line}: not UTF-8 text (byte {data[exc.start]:#04x}): save the file as UTF-8") from None
     return parse_scenario(text, str(path), overrides)
 
 
@@ -240,7 +251,11 @@ def parse_scenario(text: str, path: str = "<scenario>", overrides: list[str] = (
         table[name] = value
         set_by[section, name] = f"--set {text_of_set}"
     where = _Locator(text, path, set_by, raw.get("world"))
-    for section in raw:
+    for section, value in raw.items():
+        if section not in SCHEMA and section != "world" and not isinstance(value, dict):
+            owner = [s for s, fields in SCHEMA.items() if section in fields]
+            raise ScenarioError(f"{where(section)}: {section}: a field outside any section"
+                                + (f": put it under [{owner[0]}]" if owner else f" (sections: {', '.join(SCHEMA)}, world)"))
         if section != "world" and section not in SCHEMA:
             raise ScenarioError(f"{where(section)}: unknown section [{section}] (known: {', '.join(SCHEMA)}, world)")
     base = {s: _section(raw.get(s, {}), s, fields, where, require=True) for s, fields in SCHEMA.items()}
@@ -257,7 +272,29 @@ def parse_scenario(text: str, path: str = "<scenario>", overrides: list[str] = (
         if name in names[:index]:
             raise ScenarioError(f"{where('name', world=index)}: [[world]] name: {name!r} is taken by world {names.index(name) + 1};"
                                 " world names must be unique")
+    _check_pore_image(base["run"], worlds, where)
     return Scenario(path=path, raw=raw, run=SimpleNamespace(**base["run"]), worlds=worlds, overrides=tuple(overrides))
+
+
+def _check_pore_image(run: dict, worlds: list[WorldConfig], where) -> None:
+    """A ``[run] pore_voxel_size_mm`` so fine that the first pore image would be too large,
+    found before the deposition rather than after it: the sample is at least as tall as its
+    grains' solid volume spread over the container's floor."""
+    voxel_mm = run["pore_voxel_size_mm"]
+    if not voxel_mm > 0:
+        return
+    from .voxels import MAX_VOXELS, image_shape
+
+    for world in worlds:
+        c, g = world.container, world.grains
+        width_x, width_y = (c.diameter_mm, c.diameter_mm) if c.kind == "cylinder" else (c.size_x_mm, c.size_y_mm)
+        floor_mm2 = math.pi / 4 * c.diameter_mm**2 if c.kind == "cylinder" else width_x * width_y
+        least_height_mm = g.count * math.pi / 6 * g.diameter_min_mm**3 / floor_mm2
+        voxels = image_shape(width_x, width_y, least_height_mm, voxel_mm).prod()
+        if voxels > MAX_VOXELS:
+            raise ScenarioError(f"{where('pore_voxel_size_mm', 'run')}: [run] pore_voxel_size_mm: {voxel_mm:g} mm images world"
+                                f" {world.name!r} in at least {voxels:.3g} voxels, over the {MAX_VOXELS:.2g} an image may hold:"
+                                " take a larger voxel (the median grain diameter / 25 converges porosity)")
 
 
 def _world(table: dict, index: int, base: dict, where, default_name: str) -> WorldConfig:
@@ -276,8 +313,8 @@ def _world(table: dict, index: int, base: dict, where, default_name: str) -> Wor
     seed = table.get("seed", base["run"]["seed"] + index)
     if not isinstance(name, str):
         raise ScenarioError(f"{where('name', world=index)}: [[world]] name: must be a string")
-    if not isinstance(seed, int) or isinstance(seed, bool) or seed < 0:
-        raise ScenarioError(f"{where('seed', world=index)}: [[world]] seed: must be an integer >= 0")
+    if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed <= MAX_SEED:
+        raise ScenarioError(f"{where('seed', world=index)}: [[world]] seed: must be an integer from 0 to {MAX_SEED}")
     return WorldConfig(name=name, seed=seed, **{s: SimpleNamespace(**merged[s]) for s in WORLD_SECTIONS})
 
 
@@ -340,7 +377,20 @@ def _check_section(values: dict, section: str, where, world: int | None) -> None
                 f"{where('diameter_max_mm', 'grains', world)}: [grains] diameter_max_mm: must be >= diameter_min_mm"
                 f" ({values['diameter_max_mm']:g} against {values['diameter_min_mm']:g}, {where.source('diameter_min_mm', 'grains', world)})"
             )
+        if values["distribution"] == "gaussian":
+            low, high, mean = values["diameter_min_mm"], values["diameter_max_mm"], values["diameter_mean_mm"]
+            if not high > low:
+                raise ScenarioError(f"{where('diameter_max_mm', 'grains', world)}: [grains] diameter_max_mm: must exceed"
+                                    f" diameter_min_mm for distribution = \"gaussian\" ({high:g} against {low:g}; a single"
+                                    " size is distribution = \"uniform\" with equal ends)")
+            if mean != 0.0 and not low <= mean <= high:
+                raise ScenarioError(f"{where('diameter_mean_mm', 'grains', world)}: [grains] diameter_mean_mm: must lie within"
+                                    f" diameter_min_mm-diameter_max_mm ({mean:g} against {low:g}-{high:g} mm; 0: the centre)")
         values["mesh_files"] = _mesh_files(values, where, world)
+    if section == "loading" and values["target_stress_MPa"] / values["record_every_MPa"] > MAX_RECORDED_LEVELS:
+        raise ScenarioError(
+            f"{where('record_every_MPa', 'loading', world)}: [loading] record_every_MPa: {values['record_every_MPa']:g} MPa"
+            f" makes over {MAX_RECORDED_LEVELS:,} levels to {values['target_stress_MPa']:g} MPa (each a row, a PSD and a snapshot)")
     if section == "loading" and values["initial_stress_MPa"] >= values["target_stress_MPa"]:
         raise ScenarioError(
             f"{where('target_stress_MPa', 'loading', world)}: [loading] target_stress_MPa: must exceed initial_stress_MPa"
@@ -404,7 +454,10 @@ class _Locator:
 
     def _find(self, key, section, world):
         current, world_seen = None, -1
-        key_re = re.compile(rf"^\s*(?:{re.escape(section)}\.)?{re.escape(key)}\s*=" if section else rf"^\s*{re.escape(key)}\s*=")
+        # key = ..., section.key = ..., or section = { ..., key = ... } (an inline table); a key
+        # of no section also as the head of a dotted one (run.seed = 3 in a [[world]])
+        key_re = re.compile(rf"^\s*(?:{re.escape(section)}\.)?{re.escape(key)}\s*=|^\s*{re.escape(section)}\s*=\s*\{{(?:.*,)?\s*{re.escape(key)}\s*="
+                            if section else rf"^\s*{re.escape(key)}\s*[=.]")
         for number, line in enumerate(self.lines, start=1):
             stripped = line.strip()
             header = re.match(r"^\[\[?\s*([A-Za-z0-9_.]+)\s*\]\]?", stripped)
@@ -412,7 +465,7 @@ class _Locator:
                 current = header.group(1)
                 if stripped.startswith("[[") and current == "world":
                     world_seen += 1
-                if section is None and current == key:
+                if section is None and (current == key if world is None else world_seen == world and current == f"world.{key}"):
                     return number
                 if section is not None and current in (f"{section}.{key}", f"world.{section}.{key}"):  # a sub-table given as a field
                     return number

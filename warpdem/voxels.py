@@ -77,6 +77,13 @@ def solid_voxels(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, 
 MAX_VOXELS = 2.5e8
 
 
+def image_shape(width_x_m: float, width_y_m: float, height_m: float, voxel_size_m: float) -> np.ndarray:
+    """(3,) voxels along x, y and z of the image of a sample of that plan (m) and height (m):
+    the plan and one voxel more each side, the height (see ``pore_image``)."""
+    plan = np.ceil(np.array([width_x_m, width_y_m]) / voxel_size_m - 1e-9) + 2
+    return np.maximum(np.append(plan, np.round(height_m / voxel_size_m)), 1)
+
+
 def pore_image(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, container: Container, platen_height_m: float,
                voxel_size_m: float, device: str = "cpu") -> PoreImage:
     """The sample below the platen in ``container`` (centred on the z axis, bottom plate at
@@ -91,8 +98,7 @@ def pore_image(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, co
     # faces for open pore space, and a box's walls, imaged to its faces, made pores there (18 %
     # more in a 3 mm box of the CI cup). The layers end at the platen: its face and the plate's
     # are the network's boundary pores.
-    plan = np.ceil(np.array([2 * half_x, 2 * half_y]) / voxel_size_m - 1e-9) + 2
-    counts = np.maximum(np.append(plan, np.round(platen_height_m / voxel_size_m)), 1)
+    counts = image_shape(2 * half_x, 2 * half_y, platen_height_m, voxel_size_m)
     if counts.prod() > MAX_VOXELS:
         raise ValueError(f"a voxel of {voxel_size_m * 1e3:g} mm makes {counts.prod():.3g} voxels"
                          f" ({' x '.join(f'{c:.0f}' for c in counts)}), over the {MAX_VOXELS:.2g} an image may hold:"
