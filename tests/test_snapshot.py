@@ -533,7 +533,9 @@ def test_a_wrong_kind_of_path_is_named_as_such(uninterrupted, tmp_path, capsys):
                           (["pores", str(snap)], f"{snap}: a file, not a run directory (a snapshot's run directory is the folder"
                                                   " above its snapshots/)"),
                           (["run", "examples/tiny_cup.toml", "--out", str(tmp_path / "a_file")],
-                           "a_file: exists and is not a directory")):
+                           "a_file: exists and is not a directory"),
+                          (["resume", str(uninterrupted[0]), "--out", str(tmp_path / "r")],
+                           f"{uninterrupted[0]}: a directory, not a snapshot: give one of its snapshots, e.g. the last, {snap}")):
         assert main(argv) == 2
         assert message in capsys.readouterr().err
 

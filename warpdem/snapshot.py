@@ -372,6 +372,10 @@ def read_snapshot(path) -> Snapshot:
 def _open(path: Path, formats=READABLE_FORMATS) -> h5py.File:
     if not path.exists():
         raise SnapshotError(f"{path}: no such snapshot")
+    if path.is_dir():
+        found = list_snapshots(path)
+        raise SnapshotError(f"{path}: a directory, not a snapshot: give one of its snapshots"
+                            + (f", e.g. the last, {found[-1]}" if found else f" ({path}/{SNAPSHOT_DIR}/step_N.h5)"))
     try:
         f = h5py.File(path, "r")
     except OSError as exc:
