@@ -120,7 +120,7 @@ def test_an_interrupt_says_where_to_continue(tmp_path, monkeypatch, capsys):
         raise KeyboardInterrupt
 
     for command, argv, expected in [
-        (interrupted, ["run", "examples/tiny_cup.toml", "--out", str(out)], f"before its first snapshot: the earlier run in {out} is left as it was"),
+        (interrupted, ["run", "examples/tiny_cup.toml", "--out", str(out)], f"no snapshot was written: the earlier run in {out} is left as it was"),
         (interrupted_after_a_snapshot, ["run", "examples/tiny_cup.toml", "--out", str(out)],
          f"continue with 'warpdem resume {out}/snapshots/step_0000000200.h5 --out {out}'"),
         (interrupted, ["pores", str(out)], None),

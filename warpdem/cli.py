@@ -575,7 +575,7 @@ def main(argv=None) -> int:
         return 2
     except KeyboardInterrupt:
         print("warpdem: interrupted; no partial output was written" + (
-            _where_to_continue(args, started) if args.command in ("run", "resume") else ""), file=sys.stderr)
+            f"; {_where_to_continue(args, started)}" if args.command in ("run", "resume") else ""), file=sys.stderr)
         return 130
 
 
@@ -589,16 +589,15 @@ def _where_to_continue(args, started: float) -> str:
 
     out = Path(args.out)
     if batch_dirs(out):
-        return f" (each batch's snapshots are in its own directory, {out}/batch_K/snapshots: resume them one by one)"
+        return f"each batch's snapshots are in its own directory, {out}/batch_K/snapshots: resume them one by one"
     written = [p for p in list_snapshots(out) if p.stat().st_mtime >= started]
     if written:
-        return f"; the snapshots written so far are whole: continue with 'warpdem resume {written[-1]} --out {out}'"
+        return f"the snapshots written so far are whole: continue with 'warpdem resume {written[-1]} --out {out}'"
     if args.command == "resume":
-        return f" before its first snapshot: resume {args.snapshot} again"
+        return f"no snapshot was written since the resume began: resume {args.snapshot} again"
     if any((out / name).is_file() for name in RUN_FILES):
-        return f" before its first snapshot: the earlier run in {out} is left as it was"
-    return " before its first snapshot: nothing to resume"
-
+        return f"no snapshot was written: the earlier run in {out} is left as it was"
+    return "no snapshot was written: nothing to resume"
 
 if __name__ == "__main__":
     sys.exit(main())
