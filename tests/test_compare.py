@@ -71,12 +71,20 @@ def test_offset_above_8_MPa_is_found_with_its_sign_and_range():
 
 
 def test_replica_scatter_widens_the_error():
-    """Three replica worlds 0.4 % apart: model = their mean, model_sigma = their std (0.4), so
-    a 0.5 % residual with sigma 0.3 gives z = 0.5 / sqrt(0.3^2 + 0.4^2) = 1."""
+    """Three replica worlds 0.4 % apart: model = their mean, model_sigma = their std s (0.4);
+    the sample is one more realisation (s^2) and the mean of three is uncertain by s^2 / 3, so a
+    0.5 % residual with sigma 0.3 gives z = 0.5 / sqrt(0.3^2 + 0.4^2 (1 + 1/3)) = 0.908 (it
+    was 1, leaving out the mean's own uncertainty: a third of the scatter, found by a review).
+    One world: no scatter counted, and the report says so."""
     data = parse_measurements(HEADER + _rows([5.0], [_porosity(5.0) - 0.5], 0.3))
     c = compare(synthetic_model((-0.4, 0.0, 0.4)), data)
     assert c.points["model_sigma"][0] == pytest.approx(0.4)
-    assert c.points["z"][0] == pytest.approx(1.0)
+    assert c.points["z"][0] == pytest.approx(0.5 / np.sqrt(0.09 + 0.16 * 4 / 3)) and c.points["z"][0] < 0.91
+    from warpdem.compare import report_text
+    assert "counted as s^2 (1 + 1/3)" in report_text(c)
+    one = compare(synthetic_model((-0.4, 0.0, 0.4)), data, [1])
+    assert one.points["z"][0] == pytest.approx(0.5 / 0.3)
+    assert "one world: the model's own scatter is not counted" in report_text(one)
 
 
 def test_points_outside_the_recorded_stresses_are_listed_not_compared():

@@ -4,9 +4,15 @@ where the model fails.
 At every measured point the model is interpolated linearly in stress between its recorded
 levels (and, for the PSD, linearly in log diameter between its sieve sizes). Several worlds of
 one run can be replicas (same parameters, different packing seeds): their mean is the model
-and their standard deviation its own scatter, combined with the measurement's sigma,
+and their standard deviation s its own scatter, combined with the measurement's sigma,
 
-    z = (model - measured) / sqrt(sigma^2 + model_sigma^2),   chi2 = sum z^2.
+    z = (model - measured) / sqrt(sigma^2 + s^2 (1 + 1/R)),   chi2 = sum z^2,
+
+for R replicas: the measured sample is one more realisation (s^2) and the model is the mean of
+only R of them (s^2 / R more). This is the variance of a new draw about a sample mean (the
+prediction interval of a normal sample); at R = 3 the mean's own part is a third of the
+scatter, which the misfit had left out. With one world there is no s: the model's own scatter
+is not counted at all, and the report says so.
 
 "Where it fails" lists the runs of consecutive points (in stress, and in size for the PSD)
 with |z| > 2, with the sign: the model too high or too low.
@@ -144,7 +150,13 @@ class Comparison:
         return self.chi2 / self.n if self.n else float("nan")
 
     def noise_band(self, level: float = 0.95) -> tuple[float, float]:
-        """Range of chi2/n expected from noise alone at ``level`` (chi-square with n dof)."""
+        """Range of chi2/n expected from noise alone at ``level`` (chi-square with n dof).
+
+        It takes the points as independent with a known sigma. The model's scatter is neither:
+        s comes from few replicas, and a packing denser than another is denser at every stress,
+        so where s dominates, chi2/n of a correct model strays far outside this band (the
+        tiny cup with 3 replicas: 9 data sets made by the model itself, 7 above it). diagnose
+        therefore also asks its replicas what chi2 they give against each other (``Null``)."""
         lo, hi = stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], self.n)
         return lo / self.n, hi / self.n
 
@@ -173,11 +185,13 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
     kept = data.select(inside)
     mean, spread = mean[inside], spread[inside]
     residual = mean - kept.value
-    z = residual / np.sqrt(kept.sigma**2 + spread**2)
+    scale = residual_sigma(kept.sigma, spread, len(worlds))
+    z = residual / scale
     points = {
         "observable": kept.observable, "stress_MPa": kept.stress_MPa, "diameter_mm": kept.diameter_mm,
         "measured": kept.value, "sigma": kept.sigma, "model": mean, "model_sigma": spread,
         "residual": residual, "z": z, "line": kept.line, "source": kept.source,
+        "scale": scale,  # z's denominator (residual_sigma); not a comparison.csv column (model_sigma and sigma are)
     }
     return Comparison(
         points=points,
@@ -187,6 +201,14 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
         ranges_MPa=tuple(ranges_MPa),
         worlds=[model.world_names[w] for w in worlds],
     )
+
+
+def residual_sigma(sigma, model_sigma, replicas: int) -> np.ndarray:
+    """The 1-sigma of (mean of ``replicas`` model worlds - measured): sqrt(sigma^2 + s^2 (1 +
+    1/R)), s the replicas' standard deviation (see the module doc). Used by compare and by every
+    misfit diagnose and calibrate compute, so that theirs and compare's agree."""
+    sigma, model_sigma = np.asarray(sigma, dtype=float), np.asarray(model_sigma, dtype=float)
+    return np.sqrt(sigma**2 + model_sigma**2 * (1.0 + 1.0 / max(int(replicas), 1)))
 
 
 def stress_span(stress_MPa: np.ndarray) -> str:
@@ -263,7 +285,12 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
     lo, hi = c.noise_band()
     lines = [
         f"# {title}", "",
-        f"Model worlds: {', '.join(c.worlds)}" + (" (replicas: their spread is the model's scatter)" if len(c.worlds) > 1 else ""),
+        f"Model worlds: {', '.join(c.worlds)}" + (
+            f" (replicas: their spread s is the model's scatter, counted as s^2 (1 + 1/{len(c.worlds)}): the sample's own"
+            " and the uncertainty of the replicas' mean)" if len(c.worlds) > 1 else
+            " (one world: the model's own scatter is not counted, so the misfit below is the measurement noise's"
+            " alone and overstates how far the model is off; run replicas, worlds of other packing seeds, and compare"
+            " them all)"),
         f"Points compared: {c.n}; chi2 = {c.chi2:.4g}; chi2 per point = {c.chi2_per_point:.3g} "
         f"(noise alone: {lo:.2f}-{hi:.2f} at 95 %) -> "
         + ("consistent with the measurement noise." if c.at_noise_level() else "the model misses the data beyond its noise."),
