@@ -222,7 +222,7 @@ def plot_diagnosis(diagnosis, path) -> Path:
     import matplotlib.pyplot as plt
 
     b = diagnosis.baseline.points
-    need = (b["measured"] - b["model"]) / np.sqrt(b["sigma"] ** 2 + b["model_sigma"] ** 2)
+    need = (b["measured"] - b["model"]) / b["scale"]  # compare's z scale, as the scores' (residual_sigma)
     order = np.lexsort((b["diameter_mm"], b["stress_MPa"], b["observable"]))
     scored = [s for s in diagnosis.scores if s.status == "scored"]
     with plt.rc_context({"font.size": 8}):
@@ -245,25 +245,31 @@ def plot_diagnosis(diagnosis, path) -> Path:
 
 
 def plot_calibration(calibration, path) -> Path:
-    """The misfit falling through the fit (emulated chi2/n per evaluation), with the real runs
-    before, at the prior centre and after the fit."""
+    """The emulated chi2/n at each evaluation of the fit (over the baseline's points), with the
+    model runs before, at the prior centre and after the fit (over their common points). The
+    title says what the model runs show, the misfit fallen or not, since the emulator's trace
+    can fall while the model at the fit does not (or climb, when the emulator misses)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
+    c = calibration
+    before, after = c.before.chi2_per_point, c.after.chi2_per_point
     with plt.rc_context({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}):
         fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
-        ax.plot(np.arange(1, len(calibration.history) + 1), calibration.history, "o-", ms=3, label="fit (emulator)")
-        for value, label, colour in ((calibration.before.chi2_per_point, "before (effect off)", "C3"),
-                                     (calibration.at_prior.chi2_per_point, "at the prior centre", "C1"),
-                                     (calibration.after.chi2_per_point, "after the fit (model run)", "C2")):
+        ax.plot(np.arange(1, len(c.history) + 1), c.history, "o-", ms=3, label="fit (emulator's chi2/n)")
+        for value, label, colour in ((before, "before (effect off)", "C3"),
+                                     (c.at_prior.chi2_per_point, "at the prior centre", "C1"),
+                                     (after, "after the fit (model run)", "C2")):
             ax.axhline(value, color=colour, ls="--", label=f"{label}: {value:.3g}")
-        lo, hi = calibration.after.noise_band()
-        ax.axhspan(lo, hi, color="0.85", label="noise alone (95 %)")
+        lo, hi = c.after.noise_band()
+        ax.axhspan(lo, hi, color="0.85", label="noise alone (95 %, points independent)")
         ax.set_yscale("log")
         ax.set_xlabel("evaluation of the fit")
         ax.set_ylabel("chi2 per point")
-        ax.set_title(f"Calibration of {calibration.effect}")
+        outcome = (f"misfit {before:.3g} -> {after:.3g}" if after < before else
+                   f"the fit did not lower the misfit ({before:.3g} -> {after:.3g})")
+        ax.set_title(f"Calibration of {c.effect}: {outcome} over {c.after.n} points", fontsize=9)
         ax.legend(fontsize=7)
         return save_figure(fig, Path(path))
