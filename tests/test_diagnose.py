@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 
 from warpdem.compare import CompareError, ModelCurves
-from warpdem.diagnose import calibrate, calibration_report, diagnose, diagnosis_report, run_design
+from warpdem.diagnose import CLEAR_MARGIN, calibrate, calibration_report, diagnose, diagnosis_report, null_check, run_design
 from warpdem.effects import EFFECTS, with_priors
 from warpdem.measurements import parse_measurements
 from warpdem.scenario import derive_world, parse_scenario
@@ -276,3 +276,123 @@ def test_study_json_is_strict_json():
                       "rows": [{"chi2": np.float32(2.0), "count": np.int64(3)}]})
     assert json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in strict JSON")) == {
         "nan": None, "inf": None, "failed": True, "values": [1.5, None], "rows": [{"chi2": 2.0, "count": 3}]}
+
+
+COMMON = functools.partial(analytic_model, common_sigma=3.0)  # packing scatter common to every stress, 10x the noise
+
+
+def _common_scatter_diagnosis(k: int, hidden: dict, sigma: dict, replicas: int = 4):
+    scenario = parse_scenario(f"[run]\nseed = {2000 + 10 * k}\n" + NO_BREAKAGE)
+    truth = derive_world(scenario.worlds[0], "truth", 2007 + 10 * k, hidden)
+    data = synthetic_measurements(COMMON(scenario, [truth]), 0, LEVELS[1:], sigma, seed=k)
+    return diagnose(scenario, data, run_design(scenario, PRIORS, replicas=replicas, points=5, runner=COMMON))
+
+
+def test_the_models_own_scatter_is_not_named_a_missing_effect():
+    """Packing scatter common to every stress and 10x the noise (a sample denser than another
+    throughout, which looks like wall friction), nothing hidden, porosity measured, 4
+    replicas: over 60 data sets diagnose names no effect in at least 90 %. Measured: 56 of 60
+    (93 %); before the null check and the replicas' mean's own s^2/R, 49 of 60 (82 %: wall
+    friction 6, breakage 5). With R replicas the null check is a rank test that a model lacking
+    nothing passes about once in R at most (NullCheck); it is conservative (a left-out replica
+    is scored against R - 1), hence the measured rate. Where an effect is refused, the verdict
+    says the model's own scatter can produce the evidence, with the replicas' numbers."""
+    named, refused = [], []
+    for k in range(60):
+        d = _common_scatter_diagnosis(k, {}, {"porosity": 0.3})
+        named.append(d.missing)
+        if d.verdict.startswith("The model's own scatter can produce this evidence"):
+            refused.append(d)
+    assert np.mean([m is None for m in named]) >= 0.9, named
+    assert refused, "no data set needed the null check"
+    d = refused[0]
+    assert d.missing is None and d.null is not None and len(d.null.delta_bic) == 4
+    assert d.scores[0].delta_bic < -CLEAR_MARGIN and d.scores[0].delta_bic >= d.null.threshold()
+    assert f"{d.scores[0].delta_bic:+.1f}" in d.verdict and f"{d.null.most:+.1f}" in d.verdict and "--replicas" in d.verdict
+    assert "null check" in diagnosis_report(d)
+
+
+def test_a_clearly_hidden_effect_is_still_found_beyond_the_models_scatter():
+    """The same scatter, breakage hidden (strength 4 MPa, seen in the particle count, which the
+    packing does not scatter): named in all of 20 data sets, beyond every null draw."""
+    hidden = {"breakage.enabled": True, "breakage.sigma_lim0_MPa": 4.0, "breakage.weibull_modulus": 3.0}
+    for k in range(20):
+        d = _common_scatter_diagnosis(k, hidden, {"porosity": 0.3, "particle_count": 2.0})
+        assert d.missing == "breakage" and d.null.beyond(d.scores[0].delta_bic), diagnosis_report(d)
+        assert d.verdict.startswith("Missing effect: breakage") and "Beyond the model's own scatter" in d.verdict
+
+
+def test_the_null_check_scores_each_replica_left_out_against_the_others():
+    """Replica j left out, with noise of the measurements' sigma, is compared against the mean
+    of the others: its baseline chi2/n is what compare gives for those, reproducibly."""
+    scenario, data = _measure(NO_BREAKAGE, {"contact.wall_friction": 0.35})
+    design = run_design(scenario, PRIORS, replicas=3, points=5, runner=analytic_model)
+    d = diagnose(scenario, data, design)
+    again = null_check(design, d.baseline)
+    assert again.delta_bic == d.null.delta_bic and again.replicas == ["baseline-0", "baseline-1", "baseline-2"]
+    # replica 1 left out: no noise would leave only the others' scatter (the first replica's packing is the design's)
+    p = d.baseline.points
+    truth = ModelCurves.values(design.model, "porosity", p["stress_MPa"], p["diameter_mm"], [1])[0]
+    assert np.isfinite(truth).all() and len(again.chi2_per_point) == 3 and min(again.chi2_per_point) > 0
+
+
+def test_an_effect_that_removes_little_of_the_misfit_is_not_named():
+    """A verdict names an effect only if it removes most of the misfit: one that removes 20 %
+    with a delta-BIC of -30 "helps partly; most of the misfit is unexplained"; one that cannot
+    clear the margin is reported with what was found (its value, delta-BIC and share), not as
+    "another cause"."""
+    from warpdem.diagnose import EffectScore, NullCheck, _verdict
+
+    scenario, data = _measure(NO_BREAKAGE, {"contact.wall_friction": 0.35})
+    baseline = diagnose(scenario, data, run_design(scenario, PRIORS, replicas=3, points=5, runner=analytic_model)).baseline
+    chi2 = baseline.chi2
+    partly = EffectScore("rolling_resistance", "scored", best={"contact.rolling_friction": 0.2}, chi2=0.8 * chi2,
+                         chi2_per_point=0.8 * baseline.chi2_per_point, removed_percent=20.0, delta_bic=-30.0,
+                         signature_cosine=0.4, where="porosity, 0-8 MPa")
+    null = NullCheck([-1.0, +2.0, +3.0], ["wall_friction"] * 3, [1.0, 1.1, 0.9], ["a", "b", "c"])
+    verdict, missing = _verdict(baseline, [partly], null, 3)
+    assert missing is None and "helps partly" in verdict and "most of the misfit is unexplained" in verdict, verdict
+    weak = EffectScore("rolling_resistance", "scored", best={"contact.rolling_friction": 0.2}, chi2=0.98 * chi2,
+                       chi2_per_point=0.98 * baseline.chi2_per_point, removed_percent=2.0, delta_bic=+0.5, signature_cosine=0.1)
+    verdict, missing = _verdict(baseline, [weak], null, 3)
+    assert missing is None and "another cause" not in verdict and "+0.5" in verdict and "removes 2 %" in verdict, verdict
+
+
+def test_calibrate_scores_before_and_after_on_the_same_points_and_flags_an_unconstrained_value():
+    """The runs at the prior and the fit reach further than the baseline (a stand-in whose
+    runs with the effect on record to 12 MPa): before, at the prior and after are all over the
+    baseline's points, and the report says how many; a sigma as wide as the prior is flagged
+    "unconstrained by these data"; the figure's title says whether the misfit fell."""
+    def further(scenario, worlds, **kwargs):
+        model = analytic_model(scenario, worlds, **kwargs)
+        short = [w for w, world in enumerate(worlds) if not world.name.startswith(("prior-", "fit-"))]
+        keep = ~np.isin(model.curves["world"], short) | (model.curves["stress_MPa"] <= 8.0)
+        model.curves = {k: v[keep] for k, v in model.curves.items()}
+        return model
+
+    scenario, data = _measure(NO_BREAKAGE, {"contact.wall_friction": 0.35})
+    fit = calibrate(scenario, data, "wall_friction", replicas=3, runner=further, points=5)
+    assert fit.before.n == fit.at_prior.n == fit.after.n == np.sum(data.stress_MPa <= 8.0) < len(data)
+    assert fit.not_scored == len(data) - fit.before.n
+    text = calibration_report(fit)
+    assert f"over the same {fit.after.n} points" in text and f"{fit.not_scored} measured point(s) beyond them" in text
+    # a sigma at or above the prior's width
+    import dataclasses
+    wide = dataclasses.replace(fit, sigma={"contact.wall_friction": 1.2 * 0.6}, unconstrained=["contact.wall_friction"])
+    assert "**contact.wall_friction is unconstrained by these data**" in calibration_report(wide)
+    scenario, data = _measure(NO_BREAKAGE, {})
+    flat = calibrate(scenario, data, "wall_friction", replicas=3, runner=COMMON, points=5)
+    assert (flat.sigma["contact.wall_friction"] >= 0.6) == (flat.unconstrained == ["contact.wall_friction"])
+    from warpdem.plots import plot_calibration
+    worse = dataclasses.replace(fit, after=fit.before, before=fit.after)
+    import matplotlib.pyplot as plt
+    figures = []
+    real_save = __import__("warpdem.plots", fromlist=["save_figure"]).save_figure
+    import warpdem.plots as plots
+    plots.save_figure = lambda fig, path, dpi=150: figures.append(fig.axes[0].get_title()) or path
+    try:
+        plot_calibration(worse, "unused.png")
+    finally:
+        plots.save_figure = real_save
+        plt.close("all")
+    assert "the fit did not lower the misfit" in figures[0]

@@ -3,15 +3,16 @@
 The model is the scenario's first world. Its own scatter comes from ``replicas`` runs that
 differ by packing seed (``scatter="packing"``, for measurements on another sample) or only by a
 perturbation of one packing (``"perturbed"``, for data the model made on its own packing: the
-chaos of granular flow); residuals are whitened by sqrt(sigma^2 + model_sigma^2) (see
-``compare``). Baseline misfit chi2_0 over n points.
+chaos of granular flow); residuals are whitened by sqrt(sigma^2 + s^2 (1 + 1/R)), s the R
+replicas' standard deviation (``compare.residual_sigma``). Baseline misfit chi2_0 over n points.
 
 diagnose: for every catalogued effect that is off (and whose prerequisites are on), the model
 runs across the effect's prior at a small design (``points`` values for one parameter, a Latin
 hypercube for two), all as worlds of one state, spread over Dask workers when a client is
-given. Design runs share the packing seed of the first baseline replica (common random
-numbers): their differences from it are the effect's and not the packing's, and are added to
-the replicas' mean. An emulator (thin-plate radial basis functions through the design, per
+given. Design runs share the packing seed of the first baseline replica and, with
+``[deposition] share = "packing"`` (which the study's worlds get unless the scenario says
+"none", see ``_derive``), its deposit (common random numbers): their differences from it are
+the effect's and not the packing's, and are added to the replicas' mean. An emulator (thin-plate radial basis functions through the design, per
 measured point, smoothed as far as leave-one-out prediction says the runs' own noise needs) is
 fitted to the data with a bounded least-squares solver; the effect is scored by
 
@@ -21,18 +22,23 @@ fitted to the data with a bounded least-squares solver; the effect is scored by
   the residual (data - model): the cosine between the two vectors.
 
 Effects are ranked by delta-BIC. "No effect needed" when chi2_0 / n is inside the chi-square
-95 % band of pure noise, or no effect improves BIC by at least ``CLEAR_MARGIN``.
+95 % band of pure noise. The best effect is named only when it improves BIC by at least
+``CLEAR_MARGIN``, by more than the model's own replicas do against each other (``NullCheck``:
+where the model's scatter dominates the noise, chi2 is no chi-square, and delta-BICs of
+hundreds arise with nothing missing), and removes at least ``MOSTLY`` % of the misfit (else it
+"helps partly"); the verdict says which test failed, with its numbers.
 
 calibrate: the same emulator fit for one effect, refined by running the model at the fit and
 adding that run to the design (``refine`` rounds); then the model is run at the fitted values
 and at the prior's centre (with replicas) to report the real misfit before, at the prior and
-after. Every run after the design loads the design's deposits (``Design.deposits``) instead of
+after, all three over the same points: those the baseline replicas reach. Every run after the design loads the design's deposits (``Design.deposits``) instead of
 depositing again.
 
 The fitted values' 1-sigma uncertainty propagates the data's covariance through the fit's
 Jacobian J (whitened residuals), as a sandwich: cov(u) = G C G^T, G = (J^T J)^-1 J^T / scale.
-C holds three parts: the measurements' sigma^2 on the diagonal; the covariance of the replicas
-run at the fit (the data are one realisation); and the covariance of the emulator's
+C holds three parts: the measurements' sigma^2 on the diagonal; the covariance S of the
+replicas run at the fit, times (1 + 1/R) (the data are one realisation, and the model the mean
+of R, as in ``compare.residual_sigma``); and the covariance of the emulator's
 leave-one-out errors at the design runs inside the prior (the emulator rests on one run at each
 design point). Why not (J^T J)^-1 alone: that takes the model's scatter as independent from
 point to point, and a granular sample's is not: one realisation is denser, or carries more load
@@ -52,12 +58,22 @@ from scipy.interpolate import RBFInterpolator
 
 from .batch import merge, run_variants
 from .compaction import PORE_COLUMNS, DepositCache, record_levels
-from .compare import Comparison, CompareError, ModelCurves, compare, stress_ranges, stress_span
+from .compare import Comparison, CompareError, ModelCurves, compare, residual_sigma, stress_ranges, stress_span
 from .effects import EFFECTS, Effect
 from .measurements import Measurements
 from .scenario import Scenario, derive_world
 
 CLEAR_MARGIN = 10.0  # delta-BIC below -10: "very strong" evidence (Kass & Raftery)
+# Kass & Raftery's scale reads delta-BIC as evidence only where chi2 is a log-likelihood of
+# independent points of known variance. The model's scatter is neither (few replicas; one
+# packing denser than another at every stress), so the margin alone is no guard: on the tiny
+# cup with nothing hidden it was passed on 7 of 9 data sets. The null check (NullCheck) asks the
+# model's own replicas what evidence they produce, and an effect is named only beyond it.
+NULL_LEVEL = 0.05  # the rank test's level once there are replicas enough (19 or more draws) to reach it
+NULL_SEED = 20261218  # the noise added to a left-out replica: fixed, so a diagnosis is reproducible
+# An effect that removes less than half of the misfit leaves most of it unexplained: it is not
+# "the missing effect", whatever its delta-BIC (a large chi2 makes a small share a large delta).
+MOSTLY = 50.0
 # How the model's replicas differ, i.e. which of its own scatter the misfit allows for:
 SCATTER = {
     "packing": "packing seeds: the scatter between samples, for measurements on another sample",
@@ -95,12 +111,71 @@ class EffectScore:
 
 
 @dataclass
+class NullCheck:
+    """What evidence the model's own scatter produces: each baseline replica left out in turn,
+    taken as the data (its values at the compared points plus noise of the measurements' sigma,
+    drawn from NULL_SEED) and scored like the data against the mean of the other replicas.
+
+    Why this and not the noise band or Kass & Raftery's margin: both take chi2 as chi-square
+    over independent points of known variance. The model's scatter s comes from R replicas (R -
+    1 degrees of freedom) and is correlated across stresses (a packing denser than another is
+    denser at every stress, which is wall friction's signature), so a model that lacks nothing
+    scores far outside them. The replicas are such data sets, made by the model that lacks
+    nothing; the check needs no model of the correlation and scores the same design runs, so
+    their own scatter and the emulator's errors are in it too.
+
+    It is conservative, and says so: a left-out replica is scored against R - 1 replicas (a
+    noisier mean and s), so it tends to produce more evidence than a data set scored against
+    all R. Replica 0 left out is the weakest draw: the design runs load its packing, so their
+    differences from it fit it exactly, where data on another packing get packing noise; the
+    other R - 1 draws are like the data. An effect is named where the data's evidence is
+    stronger than every draw's (until there are enough draws for NULL_LEVEL: then beyond all
+    but that share of them): a rank test, which where the data are one more realisation of
+    the model passes by chance about once in R (R - 1 fair draws and the data). The check can
+    clear an effect only as far as R allows, which is why the verdict names --replicas.
+
+    Why not a Mahalanobis chi2 with the replicas' covariance instead: R replicas give a
+    covariance of rank R - 1 (2 at the default 3) over n of about 20 points; its inverse exists
+    only through shrinkage, and how far to shrink is exactly what 3 replicas cannot estimate
+    (Hotelling's T^2 needs R > n). The misfit would rest on a tuning constant, and an effect's
+    signature lying outside the span of 2 random replica differences would be credited in
+    full. The null check uses the correlation as the replicas have it, without inverting it.
+    """
+
+    delta_bic: list[float]  # per left-out replica: the best effect's delta-BIC
+    effect: list[str]  # ... that effect
+    chi2_per_point: list[float]  # ... and the baseline's chi2/n against the other replicas
+    replicas: list[str]  # the left-out replicas' world names
+
+    @property
+    def most(self) -> float:
+        """The strongest evidence (most negative delta-BIC) the replicas gave."""
+        return min(self.delta_bic) if self.delta_bic else math.nan
+
+    def threshold(self) -> float:
+        """The delta-BIC the data must beat: the strongest evidence of the draws, or, with more
+        draws than 1 / NULL_LEVEL, the NULL_LEVEL-th strongest (a rank test at that level)."""
+        ranked = sorted(self.delta_bic)
+        return ranked[max(int(NULL_LEVEL * (len(ranked) + 1)) - 1, 0)] if ranked else math.nan
+
+    def beyond(self, delta_bic: float) -> bool:
+        """Whether ``delta_bic`` is stronger evidence than the model's own replicas give."""
+        return bool(self.delta_bic) and delta_bic < self.threshold()
+
+    def text(self) -> str:
+        cases = ", ".join(f"{b:+.1f} ({e}; chi2/n {c:.3g})" for b, e, c in zip(self.delta_bic, self.effect, self.chi2_per_point))
+        return (f"each of the {len(self.delta_bic)} baseline replicas, left out in turn and scored as if it were the data"
+                f" against the others' mean, gives a best delta-BIC of {cases}")
+
+
+@dataclass
 class Diagnosis:
     baseline: Comparison
     scores: list[EffectScore]  # ranked, scored first
     verdict: str
     missing: str | None  # the effect named by the verdict, or None
     design: Design
+    null: NullCheck | None = None  # None: fewer than 2 replicas, no scatter to check against
 
 
 @dataclass
@@ -115,6 +190,10 @@ class Calibration:
     history: list[float]  # emulated chi2 / n at each evaluation of the fit
     sigma_measured: dict = field(default_factory=dict)  # field -> the 1-sigma the measurements' noise alone gives
     emulated_chi2_per_point: float = float("nan")  # what the emulator predicted at the fit (``after`` is the model's)
+    not_scored: int = 0  # measured points outside the baseline's reach (or a run's): in none of before, at_prior, after
+    unconstrained: list = field(default_factory=list)  # fields whose finite sigma is at or above the prior's width
+    prior_range: dict = field(default_factory=dict)  # field -> (low, high)
+    emulated_points: int = 0  # the points of emulated_chi2_per_point and history (the baseline's)
 
     def fit_failed(self) -> bool:
         """Whether the model run at the fit misfits the data, above the noise level, more than
@@ -148,7 +227,7 @@ def run_design(scenario: Scenario, effects: dict[str, Effect] | None = None, nam
         first = len(worlds)
         for i, u in enumerate(unit):
             values = [p.from_unit(x) for p, x in zip(effect.parameters, u)]
-            worlds.append(derive_world(base, f"{name}-{i}", base.seed, effect.overrides(values)))
+            worlds.append(_derive(base, f"{name}-{i}", base.seed, effect.overrides(values)))
         layout[name] = (unit, list(range(first, len(worlds))))
     deposits = DepositCache()
     model = runner(scenario, worlds, device=device, client=client, deposits=deposits)
@@ -202,8 +281,43 @@ def diagnose(scenario: Scenario, data: Measurements, design: Design | None = Non
         scores.append(fit.score(name))
     scored = sorted((s for s in scores if s.status == "scored"), key=lambda s: s.delta_bic)
     scores = scored + [s for s in scores if s.status != "scored"]
-    verdict, missing = _verdict(baseline, scored)
-    return Diagnosis(baseline, scores, verdict, missing, design)
+    null = null_check(design, baseline) if scored else None
+    verdict, missing = _verdict(baseline, scored, null, len(design.replicas))
+    return Diagnosis(baseline, scores, verdict, missing, design, null)
+
+
+def null_check(design: Design, baseline: Comparison) -> NullCheck | None:
+    """The evidence the model's own replicas give (see NullCheck), at ``baseline``'s points;
+    None with fewer than 2 replicas. The runs are the design's: nothing more is run."""
+    if len(design.replicas) < 2:
+        return None
+    p = baseline.points
+    fit = _Fit(design, None, baseline)
+    out = NullCheck([], [], [], [])
+    for k, left_out in enumerate(design.replicas):
+        others = [r for r in design.replicas if r != left_out]
+        truth = fit.values(design.model, [left_out])[0]
+        # noise of the measurements' sigma, as a measured data set has; a point the replica did
+        # not reach is not measured. Fractions are not clipped to 0-1 as synthetic data are:
+        # the check is of the misfit's statistics, and clipping would only shrink the noise.
+        noise = np.random.default_rng([NULL_SEED, k]).normal(0.0, p["sigma"])
+        keep = np.isfinite(truth)
+        if not keep.any():
+            continue
+        pseudo = Measurements(f"<replica {design.model.world_names[left_out]}>", p["observable"][keep], p["stress_MPa"][keep],
+                              p["diameter_mm"][keep], (truth + noise)[keep], p["sigma"][keep], p["source"][keep], p["line"][keep])
+        try:
+            b = compare(design.model, pseudo, others, baseline.ranges_MPa)
+        except CompareError:
+            continue  # the other replicas reach none of its points
+        f = _Fit(design, pseudo, b)
+        scores = [f.score(name) for name in design.points]
+        best = min(scores, key=lambda sc: sc.delta_bic)
+        out.delta_bic.append(best.delta_bic)
+        out.effect.append(best.effect)
+        out.chi2_per_point.append(b.chi2_per_point)
+        out.replicas.append(design.model.world_names[left_out])
+    return out if out.delta_bic else None
 
 
 def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Design | None = None, replicas: int = 3,
@@ -227,7 +341,7 @@ def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Desig
         if np.min(np.linalg.norm(design.points[effect][0] - best.u, axis=1)) < 1e-3:
             break  # the fit sits on a design run already: nothing to learn, and the RBF needs distinct points
         values = [p.from_unit(u) for p, u in zip(e.parameters, best.u)]
-        run = runner(scenario, [derive_world(base, f"{effect}-refine-{k}", base.seed, e.overrides(values))],
+        run = runner(scenario, [_derive(base, f"{effect}-refine-{k}", base.seed, e.overrides(values))],
                      device=device, client=client, deposits=design.deposits)
         design = _with_design_point(design, effect, best.u, run)
         fit = _Fit(design, data, baseline)
@@ -238,14 +352,29 @@ def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Desig
     worlds = [w for tag, v in (("prior", prior), ("fit", values))
               for w in _replicas(base, tag, e.overrides(list(v.values())), replicas, design.scatter)]
     runs = runner(scenario, worlds, device=device, client=client, deposits=design.deposits)
-    at_prior = compare(runs, data, range(replicas))
-    after = compare(runs, data, range(replicas, 2 * replicas))
+    # before, at the prior and after over the same points, the baseline's (the fit's own): a
+    # run that compacts further reaches points the baseline does not, and a misfit over more
+    # points is not comparable (the tiny cup: before over 20, after over 24); a point a run at
+    # the prior or the fit stops short of is left out of all three
+    lines = baseline.points["line"]
+    for _ in range(2):
+        on = data.select(np.isin(data.line, lines))
+        before, at_prior, after = (compare(design.model, on, design.replicas), compare(runs, on, range(replicas)),
+                                   compare(runs, on, range(replicas, 2 * replicas)))
+        lines = np.intersect1d(np.intersect1d(before.points["line"], at_prior.points["line"]), after.points["line"])
     at_fit = fit.values(runs, range(replicas, 2 * replicas))
-    u_sigma = fit.sigma(best, np.diag(baseline.points["sigma"] ** 2) + _covariance(at_fit) + best.emulator_error)
+    # the data are one realisation (S) and the emulator rests on the mean of R replicas (S / R)
+    model_covariance = _covariance(at_fit) * (1.0 + 1.0 / replicas)
+    u_sigma = fit.sigma(best, np.diag(baseline.points["sigma"] ** 2) + model_covariance + best.emulator_error)
     u_sigma_measured = fit.sigma(best, np.diag(baseline.points["sigma"] ** 2))
     sigma = {p.field: _value_sigma(p, u, s) for p, u, s in zip(e.parameters, best.u, u_sigma)}
     sigma_measured = {p.field: _value_sigma(p, u, s) for p, u, s in zip(e.parameters, best.u, u_sigma_measured)}
-    return Calibration(effect, values, sigma, baseline, at_prior, after, prior, history, sigma_measured, best.chi2 / fit.n)
+    # a 1-sigma as wide as the whole prior (in the unit the fit works in: the prior is 0-1) says
+    # the data do not pin the value inside it: the fitted value is the emulator's choice
+    unconstrained = [p.field for p, s in zip(e.parameters, u_sigma) if np.isfinite(s) and s >= 1.0]
+    prior_range = {p.field: (p.low, p.high) for p in e.parameters}
+    return Calibration(effect, values, sigma, before, at_prior, after, prior, history, sigma_measured, best.chi2 / fit.n,
+                       len(data) - before.n, unconstrained, prior_range, fit.n)
 
 
 @dataclass
@@ -278,7 +407,11 @@ class _Fit:
         self.design, self.baseline = design, baseline
         p = baseline.points
         self.measured = p["measured"]
-        self.scale = np.sqrt(p["sigma"] ** 2 + p["model_sigma"] ** 2)
+        # compare's z scale, sqrt(sigma^2 + s^2 (1 + 1/R)) (compare.residual_sigma), so that the
+        # scores' chi2 is the baseline's. The design runs' own scatter (each is one realisation)
+        # is not in it: the emulator's smoothing takes some out, and the null check
+        # (NullCheck), which scores the same design runs, counts whatever is left.
+        self.scale = p["scale"]
         self.model0 = p["model"]
         self.n = len(self.measured)
         self._where = (p["observable"], p["stress_MPa"], p["diameter_mm"])
@@ -295,9 +428,12 @@ class _Fit:
     def _design_values(self, name: str) -> tuple[np.ndarray, np.ndarray]:
         """(unit parameters, values at the compared points) of every design run of ``name``."""
         unit, worlds = self.design.points[name]
-        # baseline replica 0 shares the design runs' packing (common random numbers): the
-        # difference is the effect's alone, and added to the replicas' mean it is the model
-        # with the effect, free of that one packing's scatter
+        # baseline replica 0 has the design runs' packing seed; where they also deposit alike
+        # ([deposition] share = "packing", which run_design sets unless the scenario says
+        # "none") they load one packing (common random numbers): the difference is the effect's
+        # alone, and added to the replicas' mean it is the model with the effect, free of that
+        # one packing's scatter. The null check leaves each replica out of the mean in turn, but
+        # the difference is always taken from replica 0, whose packing the design runs load.
         values = self.values(self.design.model, [self.design.replicas[0], *worlds])
         change = values[1:] - values[0]
         # a design run that stopped short has no value at a point: no change there
@@ -396,8 +532,28 @@ def _with_design_point(design: Design, effect: str, unit_point: np.ndarray, run:
 def _replicas(base, tag: str, overrides: dict, count: int, scatter: str) -> list:
     """``count`` replicas of ``base`` with ``overrides``; replica 0 is ``base``'s own packing."""
     if scatter == "packing":
-        return [derive_world(base, f"{tag}-{k}", base.seed + k, overrides) for k in range(count)]
-    return [derive_world(base, f"{tag}-{k}", base.seed, {**overrides, "loading.perturbation_seed": k}) for k in range(count)]
+        return [_derive(base, f"{tag}-{k}", base.seed + k, overrides) for k in range(count)]
+    return [_derive(base, f"{tag}-{k}", base.seed, {**overrides, "loading.perturbation_seed": k}) for k in range(count)]
+
+
+def _derive(base, name: str, seed: int, overrides: dict) -> object:
+    """A world of the study: ``derive_world`` with ``[deposition] share = "packing"`` where the
+    scenario has the default "identical" (a scenario's "none" or "packing" is kept).
+
+    Why: under "identical" a variant whose contact law differs (wall friction, rolling
+    resistance) deposits with it, from its own seed's lattice but, granular flow being chaotic,
+    into another packing; its difference from replica 0 is then the effect plus one packing's
+    scatter, the design's common random numbers are lost, and the emulator fits packing noise.
+    Measured on the tiny cup (3 replicas, 9 data sets the model made with nothing hidden, the
+    reviewer's designs of 2026-12-18): with "identical" diagnose named an effect for 3 of them
+    (null check included), with "packing" for none; the design runs' initial porosity was 60.0-70.7 %
+    under "identical", 61.45-61.70 % under "packing". Under "packing" the effect acts from the
+    start of loading on one specimen (PFC's practice); its part in the deposition is not
+    modelled, which the baseline replicas' packing scatter has to cover. Baseline replicas get
+    it too, so that replica 0 and the design runs share one deposition."""
+    if base.deposition.share == "identical":
+        overrides = {"deposition.share": "packing", **overrides}
+    return derive_world(base, name, seed, overrides)
 
 
 def _smooth_emulator(unit: np.ndarray, values: np.ndarray, scale: np.ndarray) -> tuple[RBFInterpolator, np.ndarray]:
@@ -437,22 +593,57 @@ def _value_sigma(p, u: float, u_sigma: float) -> float:
     return float((p.high - p.low) * u_sigma)
 
 
-def _verdict(baseline: Comparison, scored: list[EffectScore]) -> tuple[str, str | None]:
+def _verdict(baseline: Comparison, scored: list[EffectScore], null: NullCheck | None = None,
+             replicas: int = 0) -> tuple[str, str | None]:
+    """The verdict and the effect it names (or None). An effect is named only where (1) the
+    baseline misfits beyond the noise band, (2) it improves BIC by CLEAR_MARGIN, (3) that is
+    stronger evidence than the model's own replicas give against each other (NullCheck), and
+    (4) it removes at least MOSTLY % of the misfit; otherwise the verdict says which of these
+    failed, with the numbers."""
     lo, hi = baseline.noise_band()
+    decide = ("more replicas (--replicas; with R of them this check can clear an effect only at odds of about"
+              " 1 in R), larger samples (less scatter from packing to packing), or observables the packing"
+              " moves less than the effect (e.g. the bottom-to-platen stress ratio for wall friction) would decide")
     if baseline.chi2_per_point <= hi:
         best = (f" The best candidate, {scored[0].effect}, would take it to {scored[0].chi2_per_point:.2f}"
                 f" (delta-BIC {scored[0].delta_bic:+.1f}), but the data do not demand it: more precise or more"
                 f" measurements, or less model scatter (larger samples, more replicas), would decide.") if scored else ""
         return (f"No effect needed: chi2/n = {baseline.chi2_per_point:.2f} is within the noise band "
                 f"({lo:.2f}-{hi:.2f}) of the {baseline.n} points.{best}"), None
-    if not scored or scored[0].delta_bic > -CLEAR_MARGIN:
-        return (f"No effect in the catalogue improves the fit by a clear margin (best delta-BIC "
-                f"{scored[0].delta_bic:+.1f}); the misfit (chi2/n = {baseline.chi2_per_point:.2f}) has another cause."
-                if scored else "No effect could be tried."), None
+    if not scored:
+        return "No effect could be tried.", None
     top = scored[0]
-    return (f"Missing effect: {top.effect}. It removes {top.removed_percent:.0f} % of the misfit "
-            f"(chi2/n {baseline.chi2_per_point:.2f} -> {top.chi2_per_point:.2f}, delta-BIC {top.delta_bic:+.1f}), "
-            f"its signature matches the residual (cosine {top.signature_cosine:.2f}), strongest in {top.where}."), top.effect
+    if top.delta_bic > -CLEAR_MARGIN:
+        return (f"No effect in the catalogue improves the fit by a clear margin: the best, {top.effect} at"
+                f" {_values_text(top.best)}, gives delta-BIC {top.delta_bic:+.1f} (a clear margin is below {-CLEAR_MARGIN:+.0f})"
+                f" and removes {top.removed_percent:.0f} % of the misfit (chi2/n {baseline.chi2_per_point:.2f} ->"
+                f" {top.chi2_per_point:.2f}; noise band {lo:.2f}-{hi:.2f}). Over their priors and at this design, none of"
+                f" the {len(scored)} effects tried accounts for the misfit: it lies outside their priors, in an effect"
+                " not catalogued, or in the model's own scatter."), None
+    if null is None:
+        unchecked = (" Not checked against the model's own scatter: with one replica there is none to check against,"
+                     " and the misfit counts the measurements' noise alone (run --replicas 3 or more).")
+    elif not null.beyond(top.delta_bic):
+        return (f"The model's own scatter can produce this evidence: the best effect, {top.effect} at {_values_text(top.best)},"
+                f" gives delta-BIC {top.delta_bic:+.1f} (chi2/n {baseline.chi2_per_point:.2f} -> {top.chi2_per_point:.2f}),"
+                f" and {null.text()}. The data's evidence is not beyond what the model with nothing missing gives,"
+                f" so no effect is named; {decide}."), None
+    else:
+        unchecked = (f" Beyond the model's own scatter: {null.text()};"
+                     f" with {replicas} replicas that rules out chance at odds of about 1 in {min(replicas, round(1 / NULL_LEVEL))}, not more.")
+    found = (f"(chi2/n {baseline.chi2_per_point:.2f} -> {top.chi2_per_point:.2f}, delta-BIC {top.delta_bic:+.1f},"
+             f" signature cosine {top.signature_cosine:.2f}, strongest in {top.where})")
+    if top.removed_percent < MOSTLY:
+        return (f"{top.effect} at {_values_text(top.best)} helps partly: it removes {top.removed_percent:.0f} % of the"
+                f" misfit {found}; most of the misfit is unexplained, so it is not named as the missing effect.{unchecked}"), None
+    rest = (f" The rest is above the noise band ({lo:.2f}-{hi:.2f})." if top.chi2_per_point > hi else
+            f" That is within the noise band ({lo:.2f}-{hi:.2f}).")
+    return (f"Missing effect: {top.effect} at {_values_text(top.best)}. It removes {top.removed_percent:.0f} % of the"
+            f" misfit {found}.{rest}{unchecked}"), top.effect
+
+
+def _values_text(values: dict) -> str:
+    return ", ".join(f"{k} = {v:.3g}" for k, v in values.items())
 
 
 def diagnosis_report(d: Diagnosis) -> str:
@@ -462,7 +653,10 @@ def diagnosis_report(d: Diagnosis) -> str:
     lines = [
         "# Diagnosis: which effect is missing", "",
         f"Baseline (effects as in the scenario, {len(d.design.replicas)} replicas): chi2/n = {b.chi2_per_point:.3g} "
-        f"over {b.n} points (noise alone: {lo:.2f}-{hi:.2f}).", "",
+        f"over {b.n} points (noise alone: {lo:.2f}-{hi:.2f}, taking the points as independent).", "",
+        ("The model's own scatter (null check): " + d.null.text() + "; the data must give stronger evidence than"
+         " all of them for an effect to be named." if d.null is not None else
+         "The model's own scatter is not checked: fewer than 2 replicas."), "",
         f"**{d.verdict}**", "",
         "| rank | effect | best values | chi2/n | misfit removed | delta-BIC | signature match | strongest in | acts on |",
         "|---|---|---|---|---|---|---|---|---|",
@@ -492,6 +686,12 @@ def calibration_report(c: Calibration) -> str:
     if unseen:
         lines += [f"The measurements do not constrain {', '.join(unseen)}: over its prior the effect changes nothing they"
                   " measure (its sigma is infinite). Measure where it acts, or leave it out.", ""]
+    for k in c.unconstrained:
+        low, high = c.prior_range[k]
+        lines += [f"**{k} is unconstrained by these data**: its 1-sigma ({c.sigma[k]:.2g}) is at or above the width of its"
+                  f" prior ({low:g}-{high:g}), so {c.values[k]:.4g} is where the emulator's fit ended, not a value the data"
+                  " pin down; the model's own scatter swamps what the effect does here. More replicas (--replicas), a"
+                  " larger sample or observables the effect moves more would be needed.", ""]
     if c.fit_failed():
         worse = "the prior's centre" if c.at_prior.chi2_per_point <= c.before.chi2_per_point else "the effect off"
         lines += [f"**The fit failed: the model run at the fitted values misfits the data more than at {worse}** (chi2/n"
@@ -500,9 +700,18 @@ def calibration_report(c: Calibration) -> str:
                   " rougher between the design runs than they resolve (granular flow is chaotic, the more so in a small"
                   " sample). Do not use the fitted values: run more design points (--points) or replicas (--replicas), a"
                   " narrower prior (--prior), or a larger sample.", ""]
+    beyond = (f"; {c.not_scored} measured point(s) beyond them are not scored" if c.not_scored else "")
+    lines += [f"Misfits of the model runs over the same {c.after.n} points, those the baseline replicas (and the runs"
+              f" at the prior's centre and the fit) reach{beyond}:", ""]
     lines += ["| model | chi2/n | points |", "|---|---|---|"]
     lines += [f"| {label} | {cmp.chi2_per_point:.3g} | {cmp.n} |" for label, cmp in rows]
-    lines += [f"| the emulator's prediction at the fit | {c.emulated_chi2_per_point:.3g} | {c.after.n} |"]
-    lines += ["", f"Noise alone gives chi2/n in {lo:.2f}-{hi:.2f} (95 %): the fitted model is "
+    lines += [f"| the emulator's prediction at the fit (over the baseline's points) | {c.emulated_chi2_per_point:.3g} | {c.emulated_points or c.after.n} |"]
+    if c.after.chi2_per_point >= c.before.chi2_per_point:
+        lines += ["", f"The fit did not lower the misfit: chi2/n {c.after.chi2_per_point:.3g} at the fit against"
+                  f" {c.before.chi2_per_point:.3g} with the effect off."]
+    if c.emulated_chi2_per_point >= c.before.chi2_per_point:
+        lines += ["", f"The emulator's own best ({c.emulated_chi2_per_point:.3g}) is no better than the model with the effect"
+                  f" off ({c.before.chi2_per_point:.3g}): it does not follow the runs closely enough to trust its fit."]
+    lines += ["", f"Noise alone gives chi2/n in {lo:.2f}-{hi:.2f} (95 %, the points taken as independent): the fitted model is "
               + ("at the noise level." if c.after.at_noise_level() else "still above the noise level.")]
     return "\n".join(lines) + "\n"
