@@ -396,3 +396,26 @@ def test_calibrate_scores_before_and_after_on_the_same_points_and_flags_an_uncon
         plots.save_figure = real_save
         plt.close("all")
     assert "the fit did not lower the misfit" in figures[0]
+
+
+def test_the_cli_writes_the_null_check_into_diagnosis_json(tmp_path, monkeypatch):
+    """warpdem diagnose's JSON holds the verdict, every score (an effect not tried as nulls) and
+    the null check's evidence per left-out replica with the threshold the data had to beat."""
+    import json
+
+    import warpdem.diagnose
+    from warpdem.cli import main
+    from warpdem.synthetic import measurements_csv
+
+    scenario, data = _measure(STRONG, {"contact.wall_friction": 0.35})
+    (tmp_path / "cup.toml").write_text(STRONG)
+    (tmp_path / "lab.csv").write_text(measurements_csv(data))
+    real = warpdem.diagnose.run_design
+    monkeypatch.setattr(warpdem.diagnose, "run_design", lambda *args, **kwargs: real(*args, **{**kwargs, "runner": analytic_model}))
+    out = tmp_path / "report"
+    assert main(["diagnose", str(tmp_path / "cup.toml"), str(tmp_path / "lab.csv"), "--out", str(out), "--workers", "1",
+                 "--replicas", "4", "--points", "7", "--prior", "breakage.sigma_lim0_MPa=2:8"]) == 0
+    saved = json.loads((out / "diagnosis.json").read_text(), parse_constant=lambda name: pytest.fail(f"{name} in strict JSON"))
+    null = saved["null_check"]
+    assert len(null["delta_bic"]) == len(null["replicas"]) == 4 and null["threshold_delta_bic"] == min(null["delta_bic"])
+    assert saved["missing"] == "wall_friction" and saved["scores"][0]["delta_bic"] < null["threshold_delta_bic"]

@@ -411,8 +411,10 @@ def cmd_diagnose(args) -> int:
     text = diagnosis_report(d)
     rows = [{k: v for k, v in vars(s).items() if k != "signature"} for s in d.scores]
     atomic_write_text(out / "diagnosis.md", text)
+    # the null check: the evidence each baseline replica, left out as if it were the data, gave
+    null = None if d.null is None else {**vars(d.null), "threshold_delta_bic": d.null.threshold()}
     atomic_write_text(out / "diagnosis.json", json_text({"verdict": d.verdict, "missing": d.missing, "scores": rows,
-                                                         "baseline_chi2_per_point": d.baseline.chi2_per_point}))
+                                                         "baseline_chi2_per_point": d.baseline.chi2_per_point, "null_check": null}))
     plot_diagnosis(d, out / "diagnosis.png")
     print(text, end="")
     print(f"wrote {out}/diagnosis.md, diagnosis.json, diagnosis.png")
