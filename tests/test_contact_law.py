@@ -9,7 +9,7 @@ from helpers import make_sim
 from warpdem.scene import BOTTOM_WALL, PLATEN_WALL
 from warpdem.shapes import box_shape
 from warpdem.simulation import translation_and_rotation_steps
-from warpdem.types import MaterialParams, inertial_moments, world_angular_momentum
+from warpdem.types import Container, MaterialParams, inertial_moments, world_angular_momentum
 
 MM = 1e-3
 
@@ -244,10 +244,7 @@ def test_equal_boxes_face_to_face_collide_with_face_points(face_points):
     undamped: every vertex of each lies on the other's surface, so with vertices alone no
     point enters and they pass through each other; with a point at each face's centre they
     bounce back elastically (speeds reversed to 1 %)."""
-    from warpdem.shapes import with_face_points
-
-    cube = box_shape([1, 1, 1])
-    cube = with_face_points(cube) if face_points else cube
+    cube = box_shape([1, 1, 1], face_points=face_points)  # box_shape's default: with them
     assert len(cube.points) == 8 + 6 * face_points
     sim = make_sim([(cube, MM, (-0.5 * MM - 1e-8, 0, 0.5), None, (0.1, 0, 0), (0, 0, 0)),
                     (cube, MM, (0.5 * MM + 1e-8, 0, 0.5), None, (-0.1, 0, 0), (0, 0, 0))],
@@ -258,3 +255,25 @@ def test_equal_boxes_face_to_face_collide_with_face_points(face_points):
         np.testing.assert_allclose(vx, [-0.1, 0.1], rtol=0.01)
     else:
         np.testing.assert_array_equal(vx, [0.1, -0.1])  # the known limit: through each other
+
+
+@pytest.mark.parametrize("turn_deg, face_points", [(0, True), (45, True), (0, False)])
+def test_a_stack_of_blocks_rests_on_its_faces(turn_deg, face_points):
+    """Three 1 x 1 x 0.5 mm blocks stacked face on face under gravity (the middle one turned
+    about z), settled with local damping: with box_shape's face points each rests on the one
+    below, at heights 0.25, 0.75 and 1.25 mm to 1e-4 of a block, and the bottom plate carries the
+    stack's weight to 1e-6. With the corners alone (the known limit, a review's first test of
+    the API) the blocks sink into each other and the plate carries a third of it."""
+    h, gap = 0.5 * MM, 1e-7
+    half_turn = np.radians(turn_deg) / 2
+    grains = [(box_shape([1, 1, 0.5], face_points=face_points), MM, (0, 0, h / 2 + k * (h + gap)),
+               (0, 0, np.sin(half_turn), np.cos(half_turn)) if k == 1 else None, (0, 0, 0), (0, 0, 0)) for k in range(3)]
+    sim = make_sim(grains, MaterialParams(local_damping=0.7), gravity=(0, 0, -9.81),
+                   container=Container("box", height_m=0.01, size_x_m=0.01, size_y_m=0.01), dt_safety=0.2)
+    sim.step(20000)
+    carried = -sim.wall_forces()[0, BOTTOM_WALL, 2] / (sim.model.grain_rows.mass.sum() * 9.81)
+    if face_points:
+        np.testing.assert_allclose(sim.positions()[:, 2], [0.25 * MM, 0.75 * MM, 1.25 * MM], atol=1e-4 * h)
+        assert carried == pytest.approx(1.0, abs=1e-6)
+    else:
+        assert carried < 0.5 and sim.positions()[1, 2] < 0.75 * MM - 1e-2 * h

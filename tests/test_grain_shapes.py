@@ -291,5 +291,6 @@ def test_face_points_put_a_point_at_every_face_centre():
     extra = shape.points[42:]
     distance = extra @ shape.plane_normals.T - shape.plane_offsets
     assert np.abs(distance.max(axis=1)).max() <= 1e-12 and (np.abs(distance) <= 1e-12).sum(axis=1).tolist() == [1] * 80
-    box = with_face_points(box_shape([1, 2, 3]))
+    box = with_face_points(box_shape([1, 2, 3], face_points=False))
+    np.testing.assert_array_equal(box_shape([1, 2, 3]).points, box.points)  # box_shape's default
     np.testing.assert_allclose(np.sort(np.abs(box.points[8:]).sum(axis=1)), [0.5, 0.5, 1.0, 1.0, 1.5, 1.5], atol=1e-12)

@@ -24,8 +24,9 @@ def _column():
     z_b = A - 2 * overlap + B / 2
     sim = make_sim(
         [
-            (box_shape([1, 1, 1]), A, (0, 0, z_a), None, (0, 0, 0), (0, 0, 0)),
-            (box_shape([1, 1, 1]), B, (0, 0, z_b), None, (0, 0, 0), (0, 0, 0)),
+            # the corners alone: the contact points are the cubes' vertices, h exactly known
+            (box_shape([1, 1, 1], face_points=False), A, (0, 0, z_a), None, (0, 0, 0), (0, 0, 0)),
+            (box_shape([1, 1, 1], face_points=False), B, (0, 0, z_b), None, (0, 0, 0), (0, 0, 0)),
         ],
         material,
         dt_safety=0.1,

@@ -52,13 +52,12 @@ def _sphere_flying_at_another(device="cpu", neighbour_skin=NEIGHBOUR_SKIN, grid_
     steps, ready to step; ``grid_when_flagged`` False builds the hash grid at every step (CUDA's
     default), True only for a rebuild of the neighbour list (the CPU's)."""
     shape = sphere_shape(1)
-    sim = make_sim([(shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0)),
+    radius = 1e-3 * shape.bound_radius
+    x = 2.0 * radius + 6.0 * NEIGHBOUR_SKIN * radius
+    sim = make_sim([(shape, 1e-3, (x, 0.0, 0.01), None, (-1.0, 0, 0), (0, 0, 0)),
                     (shape, 1e-3, (0.0, 0.0, 0.01), None, (0, 0, 0), (0, 0, 0))], device=device)
     sim = Simulation(sim.model, sim.data, sim.dt_safety, graphs=graphs, neighbour_skin=neighbour_skin)
     sim._grid_when_flagged = grid_when_flagged
-    gap = 6.0 * NEIGHBOUR_SKIN * sim.model.max_bound_radius
-    sim.displace(0, np.array([[2.0 * sim.model.max_bound_radius + gap, 0.0, 0.0], [0.0, 0.0, 0.0]]))
-    sim.data.vel.assign(np.array([[-1.0, 0.0, 0.0], [0.0, 0.0, 0.0]]))
     sim.set_time_step(0, 1e-6)
     return sim
 

@@ -49,7 +49,6 @@ def run_scenario(scenario: Scenario | str, device: str | None = None, out_dir=No
     result = run_with_outputs(Compaction(sim, scenario, deposits), out_dir, device, progress, start)
     wall = time.perf_counter() - start
     result.info["wall_time_s"] = wall
-    result.simulation = sim
     if out_dir is not None:
         write_run(out_dir, result, scenario, str(wp.get_device(device)), wall)
     return result

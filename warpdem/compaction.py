@@ -91,9 +91,15 @@ class CompactionResult:
     generations: dict[str, np.ndarray] = field(default_factory=dict)
     pores: dict[str, np.ndarray] | None = None  # PORE_COLUMNS, when the run extracts pore networks
     deposits: list[Deposit | None] = field(default_factory=list)  # per world, of deposit_only runs
+    simulation: Simulation | None = None  # the state as the run left it (None where it ran on a Dask worker)
 
-    def world(self, index: int) -> dict[str, np.ndarray]:
-        """The curve columns of one world."""
+    def world(self, world: int | str) -> dict[str, np.ndarray]:
+        """The curve columns of one world, by index or name; a KeyError names an unknown one."""
+        from .results import world_index
+
+        index = world_index(self.world_names, world)
+        if index is None:
+            raise KeyError(f"no world {world!r} (worlds: {', '.join(self.world_names)})")
         keep = self.curves["world"] == index
         return {k: v[keep] for k, v in self.curves.items()}
 
@@ -266,6 +272,7 @@ class Compaction:
             generations=_columns(tables.generations, GENERATION_COLUMNS, ("world", "generation", "count")),
             pores=_columns(tables.pores, PORE_COLUMNS, ("world", "pore_count", "throat_count")) if tables.voxel_m > 0 else None,
             deposits=[st.deposit for st in states],
+            simulation=sim,
         )
 
 

@@ -19,7 +19,7 @@ from warpdem.kernels.precision import scalar, vec3
 from warpdem.kernels.tables import EMPTY_ROW, WALL_CYLINDER, WALL_PLANE, GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
 from .shapes import Shape
-from .types import Container, GrainRows, MaterialParams, Model, ShapeRows, allocate_data
+from .types import Container, GrainRows, MaterialParams, Model, ShapeRows, allocate_data, check_inside, checked_rows
 
 # Wall rows of every world: the bottom plate and the platen first, then the side walls.
 BOTTOM_WALL = 0
@@ -66,20 +66,34 @@ class SceneBuilder:
         return len(self._worlds) - 1
 
     def add_grains(self, world: int, shape: int, scale_m, pos, quat=None, vel=None, omega=None) -> None:
-        """Add grains of one shape to a world; ``scale_m`` (N,) metres per shape unit, ``pos`` (N, 3),
-        ``quat`` (N, 4) as (x, y, z, w), ``vel`` and ``omega`` (N, 3)."""
-        pos = np.atleast_2d(np.asarray(pos, dtype=np.float64))
-        n = len(pos)
-        scale = np.broadcast_to(np.asarray(scale_m, dtype=np.float64), (n,)).copy()
+        """Add grains of one shape to a world; ``scale_m`` (N,) metres per shape unit, ``pos`` (N, 3)
+        m, ``quat`` (N, 4) as (x, y, z, w), ``vel`` (m/s) and ``omega`` (rad/s) (N, 3). A ValueError
+        names a bad argument, a grain outside the container's side walls or below its bottom
+        plate, or a zero quaternion. Grains above the container's ``height_m`` lie above the
+        platen's start: a Compaction raises it above them; for a scene stepped by hand, call
+        ``Simulation.set_platen`` first."""
+        label = "SceneBuilder.add_grains"
+        if not 0 <= world < len(self._worlds):
+            raise ValueError(f"{label}: unknown world {world} (the scene has {len(self._worlds)}: add_world first)")
         if not 0 <= shape < len(self._shapes):
-            raise ValueError(f"unknown shape index {shape}")
+            raise ValueError(f"{label}: unknown shape index {shape} (the scene has {len(self._shapes)}: add_shape first)")
+        pos = np.asarray(pos, dtype=np.float64)
+        n = len(np.atleast_2d(pos))
+        pos = checked_rows(label, n, pos, 3, "pos")
+        scale = checked_rows(label, n, scale_m, 0, "scale_m").copy()
         if np.any(scale <= 0.0):
-            raise ValueError("grain scale must be positive")
-        q = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)) if quat is None else np.asarray(quat, dtype=np.float64).reshape(n, 4)
-        q = q / np.linalg.norm(q, axis=1, keepdims=True)
-        v = np.zeros((n, 3)) if vel is None else np.asarray(vel, dtype=np.float64).reshape(n, 3)
-        w = np.zeros((n, 3)) if omega is None else np.asarray(omega, dtype=np.float64).reshape(n, 3)
-        self._worlds[world].grains.append((np.full(n, shape), scale, pos, q, v, w))
+            raise ValueError(f"{label}: scale_m must be > 0 (metres per shape unit)")
+        q = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)) if quat is None else checked_rows(label, n, quat, 4, "quat")
+        norm = np.linalg.norm(q, axis=1, keepdims=True)
+        if np.any(norm == 0.0):
+            raise ValueError(f"{label}: quat of grain {int(np.flatnonzero(norm == 0.0)[0])} is zero (a rotation is a unit quaternion, x y z w)")
+        v = np.zeros((n, 3)) if vel is None else checked_rows(label, n, vel, 3, "vel")
+        w = np.zeros((n, 3)) if omega is None else checked_rows(label, n, omega, 3, "omega")
+        # the centre inside the side walls and above the bottom plate (positions in mm for m lie
+        # far outside); not below height_m: a tall lattice reaches above it, and a Compaction
+        # starts the platen above the highest grain (a scene stepped by hand: sim.set_platen)
+        check_inside(label, self._worlds[world].container, pos, np.zeros(n), np.inf)
+        self._worlds[world].grains.append((np.full(n, shape), scale, pos, q / norm, v, w))
 
     def finalize(self, device: str | None = None, capacity: int | None = None, contact_slots: int = 32):
         """Upload everything to ``device``; returns (Model, Data)."""
@@ -98,6 +112,7 @@ class SceneBuilder:
         shape_idx, scale, pos, orientation, vel, omega = (np.concatenate(c) for c in columns)
         world = np.concatenate(world_of)
         n = len(world)
+        _check_apart(pos, world, scale * np.array([s.bound_radius for s in self._shapes])[shape_idx])
         capacity = max(capacity or n, n)
         density = np.array([w.density_kg_m3 for w in self._worlds])[world]
         rows = grain_rows(self._shapes, world, shape_idx.astype(np.int32), scale, density)
@@ -121,6 +136,22 @@ class SceneBuilder:
         )
         data = allocate_data(model, pos, orientation, vel, omega, contact_slots, MAX_WALLS)
         return model, data
+
+
+def _check_apart(pos: np.ndarray, world: np.ndarray, bound_radius: np.ndarray) -> None:
+    """A ValueError naming two grains of a world whose centres are closer than a tenth of the
+    smaller one's bounding radius: one almost inside the other, which no contact separates
+    (grains added twice, or at positions given in the wrong unit). Lesser overlaps are a
+    packing's to relax."""
+    from scipy.spatial import cKDTree
+
+    for w in np.unique(world):
+        rows = np.flatnonzero(world == w)
+        pairs = cKDTree(pos[rows]).query_pairs(0.1 * bound_radius[rows].min(), output_type="ndarray")
+        if len(pairs):
+            i, j = rows[pairs[0]]
+            raise ValueError(f"SceneBuilder.finalize: grains {i} and {j} of world {w} are {np.linalg.norm(pos[i] - pos[j]):.3g} m"
+                             " apart, one almost inside the other (added twice?)")
 
 
 def grain_rows(shapes, world, shape_idx, scale, density, first_uid: int = 0, lineage=None) -> GrainRows:

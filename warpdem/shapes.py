@@ -286,11 +286,18 @@ def sphere_shape(subdivisions: int = 1, edge_points: int = 0) -> Shape:
     return convex_shape(ico.vertices, edge_points).scaled_to_diameter(1.0)
 
 
-def box_shape(extents) -> Shape:
-    """Rectangular block with edge lengths ``extents`` (3,) in shape units."""
+def box_shape(extents, face_points: bool = True, edge_points: int = 0) -> Shape:
+    """Rectangular block with edge lengths ``extents`` (3,) in shape units, with a contact
+    point at each face's centre (``face_points``) and ``edge_points`` along each edge.
+
+    Why face points by default: a block's corners alone never enter a block it rests on face
+    to face (each lies on the other's surface), so stacked blocks passed through each other; a
+    face's centre enters at once. A block turned on another (a square on a square at 45
+    degrees) touches edge on edge: ``edge_points`` (3, say) catch that before the faces cross."""
     half = 0.5 * np.asarray(extents, dtype=np.float64)
     corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)], dtype=np.float64)
-    return convex_shape(corners * half)
+    shape = convex_shape(corners * half, edge_points)
+    return with_face_points(shape) if face_points else shape
 
 
 # Hull points of an irregular grain at angularity 0 and 1 (see sand_grain_shape), and how far

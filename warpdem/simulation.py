@@ -21,7 +21,8 @@ from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable
 from .scenario import SCHEMA
 from .scene import BOTTOM_WALL, FLOAT32_COPIES, PLATEN_WALL
 from .scene import grain_rows, grain_table, shape_rows, shape_table, update_shape_table
-from .types import GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, ShapeRows, grown, inertial_moments, moment_factors, widened, world_angular_momentum
+from .types import (GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, ShapeRows, check_inside, checked_rows, grown, inertial_moments,
+                    moment_factors, widened, world_angular_momentum)
 
 
 @dataclass
@@ -276,6 +277,8 @@ class Simulation:
         replacement of an array (more rows or contact slots, a larger shape table, a new
         material) drops the recordings. Breakage within the rows' capacity keeps them: the kernels
         run over every row, and the grain and shape tables are updated in place."""
+        if not isinstance(n, (int, np.integer)) or isinstance(n, bool) or n < 0:
+            raise ValueError(f"Simulation.step: n must be a whole number of steps >= 0, got {n!r}")
         m, d = self.model, self.data
         with wp.ScopedDevice(m.device):
             if self.graphs and n > 1:
@@ -353,15 +356,33 @@ class Simulation:
         return rep
 
     # ---- controls -------------------------------------------------------------------------
+    def _world(self, world, label: str) -> int:
+        """``world`` as an index of this state's worlds, or a ValueError naming ``label``."""
+        if not isinstance(world, (int, np.integer)) or isinstance(world, bool) or not 0 <= world < self.model.n_worlds:
+            raise ValueError(f"Simulation.{label}: no world {world!r} (worlds 0 to {self.model.n_worlds - 1})")
+        return int(world)
+
     def set_gravity(self, world: int, gravity_m_s2) -> None:
-        self._gravity[world] = gravity_m_s2
+        """A world's gravity (m/s^2, a vector: (0, 0, -9.81) points down)."""
+        world = self._world(world, "set_gravity")
+        gravity = np.asarray(gravity_m_s2, dtype=np.float64)
+        if gravity.shape != (3,) or not np.all(np.isfinite(gravity)):
+            raise ValueError(f"Simulation.set_gravity: gravity_m_s2 must be 3 finite values, got {gravity_m_s2!r}")
+        self._gravity[world] = gravity
         self.model.world_table.gravity.assign(self._gravity)
 
     def platen_height(self) -> np.ndarray:
         return self.model.wall_table.point.numpy()[:, PLATEN_WALL, 2].copy()
 
     def set_platen(self, world: int, height_m: float | None = None, velocity_m_s: float | None = None) -> None:
-        """Place the platen (height above the bottom plate) and/or set its vertical velocity."""
+        """Place the platen (height above the bottom plate, m) and/or set its vertical velocity
+        (m/s, negative: down, compressing)."""
+        world = self._world(world, "set_platen")
+        for name, value in (("height_m", height_m), ("velocity_m_s", velocity_m_s)):
+            if value is not None and not np.isfinite(value):
+                raise ValueError(f"Simulation.set_platen: {name} must be finite, got {value!r}")
+        if height_m is not None and not height_m > 0.0:
+            raise ValueError(f"Simulation.set_platen: height_m must be > 0 (above the bottom plate), got {height_m!r}")
         walls = self.model.wall_table
         if height_m is not None:
             point = walls.point.numpy()
@@ -381,6 +402,10 @@ class Simulation:
         inertial mass. (The spring alone gives the dashpot's share, beta / dt_safety, 2.5 at
         the defaults, as loop gain: the platen's speed then flips sign every step.)
         """
+        world = self._world(world, "set_servo")
+        if target_stress_Pa is not None and not (np.isfinite(target_stress_Pa) and target_stress_Pa > 0 and max_speed_m_s > 0):
+            raise ValueError(f"Simulation.set_servo: target_stress_Pa and max_speed_m_s must be finite and > 0, got"
+                             f" {target_stress_Pa!r} and {max_speed_m_s!r}")
         p = self.model.platen_table
         on, target, gain, vmax = (a.numpy() for a in (p.servo_on, p.servo_target, p.servo_gain, p.servo_max_speed))
         if target_stress_Pa is None:
@@ -407,6 +432,7 @@ class Simulation:
         keep their velocities and angular velocities, whatever the density scales."""
         from .scene import material_struct
 
+        world = self._world(world, "set_material")
         density_ratio = material.density_scale / self.model.materials[world].density_scale
         self.model.materials[world] = material
         self.model.world_table.material = wp.array(
@@ -443,7 +469,10 @@ class Simulation:
 
     def set_time_step(self, world: int, dt_s: float) -> None:
         """Impose a world's time step (s), e.g. for a free-flight test; breakage and material
-        changes recompute it from the stability criterion."""
+        changes recompute it from the stability criterion (``freeze`` stops a world's clock)."""
+        world = self._world(world, "set_time_step")
+        if not (np.isfinite(dt_s) and dt_s > 0.0):
+            raise ValueError(f"Simulation.set_time_step: dt_s must be finite and > 0, got {dt_s!r}")
         self.dt[world] = dt_s
         self._upload_dt()
 
@@ -452,7 +481,7 @@ class Simulation:
         and its contacts and sums are kept, not computed again (``kernels/forces.py``), so that a
         finished world costs the steps of the others little. ``frozen=False`` starts it again,
         bitwise as if it had not waited."""
-        self._frozen[world] = frozen
+        self._frozen[self._world(world, "freeze")] = frozen
         self._upload_dt()
 
     def _upload_dt(self) -> None:
@@ -499,21 +528,30 @@ class Simulation:
         (original ids, parent ids, generations) for fragments. Storage grows by half again when
         full, so repeated appends do not reallocate every time.
         """
-        m = self.model
-        pos = np.asarray(pos, dtype=np.float64).reshape(-1, 3)
-        k = len(pos)
+        m, label = self.model, "Simulation.add_grains"
+        k = len(np.atleast_2d(np.asarray(pos, dtype=np.float64))) if np.size(pos) else 0
         if k == 0:
             return np.zeros(0, dtype=np.int64)
-        quat = np.asarray(quat, dtype=np.float64).reshape(k, 4)
-        vel = np.zeros((k, 3)) if vel is None else np.asarray(vel, dtype=np.float64).reshape(k, 3)
-        omega = np.zeros((k, 3)) if omega is None else np.asarray(omega, dtype=np.float64).reshape(k, 3)
+        pos = checked_rows(label, k, pos, 3, "pos")
+        quat = checked_rows(label, k, quat, 4, "quat")
+        vel = np.zeros((k, 3)) if vel is None else checked_rows(label, k, vel, 3, "vel")
+        omega = np.zeros((k, 3)) if omega is None else checked_rows(label, k, omega, 3, "omega")
+        scale = checked_rows(label, k, scale_m, 0, "scale_m")
         shape = np.broadcast_to(np.asarray(shape, dtype=np.int32), (k,))
-        scale = np.broadcast_to(np.asarray(scale_m, dtype=np.float64), (k,))
         world = np.broadcast_to(np.asarray(world, dtype=np.int32), (k,))
         if np.any(world < 0) or np.any(world >= m.n_worlds):
-            raise ValueError(f"add_grains: unknown world {world[(world < 0) | (world >= m.n_worlds)][0]}")
+            raise ValueError(f"{label}: unknown world {world[(world < 0) | (world >= m.n_worlds)][0]}")
         if np.any(shape < 0) or np.any(shape >= len(m.shapes)) or np.any(scale <= 0.0):
-            raise ValueError("add_grains: unknown shape index or non-positive scale")
+            raise ValueError(f"{label}: unknown shape index or non-positive scale")
+        if np.any(np.linalg.norm(quat, axis=1) == 0.0):
+            raise ValueError(f"{label}: a zero quat (a rotation is a unit quaternion, x y z w)")
+        # wholly outside its container (a centre beyond a wall by more than the grain's bounding
+        # radius): a fragment's centroid lies inside its parent, which its walls hold
+        bound = scale * np.array([m.shapes[s].bound_radius for s in np.unique(shape)])[np.searchsorted(np.unique(shape), shape)]
+        heights = self.platen_height()
+        for w in np.unique(world):
+            mine = world == w
+            check_inside(label, m.containers[w], pos[mine], -bound[mine], heights[w])
         start, end = m.n_grains, m.n_grains + k
         if end > m.capacity:
             self._grow(max(end, m.capacity + m.capacity // 2 + 1))
@@ -775,7 +813,7 @@ class Simulation:
     def displace(self, world: int, displacement_m: np.ndarray) -> None:
         """Move the grains of ``world`` by ``displacement_m`` (one row per grain of the world, in
         grain-table order); velocities and contact histories are kept."""
-        rows = np.flatnonzero(self.model.grain_rows.world == world)
+        rows = np.flatnonzero(self.model.grain_rows.world == self._world(world, "displace"))
         _assign_rows(self.data.pos, rows, self.positions()[rows] + displacement_m)
         self._positions_changed()
 
@@ -797,8 +835,23 @@ class Simulation:
         return self.data.grain_stress.numpy()[: self.model.n_grains].copy()
 
     def wall_forces(self) -> np.ndarray:
-        """Force of the grains on each wall (N), [world, wall, xyz], of the last step."""
+        """Force of the grains on each wall (N), [world, wall, xyz], of the last step (walls:
+        bottom plate, platen, then the side walls). One step's force swings as faceted grains
+        rock; ``report()`` gives the interval's means, the stresses a run records."""
         return self.data.wall_force_last.numpy()
+
+    def contacts(self) -> dict[str, np.ndarray]:
+        """The grain-grain contacts of the last step, one row per (grain, partner), each pair
+        from both sides: ``grain``, ``partner`` (grain rows), ``force_N`` (N, 3) on the grain,
+        ``point_m`` (N, 3) where it acts. Read from the contact table the last step wrote: a
+        grain's slots past its count hold an earlier step's partners."""
+        n, d = self.model.n_grains, self.data
+        current = d.contacts[d.step % 2]
+        partner = current.partner.numpy()[:n]
+        listed = np.arange(partner.shape[1])[None, :] < current.count.numpy()[:n, None]
+        grain, slot = np.nonzero(listed & (partner >= 0))
+        return {"grain": grain, "partner": partner[grain, slot], "force_N": d.contact_force.numpy()[grain, slot],
+                "point_m": d.contact_point.numpy()[grain, slot]}
 
     def world_grain_state(self, world: int) -> WorldGrainState:
         """A copy of world ``world``'s grain state (see WorldGrainState)."""

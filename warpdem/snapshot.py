@@ -174,15 +174,9 @@ def _write(f: h5py.File, c: Compaction, device: str) -> None:
                         ("max_force_N", d.max_force.numpy()[:n])):
         grains[key] = values
 
-    current = d.contacts[d.step % 2]
-    partner = current.partner.numpy()[:n]
-    listed = np.arange(partner.shape[1])[None, :] < current.count.numpy()[:n, None]  # later slots are stale
-    grain, slot = np.nonzero(listed & (partner >= 0))
     contacts = f.create_group("contacts")
-    contacts["grain"] = grain
-    contacts["partner"] = partner[grain, slot]
-    contacts["force_N"] = d.contact_force.numpy()[grain, slot]
-    contacts["point_m"] = d.contact_point.numpy()[grain, slot]
+    for key, values in sim.contacts().items():
+        contacts[key] = values
 
     result = c.result()
     for table, columns in _TABLE_COLUMNS.items():
@@ -457,7 +451,6 @@ def resume_run(path, out_dir=None, device: str | None = None, progress=None,
     wall = time.perf_counter() - start
     result.info["wall_time_s"] = wall
     result.info["resumed_from"] = {"snapshot": str(path), "step": snap.step}
-    result.simulation = compaction.sim
     if out_dir is not None:
         write_run(out_dir, result, snap.scenario, str(wp.get_device(device)), wall)
     return result
@@ -494,8 +487,10 @@ def _load_on(c: Compaction) -> None:
 
 def load_compaction(path, device: str | None = None, snapshot: Snapshot | None = None) -> Compaction:
     """The run a snapshot was taken from, rebuilt as it stood on ``device`` (default: the kind
-    of device that wrote it), ready to ``run()``; ``.sim`` is its Simulation. ``snapshot`` is
-    the file's ``read_snapshot``, where the caller has it already."""
+    of device that wrote it), ready to ``run()``; ``.sim`` is its Simulation, to step by hand
+    too: a world that had finished is frozen there (``sim.freeze(w, False)`` starts it again),
+    and ``sim.report()`` reads zero until a step has run. ``snapshot`` is the file's
+    ``read_snapshot``, where the caller has it already."""
     from .sample import build_simulation
 
     path = Path(path)

@@ -37,6 +37,45 @@ class MaterialParams:
     # (GrainRows.mass_scale and moment_scale)
     partial_density_scaling_time_step_s: float = 0.0
 
+    def __post_init__(self):
+        # the ranges of the scenario's [contact] and [loading] fields, for a law built in Python
+        for name, low, high, strict in (("pp_modulus_Pa", 0.0, None, True), ("pw_modulus_Pa", 0.0, None, True),
+                                        ("stiffness_ratio", 0.0, None, True), ("pp_friction", 0.0, None, False),
+                                        ("pw_friction", 0.0, None, False), ("rolling_friction", 0.0, None, False),
+                                        ("damping_ratio", 0.0, 1.0, False), ("local_damping", 0.0, 1.0, False),
+                                        ("density_scale", 0.0, None, True), ("partial_density_scaling_time_step_s", 0.0, None, False)):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and (value > low if strict else value >= low) and (high is None or value <= high)):
+                bound = f"{'>' if strict else '>='} {low:g}" + (f" and <= {high:g}" if high is not None else "")
+                raise ValueError(f"MaterialParams {name}: must be finite and {bound}, got {value!r}")
+
+
+def checked_rows(label: str, n: int, value, width: int, name: str) -> np.ndarray:
+    """``value`` as a finite float64 array (n, width) (or (n,) for width 0, one value broadcast
+    to all), or a ValueError naming ``label``'s argument ``name`` and what it was."""
+    array = np.asarray(value, dtype=np.float64)
+    shape = (n,) if width == 0 else (n, width)
+    try:
+        array = np.broadcast_to(array, shape) if width == 0 else array.reshape(shape)
+    except ValueError:
+        raise ValueError(f"{label}: {name} must be {' x '.join(map(str, shape))} values for {n} grains,"
+                         f" got shape {np.shape(value)}") from None
+    bad = ~np.isfinite(array).reshape(n, -1).all(axis=1)
+    if bad.any():
+        raise ValueError(f"{label}: {name} of grain {int(np.flatnonzero(bad)[0])} is not finite")
+    return array
+
+
+def check_inside(label: str, container: Container, pos: np.ndarray, margin: np.ndarray, top_m: float) -> None:
+    """A ValueError naming the first grain whose centre ``pos`` (N, 3) is not inside
+    ``container`` by ``margin`` (N,; negative: outside by at most that) below ``top_m`` (the
+    platen): a position in mm for m, or of another world's container."""
+    inside = container.contains_xy(pos[:, :2], margin) & (pos[:, 2] >= margin) & (pos[:, 2] <= top_m - margin)
+    if not inside.all():
+        k = int(np.flatnonzero(~inside)[0])
+        raise ValueError(f"{label}: grain {k} at ({', '.join(f'{x:.4g}' for x in pos[k])}) m is outside its {container.kind}"
+                         f" (bottom plate at z = 0, platen at {top_m:.4g} m; positions are in metres)")
+
 
 @dataclass
 class Container:
