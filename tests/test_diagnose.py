@@ -233,6 +233,7 @@ def test_measurements_outside_the_loading_fail_before_the_design_runs():
 
 @pytest.mark.parametrize("stress, argv, words", [
     (5, ["--replicas", "0"], "--replicas: must be >= 1, got 0"),
+    (5, ["--workers", "-1"], "--workers: must be >= 1 (0: one per CPU core), got -1"),
     (5, ["--points", "0"], "--points: must be >= 3 for an effect of 2 parameter(s)"),
     (5, ["--effects", "wall_friction", "--points", "1"], "--points: must be >= 2 for an effect of 1 parameter(s)"),
     (5, ["--effects", "wall_friction,friction"], "--effects wall_friction,friction: unknown friction"),

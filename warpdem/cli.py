@@ -379,6 +379,8 @@ def _study_inputs(args, names, label: str, calibrating: bool = False):
         check_prerequisites(scenario, name)
     if args.replicas < 1:
         raise ValueError(f"--replicas: must be >= 1, got {args.replicas}")
+    if args.workers < 0:
+        raise ValueError(f"--workers: must be >= 1 (0: one per CPU core), got {args.workers}")
     designed = applicable(scenario.worlds[0], effects) if names is None else names
     need = max((len(effects[n].parameters) for n in designed), default=0) + 1
     if args.points < need:
