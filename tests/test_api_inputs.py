@@ -35,6 +35,14 @@ def test_scene_builder_names_a_bad_grain(arguments, words):
     assert words in str(err.value)
 
 
+def test_no_grains_of_a_shape_is_no_error():
+    """A mask that chose no grain of a shape adds none (the checks had failed on reshaping)."""
+    b, w, shape = _builder()
+    b.add_grains(w, shape, np.zeros(0), np.zeros((0, 3)), np.zeros((0, 4)))
+    b.add_grains(w, shape, 1e-3, [[0.0, 0.0, 1e-3]])
+    assert b.finalize("cpu")[0].n_grains == 1
+
+
 def test_two_grains_in_one_place_are_refused():
     b, w, shape = _builder()
     b.add_grains(w, shape, 1e-3, [[0.0, 0.0, 1e-3], [0.0, 0.0, 1e-3]])

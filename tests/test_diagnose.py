@@ -274,9 +274,10 @@ def test_study_json_is_strict_json():
     from warpdem.results import json_text
 
     text = json_text({"nan": float("nan"), "inf": np.float64(np.inf), "failed": np.bool_(True), "values": np.array([1.5, np.nan]),
+                      "scalar": np.array(2.5),
                       "rows": [{"chi2": np.float32(2.0), "count": np.int64(3)}]})
     assert json.loads(text, parse_constant=lambda name: pytest.fail(f"{name} in strict JSON")) == {
-        "nan": None, "inf": None, "failed": True, "values": [1.5, None], "rows": [{"chi2": 2.0, "count": 3}]}
+        "nan": None, "inf": None, "failed": True, "values": [1.5, None], "scalar": 2.5, "rows": [{"chi2": 2.0, "count": 3}]}
 
 
 COMMON = functools.partial(analytic_model, common_sigma=3.0)  # packing scatter common to every stress, 10x the noise
@@ -420,3 +421,36 @@ def test_the_cli_writes_the_null_check_into_diagnosis_json(tmp_path, monkeypatch
     null = saved["null_check"]
     assert len(null["delta_bic"]) == len(null["replicas"]) == 4 and null["threshold_delta_bic"] == min(null["delta_bic"])
     assert saved["missing"] == "wall_friction" and saved["scores"][0]["delta_bic"] < null["threshold_delta_bic"]
+
+
+def test_calibrate_names_runs_that_stopped_before_every_point():
+    """The runs at the fit stop at 0.2 MPa, below every measured point: calibrate says which
+    runs reached what (it had blamed the measurements, after all its runs), and where they stop
+    at 3 MPa it scores the three misfits on the points all reach."""
+    def short(limit):
+        def runner(scenario, worlds, **kwargs):
+            model = analytic_model(scenario, worlds, **kwargs)
+            stopped = [w for w, world in enumerate(worlds) if world.name.startswith("fit-")]
+            keep = ~np.isin(model.curves["world"], stopped) | (model.curves["stress_MPa"] <= limit)
+            model.curves = {k: v[keep] for k, v in model.curves.items()}
+            return model
+        return runner
+
+    scenario, data = _measure(NO_BREAKAGE, {"contact.wall_friction": 0.35})
+    fit = calibrate(scenario, data, "wall_friction", replicas=3, runner=short(3.0), points=5)
+    assert fit.before.n == fit.at_prior.n == fit.after.n < len(data) and fit.not_scored == len(data) - fit.before.n
+    with pytest.raises(CompareError, match="the model's runs at the prior's centre reached 10 MPa and at the fit reached 0.1 MPa"):
+        calibrate(scenario, data, "wall_friction", replicas=3, runner=short(0.2), points=5)
+
+
+def test_without_replicas_enough_for_the_null_check_no_effect_is_named():
+    """With 1 or 2 replicas the null check has no draws (against one other replica s is 0):
+    the verdict names no effect and says why (1 replica had named one for 23 of 30 data sets
+    with nothing hidden, where scatter is common to every stress)."""
+    scenario, data = _measure(STRONG, {"contact.wall_friction": 0.35})
+    for replicas in (1, 2):
+        design = run_design(scenario, PRIORS, replicas=replicas, points=7, runner=analytic_model)
+        d = diagnose(scenario, data, design)
+        assert d.missing is None and d.null is None, d.verdict
+        assert f"with {replicas} replica" in d.verdict and "run --replicas 3 or more" in d.verdict
+        assert f"not checked: with {replicas} replica" in diagnosis_report(d)

@@ -44,6 +44,8 @@ def test_defaults_are_the_papers_table_1():
         (GOOD.replace('name = "t"', 'name = "t"\npore_voxel_size_mm = 0.0001').replace("count = 10", "count = 1000"), 3,
          "[run] pore_voxel_size_mm: 0.0001 mm images world 't' in at least"),
         (GOOD.replace('name = "t"', 'name = "t"\nseed = 9223372036854775807'), 3, "[run] seed: must be <= 2147483647"),
+        (GOOD.replace('name = "t"', 'name = "t"\nseed = 2147483647') + "\n[[world]]\nname = 'a'\n[[world]]\nname = 'b'\n", 3,
+         "[run] seed: world 2's seed, 2147483647 + 1, would pass 2147483647"),
     ],
 )
 def test_errors_name_the_line_and_field(tmp_path, text, line, words):
@@ -53,6 +55,16 @@ def test_errors_name_the_line_and_field(tmp_path, text, line, words):
         load_scenario(path)
     assert f"bad.toml:{line}:" in str(err.value)
     assert words in str(err.value)
+
+
+def test_a_fine_interval_over_a_short_span_is_taken():
+    """The limit on levels counts from the initial stress (39-40 MPa every 0.0005 MPa is 2,001
+    levels, which it had refused as over 10,000 counted from 0)."""
+    from warpdem.compaction import record_levels
+
+    s = parse_scenario(GOOD + "\n[loading]\ninitial_stress_MPa = 39\ntarget_stress_MPa = 40\nrecord_every_MPa = 0.0005\n")
+    levels = record_levels(s.worlds[0]) / 1e6
+    assert len(levels) == 2001 and levels[0] == 39 and levels[-1] == 40
 
 
 def test_a_file_that_is_not_utf8_text_is_named_and_a_bom_is_read(tmp_path):

@@ -111,6 +111,7 @@ def test_an_interrupt_says_where_to_continue(tmp_path, monkeypatch, capsys):
     earlier.write_bytes(b"an earlier run's")
     os.utime(earlier, (1e9, 1e9))
     (out / "curves.csv").write_text("an earlier run's\n")
+    (out / "batch_0" / "snapshots").mkdir(parents=True)  # an earlier sweep's: not this run's batches
 
     def interrupted(args):
         raise KeyboardInterrupt
@@ -121,6 +122,7 @@ def test_an_interrupt_says_where_to_continue(tmp_path, monkeypatch, capsys):
 
     for command, argv, expected in [
         (interrupted, ["run", "examples/tiny_cup.toml", "--out", str(out)], f"no snapshot was written: the earlier run in {out} is left as it was"),
+        (interrupted, ["run", "examples/tiny_cup.toml", "--out", str(tmp_path / "new")], "no snapshot was written: nothing to resume"),
         (interrupted_after_a_snapshot, ["run", "examples/tiny_cup.toml", "--out", str(out)],
          f"continue with 'warpdem resume {out}/snapshots/step_0000000200.h5 --out {out}'"),
         (interrupted, ["pores", str(out)], None),
@@ -318,10 +320,15 @@ def test_a_run_into_a_directory_replaces_the_earlier_run_there_at_its_first_outp
     assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
     def failing_after_a_level(self, progress, started_at, on_record):
-        on_record(self)  # the first level's snapshot, then a failure
+        if on_record is not None:
+            on_record(self)  # the first level's record (and snapshot), then a failure
         raise RuntimeError("the run failed later")
 
     monkeypatch.setattr(Compaction, "run", failing_after_a_level)
+    # without snapshots the first output is the tables at the end: a level recorded is none
+    with pytest.raises(RuntimeError, match="failed later"):
+        warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", [*BREAKING, "run.snapshots=false"]), device="cpu", out_dir=out)
+    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     with pytest.raises(RuntimeError, match="failed later"):
         warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", BREAKING), device="cpu", out_dir=out)
     assert [p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()] == [f"snapshots/{list_snapshots(out)[0].name}"]

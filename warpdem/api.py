@@ -106,8 +106,10 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
     if rerun_log is not None:
         rerun_log.start_after(compaction.tables.curves)  # a resumed run logs only its new levels
     try:
+        # the earlier run goes just before this one's first snapshot (without snapshots, just
+        # before its tables): the record hook is that moment only where a snapshot follows
         result = compaction.run(_chain(progress, rerun_log and rerun_log.check), started_at,
-                                _chain(earlier, snapshots, rerun_log and rerun_log.on_record))
+                                _chain(snapshots and earlier, snapshots, rerun_log and rerun_log.on_record))
         if earlier is not None:
             earlier()  # its tables are written next
         return result

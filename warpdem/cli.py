@@ -69,9 +69,7 @@ def _run_on_workers(scenario, args) -> int:
     for b in result.info["batches"]:
         print(f"  {', '.join(b['worlds'])}: {b['device']} on {b['host']}, {b['wall_time_s']:.1f} s")
     _summarise(scenario, result, args.out)
-    if not args.no_plots:
-        _plot(args.out)
-    return 0
+    return _draw(args)
 
 
 def cmd_resume(args) -> int:
@@ -97,6 +95,11 @@ def _run_and_summarise(scenario, args, run) -> int:
         if bar is not None:
             bar.close()
     _summarise(scenario, result, args.out)
+    return _draw(args)
+
+
+def _draw(args) -> int:
+    """A finished run's figures (unless --no-plots); interrupted, says the run is complete."""
     if not args.no_plots:
         try:
             _plot(args.out)
@@ -592,14 +595,15 @@ def _where_to_continue(args, started: float) -> str:
     from .snapshot import list_snapshots
 
     out = Path(args.out)
-    if batch_dirs(out):
+    if args.command == "run" and (args.workers > 1 or args.scheduler):
         return f"each batch's snapshots are in its own directory, {out}/batch_K/snapshots: resume them one by one"
-    written = [p for p in list_snapshots(out) if p.stat().st_mtime >= started]
+    snapshots = list_snapshots(out)
+    written = [p for p in snapshots if p.stat().st_mtime >= started]
     if written:
         return f"the snapshots written so far are whole: continue with 'warpdem resume {written[-1]} --out {out}'"
     if args.command == "resume":
         return f"no snapshot was written since the resume began: resume {args.snapshot} again"
-    if any((out / name).is_file() for name in RUN_FILES):
+    if snapshots or batch_dirs(out) or any((out / name).is_file() for name in RUN_FILES):
         return f"no snapshot was written: the earlier run in {out} is left as it was"
     return "no snapshot was written: nothing to resume"
 

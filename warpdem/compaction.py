@@ -113,7 +113,10 @@ def record_levels(world) -> np.ndarray:
     ld = world.loading
     step = ld.record_every_MPa
     # rounded to 1e-9 MPa, so that 3 x 0.1 is the target 0.3 and not a level of its own beside it
-    k = np.round(np.arange(1, int(math.floor(ld.target_stress_MPa / step + 1e-9)) + 1) * step, 9)
+    # multiples of the interval from the first above the initial stress: a fine interval over a
+    # short span makes few levels, not the count from zero
+    first = int(math.floor(ld.initial_stress_MPa / step + 1e-9)) + 1
+    k = np.round(np.arange(first, int(math.floor(ld.target_stress_MPa / step + 1e-9)) + 1) * step, 9)
     levels = np.unique(np.concatenate([[ld.initial_stress_MPa], k[k > ld.initial_stress_MPa], [ld.target_stress_MPa]]))
     return levels * 1e6
 

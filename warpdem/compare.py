@@ -156,7 +156,7 @@ class Comparison:
         s comes from few replicas, and a packing denser than another is denser at every stress,
         so where s dominates, chi2/n of a correct model strays far outside this band (the
         tiny cup with 3 replicas: 9 data sets made by the model itself, 7 above it). diagnose
-        therefore also asks its replicas what chi2 they give against each other (``Null``)."""
+        therefore also asks its replicas what chi2 they give against each other (NullCheck)."""
         lo, hi = stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], self.n)
         return lo / self.n, hi / self.n
 

@@ -69,8 +69,11 @@ CLEAR_MARGIN = 10.0  # delta-BIC below -10: "very strong" evidence (Kass & Rafte
 # packing denser than another at every stress), so the margin alone is no guard: on the tiny
 # cup with nothing hidden it was passed on 7 of 9 data sets. The null check (NullCheck) asks the
 # model's own replicas what evidence they produce, and an effect is named only beyond it.
-NULL_LEVEL = 0.05  # the rank test's level once there are replicas enough (19 or more draws) to reach it
+NULL_LEVEL = 0.05  # the rank test's level, reached from 19 draws (replicas) on; below, it is about 1 / R
 NULL_SEED = 20261218  # the noise added to a left-out replica: fixed, so a diagnosis is reproducible
+# A replica left out is scored against the others' mean and scatter: against one other, s is 0
+# and every draw's delta-BIC runs to thousands (a test no data could pass), so 2 others at least
+NULL_REPLICAS = 3
 # An effect that removes less than half of the misfit leaves most of it unexplained: it is not
 # "the missing effect", whatever its delta-BIC (a large chi2 makes a small share a large delta).
 MOSTLY = 50.0
@@ -126,13 +129,14 @@ class NullCheck:
 
     It is conservative, and says so: a left-out replica is scored against R - 1 replicas (a
     noisier mean and s), so it tends to produce more evidence than a data set scored against
-    all R. Replica 0 left out is the weakest draw: the design runs load its packing, so their
-    differences from it fit it exactly, where data on another packing get packing noise; the
-    other R - 1 draws are like the data. An effect is named where the data's evidence is
-    stronger than every draw's (until there are enough draws for NULL_LEVEL: then beyond all
-    but that share of them): a rank test, which where the data are one more realisation of
-    the model passes by chance about once in R (R - 1 fair draws and the data). The check can
-    clear an effect only as far as R allows, which is why the verdict names --replicas.
+    all R. Replica 0's packing is the one the design runs load, yet its draw is scored as the
+    others are (the model is the other replicas' mean plus the design's change from replica 0
+    either way), and on the analytic stand-in it was no weaker (median delta-BIC -10.8, -6.7,
+    -12.7 with replica 0, 1, 2 left out). An effect is named where the data's evidence is
+    stronger than every draw's (or, with many draws, see ``threshold``): a rank test, which
+    where the data are one more realisation of the model passes by chance about once in R. The
+    check can clear an effect only as far as R allows, which is why the verdict names
+    --replicas.
 
     Why not a Mahalanobis chi2 with the replicas' covariance instead: R replicas give a
     covariance of rank R - 1 (2 at the default 3) over n of about 20 points; its inverse exists
@@ -153,8 +157,9 @@ class NullCheck:
         return min(self.delta_bic) if self.delta_bic else math.nan
 
     def threshold(self) -> float:
-        """The delta-BIC the data must beat: the strongest evidence of the draws, or, with more
-        draws than 1 / NULL_LEVEL, the NULL_LEVEL-th strongest (a rank test at that level)."""
+        """The delta-BIC the data must beat: of n draws, the k-th strongest with k =
+        floor(NULL_LEVEL (n + 1)), at least the strongest: a rank test at NULL_LEVEL from 19
+        draws on, the second strongest from 39."""
         ranked = sorted(self.delta_bic)
         return ranked[max(int(NULL_LEVEL * (len(ranked) + 1)) - 1, 0)] if ranked else math.nan
 
@@ -175,7 +180,7 @@ class Diagnosis:
     verdict: str
     missing: str | None  # the effect named by the verdict, or None
     design: Design
-    null: NullCheck | None = None  # None: fewer than 2 replicas, no scatter to check against
+    null: NullCheck | None = None  # None: no draws (fewer than NULL_REPLICAS replicas, or none scorable; see unchecked_why)
 
 
 @dataclass
@@ -288,8 +293,8 @@ def diagnose(scenario: Scenario, data: Measurements, design: Design | None = Non
 
 def null_check(design: Design, baseline: Comparison) -> NullCheck | None:
     """The evidence the model's own replicas give (see NullCheck), at ``baseline``'s points;
-    None with fewer than 2 replicas. The runs are the design's: nothing more is run."""
-    if len(design.replicas) < 2:
+    None with fewer than NULL_REPLICAS replicas. The runs are the design's: nothing more is run."""
+    if len(design.replicas) < NULL_REPLICAS:
         return None
     p = baseline.points
     fit = _Fit(design, None, baseline)
@@ -359,8 +364,17 @@ def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Desig
     lines = baseline.points["line"]
     for _ in range(2):
         on = data.select(np.isin(data.line, lines))
-        before, at_prior, after = (compare(design.model, on, design.replicas), compare(runs, on, range(replicas)),
-                                   compare(runs, on, range(replicas, 2 * replicas)))
+        try:
+            before, at_prior, after = (compare(design.model, on, design.replicas), compare(runs, on, range(replicas)),
+                                       compare(runs, on, range(replicas, 2 * replicas)))
+        except CompareError:  # a set of runs reaches none of the points the others share
+            reached = {tag: float(np.max(runs.curves["stress_MPa"][np.isin(runs.curves["world"], list(worlds))]))
+                       for tag, worlds in (("the prior's centre", range(replicas)), ("the fit", range(replicas, 2 * replicas)))}
+            raise CompareError(f"{data.path}: calibrate {effect}: the model's runs at " + " and at ".join(
+                f"{tag} reached {stress:g} MPa" for tag, stress in reached.items()) + f"; no measured point the baseline"
+                f" reaches ({stress_span(data.stress_MPa[np.isin(data.line, baseline.points['line'])])}) is reached by all"
+                " three, so before, at the prior and after cannot be compared (the runs stopped early: see their"
+                " [loading] max_time_s and target)") from None
         lines = np.intersect1d(np.intersect1d(before.points["line"], at_prior.points["line"]), after.points["line"])
     at_fit = fit.values(runs, range(replicas, 2 * replicas))
     # the data are one realisation (S) and the emulator rests on the mean of R replicas (S / R)
@@ -395,8 +409,9 @@ def _covariance(values: np.ndarray) -> np.ndarray:
     has no value left out of it; zero for a single replica."""
     if len(values) < 2:
         return np.zeros((values.shape[1], values.shape[1]))
-    deviation = values - np.nanmean(values, axis=0)
-    deviation = np.where(np.isfinite(deviation), deviation, 0.0)
+    finite = np.isfinite(values)
+    mean = np.where(finite, values, 0.0).sum(axis=0) / np.maximum(finite.sum(axis=0), 1)  # a point no replica has: 0
+    deviation = np.where(finite, values - mean, 0.0)
     return deviation.T @ deviation / (len(values) - 1)
 
 
@@ -621,16 +636,18 @@ def _verdict(baseline: Comparison, scored: list[EffectScore], null: NullCheck | 
                 f" the {len(scored)} effects tried accounts for the misfit: it lies outside their priors, in an effect"
                 " not catalogued, or in the model's own scatter."), None
     if null is None:
-        unchecked = (" Not checked against the model's own scatter: with one replica there is none to check against,"
-                     " and the misfit counts the measurements' noise alone (run --replicas 3 or more).")
-    elif not null.beyond(top.delta_bic):
+        # unchecked, a delta-BIC says nothing of the model's scatter: on the stand-in with common
+        # scatter, 1 replica named an effect for 23 of 30 data sets with nothing hidden
+        return (f"The best effect, {top.effect} at {_values_text(top.best)}, gives delta-BIC {top.delta_bic:+.1f} (chi2/n"
+                f" {baseline.chi2_per_point:.2f} -> {top.chi2_per_point:.2f}), but no effect is named: {unchecked_why(replicas)},"
+                " so whether the model's own scatter gives as much is unknown (run --replicas 3 or more)."), None
+    if not null.beyond(top.delta_bic):
         return (f"The model's own scatter can produce this evidence: the best effect, {top.effect} at {_values_text(top.best)},"
                 f" gives delta-BIC {top.delta_bic:+.1f} (chi2/n {baseline.chi2_per_point:.2f} -> {top.chi2_per_point:.2f}),"
                 f" and {null.text()}. The data's evidence is not beyond what the model with nothing missing gives,"
                 f" so no effect is named; {decide}."), None
-    else:
-        unchecked = (f" Beyond the model's own scatter: {null.text()};"
-                     f" with {replicas} replicas that rules out chance at odds of about 1 in {min(replicas, round(1 / NULL_LEVEL))}, not more.")
+    unchecked = (f" Beyond the model's own scatter: {null.text()};"
+                 f" with {replicas} replicas that rules out chance at odds of about 1 in {min(replicas, round(1 / NULL_LEVEL))}, not more.")
     found = (f"(chi2/n {baseline.chi2_per_point:.2f} -> {top.chi2_per_point:.2f}, delta-BIC {top.delta_bic:+.1f},"
              f" signature cosine {top.signature_cosine:.2f}, strongest in {top.where})")
     if top.removed_percent < MOSTLY:
@@ -640,6 +657,14 @@ def _verdict(baseline: Comparison, scored: list[EffectScore], null: NullCheck | 
             f" That is within the noise band ({lo:.2f}-{hi:.2f}).")
     return (f"Missing effect: {top.effect} at {_values_text(top.best)}. It removes {top.removed_percent:.0f} % of the"
             f" misfit {found}.{rest}{unchecked}"), top.effect
+
+
+def unchecked_why(replicas: int) -> str:
+    """Why the null check has no draws (``null_check`` gave None)."""
+    if replicas < NULL_REPLICAS:
+        return (f"with {replicas} replica{'s' if replicas != 1 else ''} the model's own scatter cannot be checked (each replica"
+                f" left out needs {NULL_REPLICAS - 1} others to be scored against)")
+    return "no replica left out could be scored against the others (they reach none of its points)"
 
 
 def _values_text(values: dict) -> str:
@@ -656,7 +681,8 @@ def diagnosis_report(d: Diagnosis) -> str:
         f"over {b.n} points (noise alone: {lo:.2f}-{hi:.2f}, taking the points as independent).", "",
         ("The model's own scatter (null check): " + d.null.text() + "; the data must give stronger evidence than"
          " all of them for an effect to be named." if d.null is not None else
-         "The model's own scatter is not checked: fewer than 2 replicas."), "",
+         f"The model's own scatter is not checked: {unchecked_why(len(d.design.replicas))}." if any(
+             sc.status == "scored" for sc in d.scores) else "The model's own scatter is not checked: no effect was scored."), "",
         f"**{d.verdict}**", "",
         "| rank | effect | best values | chi2/n | misfit removed | delta-BIC | signature match | strongest in | acts on |",
         "|---|---|---|---|---|---|---|---|---|",

@@ -311,6 +311,9 @@ def _world(table: dict, index: int, base: dict, where, default_name: str) -> Wor
         _check_section(merged[section], section, where, world=index if table else None)
     name = table.get("name", default_name)
     seed = table.get("seed", base["run"]["seed"] + index)
+    if "seed" not in table and seed > MAX_SEED:
+        raise ScenarioError(f"{where('seed', 'run')}: [run] seed: world {index + 1}'s seed, {base['run']['seed']} + {index},"
+                            f" would pass {MAX_SEED}: take a smaller one, or give each [[world]] its own seed")
     if not isinstance(name, str):
         raise ScenarioError(f"{where('name', world=index)}: [[world]] name: must be a string")
     if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed <= MAX_SEED:
@@ -387,7 +390,7 @@ def _check_section(values: dict, section: str, where, world: int | None) -> None
                 raise ScenarioError(f"{where('diameter_mean_mm', 'grains', world)}: [grains] diameter_mean_mm: must lie within"
                                     f" diameter_min_mm-diameter_max_mm ({mean:g} against {low:g}-{high:g} mm; 0: the centre)")
         values["mesh_files"] = _mesh_files(values, where, world)
-    if section == "loading" and values["target_stress_MPa"] / values["record_every_MPa"] > MAX_RECORDED_LEVELS:
+    if section == "loading" and (values["target_stress_MPa"] - values["initial_stress_MPa"]) / values["record_every_MPa"] > MAX_RECORDED_LEVELS:
         raise ScenarioError(
             f"{where('record_every_MPa', 'loading', world)}: [loading] record_every_MPa: {values['record_every_MPa']:g} MPa"
             f" makes over {MAX_RECORDED_LEVELS:,} levels to {values['target_stress_MPa']:g} MPa (each a row, a PSD and a snapshot)")

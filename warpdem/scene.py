@@ -78,7 +78,9 @@ class SceneBuilder:
         if not 0 <= shape < len(self._shapes):
             raise ValueError(f"{label}: unknown shape index {shape} (the scene has {len(self._shapes)}: add_shape first)")
         pos = np.asarray(pos, dtype=np.float64)
-        n = len(np.atleast_2d(pos))
+        n = len(np.atleast_2d(pos)) if pos.size else 0
+        if n == 0:
+            return  # none (e.g. a mask that chose no grain of this shape)
         pos = checked_rows(label, n, pos, 3, "pos")
         scale = checked_rows(label, n, scale_m, 0, "scale_m").copy()
         if np.any(scale <= 0.0):

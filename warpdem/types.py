@@ -73,8 +73,9 @@ def check_inside(label: str, container: Container, pos: np.ndarray, margin: np.n
     inside = container.contains_xy(pos[:, :2], margin) & (pos[:, 2] >= margin) & (pos[:, 2] <= top_m - margin)
     if not inside.all():
         k = int(np.flatnonzero(~inside)[0])
+        platen = f", platen at {top_m:.4g} m" if np.isfinite(top_m) else ""
         raise ValueError(f"{label}: grain {k} at ({', '.join(f'{x:.4g}' for x in pos[k])}) m is outside its {container.kind}"
-                         f" (bottom plate at z = 0, platen at {top_m:.4g} m; positions are in metres)")
+                         f" (bottom plate at z = 0{platen}; positions are in metres)")
 
 
 @dataclass
