@@ -265,7 +265,7 @@ def plot_calibration(calibration, path) -> Path:
             ax.axhline(value, color=colour, ls="--", label=f"{label}: {value:.3g}")
         lo, hi = c.after.noise_band()
         ax.axhspan(lo, hi, color="0.85", label="noise alone (95 %, points independent)")
-        ax.set_yscale("log")
+        plain_log_axis(ax, "y")  # 0.5, 1, 2, 5: chi2/n spans a decade or two
         ax.set_xlabel("evaluation of the fit")
         ax.set_ylabel("chi2 per point")
         outcome = (f"misfit {before:.3g} -> {after:.3g}" if after < before else
