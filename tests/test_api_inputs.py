@@ -1,5 +1,6 @@
-"""The lower-level API refuses what cannot be meant, naming the argument (a review by a user
-scripting their own protocols: each of these had been accepted, or failed deep inside)."""
+"""The lower-level API refuses what cannot be meant, naming the argument, and records what it
+did (a review by a user scripting their own protocols: each of these had been accepted, had
+failed deep inside, or had gone unrecorded)."""
 import numpy as np
 import pytest
 from helpers import OPEN_BOX, make_sim
@@ -111,3 +112,20 @@ def test_the_readmes_lower_level_snippet_runs():
     scope = {}
     exec(compile(snippet, "README.md", "exec"), scope)
     assert scope["sim"].data.step == 2000 and len(scope["sim"].positions()) == 3
+
+
+def test_run_json_records_the_contact_law_a_user_changed_by_hand():
+    """A contact law changed through the API (Simulation.set_material) between checks is the
+    one a run's facts report at the end, not the scenario's (run.json had kept the scenario's)."""
+    import dataclasses
+
+    from warpdem.compaction import Compaction
+    from warpdem.sample import build_simulation
+    from warpdem.scenario import load_scenario
+
+    scenario = load_scenario("examples/tiny_cup.toml")
+    sim = build_simulation(scenario, "cpu")
+    compaction = Compaction(sim, scenario)
+    assert compaction.result().info["worlds"][0]["contact_law_at_end"]["pp_friction"] == 0.5
+    sim.set_material(0, dataclasses.replace(sim.model.materials[0], pp_friction=0.1))
+    assert compaction.result().info["worlds"][0]["contact_law_at_end"]["pp_friction"] == 0.1

@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -263,6 +263,9 @@ class Compaction:
                     "density_scale": world.loading.density_scale,
                     "partial_density_scaling": _partial_density_scaling(world, sim.model.grain_rows, w),
                     "deposition_gravity_scale": world.deposition.gravity_scale,
+                    # the contact law the kernels used last (SI): the scenario's, unless the
+                    # state's was changed by hand (Simulation.set_material) on the way
+                    "contact_law_at_end": asdict(sim.model.materials[w]),
                 }
                 for w, (world, st) in enumerate(zip(worlds, states))
             ],
