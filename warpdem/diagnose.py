@@ -691,7 +691,7 @@ def diagnosis_report(d: Diagnosis) -> str:
         if sc.status != "scored":
             lines.append(f"| - | {sc.effect} | {sc.status} | | | | | | {sc.acts_on} |")
             continue
-        best = ", ".join(f"{k} = {v:.3g}" for k, v in sc.best.items())
+        best = _values_text(sc.best)
         lines.append(
             f"| {rank} | {sc.effect} | {best} | {sc.chi2_per_point:.3g} | {sc.removed_percent:.0f} % | "
             f"{sc.delta_bic:+.1f} | {sc.signature_cosine:+.2f} | {sc.where} | {sc.acts_on} |"

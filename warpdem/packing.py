@@ -15,11 +15,7 @@ def lattice_positions(container: Container, count: int, spacing_m: float, rng: n
     """
     if count <= 0:
         return np.zeros((0, 3))
-    if container.kind == "cylinder":
-        half = 0.5 * container.diameter_m
-        extent_x = extent_y = half
-    else:
-        extent_x, extent_y = 0.5 * container.size_x_m, 0.5 * container.size_y_m
+    extent_x, extent_y = container.half_widths_m
     margin = 0.5 * spacing_m
     nx = int(np.floor(2.0 * (extent_x - margin) / spacing_m)) + 1
     ny = int(np.floor(2.0 * (extent_y - margin) / spacing_m)) + 1

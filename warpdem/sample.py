@@ -9,7 +9,7 @@ from .scenario import Scenario, ScenarioError, WorldConfig
 from .scene import SceneBuilder
 from .shapes import Shape, load_grain_mesh, sand_grain_shapes, sphere_shape, with_face_points
 from .simulation import Simulation
-from .types import Container, MaterialParams
+from .types import MATERIAL_FIELDS, Container, MaterialParams
 
 MM = 1e-3
 
@@ -20,19 +20,8 @@ def container_of(world: WorldConfig) -> Container:
 
 
 def material_of(world: WorldConfig) -> MaterialParams:
-    c = world.contact
-    return MaterialParams(
-        pp_modulus_Pa=c.particle_modulus_GPa * 1e9,
-        pw_modulus_Pa=c.wall_modulus_GPa * 1e9,
-        stiffness_ratio=c.stiffness_ratio,
-        pp_friction=c.friction,
-        pw_friction=c.wall_friction,
-        rolling_friction=c.rolling_friction,
-        damping_ratio=c.damping_ratio,
-        local_damping=c.local_damping,
-        density_scale=world.loading.density_scale,
-        partial_density_scaling_time_step_s=world.loading.partial_density_scaling_time_step_s,
-    )
+    return MaterialParams(**{name: getattr(getattr(world, section), field) * to_si
+                             for name, (section, field, to_si) in MATERIAL_FIELDS.items()})
 
 
 def breakage_of(world: WorldConfig) -> BreakageParams:

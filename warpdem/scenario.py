@@ -283,14 +283,13 @@ def _check_pore_image(run: dict, worlds: list[WorldConfig], where) -> None:
     voxel_mm = run["pore_voxel_size_mm"]
     if not voxel_mm > 0:
         return
+    from .sample import MM, container_of
     from .voxels import MAX_VOXELS, image_shape
 
     for world in worlds:
-        c, g = world.container, world.grains
-        width_x, width_y = (c.diameter_mm, c.diameter_mm) if c.kind == "cylinder" else (c.size_x_mm, c.size_y_mm)
-        floor_mm2 = math.pi / 4 * c.diameter_mm**2 if c.kind == "cylinder" else width_x * width_y
-        least_height_mm = g.count * math.pi / 6 * g.diameter_min_mm**3 / floor_mm2
-        voxels = image_shape(width_x, width_y, least_height_mm, voxel_mm).prod()
+        container, g = container_of(world), world.grains
+        least_height_m = g.count * math.pi / 6 * (g.diameter_min_mm * MM) ** 3 / container.bottom_area_m2
+        voxels = image_shape(container, least_height_m, voxel_mm * MM).prod()
         if voxels > MAX_VOXELS:
             raise ScenarioError(f"{where('pore_voxel_size_mm', 'run')}: [run] pore_voxel_size_mm: {voxel_mm:g} mm images world"
                                 f" {world.name!r} in at least {voxels:.3g} voxels, over the {MAX_VOXELS:.2g} an image may hold:"

@@ -19,7 +19,7 @@ from warpdem.kernels.precision import scalar, vec3
 from warpdem.kernels.tables import EMPTY_ROW, WALL_CYLINDER, WALL_PLANE, GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
 from .shapes import Shape
-from .types import Container, GrainRows, MaterialParams, Model, ShapeRows, allocate_data, check_inside, checked_rows
+from .types import Container, GrainRows, MaterialParams, Model, ShapeRows, allocate_data, check_inside, checked_quats, checked_rows
 
 # Wall rows of every world: the bottom plate and the platen first, then the side walls.
 BOTTOM_WALL = 0
@@ -85,17 +85,14 @@ class SceneBuilder:
         scale = checked_rows(label, n, scale_m, 0, "scale_m").copy()
         if np.any(scale <= 0.0):
             raise ValueError(f"{label}: scale_m must be > 0 (metres per shape unit)")
-        q = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)) if quat is None else checked_rows(label, n, quat, 4, "quat")
-        norm = np.linalg.norm(q, axis=1, keepdims=True)
-        if np.any(norm == 0.0):
-            raise ValueError(f"{label}: quat of grain {int(np.flatnonzero(norm == 0.0)[0])} is zero (a rotation is a unit quaternion, x y z w)")
+        q = np.tile([0.0, 0.0, 0.0, 1.0], (n, 1)) if quat is None else checked_quats(label, n, quat)
         v = np.zeros((n, 3)) if vel is None else checked_rows(label, n, vel, 3, "vel")
         w = np.zeros((n, 3)) if omega is None else checked_rows(label, n, omega, 3, "omega")
         # the centre inside the side walls and above the bottom plate (positions in mm for m lie
         # far outside); not below height_m: a tall lattice reaches above it, and a Compaction
         # starts the platen above the highest grain (a scene stepped by hand: sim.set_platen)
         check_inside(label, self._worlds[world].container, pos, np.zeros(n), np.inf)
-        self._worlds[world].grains.append((np.full(n, shape), scale, pos, q / norm, v, w))
+        self._worlds[world].grains.append((np.full(n, shape), scale, pos, q / np.linalg.norm(q, axis=1, keepdims=True), v, w))
 
     def finalize(self, device: str | None = None, capacity: int | None = None, contact_slots: int = 32):
         """Upload everything to ``device``; returns (Model, Data)."""
@@ -114,10 +111,10 @@ class SceneBuilder:
         shape_idx, scale, pos, orientation, vel, omega = (np.concatenate(c) for c in columns)
         world = np.concatenate(world_of)
         n = len(world)
-        _check_apart(pos, world, scale * np.array([s.bound_radius for s in self._shapes])[shape_idx])
         capacity = max(capacity or n, n)
         density = np.array([w.density_kg_m3 for w in self._worlds])[world]
         rows = grain_rows(self._shapes, world, shape_idx.astype(np.int32), scale, density)
+        _check_apart(pos, world, rows.bound_radius)
         shapes_rows = shape_rows(self._shapes)
         model = Model(
             device=device,

@@ -21,7 +21,7 @@ from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable
 from .scenario import SCHEMA
 from .scene import BOTTOM_WALL, FLOAT32_COPIES, PLATEN_WALL
 from .scene import grain_rows, grain_table, shape_rows, shape_table, update_shape_table
-from .types import (GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, ShapeRows, check_inside, checked_rows, grown, inertial_moments,
+from .types import (GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, ShapeRows, check_inside, checked_quats, checked_rows, grown, inertial_moments,
                     moment_factors, widened, world_angular_momentum)
 
 
@@ -533,7 +533,7 @@ class Simulation:
         if k == 0:
             return np.zeros(0, dtype=np.int64)
         pos = checked_rows(label, k, pos, 3, "pos")
-        quat = checked_rows(label, k, quat, 4, "quat")
+        quat = checked_quats(label, k, quat)
         vel = np.zeros((k, 3)) if vel is None else checked_rows(label, k, vel, 3, "vel")
         omega = np.zeros((k, 3)) if omega is None else checked_rows(label, k, omega, 3, "omega")
         scale = checked_rows(label, k, scale_m, 0, "scale_m")
@@ -543,22 +543,19 @@ class Simulation:
             raise ValueError(f"{label}: unknown world {world[(world < 0) | (world >= m.n_worlds)][0]}")
         if np.any(shape < 0) or np.any(shape >= len(m.shapes)) or np.any(scale <= 0.0):
             raise ValueError(f"{label}: unknown shape index or non-positive scale")
-        if np.any(np.linalg.norm(quat, axis=1) == 0.0):
-            raise ValueError(f"{label}: a zero quat (a rotation is a unit quaternion, x y z w)")
-        # wholly outside its container (a centre beyond a wall by more than the grain's bounding
-        # radius): a fragment's centroid lies inside its parent, which its walls hold
-        bound = scale * np.array([m.shapes[s].bound_radius for s in np.unique(shape)])[np.searchsorted(np.unique(shape), shape)]
-        heights = self.platen_height()
-        for w in np.unique(world):
-            mine = world == w
-            check_inside(label, m.containers[w], pos[mine], -bound[mine], heights[w])
-        start, end = m.n_grains, m.n_grains + k
-        if end > m.capacity:
-            self._grow(max(end, m.capacity + m.capacity // 2 + 1))
         new_rows = grain_rows(
             m.shapes, world.copy(), shape, scale, np.array(m.densities)[world],
             first_uid=int(m.grain_rows.uid.max()) + 1, lineage=lineage,
         )
+        # wholly outside its container (a centre beyond a wall by more than the grain's bounding
+        # radius): a fragment's centroid lies inside its parent, which its walls hold
+        heights = self.platen_height()
+        for w in np.unique(world):
+            mine = world == w
+            check_inside(label, m.containers[w], pos[mine], -new_rows.bound_radius[mine], heights[w])
+        start, end = m.n_grains, m.n_grains + k
+        if end > m.capacity:
+            self._grow(max(end, m.capacity + m.capacity // 2 + 1))
         kept = self._grain_steps_of is m.grain_rows
         m.grain_rows = GrainRows(**{f: np.concatenate([getattr(m.grain_rows, f), getattr(new_rows, f)]) for f in vars(new_rows)})
         m.n_grains = end

@@ -146,8 +146,7 @@ def slice_image(packing: Packing, origin_m, normal, pixel_size_m: float, extent_
 
 def _sample_box_section(packing: Packing, origin, u, v, n) -> tuple[float, float, float, float]:
     """Bounding rectangle, in plane coordinates, of the plane's section of the sample's box."""
-    c = packing.container
-    half = (0.5 * c.diameter_m,) * 2 if c.kind == "cylinder" else (0.5 * c.size_x_m, 0.5 * c.size_y_m)
+    half = packing.container.half_widths_m
     lows, highs = np.array([-half[0], -half[1], 0.0]), np.array([half[0], half[1], packing.platen_height_m])
     corner_bits = np.array([[(k >> a) & 1 for a in range(3)] for k in range(8)])
     corners = np.where(corner_bits, highs, lows)

@@ -16,6 +16,7 @@ from warpdem.kernels.narrow_phase import ContactPart
 from warpdem.kernels.precision import mat33, quat, scalar, vec3
 from warpdem.kernels.tables import DIRECTION_BINS, GrainTable, PlatenTable, ShapeTable, WallTable, WorldTable
 
+from .scenario import SCHEMA
 from .shapes import Shape
 
 
@@ -38,16 +39,30 @@ class MaterialParams:
     partial_density_scaling_time_step_s: float = 0.0
 
     def __post_init__(self):
-        # the ranges of the scenario's [contact] and [loading] fields, for a law built in Python
-        for name, low, high, strict in (("pp_modulus_Pa", 0.0, None, True), ("pw_modulus_Pa", 0.0, None, True),
-                                        ("stiffness_ratio", 0.0, None, True), ("pp_friction", 0.0, None, False),
-                                        ("pw_friction", 0.0, None, False), ("rolling_friction", 0.0, None, False),
-                                        ("damping_ratio", 0.0, 1.0, False), ("local_damping", 0.0, 1.0, False),
-                                        ("density_scale", 0.0, None, True), ("partial_density_scaling_time_step_s", 0.0, None, False)):
-            value = getattr(self, name)
-            if not (np.isfinite(value) and (value > low if strict else value >= low) and (high is None or value <= high)):
-                bound = f"{'>' if strict else '>='} {low:g}" + (f" and <= {high:g}" if high is not None else "")
-                raise ValueError(f"MaterialParams {name}: must be finite and {bound}, got {value!r}")
+        # the ranges of the scenario fields each comes from (MATERIAL_FIELDS), in SI, for a law
+        # built in Python
+        for name, (section, field_name, to_si) in MATERIAL_FIELDS.items():
+            f, value = SCHEMA[section][field_name], getattr(self, name)
+            bounds = [("> 0", value > 0.0)] if f.positive else []
+            bounds += [(f">= {f.low:g}", value >= f.low * to_si)] if f.low is not None else []
+            bounds += [(f"<= {f.high * to_si:g}", value <= f.high * to_si)] if f.high is not None else []
+            if not (np.isfinite(value) and all(ok for _, ok in bounds)):
+                raise ValueError(f"MaterialParams {name}: must be finite and {' and '.join(b for b, _ in bounds)}, got {value!r}")
+
+
+# Where each MaterialParams field comes from in a scenario: (section, field, factor to SI)
+MATERIAL_FIELDS = {
+    "pp_modulus_Pa": ("contact", "particle_modulus_GPa", 1e9),
+    "pw_modulus_Pa": ("contact", "wall_modulus_GPa", 1e9),
+    "stiffness_ratio": ("contact", "stiffness_ratio", 1.0),
+    "pp_friction": ("contact", "friction", 1.0),
+    "pw_friction": ("contact", "wall_friction", 1.0),
+    "rolling_friction": ("contact", "rolling_friction", 1.0),
+    "damping_ratio": ("contact", "damping_ratio", 1.0),
+    "local_damping": ("contact", "local_damping", 1.0),
+    "density_scale": ("loading", "density_scale", 1.0),
+    "partial_density_scaling_time_step_s": ("loading", "partial_density_scaling_time_step_s", 1.0),
+}
 
 
 def checked_rows(label: str, n: int, value, width: int, name: str) -> np.ndarray:
@@ -64,6 +79,16 @@ def checked_rows(label: str, n: int, value, width: int, name: str) -> np.ndarray
     if bad.any():
         raise ValueError(f"{label}: {name} of grain {int(np.flatnonzero(bad)[0])} is not finite")
     return array
+
+
+def checked_quats(label: str, n: int, value) -> np.ndarray:
+    """``value`` as (n, 4) quaternions (x, y, z, w) as ``checked_rows`` takes them, none of them
+    zero (a rotation is a unit quaternion), or a ValueError naming ``label``."""
+    quat = checked_rows(label, n, value, 4, "quat")
+    zero = np.flatnonzero(np.linalg.norm(quat, axis=1) == 0.0)
+    if len(zero):
+        raise ValueError(f"{label}: quat of grain {int(zero[0])} is zero (a rotation is a unit quaternion, x y z w)")
+    return quat
 
 
 def check_inside(label: str, container: Container, pos: np.ndarray, margin: np.ndarray, top_m: float) -> None:
@@ -98,12 +123,18 @@ class Container:
             return float(np.pi * 0.25 * self.diameter_m**2)
         return float(self.size_x_m * self.size_y_m)
 
+    @property
+    def half_widths_m(self) -> tuple[float, float]:
+        """Half the plan's extent along x and y (m), about the axis: a cylinder's radius twice."""
+        if self.kind == "cylinder":
+            return 0.5 * self.diameter_m, 0.5 * self.diameter_m
+        return 0.5 * self.size_x_m, 0.5 * self.size_y_m
+
     def contains_xy(self, xy: np.ndarray, margin: np.ndarray) -> np.ndarray:
         """Whether points (N, 2) lie inside the side walls by at least ``margin`` (N,)."""
         if self.kind == "cylinder":
             return np.hypot(xy[:, 0], xy[:, 1]) + margin <= 0.5 * self.diameter_m
-        half = np.array([0.5 * self.size_x_m, 0.5 * self.size_y_m])
-        return np.all(np.abs(xy) + margin[:, None] <= half, axis=1)
+        return np.all(np.abs(xy) + margin[:, None] <= np.array(self.half_widths_m), axis=1)
 
 
 @dataclass

@@ -77,10 +77,10 @@ def solid_voxels(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, 
 MAX_VOXELS = 2.5e8
 
 
-def image_shape(width_x_m: float, width_y_m: float, height_m: float, voxel_size_m: float) -> np.ndarray:
-    """(3,) voxels along x, y and z of the image of a sample of that plan (m) and height (m):
-    the plan and one voxel more each side, the height (see ``pore_image``)."""
-    plan = np.ceil(np.array([width_x_m, width_y_m]) / voxel_size_m - 1e-9) + 2
+def image_shape(container: Container, height_m: float, voxel_size_m: float) -> np.ndarray:
+    """(3,) voxels along x, y and z of the image of a sample in ``container``, ``height_m``
+    tall: the container's plan and one voxel more each side, the height (see ``pore_image``)."""
+    plan = np.ceil(2.0 * np.array(container.half_widths_m) / voxel_size_m - 1e-9) + 2
     return np.maximum(np.append(plan, np.round(height_m / voxel_size_m)), 1)
 
 
@@ -90,15 +90,11 @@ def pore_image(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, co
     z = 0) voxelised at ``voxel_size_m``; grains as in ``solid_voxels``."""
     if not voxel_size_m > 0:
         raise ValueError(f"voxel_size_m must be > 0, got {voxel_size_m}")
-    if container.kind == "cylinder":
-        half_x = half_y = 0.5 * container.diameter_m
-    else:
-        half_x, half_y = 0.5 * container.size_x_m, 0.5 * container.size_y_m
     # In plan the whole container and a voxel outside it each side: PoreSpy takes an image's
     # faces for open pore space, and a box's walls, imaged to its faces, made pores there (18 %
     # more in a 3 mm box of the CI cup). The layers end at the platen: its face and the plate's
     # are the network's boundary pores.
-    counts = image_shape(2 * half_x, 2 * half_y, platen_height_m, voxel_size_m)
+    counts = image_shape(container, platen_height_m, voxel_size_m)
     if counts.prod() > MAX_VOXELS:
         raise ValueError(f"a voxel of {voxel_size_m * 1e3:g} mm makes {counts.prod():.3g} voxels"
                          f" ({' x '.join(f'{c:.0f}' for c in counts)}), over the {MAX_VOXELS:.2g} an image may hold:"
