@@ -101,15 +101,11 @@ def test_an_interrupt_says_where_to_continue(tmp_path, monkeypatch, capsys):
     """Interrupted, run names the last snapshot it wrote itself, or, having written none, that
     the earlier run in its directory is left (not an earlier run's snapshot, nor a resume of a
     snapshot that is not there); pores, which writes no snapshots, offers no resume."""
-    import os
-
     from warpdem import cli
 
     out = tmp_path / "run"
     (out / "snapshots").mkdir(parents=True)
-    earlier = out / "snapshots" / "step_0000000100.h5"
-    earlier.write_bytes(b"an earlier run's")
-    os.utime(earlier, (1e9, 1e9))
+    (out / "snapshots" / "step_0000000100.h5").write_bytes(b"an earlier run's")
     (out / "curves.csv").write_text("an earlier run's\n")
     (out / "batch_0" / "snapshots").mkdir(parents=True)  # an earlier sweep's: not this run's batches
 

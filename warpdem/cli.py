@@ -6,7 +6,6 @@ from __future__ import annotations
 import argparse
 import math
 import sys
-import time
 
 
 def _progress_bar(scenario):
@@ -569,7 +568,7 @@ def main(argv=None) -> int:
     from .measurements import MeasurementError
     from .scenario import ScenarioError
 
-    started = time.time()
+    found_before = _snapshot_files(args) if args.command in ("run", "resume") else {}
     try:
         if getattr(args, "device", None) is not None:  # a CUDA device asked for where there is none: said so, not Warp's traceback
             from .api import resolve_device
@@ -582,13 +581,22 @@ def main(argv=None) -> int:
         return 2
     except KeyboardInterrupt:
         print("warpdem: interrupted; no partial output was written" + (
-            f"; {_where_to_continue(args, started)}" if args.command in ("run", "resume") else ""), file=sys.stderr)
+            f"; {_where_to_continue(args, found_before)}" if args.command in ("run", "resume") else ""), file=sys.stderr)
         return 130
 
 
-def _where_to_continue(args, started: float) -> str:
-    """For an interrupted run or resume: the snapshot it wrote last (``started``: when the
-    command began, time.time()), or what is left where it wrote none."""
+def _snapshot_files(args) -> dict:
+    """The snapshots in the command's --out as they are now: path -> (inode, mtime), which a
+    snapshot written later (under a temporary name, then renamed into place) does not keep."""
+    from .snapshot import list_snapshots
+
+    return {p: (p.stat().st_ino, p.stat().st_mtime_ns) for p in list_snapshots(args.out)}
+
+
+def _where_to_continue(args, found_before: dict) -> str:
+    """For an interrupted run or resume: the snapshot it wrote last (one not among
+    ``found_before``, ``_snapshot_files`` at the command's start), or what is left where it
+    wrote none."""
     from pathlib import Path
 
     from .results import RUN_FILES, batch_dirs
@@ -598,7 +606,7 @@ def _where_to_continue(args, started: float) -> str:
     if args.command == "run" and (args.workers > 1 or args.scheduler):
         return f"each batch's snapshots are in its own directory, {out}/batch_K/snapshots: resume them one by one"
     snapshots = list_snapshots(out)
-    written = [p for p in snapshots if p.stat().st_mtime >= started]
+    written = [p for p in snapshots if found_before.get(p) != (p.stat().st_ino, p.stat().st_mtime_ns)]
     if written:
         return f"the snapshots written so far are whole: continue with 'warpdem resume {written[-1]} --out {out}'"
     if args.command == "resume":
