@@ -40,7 +40,7 @@
 set -uo pipefail
 repo=$(pwd)
 export PYTHONUNBUFFERED=1
-patches=("point_clusters:13025d3:.frozen_clusters" "wall_contacts:25817eb:.frozen_wall")
+patches=("point_clusters:13025d3:.frozen_clusters" "wall_contacts:71b0fd5:.frozen_wall")
 snapshot=/tmp/cup_paper_25MPa.h5  # written by the cup job, read by the later ones
 summary() { grep -E "^== |^code: |^[0-9]+ steps of|^\{|passed|Error|error" "$1" | cut -c1-600; }
 
