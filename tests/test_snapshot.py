@@ -304,6 +304,7 @@ def test_a_run_into_a_directory_replaces_the_earlier_run_there_at_its_first_outp
     out = tmp_path / "run"
     shutil.copytree(uninterrupted[0], out)
     (out / ".psd.png.w35e_kyi.tmp").write_bytes(b"")  # what a killed figure writer leaves
+    (out / "run.rrd.partial").write_bytes(b"a killed run's recording")  # a new recording run wrote over it at its start
     before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
     real_run = Compaction.run
 
@@ -311,9 +312,10 @@ def test_a_run_into_a_directory_replaces_the_earlier_run_there_at_its_first_outp
         raise RuntimeError("the run failed")
 
     monkeypatch.setattr(Compaction, "run", failing)
-    with pytest.raises(RuntimeError, match="the run failed"):
-        warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", BREAKING), device="cpu", out_dir=out)
-    assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
+    for recording in ("off", "file"):
+        with pytest.raises(RuntimeError, match="the run failed"):
+            warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", [*BREAKING, f"run.rerun={recording!r}"]), device="cpu", out_dir=out)
+        assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
 
     def failing_after_a_level(self, progress, started_at, on_record):
         if on_record is not None:
@@ -326,8 +328,9 @@ def test_a_run_into_a_directory_replaces_the_earlier_run_there_at_its_first_outp
         warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", [*BREAKING, "run.snapshots=false"]), device="cpu", out_dir=out)
     assert {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()} == before
     with pytest.raises(RuntimeError, match="failed later"):
-        warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", BREAKING), device="cpu", out_dir=out)
-    assert [p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()] == [f"snapshots/{list_snapshots(out)[0].name}"]
+        warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", [*BREAKING, "run.rerun='file'"]), device="cpu", out_dir=out)
+    # this run's recording, complete up to its failure, in place of the killed run's
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == ["run.rrd", f"snapshots/{list_snapshots(out)[0].name}"]
     monkeypatch.setattr(Compaction, "run", real_run)
     (tmp_path / "a_file").write_text("")
     with pytest.raises(FileExistsError):

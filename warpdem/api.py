@@ -95,14 +95,15 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
 
             check_display()
         prepare_run_dir(out_dir)
-        earlier = _EarlierRun(out_dir, kept_snapshots_step(out_dir, resumed_from, compaction.sim.data.step), resumed_from,
-                              recording=run.rerun != "off")
+        kept_step = kept_snapshots_step(out_dir, resumed_from, compaction.sim.data.step)
     snapshots = SnapshotWriter(out_dir, str(wp.get_device(device))) if out_dir is not None and run.snapshots else None
     rerun_log = None
     if run.rerun != "off" and out_dir is not None:
         from .live_view import open_run_log  # rerun is imported only when a run records
 
-        rerun_log = open_run_log(run.rerun, out_dir, [w.name for w in compaction.scenario.worlds], run.name)
+        rerun_log = open_run_log(run.rerun, out_dir, [w.name for w in compaction.scenario.worlds], run.name, placed=False)
+    if out_dir is not None:
+        earlier = _EarlierRun(out_dir, kept_step, resumed_from, rerun_log)
     if rerun_log is not None:
         rerun_log.start_after(compaction.tables.curves)  # a resumed run logs only its new levels
     try:
@@ -191,18 +192,22 @@ def replace_earlier_run(out_dir, step: int, keep=()) -> None:
 class _EarlierRun:
     """Called when a run into ``out_dir`` is about to write its first output (a snapshot, or
     its tables at the end), once: the earlier run there goes then (``replace_earlier_run``),
-    and a resume into another directory brings its snapshots along. A run that fails before
-    leaves the earlier one as it was."""
+    this run's rerun recording takes its name (``RerunLog.place``), and a resume into another
+    directory brings its snapshots along. A run that fails before leaves the earlier one as it
+    was."""
 
-    def __init__(self, out_dir, step: int, resumed_from, recording: bool):
-        self.out_dir, self.step, self.resumed_from = out_dir, step, resumed_from
-        self.keep = (RRD_NAME + PARTIAL_SUFFIX,) if recording else ()  # this run's own recording, being written
+    def __init__(self, out_dir, step: int, resumed_from, rerun_log):
+        self.out_dir, self.step, self.resumed_from, self.rerun_log = out_dir, step, resumed_from, rerun_log
         self.replaced = False
 
     def __call__(self, *_) -> None:
         if self.replaced:
             return
-        replace_earlier_run(self.out_dir, self.step, self.keep)
+        keep = ()
+        if self.rerun_log is not None:  # this run's recording takes the earlier one's place
+            self.rerun_log.place()
+            keep = (RRD_NAME + PARTIAL_SUFFIX,)
+        replace_earlier_run(self.out_dir, self.step, keep)
         if self.resumed_from is not None:
             bring_earlier_snapshots(self.resumed_from, self.out_dir)
         self.replaced = True

@@ -20,7 +20,9 @@ quantity so that one plot compares the worlds.
 
 The file is written to ``run.rrd.partial`` and renamed to ``run.rrd`` by ``close()``, which
 also writes rerun's footer: ``run.rrd`` is always complete. A process killed before ``close``
-leaves the ``.partial`` file, which the viewer still opens (without random access).
+leaves the ``.partial`` file, which the viewer still opens (without random access). A run into
+a directory that holds an earlier run records under a hidden temporary name until it replaces
+that run (``place()``), so that one which fails before leaves the earlier ``.partial`` file too.
 """
 from __future__ import annotations
 
@@ -28,6 +30,7 @@ import os
 import socket
 import subprocess
 import sys
+import tempfile
 import time
 import uuid
 import warnings
@@ -40,7 +43,7 @@ import rerun.blueprint as rrb
 from .compaction import CURVE_COLUMNS, DEPOSIT, LOAD
 from .export import GENERATION_PALETTE
 from .geometry import Packing, grain_mesh, packing_of
-from .results import PARTIAL_SUFFIX, RRD_NAME, sweep_note
+from .results import PARTIAL_SUFFIX, RRD_NAME, TEMPORARY_SUFFIX, sweep_note
 from .types import Container
 
 RERUN_MODES = ("off", "file", "live")
@@ -95,11 +98,12 @@ class RerunLog:
     """A rerun recording of one run (its own RecordingStream, so runs and tests don't share
     state): to ``rrd_path`` (complete once ``close()`` returns), to a spawned live viewer, or both.
 
-    ``world_names``: the scenario's worlds, in simulation order. Use as a context manager or
-    call ``close()`` in a ``finally``.
+    ``world_names``: the scenario's worlds, in simulation order; ``placed``: False to write
+    under a temporary name (``results.temporary_files`` of ``run.rrd.partial``) until
+    ``place()``. Use as a context manager or call ``close()`` in a ``finally``.
     """
 
-    def __init__(self, world_names: list[str], rrd_path=None, spawn: bool = False, run_name: str = "warpdem"):
+    def __init__(self, world_names: list[str], rrd_path=None, spawn: bool = False, run_name: str = "warpdem", placed: bool = True):
         if rrd_path is None and not spawn:
             raise ValueError("RerunLog needs an .rrd path, spawn=True, or both")
         self.world_names = list(world_names)
@@ -123,9 +127,14 @@ class RerunLog:
             port = _free_port()
             rr.spawn(port=port, connect=False)
             sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
+        self._writing = self._partial  # the file the sink writes: moved, never reopened
         if self._partial is not None:
             self._partial.parent.mkdir(parents=True, exist_ok=True)
-            sinks.append(rr.FileSink(str(self._partial)))
+            if not placed:
+                fd, name = tempfile.mkstemp(prefix=f".{self._partial.name}.", suffix=TEMPORARY_SUFFIX, dir=self._partial.parent)
+                os.close(fd)
+                self._writing = Path(name)
+            sinks.append(rr.FileSink(str(self._writing)))
         self.rec.set_sinks(*sinks, default_blueprint=self._blueprint())
         self.rec.send_recording_name(run_name)
         self._log_static()
@@ -195,6 +204,13 @@ class RerunLog:
         if time.monotonic() - self._last_send >= CHECK_SEND_INTERVAL_S:
             self._send_checks()
 
+    def place(self) -> None:
+        """Move the recording from its temporary name to ``run.rrd.partial`` (replacing an
+        earlier run's); the sink goes on writing the same file."""
+        if self._writing is not None and self._writing != self._partial:
+            os.replace(self._writing, self._partial)
+            self._writing = self._partial
+
     def close(self, discard: bool = False) -> None:
         """Send what is pending, end the stream (writes the footer) and move the file to
         ``rrd_path``; ``discard``: remove it instead."""
@@ -209,11 +225,11 @@ class RerunLog:
             # disconnect() below still completes the file
             warnings.warn(f"rerun: {exc}", RuntimeWarning, stacklevel=2)
         self.rec.disconnect()
-        if self._partial is not None:
+        if self._writing is not None:
             if discard:
-                self._partial.unlink(missing_ok=True)
+                self._writing.unlink(missing_ok=True)
             else:
-                os.replace(self._partial, self.rrd_path)
+                os.replace(self._writing, self.rrd_path)
 
     def __enter__(self) -> RerunLog:
         return self
@@ -282,7 +298,7 @@ class RerunLog:
                                      vertex_colors=GENERATION_COLOURS[vertex_class], class_ids=vertex_class))
 
 
-def open_run_log(mode: str, run_dir, world_names: list[str], run_name: str = "warpdem") -> RerunLog | None:
+def open_run_log(mode: str, run_dir, world_names: list[str], run_name: str = "warpdem", placed: bool = True) -> RerunLog | None:
     """The log a run's ``[run] rerun`` asks for: 'file' writes DIR/run.rrd, 'live' spawns a
     viewer as well. Like snapshots, only runs with an output directory log: None for 'off' or
     without ``run_dir`` (batch and study runs), so their workers never spawn viewers."""
@@ -290,7 +306,7 @@ def open_run_log(mode: str, run_dir, world_names: list[str], run_name: str = "wa
         raise ValueError(f"rerun must be one of {', '.join(RERUN_MODES)}, not {mode!r}")
     if mode == "off" or run_dir is None:
         return None
-    return RerunLog(world_names, Path(run_dir) / RRD_NAME, spawn=mode == "live", run_name=run_name)
+    return RerunLog(world_names, Path(run_dir) / RRD_NAME, spawn=mode == "live", run_name=run_name, placed=placed)
 
 
 def view_run(run_dir, web: bool = False) -> int:
