@@ -35,7 +35,7 @@ class Material:
     rolling_friction: scalar  # rolling resistance coefficient mu_r (PFC rrlinear; 0 = off)
     damping_ratio: scalar  # critical damping ratio beta of the normal and shear dashpots
     local_damping: scalar  # PFC local damping coefficient alpha (0 = off)
-    density_scale: scalar  # inertial mass factor (1 = physical)
+    density_scale: scalar  # density factor (1 = physical): mass in inertia and weight alike
 
 
 @wp.struct

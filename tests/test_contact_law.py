@@ -277,3 +277,42 @@ def test_a_stack_of_blocks_rests_on_its_faces(turn_deg, face_points):
         assert carried == pytest.approx(1.0, abs=1e-6)
     else:
         assert carried < 0.5 and sim.positions()[1, 2] < 0.75 * MM - 1e-2 * h
+
+
+def test_a_time_step_beyond_the_contacts_is_reported_not_left_to_turn_nan():
+    """Two cubes stacked on the floor: at 40 times the default step (the undamped limit of one
+    contact is 2 sqrt(m/k), 10 times it) the state is not finite within a few hundred steps,
+    and ``report`` says so; a compaction stops with an error naming the world and dt_safety;
+    a dt_safety above the stable bound is refused, in a scenario and in the API."""
+    import warnings
+
+    from helpers import TINY_CUP
+
+    from warpdem.compaction import CompactionError, run_compaction
+    from warpdem.sample import build_simulation
+    from warpdem.scenario import MAX_DT_SAFETY, ScenarioError, parse_scenario
+    from warpdem.simulation import Simulation
+
+    cube = box_shape([1, 1, 1])
+    sim = make_sim([(cube, MM, (0, 0, 0.5 * MM - 1e-7), None, (0, 0, 0), (0, 0, 0)),
+                    (cube, MM, (0, 0, 1.5 * MM - 2e-7), None, (0, 0, 0), (0, 0, 0))], gravity=(0.0, 0.0, -9.81), dt_safety=0.2)
+    sim.set_time_step(0, 40 * sim.dt[0])
+    with pytest.warns(RuntimeWarning, match=r"world\(s\) 0 no longer finite at step \d+: the time step was too large"):
+        for _ in range(20):
+            sim.step(100)
+            sim.report()
+
+    scenario = parse_scenario(TINY_CUP, "tiny.toml")
+    sim = build_simulation(scenario, "cpu")
+
+    def too_large_a_step(sim, states):
+        sim.set_time_step(0, 40 * sim.dt[0])
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the compaction's error says it, not a warning as well
+        with pytest.raises(CompactionError, match=r"world 'tiny': the state is no longer finite at step \d+ .*\[run\] dt_safety = 0.2\)"):
+            run_compaction(sim, scenario, progress=too_large_a_step)
+    with pytest.raises(ScenarioError, match=rf"\[run\] dt_safety: must be <= {MAX_DT_SAFETY}"):
+        parse_scenario(TINY_CUP, "tiny.toml", ["run.dt_safety=0.5"])
+    with pytest.raises(ValueError, match=r"Simulation: dt_safety must be in \(0, 0.4\]"):
+        Simulation(sim.model, sim.data, 0.5)

@@ -13,6 +13,7 @@ deposit.
 from __future__ import annotations
 
 import math
+import warnings
 import time
 from dataclasses import asdict, dataclass, field
 
@@ -106,6 +107,21 @@ class CompactionResult:
 
 class CompactionError(RuntimeError):
     pass
+
+
+def _finite_report(sim, worlds, states):
+    """The interval's report, or a CompactionError naming the first world still going whose
+    state is no longer finite: the time step outran its contacts (a scenario's is stable,
+    ``MAX_DT_SAFETY``; one set through the API, or fragments stiffer than foreseen, may not)."""
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", RuntimeWarning)  # said below, with the scenario's terms
+        rep = sim.report()
+    for w, (world, st) in enumerate(zip(worlds, states)):
+        if st.phase != DONE and not (np.isfinite(rep.kinetic_energy_J[w]) and np.isfinite(rep.platen_height_m[w])):
+            raise CompactionError(f"world {world.name!r}: the state is no longer finite at step {int(sim.data.step)} (time step"
+                                  f" {sim.dt[w]:.3g} s, [run] dt_safety = {sim.dt_safety:g}): the contacts were not resolved;"
+                                  " a smaller dt_safety resolves them")
+    return rep
 
 
 def record_levels(world) -> np.ndarray:
@@ -218,7 +234,7 @@ class Compaction:
             waiting = time.perf_counter()
             sim.ensure_contact_slots()  # its read waits for the steps
             self.host_seconds["wait"] += time.perf_counter() - waiting
-            rep = sim.report()
+            rep = _finite_report(sim, worlds, states)
             if any(s.phase == LOAD for s in states) or self.breaker.pending is not None:  # pending: to place, or drop
                 self.breaker.check(sim, worlds=[w for w, s in enumerate(states) if s.phase == LOAD])
             recorded = len(tables.curves)

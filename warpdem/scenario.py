@@ -43,13 +43,18 @@ class Field:
 
 
 MAX_SEED = 2**31 - 1  # Warp's seeds are 32-bit signed; a world's is the run's plus its index
+# A grain in a dense packing has several contacts, each as stiff as the one the criterion
+# takes: the tiny cup held at 1.4 MPa kept its stress for 5.8 ms at 0.4 and lost 70 % of it at
+# 0.5 (all but 0.1 % at 0.6), with no NaN to show it (benchmarks/RESULTS.md)
+MAX_DT_SAFETY = 0.4
 
 SCHEMA: dict[str, dict[str, Field]] = {
     "run": {
         "name": Field(str, "sample", doc="run name"),
         "seed": Field(int, 1, low=0, high=MAX_SEED, doc="random seed of the packing (world k's: this + k)"),
         "check_interval": Field(int, 100, low=1, doc="steps between host checks (records, breakage)"),
-        "dt_safety": Field(float, 0.2, positive=True, high=1.0, doc="time step as a fraction of the critical one"),
+        "dt_safety": Field(float, 0.2, positive=True, high=MAX_DT_SAFETY,
+                           doc="time step as a fraction of the least over the grains of sqrt(m/k) and sqrt(I/(k r^2)), k the stiffest contact a grain can have"),
         "contact_slots": Field(int, 32, low=4, doc="candidate neighbours kept per grain (doubled at a check when a row is over 3/4 full)"),
         "max_wall_time_s": Field(float, 0.0, low=0.0, doc="stop every world after this wall time, keeping its records (0 = no limit)"),
         "pore_voxel_size_mm": Field(float, 0.0, low=0.0, doc="pore network (pores.csv) at every recorded level, voxelised at this size (0 = none)"),
@@ -132,7 +137,9 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "initial_stress_MPa": Field(float, 0.1, positive=True, doc="stress of the initial state (H0)"),
         "target_stress_MPa": Field(float, 40.0, positive=True),
         "record_every_MPa": Field(float, 5.0, positive=True),
-        "density_scale": Field(float, 1.0, positive=True, doc="inertial mass factor (1 = physical)"),
+        "density_scale": Field(float, 1.0, positive=True,
+                               doc="density factor (1 = physical): the grains' mass in inertia and in weight, so the weight's share of"
+                                   " the stress grows with it (x100 in the CI cup: 4.9 kPa on the bottom plate); partial density scaling raises inertia alone"),
         "partial_density_scaling_time_step_s": Field(
             float, 0.0, low=0.0,
             doc="partial density scaling (0 = off): a grain whose translation's or rotation's stable step, times dt_safety, is "

@@ -8,6 +8,7 @@ walls, gravity) -> integration -> end of step (wall reactions, platen, clocks). 
 from __future__ import annotations
 
 import dataclasses
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
 
@@ -228,6 +229,8 @@ class Simulation:
     def __init__(self, model: Model, data: Data, dt_safety: float = 0.2, graphs: bool = False,
                  neighbour_skin: float = NEIGHBOUR_SKIN, pair_parts: int | None = None, point_ranges: int | None = None,
                  narrow_phase_precision: str | None = None, neighbour_search: str | None = None):
+        if not 0.0 < dt_safety <= SCHEMA["run"]["dt_safety"].high:
+            raise ValueError(f"Simulation: dt_safety must be in (0, {SCHEMA['run']['dt_safety'].high:g}], got {dt_safety!r}")
         self.model = model
         self.data = data
         self.dt_safety = dt_safety
@@ -353,6 +356,12 @@ class Simulation:
             steps=int(summed.max()),
         )
         self.last_report = rep
+        broken = ~np.isfinite(rep.kinetic_energy_J) | ~np.isfinite(rep.platen_height_m)
+        if broken.any():
+            warnings.warn(f"Simulation.report: world(s) {', '.join(map(str, np.flatnonzero(broken)))} no longer finite at step"
+                          f" {int(d.step)}: the time step was too large for the contacts (time steps"
+                          f" {', '.join(f'{dt:.3g}' for dt in self.dt[broken])} s)",
+                          RuntimeWarning, stacklevel=2)
         return rep
 
     # ---- controls -------------------------------------------------------------------------
@@ -469,7 +478,9 @@ class Simulation:
 
     def set_time_step(self, world: int, dt_s: float) -> None:
         """Impose a world's time step (s), e.g. for a free-flight test; breakage and material
-        changes recompute it from the stability criterion (``freeze`` stops a world's clock)."""
+        changes recompute it from the stability criterion (``freeze`` stops a world's clock).
+        Contacts are stable up to about ``stable_time_step(model, 0.4)``; beyond it a packing
+        gains energy unseen until its state is no longer finite (``report`` warns then)."""
         world = self._world(world, "set_time_step")
         if not (np.isfinite(dt_s) and dt_s > 0.0):
             raise ValueError(f"Simulation.set_time_step: dt_s must be finite and > 0, got {dt_s!r}")
