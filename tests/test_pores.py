@@ -94,6 +94,27 @@ def test_a_run_writes_pores_csv_that_compare_reads(tmp_path):
     np.testing.assert_allclose(values, pores["pore_count"])
 
 
+def test_a_voxel_too_coarse_for_the_pores_is_refused_naming_it(tmp_path):
+    """Coarser than D/10 SNOW2 finds few pores or none, silently, or PoreSpy fails inside it: a
+    scenario's voxel is refused before the run, naming the field, and ``pores --voxel-mm``
+    after it, naming the option and D/voxel; an image where SNOW2 finds no pore regions is a
+    ValueError that says so (here a one-voxel cavity)."""
+    from helpers import TINY_CUP
+    from warpdem.api import run_scenario
+    from warpdem.pores import run_pores
+    from warpdem.scenario import ScenarioError, parse_scenario
+
+    with pytest.raises(ScenarioError, match=r"\[run\] pore_voxel_size_mm: world 'tiny': a voxel of 0.1 mm is the median grain diameter"
+                                            r" \(0.655 mm\) / 6.55, too coarse .* at most D/10 \(0.0655 mm\)"):
+        parse_scenario(TINY_CUP.replace("check_interval = 100", "check_interval = 100\npore_voxel_size_mm = 0.1"), "tiny.toml")
+    run_scenario(parse_scenario(TINY_CUP, "tiny.toml", ["loading.target_stress_MPa=0.5"]), device="cpu", out_dir=tmp_path)
+    with pytest.raises(ValueError, match=r"voxel size \(--voxel-mm\): a voxel of 0.2 mm is the median grain diameter \(0.6\d* mm\) / 3"):
+        run_pores(tmp_path, 0.2e-3, permeability=False)
+    assert not (tmp_path / "pores.csv").exists()
+    with pytest.raises(ValueError, match=r"SNOW2 found no pores in the image \(3.7 % pore at 0.01 mm voxels\): the voxels are too coarse"):
+        pore_network(_image(np.pad(np.ones((1, 1, 1), dtype=bool), 1)), permeability=False)
+
+
 def test_levels_recorded_from_one_state_share_one_extraction(monkeypatch):
     """Levels that one check passes are recorded from one state: its network is extracted
     once for them (a minute or two each for the paper's cup), and again after a step."""

@@ -19,7 +19,7 @@ from warpdem.rundir import RunDirError, load_run_dir
 from warpdem.scenario import parse_scenario
 
 # the tiny cup of tests/helpers.py, twice on one deposit (same seed), to 2 MPa: breakage on at a
-# low strength (so grains break at 1-2 MPa) and off; pore networks at a coarse 0.1 mm voxel
+# low strength (so grains break at 1-2 MPa) and off; pore networks at a coarse 0.06 mm voxel (D/11)
 PAIR = TINY_CUP + """
 [[world]]
 name = "with"
@@ -29,7 +29,7 @@ breakage = { enabled = true, sigma_lim0_MPa = 5.0 }
 name = "without"
 seed = 1
 """
-PAIR_SETTINGS = ["run.name=\"pair\"", "run.pore_voxel_size_mm=0.1", "loading.target_stress_MPa=2.0", "loading.record_every_MPa=1.0"]
+PAIR_SETTINGS = ["run.name=\"pair\"", "run.pore_voxel_size_mm=0.06", "loading.target_stress_MPa=2.0", "loading.record_every_MPa=1.0"]
 ALL_FIGURES = {"porosity.png", "particle_count.png", "generations.png", "psd.png", "relative_breakage.png", "pores.png",
                "permeability.png", "breakage_comparison.png", "difference_rates.png"}
 
@@ -85,6 +85,20 @@ def test_difference_rate_by_hand():
     assert "-4.63 %" in text and "+4.95 %" in text and "+8.74 %" in text  # the paper, signed as its text says
     assert PAPER_DIFFERENCE_RATES_PERCENT == {"porosity": 4.63, "pore_count": 4.95, "throat_count": 8.74,
                                               "mean_pore_radius": 2.78, "mean_throat_radius": 6.8}
+
+
+def test_difference_rates_need_both_networks_at_one_voxel_size():
+    """The pore and throat numbers of one packing extracted at 0.05 and at 0.026 mm differ by
+    more than breakage makes them (+43 % in the CI cup): a pair of networks of two voxel
+    sizes is refused, naming both; of one size, the table says which."""
+    with_breakage = {"stress_MPa": np.array([0.1, 50.0]), "porosity_percent": np.array([45.0, 40.0]),
+                     "pore_count": np.array([90, 100]), "voxel_size_mm": np.array([0.026, 0.026])}
+    without = {**with_breakage, "pore_count": np.array([90, 95]), "voxel_size_mm": np.array([0.05, 0.05])}
+    with pytest.raises(DifferenceError, match=r"extracted at 0.026 mm voxels with breakage and 0.05 mm without: .* \('warpdem pores DIR --voxel-mm X'\)"):
+        difference_rates(with_breakage, without)
+    r = difference_rates(with_breakage, {**without, "voxel_size_mm": np.array([0.026, 0.026])})
+    assert r["voxel_size_mm"].tolist() == [0.026, 0.026]
+    assert "pore networks were extracted at 0.026 mm voxels" in difference_table(DifferencePair("a/with", "b/without", r))
 
 
 def test_difference_rates_match_levels_not_measured_stress():

@@ -227,4 +227,4 @@ def test_a_run_that_cannot_hold_its_grains_names_the_fields(tmp_path, capsys):
     assert not out.exists()
     # a voxel fine enough for the grains' solid volume, too fine for the sample they make
     assert main([*base, "run.pore_voxel_size_mm=0.0032"]) == 2
-    assert "[run] pore_voxel_size_mm: a voxel of 0.0032 mm makes 6.01e+08 voxels" in capsys.readouterr().err
+    assert "[run] pore_voxel_size_mm: a voxel of 0.0032 mm makes 6e+08 voxels" in capsys.readouterr().err

@@ -573,7 +573,7 @@ def test_commands_read_a_run_directorys_snapshots(uninterrupted, tmp_path, capsy
     assert trimesh.load(tmp_path / "packing.ply").volume == pytest.approx(sum(result.info["solid_volume_m3"]), rel=1e-6)
     assert main(["slice", str(out), str(tmp_path / "section.png"), "--normal", "0", "0", "1"]) == 0
     assert (tmp_path / "section.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    assert main(["pores", str(out), "--voxel-mm", "0.1", "--no-permeability"]) == 0
+    assert main(["pores", str(out), "--voxel-mm", "0.06", "--no-permeability"]) == 0
     pores = np.genfromtxt(out / "pores.csv", delimiter=",", names=True)
     np.testing.assert_allclose(pores["stress_MPa"], result.curves["stress_MPa"])  # a row per recorded level
     assert (pores["pore_count"] > 0).all()
@@ -592,18 +592,18 @@ def test_pores_update_extracts_only_the_missing_levels(uninterrupted, tmp_path, 
     out, result = uninterrupted
     run = tmp_path / "run"
     shutil.copytree(out, run)
-    full = pores.run_pores(run, 1e-4, permeability=False)
+    full = pores.run_pores(run, 6e-5, permeability=False)
     lines = (run / "pores.csv").read_text().splitlines(keepends=True)
     (run / "pores.csv").write_text("".join(lines[:-2]))  # the last two levels lost
     computed = []
     real = pores.pore_network
     monkeypatch.setattr(pores, "pore_network", lambda *a, **k: computed.append(1) or real(*a, **k))
-    updated = pores.run_pores(run, 1e-4, permeability=False, update=True)
+    updated = pores.run_pores(run, 6e-5, permeability=False, update=True)
     assert len(computed) == len(np.unique(result.curves["step"][-2:]))  # one network per snapshot
     for name in ("world", "stress_MPa", "pore_count", "throat_count", "mean_pore_radius_mm"):
         np.testing.assert_allclose(updated[name], full[name], rtol=1e-9, err_msg=name)
-    with pytest.raises(ValueError, match="pores.csv: made at voxel 0.1 mm, not 0.2 mm"):
-        pores.run_pores(run, 2e-4, permeability=False, update=True)
+    with pytest.raises(ValueError, match="pores.csv: made at voxel 0.06 mm, not 0.05 mm"):
+        pores.run_pores(run, 5e-5, permeability=False, update=True)
 
 
 def test_pores_update_restores_levels_recorded_at_one_stress(uninterrupted, tmp_path, monkeypatch):
@@ -627,14 +627,14 @@ def test_pores_update_restores_levels_recorded_at_one_stress(uninterrupted, tmp_
         return snap
 
     monkeypatch.setattr(snapshot, "read_snapshot", three_levels_in_the_last)
-    full = pores.run_pores(run, 1e-4, permeability=False)
+    full = pores.run_pores(run, 6e-5, permeability=False)
     assert np.sum(full["stress_MPa"] == full["stress_MPa"][-1]) == 3
     lines = (run / "pores.csv").read_text().splitlines(keepends=True)
     (run / "pores.csv").write_text("".join(lines[:-2]))
     computed = []
     real = pores.pore_network
     monkeypatch.setattr(pores, "pore_network", lambda *a, **k: computed.append(1) or real(*a, **k))
-    updated = pores.run_pores(run, 1e-4, permeability=False, update=True)
+    updated = pores.run_pores(run, 6e-5, permeability=False, update=True)
     assert len(computed) == 1
     for name in ("world", "stress_MPa", "pore_count", "throat_count", "mean_pore_radius_mm"):
         np.testing.assert_allclose(updated[name], full[name], rtol=1e-9, err_msg=name)

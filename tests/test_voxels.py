@@ -54,6 +54,22 @@ def test_a_boxs_walls_bound_the_pore_space():
     assert distance.max() == pytest.approx(1.015e-3, abs=voxel)
 
 
+def test_a_boxs_cross_section_is_its_area_without_bias():
+    """A 3 mm box at 41 voxel sizes from 0.040 to 0.044 mm: round(3 mm / voxel) voxels across
+    it each way have their centres inside, so the sample's cross-section is the box's with no
+    bias, its mean over the sizes within 0.1 % (the image had ceil + 2 voxels across, every
+    size's area came out at or above the box's, +1.3 % on the mean, and the porosity with it)."""
+    side = 3e-3
+    errors = []
+    for voxel in np.linspace(4.0e-5, 4.4e-5, 41):
+        image = pore_image([sphere_shape(0)], [], [], np.zeros((0, 3)), np.zeros((0, 4)),
+                           Container("box", height_m=side, size_x_m=side, size_y_m=side), side, voxel)
+        across = int(round(side / voxel))
+        assert image.sample[:, :, 0].sum() == across**2
+        errors.append(across**2 * voxel**2 / side**2 - 1.0)
+    assert abs(np.mean(errors)) < 1e-3, np.mean(errors)
+
+
 def test_cylinder_sample_is_the_disc_below_the_platen():
     """An empty 4 mm cylinder with the platen at 1 mm: the sample voxels' volume is the
     cylinder's within 1 %, and every one of them is pore."""

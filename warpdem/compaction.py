@@ -334,12 +334,11 @@ class _Tables:
         if self.voxel_m > 0:
             state = (w, int(sim.data.step))
             if self._network[0] != state:
-                try:
-                    image = simulation_pore_image(sim, w, self.voxel_m)
-                except ValueError as exc:  # too many voxels for the sample as it stands
+                try:  # too many voxels for the sample as it stands, or too few for SNOW2 to find its pores
+                    self._network = (state, pore_network(simulation_pore_image(sim, w, self.voxel_m), self.permeability))
+                except ValueError as exc:
                     raise CompactionError(f"[run] pore_voxel_size_mm: {exc}; or 0 here and 'warpdem pores DIR --voxel-mm V'"
                                           " on the run's snapshots afterwards") from None
-                self._network = (state, pore_network(image, self.permeability))
             self.pores.append(pore_row(w, stress_MPa, self._network[1]))
 
 

@@ -94,6 +94,9 @@ def difference_rates(with_breakage: dict[str, np.ndarray], without_breakage: dic
     out = {"stress_MPa": levels,
            "with_stress_MPa": np.asarray(with_breakage["stress_MPa"], float)[i],
            "without_stress_MPa": np.asarray(without_breakage["stress_MPa"], float)[j]}
+    if "voxel_size_mm" in with_breakage and "voxel_size_mm" in without_breakage:
+        out["voxel_size_mm"] = _common_voxel_mm(np.asarray(with_breakage["voxel_size_mm"], float)[i],
+                                                np.asarray(without_breakage["voxel_size_mm"], float)[j])
     for name, column in quantities:
         w = np.asarray(with_breakage[column], float)[i]
         wo = np.asarray(without_breakage[column], float)[j]
@@ -101,6 +104,20 @@ def difference_rates(with_breakage: dict[str, np.ndarray], without_breakage: dic
             rate = np.where(w != 0.0, 100.0 * (w - wo) / w, np.nan)
         out[f"with_{column}"], out[f"without_{column}"], out[f"{name}_difference_rate_percent"] = w, wo, rate
     return out
+
+
+def _common_voxel_mm(with_mm: np.ndarray, without_mm: np.ndarray) -> np.ndarray:
+    """The voxel size (mm) both networks of each level were extracted at, or a DifferenceError:
+    pore and throat numbers and radii change with it (SNOW2 splits pores further as voxels
+    shrink), by more than breakage changes them (the CI cup's pore number +43 % from 0.05 to
+    0.026 mm), so networks of two voxel sizes are not compared."""
+    both = np.isfinite(with_mm) & np.isfinite(without_mm)
+    if np.any(both & ~np.isclose(with_mm, without_mm, rtol=1e-6, atol=0.0)):
+        sizes = [", ".join(f"{v:.4g}" for v in np.unique(side[both])) for side in (with_mm, without_mm)]
+        raise DifferenceError(f"the pore networks were extracted at {sizes[0]} mm voxels with breakage and {sizes[1]} mm without:"
+                              " their pore and throat numbers and radii depend on the voxel size more than on breakage;"
+                              " extract both at one size ('warpdem pores DIR --voxel-mm X')")
+    return np.where(both, with_mm, np.nan)
 
 
 def _span(levels: np.ndarray) -> str:
@@ -150,6 +167,10 @@ def difference_table(pair: DifferencePair) -> str:
                      f"{'-' if paper is None else _percent(PAPER_SIGNS[name] * paper)} |")
     lines += ["", "The paper prints magnitudes; the signs are those of its text (porosity and radii lower with "
               "breakage, pore and throat numbers higher)."]
+    voxels = np.unique(r.get("voxel_size_mm", np.array([np.nan]))[np.isfinite(r.get("voxel_size_mm", np.array([np.nan])))])
+    if len(voxels):
+        lines.append(f"Both runs' pore networks were extracted at {', '.join(f'{v:.4g}' for v in voxels)} mm voxels; pore and"
+                     " throat numbers and radii depend on the voxel size, so compare other runs with these at that size.")
     apart = abs(r["with_stress_MPa"][at] - r["without_stress_MPa"][at]) / stress
     if apart > STRESS_MISMATCH:
         lines.append(f"The two runs recorded this level {100 * apart:.0f} % of its stress apart (a check passed it late): "

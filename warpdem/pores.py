@@ -25,6 +25,10 @@ from .voxels import PoreImage
 # 0.002 and 5 % of D/50); pore and throat counts and mean radii are not converged at any size
 # (SNOW2 splits pores further as voxels shrink), so they are compared at one D/voxel only.
 VOXELS_PER_DIAMETER = 25
+# Coarser than a tenth of the median diameter SNOW2 finds few pores or none: the CI cup at
+# 20 MPa has 481 at D/25, 48 at D/6.6, 7 at D/4.4, and from D/3.3 none (PoreSpy then fails
+# inside), each silently; a run or ``pores`` refuses such a voxel
+MIN_VOXELS_PER_DIAMETER = 10
 BOUNDARY_VOXELS = 3  # PoreSpy's default boundary layer on each flow face
 WATER_VISCOSITY_PA_S = 1.0e-3  # K depends on neither: they are needed to run the flow
 PRESSURE_DROP_PA = 1.0
@@ -43,13 +47,30 @@ class PoreNetwork:
     network: dict  # the OpenPNM-format dict from SNOW2, boundary pores included
 
 
+def coarsest_voxel_m(median_diameter_m: float) -> float:
+    """The largest voxel (m) a pore network is extracted at, for grains of this median
+    equivalent diameter (m): MIN_VOXELS_PER_DIAMETER voxels across it."""
+    return median_diameter_m / MIN_VOXELS_PER_DIAMETER
+
+
+def voxel_too_coarse(voxel_size_m: float, median_diameter_m: float) -> str | None:
+    """Why ``voxel_size_m`` is too coarse for grains of ``median_diameter_m`` (both m), or None."""
+    if voxel_size_m <= coarsest_voxel_m(median_diameter_m) * (1 + 1e-9):
+        return None
+    return (f"a voxel of {voxel_size_m * 1e3:g} mm is the median grain diameter ({median_diameter_m * 1e3:.4g} mm) /"
+            f" {median_diameter_m / voxel_size_m:.3g}, too coarse for SNOW2 to find the pores: at most D/{MIN_VOXELS_PER_DIAMETER}"
+            f" ({coarsest_voxel_m(median_diameter_m) * 1e3:.4g} mm); D/{VOXELS_PER_DIAMETER}"
+            f" ({median_diameter_m / VOXELS_PER_DIAMETER * 1e3:.4g} mm) converges porosity and permeability")
+
+
 def pore_network(image: PoreImage, permeability: bool = True) -> PoreNetwork:
     """Extract the pore network of ``image`` and (``permeability``) its Stokes permeability."""
     import porespy as ps
 
     pore = image.pore
     if not pore.any():
-        raise ValueError("pore_network: the image has no pore voxels")
+        raise ValueError(f"pore_network: the image ({' x '.join(map(str, pore.shape))} voxels of {image.voxel_size_m * 1e3:g} mm)"
+                         " has no pore voxels")
     # serial watershed: PoreSpy's parallel one (its default, settings.divs = 2) crops every axis
     # to a multiple of the divisions, which drops the top layer of an odd-height image, and with
     # it every top boundary pore, so the permeability came out 0
@@ -59,8 +80,13 @@ def pore_network(image: PoreImage, permeability: bool = True) -> PoreNetwork:
     snow_log.setLevel(logging.ERROR)
     try:
         snow = ps.networks.snow2(pore, voxel_size=image.voxel_size_m, boundary_width=[0, 0, BOUNDARY_VOXELS], parallel_kw=None)
+    except IndexError:  # PoreSpy's label_boundaries, where the watershed found no pore regions
+        snow = None
     finally:
         snow_log.setLevel(level)
+    if snow is None or not len(snow.network["pore.coords"]):
+        raise ValueError(f"pore_network: SNOW2 found no pores in the image ({image.porosity * 100:.1f} % pore at"
+                         f" {image.voxel_size_m * 1e3:g} mm voxels): the voxels are too coarse for its pore space")
     net = snow.network
     low, high = _faces(net["pore.coords"], image)
     inner = ~(low | high)
@@ -152,12 +178,15 @@ def run_pores(run_dir, voxel_size_m: float | None = None, permeability: bool = T
     snapshots = list_snapshots(run_dir)
     if not snapshots:
         raise SnapshotError(f"{run_dir}: no snapshots (run with [run] snapshots = true and an output directory).{sweep_note(run_dir)}")
-    if voxel_size_m is None:
-        from .snapshot import read_snapshot
+    from .snapshot import read_snapshot
 
+    given = voxel_size_m is not None
+    if not given:
         voxel_size_m = original_median_diameter_m(read_snapshot(snapshots[0]).grains) / VOXELS_PER_DIAMETER
     out = Path(run_dir) / "pores.csv"
-    kept = _kept_rows(out, voxel_size_m) if update and out.is_file() else []
+    kept = _kept_rows(out, voxel_size_m) if update and out.is_file() else []  # a damaged file named before any snapshot is read
+    if given and (why := voxel_too_coarse(voxel_size_m, original_median_diameter_m(read_snapshot(snapshots[0]).grains))):
+        raise ValueError(f"{run_dir}: voxel size (--voxel-mm): {why}")
     # counted, not a set: levels passed in one check are recorded at one stress, a row each
     done = Counter((int(r[0]), _level_key(r[1])) for r in kept)
     jobs = [(str(path), voxel_size_m, permeability, device, done) for path in snapshots]

@@ -284,17 +284,22 @@ def parse_scenario(text: str, path: str = "<scenario>", overrides: list[str] = (
 
 
 def _check_pore_image(run: dict, worlds: list[WorldConfig], where) -> None:
-    """A ``[run] pore_voxel_size_mm`` so fine that the first pore image would be too large,
-    found before the deposition rather than after it: the sample is at least as tall as its
-    grains' solid volume spread over the container's floor."""
+    """A ``[run] pore_voxel_size_mm`` so fine that the first pore image would be too large, or
+    too coarse for the grains (``pores.voxel_too_coarse``, with the middle of the diameter
+    range for the median), found before the deposition rather than after it: the sample is at
+    least as tall as its grains' solid volume spread over the container's floor."""
     voxel_mm = run["pore_voxel_size_mm"]
     if not voxel_mm > 0:
         return
+    from .pores import voxel_too_coarse
     from .sample import MM, container_of
     from .voxels import MAX_VOXELS, image_shape
 
     for world in worlds:
         container, g = container_of(world), world.grains
+        why = voxel_too_coarse(voxel_mm * MM, 0.5 * (g.diameter_min_mm + g.diameter_max_mm) * MM)
+        if why is not None:
+            raise ScenarioError(f"{where('pore_voxel_size_mm', 'run')}: [run] pore_voxel_size_mm: world {world.name!r}: {why}")
         least_height_m = g.count * math.pi / 6 * (g.diameter_min_mm * MM) ** 3 / container.bottom_area_m2
         voxels = image_shape(container, least_height_m, voxel_mm * MM).prod()
         if voxels > MAX_VOXELS:

@@ -79,8 +79,12 @@ MAX_VOXELS = 2.5e8
 
 def image_shape(container: Container, height_m: float, voxel_size_m: float) -> np.ndarray:
     """(3,) voxels along x, y and z of the image of a sample in ``container``, ``height_m``
-    tall: the container's plan and one voxel more each side, the height (see ``pore_image``)."""
-    plan = np.ceil(2.0 * np.array(container.half_widths_m) / voxel_size_m - 1e-9) + 2
+    tall: the container's plan and one voxel more each side, the height (see ``pore_image``).
+    Across the plan, round(width / voxel) + 2 voxels, centred: exactly the rounded count of
+    them has its centre inside a box (ceil + 2 had ceil(width / voxel) in, whatever the
+    rounding: a box's cross-section, and so its porosity, came out biased high, up to +2.5 % in a
+    3 mm box at D/25), and the outer two lie outside."""
+    plan = np.round(2.0 * np.array(container.half_widths_m) / voxel_size_m) + 2
     return np.maximum(np.append(plan, np.round(height_m / voxel_size_m)), 1)
 
 
@@ -88,8 +92,11 @@ def pore_image(shapes: list[Shape], shape_index, scale_m, pos_m, orientation, co
                voxel_size_m: float, device: str = "cpu") -> PoreImage:
     """The sample below the platen in ``container`` (centred on the z axis, bottom plate at
     z = 0) voxelised at ``voxel_size_m``; grains as in ``solid_voxels``."""
-    if not voxel_size_m > 0:
-        raise ValueError(f"voxel_size_m must be > 0, got {voxel_size_m}")
+    if not (np.isfinite(voxel_size_m) and voxel_size_m > 0):
+        raise ValueError(f"voxel_size_m must be finite and > 0, got {voxel_size_m}")
+    if not (np.isfinite(platen_height_m) and platen_height_m > 0):
+        raise ValueError(f"platen_height_m must be finite and > 0 (the sample lies between the bottom plate at z = 0 and the"
+                         f" platen), got {platen_height_m}")
     # In plan the whole container and a voxel outside it each side: PoreSpy takes an image's
     # faces for open pore space, and a box's walls, imaged to its faces, made pores there (18 %
     # more in a 3 mm box of the CI cup). The layers end at the platen: its face and the plate's
