@@ -316,3 +316,36 @@ def test_a_time_step_beyond_the_contacts_is_reported_not_left_to_turn_nan():
         parse_scenario(TINY_CUP, "tiny.toml", ["run.dt_safety=0.5"])
     with pytest.raises(ValueError, match=r"Simulation: dt_safety must be in \(0, 0.4\]"):
         Simulation(sim.model, sim.data, 0.5)
+
+
+def _wall_restitution(beta, dt_safety, phase):
+    """A 1 mm cube dropped face down on the bottom plate at 0.1 m/s, no gravity, from a gap of
+    0.1 um plus ``phase`` (0-1) of the distance of one step: its restitution over the analytic
+    spring-dashpot's (particle-wall law, kn = pi R E*_pw)."""
+    speed = 0.1
+    material = MaterialParams(pw_friction=0.0, damping_ratio=beta)
+
+    def drop(gap):
+        return make_sim([(box_shape([1, 1, 1]), MM, (0, 0, 0.5 * MM + gap), None, (0, 0, -speed), (0, 0, 0))], material,
+                        dt_safety=dt_safety)
+
+    gap = 1e-7 + phase * drop(0.0).dt[0] * speed
+    sim = drop(gap)
+    g = sim.model.grain_rows
+    duration, expected = spring_dashpot_impact(g.mass[0], np.pi * g.equiv_radius[0] * material.pw_modulus_Pa, beta, speed)
+    sim.step(int((gap / speed + 3 * duration) / sim.dt[0]) + 10)
+    return sim.velocities()[0, 2] / speed / expected
+
+
+def test_restitution_at_the_default_step_and_as_the_step_shrinks():
+    """At the default step (dt_safety 0.2, about 20 steps a contact here) a dashpot impact at
+    beta 0.5 gives the analytic restitution (0.298) within -8 to +3 %, by where in a step the
+    contact begins and ends, -2.4 % on the mean of 8 such phases (the dashpot sees the velocity
+    of half a step before, as in PFC's centred differences); at a quarter of the step, within
+    2 % each and 1 % on the mean. Undamped, within 0.1 % at the default step."""
+    phases = np.linspace(0.0, 1.0, 8, endpoint=False)
+    default = np.array([_wall_restitution(0.5, 0.2, f) for f in phases]) - 1.0
+    quarter = np.array([_wall_restitution(0.5, 0.05, f) for f in phases]) - 1.0
+    assert -0.08 < default.min() and default.max() < 0.03 and -0.035 < default.mean() < -0.015, default
+    assert np.abs(quarter).max() < 0.02 and abs(quarter.mean()) < 0.01, quarter
+    assert abs(_wall_restitution(0.0, 0.2, 0.5) - 1.0) < 1e-3
