@@ -52,15 +52,20 @@ def test_a_closed_cavity_does_not_conduct():
 
 
 def test_packing_image_to_network():
-    """A voxelised simple cubic packing of 27 icospheres: the 8 cavities between them and the
-    ones along the walls make the pores; the pore space spans the sample, so K > 0, and below
-    the Kozeny-Carman bound for its porosity and grain size (K_KC = d^2 n^3 / (180 (1-n)^2))
-    times ten."""
+    """A voxelised simple cubic packing of 27 icospheres in a box of 3 diameters: its pores are
+    the lattice's 4^3 = 64 cavities (8 inside, the others along the walls, plate and platen)
+    and its throats the 3 x 4 x 4 x 3 = 144 windows between them, so the coordination number is
+    2 x 144 / 64 = 4.5; the sample is the box, (3 d)^3, and its image porosity that of the
+    polyhedra within 0.005. The pore space spans the sample, so K > 0, and below the
+    Kozeny-Carman bound for its porosity and grain size (K_KC = d^2 n^3 / (180 (1-n)^2)) times
+    ten."""
     d = 1e-3
-    image, _ = simple_cubic_image(d, d / 20)
+    image, volume = simple_cubic_image(d, d / 20)
     net = pore_network(image)
     n = image.porosity
-    assert net.pore_count >= 8 and net.throat_count >= net.pore_count - 1
+    assert (net.pore_count, net.throat_count, net.coordination_number) == (64, 144, 4.5)
+    assert net.sample_volume_m3 == pytest.approx((3 * d) ** 3, rel=1e-9)
+    assert abs(net.image_porosity - (1.0 - volume / d**3)) < 0.005
     assert 0.0 < net.permeability_m2 < 10 * d**2 * n**3 / (180 * (1 - n) ** 2), net.permeability_m2
 
 
@@ -85,7 +90,8 @@ def test_a_run_writes_pores_csv_that_compare_reads(tmp_path):
     result = run_scenario(scenario, device="cpu", out_dir=tmp_path)
     pores = read_curves(tmp_path / "pores.csv")
     header = (tmp_path / "pores.csv").read_text().splitlines()[0]
-    assert header == "world,stress_MPa,pore_count,throat_count,mean_pore_radius_mm,mean_throat_radius_mm,permeability_m2,voxel_size_mm"
+    assert header == ("world,stress_MPa,pore_count,throat_count,mean_pore_radius_mm,mean_throat_radius_mm,coordination_number,"
+                      "sample_volume_mm3,image_porosity_percent,permeability_m2,voxel_size_mm")
     np.testing.assert_allclose(pores["stress_MPa"], result.curves["stress_MPa"])
     assert np.all(pores["pore_count"] > 0) and np.all(pores["voxel_size_mm"] == 0.06)
     assert pores["permeability_m2"][-1] < pores["permeability_m2"][0]
@@ -143,8 +149,9 @@ def test_levels_recorded_from_one_state_share_one_extraction(monkeypatch):
 
 def test_update_names_a_damaged_pores_csv(tmp_path, monkeypatch):
     """``pores --update`` reads the kept pores.csv as report does: a truncated row, a value
-    that is not a number or a missing column is an error naming the file, before any
-    extraction (the snapshots are not even opened)."""
+    that is not a number, a missing column or a file of before the network's coordination
+    number and sample volume is an error naming the file, before any extraction (the snapshots
+    are not even opened)."""
     import re
 
     import warpdem.snapshot
@@ -156,7 +163,9 @@ def test_update_names_a_damaged_pores_csv(tmp_path, monkeypatch):
     row = "0,0.1557598873,72,229,0.2441772131,0.09133513959,nan,0.1"
     for text, words in ((f"{header}\n{row}\n{row[:20]}\n", r"unreadable: line 3: not the 8 fields of the header"),
                         (f"{header}\n{row.replace('72', 'many')}\n", r"unreadable: line 2: pore_count 'many' is not a number"),
-                        (f"{header.rsplit(',', 1)[0]}\n{row.rsplit(',', 1)[0]}\n", r"no column voxel_size_mm")):
+                        (f"{header.rsplit(',', 1)[0]}\n{row.rsplit(',', 1)[0]}\n", r"no column voxel_size_mm"),
+                        (f"{header}\n{row}\n", r"no column coordination_number, sample_volume_mm3, image_porosity_percent \(written by an"
+                                               r" earlier warpdem\): extract every level anew \(without --update\)")):
         (tmp_path / "pores.csv").write_text(text)
         with pytest.raises(RunDirError, match=re.escape(f"{tmp_path / 'pores.csv'}: ") + words):
             run_pores(tmp_path, 1e-4, permeability=False, update=True)

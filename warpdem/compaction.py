@@ -31,7 +31,7 @@ from .voxels import simulation_pore_image
 PSD_COLUMNS = ("world", "stress_MPa", "diameter_mm", "percent_finer")
 GENERATION_COLUMNS = ("world", "stress_MPa", "generation", "count")
 PORE_COLUMNS = ("world", "stress_MPa", "pore_count", "throat_count", "mean_pore_radius_mm", "mean_throat_radius_mm",
-                "permeability_m2", "voxel_size_mm")
+                "coordination_number", "sample_volume_mm3", "image_porosity_percent", "permeability_m2", "voxel_size_mm")
 PSD_SIZES = 16  # sieve sizes per record, log-spaced from the cut-off to the largest grain
 
 CURVE_COLUMNS = (

@@ -33,13 +33,14 @@ OBSERVABLES = {
     "throat_count": "-",
     "mean_pore_radius_mm": "mm",
     "mean_throat_radius_mm": "mm",
+    "coordination_number": "-",  # throats a pore, from the network
     "permeability_m2": "m^2",
 }
 BOUNDED_PERCENT = ("porosity", "psd_percent_finer")
 # counts, sizes and ratios: no negative value is a measurement of them (every observable is
 # one of these or bounded, BOUNDED_PERCENT and FRACTIONS)
 NON_NEGATIVE = ("void_ratio", "particle_count", "bottom_to_platen_stress_ratio", "pore_count", "throat_count",
-                "mean_pore_radius_mm", "mean_throat_radius_mm", "permeability_m2")
+                "mean_pore_radius_mm", "mean_throat_radius_mm", "coordination_number", "permeability_m2")
 FRACTIONS = ("broken_fraction", "relative_breakage", "axial_strain")
 
 

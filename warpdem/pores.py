@@ -45,6 +45,14 @@ class PoreNetwork:
     permeability_m2: float  # along z; 0 when no pore path joins the two faces
     voxel_size_m: float
     network: dict  # the OpenPNM-format dict from SNOW2, boundary pores included
+    sample_volume_m3: float = float("nan")  # of the image's sample voxels: pore counts are extensive, divide by it
+    image_porosity: float = float("nan")  # pore voxels over sample voxels (fraction)
+
+    @property
+    def coordination_number(self) -> float:
+        """The mean number of throats a pore of the sample has to others of it (2 x throats /
+        pores; its throats to the boundary pores of the plate and platen not counted)."""
+        return 2.0 * self.throat_count / self.pore_count if self.pore_count else float("nan")
 
 
 def coarsest_voxel_m(median_diameter_m: float) -> float:
@@ -100,6 +108,8 @@ def pore_network(image: PoreImage, permeability: bool = True) -> PoreNetwork:
         permeability_m2=_permeability(net, image, low, high) if permeability else float("nan"),
         voxel_size_m=image.voxel_size_m,
         network=net,
+        sample_volume_m3=float(image.sample.sum()) * image.voxel_size_m**3,
+        image_porosity=image.porosity,
     )
 
 
@@ -213,9 +223,14 @@ def _level_key(stress_MPa: float) -> float:
 def _kept_rows(path: Path, voxel_size_m: float) -> list[tuple]:
     """The rows of an existing pores.csv, which must have been made at ``voxel_size_m``."""
     from .compaction import PORE_COLUMNS
-    from .rundir import read_table
+    from .rundir import REQUIRED_COLUMNS, RunDirError, read_table
 
-    table = read_table(path, PORE_COLUMNS, required=True)  # a damaged file is named, with its line or column
+    # a damaged file is named, with its line or column
+    table = read_table(path, (*REQUIRED_COLUMNS["pores.csv"], "voxel_size_mm"), required=True)
+    missing = [c for c in PORE_COLUMNS if c not in table]
+    if missing:
+        raise RunDirError(f"{path}: no column {', '.join(missing)} (written by an earlier warpdem): extract every level anew"
+                         " (without --update)")
     if len(table["world"]) == 0:
         return []
     made_at = np.unique(table["voxel_size_mm"])
@@ -253,4 +268,4 @@ def _snapshot_pores(path: str, voxel_size_m: float, permeability: bool, device: 
 def pore_row(world: int, stress_MPa: float, net: PoreNetwork) -> tuple:
     """One pores.csv row (``compaction.PORE_COLUMNS``) of a network."""
     return (world, stress_MPa, net.pore_count, net.throat_count, net.mean_pore_radius_m * 1e3, net.mean_throat_radius_m * 1e3,
-            net.permeability_m2, net.voxel_size_m * 1e3)
+            net.coordination_number, net.sample_volume_m3 * 1e9, net.image_porosity * 100.0, net.permeability_m2, net.voxel_size_m * 1e3)
