@@ -44,8 +44,8 @@ class Field:
 
 MAX_SEED = 2**31 - 1  # Warp's seeds are 32-bit signed; a world's is the run's plus its index
 # A grain in a dense packing has several contacts, each as stiff as the one the criterion
-# takes: the tiny cup held at 1.4 MPa kept its stress for 5.8 ms at 0.4 and lost 70 % of it at
-# 0.5 (all but 0.1 % at 0.6), with no NaN to show it (benchmarks/RESULTS.md)
+# takes: the tiny cup held 5.8 ms after loading to 3 MPa relaxed to 1.37 and 1.44 MPa at 0.2
+# and 0.4, to 0.39 at 0.5 and 0.002 at 0.6, with no NaN to show it (benchmarks/RESULTS.md)
 MAX_DT_SAFETY = 0.4
 
 SCHEMA: dict[str, dict[str, Field]] = {
