@@ -168,6 +168,25 @@ def test_report_of_a_real_pair(pair_run, tmp_path, capsys):
     assert drawn == {"compaction.png", "psd.png", "generations.png"} and drawn <= set(RUN_FILES)
 
 
+def test_runs_of_two_voxel_sizes_are_told_apart_in_pores_png(pair_run, tmp_path):
+    """Pore networks of two voxel sizes in one report: each line's label carries its size and a
+    note says the counts compare at one size only; an explicit pair across the sizes is
+    refused, naming both."""
+    import shutil
+
+    from warpdem.difference import DifferenceError
+
+    coarser = tmp_path / "coarser"
+    shutil.copytree(pair_run, coarser)
+    text = (coarser / "pores.csv").read_text().splitlines()
+    (coarser / "pores.csv").write_text("\n".join([text[0]] + [row.rsplit(",", 1)[0] + ",0.05" for row in text[1:]]) + "\n")
+    notes = []
+    report([pair_run, coarser], tmp_path / "out", notes=notes)
+    assert any(n.startswith("pores.png: the networks were extracted at voxel sizes 0.05 mm, 0.06 mm") for n in notes), notes
+    with pytest.raises(DifferenceError, match=r"at 0.06 mm voxels with breakage and 0.05 mm without"):
+        report([pair_run, coarser], tmp_path / "across", pairs=[((pair_run, "with"), (coarser, "without"))])
+
+
 def test_explicit_pair_and_skipped_figures(pair_run, tmp_path):
     # a hand-made run (no run.json, no pores.csv) next to the real pair, the pair given explicitly
     old = synthetic_run(tmp_path / "old")

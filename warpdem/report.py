@@ -267,19 +267,31 @@ def _pore_figure(plt, lines: list[_Line], notes):
         return None
     for run in dict.fromkeys(line.run.path for line in lines if line not in with_pores):
         notes.append(f"{run}: no pores.csv: its worlds are not in pores.png and permeability.png")
-    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+    coordination = [line for line in with_pores if "coordination_number" in line.table]  # pores.csv of before it: none
+    fig, axes = plt.subplots(1, 3 if coordination else 2, figsize=(15 if coordination else 10, 4.2), constrained_layout=True)
+    left, right = axes[0], axes[1]
+    several_sizes = "," in _voxel_sizes(with_pores)
+    if several_sizes:
+        notes.append(f"pores.png: the networks were extracted at voxel sizes {_voxel_sizes(with_pores)}; pore and throat numbers"
+                     " and radii depend on it, so compare lines of one size only (each line's size is in its label)")
     for line in with_pores:
         t = line.table
-        left.plot(t["stress_MPa"], t["pore_count"], "o-", ms=3.5, color=line.colour, label=f"{line.label}, pores")
-        left.plot(t["stress_MPa"], t["throat_count"], "s--", ms=3.5, mfc="none", color=line.colour, label=f"{line.label}, throats")
-        right.plot(t["stress_MPa"], t["mean_pore_radius_mm"], "o-", ms=3.5, color=line.colour, label=f"{line.label}, pores")
+        label = f"{line.label} ({_voxel_sizes([line])})" if several_sizes else line.label
+        left.plot(t["stress_MPa"], t["pore_count"], "o-", ms=3.5, color=line.colour, label=f"{label}, pores")
+        left.plot(t["stress_MPa"], t["throat_count"], "s--", ms=3.5, mfc="none", color=line.colour, label=f"{label}, throats")
+        right.plot(t["stress_MPa"], t["mean_pore_radius_mm"], "o-", ms=3.5, color=line.colour, label=f"{label}, pores")
         right.plot(t["stress_MPa"], t["mean_throat_radius_mm"], "s--", ms=3.5, mfc="none", color=line.colour,
-                   label=f"{line.label}, throats")
+                   label=f"{label}, throats")
+        if line in coordination:
+            axes[2].plot(t["stress_MPa"], t["coordination_number"], "o-", ms=3.5, color=line.colour, label=label)
     left.set_ylabel("number of pores and throats")
     right.set_ylabel("mean radius (mm)")
     left.set_title("(a) Pore and throat numbers")
     right.set_title("(b) Mean pore and throat radii")
-    for ax in (left, right):
+    if coordination:
+        axes[2].set_ylabel("coordination number (throats per pore)")
+        axes[2].set_title("(c) Mean coordination number")
+    for ax in axes:
         ax.set_xlabel(STRESS_LABEL)
     _legend(left, 2 * len(with_pores))
     fig.suptitle(f"Pore network (voxel size {_voxel_sizes(with_pores)})")
