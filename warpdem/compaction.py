@@ -13,8 +13,8 @@ deposit.
 from __future__ import annotations
 
 import math
-import warnings
 import time
+import warnings
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
