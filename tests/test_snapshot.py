@@ -331,6 +331,9 @@ def test_a_run_into_a_directory_replaces_the_earlier_run_there_at_its_first_outp
         warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", [*BREAKING, "run.rerun='file'"]), device="cpu", out_dir=out)
     # this run's recording, complete up to its failure, in place of the killed run's
     assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*") if p.is_file()) == ["run.rrd", f"snapshots/{list_snapshots(out)[0].name}"]
+    from warpdem.results import FILE_MODE
+
+    assert (out / "run.rrd").stat().st_mode & 0o777 == FILE_MODE  # not its temporary name's 0600
     monkeypatch.setattr(Compaction, "run", real_run)
     (tmp_path / "a_file").write_text("")
     with pytest.raises(FileExistsError):

@@ -43,7 +43,7 @@ import rerun.blueprint as rrb
 from .compaction import CURVE_COLUMNS, DEPOSIT, LOAD
 from .export import GENERATION_PALETTE
 from .geometry import Packing, grain_mesh, packing_of
-from .results import PARTIAL_SUFFIX, RRD_NAME, TEMPORARY_SUFFIX, sweep_note
+from .results import FILE_MODE, PARTIAL_SUFFIX, RRD_NAME, TEMPORARY_SUFFIX, sweep_note
 from .types import Container
 
 RERUN_MODES = ("off", "file", "live")
@@ -133,6 +133,7 @@ class RerunLog:
             if not placed:
                 fd, name = tempfile.mkstemp(prefix=f".{self._partial.name}.", suffix=TEMPORARY_SUFFIX, dir=self._partial.parent)
                 os.close(fd)
+                os.chmod(name, FILE_MODE)  # mkstemp makes it private to its owner
                 self._writing = Path(name)
             sinks.append(rr.FileSink(str(self._writing)))
         self.rec.set_sinks(*sinks, default_blueprint=self._blueprint())

@@ -95,7 +95,7 @@ def atomic_output(path):
     try:
         os.close(fd)
         yield Path(tmp)
-        os.chmod(tmp, _FILE_MODE)  # mkstemp makes it private to its owner
+        os.chmod(tmp, FILE_MODE)  # mkstemp makes it private to its owner
         os.replace(tmp, path)
     except OSError as exc:
         # a failed write or the temporary file: named by the file asked for
@@ -119,7 +119,7 @@ def _file_mode() -> int:
     return 0o666 & ~umask
 
 
-_FILE_MODE = _file_mode()
+FILE_MODE = _file_mode()  # of a new file under the process's umask, as open() gives it
 
 
 def table_csv(table: dict[str, np.ndarray], order) -> str:
