@@ -27,6 +27,7 @@ def _builder():
     ({"pos": [[0.0, 0.0, 1e-3], [0.0, 2e-3, 1e-3]], "scale_m": [1e-3, 1e-3, 1e-3]}, "scale_m must be 2 values for 2 grains"),
     ({"quat": [[0.0, 0.0, 0.0, 0.0]]}, "quat of grain 0 is zero"),
     ({"world": 3}, "unknown world 3 (the scene has 1: add_world first)"),
+    ({"scale_m": 0.6}, "grain 0 of scale_m 0.6 is 0.6277 m across, wider than its cylinder (0.01 m; scale_m is in metres"),  # mm for m
 ])
 def test_scene_builder_names_a_bad_grain(arguments, words):
     b, w, shape = _builder()

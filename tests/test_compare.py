@@ -103,7 +103,9 @@ def test_points_outside_the_recorded_stresses_are_listed_not_compared():
         ("porosity,5,0.3,30,0.5,lab\n", "2: diameter_mm: only psd_percent_finer rows take a diameter"),
         ("psd_percent_finer,5,,30,0.5,lab\n", "2: diameter_mm: must be a number"),
         ("porosity,5,,130,0.5,lab\n", "2: value: porosity is a percentage"),
-        ("porosity,5,,0.41,0.005,lab\nporosity,10,,0.38,0.005,lab\n", "2: value: porosity is in %, and every porosity row is at most 1"),
+        ("porosity,5,,0.41,0.005,lab\nporosity,10,,0.38,0.005,lab\n", "2: value: porosity is in %, got 0.41: a fraction?"),
+        ("porosity,5,,47,0.5,lab\nporosity,20,,0.42,0.5,lab\n", "3: value: porosity is in %, got 0.42"),  # one row of many
+        ("permeability_m2,5,,500,50,lab\n", "2: value: permeability_m2 is in m^2, got 500 (5.07e+17 mD): millidarcies?"),
         ("psd_percent_finer,5,0.2,30,1,lab\npsd_percent_finer,5,0.4,20,1,lab\n", "3: value: psd_percent_finer must not fall with diameter"),
         # a decimal comma: a field too many, read before as value 35 with sigma 2
         ("porosity,1,,35,2,0.3,lab\n", "2: 7 fields, the header has 6"),

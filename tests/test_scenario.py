@@ -44,6 +44,12 @@ def test_defaults_are_the_papers_table_1():
         (GOOD.replace('name = "t"', 'name = "t"\npore_voxel_size_mm = 0.0001').replace("count = 10", "count = 1000"), 3,
          "[run] pore_voxel_size_mm: 0.0001 mm images world 't' in at least"),
         (GOOD.replace('name = "t"', 'name = "t"\nseed = 9223372036854775807'), 3, "[run] seed: must be <= 2147483647"),
+        # a new user's unit slips: diameters in metres, a stress in Pa
+        (GOOD + "diameter_min_mm = 0.0006\ndiameter_max_mm = 0.00071\n", 7,
+         "[grains] diameter_max_mm: grains of 0.00071 mm are 14,085 times narrower than the container (10 mm): the diameters are in mm"),
+        (GOOD + "\n[[world]]\nname = 'a'\ngrains.diameter_max_mm = 0.001\ngrains.diameter_min_mm = 0.0006\n", 9,
+         "grains of 0.001 mm are 10,000 times narrower"),
+        (GOOD + "\n[loading]\ntarget_stress_MPa = 20e6\n", 8, "[loading] target_stress_MPa: must be <= 1000.0, got 20000000.0"),
         (GOOD.replace('name = "t"', 'name = "t"\nseed = 2147483647') + "\n[[world]]\nname = 'a'\n[[world]]\nname = 'b'\n", 3,
          "[run] seed: world 2's seed, 2147483647 + 1, would pass 2147483647"),
     ],

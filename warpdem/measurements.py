@@ -42,6 +42,9 @@ BOUNDED_PERCENT = ("porosity", "psd_percent_finer")
 NON_NEGATIVE = ("void_ratio", "particle_count", "bottom_to_platen_stress_ratio", "pore_count", "throat_count",
                 "mean_pore_radius_mm", "mean_throat_radius_mm", "coordination_number", "permeability_m2")
 FRACTIONS = ("broken_fraction", "relative_breakage", "axial_strain")
+MILLIDARCY_M2 = 9.869233e-16
+# a clean gravel's is about 1e-7 m^2 (1e5 darcy): far above, a value in mD or darcy
+MAX_PERMEABILITY_M2 = 1e-5
 
 
 class MeasurementError(ValueError):
@@ -140,6 +143,11 @@ def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
             raise MeasurementError(f"{where}: value: {name} is a fraction in [0, 1], got {value:g}")
         if name in NON_NEGATIVE and value < 0.0:
             raise MeasurementError(f"{where}: value: {name} cannot be negative, got {value:g}")
+        if name == "porosity" and value <= 1.0:  # a sand's porosity is tens of %, never 1 % or less
+            raise MeasurementError(f"{where}: value: porosity is in %, got {value:g}: a fraction? (write 35.2 for 0.352)")
+        if name == "permeability_m2" and value > MAX_PERMEABILITY_M2:
+            raise MeasurementError(f"{where}: value: permeability_m2 is in m^2, got {value:g} ({value / MILLIDARCY_M2:.3g} mD):"
+                                   f" millidarcies? (1 mD = {MILLIDARCY_M2:.4g} m^2)")
         for field, v in zip(_ARRAYS, (name, stress, diameter, value, sigma, row["source"], line)):
             rows[field].append(v)
     if not rows["value"]:
@@ -154,10 +162,6 @@ def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
         np.array(rows["source"]),
         np.array(rows["line"]),
     )
-    porosity = np.flatnonzero(m.observable == "porosity")
-    if len(porosity) and np.all(m.value[porosity] <= 1.0):  # a sand's porosity is tens of %, never all under 1 %
-        raise MeasurementError(f"{path}:{m.line[porosity[0]]}: value: porosity is in %, and every porosity row is at most 1:"
-                               " fractions? (write 35.2 for 0.352)")
     _check_psd_monotonic(m)
     return m
 

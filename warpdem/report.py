@@ -29,11 +29,11 @@ from pathlib import Path
 import numpy as np
 
 from .difference import DifferenceError, DifferencePair, plot_with_without, run_pair, write_difference_rates
+from .measurements import MILLIDARCY_M2
 from .plots import MAX_PSD_PANELS, REPORT_DPI, REPORT_STYLE, plain_log_axis, psd_figure, save_figure, world_colours
 from .rundir import RunDir, find_world, load_run_dirs, parse_world_ref
 
 STRESS_LABEL = "vertical stress (MPa)"
-MILLIDARCY_M2 = 9.869233e-16
 MAX_GENERATION_PANELS = 10
 # every file a report may write, to tell the user about ones an earlier report left in DIR
 REPORT_FILES = ("porosity.png", "particle_count.png", "generations.png", "psd.png", "relative_breakage.png", "pores.png",

@@ -135,7 +135,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
     "loading": {
         "platen_velocity_m_s": Field(float, 0.05, positive=True),
         "initial_stress_MPa": Field(float, 0.1, positive=True, doc="stress of the initial state (H0)"),
-        "target_stress_MPa": Field(float, 40.0, positive=True),
+        "target_stress_MPa": Field(float, 40.0, positive=True, high=1000.0),  # 1 GPa: above, a stress typed in Pa
         "record_every_MPa": Field(float, 5.0, positive=True),
         "density_scale": Field(float, 1.0, positive=True,
                                doc="density factor (1 = physical): the grains' mass in inertia and in weight, so the weight's share of"
@@ -172,6 +172,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
 }
 WORLD_SECTIONS = ("container", "grains", "contact", "deposition", "loading", "breakage")
 MAX_RECORDED_LEVELS = 10_000  # a run records a row, a PSD and a snapshot at each
+MAX_CONTAINER_TO_GRAIN = 1000  # container width over grain diameter: beyond, a unit slip (see _check_grain_scale)
 
 
 @dataclass
@@ -279,8 +280,24 @@ def parse_scenario(text: str, path: str = "<scenario>", overrides: list[str] = (
         if name in names[:index]:
             raise ScenarioError(f"{where('name', world=index)}: [[world]] name: {name!r} is taken by world {names.index(name) + 1};"
                                 " world names must be unique")
+    _check_grain_scale(worlds, where)
     _check_pore_image(base["run"], worlds, where)
     return Scenario(path=path, raw=raw, run=SimpleNamespace(**base["run"]), worlds=worlds, overrides=tuple(overrides))
+
+
+def _check_grain_scale(worlds: list[WorldConfig], where) -> None:
+    """Grains MAX_CONTAINER_TO_GRAIN times narrower than their container: diameters typed in
+    metres (0.0006 for 0.6 mm), which deposited a film the platen then pressed to the plate
+    after minutes; a layer of them would be over 1e6 grains."""
+    from .sample import MM, container_of
+
+    for index, world in enumerate(worlds):
+        width_m = 2.0 * min(container_of(world).half_widths_m)
+        ratio = width_m / (world.grains.diameter_max_mm * MM)
+        if ratio > MAX_CONTAINER_TO_GRAIN:
+            raise ScenarioError(f"{where('diameter_max_mm', 'grains', index)}: [grains] diameter_max_mm: grains of"
+                                f" {world.grains.diameter_max_mm:g} mm are {ratio:,.0f} times narrower than the container"
+                                f" ({width_m / MM:g} mm): the diameters are in mm")
 
 
 def _check_pore_image(run: dict, worlds: list[WorldConfig], where) -> None:
