@@ -103,7 +103,9 @@ def test_a_result_names_an_unknown_world():
 
 
 def test_the_readmes_lower_level_snippet_runs():
-    """The README's own-protocol example, as written (it had used names it never defined)."""
+    """The README's own-protocol example, as written (it had used names it never defined), does
+    what its comments say: the sphere on the block carries its weight within 1e-6 after the 2000
+    steps, as one contact seen from both sides (it had shown no contact at all)."""
     import re
     from pathlib import Path
 
@@ -112,7 +114,12 @@ def test_the_readmes_lower_level_snippet_runs():
     snippet = re.findall(r"```python\n(.*?)```", section, re.S)[1]
     scope = {}
     exec(compile(snippet, "README.md", "exec"), scope)
-    assert scope["sim"].data.step == 2000 and len(scope["sim"].positions()) == 3
+    sim = scope["sim"]
+    assert sim.data.step == 2000 and len(sim.positions()) == 3
+    contacts = sim.contacts()
+    assert sorted(contacts["grain"].tolist()) == [0, 1]  # block and sphere, each way
+    weight = sim.model.grain_rows.mass[1] * 9.81
+    np.testing.assert_allclose(np.abs(contacts["force_N"][:, 2]), weight, rtol=1e-6)
 
 
 def test_run_json_records_the_contact_law_a_user_changed_by_hand():
