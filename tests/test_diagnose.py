@@ -87,6 +87,7 @@ def test_hidden_effect_is_ranked_first_recovered_and_fitted_to_noise(effect, bas
     report = diagnosis_report(d)
     assert d.missing == effect, report
     assert d.scores[0].delta_bic < -10 and d.scores[0].signature_cosine > 0.6, report
+    assert f"Next: `warpdem calibrate SCENARIO MEASUREMENTS --out DIR --effect {effect}`" in report  # what to do with it
     fit = calibrate(scenario, data, effect, design, replicas=4, runner=analytic_model)
     if effect == "breakage":
         assert _effective_strength(fit.values) == pytest.approx(_effective_strength(hidden), rel=0.05), fit.values
@@ -96,6 +97,7 @@ def test_hidden_effect_is_ranked_first_recovered_and_fitted_to_noise(effect, bas
     assert fit.before.chi2_per_point > 1.5 and fit.after.at_noise_level(), (fit.before.chi2_per_point, fit.after.chi2_per_point)
     assert fit.history[-1] < fit.history[0]
     assert not fit.fit_failed() and "The fit failed" not in calibration_report(fit)
+    assert "To run the model with it: `" + " ".join(f"--set {k}={v:.4g}" for k, v in fit.values.items()) in calibration_report(fit)
 
 
 def test_a_fit_the_model_does_not_bear_out_is_reported_as_failed():
@@ -119,6 +121,7 @@ def test_a_fit_the_model_does_not_bear_out_is_reported_as_failed():
     text = calibration_report(fit)
     assert "**The fit failed: the model run at the fitted values misfits the data more than at" in text
     assert "Do not use the fitted values" in text and "the emulator's prediction at the fit" in text
+    assert "To run the model with it" not in text
     # a fit at the noise level a little above the prior's centre (the scatter of the runs, a
     # reviewer's case: 0.550 against 0.532) has not failed
     fit = calibrate(scenario, data, "wall_friction", replicas=3, runner=astray(0.25), points=5)

@@ -671,6 +671,20 @@ def _values_text(values: dict) -> str:
     return ", ".join(f"{k} = {v:.3g}" for k, v in values.items())
 
 
+def _next_step(d: Diagnosis) -> list[str]:
+    """What to do with the verdict, and the measured points it does not rest on."""
+    lines = []
+    if d.baseline.outside:
+        lines += [f"{len(d.baseline.outside)} measured point(s) lie outside the model's recorded stresses and are not scored"
+                  f" (CSV lines {', '.join(map(str, d.baseline.outside))}).", ""]
+    if d.missing is not None:
+        fields = ", ".join(p.field for p in d.design.effects[d.missing].parameters)
+        lines += [f"Next: `warpdem calibrate SCENARIO MEASUREMENTS --out DIR --effect {d.missing}` fits {fields} with its"
+                  " uncertainty (the value above is the best of the design's points); then `--set FIELD=VALUE` runs the"
+                  " model with it.", ""]
+    return lines
+
+
 def diagnosis_report(d: Diagnosis) -> str:
     """The ranking as Markdown: verdict, then one row per effect."""
     b = d.baseline
@@ -684,6 +698,7 @@ def diagnosis_report(d: Diagnosis) -> str:
          f"The model's own scatter is not checked: {unchecked_why(len(d.design.replicas))}." if any(
              sc.status == "scored" for sc in d.scores) else "The model's own scatter is not checked: no effect was scored."), "",
         f"**{d.verdict}**", "",
+        *_next_step(d),
         "| rank | effect | best values | chi2/n | misfit removed | delta-BIC | signature match | strongest in | acts on |",
         "|---|---|---|---|---|---|---|---|---|",
     ]
@@ -740,4 +755,9 @@ def calibration_report(c: Calibration) -> str:
                   f" off ({c.before.chi2_per_point:.3g}): it does not follow the runs closely enough to trust its fit."]
     lines += ["", f"Noise alone gives chi2/n in {lo:.2f}-{hi:.2f} (95 %, the points taken as independent): the fitted model is "
               + ("at the noise level." if c.after.at_noise_level() else "still above the noise level.")]
+    if not c.fit_failed():
+        settings = " ".join(f"--set {k}={v:.4g}" for k, v in c.values.items())
+        lines += ["", f"To run the model with it: `{settings}`. The value is this model's: its runs load one specimen"
+                  " deposited with the scenario's contact law ([deposition] share = \"packing\"), so a sample prepared"
+                  " otherwise (deposited with the effect acting, say) can call for another."]
     return "\n".join(lines) + "\n"

@@ -116,9 +116,13 @@ def _generation_figure(plt, generations, names):
         last = sel & (generations["stress_MPa"] == generations["stress_MPa"][sel].max())
         counts = np.zeros(top + 1)
         counts[generations["generation"][last].astype(int)] = generations["count"][last]
-        ax.bar(np.arange(top + 1) + (i - (len(worlds) - 1) / 2) * width, counts, width,
-               label=f"{names[w]} ({generations['stress_MPa'][last][0]:.1f} MPa)")
+        bars = ax.bar(np.arange(top + 1) + (i - (len(worlds) - 1) / 2) * width, counts, width,
+                      label=f"{names[w]} ({generations['stress_MPa'][last][0]:.1f} MPa)")
+        ax.bar_label(bars, labels=[f"{c:.0f}" if c else "" for c in counts], fontsize=7)
     ax.set_yscale("log")
+    # from below one grain (autoscale put the floor at the smallest bar, which then read as
+    # empty) to room above the tallest bar's count
+    ax.set_ylim(0.7, 2.0 * max(generations["count"].max() if len(generations["count"]) else 1, 1))
     ax.set_xticks(np.arange(top + 1))
     ax.set_xlabel("breakage generation (cuts since the original grain; 0 = unbroken)")
     ax.set_ylabel("particle count")

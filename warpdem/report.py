@@ -300,7 +300,7 @@ def _pore_figure(plt, lines: list[_Line], notes):
 
 def _voxel_sizes(lines: list[_Line]) -> str:
     sizes = np.unique(np.concatenate([line.table.get("voxel_size_mm", np.array([np.nan])) for line in lines]))
-    return ", ".join(f"{s:g} mm" for s in sizes if np.isfinite(s)) or "not recorded"
+    return ", ".join(f"{s:.4g} mm" for s in sizes if np.isfinite(s)) or "not recorded"
 
 
 def _permeability_figure(plt, lines: list[_Line], notes):
