@@ -201,6 +201,18 @@ def test_explicit_pair_and_skipped_figures(pair_run, tmp_path):
                                        "relative_breakage.png"}
     assert any("no run has pores.csv" in n for n in alone)
 
+    # worlds of one kind only: the report says why there is no comparison (it had said nothing)
+    import shutil
+
+    one_kind = tmp_path / "one_kind"
+    shutil.copytree(pair_run, one_kind)
+    for name in ("curves.csv", "pores.csv", "psd.csv", "generations.csv"):
+        rows = (one_kind / name).read_text().splitlines()
+        (one_kind / name).write_text("\n".join([rows[0]] + [r for r in rows[1:] if r.startswith("0,")]) + "\n")
+    notes = []
+    report([one_kind], tmp_path / "one_kind_report", notes=notes)
+    assert any(n.startswith("no with/without comparison: every world here is with breakage") for n in notes), notes
+
 
 def test_rows_of_a_run_before_the_level_column_get_their_levels(pair_run, tmp_path):
     """A curves.csv written before rows named their level: each world's k-th row is its k-th

@@ -191,7 +191,8 @@ def test_overrides_replace_base_fields_and_worlds_still_override():
         ("load.density_scale=2", "unknown section 'load'"),
         ("loading.densty_scale=2", "[loading] densty_scale: unknown field"),
         ("loading.density_scale=-2", "[loading] density_scale: must be > 0"),
-        ("breakage.plane=force", "is not a TOML value"),
+        ("breakage.plane=force", "is not a TOML value (quote strings)"),
+        ("loading.target_stress_MPa=20MPa", "is not a TOML value (a number takes no unit: the field's name gives it)"),
         ("grains.diameter_max_mm=inf", "[grains] diameter_max_mm: must be a finite number"),
     ],
 )

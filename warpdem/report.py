@@ -159,6 +159,9 @@ def _pairs(runs: list[RunDir], pairs, notes: list[str]) -> list[DifferencePair]:
     elif unknown and len(unknown) + len(on) + len(off) > 1:
         notes.append(f"run.json does not say whether {', '.join(unknown)} had breakage on: pair worlds for the with/without "
                      "comparison with --with RUN:WORLD --without RUN:WORLD")
+    elif on or off:
+        notes.append(f"no with/without comparison: every world here is {'with' if on else 'without'} breakage; it needs a world of"
+                     " each from one sample (as scenarios/coarse_sand_ci.toml's two), or --with RUN:WORLD --without RUN:WORLD")
     return []
 
 

@@ -242,7 +242,9 @@ def parse_override(text: str) -> tuple[str, str, object]:
     try:
         value = tomllib.loads(f"v = {value_text.strip()}")["v"]
     except tomllib.TOMLDecodeError:
-        raise ScenarioError(f"{label}: value {value_text.strip()!r} is not a TOML value (quote strings)") from None
+        hint = ("a number takes no unit: the field's name gives it" if SCHEMA[section][name].kind in (int, float)
+                else "quote strings")
+        raise ScenarioError(f"{label}: value {value_text.strip()!r} is not a TOML value ({hint})") from None
     return section, name, _value(value, SCHEMA[section][name], f"{label}: [{section}] {name}")
 
 
