@@ -76,7 +76,7 @@ def _effective_strength(values):
 
 
 @pytest.mark.parametrize("effect, base, hidden", CASES, ids=[c[0] for c in CASES])
-def test_hidden_effect_is_ranked_first_recovered_and_fitted_to_noise(effect, base, hidden):
+def test_hidden_effect_is_ranked_first_recovered_and_fitted_to_noise(effect, base, hidden, tmp_path):
     """Measured with one effect on, handed over with it off: the effect is ranked first with a
     clear delta-BIC and a matching signature; its fitted value is within 3 sigma of the truth
     with sigma under 20 % of it (breakage: the effective strength within 5 %, as sigma_lim0 and m
@@ -98,6 +98,11 @@ def test_hidden_effect_is_ranked_first_recovered_and_fitted_to_noise(effect, bas
     assert fit.history[-1] < fit.history[0]
     assert not fit.fit_failed() and "The fit failed" not in calibration_report(fit)
     assert "To run the model with it: `" + " ".join(f"--set {k}={v:.4g}" for k, v in fit.values.items()) in calibration_report(fit)
+    if effect == "wall_friction":  # the fit drawn as model against data, before and after
+        from warpdem.plots import plot_calibration_fit
+
+        path = plot_calibration_fit(fit, tmp_path / "calibration_fit.png")
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and path.stat().st_size > 20_000
 
 
 def test_a_fit_the_model_does_not_bear_out_is_reported_as_failed():

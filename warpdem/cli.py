@@ -427,7 +427,7 @@ def cmd_diagnose(args) -> int:
 
 def cmd_calibrate(args) -> int:
     from .diagnose import calibrate, calibration_report, run_design
-    from .plots import plot_calibration
+    from .plots import plot_calibration, plot_calibration_fit
     from .results import atomic_write_text, json_text
 
     scenario, data, effects, out = _study_inputs(args, [args.effect], f"--effect {args.effect}", calibrating=True)
@@ -446,8 +446,9 @@ def cmd_calibrate(args) -> int:
         "fit_failed": c.fit_failed(),
         "history": c.history}))
     plot_calibration(c, out / "calibration.png")
+    plot_calibration_fit(c, out / "calibration_fit.png")
     print(text, end="")
-    print(f"wrote {out}/calibration.md, calibration.json, calibration.png")
+    print(f"wrote {out}/calibration.md, calibration.json, calibration.png, calibration_fit.png")
     return 0
 
 

@@ -248,6 +248,55 @@ def plot_diagnosis(diagnosis, path) -> Path:
         return save_figure(fig, Path(path))
 
 
+def plot_calibration_fit(calibration, path) -> Path:
+    """What the fit did to the model, as a geologist reads it: the measurements with their
+    error bars against the model runs before (effect off) and after the fit (with the spread
+    of their replicas), at the measured points, a panel per observable against stress and the
+    PSD a panel per measured stress."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    c = calibration
+    runs = (("before (effect off)", c.before, "C3", "--"), (f"after the fit ({_fitted_text(c)})", c.after, "C2", "-"))
+    pts = c.after.points
+    panels = [(name, None) for name in np.unique(pts["observable"]) if name != "psd_percent_finer"]
+    panels += [("psd_percent_finer", s) for s in np.unique(pts["stress_MPa"][pts["observable"] == "psd_percent_finer"])]
+    cols = min(len(panels), 3) or 1
+    rows = (len(panels) + cols - 1) // cols or 1
+    with plt.rc_context({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}):
+        fig, axes = plt.subplots(rows, cols, figsize=(3.8 * cols, 3.1 * rows), squeeze=False, constrained_layout=True)
+        for ax in axes.flat[len(panels):]:
+            ax.set_visible(False)
+        for ax, (name, stress) in zip(axes.flat, panels):
+            for label, comparison, colour, style in runs:
+                p = comparison.points
+                sel = (p["observable"] == name) & (True if stress is None else p["stress_MPa"] == stress)
+                x = p["stress_MPa"][sel] if stress is None else p["diameter_mm"][sel]
+                order = np.argsort(x)
+                model, spread = p["model"][sel][order], p["model_sigma"][sel][order]
+                ax.plot(x[order], model, style, marker="s", ms=3, color=colour, label=label)
+                ax.fill_between(x[order], model - spread, model + spread, color=colour, alpha=0.15)
+            sel = (pts["observable"] == name) & (True if stress is None else pts["stress_MPa"] == stress)
+            x = pts["stress_MPa"][sel] if stress is None else pts["diameter_mm"][sel]
+            ax.errorbar(x, pts["measured"][sel], yerr=pts["sigma"][sel], fmt="o", ms=3.5, color="k", label="measured", zorder=3)
+            if stress is not None:
+                plain_log_axis(ax)
+            ax.set_xlabel("vertical stress (MPa)" if stress is None else "equivalent diameter (mm)")
+            unit = OBSERVABLES[str(name)]
+            ax.set_ylabel(name.replace("_", " ") + ("" if unit == "-" else f" ({unit})"))
+            ax.set_title(name.replace("_", " ") if stress is None else f"PSD at {stress:g} MPa", fontsize=9)
+        axes.flat[0].legend(fontsize=7)
+        fig.suptitle(f"Calibration of {c.effect}: chi2/n {c.before.chi2_per_point:.3g} before, {c.after.chi2_per_point:.3g}"
+                     f" after, over {c.after.n} points (bands: the replicas' spread)")
+        return save_figure(fig, Path(path))
+
+
+def _fitted_text(c) -> str:
+    return ", ".join(f"{k.split('.')[-1]} = {v:.3g}" for k, v in c.values.items())
+
+
 def plot_calibration(calibration, path) -> Path:
     """The emulated chi2/n at each evaluation of the fit (over the baseline's points), with the
     model runs before, at the prior centre and after the fit (over their common points). The
