@@ -55,6 +55,22 @@ def test_model_against_its_own_curves_has_no_misfit():
     assert not c.failures[:1] or c.failures[0]["observable"] == "psd_percent_finer"
 
 
+def test_a_psd_measured_at_one_size_is_drawn(tmp_path, monkeypatch):
+    """compare.png's PSD panel of a single measured size spans that size (a log axis of no width
+    had drawn neither the point nor the model)."""
+    import warpdem.plots
+
+    figures = []
+    monkeypatch.setattr(warpdem.plots, "save_figure", lambda fig, path: figures.append(fig) or path)
+    size = SIZES[3]
+    data = parse_measurements(HEADER + _rows([5.0], _porosity(np.array([5.0])), 0.3)
+                              + f"psd_percent_finer,12.5,{size},{_psd(12.5, size)},1.0,lab\n")
+    warpdem.plots.plot_comparison(synthetic_model(), compare(synthetic_model(), data), tmp_path / "compare.png")
+    psd_panel = [ax for ax in figures[0].axes if ax.get_title() == "PSD at 12.5 MPa"][0]
+    low, high = psd_panel.get_xlim()
+    assert low < size < high and high / low > 2.0
+
+
 def test_offset_above_8_MPa_is_found_with_its_sign_and_range():
     """Data 1.5 % below the model from 10 MPa on (sigma 0.3): z = +5 there, the failure is
     reported as 'model too high' over 10-20 MPa, and the 8-30 MPa range carries the misfit."""

@@ -167,6 +167,24 @@ def world_colours(plt, count: int) -> list:
     return [plt.get_cmap("viridis")(i / (count - 1)) for i in range(count)]
 
 
+def _observable_panels(points: dict) -> list[tuple]:
+    """(observable, None) for each observable against stress, then ("psd_percent_finer",
+    stress) for each stress where a PSD is measured."""
+    panels = [(name, None) for name in np.unique(points["observable"]) if name != "psd_percent_finer"]
+    psd = points["observable"] == "psd_percent_finer"
+    return panels + [("psd_percent_finer", s) for s in np.unique(points["stress_MPa"][psd])]
+
+
+def _panel_grid(plt, count: int, size_in: tuple[float, float]):
+    """(fig, axes) of ``count`` panels, three a row, each ``size_in`` inches; the spare ones hidden."""
+    cols = min(count, 3) or 1
+    rows = (count + cols - 1) // cols or 1
+    fig, axes = plt.subplots(rows, cols, figsize=(size_in[0] * cols, size_in[1] * rows), squeeze=False, constrained_layout=True)
+    for ax in axes.flat[count:]:
+        ax.set_visible(False)
+    return fig, axes
+
+
 def plot_comparison(model, comparison, path) -> Path:
     """Model (mean of its worlds, with their spread) against the measurements with error bars:
     a panel per observable against stress; the PSD a panel per measured stress."""
@@ -177,15 +195,9 @@ def plot_comparison(model, comparison, path) -> Path:
 
     pts = comparison.points
     worlds = [model.world_names.index(n) for n in comparison.worlds]
-    panels = [(name, None) for name in np.unique(pts["observable"]) if name != "psd_percent_finer"]
-    psd = pts["observable"] == "psd_percent_finer"
-    panels += [("psd_percent_finer", s) for s in np.unique(pts["stress_MPa"][psd])]
-    cols = min(len(panels), 3) or 1
-    rows = (len(panels) + cols - 1) // cols or 1
+    panels = _observable_panels(pts)
     with plt.rc_context({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}):
-        fig, axes = plt.subplots(rows, cols, figsize=(3.6 * cols, 3.0 * rows), squeeze=False, constrained_layout=True)
-        for ax in axes.flat[len(panels):]:
-            ax.set_visible(False)
+        fig, axes = _panel_grid(plt, len(panels), (3.6, 3.0))
         for ax, (name, stress) in zip(axes.flat, panels):
             sel = pts["observable"] == name
             if stress is None:
@@ -208,6 +220,8 @@ def plot_comparison(model, comparison, path) -> Path:
             failing = np.abs(pts["z"][sel]) > 2.0
             ax.errorbar(xdata[~failing], pts["measured"][sel][~failing], yerr=pts["sigma"][sel][~failing], fmt="o", ms=3, color="k", label="measured")
             ax.errorbar(xdata[failing], pts["measured"][sel][failing], yerr=pts["sigma"][sel][failing], fmt="o", ms=3, color="C3", label="|z| > 2")
+            if stress is not None and x[0] == x[-1]:  # one size measured: a log axis of no width drew nothing
+                ax.set_xlim(x[0] / 1.5, x[0] * 1.5)
             ax.set_xlabel(xlabel)
             unit = OBSERVABLES[str(name)]
             ax.set_ylabel(name.replace("_", " ") + ("" if unit == "-" else f" ({unit})"))
@@ -261,14 +275,9 @@ def plot_calibration_fit(calibration, path) -> Path:
     c = calibration
     runs = (("before (effect off)", c.before, "C3", "--"), (f"after the fit ({_fitted_text(c)})", c.after, "C2", "-"))
     pts = c.after.points
-    panels = [(name, None) for name in np.unique(pts["observable"]) if name != "psd_percent_finer"]
-    panels += [("psd_percent_finer", s) for s in np.unique(pts["stress_MPa"][pts["observable"] == "psd_percent_finer"])]
-    cols = min(len(panels), 3) or 1
-    rows = (len(panels) + cols - 1) // cols or 1
+    panels = _observable_panels(pts)
     with plt.rc_context({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}):
-        fig, axes = plt.subplots(rows, cols, figsize=(3.8 * cols, 3.1 * rows), squeeze=False, constrained_layout=True)
-        for ax in axes.flat[len(panels):]:
-            ax.set_visible(False)
+        fig, axes = _panel_grid(plt, len(panels), (3.8, 3.1))
         for ax, (name, stress) in zip(axes.flat, panels):
             for label, comparison, colour, style in runs:
                 p = comparison.points
