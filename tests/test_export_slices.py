@@ -220,6 +220,22 @@ def test_slice_png_is_written_and_a_wrong_suffix_is_refused(three_grains, tmp_pa
     assert np.any(image.solid) and np.any(image.pore)
     with pytest.raises(ValueError, match=r"slice\.jpg"):
         save_slice_png(three_grains, tmp_path / "slice.jpg", (0, 0, 0), (0, 1, 0), 0.02)
+
+
+def test_a_vertical_slice_is_drawn_against_the_height_above_the_plate(three_grains, tmp_path, monkeypatch):
+    """A vertical section's axis is z from the bottom plate (it had been v about the plane's
+    origin, -1.5 to 1.5 mm for a sample from 0 to 3 mm); an oblique one keeps its own axes."""
+    import matplotlib.pyplot as plt
+
+    drawn = []
+    monkeypatch.setattr(plt, "close", lambda fig: drawn.append(fig))
+    image = save_slice_png(three_grains, tmp_path / "vertical.png", (0, 0, 1.0), (0, 1, 0), 0.02)
+    ax = drawn[-1].axes[0]
+    assert ax.get_ylabel() == "height above the bottom plate, z (mm)"
+    bottom, top = image.extent_m[2] / 1e-3 + 1.0, image.extent_m[3] / 1e-3 + 1.0
+    assert ax.get_ylim() == pytest.approx((bottom, top)) and bottom <= 0.0 < top
+    save_slice_png(three_grains, tmp_path / "oblique.png", (0, 0, 1.0), (1, 1, 0.5), 0.02)
+    assert drawn[-1].axes[0].get_ylabel().startswith("v = ")
     # a plane that misses the sample is told in plain numbers, not np.float64(...)
     with pytest.raises(ValueError, match=r"plane through \(10, 10, 10\) mm with normal \(0, 0, 1\) misses the sample$"):
         slice_image(three_grains, (0.01, 0.01, 0.01), np.array([0.0, 0.0, 2.0]), 2e-5)

@@ -268,6 +268,11 @@ def write_slice_png(image: SliceImage, packing: Packing, path, dpi: int = 150) -
 
     path = _png_path(path)
     u_min, u_max, v_min, v_max = (e / MM for e in image.extent_m)
+    # a vertical section (v straight up) is drawn against the height above the bottom plate,
+    # as a geologist reads a core; other planes in their own coordinates about the origin
+    upright = bool(np.allclose(image.v_axis, (0.0, 0.0, 1.0)))
+    if upright:
+        v_min, v_max = v_min + image.origin_m[2] / MM, v_max + image.origin_m[2] / MM
     width_mm, height_mm = u_max - u_min, v_max - v_min
     fig_width = 7.0
     fig, ax = plt.subplots(figsize=(fig_width, min(max(fig_width * 0.8 * height_mm / width_mm, 2.5), 12.0)),
@@ -275,7 +280,7 @@ def write_slice_png(image: SliceImage, packing: Packing, path, dpi: int = 150) -
     try:
         ax.imshow(slice_rgb(image, packing), extent=(u_min, u_max, v_min, v_max), interpolation="nearest")
         ax.set_xlabel(f"u = {_vector(image.u_axis)} (mm)")
-        ax.set_ylabel(f"v = {_vector(image.v_axis)} (mm)")
+        ax.set_ylabel("height above the bottom plate, z (mm)" if upright else f"v = {_vector(image.v_axis)} (mm)")
         bar = _scale_bar_length_mm(width_mm)
         x0, y0 = u_min + 0.05 * width_mm, v_min + 0.05 * height_mm
         ax.plot([x0, x0 + bar], [y0, y0], color="black", linewidth=4, solid_capstyle="butt")
