@@ -50,6 +50,9 @@ def test_defaults_are_the_papers_table_1():
         (GOOD + "\n[[world]]\nname = 'a'\ngrains.diameter_max_mm = 0.001\ngrains.diameter_min_mm = 0.0006\n", 9,
          "grains of 0.001 mm are 10,000 times narrower"),
         (GOOD + "\n[loading]\ntarget_stress_MPa = 20e6\n", 8, "[loading] target_stress_MPa: must be <= 1000.0, got 20000000.0"),
+        (GOOD + "\n[container]\ndiameter_mm = 0.0045\n", 8,
+         "[container] diameter_mm: 0.0045 mm is no wider than the grains ([grains] diameter_max_mm 0.71): sizes are in mm"),
+        (GOOD + '\n[container]\nkind = "box"\nsize_x_mm = 5\nsize_y_mm = 0.005\n', 10, "[container] size_y_mm: 0.005 mm is no wider"),
         (GOOD.replace('name = "t"', 'name = "t"\nseed = 2147483647') + "\n[[world]]\nname = 'a'\n[[world]]\nname = 'b'\n", 3,
          "[run] seed: world 2's seed, 2147483647 + 1, would pass 2147483647"),
     ],
@@ -224,8 +227,8 @@ def test_a_run_that_cannot_hold_its_grains_names_the_fields(tmp_path, capsys):
     of -29 % as a success. Both now name the fields to change, and leave no run directory."""
     out = tmp_path / "run"
     base = ["run", "examples/tiny_cup.toml", "--out", str(out), "--device", "cpu", "--quiet", "--no-plots", "--set"]
-    assert main([*base, "grains.diameter_min_mm=5", "--set", "grains.diameter_max_mm=6"]) == 2
-    assert ("container too small for grains of bounding diameter 7.45 mm: [grains] diameter_max_mm 6 (with lattice_gap 0.05)"
+    assert main([*base, "grains.diameter_min_mm=2.5", "--set", "grains.diameter_max_mm=2.8"]) == 2
+    assert ("container too small for grains of bounding diameter 3.48 mm: [grains] diameter_max_mm 2.8 (with lattice_gap 0.05)"
             " does not fit [container] diameter_mm 3") in capsys.readouterr().err
     assert main([*base, "contact.particle_modulus_GPa=1e-9"]) == 2
     err = capsys.readouterr().err

@@ -294,8 +294,13 @@ def _check_grain_scale(worlds: list[WorldConfig], where) -> None:
     from .sample import MM, container_of
 
     for index, world in enumerate(worlds):
-        width_m = 2.0 * min(container_of(world).half_widths_m)
+        container = container_of(world)
+        width_m = 2.0 * min(container.half_widths_m)
         ratio = width_m / (world.grains.diameter_max_mm * MM)
+        if ratio <= 1.0:  # a container in m, or a grain in um: neither fits (packing.py would say so after the shapes)
+            field = "diameter_mm" if container.kind == "cylinder" else min(("size_x_mm", "size_y_mm"), key=lambda k: getattr(world.container, k))
+            raise ScenarioError(f"{where(field, 'container', index)}: [container] {field}: {width_m / MM:g} mm is no wider than"
+                                f" the grains ([grains] diameter_max_mm {world.grains.diameter_max_mm:g}): sizes are in mm")
         if ratio > MAX_CONTAINER_TO_GRAIN:
             raise ScenarioError(f"{where('diameter_max_mm', 'grains', index)}: [grains] diameter_max_mm: grains of"
                                 f" {world.grains.diameter_max_mm:g} mm are {ratio:,.0f} times narrower than the container"
