@@ -27,7 +27,7 @@ def _builder():
     ({"pos": [[0.0, 0.0, 1e-3], [0.0, 2e-3, 1e-3]], "scale_m": [1e-3, 1e-3, 1e-3]}, "scale_m must be 2 values for 2 grains"),
     ({"quat": [[0.0, 0.0, 0.0, 0.0]]}, "quat of grain 0 is zero"),
     ({"world": 3}, "unknown world 3 (the scene has 1: add_world first)"),
-    ({"scale_m": 0.6}, "grain 0 of scale_m 0.6 is 0.6277 m across, wider than its cylinder (0.01 m; scale_m is in metres"),  # mm for m
+    ({"scale_m": 0.6}, "grain 0 of scale_m 0.6 is 0.6277 m across, over ten times its cylinder's width (0.01 m; scale_m is in"),  # mm for m
 ])
 def test_scene_builder_names_a_bad_grain(arguments, words):
     b, w, shape = _builder()
@@ -35,6 +35,19 @@ def test_scene_builder_names_a_bad_grain(arguments, words):
     with pytest.raises(ValueError) as err:
         b.add_grains(given.pop("world"), given.pop("shape"), given.pop("scale_m"), given.pop("pos"), **given)
     assert words in str(err.value)
+
+
+def test_a_grain_that_fits_its_container_by_its_width_is_taken():
+    """A 1 mm cube in a 1.2 mm box, and a 3 x 1 x 1 mm rod in a 5 x 2 mm box: their bounding
+    spheres are wider than the box, the grains are not (a check on the bounding sphere alone
+    had refused both, and the benchmarks' one-grain lattices)."""
+    from warpdem.shapes import box_shape
+
+    for size, box in (([1, 1, 1], (1.2e-3, 1.2e-3)), ([3, 1, 1], (5e-3, 2e-3))):
+        b = SceneBuilder()
+        w = b.add_world(Container("box", height_m=5e-3, size_x_m=box[0], size_y_m=box[1]), MaterialParams())
+        b.add_grains(w, b.add_shape(box_shape(size)), 1e-3, [[0.0, 0.0, 0.6e-3]])
+        assert b.finalize("cpu")[0].n_grains == 1
 
 
 def test_no_grains_of_a_shape_is_no_error():

@@ -109,6 +109,12 @@ def test_points_outside_the_recorded_stresses_are_listed_not_compared():
     assert c.n == 1 and c.outside == [3]
 
 
+def test_a_tight_rocks_porosity_under_one_percent_is_taken():
+    """A tight rock compacted from 8 % to 0.9 % porosity: percent throughout, not fractions."""
+    data = parse_measurements(HEADER + "porosity,0.1,,8.0,0.2,lab\nporosity,20,,0.9,0.1,lab\n")
+    assert data.value.tolist() == [8.0, 0.9]
+
+
 @pytest.mark.parametrize(
     "body, words",
     [
@@ -120,7 +126,7 @@ def test_points_outside_the_recorded_stresses_are_listed_not_compared():
         ("psd_percent_finer,5,,30,0.5,lab\n", "2: diameter_mm: must be a number"),
         ("porosity,5,,130,0.5,lab\n", "2: value: porosity is a percentage"),
         ("porosity,5,,0.41,0.005,lab\nporosity,10,,0.38,0.005,lab\n", "2: value: porosity is in %, got 0.41: a fraction?"),
-        ("porosity,5,,47,0.5,lab\nporosity,20,,0.42,0.5,lab\n", "3: value: porosity is in %, got 0.42"),  # one row of many
+        ("porosity,5,,47,0.5,lab\nporosity,20,,0.42,0.5,lab\n", "3: value: porosity is in %, got 0.42 among rows up to 47"),
         ("permeability_m2,5,,500,50,lab\n", "2: value: permeability_m2 is in m^2, got 500 (5.07e+17 mD): millidarcies?"),
         ("psd_percent_finer,5,0.2,30,1,lab\npsd_percent_finer,5,0.4,20,1,lab\n", "3: value: psd_percent_finer must not fall with diameter"),
         # a decimal comma: a field too many, read before as value 35 with sigma 2

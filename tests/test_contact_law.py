@@ -314,8 +314,10 @@ def test_a_time_step_beyond_the_contacts_is_reported_not_left_to_turn_nan():
             run_compaction(sim, scenario, progress=too_large_a_step)
     with pytest.raises(ScenarioError, match=rf"\[run\] dt_safety: must be <= {MAX_DT_SAFETY}"):
         parse_scenario(TINY_CUP, "tiny.toml", ["run.dt_safety=0.5"])
-    with pytest.raises(ValueError, match=r"Simulation: dt_safety must be in \(0, 0.4\]"):
+    with pytest.warns(RuntimeWarning, match=r"Simulation: dt_safety 0.5 is above 0.4"):  # a snapshot of before still resumes
         Simulation(sim.model, sim.data, 0.5)
+    with pytest.raises(ValueError, match=r"Simulation: dt_safety must be finite and > 0"):
+        Simulation(sim.model, sim.data, 0.0)
 
 
 def _wall_restitution(beta, dt_safety, phase):

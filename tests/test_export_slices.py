@@ -231,7 +231,7 @@ def test_a_vertical_slice_is_drawn_against_the_height_above_the_plate(three_grai
     monkeypatch.setattr(plt, "close", lambda fig: drawn.append(fig))
     image = save_slice_png(three_grains, tmp_path / "vertical.png", (0, 0, 1.0), (0, 1, 0), 0.02)
     ax = drawn[-1].axes[0]
-    assert ax.get_ylabel() == "height above the bottom plate, z (mm)"
+    assert ax.get_ylabel() == "height z (mm)"
     bottom, top = image.extent_m[2] / 1e-3 + 1.0, image.extent_m[3] / 1e-3 + 1.0
     assert ax.get_ylim() == pytest.approx((bottom, top)) and bottom <= 0.0 < top
     save_slice_png(three_grains, tmp_path / "oblique.png", (0, 0, 1.0), (1, 1, 0.5), 0.02)

@@ -1,4 +1,5 @@
 """The rerun log of a run: what is written to run.rrd reads back as logged; view_run's errors."""
+import re
 import subprocess
 import sys
 from types import SimpleNamespace
@@ -132,10 +133,16 @@ def test_run_log_modes(tmp_path):
 
 
 def test_view_run_without_recording(tmp_path):
+    """No recording: how to make one; a killed run's: where it is, under run.rrd.partial, or
+    under its temporary name where the run was killed before replacing an earlier one."""
     with pytest.raises(FileNotFoundError, match='rerun = "file"'):
         view_run(tmp_path)
+    hidden = tmp_path / f".{RRD_NAME}{PARTIAL_SUFFIX}.x1y2z3.tmp"
+    hidden.write_bytes(b"")
+    with pytest.raises(FileNotFoundError, match=rf"There is {re.escape(hidden.name)}, left by an interrupted run: open it with"):
+        view_run(tmp_path)
     (tmp_path / (RRD_NAME + PARTIAL_SUFFIX)).write_bytes(b"")
-    with pytest.raises(FileNotFoundError, match="interrupted run"):
+    with pytest.raises(FileNotFoundError, match=rf"There is {RRD_NAME}{PARTIAL_SUFFIX}, left by an interrupted run"):
         view_run(tmp_path)
 
 

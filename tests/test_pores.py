@@ -110,9 +110,13 @@ def test_a_voxel_too_coarse_for_the_pores_is_refused_naming_it(tmp_path):
     from warpdem.pores import run_pores
     from warpdem.scenario import ScenarioError, parse_scenario
 
-    with pytest.raises(ScenarioError, match=r"\[run\] pore_voxel_size_mm: world 'tiny': a voxel of 0.1 mm is the median grain diameter"
+    with pytest.raises(ScenarioError, match=r"\[run\] pore_voxel_size_mm: world 'tiny': a voxel of 0.1 mm is the central grain diameter"
                                             r" \(0.655 mm\) / 6.55, too coarse .* at most D/10 \(0.0655 mm\)"):
         parse_scenario(TINY_CUP.replace("check_interval = 100", "check_interval = 100\npore_voxel_size_mm = 0.1"), "tiny.toml")
+    # a gaussian's mean, not the middle of its range, is the grains' central size
+    with pytest.raises(ScenarioError, match=r"a voxel of 0.06 mm is the central grain diameter \(0.35 mm\) / 5.83"):
+        parse_scenario(TINY_CUP, "tiny.toml", ["run.pore_voxel_size_mm=0.06", 'grains.distribution="gaussian"', "grains.diameter_min_mm=0.3",
+                                               "grains.diameter_max_mm=1.0", "grains.diameter_mean_mm=0.35"])
     run_scenario(parse_scenario(TINY_CUP, "tiny.toml", ["loading.target_stress_MPa=0.5"]), device="cpu", out_dir=tmp_path)
     with pytest.raises(ValueError, match=r"voxel size \(--voxel-mm\): a voxel of 0.2 mm is the median grain diameter \(0.6\d* mm\) / 3"):
         run_pores(tmp_path, 0.2e-3, permeability=False)

@@ -288,3 +288,17 @@ def test_plot_names_a_bad_file_and_draws_nothing(tmp_path, capsys):
     assert {p.name for p in plot_run(run)} == {"compaction.png", "psd.png", "generations.png"}
     (run / "curves.csv").write_text(curves.splitlines()[0] + "\n")
     assert {p.name for p in plot_run(run)} == {"compaction.png", "psd.png", "generations.png"}
+
+
+def test_a_pores_csv_of_before_the_coordination_number_gets_it_from_its_counts(pair_run, tmp_path):
+    """An older run's pores.csv (8 columns): its coordination number is 2 x throats / pores, so
+    pores.png's panel (c) and compare's coordination_number read it as a new run's."""
+    import shutil
+
+    older = tmp_path / "older"
+    shutil.copytree(pair_run, older)
+    newest = load_run_dir(pair_run).pores
+    old_columns = ["world", "stress_MPa", "pore_count", "throat_count", "mean_pore_radius_mm", "mean_throat_radius_mm",
+                   "permeability_m2", "voxel_size_mm"]
+    atomic_write_text(older / "pores.csv", table_csv({c: newest[c] for c in old_columns}, old_columns))
+    np.testing.assert_allclose(load_run_dir(older).pores["coordination_number"], newest["coordination_number"], rtol=1e-9)

@@ -46,9 +46,10 @@ def test_defaults_are_the_papers_table_1():
         (GOOD.replace('name = "t"', 'name = "t"\nseed = 9223372036854775807'), 3, "[run] seed: must be <= 2147483647"),
         # a new user's unit slips: diameters in metres, a stress in Pa
         (GOOD + "diameter_min_mm = 0.0006\ndiameter_max_mm = 0.00071\n", 7,
-         "[grains] diameter_max_mm: grains of 0.00071 mm are 14,085 times narrower than the container (10 mm): the diameters are in mm"),
+         "[grains] diameter_max_mm: 10 grains of at most 0.00071 mm would cover 5e-06 % of the container's floor (10 mm wide),"
+         " far from one layer: the diameters are in mm"),
         (GOOD + "\n[[world]]\nname = 'a'\ngrains.diameter_max_mm = 0.001\ngrains.diameter_min_mm = 0.0006\n", 9,
-         "grains of 0.001 mm are 10,000 times narrower"),
+         "10 grains of at most 0.001 mm would cover"),
         (GOOD + "\n[loading]\ntarget_stress_MPa = 20e6\n", 8, "[loading] target_stress_MPa: must be <= 1000.0, got 20000000.0"),
         (GOOD + "\n[container]\ndiameter_mm = 0.0045\n", 8,
          "[container] diameter_mm: 0.0045 mm is no wider than the grains ([grains] diameter_max_mm 0.71): sizes are in mm"),
@@ -64,6 +65,17 @@ def test_errors_name_the_line_and_field(tmp_path, text, line, words):
         load_scenario(path)
     assert f"bad.toml:{line}:" in str(err.value)
     assert words in str(err.value)
+
+
+def test_fine_grains_enough_for_a_layer_are_taken():
+    """Silt-sized grains (4-8 um) in a 0.2 mm cup, and a single 1 mm grain in a 3 mm box (a
+    crushing test): the unit-slip check refuses only grains too few and small to cover a
+    thousandth of the floor."""
+    silt = parse_scenario(GOOD + "diameter_min_mm = 0.004\ndiameter_max_mm = 0.008\n\n[container]\ndiameter_mm = 0.2\n")
+    assert silt.worlds[0].grains.diameter_max_mm == 0.008
+    one = parse_scenario(GOOD.replace("count = 10", "count = 1") + "diameter_min_mm = 1\ndiameter_max_mm = 1\n\n[container]\n"
+                         'kind = "box"\nsize_x_mm = 3\nsize_y_mm = 3\n')
+    assert one.worlds[0].grains.count == 1
 
 
 def test_a_fine_interval_over_a_short_span_is_taken():

@@ -301,12 +301,26 @@ def test_a_run_into_a_directory_replaces_the_earlier_run_there_at_its_first_outp
 
     from warpdem.compaction import Compaction
 
+    # into a new directory the recording is run.rrd.partial from the start (nothing to keep),
+    # so that a run killed before its first output leaves it where view finds it
+    real_run = Compaction.run
+    seen = []
+
+    def failing_at_once(self, *args, **kwargs):
+        seen.append(sorted(p.name for p in fresh.iterdir()))
+        raise RuntimeError("the run failed")
+
+    fresh = tmp_path / "fresh"
+    monkeypatch.setattr(Compaction, "run", failing_at_once)
+    with pytest.raises(RuntimeError):
+        warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", [*BREAKING, "run.rerun='file'"]), device="cpu", out_dir=fresh)
+    assert seen == [["run.rrd.partial"]] and not fresh.exists()
+
     out = tmp_path / "run"
     shutil.copytree(uninterrupted[0], out)
     (out / ".psd.png.w35e_kyi.tmp").write_bytes(b"")  # what a killed figure writer leaves
     (out / "run.rrd.partial").write_bytes(b"a killed run's recording")  # a new recording run wrote over it at its start
     before = {p.relative_to(out): p.read_bytes() for p in out.rglob("*") if p.is_file()}
-    real_run = Compaction.run
 
     def failing(self, *args, **kwargs):
         raise RuntimeError("the run failed")

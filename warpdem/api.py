@@ -101,7 +101,9 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
     if run.rerun != "off" and out_dir is not None:
         from .live_view import open_run_log  # rerun is imported only when a run records
 
-        rerun_log = open_run_log(run.rerun, out_dir, [w.name for w in compaction.scenario.worlds], run.name, placed=False)
+        # under a temporary name only where an earlier run's recording could be written over
+        rerun_log = open_run_log(run.rerun, out_dir, [w.name for w in compaction.scenario.worlds], run.name,
+                                 temporary_name=bool(earlier_run_files(out_dir)))
     if out_dir is not None:
         earlier = _EarlierRun(out_dir, kept_step, resumed_from, rerun_log)
     if rerun_log is not None:
@@ -156,6 +158,12 @@ def bring_earlier_snapshots(snapshot, out_dir) -> None:
             shutil.copy2(path, target / path.name)
 
 
+def earlier_run_files(out_dir) -> list[str]:
+    """What of an earlier run ``out_dir`` holds: its RUN_FILES, and ``snapshots/`` if any."""
+    out_dir = Path(out_dir)
+    return [name for name in RUN_FILES if (out_dir / name).is_file()] + ([f"{SNAPSHOT_DIR}/"] if list_snapshots(out_dir) else [])
+
+
 def prepare_run_dir(out_dir) -> None:
     """Make ``out_dir`` for a run, or find it a writable directory, before any stepping: an
     OSError naming it otherwise."""
@@ -192,7 +200,7 @@ def replace_earlier_run(out_dir, step: int, keep=()) -> None:
 class _EarlierRun:
     """Called when a run into ``out_dir`` is about to write its first output (a snapshot, or
     its tables at the end), once: the earlier run there goes then (``replace_earlier_run``),
-    this run's rerun recording takes its name (``RerunLog.place``), and a resume into another
+    this run's rerun recording takes its name (``RerunLog.take_name``), and a resume into another
     directory brings its snapshots along. A run that fails before leaves the earlier one as it
     was."""
 
@@ -205,7 +213,7 @@ class _EarlierRun:
             return
         keep = ()
         if self.rerun_log is not None:  # this run's recording takes the earlier one's place
-            self.rerun_log.place()
+            self.rerun_log.take_name()
             keep = (RRD_NAME + PARTIAL_SUFFIX,)
         replace_earlier_run(self.out_dir, self.step, keep)
         if self.resumed_from is not None:

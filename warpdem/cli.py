@@ -29,7 +29,7 @@ def _progress_bar(scenario):
 
 
 def cmd_run(args) -> int:
-    from .api import run_scenario
+    from .api import earlier_run_files, run_scenario
     from .scenario import load_scenario
 
     if args.workers < 1:
@@ -37,13 +37,7 @@ def cmd_run(args) -> int:
     if args.batches < 0:
         raise ValueError(f"--batches: must be >= 1 (0: one per worker), got {args.batches}")
     scenario = load_scenario(args.scenario, args.set)
-    from pathlib import Path
-
-    from .results import RUN_FILES
-    from .snapshot import SNAPSHOT_DIR, list_snapshots
-
-    earlier = [name for name in RUN_FILES if (Path(args.out) / name).is_file()] + (
-        [f"{SNAPSHOT_DIR}/"] if list_snapshots(args.out) else [])  # an interrupted run leaves its snapshots alone
+    earlier = earlier_run_files(args.out)  # an interrupted run's snapshots count: it leaves them
     sweep = args.workers > 1 or args.scheduler
     if earlier:
         # a sweep's batches write into the directory from their start; a run's first output is a snapshot or its tables
@@ -544,7 +538,8 @@ def main(argv=None) -> int:
                      help="plane normal (default 1 0 0: a vertical section through the axis)")
     slc.add_argument("--pixel-mm", type=float, default=0.01, help="pixel size in mm (default 0.01)")
     slc.add_argument("--extent-mm", type=float, nargs=4, metavar=("UMIN", "UMAX", "VMIN", "VMAX"),
-                     help="in-plane window (default: the plane's section of the sample)")
+                     help="in-plane window about the origin, mm (default: the plane's section of the sample); a vertical"
+                          " section's figure shows V plus the origin's height as z")
     slc.add_argument("--world", default="0", help="world name or index (default 0)")
     slc.set_defaults(func=cmd_slice)
     cmp = sub.add_parser("compare", help="compare a run with measurements: residuals, z-scores, misfit, where it fails")

@@ -679,9 +679,9 @@ def _next_step(d: Diagnosis) -> list[str]:
                   f" (CSV lines {', '.join(map(str, d.baseline.outside))}).", ""]
     if d.missing is not None:
         fields = ", ".join(p.field for p in d.design.effects[d.missing].parameters)
-        lines += [f"Next: `warpdem calibrate SCENARIO MEASUREMENTS --out DIR --effect {d.missing}` fits {fields} with its"
-                  " uncertainty (the value above is the best of the design's points); then `--set FIELD=VALUE` runs the"
-                  " model with it.", ""]
+        lines += [f"Next: `warpdem calibrate SCENARIO MEASUREMENTS --out DIR --effect {d.missing}`, with this diagnosis's"
+                  f" --set, --prior and --replicas, fits {fields} with its uncertainty (the value above is the best of the"
+                  " design's points); then `--set FIELD=VALUE` runs the model with it.", ""]
     return lines
 
 

@@ -22,7 +22,8 @@ The file is written to ``run.rrd.partial`` and renamed to ``run.rrd`` by ``close
 also writes rerun's footer: ``run.rrd`` is always complete. A process killed before ``close``
 leaves the ``.partial`` file, which the viewer still opens (without random access). A run into
 a directory that holds an earlier run records under a hidden temporary name until it replaces
-that run (``place()``), so that one which fails before leaves the earlier ``.partial`` file too.
+that run (``take_name()``), so that one which fails before leaves the earlier ``.partial``
+file too; killed before, it leaves its recording under that name (``view`` finds it).
 """
 from __future__ import annotations
 
@@ -43,7 +44,7 @@ import rerun.blueprint as rrb
 from .compaction import CURVE_COLUMNS, DEPOSIT, LOAD
 from .export import GENERATION_PALETTE
 from .geometry import Packing, grain_mesh, packing_of
-from .results import FILE_MODE, PARTIAL_SUFFIX, RRD_NAME, TEMPORARY_SUFFIX, sweep_note
+from .results import FILE_MODE, PARTIAL_SUFFIX, RRD_NAME, TEMPORARY_SUFFIX, sweep_note, temporary_files
 from .types import Container
 
 RERUN_MODES = ("off", "file", "live")
@@ -98,12 +99,13 @@ class RerunLog:
     """A rerun recording of one run (its own RecordingStream, so runs and tests don't share
     state): to ``rrd_path`` (complete once ``close()`` returns), to a spawned live viewer, or both.
 
-    ``world_names``: the scenario's worlds, in simulation order; ``placed``: False to write
+    ``world_names``: the scenario's worlds, in simulation order; ``temporary_name``: write
     under a temporary name (``results.temporary_files`` of ``run.rrd.partial``) until
-    ``place()``. Use as a context manager or call ``close()`` in a ``finally``.
+    ``take_name()``. Use as a context manager or call ``close()`` in a ``finally``.
     """
 
-    def __init__(self, world_names: list[str], rrd_path=None, spawn: bool = False, run_name: str = "warpdem", placed: bool = True):
+    def __init__(self, world_names: list[str], rrd_path=None, spawn: bool = False, run_name: str = "warpdem",
+                 temporary_name: bool = False):
         if rrd_path is None and not spawn:
             raise ValueError("RerunLog needs an .rrd path, spawn=True, or both")
         self.world_names = list(world_names)
@@ -130,7 +132,7 @@ class RerunLog:
         self._writing = self._partial  # the file the sink writes: moved, never reopened
         if self._partial is not None:
             self._partial.parent.mkdir(parents=True, exist_ok=True)
-            if not placed:
+            if temporary_name:
                 fd, name = tempfile.mkstemp(prefix=f".{self._partial.name}.", suffix=TEMPORARY_SUFFIX, dir=self._partial.parent)
                 os.close(fd)
                 os.chmod(name, FILE_MODE)  # mkstemp makes it private to its owner
@@ -205,7 +207,7 @@ class RerunLog:
         if time.monotonic() - self._last_send >= CHECK_SEND_INTERVAL_S:
             self._send_checks()
 
-    def place(self) -> None:
+    def take_name(self) -> None:
         """Move the recording from its temporary name to ``run.rrd.partial`` (replacing an
         earlier run's); the sink goes on writing the same file."""
         if self._writing is not None and self._writing != self._partial:
@@ -299,7 +301,8 @@ class RerunLog:
                                      vertex_colors=GENERATION_COLOURS[vertex_class], class_ids=vertex_class))
 
 
-def open_run_log(mode: str, run_dir, world_names: list[str], run_name: str = "warpdem", placed: bool = True) -> RerunLog | None:
+def open_run_log(mode: str, run_dir, world_names: list[str], run_name: str = "warpdem",
+                 temporary_name: bool = False) -> RerunLog | None:
     """The log a run's ``[run] rerun`` asks for: 'file' writes DIR/run.rrd, 'live' spawns a
     viewer as well. Like snapshots, only runs with an output directory log: None for 'off' or
     without ``run_dir`` (batch and study runs), so their workers never spawn viewers."""
@@ -307,7 +310,8 @@ def open_run_log(mode: str, run_dir, world_names: list[str], run_name: str = "wa
         raise ValueError(f"rerun must be one of {', '.join(RERUN_MODES)}, not {mode!r}")
     if mode == "off" or run_dir is None:
         return None
-    return RerunLog(world_names, Path(run_dir) / RRD_NAME, spawn=mode == "live", run_name=run_name, placed=placed)
+    return RerunLog(world_names, Path(run_dir) / RRD_NAME, spawn=mode == "live", run_name=run_name,
+                     temporary_name=temporary_name)
 
 
 def view_run(run_dir, web: bool = False) -> int:
@@ -317,8 +321,8 @@ def view_run(run_dir, web: bool = False) -> int:
     path = run_dir / RRD_NAME
     if not path.is_file():
         partial = path.with_name(path.name + PARTIAL_SUFFIX)
-        found = (f" There is {partial.name}, left by an interrupted run: open it with 'rerun {partial}'."
-                 if partial.is_file() else "")
+        left = [partial] if partial.is_file() else temporary_files(partial)[-1:]  # killed before its first output
+        found = (f" There is {left[0].name}, left by an interrupted run: open it with 'rerun {left[0]}'." if left else "")
         raise FileNotFoundError(
             f"{path}: no rerun recording in {run_dir}.{found} Record one by running the scenario with"
             f" [run] rerun = \"file\" (or \"live\"), e.g. warpdem run SCENARIO --out {run_dir} --set 'run.rerun=\"file\"'."

@@ -143,8 +143,6 @@ def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
             raise MeasurementError(f"{where}: value: {name} is a fraction in [0, 1], got {value:g}")
         if name in NON_NEGATIVE and value < 0.0:
             raise MeasurementError(f"{where}: value: {name} cannot be negative, got {value:g}")
-        if name == "porosity" and value <= 1.0:  # a sand's porosity is tens of %, never 1 % or less
-            raise MeasurementError(f"{where}: value: porosity is in %, got {value:g}: a fraction? (write 35.2 for 0.352)")
         if name == "permeability_m2" and value > MAX_PERMEABILITY_M2:
             raise MeasurementError(f"{where}: value: permeability_m2 is in m^2, got {value:g} ({value / MILLIDARCY_M2:.3g} mD):"
                                    f" millidarcies? (1 mD = {MILLIDARCY_M2:.4g} m^2)")
@@ -162,8 +160,24 @@ def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
         np.array(rows["source"]),
         np.array(rows["line"]),
     )
+    _check_porosity_percent(m)
     _check_psd_monotonic(m)
     return m
+
+
+def _check_porosity_percent(m: Measurements) -> None:
+    """Porosity rows that read as fractions: all at most 1, or one at most 1 among others 20
+    times larger (a compaction moves a sample's porosity by a few points, a tight rock's
+    included, not twentyfold)."""
+    rows = np.flatnonzero(m.observable == "porosity")
+    if not len(rows):
+        return
+    values = m.value[rows]
+    low = rows[(values <= 1.0) & ((values.max() <= 1.0) | (values * 20.0 <= values.max()))]
+    if len(low):
+        raise MeasurementError(f"{m.path}:{m.line[low[0]]}: value: porosity is in %, got {m.value[low[0]]:g}"
+                               f"{'' if values.max() <= 1.0 else f' among rows up to {values.max():g}'}: a fraction?"
+                               " (write 35.2 for 0.352)")
 
 
 def _number(row: dict, column: str, where: str) -> float:

@@ -26,7 +26,7 @@ from .voxels import PoreImage
 # (SNOW2 splits pores further as voxels shrink), so they are compared at one D/voxel only.
 VOXELS_PER_DIAMETER = 25
 # Coarser than a tenth of the median diameter SNOW2 finds few pores or none: the CI cup at
-# 20 MPa has 481 at D/25, 48 at D/6.6, 7 at D/4.4, and from D/3.3 none (PoreSpy then fails
+# 20 MPa has 480 at D/25, 48 at D/6.6, 7 at D/4.4, and from D/3.3 none (PoreSpy then fails
 # inside), each silently; a run or ``pores`` refuses such a voxel
 MIN_VOXELS_PER_DIAMETER = 10
 BOUNDARY_VOXELS = 3  # PoreSpy's default boundary layer on each flow face
@@ -61,11 +61,12 @@ def coarsest_voxel_m(median_diameter_m: float) -> float:
     return median_diameter_m / MIN_VOXELS_PER_DIAMETER
 
 
-def voxel_too_coarse(voxel_size_m: float, median_diameter_m: float) -> str | None:
-    """Why ``voxel_size_m`` is too coarse for grains of ``median_diameter_m`` (both m), or None."""
+def voxel_too_coarse(voxel_size_m: float, median_diameter_m: float, what: str = "median grain diameter") -> str | None:
+    """Why ``voxel_size_m`` is too coarse for grains of ``median_diameter_m`` (both m; ``what``
+    it is, in the message), or None."""
     if voxel_size_m <= coarsest_voxel_m(median_diameter_m) * (1 + 1e-9):
         return None
-    return (f"a voxel of {voxel_size_m * 1e3:g} mm is the median grain diameter ({median_diameter_m * 1e3:.4g} mm) /"
+    return (f"a voxel of {voxel_size_m * 1e3:g} mm is the {what} ({median_diameter_m * 1e3:.4g} mm) /"
             f" {median_diameter_m / voxel_size_m:.3g}, too coarse for SNOW2 to find the pores: at most D/{MIN_VOXELS_PER_DIAMETER}"
             f" ({coarsest_voxel_m(median_diameter_m) * 1e3:.4g} mm); D/{VOXELS_PER_DIAMETER}"
             f" ({median_diameter_m / VOXELS_PER_DIAMETER * 1e3:.4g} mm) converges porosity and permeability")

@@ -90,6 +90,10 @@ def load_run_dir(path) -> RunDir:
     resolved = resolved if len(resolved) == len(names) else [None] * len(names)
     if "level_MPa" not in curves:  # a run of before the column: each world's rows follow its levels
         curves["level_MPa"] = levels_of_rows(curves["world"], curves["stress_MPa"], [_levels(r) for r in resolved])
+    pores = tables["pores.csv"]
+    if pores is not None and "coordination_number" not in pores:  # a pores.csv of before the column: from its counts
+        with np.errstate(divide="ignore", invalid="ignore"):
+            pores["coordination_number"] = np.where(pores["pore_count"] > 0, 2.0 * pores["throat_count"] / pores["pore_count"], np.nan)
     return RunDir(
         path=path,
         label=path.resolve().name,

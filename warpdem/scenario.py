@@ -172,7 +172,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
 }
 WORLD_SECTIONS = ("container", "grains", "contact", "deposition", "loading", "breakage")
 MAX_RECORDED_LEVELS = 10_000  # a run records a row, a PSD and a snapshot at each
-MAX_CONTAINER_TO_GRAIN = 1000  # container width over grain diameter: beyond, a unit slip (see _check_grain_scale)
+MIN_FLOOR_COVER = 1e-3  # of the floor the grains could cover, lying side by side: below, a unit slip (_check_grain_scale)
 
 
 @dataclass
@@ -288,9 +288,10 @@ def parse_scenario(text: str, path: str = "<scenario>", overrides: list[str] = (
 
 
 def _check_grain_scale(worlds: list[WorldConfig], where) -> None:
-    """Grains MAX_CONTAINER_TO_GRAIN times narrower than their container: diameters typed in
-    metres (0.0006 for 0.6 mm), which deposited a film the platen then pressed to the plate
-    after minutes; a layer of them would be over 1e6 grains."""
+    """A container no wider than its grains, or grains so few and small that they would cover
+    under MIN_FLOOR_COVER of its floor: sizes typed in metres (grains of 0.0006 for 0.6 mm
+    deposited a film the platen then pressed to the plate after minutes). Fine grains in
+    numbers enough for a layer are taken."""
     from .sample import MM, container_of
 
     for index, world in enumerate(worlds):
@@ -301,16 +302,18 @@ def _check_grain_scale(worlds: list[WorldConfig], where) -> None:
             field = "diameter_mm" if container.kind == "cylinder" else min(("size_x_mm", "size_y_mm"), key=lambda k: getattr(world.container, k))
             raise ScenarioError(f"{where(field, 'container', index)}: [container] {field}: {width_m / MM:g} mm is no wider than"
                                 f" the grains ([grains] diameter_max_mm {world.grains.diameter_max_mm:g}): sizes are in mm")
-        if ratio > MAX_CONTAINER_TO_GRAIN:
-            raise ScenarioError(f"{where('diameter_max_mm', 'grains', index)}: [grains] diameter_max_mm: grains of"
-                                f" {world.grains.diameter_max_mm:g} mm are {ratio:,.0f} times narrower than the container"
-                                f" ({width_m / MM:g} mm): the diameters are in mm")
+        g = world.grains
+        cover = g.count * math.pi / 4 * (g.diameter_max_mm * MM) ** 2 / container.bottom_area_m2
+        if cover < MIN_FLOOR_COVER:
+            raise ScenarioError(f"{where('diameter_max_mm', 'grains', index)}: [grains] diameter_max_mm: {g.count} grains of at"
+                                f" most {g.diameter_max_mm:g} mm would cover {100 * cover:.2g} % of the container's floor"
+                                f" ({width_m / MM:g} mm wide), far from one layer: the diameters are in mm (or more grains)")
 
 
 def _check_pore_image(run: dict, worlds: list[WorldConfig], where) -> None:
     """A ``[run] pore_voxel_size_mm`` so fine that the first pore image would be too large, or
-    too coarse for the grains (``pores.voxel_too_coarse``, with the middle of the diameter
-    range for the median), found before the deposition rather than after it: the sample is at
+    too coarse for the grains (``pores.voxel_too_coarse``, with the gaussian's mean or the
+    middle of the diameter range for the median), found before the deposition rather than after it: the sample is at
     least as tall as its grains' solid volume spread over the container's floor."""
     voxel_mm = run["pore_voxel_size_mm"]
     if not voxel_mm > 0:
@@ -321,7 +324,8 @@ def _check_pore_image(run: dict, worlds: list[WorldConfig], where) -> None:
 
     for world in worlds:
         container, g = container_of(world), world.grains
-        why = voxel_too_coarse(voxel_mm * MM, 0.5 * (g.diameter_min_mm + g.diameter_max_mm) * MM)
+        central_mm = g.diameter_mean_mm if g.distribution == "gaussian" and g.diameter_mean_mm else 0.5 * (g.diameter_min_mm + g.diameter_max_mm)
+        why = voxel_too_coarse(voxel_mm * MM, central_mm * MM, "central grain diameter")
         if why is not None:
             raise ScenarioError(f"{where('pore_voxel_size_mm', 'run')}: [run] pore_voxel_size_mm: world {world.name!r}: {why}")
         least_height_m = g.count * math.pi / 6 * (g.diameter_min_mm * MM) ** 3 / container.bottom_area_m2

@@ -93,13 +93,14 @@ class SceneBuilder:
         # starts the platen above the highest grain (a scene stepped by hand: sim.set_platen)
         container = self._worlds[world].container
         check_inside(label, container, pos, np.zeros(n), np.inf)
-        # a grain wider than its container: a scale in mm for m (the positions may be right)
+        # a grain ten times wider than its container: a scale in mm for m, 1000 times too large
+        # (the positions may be right); a rod or a cube whose bounding sphere alone is wider fits
         width_m = 2.0 * min(container.half_widths_m)
         bounding_m = 2.0 * self._shapes[shape].bound_radius * scale
-        if np.any(bounding_m > width_m):
-            k = int(np.argmax(bounding_m > width_m))
-            raise ValueError(f"{label}: grain {k} of scale_m {scale[k]:.4g} is {bounding_m[k]:.4g} m across, wider than its"
-                             f" {container.kind} ({width_m:.4g} m; scale_m is in metres per shape unit)")
+        if np.any(bounding_m > 10.0 * width_m):
+            k = int(np.argmax(bounding_m > 10.0 * width_m))
+            raise ValueError(f"{label}: grain {k} of scale_m {scale[k]:.4g} is {bounding_m[k]:.4g} m across, over ten times its"
+                             f" {container.kind}'s width ({width_m:.4g} m; scale_m is in metres per shape unit)")
         self._worlds[world].grains.append((np.full(n, shape), scale, pos, q / np.linalg.norm(q, axis=1, keepdims=True), v, w))
 
     def finalize(self, device: str | None = None, capacity: int | None = None, contact_slots: int = 32):

@@ -229,8 +229,11 @@ class Simulation:
     def __init__(self, model: Model, data: Data, dt_safety: float = 0.2, graphs: bool = False,
                  neighbour_skin: float = NEIGHBOUR_SKIN, pair_parts: int | None = None, point_ranges: int | None = None,
                  narrow_phase_precision: str | None = None, neighbour_search: str | None = None):
-        if not 0.0 < dt_safety <= SCHEMA["run"]["dt_safety"].high:
-            raise ValueError(f"Simulation: dt_safety must be in (0, {SCHEMA['run']['dt_safety'].high:g}], got {dt_safety!r}")
+        if not (np.isfinite(dt_safety) and dt_safety > 0.0):
+            raise ValueError(f"Simulation: dt_safety must be finite and > 0, got {dt_safety!r}")
+        if dt_safety > SCHEMA["run"]["dt_safety"].high:  # a warning: a snapshot of before the bound still resumes
+            warnings.warn(f"Simulation: dt_safety {dt_safety:g} is above {SCHEMA['run']['dt_safety'].high:g}, where a dense"
+                          " packing's contacts stop being resolved (scenario.MAX_DT_SAFETY)", RuntimeWarning, stacklevel=2)
         self.model = model
         self.data = data
         self.dt_safety = dt_safety

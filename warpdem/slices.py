@@ -280,7 +280,7 @@ def write_slice_png(image: SliceImage, packing: Packing, path, dpi: int = 150) -
     try:
         ax.imshow(slice_rgb(image, packing), extent=(u_min, u_max, v_min, v_max), interpolation="nearest")
         ax.set_xlabel(f"u = {_vector(image.u_axis)} (mm)")
-        ax.set_ylabel("height above the bottom plate, z (mm)" if upright else f"v = {_vector(image.v_axis)} (mm)")
+        ax.set_ylabel("height z (mm)" if upright else f"v = {_vector(image.v_axis)} (mm)")
         bar = _scale_bar_length_mm(width_mm)
         x0, y0 = u_min + 0.05 * width_mm, v_min + 0.05 * height_mm
         ax.plot([x0, x0 + bar], [y0, y0], color="black", linewidth=4, solid_capstyle="butt")
