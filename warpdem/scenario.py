@@ -313,8 +313,9 @@ def _check_grain_scale(worlds: list[WorldConfig], where) -> None:
 def _check_pore_image(run: dict, worlds: list[WorldConfig], where) -> None:
     """A ``[run] pore_voxel_size_mm`` so fine that the first pore image would be too large, or
     too coarse for the grains (``pores.voxel_too_coarse``, with the gaussian's mean or the
-    middle of the diameter range for the median), found before the deposition rather than after it: the sample is at
-    least as tall as its grains' solid volume spread over the container's floor."""
+    middle of the diameter range for the median), found before the deposition rather than
+    after it: the sample is at least as tall as its grains' solid volume spread over the
+    container's floor."""
     voxel_mm = run["pore_voxel_size_mm"]
     if not voxel_mm > 0:
         return
