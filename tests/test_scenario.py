@@ -240,8 +240,16 @@ def test_a_run_that_cannot_hold_its_grains_names_the_fields(tmp_path, capsys):
     out = tmp_path / "run"
     base = ["run", "examples/tiny_cup.toml", "--out", str(out), "--device", "cpu", "--quiet", "--no-plots", "--set"]
     assert main([*base, "grains.diameter_min_mm=2.5", "--set", "grains.diameter_max_mm=2.8"]) == 2
-    assert ("container too small for grains of bounding diameter 3.48 mm: [grains] diameter_max_mm 2.8 (with lattice_gap 0.05)"
-            " does not fit [container] diameter_mm 3") in capsys.readouterr().err
+    assert ("warpdem: error: --set grains.diameter_max_mm=2.8: world 'tiny_cup': container too small for grains of bounding"
+            " diameter 3.48 mm: [grains] diameter_max_mm 2.8 (with lattice_gap 0.05) does not fit [container] diameter_mm 3"
+            ) in capsys.readouterr().err  # named where the value came from: here the --set, else its line
+    from pathlib import Path
+
+    text = Path("examples/tiny_cup.toml").read_text().replace("[grains]\n", "[grains]\ndiameter_min_mm = 2.5\ndiameter_max_mm = 2.8\n", 1)
+    (tmp_path / "big.toml").write_text(text)
+    line = text.splitlines().index("diameter_max_mm = 2.8") + 1
+    assert main(["run", str(tmp_path / "big.toml"), "--out", str(out), "--device", "cpu", "--quiet", "--no-plots"]) == 2
+    assert f"big.toml:{line}: world 'tiny_cup': container too small" in capsys.readouterr().err
     assert main([*base, "contact.particle_modulus_GPa=1e-9"]) == 2
     err = capsys.readouterr().err
     assert "the grains overlap by more than the pore space" in err and "[contact] particle_modulus_GPa (now 1e-09)" in err, err

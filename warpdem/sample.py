@@ -74,7 +74,7 @@ def build_simulation(scenario: Scenario, device: str | None = None, placeholder_
     directory resumes where the mesh files are not)."""
     builder = SceneBuilder()
     templates: dict[tuple, list[int]] = {}
-    for world in scenario.worlds:
+    for index, world in enumerate(scenario.worlds):
         g = world.grains
         key = ("placeholder",) if placeholder_shapes else template_key(world)
         if key not in templates:
@@ -100,8 +100,9 @@ def build_simulation(scenario: Scenario, device: str | None = None, placeholder_
         except ValueError as exc:
             c = world.container
             width = f"diameter_mm {c.diameter_mm:g}" if c.kind == "cylinder" else f"size_x_mm {c.size_x_mm:g}, size_y_mm {c.size_y_mm:g}"
-            raise ScenarioError(f"{scenario.path}: world {world.name!r}: {exc}: [grains] diameter_max_mm {g.diameter_max_mm:g}"
-                                f" (with lattice_gap {g.lattice_gap:g}) does not fit [container] {width}") from None
+            raise ScenarioError(f"{scenario.where('diameter_max_mm', 'grains', index)}: world {world.name!r}: {exc}: [grains]"
+                                f" diameter_max_mm {g.diameter_max_mm:g} (with lattice_gap {g.lattice_gap:g}) does not fit"
+                                f" [container] {width}") from None
         orientations = random_orientations(g.count, rng)
         # drawn last: a seed gives the same sizes, places and orientations whatever the templates
         template_of = rng.integers(len(shape_ids), size=g.count)

@@ -22,7 +22,7 @@ import math
 import os
 import re
 import tomllib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -206,6 +206,12 @@ class Scenario:
     run: SimpleNamespace
     worlds: list[WorldConfig]
     overrides: tuple[str, ...] = ()  # the --set strings applied to the file
+    locator: object = field(default=None, repr=False, compare=False)  # _Locator of the text parsed, for later errors
+
+    def where(self, key: str, section: str, world: int | None = None) -> str:
+        """"file:line" of a field's value (or the --set that gave it), for an error found after
+        parsing (e.g. building the sample); the path alone where the text is not at hand."""
+        return self.locator(key, section, world) if self.locator is not None else self.path
 
 
 def load_scenario(path, overrides: list[str] = ()) -> Scenario:
@@ -284,7 +290,8 @@ def parse_scenario(text: str, path: str = "<scenario>", overrides: list[str] = (
                                 " world names must be unique")
     _check_grain_scale(worlds, where)
     _check_pore_image(base["run"], worlds, where)
-    return Scenario(path=path, raw=raw, run=SimpleNamespace(**base["run"]), worlds=worlds, overrides=tuple(overrides))
+    return Scenario(path=path, raw=raw, run=SimpleNamespace(**base["run"]), worlds=worlds, overrides=tuple(overrides),
+                    locator=where)
 
 
 def _check_grain_scale(worlds: list[WorldConfig], where) -> None:
