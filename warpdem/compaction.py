@@ -117,7 +117,7 @@ def _finite_report(sim, worlds, states):
         warnings.simplefilter("ignore", RuntimeWarning)  # said below, with the scenario's terms
         rep = sim.report()
     for w, (world, st) in enumerate(zip(worlds, states)):
-        if st.phase != DONE and not (np.isfinite(rep.kinetic_energy_J[w]) and np.isfinite(rep.platen_height_m[w])):
+        if st.phase != DONE and rep.not_finite[w]:
             raise CompactionError(f"world {world.name!r}: the state is no longer finite at step {int(sim.data.step)} (time step"
                                   f" {sim.dt[w]:.3g} s, [run] dt_safety = {sim.dt_safety:g}): the contacts were not resolved;"
                                   " a smaller dt_safety resolves them")

@@ -273,7 +273,7 @@ def _pore_figure(plt, lines: list[_Line], notes):
     coordination = [line for line in with_pores if "coordination_number" in line.table]  # pores.csv of before it: none
     fig, axes = plt.subplots(1, 3 if coordination else 2, figsize=(15 if coordination else 10, 4.2), constrained_layout=True)
     left, right = axes[0], axes[1]
-    several_sizes = "," in _voxel_sizes(with_pores)
+    several_sizes = len(_voxel_size_values(with_pores)) > 1
     if several_sizes:
         notes.append(f"pores.png: the networks were extracted at voxel sizes {_voxel_sizes(with_pores)}; pore and throat numbers"
                      " and radii depend on it, so compare lines of one size only (each line's size is in its label)")
@@ -301,9 +301,14 @@ def _pore_figure(plt, lines: list[_Line], notes):
     return fig
 
 
-def _voxel_sizes(lines: list[_Line]) -> str:
+def _voxel_size_values(lines: list[_Line]) -> np.ndarray:
+    """The voxel sizes (mm) the lines' networks were extracted at, each once."""
     sizes = np.unique(np.concatenate([line.table.get("voxel_size_mm", np.array([np.nan])) for line in lines]))
-    return ", ".join(f"{s:.4g} mm" for s in sizes if np.isfinite(s)) or "not recorded"
+    return sizes[np.isfinite(sizes)]
+
+
+def _voxel_sizes(lines: list[_Line]) -> str:
+    return ", ".join(f"{s:.4g} mm" for s in _voxel_size_values(lines)) or "not recorded"
 
 
 def _permeability_figure(plt, lines: list[_Line], notes):

@@ -19,7 +19,7 @@ from warpdem.kernels import bodies, forces, integrate, neighbours, platen
 from warpdem.kernels.narrow_phase import ContactPart
 from warpdem.kernels.tables import GrainTable, Material, PlatenTable, ShapeTable, WallTable, WorldTable
 
-from .scenario import SCHEMA
+from .scenario import MAX_DT_SAFETY, SCHEMA
 from .scene import BOTTOM_WALL, FLOAT32_COPIES, PLATEN_WALL
 from .scene import grain_rows, grain_table, shape_rows, shape_table, update_shape_table
 from .types import (GRAIN_ROW_FIELDS, Data, GrainRows, MaterialParams, Model, ShapeRows, check_inside, checked_quats, checked_rows, grown, inertial_moments,
@@ -66,6 +66,11 @@ class IntervalReport:
     def stress_Pa(self) -> np.ndarray:
         """Vertical stress: mean of the platen and bottom-plate reactions over the bottom area."""
         return 0.5 * (self.platen_stress_Pa + self.bottom_stress_Pa)
+
+    @property
+    def not_finite(self) -> np.ndarray:
+        """Per world: its state is no longer finite (a time step too large for its contacts)."""
+        return ~np.isfinite(self.kinetic_energy_J) | ~np.isfinite(self.platen_height_m)
 
 
 def stable_time_step(model: Model, safety: float, grain_steps: np.ndarray | None = None) -> np.ndarray:
@@ -231,9 +236,9 @@ class Simulation:
                  narrow_phase_precision: str | None = None, neighbour_search: str | None = None):
         if not (np.isfinite(dt_safety) and dt_safety > 0.0):
             raise ValueError(f"Simulation: dt_safety must be finite and > 0, got {dt_safety!r}")
-        if dt_safety > SCHEMA["run"]["dt_safety"].high:  # a warning: a snapshot of before the bound still resumes
-            warnings.warn(f"Simulation: dt_safety {dt_safety:g} is above {SCHEMA['run']['dt_safety'].high:g}, where a dense"
-                          " packing's contacts stop being resolved (scenario.MAX_DT_SAFETY)", RuntimeWarning, stacklevel=2)
+        if dt_safety > MAX_DT_SAFETY:  # a warning: a snapshot of before the bound still resumes
+            warnings.warn(f"Simulation: dt_safety {dt_safety:g} is above {MAX_DT_SAFETY:g}, where a dense packing's contacts"
+                          " stop being resolved (scenario.MAX_DT_SAFETY)", RuntimeWarning, stacklevel=2)
         self.model = model
         self.data = data
         self.dt_safety = dt_safety
@@ -359,7 +364,7 @@ class Simulation:
             steps=int(summed.max()),
         )
         self.last_report = rep
-        broken = ~np.isfinite(rep.kinetic_energy_J) | ~np.isfinite(rep.platen_height_m)
+        broken = rep.not_finite
         if broken.any():
             warnings.warn(f"Simulation.report: world(s) {', '.join(map(str, np.flatnonzero(broken)))} no longer finite at step"
                           f" {int(d.step)}: the time step was too large for the contacts (time steps"
