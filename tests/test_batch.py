@@ -132,3 +132,28 @@ def test_merge_renumbers_each_part_through_its_own_worlds():
     joined = _joined([first, second], [np.array([0, 2]), np.array([1, 3])])
     np.testing.assert_array_equal(joined["world"], [1, 3, 1])
     np.testing.assert_array_equal(joined["value"], [1.0, 2.0, 3.0])
+
+
+def test_a_failing_batch_names_its_worlds_and_lets_the_others_finish(tmp_path):
+    """One world of a sweep fails (contacts too soft: the platen reaches the bottom plate) in
+    one batch: the other batch is not cancelled but runs to its end and writes its directory,
+    and the error names the failed batch's world and where the finished batch's results are."""
+    from warpdem.compaction import CompactionError
+
+    path = tmp_path / "one_bad.toml"
+    path.write_text(TINY_CUP + '\n[[world]]\nname = "good0"\nseed = 3\n'
+                    '\n[[world]]\nname = "bad"\nseed = 4\ncontact.particle_modulus_GPa = 0.0005\ncontact.wall_modulus_GPa = 0.0005\n'
+                    '\n[[world]]\nname = "good2"\nseed = 5\n')
+    client = local_client(2)
+    try:
+        with pytest.raises(CompactionError) as raised:
+            run_on_workers(load_scenario(path), client, "cpu", tmp_path / "run")
+    finally:
+        close_client(client)
+    message = str(raised.value)
+    assert "batch 1 (bad) failed: world 'bad': the platen reached the bottom plate" in message
+    assert "batch 0 (good0, good2) in" in message and "batch_0" in message
+    done = read_curves(tmp_path / "run" / "batch_0" / "curves.csv")
+    assert sorted(set(done["world"].tolist())) == [0, 1]  # both good worlds, to their target
+    run = json.loads((tmp_path / "run" / "batch_0" / "run.json").read_text())
+    assert [w["status"] for w in run["worlds"]] == ["reached target"] * 2

@@ -16,7 +16,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .compaction import CompactionResult, DepositCache
+from .compaction import CompactionError, CompactionResult, DepositCache
 from .compare import ModelCurves
 from .scenario import Scenario
 
@@ -87,13 +87,46 @@ def run_spread(scenario: Scenario, client, worlds=None, device: str = "cpu", bat
         scenario = dataclasses.replace(scenario, run=SimpleNamespace(**{**vars(scenario.run), "rerun": "file"}))
     futures = client.map(run_batch, [scenario] * batches, [[worlds[i] for i in g] for g in groups],
                          [device] * batches, [deposits] * batches, dirs, pure=False)
-    parts = client.gather(futures)
+    parts = _gather_all(futures, [[worlds[i].name for i in g] for g in groups], dirs)
     if deposits is not None:
         for _, made, _ in parts:
             deposits.update(made)
     merged = merge_results([result for result, _, _ in parts], groups)
     merged.info["batches"] = [facts for _, _, facts in parts]
     return merged
+
+
+def _gather_all(futures, names: list[list[str]], dirs: list) -> list:
+    """The batches' results once every batch has ended: a batch that failed does not cancel the
+    others (``client.gather`` would, on the first error, and their runs would be lost); a
+    CompactionError then names each failed batch's worlds and error, and where the batches
+    that finished wrote their results."""
+    from distributed import wait
+
+    wait(futures)  # a batch whose worker died is still run again elsewhere (the scheduler's)
+    failed = [k for k, f in enumerate(futures) if f.status != "finished"]
+    if not failed:
+        return [f.result() for f in futures]
+
+    def batch(k):
+        return f"batch {k} ({', '.join(names[k])})"
+
+    def error(k):
+        try:
+            exc = futures[k].exception()
+        except Exception as why:  # cancelled: no exception to read
+            exc = why
+        return f"{type(exc).__name__}: {exc}" if not isinstance(exc, CompactionError) else str(exc)
+
+    finished = [k for k in range(len(futures)) if k not in failed]
+    message = "; ".join(f"{batch(k)} failed: {error(k)}" for k in failed)
+    if finished:
+        where = [f"{batch(k)}" + ("" if dirs[k] is None else f" in {dirs[k]}") for k in finished]
+        message += f". The other batches ran to their end: {', '.join(where)}"
+    else:
+        message += ". No batch ran to its end"
+    first = futures[failed[0]].exception() if futures[failed[0]].status == "error" else None
+    raise CompactionError(message) from first
 
 
 def run_variants(scenario: Scenario, worlds, device: str = "cpu", client=None, worlds_per_state: int | None = None,
