@@ -157,3 +157,24 @@ def test_a_failing_batch_names_its_worlds_and_lets_the_others_finish(tmp_path):
     assert sorted(set(done["world"].tolist())) == [0, 1]  # both good worlds, to their target
     run = json.loads((tmp_path / "run" / "batch_0" / "run.json").read_text())
     assert [w["status"] for w in run["worlds"]] == ["reached target"] * 2
+
+
+def test_a_batch_of_worlds_sharing_no_deposit_among_themselves_counts_steps_as_the_whole():
+    """Three worlds of one packing (one deposition shared in the whole) in two batches: the
+    batch holding one of them alone loads the deposit made in a state of its own, as the whole
+    does, so that every column, step included, equals the one-state run's (a world depositing
+    in the state that loads it counted its deposition's 38,000 steps in 'step')."""
+    scenario = parse_scenario(TINY_CUP + "".join(
+        f'\n[[world]]\nname = "v{k}"\nseed = 3\nloading.platen_velocity_m_s = {0.25 - 0.05 * k}\n' for k in range(3)))
+    alone = run_scenario(scenario, device="cpu")
+    client = local_client(2)
+    try:
+        spread = run_spread(scenario, client, batches=2)
+    finally:
+        close_client(client)
+    assert [b["worlds"] for b in spread.info["batches"]] == [["v0", "v2"], ["v1"]]
+    for k in range(3):
+        a, b = alone.world(k), spread.world(k)
+        assert len(a["step"]) >= 2
+        for column in a:
+            np.testing.assert_array_equal(b[column], a[column], err_msg=f"{column} of v{k}")

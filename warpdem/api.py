@@ -234,15 +234,21 @@ def _chain(*hooks):
     return call
 
 
+def shares_deposits(worlds) -> bool:
+    """Whether a state of ``worlds`` (without a deposit cache) deposits in a state of its own
+    first (``_shared_deposits``): where some share a deposition, or one deposits under another
+    contact law than it loads with (share = "packing", a derived world). Otherwise each world
+    deposits itself in the state that loads it, whose steps then count its deposition's."""
+    return len(deposition_groups(worlds)) < len(worlds) or any(w.deposition_contact is not w.contact for w in worlds)
+
+
 def _shared_deposits(scenario: Scenario, device: str, progress, started_at: float,
                      cache: DepositCache | None) -> dict[int, Deposit]:
     """When some worlds share a deposition, or a cache is given: deposit the first world of
     every group that the cache does not hold (a state of those alone, so that loading then
     starts everywhere at once); world index -> its Deposit."""
     groups = deposition_groups(scenario.worlds)
-    # a world alone in its group deposits itself, unless it deposits under another contact law
-    # than it loads with (share = "packing", a derived world): that deposit is made here too
-    if cache is None and len(groups) == len(scenario.worlds) and all(w.deposition_contact is w.contact for w in scenario.worlds):
+    if cache is None and not shares_deposits(scenario.worlds):
         return {}
     cache = DepositCache() if cache is None else cache
     found = {k: cache.get(device, scenario.worlds[g[0]]) for k, g in enumerate(groups)}

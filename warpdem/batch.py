@@ -75,6 +75,8 @@ def run_spread(scenario: Scenario, client, worlds=None, device: str = "cpu", bat
     writes its own run directory ``out_dir/batch_K`` (snapshots included), on the worker's file
     system. A batch whose worker dies is run again on another worker by Dask's scheduler, and
     its result is gathered once, from the run that finished."""
+    from .api import shares_deposits
+
     worlds = list(scenario.worlds if worlds is None else worlds)
     if batches is None:
         batches = max(len(client.scheduler_info()["workers"]), 1)
@@ -85,8 +87,14 @@ def run_spread(scenario: Scenario, client, worlds=None, device: str = "cpu", bat
     dirs = [None if out_dir is None else Path(out_dir) / f"batch_{k}" for k in range(batches)]
     if scenario.run.rerun == "live":  # a viewer per worker, on the workers' hosts: each batch records to its file
         scenario = dataclasses.replace(scenario, run=SimpleNamespace(**{**vars(scenario.run), "rerun": "file"}))
+    # Where the whole deposits apart (``api.shares_deposits``), so does every batch, also one whose
+    # worlds share no deposition among themselves (a cache, empty, says so): its worlds' rows
+    # then count their steps as the whole's do, from the start of loading, not of deposition
+    caches = [deposits] * batches
+    if deposits is None and shares_deposits(worlds):
+        caches = [DepositCache() for _ in range(batches)]
     futures = client.map(run_batch, [scenario] * batches, [[worlds[i] for i in g] for g in groups],
-                         [device] * batches, [deposits] * batches, dirs, pure=False)
+                         [device] * batches, caches, dirs, pure=False)
     parts = _gather_all(futures, [[worlds[i].name for i in g] for g in groups], dirs)
     if deposits is not None:
         for _, made, _ in parts:
