@@ -178,3 +178,32 @@ def test_a_batch_of_worlds_sharing_no_deposit_among_themselves_counts_steps_as_t
         assert len(a["step"]) >= 2
         for column in a:
             np.testing.assert_array_equal(b[column], a[column], err_msg=f"{column} of v{k}")
+
+
+def test_a_batch_resumed_into_its_directory_is_gathered_into_the_sweep(tmp_path):
+    """A sweep of three worlds to 0.5 MPa in two batches; batch 1 (world w1) is loaded on to
+    1 MPa from its last snapshot into its own directory: the sweep's curves.csv and run.json
+    then hold w1's new level under w1's index in the sweep (1), the other worlds' rows as they
+    were, instead of the run the batch was resumed from."""
+    from warpdem.snapshot import list_snapshots, resume_run
+
+    scenario = parse_scenario(TINY_CUP.replace("target_stress_MPa = 1.0", "target_stress_MPa = 0.5") + "".join(
+        f'\n[[world]]\nname = "w{k}"\nseed = {3 + k}\n' for k in range(3)))
+    out = tmp_path / "sweep"
+    client = local_client(2)
+    try:
+        run_on_workers(scenario, client, "cpu", out)
+    finally:
+        close_client(client)
+    before = read_curves(out / "curves.csv")
+    assert before["level_MPa"].max() == 0.5
+    resume_run(list_snapshots(out / "batch_1")[-1], out / "batch_1", "cpu", target_stress_MPa=1.0)
+    after = read_curves(out / "curves.csv")
+    w1 = after["world"] == 1
+    np.testing.assert_array_equal(after["level_MPa"][w1], [0.1, 0.5, 1.0])
+    np.testing.assert_array_equal(after["stress_MPa"][w1], read_curves(out / "batch_1" / "curves.csv")["stress_MPa"])
+    for k in (0, 2):
+        np.testing.assert_array_equal(after["stress_MPa"][after["world"] == k], before["stress_MPa"][before["world"] == k])
+    run = json.loads((out / "run.json").read_text())
+    assert run["world_names"] == ["w0", "w1", "w2"] and [w["name"] for w in run["worlds"]] == ["w0", "w1", "w2"]
+    assert run["batches"][1]["resumed_from"]["snapshot"].endswith(".h5")

@@ -228,3 +228,41 @@ def close_client(client) -> None:
     client.close()
     if cluster is not None:
         cluster.close()
+
+
+def regather_sweep(batch_dir) -> Path | None:
+    """After a batch of a sweep (``run --workers``: ``DIR/batch_K``) was resumed into its own
+    directory: the sweep's tables and run.json in DIR gathered again from every batch's, as
+    ``run_spread`` gathered them, so that DIR holds the batches as they now stand and not the
+    run they were resumed from. DIR, or None where ``batch_dir`` is no batch of a sweep."""
+    from .results import atomic_write_text, json_text, read_curves, table_csv
+    from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS
+    from .rundir import read_run_json
+
+    batch_dir = Path(batch_dir).resolve()
+    sweep = batch_dir.parent
+    run = read_run_json(sweep / "run.json")
+    facts = run.get("batches") if run else None
+    if not facts or batch_dir.name not in [Path(str(b.get("out_dir"))).name for b in facts]:
+        return None
+    names = run["world_names"]
+    parts, groups = [], []
+    for b in facts:
+        own = sweep / Path(str(b["out_dir"])).name
+        part = read_run_json(own / "run.json")
+        if part is None:  # a batch without its tables: nothing to gather it from
+            return None
+        tables = {t: read_curves(own / f"{t}.csv") if (own / f"{t}.csv").is_file() else None
+                  for t in ("curves", "psd", "generations", "pores")}
+        parts.append(CompactionResult(curves=tables["curves"] or {}, world_names=part["world_names"], info=part,
+                                      psd=tables["psd"] or {}, generations=tables["generations"] or {}, pores=tables["pores"]))
+        groups.append([names.index(n) for n in part["world_names"]])
+        b.update(steps=part["steps"], resumed_from=part.get("resumed_from"))
+    merged = merge_results(parts, groups)
+    atomic_write_text(sweep / "curves.csv", table_csv(merged.curves, CURVE_COLUMNS))
+    atomic_write_text(sweep / "psd.csv", table_csv(merged.psd, PSD_COLUMNS))
+    atomic_write_text(sweep / "generations.csv", table_csv(merged.generations, GENERATION_COLUMNS))
+    if merged.pores is not None:
+        atomic_write_text(sweep / "pores.csv", table_csv(merged.pores, PORE_COLUMNS))
+    atomic_write_text(sweep / "run.json", json_text({**run, **merged.info, "batches": facts}))
+    return sweep

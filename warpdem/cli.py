@@ -75,8 +75,19 @@ def cmd_resume(args) -> int:
     snap = read_snapshot(args.snapshot)
     # the progress bar runs to the target the resume loads to
     scenario = (snap if args.target_stress_mpa is None else with_target(snap, args.target_stress_mpa)).scenario
-    return _run_and_summarise(scenario, args, lambda progress: resume_run(args.snapshot, args.out, args.device, progress,
-                                                                          args.max_wall_time_s, args.target_stress_mpa, snap))
+    done = {}
+
+    def run(progress):
+        done["result"] = resume_run(args.snapshot, args.out, args.device, progress, args.max_wall_time_s, args.target_stress_mpa, snap)
+        return done["result"]
+
+    code = _run_and_summarise(scenario, args, run)
+    sweep = done["result"].info.get("sweep_regathered")
+    if sweep is not None:  # a sweep's batch: the sweep's tables were gathered again
+        print(f"gathered {sweep}/curves.csv, psd.csv, generations.csv and run.json again from its batches")
+        if not args.no_plots and code == 0:
+            _plot(sweep)
+    return code
 
 
 def _run_and_summarise(scenario, args, run) -> int:

@@ -39,6 +39,7 @@ import dataclasses
 import json
 import math
 import time
+import warnings
 from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import datetime, timezone
@@ -453,6 +454,15 @@ def resume_run(path, out_dir=None, device: str | None = None, progress=None,
     result.info["resumed_from"] = {"snapshot": str(path), "step": snap.step}
     if out_dir is not None:
         write_run(out_dir, result, snap.scenario, str(wp.get_device(device)), wall)
+        from .batch import regather_sweep
+
+        # a sweep's batch resumed into its own directory: the sweep's tables follow it
+        try:
+            sweep = regather_sweep(out_dir)
+        except (OSError, ValueError, KeyError, TypeError) as exc:  # the batch's own results are written
+            warnings.warn(f"{out_dir}: its sweep's tables were not gathered again: {exc}", RuntimeWarning, stacklevel=2)
+            sweep = None
+        result.info["sweep_regathered"] = None if sweep is None else str(sweep)
     return result
 
 
