@@ -121,6 +121,9 @@ def test_run_refuses_bad_worker_counts(capsys):
     assert "--workers: must be >= 1, got 0" in capsys.readouterr().err
     assert main(["run", "examples/tiny_cup.toml", "--out", "unused", "--batches", "-1"]) == 2
     assert "--batches: must be >= 1" in capsys.readouterr().err
+    # without workers there are no batches: the option is refused, not ignored by a one-state run
+    assert main(["run", "examples/tiny_cup.toml", "--out", "unused", "--workers", "1", "--batches", "3"]) == 2
+    assert "--batches 3: batches run on Dask workers" in capsys.readouterr().err
 
 
 def test_merge_renumbers_each_part_through_its_own_worlds():

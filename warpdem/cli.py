@@ -36,9 +36,11 @@ def cmd_run(args) -> int:
         raise ValueError(f"--workers: must be >= 1, got {args.workers}")
     if args.batches < 0:
         raise ValueError(f"--batches: must be >= 1 (0: one per worker), got {args.batches}")
+    sweep = args.workers > 1 or args.scheduler
+    if args.batches and not sweep:  # one state here has no batches: said, not ignored
+        raise ValueError(f"--batches {args.batches}: batches run on Dask workers; give --workers N (N > 1) or --scheduler")
     scenario = load_scenario(args.scenario, args.set)
     earlier = earlier_run_files(args.out)  # an interrupted run's snapshots count: it leaves them
-    sweep = args.workers > 1 or args.scheduler
     if earlier:
         # a sweep's batches write into the directory from their start; a run's first output is a snapshot or its tables
         when = "" if sweep else " once it writes its first snapshot or its tables (stopped or failed before, it leaves it as it is)"
