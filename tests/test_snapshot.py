@@ -239,6 +239,25 @@ def test_a_finished_run_loads_on_to_a_higher_target_as_one_run_to_it(uninterrupt
     assert longer.info["worlds"][0]["status"] == "reached target"
 
 
+def test_levels_the_last_check_had_passed_are_recorded_there_when_loading_on(uninterrupted, tmp_path):
+    """The run to 1.5 MPa ends at a check whose stress (3.1 MPa) is past the levels 2, 2.5 and
+    3 MPa too: loaded on to 3.5 MPa from its last snapshot, those rows are of that check, as in
+    the run straight to 3.5 MPa (they had been recorded a check later, at another state, and
+    the run went on from there: not the straight run's grains nor curves)."""
+    out, result = uninterrupted
+    last = list_snapshots(out)[-1]
+    assert read_snapshot(last).stress_MPa[0] > 3.0, "the case should end past the next levels"
+    straight = warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", [*BREAKING, "loading.target_stress_MPa=3.5"]), device="cpu",
+                                    out_dir=tmp_path / "straight")
+    longer = resume_run(last, tmp_path / "longer", device="cpu", target_stress_MPa=3.5)
+    assert (tmp_path / "longer" / "curves.csv").read_text() == (tmp_path / "straight" / "curves.csv").read_text()
+    np.testing.assert_array_equal(longer.simulation.positions(), straight.simulation.positions())
+    assert longer.info["breakage_events"] == straight.info["breakage_events"]
+    # the snapshot of that check holds the rows recorded there
+    again = read_snapshot(tmp_path / "longer" / "snapshots" / last.name)
+    np.testing.assert_array_equal(again.curves["level_MPa"], read_snapshot(tmp_path / "straight" / "snapshots" / last.name).curves["level_MPa"])
+
+
 def test_a_run_stopped_before_its_first_check_ends_cleanly(tmp_path, capsys):
     """A wall time limit passed before the first check: no snapshot to resume from, and the
     summary says nothing of one (it had indexed an empty list: a traceback, exit 1)."""

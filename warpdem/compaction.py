@@ -198,6 +198,9 @@ class Compaction:
         # launch queue makes it wait too) and waiting for them at the check ("wait"). The breaker's
         # prepare runs between the two, so it overlaps only the steps still queued after "launch".
         self.host_seconds = {"launch": 0.0, "wait": 0.0}
+        # worlds loaded on to a raised target from the check at which they had reached their own
+        # (snapshot._load_on): their levels that check's stress had passed are recorded there
+        self.recheck_levels: list[int] = []
 
         top = _grain_tops(sim)
         for w, world in enumerate(worlds):
@@ -220,6 +223,13 @@ class Compaction:
         start = time.perf_counter() if started_at is None else started_at
         wall_limit = self.scenario.run.max_wall_time_s
         stepped = False
+        recheck, self.recheck_levels = getattr(self, "recheck_levels", []), []
+        if recheck:  # at the state of the check they reached their old target, its report the last
+            recorded = len(tables.curves)
+            for w in recheck:
+                _loading_check(sim, w, worlds[w], states[w], sim.last_report, levels[w], area[w], self.original_counts[w], tables)
+            if on_record is not None and len(tables.curves) > recorded:
+                on_record(self)  # that check's snapshot, with the rows a run straight to the target has there
         while any(s.phase != DONE for s in states):
             if wall_limit > 0 and time.perf_counter() - start > wall_limit:
                 if on_record is not None and stepped:

@@ -485,14 +485,22 @@ def _load_on(c: Compaction) -> None:
     from .compaction import DONE, LOAD
 
     curves = c.tables.curves
+    level, world_of, step_of = (CURVE_COLUMNS.index(name) for name in ("level_MPa", "world", "step"))
+    c.recheck_levels = []
     for w, (world, st) in enumerate(zip(c.scenario.worlds, c.states)):
         if st.phase != DONE or st.status != "reached target":
             continue
-        recorded = [row[CURVE_COLUMNS.index("level_MPa")] for row in curves if row[CURVE_COLUMNS.index("world")] == w]
-        st.next_level = int(np.searchsorted(record_levels(world) / 1e6, max(recorded), side="right"))
+        rows = [row for row in curves if row[world_of] == w]
+        st.next_level = int(np.searchsorted(record_levels(world) / 1e6, max(row[level] for row in rows), side="right"))
         st.phase, st.status = LOAD, "running"
         c.sim.set_platen(w, velocity_m_s=-world.loading.platen_velocity_m_s)
         c.sim.freeze(w, False)
+        # reached at the snapshot's own check, whose report the snapshot holds: the levels beyond
+        # that its stress had passed are recorded at that state first (Compaction.run), as a run
+        # straight to the target records them. A world that had finished at an earlier check
+        # waited frozen, its report of then not kept: it records them at the next check.
+        if int(rows[-1][step_of]) == int(c.sim.data.step):
+            c.recheck_levels.append(w)
 
 
 def load_compaction(path, device: str | None = None, snapshot: Snapshot | None = None) -> Compaction:
@@ -527,6 +535,7 @@ def _restore(f: h5py.File, sim: Simulation, snap: Snapshot) -> Compaction:
     c.largest_radius = r["largest_radius"][()]
     c.states = [WorldProgress(**s) for s in json.loads(r.attrs["progress"])]
     c.host_seconds = json.loads(r.attrs.get("host_seconds", '{"launch": 0.0, "wait": 0.0}'))  # absent before they were kept
+    c.recheck_levels = []
     c.tables = _restore_tables(r["tables"], sim, snap.scenario)
     c.breaker = _restore_breaker(r["breaker"], snap.scenario)
     return c
