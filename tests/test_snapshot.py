@@ -509,6 +509,12 @@ def _damaged(source, target, damage):
     return target
 
 
+def _shortened(f, name):
+    values = f[name][()]
+    del f[name]
+    f[name] = values[:-5]
+
+
 def _short_positions(f):
     pos = f["grains/pos_m"][()]
     del f["grains/pos_m"]
@@ -519,6 +525,13 @@ def _short_positions(f):
     (lambda f: f.__delitem__("resume/breaker"), "not a complete warpdem snapshot (KeyError"),
     (lambda f: f.attrs.__setitem__("scenario", "{not json"), "not a complete warpdem snapshot (JSONDecodeError"),
     (_short_positions, "grains datasets of different lengths"),
+    # the resume group's arrays: they had reached the kernels, which read and write past a
+    # short array (a heap crash, 'free(): invalid next size'), or failed deep in warp or numpy
+    (lambda f: _shortened(f, "resume/contacts_0/partner"), "resume/contacts_0/partner: shape"),
+    (lambda f: _shortened(f, "resume/data/pos"), "resume/data/pos: shape"),
+    (lambda f: f["resume/contacts_1/partner"].__setitem__((0, 0), 10**6), "resume/contacts_1: a partner or a count out of range"),
+    (lambda f: f["resume"].attrs.__setitem__("n_grains", 10**6), "resume: 1000000 grains in"),
+    (lambda f: f["resume"].attrs.__setitem__("progress", '[]'), "resume: progress of 0 worlds, not 1"),
 ])
 def test_a_damaged_snapshot_is_named_when_read_or_resumed(uninterrupted, tmp_path, damage, message):
     """A snapshot with a group missing, a bad attribute or rows that do not match: a

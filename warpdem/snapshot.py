@@ -541,8 +541,68 @@ def _restore(f: h5py.File, sim: Simulation, snap: Snapshot) -> Compaction:
     return c
 
 
+# data arrays with a column per contact slot (widened with the contact tables)
+_SLOT_ARRAYS = ("contact_force", "contact_torque", "contact_point")
+
+
+def _stored_shape(array: wp.array) -> tuple:
+    """The shape of a device array as its ``.numpy()``, and so as written: its vector or matrix
+    components last."""
+    return (*array.shape, *getattr(array.dtype, "_shape_", ()))
+
+
+def _check_resume(r: h5py.Group, sim: Simulation, snap: Snapshot) -> None:
+    """The resume group fits the grains and worlds of the snapshot: one row per grain slot in
+    every per-grain array, the contact tables' and their slots alike, one entry per world, and
+    indices within their tables. A damaged file otherwise reached the kernels, which read and
+    write out of bounds without a check (a heap crash), or failed deep in numpy. A ValueError
+    saying which (the caller names the file)."""
+    m, d = sim.model, sim.data
+    n, capacity, n_worlds = int(r.attrs["n_grains"]), int(r.attrs["capacity"]), m.n_worlds
+    if n != len(snap.grains["world"]) or not 0 < n <= capacity:
+        raise ValueError(f"resume: {n} grains in {capacity} rows, for {len(snap.grains['world'])} grains")
+    g = snap.grains
+    if g["world"].min() < 0 or g["world"].max() >= n_worlds or g["shape"].min() < 0 or g["shape"].max() >= len(snap.shapes):
+        raise ValueError("grains: a world or shape index out of range")
+    slots = r["contacts_0"]["partner"].shape[1:]
+    if len(slots) != 1:
+        raise ValueError(f"resume/contacts_0/partner: shape {r['contacts_0']['partner'].shape}, not (rows, slots)")
+    for name in _DATA_ARRAYS:
+        fresh = _stored_shape(getattr(d, name))
+        if name in _SLOT_ARRAYS:
+            want = (capacity, *slots, *fresh[2:])
+        elif name in GRAIN_ROW_FIELDS:
+            want = (capacity, *fresh[1:])
+        else:
+            want = fresh
+        if r["data"][name].shape != want:
+            raise ValueError(f"resume/data/{name}: shape {r['data'][name].shape}, not {want}")
+    for k, table in enumerate(d.contacts):
+        for name in _CONTACT_ARRAYS:
+            fresh = _stored_shape(getattr(table, name))
+            want = (capacity,) if name == "count" else (capacity, *slots, *fresh[2:])
+            if r[f"contacts_{k}"][name].shape != want:
+                raise ValueError(f"resume/contacts_{k}/{name}: shape {r[f'contacts_{k}'][name].shape}, not {want}")
+        partner, count = r[f"contacts_{k}"]["partner"][()], r[f"contacts_{k}"]["count"][()]
+        if partner.min(initial=-1) < -1 or partner.max(initial=-1) >= capacity or count.min(initial=0) < 0 or count.max(initial=0) > slots[0]:
+            raise ValueError(f"resume/contacts_{k}: a partner or a count out of range")
+    for label, table in (("world_table", m.world_table), ("wall_table", m.wall_table), ("platen_table", m.platen_table)):
+        for name in r[label]:
+            if r[label][name].shape != _stored_shape(getattr(table, name)):
+                raise ValueError(f"resume/{label}/{name}: shape {r[label][name].shape}, not {_stored_shape(getattr(table, name))}")
+    for name in ("dt", "frozen", "solid_volume", "original_counts", "largest_radius"):
+        if r[name].shape != (n_worlds,):
+            raise ValueError(f"resume/{name}: shape {r[name].shape}, not one per world ({n_worlds})")
+    if len(json.loads(r.attrs["progress"])) != n_worlds:
+        raise ValueError(f"resume: progress of {len(json.loads(r.attrs['progress']))} worlds, not {n_worlds}")
+    for name in ("uniform", "damage"):
+        if len(r["breaker"][name]) > n:
+            raise ValueError(f"resume/breaker/{name}: {len(r['breaker'][name])} rows, for {n} grains")
+
+
 def _restore_simulation(r: h5py.Group, sim: Simulation, snap: Snapshot) -> None:
     m, d = sim.model, sim.data
+    _check_resume(r, sim, snap)
     g = snap.grains
     m.shapes = snap.shapes
     m.shape_rows = shape_rows(m.shapes)
