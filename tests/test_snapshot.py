@@ -258,6 +258,20 @@ def test_levels_the_last_check_had_passed_are_recorded_there_when_loading_on(uni
     np.testing.assert_array_equal(again.curves["level_MPa"], read_snapshot(tmp_path / "straight" / "snapshots" / last.name).curves["level_MPa"])
 
 
+def test_a_run_stopped_by_its_loading_time_limit_is_not_loaded_on_silently(tmp_path):
+    """A run that stopped at its loading time limit, resumed with a higher target: refused by
+    name, nothing written (it had ended at once with nothing done, exit 0, its tables written
+    again with the new target in run.json)."""
+    stopped = tmp_path / "stopped"
+    result = warpdem.run_scenario(load_scenario("examples/tiny_cup.toml", [*BREAKING, "loading.max_time_s=0.00034"]), device="cpu",
+                                  out_dir=stopped)
+    assert result.info["worlds"][0]["status"].endswith("loading time limit") and list_snapshots(stopped)
+    with pytest.raises(ValueError, match=r"target stress 5 MPa: tiny_cup \(stopped at .* MPa: loading time limit\) did not reach"
+                                         r" its target .*: no world loads on"):
+        resume_run(list_snapshots(stopped)[-1], tmp_path / "on", device="cpu", target_stress_MPa=5.0)
+    assert not (tmp_path / "on").exists()
+
+
 def test_a_run_stopped_before_its_first_check_ends_cleanly(tmp_path, capsys):
     """A wall time limit passed before the first check: no snapshot to resume from, and the
     summary says nothing of one (it had indexed an empty list: a traceback, exit 1)."""

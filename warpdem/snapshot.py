@@ -501,6 +501,17 @@ def _load_on(c: Compaction) -> None:
         # waited frozen, its report of then not kept: it records them at the next check.
         if int(rows[-1][step_of]) == int(c.sim.data.step):
             c.recheck_levels.append(w)
+    # a world stopped by its loading time limit stays where it stopped: said, not a run that
+    # ends at once having done nothing with the target asked for (it had written its tables
+    # again, exit 0, with the new target in run.json)
+    left = [f"{world.name} ({st.status})" for world, st in zip(c.scenario.worlds, c.states) if st.phase == DONE]
+    if left:
+        target = max(world.loading.target_stress_MPa for world in c.scenario.worlds)
+        why = (f"target stress {target:g} MPa: {', '.join(left)} did not reach its target and does not load on (a loading time"
+               " limit stands; run the scenario again with a larger [loading] max_time_s)")
+        if all(st.phase == DONE for st in c.states):
+            raise ValueError(f"{why}: no world loads on")
+        warnings.warn(why, stacklevel=3)
 
 
 def load_compaction(path, device: str | None = None, snapshot: Snapshot | None = None) -> Compaction:
