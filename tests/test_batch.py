@@ -137,29 +137,54 @@ def test_merge_renumbers_each_part_through_its_own_worlds():
     np.testing.assert_array_equal(joined["value"], [1.0, 2.0, 3.0])
 
 
-def test_a_failing_batch_names_its_worlds_and_lets_the_others_finish(tmp_path):
+def test_a_world_failing_in_a_sweep_is_gathered_with_the_others_and_named(tmp_path):
     """One world of a sweep fails (contacts too soft: the platen reaches the bottom plate) in
-    one batch: the other batch is not cancelled but runs to its end and writes its directory,
-    and the error names the failed batch's world and where the finished batch's results are."""
-    from warpdem.compaction import CompactionError
+    one batch, before its first level: the other batch is not cancelled, the sweep's tables hold
+    both good worlds to their target, run.json says which failed and why, and the error names
+    it and where the rows are."""
+    from warpdem.compaction import WorldsFailed
 
     path = tmp_path / "one_bad.toml"
     path.write_text(TINY_CUP + '\n[[world]]\nname = "good0"\nseed = 3\n'
                     '\n[[world]]\nname = "bad"\nseed = 4\ncontact.particle_modulus_GPa = 0.0005\ncontact.wall_modulus_GPa = 0.0005\n'
                     '\n[[world]]\nname = "good2"\nseed = 5\n')
+    scenario = load_scenario(path)
     client = local_client(2)
     try:
-        with pytest.raises(CompactionError) as raised:
-            run_on_workers(load_scenario(path), client, "cpu", tmp_path / "run")
+        with pytest.raises(WorldsFailed) as raised:
+            run_on_workers(scenario, client, "cpu", tmp_path / "run")
     finally:
         close_client(client)
     message = str(raised.value)
-    assert "batch 1 (bad) failed: world 'bad': the platen reached the bottom plate" in message
-    assert "batch 0 (good0, good2) in" in message and "batch_0" in message
-    done = read_curves(tmp_path / "run" / "batch_0" / "curves.csv")
-    assert sorted(set(done["world"].tolist())) == [0, 1]  # both good worlds, to their target
-    run = json.loads((tmp_path / "run" / "batch_0" / "run.json").read_text())
-    assert [w["status"] for w in run["worlds"]] == ["reached target"] * 2
+    assert message.startswith("world 'bad': the platen reached the bottom plate")
+    assert f"The other worlds ran to their end: their rows are in {tmp_path / 'run'}" in message
+    curves = read_curves(tmp_path / "run" / "curves.csv")
+    assert sorted(set(curves["world"].tolist())) == [0, 2]  # bad failed before its first level
+    run = json.loads((tmp_path / "run" / "run.json").read_text())
+    status = [w["status"] for w in run["worlds"]]
+    assert status[0] == status[2] == "reached target" and status[1].startswith("failed: the platen reached the bottom plate")
+    for w in (0, 2):
+        assert curves["level_MPa"][curves["world"] == w].max() == scenario.worlds[w].loading.target_stress_MPa
+
+
+def test_a_failing_batch_names_its_worlds_and_lets_the_others_finish():
+    """A batch that fails otherwise than by its worlds (its process raising) does not cancel
+    the others (``client.gather`` would, discarding their runs): the error names the failed
+    batch's worlds and where the finished batch's results are."""
+    from warpdem.batch import _gather_all
+    from warpdem.compaction import CompactionError
+
+    client = local_client(2)
+    try:
+        futures = [client.submit(time.sleep, 2.0, pure=False), client.submit(os.listdir, "/no/such/directory", pure=False)]
+        with pytest.raises(CompactionError) as raised:
+            _gather_all(futures, [["good0", "good2"], ["bad"]], ["run/batch_0", "run/batch_1"])
+        assert futures[0].status == "finished"  # it ran to its end, after the other had failed
+    finally:
+        close_client(client)
+    message = str(raised.value)
+    assert "batch 1 (bad) failed: FileNotFoundError:" in message
+    assert message.endswith("The other batches ran to their end: batch 0 (good0, good2) in run/batch_0")
 
 
 def test_a_batch_of_worlds_sharing_no_deposit_among_themselves_counts_steps_as_the_whole():

@@ -143,7 +143,7 @@ def test_an_interrupt_while_drawing_says_the_run_is_complete(monkeypatch, capsys
     monkeypatch.setattr(cli, "_summarise", lambda *args: None)
     monkeypatch.setattr(cli, "_plot", interrupted)
     args = SimpleNamespace(quiet=True, no_plots=False, out="runs/x")
-    assert cli._run_and_summarise(None, args, lambda progress: None) == 130
+    assert cli._run_and_summarise(None, args, lambda progress: None)[0] == 130
     assert "the run is complete and its tables are written: 'warpdem plot runs/x' draws them" in capsys.readouterr().err
 
 

@@ -182,3 +182,50 @@ def test_a_grain_put_into_a_world_that_then_freezes_keeps_its_spin_bitwise():
     sim.step(3)
     np.testing.assert_array_equal(sim.angular_velocities()[rows], put[0])
     np.testing.assert_array_equal(sim.angular_momenta()[rows], put[1])
+
+
+def test_a_failed_world_stops_there_and_the_others_run_on_as_alone(tmp_path, capsys):
+    """Of three worlds, one's state is made non-finite at its first loading check (a time step
+    40 times its stable one), so it fails at the next, before its first level: it is frozen where it failed, its status says
+    why, and the two others run to their target bit for bit as they do alone (a frozen world's
+    rows take part in no contact, though its positions are no numbers). The run's tables are
+    written, and the error, raised after them, names the world."""
+    import json
+
+    from warpdem.compaction import LOAD, WorldsFailed
+    from warpdem.results import read_curves
+
+    three = parse_scenario(BASE + WORLD_A + '\n[[world]]\nname = "broken"\nseed = 5\n' + WORLD_B)
+    two = parse_scenario(BASE + WORLD_A + WORLD_B)
+
+    def break_world_1(sim, states):
+        if states[1].phase == LOAD and np.isfinite(sim.positions()[sim.model.grain_rows.world == 1]).all():
+            sim.set_time_step(1, 40 * sim.dt[1])
+
+    with pytest.raises(WorldsFailed) as raised:
+        run_scenario(three, device="cpu", out_dir=tmp_path / "run", progress=break_world_1)
+    assert str(raised.value).startswith("world 'broken': the state is no longer finite at step")
+    assert str(raised.value).endswith(f"The other worlds ran to their end: their rows are in {tmp_path / 'run'}")
+    written = read_curves(tmp_path / "run" / "curves.csv")
+    status = [w["status"] for w in json.loads((tmp_path / "run" / "run.json").read_text())["worlds"]]
+    assert status[0] == status[2] == "reached target" and status[1].startswith("failed: the state is no longer finite")
+    assert sorted(set(written["world"].tolist())) == [0, 2]  # broken failed before its first level
+    assert len(written["world"]) == len(raised.value.result.curves["world"])
+    alone, beside = run_scenario(two, device="cpu").curves, raised.value.result.curves
+    for w_three, w_two in ((0, 0), (2, 1)):
+        for name in ("stress_MPa", "porosity_percent", "particle_count", "platen_height_mm", "time_s"):
+            np.testing.assert_array_equal(beside[name][beside["world"] == w_three], alone[name][alone["world"] == w_two])
+
+
+def test_a_run_whose_only_world_fails_writes_nothing_and_says_why(tmp_path, capsys):
+    """The CLI, one world whose contacts are too soft (the platen reaches the bottom plate):
+    exit 2, the world named, and no run directory left behind (nothing of the run to keep)."""
+    from warpdem.cli import main
+
+    out = tmp_path / "run"
+    argv = ["run", "examples/tiny_cup.toml", "--out", str(out), "--device", "cpu", "--quiet", "--no-plots",
+            "--set", "contact.particle_modulus_GPa=0.0005", "--set", "contact.wall_modulus_GPa=0.0005"]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("warpdem: error: world 'tiny_cup': the platen reached the bottom plate") and "Traceback" not in err
+    assert not out.exists()

@@ -9,7 +9,7 @@ from pathlib import Path
 
 import warp as wp
 
-from .compaction import Compaction, CompactionResult, Deposit, DepositCache, deposition_groups, run_compaction
+from .compaction import Compaction, CompactionResult, Deposit, DepositCache, deposition_groups, raise_for_failed, run_compaction
 from .results import PARTIAL_SUFFIX, RRD_NAME, RUN_FILES, TEMPORARY_SUFFIX, batch_dirs, temporary_files, write_run
 from .sample import build_simulation
 from .scenario import Scenario, load_scenario
@@ -51,6 +51,7 @@ def run_scenario(scenario: Scenario | str, device: str | None = None, out_dir=No
     result.info["wall_time_s"] = wall
     if out_dir is not None:
         write_run(out_dir, result, scenario, str(wp.get_device(device)), wall)
+    raise_for_failed(result, out_dir)
     return result
 
 
@@ -75,6 +76,7 @@ def run_on_workers(scenario: Scenario | str, client, device: str = "cpu", out_di
     if out_dir is not None:
         devices = sorted({b["device"] for b in result.info["batches"]})
         write_run(out_dir, result, scenario, ", ".join(devices), wall)
+    raise_for_failed(result, out_dir)
     return result
 
 
@@ -113,6 +115,7 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
         # before its tables): the record hook is that moment only where a snapshot follows
         result = compaction.run(_chain(progress, rerun_log and rerun_log.check), started_at,
                                 _chain(snapshots and earlier, snapshots, rerun_log and rerun_log.on_record))
+        raise_for_failed(result, only_if_all=True)  # nothing to write of it: an earlier run stays, as for any failure
         if earlier is not None:
             earlier()  # its tables are written next
         return result

@@ -16,7 +16,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .compaction import CompactionError, CompactionResult, DepositCache
+from .compaction import CompactionError, CompactionResult, DepositCache, WorldsFailed
 from .compare import ModelCurves
 from .scenario import Scenario
 
@@ -59,7 +59,10 @@ def run_batch(scenario: Scenario, worlds, device: str, deposits: DepositCache | 
 
     started = time.perf_counter()
     device = pinned_device(device)
-    result = run_scenario(dataclasses.replace(scenario, worlds=list(worlds)), device=device, out_dir=out_dir, deposits=deposits)
+    try:
+        result = run_scenario(dataclasses.replace(scenario, worlds=list(worlds)), device=device, out_dir=out_dir, deposits=deposits)
+    except WorldsFailed as exc:  # said once for the sweep (api.run_on_workers), its rows gathered with the others'
+        result = exc.result
     result.simulation = None  # device arrays stay on the worker
     facts = {"worlds": [w.name for w in worlds], "worker": _worker_name(), "device": device, "host": platform.node(),
              "wall_time_s": time.perf_counter() - started, "steps": result.info["steps"],

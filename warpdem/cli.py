@@ -48,8 +48,9 @@ def cmd_run(args) -> int:
               f" replaces it, snapshots included{when}")
     if sweep:
         return _run_on_workers(scenario, args)
-    return _run_and_summarise(scenario, args, lambda progress: run_scenario(scenario, device=args.device, out_dir=args.out,
-                                                                           progress=progress))
+    code, result = _run_and_summarise(scenario, args, lambda progress: run_scenario(scenario, device=args.device, out_dir=args.out,
+                                                                                   progress=progress))
+    return _said_failed(code, result, args.out)
 
 
 def _run_on_workers(scenario, args) -> int:
@@ -59,12 +60,12 @@ def _run_on_workers(scenario, args) -> int:
     device = resolve_device(args.device)
     with _Workers(args) as client:
         print(f"{len(scenario.worlds)} worlds on {len(client.scheduler_info()['workers'])} Dask workers ({device})", flush=True)
-        result = run_on_workers(scenario, client, device, args.out, args.batches or None)
+        result = _written_if_failed(lambda: run_on_workers(scenario, client, device, args.out, args.batches or None))
     print(f"{len(result.info['batches'])} batches:")
     for b in result.info["batches"]:
         print(f"  {', '.join(b['worlds'])}: {b['device']} on {b['host']}, {b['wall_time_s']:.1f} s")
     _summarise(scenario, result, args.out)
-    return _draw(args)
+    return _said_failed(_draw(args), result, args.out)
 
 
 def cmd_resume(args) -> int:
@@ -77,31 +78,52 @@ def cmd_resume(args) -> int:
     snap = read_snapshot(args.snapshot)
     # the progress bar runs to the target the resume loads to
     scenario = (snap if args.target_stress_mpa is None else with_target(snap, args.target_stress_mpa)).scenario
-    done = {}
-
-    def run(progress):
-        done["result"] = resume_run(args.snapshot, args.out, args.device, progress, args.max_wall_time_s, args.target_stress_mpa, snap)
-        return done["result"]
-
-    code = _run_and_summarise(scenario, args, run)
-    sweep = done["result"].info.get("sweep_regathered")
+    code, result = _run_and_summarise(scenario, args, lambda progress: resume_run(
+        args.snapshot, args.out, args.device, progress, args.max_wall_time_s, args.target_stress_mpa, snap))
+    sweep = result.info.get("sweep_regathered")
     if sweep is not None:  # a sweep's batch: the sweep's tables were gathered again
         print(f"gathered {sweep}/curves.csv, psd.csv, generations.csv and run.json again from its batches")
         if not args.no_plots and code == 0:
             _plot(sweep)
-    return code
+    return _said_failed(code, result, args.out)
 
 
-def _run_and_summarise(scenario, args, run) -> int:
-    """``run(progress)`` under a progress bar (unless --quiet), then the summary and figures."""
+def _run_and_summarise(scenario, args, run):
+    """``run(progress)`` under a progress bar (unless --quiet), then the summary and figures:
+    (exit code, result)."""
     bar, update = (None, None) if args.quiet else _progress_bar(scenario)
     try:
-        result = run(update)
+        result = _written_if_failed(lambda: run(update))
     finally:
         if bar is not None:
             bar.close()
     _summarise(scenario, result, args.out)
-    return _draw(args)
+    return _draw(args), result
+
+
+def _written_if_failed(run):
+    """``run()``'s result, also where some of its worlds failed and the others' results were
+    written (``compaction.WorldsFailed``): those are summarised and drawn like any run's, and
+    ``_said_failed`` then names the failed worlds. Where nothing was written, the error stands."""
+    from .compaction import WorldsFailed
+
+    try:
+        return run()
+    except WorldsFailed as exc:
+        if not exc.written:
+            raise
+        return exc.result
+
+
+def _said_failed(code: int, result, out) -> int:
+    """The exit code: the figures' ``code``, or 2 with the failed worlds named where some failed."""
+    from .compaction import failure_message
+
+    message = failure_message(result, out)
+    if message:
+        print(f"warpdem: error: {message}", file=sys.stderr)
+        return 2
+    return code
 
 
 def _draw(args) -> int:

@@ -109,18 +109,65 @@ class CompactionError(RuntimeError):
     pass
 
 
-def _finite_report(sim, worlds, states):
-    """The interval's report, or a CompactionError naming the first world still going whose
-    state is no longer finite: the time step outran its contacts (a scenario's is stable,
-    ``MAX_DT_SAFETY``; one set through the API, or fragments stiffer than foreseen, may not)."""
+FAILED = "failed: "  # a world's status where it failed (``_fail``), before why
+
+
+class WorldsFailed(CompactionError):
+    """Some worlds failed (their status ``failed: why``), each stopped where it failed while
+    the others ran to their end: ``result`` holds every world's rows and facts, and
+    ``written`` says whether they were written to a run directory."""
+
+    def __init__(self, message: str, result: CompactionResult, written: bool):
+        super().__init__(message)
+        self.result, self.written = result, written
+
+
+def failed_worlds(result: CompactionResult) -> list[str]:
+    """Each failed world of a result, as ``world 'name': why``."""
+    return [f"world {facts['name']!r}: {facts['status'][len(FAILED):]}" for facts in result.info["worlds"]
+            if facts["status"].startswith(FAILED)]
+
+
+def failure_message(result: CompactionResult, out_dir=None) -> str:
+    """Every failed world of a result and why, and that the others ran to their end (their rows
+    in ``out_dir``, where given); "" where none failed."""
+    failed = failed_worlds(result)
+    message = "; ".join(failed)
+    if failed and len(failed) < len(result.info["worlds"]):
+        message += ". The other worlds ran to their end" + ("" if out_dir is None else f": their rows are in {out_dir}")
+    return message
+
+
+def raise_for_failed(result: CompactionResult, out_dir=None, only_if_all: bool = False) -> None:
+    """A WorldsFailed naming every failed world, if any (``only_if_all``: if every world
+    failed); ``out_dir``: where the results were written."""
+    failed = failed_worlds(result)
+    if failed and not (only_if_all and len(failed) < len(result.info["worlds"])):
+        raise WorldsFailed(failure_message(result, out_dir), result, written=out_dir is not None)
+
+
+def _fail(sim: Simulation, w: int, st: WorldProgress, why: str) -> None:
+    """End world ``w`` where it failed (status ``failed: why``): it is frozen as it stands, its
+    rows so far kept, and the other worlds of the state go on. A world whose state is no longer
+    finite keeps it: a frozen row takes part in no contact, and the hash grid maps a position
+    that is not a number to a cell."""
+    st.status = FAILED + why
+    sim.set_platen(w, velocity_m_s=0.0)
+    sim.freeze(w)
+    st.phase = DONE
+
+
+def _finite_report(sim, states):
+    """The interval's report; a world still going whose state is no longer finite fails there:
+    the time step outran its contacts (a scenario's is stable, ``MAX_DT_SAFETY``; one set
+    through the API, or fragments stiffer than foreseen, may not)."""
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", RuntimeWarning)  # said below, with the scenario's terms
         rep = sim.report()
-    for w, (world, st) in enumerate(zip(worlds, states)):
+    for w, st in enumerate(states):
         if st.phase != DONE and rep.not_finite[w]:
-            raise CompactionError(f"world {world.name!r}: the state is no longer finite at step {int(sim.data.step)} (time step"
-                                  f" {sim.dt[w]:.3g} s, [run] dt_safety = {sim.dt_safety:g}): the contacts were not resolved;"
-                                  " a smaller dt_safety resolves them")
+            _fail(sim, w, st, f"the state is no longer finite at step {int(sim.data.step)} (time step {sim.dt[w]:.3g} s, [run]"
+                              f" dt_safety = {sim.dt_safety:g}): the contacts were not resolved; a smaller dt_safety resolves them")
     return rep
 
 
@@ -161,7 +208,9 @@ def run_compaction(sim: Simulation, scenario: Scenario, progress=None, deposits:
     time limit started counting (default: now). ``on_record(compaction)`` is called at the end
     of every check in which a world recorded a level (snapshots are written there).
     """
-    return Compaction(sim, scenario, deposits, deposit_only).run(progress, started_at, on_record)
+    result = Compaction(sim, scenario, deposits, deposit_only).run(progress, started_at, on_record)
+    raise_for_failed(result)
+    return result
 
 
 def breaker_of(scenario: Scenario) -> Breaker:
@@ -223,7 +272,7 @@ class Compaction:
         start = time.perf_counter() if started_at is None else started_at
         wall_limit = self.scenario.run.max_wall_time_s
         stepped = False
-        recheck, self.recheck_levels = getattr(self, "recheck_levels", []), []
+        recheck, self.recheck_levels = self.recheck_levels, []
         if recheck:  # at the state of the check they reached their old target, its report the last
             recorded = len(tables.curves)
             for w in recheck:
@@ -244,7 +293,7 @@ class Compaction:
             waiting = time.perf_counter()
             sim.ensure_contact_slots()  # its read waits for the steps
             self.host_seconds["wait"] += time.perf_counter() - waiting
-            rep = _finite_report(sim, worlds, states)
+            rep = _finite_report(sim, states)
             if any(s.phase == LOAD for s in states) or self.breaker.pending is not None:  # pending: to place, or drop
                 self.breaker.check(sim, worlds=[w for w, s in enumerate(states) if s.phase == LOAD])
             recorded = len(tables.curves)
@@ -363,18 +412,21 @@ def _columns(rows: list[tuple], names, integer) -> dict[str, np.ndarray]:
     return cols
 
 
-def _grain_tops(sim: Simulation) -> np.ndarray:
-    """Height of the highest grain vertex of every world (m): the platen starts just above it
-    (an elongated grain lying flat reaches far less high than its bounding sphere)."""
+def _grain_tops(sim: Simulation, world: int | None = None) -> np.ndarray:
+    """Height of the highest grain vertex of every world (m), 0 for worlds other than ``world``
+    where one is given (another may have failed, its positions no numbers): the platen starts
+    just above it (an elongated grain lying flat reaches far less high than its bounding sphere)."""
     rows = sim.model.grain_rows
-    pos, rot = sim.positions(), quat_to_matrix(sim.orientations())
-    z = np.empty(len(pos))
-    for s in np.unique(rows.shape):
-        of_shape = rows.shape == s
+    taken = np.flatnonzero(rows.world == world) if world is not None else np.arange(len(rows.world))
+    pos, rot = sim.positions()[taken], quat_to_matrix(sim.orientations()[taken])
+    shape, scale = rows.shape[taken], rows.scale[taken]
+    z = np.empty(len(taken))
+    for s in np.unique(shape):
+        of_shape = shape == s
         vertices = sim.model.shapes[s].vertices
-        z[of_shape] = pos[of_shape, 2] + (rot[of_shape, 2, :] @ vertices.T).max(axis=1) * rows.scale[of_shape]
+        z[of_shape] = pos[of_shape, 2] + (rot[of_shape, 2, :] @ vertices.T).max(axis=1) * scale[of_shape]
     top = np.zeros(sim.model.n_worlds)
-    np.maximum.at(top, rows.world, z)
+    np.maximum.at(top, rows.world[taken], z)
     return top
 
 
@@ -421,7 +473,7 @@ def _start_loading(sim, w, world, st: WorldProgress, time_s: float, at_rest: boo
     st.deposition_at_rest = at_rest
     st.deposition_time_s = time_s
     sim.set_gravity(w, (0.0, 0.0, -world.deposition.gravity_m_s2))
-    top = _grain_tops(sim)[w]
+    top = _grain_tops(sim, w)[w]
     sim.set_platen(w, height_m=top + 0.1 * largest_radius, velocity_m_s=-world.loading.platen_velocity_m_s)
     st.load_start_time_s = time_s
     st.phase = LOAD
@@ -523,7 +575,8 @@ def _loading_check(sim, w, world, st, rep, levels, area, original_count, tables:
                     f" {scaling['inertial_mass_added_percent']:.1f} % inertial mass and"
                     f" {scaling['inertial_moments_added_percent']:.1f} % inertial moments to {scaling['grains_scaled']} grains:"
                     " a shorter [loading] partial_density_scaling_time_step_s keeps the contacts resolved")
-        raise CompactionError(f"world {world.name!r}: the platen reached the bottom plate{hint}")
+        _fail(sim, w, st, f"the platen reached the bottom plate{hint}")
+        return
     while st.next_level < len(levels) and stress >= levels[st.next_level]:
         if st.initial_height_m is None:
             st.initial_height_m = height
@@ -532,8 +585,9 @@ def _loading_check(sim, w, world, st, rep, levels, area, original_count, tables:
         in_world = g.world == w
         porosity = (1.0 - g.volume[in_world].sum() / (area * height)) * 100.0
         if not porosity > 0.0:
-            raise CompactionError(f"world {world.name!r}: porosity {porosity:.1f} % at {stress / 1e6:.3g} MPa: the grains overlap by"
-                                  f" more than the pore space, which rigid grains cannot; {_overlap_causes(world)}")
+            _fail(sim, w, st, f"porosity {porosity:.1f} % at {stress / 1e6:.3g} MPa: the grains overlap by more than the pore"
+                              f" space, which rigid grains cannot; {_overlap_causes(world)}")
+            return
         broken_originals = len(np.unique(g.original[in_world & (g.generation > 0)]))
         tables.record(
             sim,

@@ -53,8 +53,8 @@ import warp as wp
 from warpdem.kernels.tables import Material
 
 from .breakage import BreakageEvent, CutChoice
-from .compaction import (CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, Compaction, CompactionResult, WorldProgress,
-                         breaker_of, levels_of_rows, record_levels)
+from .compaction import (CURVE_COLUMNS, FAILED, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, Compaction, CompactionResult,
+                         WorldProgress, breaker_of, levels_of_rows, raise_for_failed, record_levels)
 from .geometry import Packing
 from .results import atomic_write_bytes, resolved_scenario, software_versions, world_index
 from .scenario import SCHEMA, WORLD_SECTIONS, Scenario, WorldConfig
@@ -463,6 +463,7 @@ def resume_run(path, out_dir=None, device: str | None = None, progress=None,
             warnings.warn(f"{out_dir}: its sweep's tables were not gathered again: {exc}", RuntimeWarning, stacklevel=2)
             sweep = None
         result.info["sweep_regathered"] = None if sweep is None else str(sweep)
+    raise_for_failed(result, out_dir)
     return result
 
 
@@ -507,8 +508,9 @@ def _load_on(c: Compaction) -> None:
     left = [f"{world.name} ({st.status})" for world, st in zip(c.scenario.worlds, c.states) if st.phase == DONE]
     if left:
         target = max(world.loading.target_stress_MPa for world in c.scenario.worlds)
-        why = (f"target stress {target:g} MPa: {', '.join(left)} did not reach its target and does not load on (a loading time"
-               " limit stands; run the scenario again with a larger [loading] max_time_s)")
+        remedy = ("a loading time limit stands: run the scenario again with a larger [loading] max_time_s"
+                  if all(not st.status.startswith(FAILED) for st in c.states if st.phase == DONE) else "run the scenario again")
+        why = f"target stress {target:g} MPa: {', '.join(left)} did not reach its target and does not load on ({remedy})"
         if all(st.phase == DONE for st in c.states):
             raise ValueError(f"{why}: no world loads on")
         warnings.warn(why, stacklevel=3)
