@@ -144,15 +144,49 @@ def save_figure(fig, path: Path, dpi: int = 150) -> Path:
     return path
 
 
+# mantissas of the labelled ticks of a log axis, coarse to fine: a sieve-size axis of less than
+# a decade (0.15-0.71 mm) gets 0.15, 0.2, 0.3, 0.4, 0.5, 0.7; two decades of stress get 0.1, 0.2, 0.5, 1 ...
+LOG_TICK_MANTISSAS = ((1.0, 2.0, 5.0), (1.0, 1.5, 2.0, 3.0, 4.0, 5.0, 7.0), (1.0, 1.2, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0))
+MIN_LOG_TICKS = 4
+
+
+def log_tick_values(vmin: float, vmax: float) -> list[float]:
+    """Plain-number ticks of a log axis from ``vmin`` to ``vmax``: the coarsest set of
+    LOG_TICK_MANTISSAS that puts at least MIN_LOG_TICKS (or, failing that, the most) ticks in
+    the range, so that a narrow range still has labelled ticks and a wide one is not crowded
+    (matplotlib's LogLocator fell back to linear ticks, 0.3, 0.35 ... 0.7, crowded at the
+    right on a log axis, where one decade holds less than two of its ticks)."""
+    vmin, vmax = sorted((vmin, vmax))
+    if not (vmin > 0 and np.isfinite(vmax)):
+        return []
+    best = []
+    for mantissas in LOG_TICK_MANTISSAS:
+        ticks = [float(f"{m * 10.0 ** k:.6g}") for k in range(int(np.floor(np.log10(vmin))) - 1, int(np.ceil(np.log10(vmax))) + 1)
+                 for m in mantissas]
+        inside = [t for t in ticks if vmin * (1 - 1e-9) <= t <= vmax * (1 + 1e-9)]
+        if len(inside) > len(best):
+            best = inside
+        if len(inside) >= MIN_LOG_TICKS:
+            break
+    return best
+
+
 def plain_log_axis(ax, which: str = "x") -> None:
     """A log scale on ``ax``'s ``which`` axis ("x" or "y") labelled 0.1, 0.2, 0.5, 1, 2, 5 ...
-    in plain numbers: stresses and grain sizes span one or two decades, where powers of ten
-    crowd the ticks."""
-    from matplotlib.ticker import FuncFormatter, LogLocator, NullFormatter
+    in plain numbers (finer, 0.15, 0.2, 0.3 ..., over less than a decade): stresses and grain
+    sizes span one or two decades, where powers of ten crowd the ticks."""
+    from matplotlib.ticker import FuncFormatter, Locator, NullFormatter
+
+    class _PlainLogLocator(Locator):
+        def __call__(self):
+            return self.tick_values(*self.axis.get_view_interval())
+
+        def tick_values(self, vmin, vmax):
+            return log_tick_values(vmin, vmax)
 
     getattr(ax, f"set_{which}scale")("log")
     axis = getattr(ax, f"{which}axis")
-    axis.set_major_locator(LogLocator(subs=(1.0, 2.0, 5.0)))
+    axis.set_major_locator(_PlainLogLocator())
     axis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
     axis.set_minor_formatter(NullFormatter())
 
@@ -165,6 +199,26 @@ def world_colours(plt, count: int) -> list:
     if count <= 20:
         return [plt.get_cmap("tab20")(i) for i in range(count)]
     return [plt.get_cmap("viridis")(i / (count - 1)) for i in range(count)]
+
+
+# observables whose name, read aloud, is not what an axis should say: the PSD's, and those whose
+# name ends in their unit (mean_pore_radius_mm read "mean pore radius mm (mm)")
+OBSERVABLE_TITLES = {"psd_percent_finer": "percent finer by mass", "mean_pore_radius_mm": "mean pore radius",
+                     "mean_throat_radius_mm": "mean throat radius", "permeability_m2": "permeability",
+                     "bottom_to_platen_stress_ratio": "bottom-plate to platen stress ratio"}
+UNIT_TEXT = {"m^2": "m²", "% by mass": "%"}
+
+
+def observable_title(name: str) -> str:
+    """An observable as words: ``mean_pore_radius_mm`` -> "mean pore radius"."""
+    return OBSERVABLE_TITLES.get(str(name), str(name).replace("_", " "))
+
+
+def observable_label(name: str) -> str:
+    """An axis label of an observable with its unit once: "mean pore radius (mm)",
+    "permeability (m²)", "porosity (%)", "particle count" (a count or ratio has none)."""
+    unit = OBSERVABLES[str(name)]
+    return observable_title(name) + ("" if unit == "-" else f" ({UNIT_TEXT.get(unit, unit)})")
 
 
 def _observable_panels(points: dict) -> list[tuple]:
@@ -213,22 +267,45 @@ def plot_comparison(model, comparison, path) -> Path:
                 xdata, xlabel = d, "equivalent diameter (mm)"
                 plain_log_axis(ax)
             mean = curve.mean(axis=0)
-            ax.plot(x, mean, color="C0", marker="s" if x[0] == x[-1] else None, label="model")  # a point where one stress is measured
-            if len(worlds) > 1:
-                spread = curve.std(axis=0, ddof=1)
-                ax.fill_between(x, mean - spread, mean + spread, color="C0", alpha=0.2, label="model scatter")
+            one_point = x[0] == x[-1]  # one stress (or size) measured: the model is a point there
+            spread = curve.std(axis=0, ddof=1) if len(worlds) > 1 else None
+            if one_point:  # a band of no width drew nothing: the model's scatter as an error bar
+                ax.errorbar(x[:1], mean[:1], yerr=None if spread is None else spread[:1], fmt="s", ms=5, color="C0", capsize=3,
+                            label="model" if spread is None else "model (bar: scatter of its worlds)")
+            else:
+                ax.plot(x, mean, color="C0", label="model")
+                if spread is not None:
+                    ax.fill_between(x, mean - spread, mean + spread, color="C0", alpha=0.2, label="model scatter")
             failing = np.abs(pts["z"][sel]) > 2.0
             ax.errorbar(xdata[~failing], pts["measured"][sel][~failing], yerr=pts["sigma"][sel][~failing], fmt="o", ms=3, color="k", label="measured")
-            ax.errorbar(xdata[failing], pts["measured"][sel][failing], yerr=pts["sigma"][sel][failing], fmt="o", ms=3, color="C3", label="|z| > 2")
+            if failing.any():  # no legend entry for points that are not there
+                ax.errorbar(xdata[failing], pts["measured"][sel][failing], yerr=pts["sigma"][sel][failing], fmt="o", ms=3, color="C3",
+                            label="measured, |z| > 2")
             if stress is not None and x[0] == x[-1]:  # one size measured: a log axis of no width drew nothing
                 ax.set_xlim(x[0] / 1.5, x[0] * 1.5)
             ax.set_xlabel(xlabel)
-            unit = OBSERVABLES[str(name)]
-            ax.set_ylabel(name.replace("_", " ") + ("" if unit == "-" else f" ({unit})"))
-            ax.set_title(name.replace("_", " ") if stress is None else f"PSD at {stress:g} MPa", fontsize=9)
-        axes.flat[0].legend(fontsize=7)
-        fig.suptitle(f"Model against measurements: chi2/n = {comparison.chi2_per_point:.3g} over {comparison.n} points")
+            ax.set_ylabel(observable_label(name))
+            ax.set_title(observable_title(name) if stress is None else f"PSD at {stress:g} MPa", fontsize=9)
+        _legend_of_all_panels(axes, len(panels))
+        fig.suptitle(f"Model ({', '.join(comparison.worlds)}) against measurements: chi2/n = {comparison.chi2_per_point:.3g}"
+                     f" over {comparison.n} points")
         return save_figure(fig, Path(path))
+
+
+def _legend_of_all_panels(axes, count: int) -> None:
+    """One legend of every entry of the panels (a red "|z| > 2" may be in one panel only): in the
+    first spare panel where the grid has one, else in the first panel."""
+    entries = {}
+    for ax in axes.flat[:count]:
+        for handle, label in zip(*ax.get_legend_handles_labels()):
+            entries.setdefault(label, handle)
+    spare = axes.flat[count:]
+    if len(spare):
+        spare[0].set_visible(True)
+        spare[0].axis("off")
+        spare[0].legend(entries.values(), entries.keys(), loc="upper left", fontsize=7)
+    else:
+        axes.flat[0].legend(entries.values(), entries.keys(), fontsize=7)
 
 
 def plot_diagnosis(diagnosis, path) -> Path:
@@ -293,9 +370,8 @@ def plot_calibration_fit(calibration, path) -> Path:
             if stress is not None:
                 plain_log_axis(ax)
             ax.set_xlabel("vertical stress (MPa)" if stress is None else "equivalent diameter (mm)")
-            unit = OBSERVABLES[str(name)]
-            ax.set_ylabel(name.replace("_", " ") + ("" if unit == "-" else f" ({unit})"))
-            ax.set_title(name.replace("_", " ") if stress is None else f"PSD at {stress:g} MPa", fontsize=9)
+            ax.set_ylabel(observable_label(name))
+            ax.set_title(observable_title(name) if stress is None else f"PSD at {stress:g} MPa", fontsize=9)
         axes.flat[0].legend(fontsize=7)
         fig.suptitle(f"Calibration of {c.effect}: chi2/n {c.before.chi2_per_point:.3g} before, {c.after.chi2_per_point:.3g}"
                      f" after, over {c.after.n} points (bands: the replicas' spread)")

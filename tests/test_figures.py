@@ -1,0 +1,112 @@
+"""What the figures say, checked on the drawn artists: tick labels that do not collide, axis
+labels with their unit once, legends without entries for nothing. Synthetic tables only (no
+simulation): a few seconds."""
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+from warpdem.measurements import OBSERVABLES  # noqa: E402
+from warpdem.plots import log_tick_values, observable_label, plain_log_axis  # noqa: E402
+
+
+def _visible_tick_labels(ax, which="x"):
+    ax.figure.canvas.draw()
+    lo, hi = sorted(getattr(ax, f"get_{which}lim")())
+    return [t for t in getattr(ax, f"get_{which}ticklabels")() if t.get_text() and lo <= t.get_position()[0 if which == "x" else 1] <= hi]
+
+
+@pytest.mark.parametrize("span", [(0.3, 0.7), (0.15, 0.71), (0.5, 1.0), (0.1, 20.0), (0.15, 1.0)])
+def test_log_axis_ticks_are_plain_numbers_that_do_not_overlap(span):
+    """A sieve-size axis of less than a decade (a PSD measured at 0.3-0.7 mm) had matplotlib's
+    linear fallback ticks 0.3, 0.35 ... 0.7 on a log axis, their labels run together at the
+    right ("0.550.60.650.7"); the CI cup's PSD axis, 0.15-0.71 mm, had two labels (0.2, 0.5)."""
+    fig, ax = plt.subplots(figsize=(3.0, 2.2))
+    ax.plot(span, [0.0, 1.0])
+    plain_log_axis(ax)
+    labels = _visible_tick_labels(ax)
+    values = [float(t.get_text()) for t in labels]
+    assert len(values) >= 3, values
+    # every label a mantissa of 1, 1.2, 1.5, 2, 2.5, 3 ... 8 (x 10^k): no 0.35, 0.45, 0.55 ...
+    plain = [1, 1.2, 1.5, 2, 2.5, 3, 4, 5, 6, 7, 8]
+    assert all(np.isclose(v / 10.0 ** np.floor(np.log10(v)), plain).any() for v in values), values
+    boxes = [t.get_window_extent() for t in labels]
+    for a, b in zip(boxes, boxes[1:]):
+        assert a.x1 <= b.x0, f"tick labels {values} overlap"
+    plt.close(fig)
+
+
+def test_log_tick_values_of_a_narrow_and_a_wide_range():
+    assert log_tick_values(0.15, 0.71) == [0.15, 0.2, 0.3, 0.4, 0.5, 0.7]
+    assert log_tick_values(0.1, 20.0) == [0.1, 0.2, 0.5, 1, 2, 5, 10, 20]
+    assert log_tick_values(0.0, 1.0) == []  # no log range
+
+
+@pytest.mark.parametrize("name", sorted(OBSERVABLES))
+def test_observable_labels_carry_their_unit_once(name):
+    """compare.png and calibration_fit.png labelled the axis 'mean pore radius mm (mm)' and
+    'permeability m2 (m^2)' (the observable's name, which ends in its unit, then the unit)."""
+    label = observable_label(name)
+    unit = {"m^2": "m²", "% by mass": "%"}.get(OBSERVABLES[name], OBSERVABLES[name])
+    if OBSERVABLES[name] != "-":
+        assert label.endswith(f"({unit})"), label
+        assert label.count(unit) == 1, label
+    assert "_" not in label and not label.split(" (")[0].endswith((" mm", " m2", " MPa")), label
+
+
+def test_observable_labels_read_as_words():
+    assert observable_label("mean_pore_radius_mm") == "mean pore radius (mm)"
+    assert observable_label("permeability_m2") == "permeability (m²)"
+    assert observable_label("porosity") == "porosity (%)"
+    assert observable_label("psd_percent_finer") == "percent finer by mass (%)"
+
+
+def _comparison(tmp_path, data_text):
+    from warpdem.compaction import CURVE_COLUMNS
+    from warpdem.compare import ModelCurves, compare
+    from warpdem.measurements import parse_measurements
+    from warpdem.results import atomic_write_text, table_csv
+
+    stresses = np.array([0.1, 5.0, 10.0, 0.1, 5.0, 10.0])
+    curves = {c: np.linspace(1.0, 2.0, 6) for c in CURVE_COLUMNS}
+    curves.update(world=np.array([0, 0, 0, 1, 1, 1]), level_MPa=stresses, stress_MPa=stresses,
+                  porosity_percent=np.array([45.0, 43.0, 41.0, 46.0, 44.0, 42.0]), step=np.arange(6))
+    atomic_write_text(tmp_path / "curves.csv", table_csv(curves, CURVE_COLUMNS))
+    model = ModelCurves.from_run_dir(tmp_path)
+    return model, compare(model, parse_measurements(data_text))
+
+
+def test_compare_png_draws_no_legend_entry_for_points_that_are_not_there(tmp_path, monkeypatch):
+    """compare.png's legend listed a red '|z| > 2' marker where no point was beyond 2 sigma;
+    a panel of one measured stress drew the model as a bare square, its worlds' scatter (a
+    band of no width) lost."""
+    from matplotlib.container import ErrorbarContainer
+
+    import warpdem.plots as plots
+
+    captured = {}
+
+    def keep(fig, path, dpi=150):
+        captured["fig"] = fig
+        return path
+
+    monkeypatch.setattr(plots, "save_figure", keep)
+    data = "observable,stress_MPa,diameter_mm,value,sigma,source\nporosity,5,,43.5,0.5,lab\nporosity,10,,41.5,0.5,lab\n"
+    model, comparison = _comparison(tmp_path, data)
+    plots.plot_comparison(model, comparison, tmp_path / "compare.png")
+    labels = [t.get_text() for ax in captured["fig"].axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+    assert "measured" in labels and not any("|z|" in label for label in labels), labels
+    assert "porosity (%)" in [ax.get_ylabel() for ax in captured["fig"].axes]
+
+    one = "observable,stress_MPa,diameter_mm,value,sigma,source\nporosity,5,,43.5,0.5,lab\n"
+    model, comparison = _comparison(tmp_path, one)
+    plots.plot_comparison(model, comparison, tmp_path / "compare.png")
+    ax = captured["fig"].axes[0]
+    bars = [c for c in ax.containers if isinstance(c, ErrorbarContainer) and c.get_label().startswith("model")]
+    assert bars and bars[0].has_yerr, "the model at one measured stress has its worlds' scatter as an error bar"
+    segment = bars[0].lines[2][0].get_segments()[0]
+    # worlds 43 and 44 at 5 MPa: mean 43.5, sample standard deviation 0.707
+    assert segment[:, 1].tolist() == pytest.approx([43.5 - np.sqrt(0.5), 43.5 + np.sqrt(0.5)])
+    plt.close("all")
