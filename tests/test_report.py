@@ -302,3 +302,132 @@ def test_a_pores_csv_of_before_the_coordination_number_gets_it_from_its_counts(p
                    "permeability_m2", "voxel_size_mm"]
     atomic_write_text(older / "pores.csv", table_csv({c: newest[c] for c in old_columns}, old_columns))
     np.testing.assert_allclose(load_run_dir(older).pores["coordination_number"], newest["coordination_number"], rtol=1e-9)
+
+
+def _drawn_report(pair_run, tmp_path, monkeypatch, formats=("png",)):
+    """report() of the real pair, keeping every figure (name -> Figure) before it is saved."""
+    import matplotlib.text
+
+    import warpdem.plots
+    import warpdem.report
+
+    figures = {}
+    save = warpdem.plots.save_figure
+
+    def keep(fig, path, dpi=150, formats=None):
+        fig.canvas.draw()
+        figures[path.stem] = {"size_in": tuple(fig.get_size_inches()), "texts": [
+            (t.get_text(), t.get_fontsize()) for t in fig.findobj(matplotlib.text.Text) if t.get_text() and t.get_visible()],
+            "legends": _legend_overlaps(fig), "axes": _axes_data(fig)}
+        return save(fig, path, dpi=dpi) if formats is None else save(fig, path, dpi=dpi, formats=formats)
+
+    monkeypatch.setattr(warpdem.report, "save_figure", keep)
+    monkeypatch.setattr(warpdem.plots, "save_figure", keep)  # difference.py's figures import it when they draw
+    paths = report([pair_run], tmp_path / "report", **({} if formats == ("png",) else {"formats": formats}))
+    return figures, paths
+
+
+def _axes_data(fig):
+    """Per axes (by title, else index): its lines' (label, x, y) and its bars' heights."""
+    out = {}
+    for i, ax in enumerate(fig.axes):
+        lines = [(line.get_label(), np.asarray(line.get_xdata(), float), np.asarray(line.get_ydata(), float)) for line in ax.get_lines()]
+        bars = [p.get_height() for p in ax.patches]
+        out[ax.get_title() or str(i)] = {"lines": lines, "bars": bars, "ylabel": ax.get_ylabel(), "xlabel": ax.get_xlabel()}
+    return out
+
+
+def _legend_overlaps(fig):
+    """(legend, what it covers) for every legend: a data point or bar inside an axes' own
+    legend, or an axes' plotting area under a figure legend."""
+    found = []
+    for ax in fig.axes:
+        legend = ax.get_legend()
+        if legend is None or not ax.has_data():
+            continue
+        box = legend.get_window_extent()
+        for line in ax.get_lines():
+            xy = line.get_transform().transform(line.get_xydata()) if len(line.get_xdata()) else np.zeros((0, 2))
+            if len(xy) and np.any((xy[:, 0] > box.x0) & (xy[:, 0] < box.x1) & (xy[:, 1] > box.y0) & (xy[:, 1] < box.y1)):
+                found.append((ax.get_title(), f"point of {line.get_label()}"))
+        for patch in ax.patches:
+            if patch.get_height() > 0 and box.overlaps(patch.get_window_extent()):
+                found.append((ax.get_title(), "a bar"))
+    for legend in fig.legends:
+        box = legend.get_window_extent()
+        for ax in fig.axes:
+            if ax.get_visible() and ax.axison and box.overlaps(ax.get_window_extent()):
+                found.append(("figure legend", f"axes {ax.get_title()!r}"))
+    return found
+
+
+def test_report_figures_print_at_a_journal_page_width_with_readable_type(pair_run, tmp_path, monkeypatch):
+    """Every report figure is drawn at most 180 mm wide (a journal page; pores.png was 15 in,
+    its 10 pt type 4.7 pt once shrunk to the page, its legend 3.8 pt), all its type at least
+    7 pt, and saved at 300 dpi; no legend covers a data point, a bar or a panel (the
+    generations legend covered the bars of the low stresses)."""
+    from warpdem.plots import MIN_REPORT_FONT_PT, REPORT_DPI, REPORT_WIDTH_IN
+
+    figures, paths = _drawn_report(pair_run, tmp_path, monkeypatch)
+    assert set(figures) == {p.stem for p in paths if p.suffix == ".png"} == {name[:-4] for name in ALL_FIGURES}
+    for name, fig in figures.items():
+        assert fig["size_in"][0] <= REPORT_WIDTH_IN + 1e-9, (name, fig["size_in"])
+        small = [(text, size) for text, size in fig["texts"] if size < MIN_REPORT_FONT_PT]
+        assert not small, (name, small)
+        assert not fig["legends"], (name, fig["legends"])
+    for path in paths:
+        if path.suffix == ".png":
+            width, _ = png_size(path)
+            assert width <= REPORT_WIDTH_IN * REPORT_DPI + 1 and width >= 0.45 * REPORT_WIDTH_IN * REPORT_DPI, (path.name, width)
+
+
+def test_report_figures_draw_the_csv_values(pair_run, tmp_path, monkeypatch):
+    """What porosity.png, generations.png, pores.png and breakage_comparison.png draw is what
+    curves.csv, generations.csv and pores.csv hold, world by world."""
+    figures, _ = _drawn_report(pair_run, tmp_path, monkeypatch)
+    run = load_run_dir(pair_run)
+    for w, name in enumerate(run.world_names):
+        table = run.world_table(w)
+        label = f"pair/{name}"
+        porosity = {lab: (x, y) for lab, x, y in figures["porosity"]["axes"]["Porosity"]["lines"]}
+        np.testing.assert_array_equal(porosity[label][0], table["stress_MPa"])
+        np.testing.assert_array_equal(porosity[label][1], table["porosity_percent"])
+        pores = {lab: y for lab, _, y in figures["pores"]["axes"]["(a) Pore and throat numbers"]["lines"]}
+        np.testing.assert_array_equal(pores[f"{label}, pores"], table["pore_count"])
+        np.testing.assert_array_equal(pores[f"{label}, throats"], table["throat_count"])
+        radii = {lab: y for lab, _, y in figures["pores"]["axes"]["(b) Mean pore and throat radii"]["lines"]}
+        np.testing.assert_array_equal(radii[f"{label}, throats"], table["mean_throat_radius_mm"])
+    # the stacked bars of the world with breakage: per stress, the bars add up to the particle count
+    # of curves.csv, and each generation's bar is its count in generations.csv
+    g = run.world_rows(run.generations, 0)
+    stresses = np.unique(g["stress_MPa"])
+    bars = np.array(figures["generations"]["axes"]["pair/with"]["bars"]).reshape(-1, len(stresses))  # a row per generation
+    for k, stress in enumerate(stresses):
+        at = g["stress_MPa"] == stress
+        expected = np.zeros(bars.shape[0])
+        expected[g["generation"][at].astype(int)] = g["count"][at]
+        np.testing.assert_array_equal(bars[:, k], expected)
+    table = run.world_table(0)
+    np.testing.assert_array_equal(bars.sum(axis=0), table["particle_count"][np.searchsorted(table["stress_MPa"], stresses)])
+    comparison = figures["breakage_comparison"]["axes"]
+    drawn = {lab: y for lab, _, y in next(a for a in comparison.values() if a["ylabel"] == "pore number")["lines"]}
+    np.testing.assert_array_equal(drawn["pair/with (with breakage)"], run.world_table(0)["pore_count"])
+    np.testing.assert_array_equal(drawn["pair/without (without)"], run.world_table(1)["pore_count"])
+
+
+def test_report_writes_vector_figures_for_a_paper(pair_run, tmp_path, monkeypatch, capsys):
+    """--format png,pdf,svg: each figure in each format, the PDF's fonts embedded TrueType (a
+    journal's checker refuses matplotlib's default Type 3), the SVG's text kept as text."""
+    _, paths = _drawn_report(pair_run, tmp_path, monkeypatch, formats=("png", "pdf", "svg"))
+    stems = {name[:-4] for name in ALL_FIGURES}
+    for suffix in (".png", ".pdf", ".svg"):
+        assert {p.stem for p in paths if p.suffix == suffix} == stems, suffix
+    pdf = (tmp_path / "report" / "pores.pdf").read_bytes()
+    assert pdf.startswith(b"%PDF") and b"/FontFile2" in pdf and b"/Type3" not in pdf
+    assert "<text" in (tmp_path / "report" / "pores.svg").read_text()
+    from warpdem.cli import main
+
+    assert main(["report", str(pair_run), "--out", str(tmp_path / "cli"), "--format", "pdf"]) == 0
+    assert (tmp_path / "cli" / "porosity.pdf").is_file() and not (tmp_path / "cli" / "porosity.png").exists()
+    assert main(["report", str(pair_run), "--out", str(tmp_path / "bad"), "--format", "jpg"]) == 2
+    assert "--format: jpg: use one or more of png, pdf, svg" in capsys.readouterr().err

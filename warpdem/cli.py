@@ -246,7 +246,7 @@ def cmd_plot(args) -> int:
 def cmd_report(args) -> int:
     from .report import main_report
 
-    return main_report(args.run_dirs, args.out, args.with_breakage, args.without_breakage)
+    return main_report(args.run_dirs, args.out, args.with_breakage, args.without_breakage, args.format)
 
 
 def cmd_view(args) -> int:
@@ -542,6 +542,8 @@ def main(argv=None) -> int:
                      help="a world with breakage, compared with the --without at the same position (repeatable; WORLD = name or index;"
                           " default: every pair of worlds that differ only in [breakage])")
     rep.add_argument("--without", dest="without_breakage", action="append", default=[], metavar="RUN:WORLD")
+    rep.add_argument("--format", default="png", metavar="png,pdf,svg",
+                     help="figure formats, comma-separated (default png, 300 dpi; pdf or svg, vector, for a paper)")
     rep.set_defaults(func=cmd_report)
     view = sub.add_parser("view", help="open a run's rerun recording (DIR/run.rrd) in the rerun viewer")
     view.add_argument("run_dir", help="directory written by 'warpdem run' with [run] rerun = \"file\" or \"live\"")

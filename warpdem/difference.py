@@ -184,11 +184,12 @@ def _percent(value: float) -> str:
     return "n/a" if not np.isfinite(value) else f"{value:+.2f} %"
 
 
-def write_difference_rates(out_dir, pairs: list[DifferencePair]) -> list[Path]:
+def write_difference_rates(out_dir, pairs: list[DifferencePair], formats=("png",)) -> list[Path]:
     """``difference_rates.csv`` (a row per pair and common level; ``with_world`` and
     ``without_world`` name the pair), ``difference_rates.md`` (difference_table of each pair)
     and ``difference_rates.png`` (rate against stress, a panel per pair, the paper's values at
-    50 MPa as open markers), all written atomically into ``out_dir``."""
+    50 MPa as open markers; also ``.pdf``/``.svg`` with ``formats``), all written atomically into
+    ``out_dir``."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     columns = list(dict.fromkeys(c for p in pairs for c in p.rates))
@@ -199,22 +200,30 @@ def write_difference_rates(out_dir, pairs: list[DifferencePair]) -> list[Path]:
     csv_path, md_path = out_dir / "difference_rates.csv", out_dir / "difference_rates.md"
     atomic_write_text(csv_path, table_csv(table, ["with_world", "without_world"] + columns))
     atomic_write_text(md_path, "\n".join(difference_table(p) for p in pairs))
-    return [csv_path, md_path, plot_difference_rates(pairs, out_dir / "difference_rates.png")]
+    return [csv_path, md_path, *plot_difference_rates(pairs, out_dir / "difference_rates.png", formats=formats)]
 
 
-def plot_difference_rates(pairs: list[DifferencePair], path) -> Path:
-    """Difference rate (%) against stress, a line per quantity and a panel per pair."""
+def plot_difference_rates(pairs: list[DifferencePair], path, formats=("png",)) -> list[Path]:
+    """Difference rate (%) against stress, a line per quantity and a panel per pair; the paths
+    written (``path`` in each of ``formats``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plots import REPORT_DPI, REPORT_STYLE, save_figure
+    from .plots import REPORT_DPI, REPORT_STYLE, REPORT_WIDTH_IN, save_figure
 
-    colours = {name: f"C{i}" for i, (name, *_) in enumerate(QUANTITIES)}
+    # not tab10's C0, C1 ...: those are the worlds' colours in the report's other figures (the
+    # world with breakage blue, the one without orange), so porosity would read as "with breakage"
+    colours = {name: plt.get_cmap("Dark2")(i) for i, (name, *_) in enumerate(QUANTITIES)}
+    cols = min(len(pairs), 2)
+    rows = (len(pairs) + cols - 1) // cols
     with plt.rc_context(REPORT_STYLE):
-        fig, axes = plt.subplots(1, len(pairs), figsize=(6.4 * len(pairs), 4.4), squeeze=False, constrained_layout=True)
-        for ax, pair in zip(axes[0], pairs):
+        fig, axes = plt.subplots(rows, cols, figsize=(min(3.0 * cols + 1.6, REPORT_WIDTH_IN), 2.9 * rows + 0.3), squeeze=False,
+                                 layout="constrained")
+        for ax in axes.flat[len(pairs):]:
+            ax.set_visible(False)
+        for ax, pair in zip(axes.flat, pairs):
             r = pair.rates
             for name in rate_names(r):
                 ax.plot(r["stress_MPa"], r[f"{name}_difference_rate_percent"], "o-", ms=4, color=colours[name], label=TITLES[name])
@@ -226,22 +235,27 @@ def plot_difference_rates(pairs: list[DifferencePair], path) -> Path:
                 ax.plot([], [], "D", ms=7, mfc="none", color="0.3", label=f"paper at {PAPER_STRESS_MPA:g} MPa")
             ax.axhline(0.0, color="k", lw=0.8)
             ax.set_xlabel("vertical stress (MPa)")
-            ax.set_ylabel("difference rate (with - without) / with (%)")
-            ax.set_title(f"{pair.with_label} (with) vs {pair.without_label} (without)")
-            ax.legend()
+            ax.set_ylabel("difference rate (%)\n(with - without) / with")
+            ax.set_title(f"{pair.with_label} (with)\nvs {pair.without_label} (without)")
+        entries = {}
+        for ax in axes.flat[:len(pairs)]:
+            for handle, label in zip(*ax.get_legend_handles_labels()):
+                entries.setdefault(label, handle)
+        fig.legend(entries.values(), entries.keys(), loc="outside right center")  # beside: inside, it covered the rates
         fig.suptitle("Difference rate caused by particle breakage")
-        return save_figure(fig, Path(path), dpi=REPORT_DPI)
+        return save_figure(fig, Path(path), dpi=REPORT_DPI, formats=formats)
 
 
-def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = None) -> Path:
+def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = None, formats=("png",)) -> list[Path]:
     """The paper's Figs. 19-20: each quantity against stress, with breakage (solid) and without
-    (dashed), a panel per quantity; ``colours``: "run/world" label -> colour."""
+    (dashed), a panel per quantity; ``colours``: "run/world" label -> colour. Returns the paths
+    written (``path`` in each of ``formats``)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plots import REPORT_DPI, REPORT_STYLE, save_figure, world_colours
+    from .plots import REPORT_DPI, REPORT_STYLE, REPORT_WIDTH_IN, save_figure, world_colours
 
     names = list(dict.fromkeys(n for p in pairs for n in rate_names(p.rates)))
     if colours is None:
@@ -250,7 +264,7 @@ def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = 
     cols = min(len(names), 3)
     rows = (len(names) + cols - 1) // cols
     with plt.rc_context(REPORT_STYLE):
-        fig, axes = plt.subplots(rows, cols, figsize=(4.6 * cols, 3.7 * rows), squeeze=False, constrained_layout=True)
+        fig, axes = plt.subplots(rows, cols, figsize=(REPORT_WIDTH_IN, 2.3 * rows + 0.7), squeeze=False, layout="constrained")
         for ax in axes.flat[len(names):]:
             ax.set_visible(False)
         for ax, name in zip(axes.flat, names):
@@ -267,6 +281,13 @@ def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = 
                 ax.set_yscale("log")
             ax.set_xlabel("vertical stress (MPa)")
             ax.set_ylabel(LABELS[name])
-        axes.flat[0].legend()
+        handles, labels = axes.flat[0].get_legend_handles_labels()
+        spare = axes.flat[len(names):]
+        if len(spare):  # the grid's empty panel holds the legend, which inside the first covered its lines
+            spare[0].set_visible(True)
+            spare[0].axis("off")
+            spare[0].legend(handles, labels, loc="center")
+        else:
+            fig.legend(handles, labels, loc="outside lower center", ncol=2)
         fig.suptitle("With and without particle breakage (paper Figs. 19-20)")
-        return save_figure(fig, Path(path), dpi=REPORT_DPI)
+        return save_figure(fig, Path(path), dpi=REPORT_DPI, formats=formats)

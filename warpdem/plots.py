@@ -20,10 +20,24 @@ from .results import atomic_output
 from .rundir import REQUIRED_COLUMNS, REQUIRED_CURVE_COLUMNS, read_run_json, read_table, world_names
 
 MAX_PSD_PANELS = 10
-# figures of ``warpdem report``, meant for a paper: larger type than the run's quick-look figures
-REPORT_STYLE = {"font.size": 10, "axes.titlesize": 10, "axes.labelsize": 10, "legend.fontsize": 8, "axes.grid": True,
-                "grid.alpha": 0.3, "lines.linewidth": 1.5}
-REPORT_DPI = 200
+# figures of ``warpdem report``, meant for a paper: drawn at the size they print, at most a
+# journal's full page width (180 mm; a single column is 85-90 mm), so that their type stays at
+# 7-9 pt as printed (they were 10-15 in wide with 10 pt type: 4.7 pt once shrunk to the page,
+# the legends 3.8 pt). TrueType fonts in PDF (journals' checkers refuse matplotlib's default
+# Type 3) and text kept as text in SVG.
+REPORT_WIDTH_IN = 7.1  # 180 mm
+REPORT_COLUMN_IN = 3.5  # 89 mm
+MIN_REPORT_FONT_PT = 7.0
+REPORT_STYLE = {"font.size": 8, "axes.titlesize": 8, "axes.labelsize": 8, "xtick.labelsize": 7, "ytick.labelsize": 7,
+                "legend.fontsize": 7, "legend.title_fontsize": 7, "figure.titlesize": 9, "axes.grid": True, "grid.alpha": 0.3,
+                "axes.axisbelow": True, "lines.linewidth": 1.2, "lines.markersize": 3.5, "pdf.fonttype": 42, "ps.fonttype": 42,
+                "svg.fonttype": "none"}
+REPORT_DPI = 300  # journals' minimum for line art and combination figures
+# the formats ``warpdem report --format`` writes: raster for slides, vector for a paper
+REPORT_FORMATS = ("png", "pdf", "svg")
+# a colour per recorded stress, dark to light, ending before viridis' pale yellow (the highest
+# stress, the curve that matters most, was the least visible line on white paper)
+STRESS_COLOUR_RANGE = 0.85
 
 
 def plot_run(run_dir) -> list[Path]:
@@ -78,14 +92,15 @@ def _psd_figure(plt, psd, names):
     return psd_figure(plt, [(names[w], {k: v[psd["world"] == w] for k, v in psd.items()}) for w in worlds])
 
 
-def psd_figure(plt, panels):
+def psd_figure(plt, panels, width_in: float | None = None):
     """Mass % finer against equivalent diameter (log axis) at every recorded stress: a panel per
-    ``(title, psd.csv rows of one world)``, a colour per stress."""
-    cols = min(len(panels), 5) or 1
+    ``(title, psd.csv rows of one world)``, a colour per stress. ``width_in``: the figure's
+    width (a paper's page: three panels a row), else 3.2 in a panel, five a row."""
+    cols = (min(len(panels), 5) if width_in is None else min(len(panels), 3)) or 1
     rows = (len(panels) + cols - 1) // cols or 1
     # one panel gets the width its title needs
-    fig, axes = plt.subplots(rows, cols, figsize=(max(3.2 * cols, 5.6), 2.8 * rows + 0.4), squeeze=False, constrained_layout=True,
-                             sharey=True)
+    size = (max(3.2 * cols, 5.6), 2.8 * rows + 0.4) if width_in is None else (width_in, (width_in / max(cols, 2)) * 0.9 * rows + 0.3)
+    fig, axes = plt.subplots(rows, cols, figsize=size, squeeze=False, constrained_layout=True, sharey=True)
     cmap = plt.get_cmap("viridis")
     for ax in axes.flat[len(panels):]:
         ax.set_visible(False)
@@ -95,13 +110,13 @@ def psd_figure(plt, panels):
             at = psd["stress_MPa"] == stress
             # two levels passed in one check share a stress and a PSD: draw it once
             diameter, first = np.unique(psd["diameter_mm"][at], return_index=True)
-            colour = cmap(i / max(len(stresses) - 1, 1))
+            colour = cmap(STRESS_COLOUR_RANGE * i / max(len(stresses) - 1, 1))
             ax.plot(diameter, psd["percent_finer"][at][first], color=colour, label=f"{stress:.3g} MPa")
         plain_log_axis(ax)
-        ax.set_title(title, fontsize=9)
+        ax.set_title(title, fontsize=9 if width_in is None else None)
         ax.set_xlabel("equivalent diameter (mm)")
         ax.set_ylabel("mass % finer")
-    axes.flat[0].legend(fontsize=6)
+    axes.flat[0].legend(fontsize=6 if width_in is None else None)
     fig.suptitle("Particle size distribution at each recorded stress")
     return fig
 
@@ -131,17 +146,30 @@ def _generation_figure(plt, generations, names):
     return fig
 
 
-def save_figure(fig, path: Path, dpi: int = 150) -> Path:
-    """Write a figure atomically: a failure leaves no half-written image behind."""
+def save_figure(fig, path: Path, dpi: int = 150, formats=None) -> Path | list[Path]:
+    """Write a figure atomically: a failure leaves no half-written image behind. ``formats``
+    (e.g. ``("png", "pdf")``): the figure once in each, ``path`` with each suffix; returns
+    their paths (else ``path``)."""
+    paths = [Path(path)] if formats is None else [Path(path).with_suffix(f".{f}") for f in formats]
     try:
-        with atomic_output(path) as tmp:
-            fig.savefig(tmp, dpi=dpi, format=Path(path).suffix.lstrip(".") or "png")
+        for p in paths:
+            with atomic_output(p) as tmp:
+                fig.savefig(tmp, dpi=dpi, format=p.suffix.lstrip(".") or "png")
     finally:
         fig.clf()
         import matplotlib.pyplot as plt
 
         plt.close(fig)
-    return path
+    return path if formats is None else paths
+
+
+def parse_formats(text: str) -> tuple[str, ...]:
+    """``"png,pdf"`` -> ``("png", "pdf")``; a ValueError naming a format not in REPORT_FORMATS."""
+    formats = tuple(dict.fromkeys(f.strip().lower().lstrip(".") for f in text.split(",") if f.strip()))
+    bad = [f for f in formats if f not in REPORT_FORMATS]
+    if bad or not formats:
+        raise ValueError(f"--format: {', '.join(bad) or 'none given'}: use one or more of {', '.join(REPORT_FORMATS)}, comma-separated")
+    return formats
 
 
 # mantissas of the labelled ticks of a log axis, coarse to fine: a sieve-size axis of less than

@@ -1,7 +1,9 @@
 """Figures of one run or a set of runs, for a paper: ``warpdem report RUN... --out DIR``.
 
 Every world of every run is one line, labelled "run/world" and drawn in the same colour in every
-figure. Written into DIR (PNG, atomically):
+figure. The figures are drawn at the size they print (at most 180 mm wide, a journal's page; the
+single panels 89 mm, a column), with 7-9 pt type. Written into DIR (PNG at 300 dpi, and PDF or SVG
+with ``formats``/``--format png,pdf,svg``; atomically):
 
 - ``porosity.png``: porosity against vertical stress (the paper's Fig. 17) and void ratio
   against log stress (the compression curve);
@@ -30,15 +32,17 @@ import numpy as np
 
 from .difference import DifferenceError, DifferencePair, plot_with_without, run_pair, write_difference_rates
 from .measurements import MILLIDARCY_M2
-from .plots import MAX_PSD_PANELS, REPORT_DPI, REPORT_STYLE, plain_log_axis, psd_figure, save_figure, world_colours
+from .plots import (MAX_PSD_PANELS, REPORT_COLUMN_IN, REPORT_DPI, REPORT_FORMATS, REPORT_STYLE, REPORT_WIDTH_IN,
+                    STRESS_COLOUR_RANGE, parse_formats, plain_log_axis, psd_figure, save_figure, world_colours)
 from .rundir import RunDir, find_world, load_run_dirs, parse_world_ref
 
 STRESS_LABEL = "vertical stress (MPa)"
 MAX_GENERATION_PANELS = 10
 # every file a report may write, to tell the user about ones an earlier report left in DIR
-REPORT_FILES = ("porosity.png", "particle_count.png", "generations.png", "psd.png", "relative_breakage.png", "pores.png",
-                "permeability.png", "breakage_comparison.png", "difference_rates.csv", "difference_rates.md",
-                "difference_rates.png")
+FIGURES = ("porosity", "particle_count", "generations", "psd", "relative_breakage", "pores", "permeability",
+           "breakage_comparison", "difference_rates")
+REPORT_FILES = tuple(f"{name}.{fmt}" for name in FIGURES for fmt in REPORT_FORMATS) + ("difference_rates.csv", "difference_rates.md")
+MAX_LEGEND_INSIDE = 4  # more entries than this go beside the panels, where they cover no data
 
 
 class ReportError(ValueError):
@@ -56,14 +60,15 @@ class _Line:
     table: dict[str, np.ndarray]  # RunDir.world_table
 
 
-def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None) -> list[Path]:
+def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None, formats=("png",)) -> list[Path]:
     """Write the figures of the runs in ``run_dirs`` into ``out_dir``; returns the paths written.
 
     ``pairs``: ``[((run_dir, world), (run_dir, world)), ...]``, each a world with breakage and
     one without to compare (a world by name or index; run directories not in ``run_dirs`` are
     read too). None: every world with breakage on is paired with every world with it off that
     is the same sample (run.json's resolved scenario equal but for name and ``[breakage]``).
-    ``notes``: a list the reasons for skipped figures are appended to.
+    ``notes``: a list the reasons for skipped figures are appended to. ``formats``: each figure
+    in each of these (REPORT_FORMATS: "png", "pdf", "svg"; vector for a paper).
     """
     import matplotlib
 
@@ -71,6 +76,7 @@ def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None) -> lis
     import matplotlib.pyplot as plt
 
     notes = [] if notes is None else notes
+    formats = parse_formats(formats) if isinstance(formats, str) else parse_formats(",".join(formats))
     runs = load_run_dirs(list(run_dirs) + [ref[0] for pair in pairs or () for ref in pair])
     lines = _lines(plt, runs, notes)
     out_dir = Path(out_dir)
@@ -78,25 +84,26 @@ def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None) -> lis
     compared = _pairs(runs, pairs, notes)
     written = []
     with plt.rc_context(REPORT_STYLE):
-        figures = (("porosity.png", _porosity_figure), ("particle_count.png", _particle_figure),
-                   ("generations.png", _generation_figure), ("psd.png", _psd_figure),
-                   ("relative_breakage.png", _breakage_figure), ("pores.png", _pore_figure),
-                   ("permeability.png", _permeability_figure))
+        figures = (("porosity", _porosity_figure), ("particle_count", _particle_figure),
+                   ("generations", _generation_figure), ("psd", _psd_figure),
+                   ("relative_breakage", _breakage_figure), ("pores", _pore_figure),
+                   ("permeability", _permeability_figure))
         for name, draw in figures:
             fig = draw(plt, lines, notes)
             if fig is not None:
-                written.append(save_figure(fig, out_dir / name, dpi=REPORT_DPI))
+                written += save_figure(fig, out_dir / f"{name}.png", dpi=REPORT_DPI, formats=formats)
     if compared:
         colours = {line.label: line.colour for line in lines}
-        written.append(plot_with_without(compared, out_dir / "breakage_comparison.png", colours))
-        written += write_difference_rates(out_dir, compared)
+        written += plot_with_without(compared, out_dir / "breakage_comparison.png", colours, formats=formats)
+        written += write_difference_rates(out_dir, compared, formats=formats)
     stale = [name for name in REPORT_FILES if (out_dir / name).exists() and out_dir / name not in written]
     if stale:
         notes.append(f"{out_dir} also holds {', '.join(stale)} from an earlier report, not of these runs")
     return written
 
 
-def main_report(run_dirs: list[str], out: str | None, with_breakage: list[str] = (), without_breakage: list[str] = ()) -> int:
+def main_report(run_dirs: list[str], out: str | None, with_breakage: list[str] = (), without_breakage: list[str] = (),
+                formats: str = "png") -> int:
     """``warpdem report RUN... [--out DIR] [--with RUN:WORLD --without RUN:WORLD]...``: the
     report of the runs into DIR (default RUN/report for one run), with the n-th --with world
     compared with the n-th --without world; prints the notes, the difference table and the
@@ -109,7 +116,7 @@ def main_report(run_dirs: list[str], out: str | None, with_breakage: list[str] =
             raise ReportError("--out DIR is needed for a report of several runs")
         out = Path(run_dirs[0]) / "report"
     notes: list[str] = []
-    paths = report(run_dirs, out, pairs, notes)
+    paths = report(run_dirs, out, pairs, notes, formats=parse_formats(formats))
     for note in notes:
         print(f"note: {note}")
     table = Path(out) / "difference_rates.md"
@@ -170,16 +177,22 @@ def _against_stress(ax, lines: list[_Line], column: str, ylabel: str, xscale: st
         ax.plot(line.table["stress_MPa"], line.table[column], "o-", ms=3.5, color=line.colour, label=line.label)
     if xscale == "log":
         plain_log_axis(ax)
-    ax.set_xlabel(STRESS_LABEL + (" (log scale)" if xscale == "log" else ""))
+    ax.set_xlabel(STRESS_LABEL + (", log scale" if xscale == "log" else ""))
     ax.set_ylabel(ylabel)
 
 
 def _legend(ax, count: int) -> None:
-    ax.legend(ncol=1 if count <= 8 else 2, fontsize=8 if count <= 8 else 6)
+    """A few entries inside the panel, where they cover least; more beside the figure's panels
+    (two columns of 6 pt inside a panel covered its lines)."""
+    if count <= MAX_LEGEND_INSIDE:
+        ax.legend()
+    else:
+        handles, labels = ax.get_legend_handles_labels()
+        ax.figure.legend(handles, labels, loc="outside right center", ncol=1 if count <= 12 else 2)
 
 
 def _porosity_figure(plt, lines: list[_Line], notes):
-    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(REPORT_WIDTH_IN, 2.9), layout="constrained")
     _against_stress(left, lines, "porosity_percent", "porosity (%)")
     _against_stress(right, lines, "void_ratio", "void ratio e", xscale="log")
     left.set_title("Porosity")
@@ -189,7 +202,7 @@ def _porosity_figure(plt, lines: list[_Line], notes):
 
 
 def _particle_figure(plt, lines: list[_Line], notes):
-    fig, (left, right) = plt.subplots(1, 2, figsize=(10, 4.2), constrained_layout=True)
+    fig, (left, right) = plt.subplots(1, 2, figsize=(REPORT_WIDTH_IN, 2.9), layout="constrained")
     _against_stress(left, lines, "particle_count", "particle number")
     _against_stress(right, lines, "broken_percent", "broken grains (% of the original grains)")
     left.set_title("Particle number")
@@ -199,7 +212,8 @@ def _particle_figure(plt, lines: list[_Line], notes):
 
 
 def _breakage_figure(plt, lines: list[_Line], notes):
-    fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(REPORT_COLUMN_IN if len(lines) <= MAX_LEGEND_INSIDE else REPORT_WIDTH_IN * 0.7, 2.8),
+                           layout="constrained")
     _against_stress(ax, lines, "relative_breakage", "relative breakage Br (Hardin)")
     ax.set_title("Relative breakage")
     _legend(ax, len(lines))
@@ -214,7 +228,7 @@ def _psd_figure(plt, lines: list[_Line], notes):
         return None
     if len(panels) > MAX_PSD_PANELS:
         notes.append(f"psd.png shows the first {MAX_PSD_PANELS} of {len(panels)} worlds")
-    return psd_figure(plt, panels[:MAX_PSD_PANELS])
+    return psd_figure(plt, panels[:MAX_PSD_PANELS], width_in=REPORT_WIDTH_IN)
 
 
 def _generation_figure(plt, lines: list[_Line], notes):
@@ -232,10 +246,11 @@ def _generation_figure(plt, lines: list[_Line], notes):
         notes.append(f"generations.png shows the first {MAX_GENERATION_PANELS} of {len(broke)} worlds with breakage")
         broke = broke[:MAX_GENERATION_PANELS]
     top = max(int(rows["generation"].max()) for _, rows in broke)
-    colours = ["0.75"] + [plt.get_cmap("viridis")(g / max(top, 1)) for g in range(1, top + 1)]
+    colours = ["0.75"] + [plt.get_cmap("viridis")(STRESS_COLOUR_RANGE * (g - 1) / max(top - 1, 1)) for g in range(1, top + 1)]
     cols = min(len(broke), 2)
     rows_n = (len(broke) + cols - 1) // cols
-    fig, axes = plt.subplots(rows_n, cols, figsize=(6.2 * cols, 3.8 * rows_n), squeeze=False, constrained_layout=True)
+    fig, axes = plt.subplots(rows_n, cols, figsize=(min(3.0 * cols + 1.4, REPORT_WIDTH_IN), 2.6 * rows_n + 0.3), squeeze=False,
+                             layout="constrained")
     for ax in axes.flat[len(broke):]:
         ax.set_visible(False)
     for ax, (label, rows) in zip(axes.flat, broke):
@@ -247,12 +262,13 @@ def _generation_figure(plt, lines: list[_Line], notes):
         bottom = np.cumsum(counts, axis=1) - counts
         for g in range(top + 1):
             ax.bar(x, counts[:, g], bottom=bottom[:, g], width=0.7, color=colours[g])
-        ax.set_xticks(x, [f"{s:.3g}" for s in stresses], rotation=45 if len(stresses) > 8 else 0)
+        ax.set_xticks(x, [f"{s:.3g}" for s in stresses], rotation=45 if len(stresses) > 8 // cols else 0)
         ax.set_xlabel(STRESS_LABEL)
         ax.set_ylabel("particle number")
         ax.set_title(label)
     handles = [Patch(color=c, label="unbroken" if g == 0 else f"generation {g}") for g, c in enumerate(colours)]
-    axes[0, 0].legend(handles=handles[::-1], loc="upper left", title="cuts since the original grain")
+    # beside the panels (centred: at the top it covered the suptitle): inside the first one it covered its bars of the low stresses
+    fig.legend(handles=handles[::-1], loc="outside right center", title="cuts since\nthe original grain")
     fig.suptitle("Particles by breakage generation at each recorded stress")
     return fig
 
@@ -271,7 +287,7 @@ def _pore_figure(plt, lines: list[_Line], notes):
     for run in dict.fromkeys(line.run.path for line in lines if line not in with_pores):
         notes.append(f"{run}: no pores.csv: its worlds are not in pores.png and permeability.png")
     coordination = [line for line in with_pores if "coordination_number" in line.table]  # pores.csv of before it: none
-    fig, axes = plt.subplots(1, 3 if coordination else 2, figsize=(15 if coordination else 10, 4.2), constrained_layout=True)
+    fig, axes = plt.subplots(1, 3 if coordination else 2, figsize=(REPORT_WIDTH_IN, 2.8), layout="constrained")
     left, right = axes[0], axes[1]
     several_sizes = len(_voxel_size_values(with_pores)) > 1
     if several_sizes:
@@ -296,7 +312,9 @@ def _pore_figure(plt, lines: list[_Line], notes):
         axes[2].set_title("(c) Mean coordination number")
     for ax in axes:
         ax.set_xlabel(STRESS_LABEL)
-    _legend(left, 2 * len(with_pores))
+    # below the panels: four entries inside panel (a), a third of the page wide, covered its lines
+    handles, labels = left.get_legend_handles_labels()
+    fig.legend(handles, labels, loc="outside lower center", ncol=2 if len(with_pores) <= 2 else 4)
     fig.suptitle(f"Pore network (voxel size {_voxel_sizes(with_pores)})")
     return fig
 
@@ -320,7 +338,8 @@ def _permeability_figure(plt, lines: list[_Line], notes):
         notes.append("no permeability in pores.csv (nan with [run] pore_permeability = false, 0 with no connected pore path):"
                      " permeability.png skipped")
         return None
-    fig, ax = plt.subplots(figsize=(6, 4.2), constrained_layout=True)
+    fig, ax = plt.subplots(figsize=(REPORT_COLUMN_IN + 0.4 if len(drawn) <= MAX_LEGEND_INSIDE else REPORT_WIDTH_IN * 0.7, 2.8),
+                           layout="constrained")
     for line in drawn:
         k = line.table["permeability_m2"]
         closed = k == 0.0
