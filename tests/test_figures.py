@@ -110,3 +110,37 @@ def test_compare_png_draws_no_legend_entry_for_points_that_are_not_there(tmp_pat
     # worlds 43 and 44 at 5 MPa: mean 43.5, sample standard deviation 0.707
     assert segment[:, 1].tolist() == pytest.approx([43.5 - np.sqrt(0.5), 43.5 + np.sqrt(0.5)])
     plt.close("all")
+
+
+def _stub_diagnosis(verdict):
+    from types import SimpleNamespace
+
+    n = 20
+    obs = np.repeat(np.array(["axial_strain", "particle_count", "porosity", "bottom_to_platen_stress_ratio"]), 5)
+    need = np.r_[np.linspace(0, -2, 5), np.zeros(5), np.linspace(0.5, 5.0, 5), np.linspace(-1, -4, 5)]
+    points = {"measured": need.copy(), "model": np.zeros(n), "scale": np.ones(n), "observable": obs,
+              "stress_MPa": np.tile(np.linspace(1, 5, 5), 4), "diameter_mm": np.full(n, np.nan)}
+    scores = [SimpleNamespace(status="scored", effect=name, signature=0.8 * need, signature_cosine=0.9, delta_bic=-60.0)
+              for name in ("wall_friction", "rolling_resistance")]
+    return SimpleNamespace(baseline=SimpleNamespace(points=points), scores=scores, verdict=verdict)
+
+
+def test_diagnosis_png_keeps_the_verdicts_numbers_and_its_legends_off_the_bars(tmp_path, monkeypatch):
+    """diagnosis.png cut the verdict at 110 characters, mid-number ('chi2/n 4.38 -> ...'), and
+    each panel's legend (upper right) covered its largest bars, the porosity points."""
+    import warpdem.plots as plots
+
+    captured = {}
+    monkeypatch.setattr(plots, "save_figure", lambda fig, path, dpi=150: captured.setdefault("fig", fig) and path)
+    verdict = ("Missing effect: wall_friction at contact.wall_friction = 0.307. It removes 78 % of the misfit (chi2/n 4.38 -> 0.96,"
+               " delta-BIC -65.3, signature cosine 0.89). That is within the noise band (0.48-1.71). Beyond the model's own scatter.")
+    plots.plot_diagnosis(_stub_diagnosis(verdict), tmp_path / "diagnosis.png")
+    fig = captured["fig"]
+    fig.canvas.draw()
+    assert "4.38 -> 0.96" in fig._suptitle.get_text().replace("\n", " ")
+    for ax in fig.axes:
+        box = ax.get_legend().get_window_extent()
+        assert not [p for p in ax.patches if p.get_height() != 0 and box.overlaps(p.get_window_extent())], ax.get_title()
+        title = ax.get_title(loc="left") or ax.get_title()
+        assert not box.overlaps(ax.title.get_window_extent()) and not box.overlaps(ax._left_title.get_window_extent()), title
+    plt.close("all")

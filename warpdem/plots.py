@@ -354,17 +354,30 @@ def plot_diagnosis(diagnosis, path) -> Path:
         for ax, score in zip(axes[:, 0], scored):
             ax.bar(np.arange(len(order)), need[order], color="0.7", label="needed: (data - model) / sigma")
             ax.plot(np.arange(len(order)), score.signature[order], "o-", ms=2, color="C3", label=f"{score.effect} at best fit")
-            ax.set_title(f"{score.effect}: cosine {score.signature_cosine:+.2f}, delta-BIC {score.delta_bic:+.1f}", fontsize=8)
+            ax.set_title(f"{score.effect}: cosine {score.signature_cosine:+.2f}, delta-BIC {score.delta_bic:+.1f}", fontsize=8,
+                         loc="left")  # the legend is above the panel's right half
             ax.axhline(0.0, color="k", lw=0.5)
             ax.set_ylabel("shift / sigma")
-            ax.legend(fontsize=7, loc="upper right")  # each panel's own effect
+            # above the panel, not over its bars (upper right covered the largest of them)
+            ax.legend(fontsize=7, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=2, frameon=False, borderaxespad=0.1)
         ax = axes[-1, 0]
         names = b["observable"][order]
         starts = [i for i in range(len(names)) if i == 0 or names[i] != names[i - 1]]
         ax.set_xticks(starts, [names[i] for i in starts], rotation=20, ha="right")
         ax.set_xlabel("compared points, by observable, then stress and size")
-        fig.suptitle(diagnosis.verdict[:110] + ("..." if len(diagnosis.verdict) > 110 else ""), fontsize=8)
+        fig.suptitle(verdict_headline(diagnosis.verdict), fontsize=8)
         return save_figure(fig, Path(path))
+
+
+def verdict_headline(verdict: str, sentences: int = 2, width: int = 130) -> str:
+    """The verdict's first sentences, whole and wrapped (cut at 110 characters it ended
+    "(chi2/n 4.38 -> ...", the number it is about lost); the rest is in diagnosis.md."""
+    import re
+    import textwrap
+
+    parts = re.split(r"(?<=[.!?])\s+(?=[A-Z])", verdict.strip())
+    head = " ".join(parts[:sentences])
+    return "\n".join(textwrap.wrap(head, width)) + (" (more in diagnosis.md)" if len(parts) > sentences else "")
 
 
 def plot_calibration_fit(calibration, path) -> Path:
@@ -423,7 +436,7 @@ def plot_calibration(calibration, path) -> Path:
     c = calibration
     before, after = c.before.chi2_per_point, c.after.chi2_per_point
     with plt.rc_context({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}):
-        fig, ax = plt.subplots(figsize=(6, 4), constrained_layout=True)
+        fig, ax = plt.subplots(figsize=(8, 4), constrained_layout=True)
         ax.plot(np.arange(1, len(c.history) + 1), c.history, "o-", ms=3, label="fit (emulator's chi2/n)")
         for value, label, colour in ((before, "before (effect off)", "C3"),
                                      (c.at_prior.chi2_per_point, "at the prior centre", "C1"),
@@ -437,5 +450,5 @@ def plot_calibration(calibration, path) -> Path:
         outcome = (f"misfit {before:.3g} -> {after:.3g}" if after < before else
                    f"the fit did not lower the misfit ({before:.3g} -> {after:.3g})")
         ax.set_title(f"Calibration of {c.effect}: {outcome} over {c.after.n} points", fontsize=9)
-        ax.legend(fontsize=7)
+        ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # beside: the lines span the width, inside it hid one
         return save_figure(fig, Path(path))
