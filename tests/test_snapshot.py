@@ -701,3 +701,31 @@ def test_pores_update_restores_levels_recorded_at_one_stress(uninterrupted, tmp_
     assert len(computed) == 1
     for name in ("world", "stress_MPa", "pore_count", "throat_count", "mean_pore_radius_mm"):
         np.testing.assert_allclose(updated[name], full[name], rtol=1e-9, err_msg=name)
+
+
+def test_an_output_is_on_disk_before_it_takes_its_name(tmp_path, monkeypatch):
+    """atomic_output syncs the whole new file before renaming it into place: a power loss then
+    leaves the old file or the whole new one under the name, not the name over blocks the disk
+    had not written yet."""
+    import os
+
+    from warpdem import results
+
+    events = []
+    sync, replace = os.fsync, os.replace
+
+    def fsync(fd):
+        events.append(("fsync", os.readlink(f"/proc/self/fd/{fd}"), os.fstat(fd).st_size))
+        sync(fd)
+
+    def rename(src, dst):
+        events.append(("replace", str(src), str(dst)))
+        replace(src, dst)
+
+    monkeypatch.setattr(results.os, "fsync", fsync)
+    monkeypatch.setattr(results.os, "replace", rename)
+    text = "world,stress_MPa\n" + "0,1.0\n" * 1000
+    results.atomic_write_text(tmp_path / "curves.csv", text)
+    assert [e[0] for e in events] == ["fsync", "replace"]
+    assert events[0][1] == events[1][1] and events[0][2] == len(text)  # the temporary file, whole, then renamed
+    assert (tmp_path / "curves.csv").read_text() == text

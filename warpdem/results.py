@@ -85,7 +85,9 @@ TEMPORARY_SUFFIX = ".tmp"
 def atomic_output(path):
     """``with atomic_output(path) as tmp:`` write the file at ``tmp`` (beside ``path``); when the
     block ends it is renamed to ``path`` with the usual permissions, and on any failure it is
-    removed, so a reader only ever finds the old file or the whole new one."""
+    removed, so a reader only ever finds the old file or the whole new one. Its data reach the
+    disk before the rename (an fsync): after a power loss too, the name holds the old file or the
+    whole new one, never a new name over blocks not yet written."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)  # a failure names the directory
     try:
@@ -96,6 +98,11 @@ def atomic_output(path):
         os.close(fd)
         yield Path(tmp)
         os.chmod(tmp, FILE_MODE)  # mkstemp makes it private to its owner
+        synced = os.open(tmp, os.O_RDONLY)
+        try:
+            os.fsync(synced)
+        finally:
+            os.close(synced)
         os.replace(tmp, path)
     except OSError as exc:
         # a failed write or the temporary file: named by the file asked for
