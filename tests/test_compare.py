@@ -320,3 +320,27 @@ def test_synthetic_measurements_outside_the_recorded_stresses_are_refused():
     top = float(model.curves["stress_MPa"].max())
     with pytest.raises(ValueError, match=rf"porosity of world .* has no value at {top + 5:g} MPa"):
         synthetic_measurements(model, 0, [1.0, top + 5.0], {"porosity": 0.3})
+
+
+def test_worlds_that_are_not_replicas_are_said_to_be(tmp_path, capsys):
+    """Two worlds of a run, with and without breakage (coarse_sand_ci's pair), compared as
+    replicas: the report warns that they differ in breakage.enabled and not only in their
+    seeds, and says how to pick the replicas; worlds differing only in their seeds get no
+    warning."""
+    model = synthetic_model((0.0, 0.2))
+    run = _run_dir(tmp_path, model)
+    stress = np.array([1.0, 6.0, 11.0])
+    (tmp_path / "lab.csv").write_text(HEADER + _rows(stress, _porosity(stress), 0.3))
+
+    def world(name, seed, breakage, perturbation=0):
+        return {"name": name, "seed": seed, "loading": {"perturbation_seed": perturbation, "target_stress_MPa": 20.0},
+                "breakage": {"enabled": breakage, "sigma_lim0_MPa": 55.0}}
+
+    for worlds, warned in (([world("w0", 3, True), world("w1", 3, False)], True),
+                           ([world("w0", 3, True), world("w1", 4, True, perturbation=2)], False)):
+        atomic_write_text(run / "run.json", json.dumps({"world_names": model.world_names, "resolved": {"worlds": worlds}}))
+        assert main(["compare", str(run), str(tmp_path / "lab.csv"), "--out", str(tmp_path / "report")]) == 0
+        text = capsys.readouterr().out
+        assert ("not replicas**: they differ in breakage.enabled: true / false." in text) == warned
+        assert ("not replicas" in (tmp_path / "report" / "report.md").read_text()) == warned
+        assert "sigma_lim0" not in text  # equal in both worlds

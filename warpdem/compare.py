@@ -19,6 +19,7 @@ with |z| > 2, with the sign: the model too high or too low.
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -57,6 +58,7 @@ class ModelCurves:
     world_names: list[str]
     pores: dict[str, np.ndarray] | None = None
     source: str = "this run"  # what errors name: the run directory, where it was read from one
+    resolved: list[dict | None] | None = None  # per world: its resolved scenario (run.json), where read from a run
 
     @classmethod
     def from_run_dir(cls, run_dir) -> ModelCurves:
@@ -65,7 +67,7 @@ class ModelCurves:
         from .rundir import load_run_dir
 
         run = load_run_dir(run_dir)
-        return cls(run.curves, run.psd, run.world_names, run.pores, str(run.path))
+        return cls(run.curves, run.psd, run.world_names, run.pores, str(run.path), run.resolved)
 
     @classmethod
     def from_result(cls, result) -> ModelCurves:
@@ -136,6 +138,8 @@ class Comparison:
     outside: list[int] = field(default_factory=list)  # CSV lines outside the model's stress range
     ranges_MPa: tuple = DEFAULT_RANGES_MPA
     worlds: list[str] = field(default_factory=list)
+    # fields in which the worlds compared as replicas differ beyond their seeds ("field: a / b")
+    not_replicas: list[str] = field(default_factory=list)
 
     @property
     def chi2(self) -> float:
@@ -200,7 +204,37 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
         outside=[int(x) for x in data.line[~inside]],
         ranges_MPa=tuple(ranges_MPa),
         worlds=[model.world_names[w] for w in worlds],
+        not_replicas=replica_differences(model, worlds),
     )
+
+
+# what replicas may differ in: their packing and the perturbation of their loading
+REPLICA_FIELDS = ("name", "seed", "loading.perturbation_seed")
+
+
+def replica_differences(model: ModelCurves, worlds) -> list[str]:
+    """Fields, beyond REPLICA_FIELDS, in which ``worlds`` of a run differ ("breakage.enabled:
+    true / false"), where their resolved scenarios are known: compared as replicas, their
+    spread would count as the model's own scatter (with and without breakage averaged, the
+    band is the breakage's effect)."""
+    configs = [None if model.resolved is None else model.resolved[w] for w in worlds]
+    if len(worlds) < 2 or any(c is None for c in configs):
+        return []
+    flat = [_flat_fields(c) for c in configs]
+    keys = sorted(set().union(*flat) - set(REPLICA_FIELDS))
+    differ = [k for k in keys if len({json.dumps(f.get(k), sort_keys=True) for f in flat}) > 1]
+    return [f"{k}: {' / '.join(dict.fromkeys(json.dumps(f.get(k)) for f in flat))}" for k in differ]
+
+
+def _flat_fields(config: dict, prefix: str = "") -> dict:
+    """{"loading": {"target_stress_MPa": 3}} -> {"loading.target_stress_MPa": 3}."""
+    out = {}
+    for key, value in config.items():
+        if isinstance(value, dict):
+            out.update(_flat_fields(value, f"{prefix}{key}."))
+        else:
+            out[f"{prefix}{key}"] = value
+    return out
 
 
 def residual_sigma(sigma, model_sigma, replicas: int) -> np.ndarray:
@@ -291,6 +325,9 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
             " (one world: the model's own scatter is not counted, so the misfit below is the measurement noise's"
             " alone and overstates how far the model is off; run replicas, worlds of other packing seeds, and compare"
             " them all)"),
+        *([f"**Warning: these worlds are not replicas**: they differ in {'; '.join(c.not_replicas)}. Compared as"
+           " replicas, their spread is counted as the model's own scatter and their mean is compared; give the replicas"
+           " alone with --world."] if c.not_replicas else []),
         f"Points compared: {c.n}; chi2 = {c.chi2:.4g}; chi2 per point = {c.chi2_per_point:.3g} "
         f"(noise alone: {lo:.2f}-{hi:.2f} at 95 %) -> "
         + ("consistent with the measurement noise." if c.at_noise_level() else "the model misses the data beyond its noise."),

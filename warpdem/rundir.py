@@ -9,7 +9,7 @@ k-th level, which is what two runs are compared at (the paper's "at 50 MPa").
 from __future__ import annotations
 
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -42,6 +42,7 @@ class RunDir:
     pores: dict[str, np.ndarray] | None
     breakage_enabled: list[bool | None]  # per world, from run.json; None where it does not say
     samples: list[str | None]  # per world: the resolved scenario without name and breakage (JSON), for pairing
+    resolved: list[dict | None] = field(default_factory=list)  # per world: its resolved scenario, None where run.json lacks it
 
     def world_index(self, world: str | int) -> int:
         """A world by name, or by index (an int or a string of digits)."""
@@ -105,6 +106,7 @@ def load_run_dir(path) -> RunDir:
         breakage_enabled=[None if r is None else r.get("breakage", {}).get("enabled") for r in resolved],
         samples=[None if r is None else json.dumps({k: v for k, v in r.items() if k not in ("name", "breakage")}, sort_keys=True)
                  for r in resolved],
+        resolved=resolved,
     )
 
 
