@@ -144,3 +144,35 @@ def test_diagnosis_png_keeps_the_verdicts_numbers_and_its_legends_off_the_bars(t
         title = ax.get_title(loc="left") or ax.get_title()
         assert not box.overlaps(ax.title.get_window_extent()) and not box.overlaps(ax._left_title.get_window_extent()), title
     plt.close("all")
+
+
+def test_psd_and_generation_figures_name_each_curve_by_its_level(tmp_path):
+    """The PSD legend and the generation bars are named by the level each row was recorded for
+    (0.1, 2.5, 5 MPa, as the paper labels its curves), not the stress measured there (0.112,
+    2.56, 5.19), both from the run's own tables; two levels passed in one check share a name."""
+    from warpdem.compaction import CURVE_COLUMNS
+    from warpdem.plots import level_names, plot_run
+    from warpdem.results import atomic_write_text, table_csv
+
+    levels, measured = np.array([0.1, 2.5, 5.0, 7.5]), np.array([0.112, 2.56, 7.69, 7.69])  # 5 and 7.5 in one check
+    curves = {c: np.ones(4) for c in CURVE_COLUMNS}
+    curves.update(world=np.zeros(4, int), level_MPa=levels, stress_MPa=measured, step=np.array([1, 2, 3, 3]))
+    sizes = np.array([0.2, 0.4, 0.7])
+    psd = {"world": np.zeros(12, int), "stress_MPa": np.repeat(measured, 3), "diameter_mm": np.tile(sizes, 4),
+           "percent_finer": np.tile([10.0, 50.0, 100.0], 4)}
+    generations = {"world": np.zeros(8, int), "stress_MPa": np.repeat(measured, 2), "generation": np.tile([0, 1], 4),
+                   "count": np.tile([40, 3], 4)}
+    atomic_write_text(tmp_path / "curves.csv", table_csv(curves, CURVE_COLUMNS))
+    atomic_write_text(tmp_path / "psd.csv", table_csv(psd, list(psd)))
+    atomic_write_text(tmp_path / "generations.csv", table_csv(generations, list(generations)))
+    assert level_names(np.unique(measured), curves) == ["0.1", "2.5", "5, 7.5"]
+    assert level_names([3.3], None) == ["3.3"]  # no curves: the measured stress
+
+    from warpdem.plots import _psd_figure
+    from warpdem.rundir import read_table
+
+    read = read_table(tmp_path / "curves.csv", list(curves), required=True)
+    fig = _psd_figure(plt, read_table(tmp_path / "psd.csv", list(psd), required=True), ["w"], read)
+    assert [t.get_text() for t in fig.axes[0].get_legend().get_texts()] == ["0.1 MPa", "2.5 MPa", "5, 7.5 MPa"]
+    plt.close(fig)
+    assert {p.name for p in plot_run(tmp_path)} >= {"psd.png", "generations.png"}

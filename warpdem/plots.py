@@ -57,9 +57,9 @@ def plot_run(run_dir) -> list[Path]:
     with plt.rc_context({"font.size": 9, "axes.grid": True, "grid.alpha": 0.3}):
         written.append(save_figure(_compaction_figure(plt, curves, names), run_dir / "compaction.png"))
         if psd is not None:
-            written.append(save_figure(_psd_figure(plt, psd, names), run_dir / "psd.png"))
+            written.append(save_figure(_psd_figure(plt, psd, names, curves), run_dir / "psd.png"))
         if generations is not None:
-            written.append(save_figure(_generation_figure(plt, generations, names), run_dir / "generations.png"))
+            written.append(save_figure(_generation_figure(plt, generations, names, curves), run_dir / "generations.png"))
     return written
 
 
@@ -87,15 +87,34 @@ def _compaction_figure(plt, curves, names):
     return fig
 
 
-def _psd_figure(plt, psd, names):
+def _world_rows(table, w: int) -> dict:
+    return {k: v[table["world"] == w] for k, v in table.items()}
+
+
+def level_names(stresses, curve_rows) -> list[str]:
+    """The nominal level (MPa) each of ``stresses`` was recorded for, as the paper labels its
+    curves ("5", not the 5.19 MPa measured there; two levels passed in one check, "2.5, 5"),
+    read from one world's curves.csv rows, where a row's stress_MPa is the psd.csv or
+    generations.csv row's; the measured stress to 3 digits where none is (a run of before
+    level_MPa)."""
+    names = []
+    for stress in stresses:
+        at = [] if curve_rows is None or "level_MPa" not in curve_rows else \
+            curve_rows["level_MPa"][np.isclose(curve_rows["stress_MPa"], stress, rtol=1e-9, atol=0.0)]
+        names.append(", ".join(f"{level:g}" for level in np.unique(at)) if len(at) else f"{stress:.3g}")
+    return names
+
+
+def _psd_figure(plt, psd, names, curves):
     worlds = [w for w in range(len(names)) if np.any(psd["world"] == w)][:MAX_PSD_PANELS]
-    return psd_figure(plt, [(names[w], {k: v[psd["world"] == w] for k, v in psd.items()}) for w in worlds])
+    return psd_figure(plt, [(names[w], _world_rows(psd, w), _world_rows(curves, w)) for w in worlds])
 
 
 def psd_figure(plt, panels, width_in: float | None = None):
     """Mass % finer against equivalent diameter (log axis) at every recorded stress: a panel per
-    ``(title, psd.csv rows of one world)``, a colour per stress. ``width_in``: the figure's
-    width (a paper's page: three panels a row), else 3.2 in a panel, five a row."""
+    ``(title, psd.csv rows of one world, its curves.csv rows)``, a colour per stress, each
+    named by its nominal level (``level_names``). ``width_in``: the figure's width (a paper's
+    page: three panels a row), else 3.2 in a panel, five a row."""
     cols = (min(len(panels), 5) if width_in is None else min(len(panels), 3)) or 1
     rows = (len(panels) + cols - 1) // cols or 1
     # one panel gets the width its title needs
@@ -104,14 +123,14 @@ def psd_figure(plt, panels, width_in: float | None = None):
     cmap = plt.get_cmap("viridis")
     for ax in axes.flat[len(panels):]:
         ax.set_visible(False)
-    for ax, (title, psd) in zip(axes.flat, panels):
+    for ax, (title, psd, curve_rows) in zip(axes.flat, panels):
         stresses = np.unique(psd["stress_MPa"])
-        for i, stress in enumerate(stresses):
+        for i, (stress, level) in enumerate(zip(stresses, level_names(stresses, curve_rows))):
             at = psd["stress_MPa"] == stress
             # two levels passed in one check share a stress and a PSD: draw it once
             diameter, first = np.unique(psd["diameter_mm"][at], return_index=True)
             colour = cmap(STRESS_COLOUR_RANGE * i / max(len(stresses) - 1, 1))
-            ax.plot(diameter, psd["percent_finer"][at][first], color=colour, label=f"{stress:.3g} MPa")
+            ax.plot(diameter, psd["percent_finer"][at][first], color=colour, label=f"{level} MPa")
         plain_log_axis(ax)
         ax.set_title(title, fontsize=9 if width_in is None else None)
         ax.set_xlabel("equivalent diameter (mm)")
@@ -121,18 +140,19 @@ def psd_figure(plt, panels, width_in: float | None = None):
     return fig
 
 
-def _generation_figure(plt, generations, names):
+def _generation_figure(plt, generations, names, curves):
     fig, ax = plt.subplots(figsize=(7, 4), constrained_layout=True)
     worlds = [w for w in range(len(names)) if np.any(generations["world"] == w)]
     top = int(generations["generation"].max()) if len(generations["generation"]) else 0
     width = 0.8 / max(len(worlds), 1)
     for i, w in enumerate(worlds):
         sel = generations["world"] == w
-        last = sel & (generations["stress_MPa"] == generations["stress_MPa"][sel].max())
+        stress = generations["stress_MPa"][sel].max()
+        last = sel & (generations["stress_MPa"] == stress)
         counts = np.zeros(top + 1)
         counts[generations["generation"][last].astype(int)] = generations["count"][last]
-        bars = ax.bar(np.arange(top + 1) + (i - (len(worlds) - 1) / 2) * width, counts, width,
-                      label=f"{names[w]} ({generations['stress_MPa'][last][0]:.1f} MPa)")
+        level = level_names([stress], _world_rows(curves, w))[0].split(", ")[-1]  # the highest level of that check
+        bars = ax.bar(np.arange(top + 1) + (i - (len(worlds) - 1) / 2) * width, counts, width, label=f"{names[w]} ({level} MPa)")
         ax.bar_label(bars, labels=[f"{c:.0f}" if c else "" for c in counts], fontsize=7)
     ax.set_yscale("log")
     # from below one grain (autoscale put the floor at the smallest bar, which then read as

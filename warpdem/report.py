@@ -33,7 +33,7 @@ import numpy as np
 from .difference import DifferenceError, DifferencePair, plot_with_without, run_pair, write_difference_rates
 from .measurements import MILLIDARCY_M2
 from .plots import (MAX_PSD_PANELS, REPORT_COLUMN_IN, REPORT_DPI, REPORT_FORMATS, REPORT_STYLE, REPORT_WIDTH_IN,
-                    STRESS_COLOUR_RANGE, parse_formats, plain_log_axis, psd_figure, save_figure, world_colours)
+                    STRESS_COLOUR_RANGE, level_names, parse_formats, plain_log_axis, psd_figure, save_figure, world_colours)
 from .rundir import RunDir, find_world, load_run_dirs, parse_world_ref
 
 STRESS_LABEL = "vertical stress (MPa)"
@@ -221,7 +221,7 @@ def _breakage_figure(plt, lines: list[_Line], notes):
 
 
 def _psd_figure(plt, lines: list[_Line], notes):
-    panels = [(line.label, rows) for line in lines
+    panels = [(line.label, rows, line.table) for line in lines
               if (rows := line.run.world_rows(line.run.psd, line.world)) is not None and len(rows["stress_MPa"])]
     if not panels:
         notes.append("no run has psd.csv: psd.png skipped")
@@ -236,16 +236,16 @@ def _generation_figure(plt, lines: list[_Line], notes):
     grey), so a bar's height is the particle number."""
     from matplotlib.patches import Patch
 
-    tables = [(line.label, rows) for line in lines
+    tables = [(line.label, rows, line.table) for line in lines
               if (rows := line.run.world_rows(line.run.generations, line.world)) is not None and len(rows["generation"])]
-    broke = [(label, rows) for label, rows in tables if rows["generation"].max() > 0]
+    broke = [table for table in tables if table[1]["generation"].max() > 0]
     if not broke:
         notes.append("no grain broke in any run (or no generations.csv): generations.png skipped")
         return None
     if len(broke) > MAX_GENERATION_PANELS:
         notes.append(f"generations.png shows the first {MAX_GENERATION_PANELS} of {len(broke)} worlds with breakage")
         broke = broke[:MAX_GENERATION_PANELS]
-    top = max(int(rows["generation"].max()) for _, rows in broke)
+    top = max(int(rows["generation"].max()) for _, rows, _ in broke)
     colours = ["0.75"] + [plt.get_cmap("viridis")(STRESS_COLOUR_RANGE * (g - 1) / max(top - 1, 1)) for g in range(1, top + 1)]
     cols = min(len(broke), 2)
     rows_n = (len(broke) + cols - 1) // cols
@@ -253,7 +253,7 @@ def _generation_figure(plt, lines: list[_Line], notes):
                              layout="constrained")
     for ax in axes.flat[len(broke):]:
         ax.set_visible(False)
-    for ax, (label, rows) in zip(axes.flat, broke):
+    for ax, (label, rows, curve_rows) in zip(axes.flat, broke):
         stresses = np.unique(rows["stress_MPa"])
         counts = np.zeros((len(stresses), top + 1))
         # two levels passed in one check repeat the same rows: assignment keeps them once
@@ -262,8 +262,8 @@ def _generation_figure(plt, lines: list[_Line], notes):
         bottom = np.cumsum(counts, axis=1) - counts
         for g in range(top + 1):
             ax.bar(x, counts[:, g], bottom=bottom[:, g], width=0.7, color=colours[g])
-        ax.set_xticks(x, [f"{s:.3g}" for s in stresses], rotation=45 if len(stresses) > 8 // cols else 0)
-        ax.set_xlabel(STRESS_LABEL)
+        ax.set_xticks(x, level_names(stresses, curve_rows), rotation=45 if len(stresses) > 8 // cols else 0)
+        ax.set_xlabel("recorded level, vertical stress (MPa)")
         ax.set_ylabel("particle number")
         ax.set_title(label)
     handles = [Patch(color=c, label="unbroken" if g == 0 else f"generation {g}") for g, c in enumerate(colours)]
