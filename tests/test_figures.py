@@ -176,3 +176,17 @@ def test_psd_and_generation_figures_name_each_curve_by_its_level(tmp_path):
     assert [t.get_text() for t in fig.axes[0].get_legend().get_texts()] == ["0.1 MPa", "2.5 MPa", "5, 7.5 MPa"]
     plt.close(fig)
     assert {p.name for p in plot_run(tmp_path)} >= {"psd.png", "generations.png"}
+
+
+def test_the_quick_look_breakage_panel_shows_its_unbroken_levels_whole():
+    """compaction.png's Br panel starts just below 0: at 0 exactly, the markers of the levels
+    before the first cut were cut in half by the axis; Br itself is never negative."""
+    from warpdem.compaction import CURVE_COLUMNS
+    from warpdem.plots import _compaction_figure
+
+    curves = {c: np.linspace(1.0, 2.0, 4) for c in CURVE_COLUMNS}
+    curves.update(world=np.zeros(4, int), relative_breakage=np.array([0.0, 0.0, 0.002, 0.015]))
+    fig = _compaction_figure(plt, curves, ["w"])
+    low, high = fig.axes[3].get_ylim()
+    assert -0.1 * high < low < 0.0 and high >= 0.015
+    plt.close(fig)

@@ -79,7 +79,9 @@ def _compaction_figure(plt, curves, names):
         if xscale == "log":
             plain_log_axis(ax)
         if column == "relative_breakage":
-            ax.set_ylim(bottom=0.0)  # Br is never negative; autoscale put the unbroken zero line mid-axis
+            # Br is never negative: autoscale put the unbroken zero line mid-axis; a floor just
+            # below 0, so that the markers of the unbroken levels are not cut in half
+            ax.set_ylim(bottom=-0.04 * max(ax.get_ylim()[1], 1e-3))
         ax.set_xlabel("vertical stress (MPa)" + (", log scale" if xscale == "log" else ""))
         ax.set_ylabel(label)
     axes[0, 0].legend(fontsize=7)
