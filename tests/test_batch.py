@@ -235,3 +235,21 @@ def test_a_batch_resumed_into_its_directory_is_gathered_into_the_sweep(tmp_path)
     run = json.loads((out / "run.json").read_text())
     assert run["world_names"] == ["w0", "w1", "w2"] and [w["name"] for w in run["worlds"]] == ["w0", "w1", "w2"]
     assert run["batches"][1]["resumed_from"]["snapshot"].endswith(".h5")
+
+
+def test_a_failed_variant_on_workers_is_an_error_as_in_one_state():
+    """run_variants (diagnose, calibrate) on Dask workers: a variant whose platen reaches the
+    bottom plate is an error naming it, as in one state (run_state), not a ModelCurves whose
+    failed variant has no rows (or rows cut short) to be compared as if it had run."""
+    from warpdem.compaction import WorldsFailed
+
+    scenario = parse_scenario(TINY_CUP)
+    base = scenario.worlds[0]
+    soft = {"contact.particle_modulus_GPa": 0.0005, "contact.wall_modulus_GPa": 0.0005}
+    worlds = [derive_world(base, "v0", 3, {}), derive_world(base, "soft", 4, soft), derive_world(base, "v2", 5, {})]
+    client = local_client(2)
+    try:
+        with pytest.raises(WorldsFailed, match="world 'soft': the platen reached the bottom plate"):
+            run_variants(scenario, worlds, client=client)
+    finally:
+        close_client(client)

@@ -16,7 +16,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .compaction import CompactionError, CompactionResult, DepositCache, WorldsFailed
+from .compaction import CompactionError, CompactionResult, DepositCache, WorldsFailed, raise_for_failed
 from .compare import ModelCurves
 from .scenario import Scenario
 
@@ -150,7 +150,11 @@ def run_variants(scenario: Scenario, worlds, device: str = "cpu", client=None, w
     if client is None:
         return run_state(scenario, worlds, device, deposits)
     batches = None if worlds_per_state is None else -(-len(worlds) // worlds_per_state)
-    return ModelCurves.from_result(run_spread(scenario, client, worlds, device, batches, deposits))
+    result = run_spread(scenario, client, worlds, device, batches, deposits)
+    # a batch keeps its failed worlds' status (run_batch) for a sweep to write its tables first;
+    # here, as in one state (run_state), a failed variant is an error, not curves cut short
+    raise_for_failed(result)
+    return ModelCurves.from_result(result)
 
 
 def _joined(tables: list[dict], world_index: list[np.ndarray]) -> dict[str, np.ndarray]:
