@@ -344,3 +344,18 @@ def test_worlds_that_are_not_replicas_are_said_to_be(tmp_path, capsys):
         assert ("not replicas**: they differ in breakage.enabled: true / false." in text) == warned
         assert ("not replicas" in (tmp_path / "report" / "report.md").read_text()) == warned
         assert "sigma_lim0" not in text  # equal in both worlds
+
+
+def test_a_world_without_rows_is_named_not_a_range_that_holds_the_points():
+    """A run whose world 'w1' failed before its first level (no rows; the others ran on): the
+    comparison of every world names it and the --world remedy (it had said that no measured
+    point lies within the stresses recorded, 0.1-20 MPa, of points at 1-11 MPa)."""
+    model = synthetic_model((0.0, 0.2, 0.4))
+    keep = model.curves["world"] != 1
+    model.curves = {k: v[keep] for k, v in model.curves.items()}
+    model.psd = {k: v[model.psd["world"] != 1] for k, v in model.psd.items()}
+    stress = np.array([1.0, 6.0, 11.0])
+    data = parse_measurements(HEADER + _rows(stress, _porosity(stress), 0.3))
+    with pytest.raises(CompareError, match=r"world 'w1' recorded no level .*; compare the others with --world w0 --world w2"):
+        compare(model, data)
+    assert compare(model, data, [0, 2]).n == 3

@@ -173,6 +173,14 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
     worlds = list(range(len(model.world_names))) if worlds is None else list(worlds)
     if not worlds:
         raise CompareError("no model world to compare")
+    # a world without a row (one that failed before its first level: its status in run.json)
+    # makes every point's mean nan, said below as "no point within the stresses recorded"
+    recorded = np.asarray(model.curves.get("world", []))
+    empty = [model.world_names[w] for w in worlds if not np.any(recorded == w)]
+    if empty:
+        others = [model.world_names[w] for w in worlds if model.world_names[w] not in empty]
+        raise CompareError(f"{model.source}: world {', '.join(map(repr, empty))} recorded no level (a failed world: its status"
+                           " in run.json says why)" + (f"; compare the others with --world {' --world '.join(others)}" if others else ""))
     mean = np.full(len(data), np.nan)
     spread = np.zeros(len(data))
     for name in np.unique(data.observable):
