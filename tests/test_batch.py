@@ -253,3 +253,31 @@ def test_a_failed_variant_on_workers_is_an_error_as_in_one_state():
             run_variants(scenario, worlds, client=client)
     finally:
         close_client(client)
+
+
+def test_a_sweep_with_a_batch_whose_every_world_failed_is_gathered_again_on_resume(tmp_path):
+    """Three worlds to 0.5 MPa in two batches, the second holding only 'bad' (too soft: the
+    platen reaches the bottom plate before its first level). Resuming batch 0 to 1 MPa gathers
+    the sweep again: DIR/curves.csv holds w0's and w2's new level (batch_1 had no tables, as a
+    run whose every world failed, and the sweep had silently kept its old ones)."""
+    from warpdem.compaction import WorldsFailed
+    from warpdem.snapshot import list_snapshots, resume_run
+
+    soft = "contact.particle_modulus_GPa = 0.0005\ncontact.wall_modulus_GPa = 0.0005\n"
+    scenario = parse_scenario(TINY_CUP.replace("target_stress_MPa = 1.0", "target_stress_MPa = 0.5")
+                              + '\n[[world]]\nname = "w0"\nseed = 3\n' + f'\n[[world]]\nname = "bad"\nseed = 4\n{soft}'
+                              + '\n[[world]]\nname = "w2"\nseed = 5\n')
+    out = tmp_path / "sweep"
+    client = local_client(2)
+    try:
+        with pytest.raises(WorldsFailed):
+            run_on_workers(scenario, client, "cpu", out)
+    finally:
+        close_client(client)
+    assert json.loads((out / "batch_1" / "run.json").read_text())["worlds"][0]["status"].startswith("failed: ")
+    resumed = resume_run(list_snapshots(out / "batch_0")[-1], out / "batch_0", "cpu", target_stress_MPa=1.0)
+    assert resumed.info["sweep_regathered"] == str(out.resolve())
+    after = read_curves(out / "curves.csv")
+    for k in (0, 2):
+        assert after["level_MPa"][after["world"] == k].max() == 1.0
+    assert [w["status"][:7] for w in json.loads((out / "run.json").read_text())["worlds"]] == ["reached", "failed:", "reached"]

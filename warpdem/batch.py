@@ -59,10 +59,20 @@ def run_batch(scenario: Scenario, worlds, device: str, deposits: DepositCache | 
 
     started = time.perf_counter()
     device = pinned_device(device)
+    batch = dataclasses.replace(scenario, worlds=list(worlds))
     try:
-        result = run_scenario(dataclasses.replace(scenario, worlds=list(worlds)), device=device, out_dir=out_dir, deposits=deposits)
+        result = run_scenario(batch, device=device, out_dir=out_dir, deposits=deposits)
     except WorldsFailed as exc:  # said once for the sweep (api.run_on_workers), its rows gathered with the others'
         result = exc.result
+        if out_dir is not None and not exc.written:
+            # every world of the batch failed, where a run writes nothing; the sweep's tables hold
+            # its rows and statuses all the same, and a resume of another batch gathers them again
+            # from each batch's own (regather_sweep, which found none here and left DIR as it was)
+            import warp as wp
+
+            from .results import write_run
+
+            write_run(out_dir, result, batch, str(wp.get_device(device)), time.perf_counter() - started)
     result.simulation = None  # device arrays stay on the worker
     facts = {"worlds": [w.name for w in worlds], "worker": _worker_name(), "device": device, "host": platform.node(),
              "wall_time_s": time.perf_counter() - started, "steps": result.info["steps"],
