@@ -249,10 +249,14 @@ def test_a_failed_variant_on_workers_is_an_error_as_in_one_state():
     worlds = [derive_world(base, "v0", 3, {}), derive_world(base, "soft", 4, soft), derive_world(base, "v2", 5, {})]
     client = local_client(2)
     try:
-        with pytest.raises(WorldsFailed, match="world 'soft': the platen reached the bottom plate"):
+        with pytest.raises(WorldsFailed, match="world 'soft': the platen reached the bottom plate") as spread:
             run_variants(scenario, worlds, client=client)
     finally:
         close_client(client)
+    with pytest.raises(WorldsFailed) as alone:
+        run_variants(scenario, worlds)
+    # the study keeps no variant's curves: not "The other worlds ran to their end", as a run says
+    assert str(spread.value) == str(alone.value) and "ran to their end" not in str(alone.value)
 
 
 def test_a_sweep_with_a_batch_whose_every_world_failed_is_gathered_again_on_resume(tmp_path):

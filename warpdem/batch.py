@@ -16,7 +16,7 @@ from types import SimpleNamespace
 
 import numpy as np
 
-from .compaction import CompactionError, CompactionResult, DepositCache, WorldsFailed, raise_for_failed
+from .compaction import CompactionError, CompactionResult, DepositCache, WorldsFailed, failed_worlds
 from .compare import ModelCurves
 from .scenario import Scenario
 
@@ -26,8 +26,21 @@ def run_state(scenario: Scenario, worlds, device: str = "cpu", deposits: Deposit
     see ``api.run_scenario``."""
     from .api import run_scenario
 
-    result = run_scenario(dataclasses.replace(scenario, worlds=list(worlds)), device=device, deposits=deposits)
+    try:
+        result = run_scenario(dataclasses.replace(scenario, worlds=list(worlds)), device=device, deposits=deposits)
+    except WorldsFailed as exc:
+        _raise_for_failed_variants(exc.result)
+        raise
     return ModelCurves.from_result(result)
+
+
+def _raise_for_failed_variants(result: CompactionResult) -> None:
+    """A WorldsFailed naming each failed variant, where one failed: the study (diagnose,
+    calibrate) keeps none of the variants' curves then, so the error does not say, as a run's
+    does, that the others ran to their end."""
+    failed = failed_worlds(result)
+    if failed:
+        raise WorldsFailed("; ".join(failed), result, written=False) from None
 
 
 def pinned_device(device: str) -> str:
@@ -163,7 +176,7 @@ def run_variants(scenario: Scenario, worlds, device: str = "cpu", client=None, w
     result = run_spread(scenario, client, worlds, device, batches, deposits)
     # a batch keeps its failed worlds' status (run_batch) for a sweep to write its tables first;
     # here, as in one state (run_state), a failed variant is an error, not curves cut short
-    raise_for_failed(result)
+    _raise_for_failed_variants(result)
     return ModelCurves.from_result(result)
 
 
