@@ -150,3 +150,21 @@ def test_run_json_records_the_contact_law_a_user_changed_by_hand():
     assert compaction.result().info["worlds"][0]["contact_law_at_end"]["pp_friction"] == 0.5
     sim.set_material(0, dataclasses.replace(sim.model.materials[0], pp_friction=0.1))
     assert compaction.result().info["worlds"][0]["contact_law_at_end"]["pp_friction"] == 0.1
+
+
+def test_the_cli_says_a_warning_as_its_other_messages(monkeypatch, capsys):
+    """A warning raised under a command reads 'warning: ...' on stderr, as the CLI's own notes
+    do, not Python's 'path/to/warpdem/x.py:81: UserWarning:' and the source line that raised it
+    (resume --target-stress-MPa's about a world that does not load on read so)."""
+    import warnings
+
+    from warpdem import cli
+
+    def warns(args):
+        warnings.warn("target stress 2 MPa: bad (failed: ...) did not reach its target", stacklevel=2)
+        return 0
+
+    monkeypatch.setattr(cli, "cmd_plot", warns)
+    assert cli.main(["plot", "somewhere"]) == 0
+    err = capsys.readouterr().err
+    assert err == "warning: target stress 2 MPa: bad (failed: ...) did not reach its target\n"

@@ -226,7 +226,7 @@ def test_a_batch_resumed_into_its_directory_is_gathered_into_the_sweep(tmp_path)
     before = read_curves(out / "curves.csv")
     assert before["level_MPa"].max() == 0.5
     resume_run(list_snapshots(out / "batch_1")[-1], out / "batch_1", "cpu", target_stress_MPa=1.0)
-    after = read_curves(out / "curves.csv")
+    after, table_text = read_curves(out / "curves.csv"), (out / "curves.csv").read_text()
     w1 = after["world"] == 1
     np.testing.assert_array_equal(after["level_MPa"][w1], [0.1, 0.5, 1.0])
     np.testing.assert_array_equal(after["stress_MPa"][w1], read_curves(out / "batch_1" / "curves.csv")["stress_MPa"])
@@ -235,6 +235,12 @@ def test_a_batch_resumed_into_its_directory_is_gathered_into_the_sweep(tmp_path)
     run = json.loads((out / "run.json").read_text())
     assert run["world_names"] == ["w0", "w1", "w2"] and [w["name"] for w in run["worlds"]] == ["w0", "w1", "w2"]
     assert run["batches"][1]["resumed_from"]["snapshot"].endswith(".h5")
+    # batch 0's snapshot resumed into batch 1's directory: the sweep is not gathered from it
+    # (it would have held w0 and w2 twice, w1 not at all), and the warning says why
+    with pytest.warns(RuntimeWarning, match=r"its sweep's tables were not gathered again: .*batch_1: holds worlds w0, w2, where"
+                                            r" the sweep's batch has w1"):
+        resume_run(list_snapshots(out / "batch_0")[-1], out / "batch_1", "cpu", target_stress_MPa=1.0)
+    assert (out / "curves.csv").read_text() == table_text
 
 
 def test_a_failed_variant_on_workers_is_an_error_as_in_one_state():

@@ -190,3 +190,25 @@ def test_the_quick_look_breakage_panel_shows_its_unbroken_levels_whole():
     low, high = fig.axes[3].get_ylim()
     assert -0.1 * high < low < 0.0 and high >= 0.015
     plt.close(fig)
+
+
+def test_psd_panels_share_one_colour_per_level():
+    """Two worlds whose checks passed different levels (one recorded 0.5 and 1 MPa at one state):
+    each level has one colour in every panel, and the one legend lists every level once (each
+    panel had coloured its curves by their order in it, the legend the first panel's alone)."""
+    from warpdem.plots import psd_figure
+
+    sizes = np.array([0.2, 0.4, 0.7])
+
+    def world(levels, measured):
+        psd = {"stress_MPa": np.repeat(measured, 3), "diameter_mm": np.tile(sizes, len(measured)),
+               "percent_finer": np.tile([10.0, 50.0, 100.0], len(measured))}
+        return psd, {"level_MPa": np.array(levels), "stress_MPa": np.array(measured)}
+
+    a, b = world([0.1, 0.5, 1.0], [0.11, 0.52, 1.04]), world([0.1, 0.5, 1.0], [0.12, 1.07, 1.07])
+    fig = psd_figure(plt, [("a", *a), ("b", *b)], width_in=7.1)
+    colours = [{line.get_label(): line.get_color() for line in ax.get_lines()} for ax in fig.axes[:2]]
+    assert list(colours[1]) == ["0.1 MPa", "0.5, 1 MPa"]
+    assert colours[0]["1 MPa"] == colours[1]["0.5, 1 MPa"] and colours[0]["0.1 MPa"] == colours[1]["0.1 MPa"]
+    assert [t.get_text() for t in fig.legends[0].get_texts()] == ["0.1 MPa", "0.5 MPa", "1 MPa"]
+    plt.close(fig)

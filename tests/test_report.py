@@ -312,17 +312,17 @@ def _drawn_report(pair_run, tmp_path, monkeypatch, formats=("png",)):
     import warpdem.report
 
     figures = {}
-    save = warpdem.plots.save_figure
+    save = warpdem.plots.save_figure_formats
 
-    def keep(fig, path, dpi=150, formats=None):
+    def keep(fig, path, dpi, formats):
         fig.canvas.draw()
         figures[path.stem] = {"size_in": tuple(fig.get_size_inches()), "texts": [
             (t.get_text(), t.get_fontsize()) for t in fig.findobj(matplotlib.text.Text) if t.get_text() and t.get_visible()],
             "legends": _legend_overlaps(fig), "axes": _axes_data(fig)}
-        return save(fig, path, dpi=dpi) if formats is None else save(fig, path, dpi=dpi, formats=formats)
+        return save(fig, path, dpi, formats)
 
-    monkeypatch.setattr(warpdem.report, "save_figure", keep)
-    monkeypatch.setattr(warpdem.plots, "save_figure", keep)  # difference.py's figures import it when they draw
+    monkeypatch.setattr(warpdem.report, "save_figure_formats", keep)
+    monkeypatch.setattr(warpdem.plots, "save_figure_formats", keep)  # difference.py's figures import it when they draw
     paths = report([pair_run], tmp_path / "report", **({} if formats == ("png",) else {"formats": formats}))
     return figures, paths
 

@@ -229,3 +229,25 @@ def test_a_run_whose_only_world_fails_writes_nothing_and_says_why(tmp_path, caps
     err = capsys.readouterr().err
     assert err.startswith("warpdem: error: world 'tiny_cup': the platen reached the bottom plate") and "Traceback" not in err
     assert not out.exists()
+
+
+def test_a_world_failing_after_its_first_snapshot_keeps_its_rows(tmp_path):
+    """One world, run into a directory holding an earlier run, fails after its first level: its
+    first snapshot had replaced the earlier run, so its rows are written (they had been lost with
+    the earlier run, the directory left holding one snapshot), and WorldsFailed says so."""
+    from warpdem.compaction import WorldsFailed
+    from warpdem.results import read_curves
+
+    out = tmp_path / "run"
+    out.mkdir()
+    (out / "curves.csv").write_text("world,stress_MPa\n0,9.0\n")  # the earlier run's
+
+    def fail_after_first_level(sim, states):
+        if states[0].next_level >= 1:
+            sim.set_time_step(0, 40 * sim.dt[0])
+
+    with pytest.raises(WorldsFailed) as raised:
+        run_scenario(parse_scenario(BASE), device="cpu", out_dir=out, progress=fail_after_first_level)
+    assert raised.value.written and str(raised.value).startswith("world 'tiny': the state is no longer finite")
+    curves = read_curves(out / "curves.csv")
+    assert curves["level_MPa"].tolist() == [0.1] and list((out / "snapshots").glob("*.h5"))

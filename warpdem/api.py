@@ -115,7 +115,10 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
         # before its tables): the record hook is that moment only where a snapshot follows
         result = compaction.run(_chain(progress, rerun_log and rerun_log.check), started_at,
                                 _chain(snapshots and earlier, snapshots, rerun_log and rerun_log.on_record))
-        raise_for_failed(result, only_if_all=True)  # nothing to write of it: an earlier run stays, as for any failure
+        if earlier is None or not earlier.replaced:
+            # every world failed before this run's first output: an earlier run stays, as for any
+            # failure; once a snapshot has replaced it, the rows are written (its tables are gone)
+            raise_for_failed(result, only_if_all=True)
         if earlier is not None:
             earlier()  # its tables are written next
         return result

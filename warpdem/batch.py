@@ -282,6 +282,9 @@ def regather_sweep(batch_dir) -> Path | None:
         part = read_run_json(own / "run.json")
         if part is None:  # a batch without its tables: nothing to gather it from
             return None
+        if part["world_names"] != b["worlds"]:  # another batch's snapshot resumed into this one's directory
+            raise ValueError(f"{own}: holds worlds {', '.join(part['world_names'])}, where the sweep's batch has"
+                             f" {', '.join(b['worlds'])}; resume each batch's snapshot into its own directory")
         tables = {t: read_curves(own / f"{t}.csv") if (own / f"{t}.csv").is_file() else None
                   for t in ("curves", "psd", "generations", "pores")}
         parts.append(CompactionResult(curves=tables["curves"] or {}, world_names=part["world_names"], info=part,

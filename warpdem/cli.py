@@ -6,6 +6,7 @@ from __future__ import annotations
 import argparse
 import math
 import sys
+import warnings
 
 
 def _progress_bar(scenario):
@@ -607,7 +608,9 @@ def main(argv=None) -> int:
             from .api import resolve_device
 
             args.device = resolve_device(args.device)
-        return args.func(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _show_warning
+            return args.func(args)
     # OSError: an unreadable input or an output that cannot be written (its message names the path)
     except (ScenarioError, CompactionError, MeasurementError, CompareError, ValueError, OSError) as exc:
         print(f"warpdem: error: {exc}", file=sys.stderr)
@@ -616,6 +619,12 @@ def main(argv=None) -> int:
         print("warpdem: interrupted; no partial output was written" + (
             f"; {_where_to_continue(args, found_before)}" if args.command in ("run", "resume") else ""), file=sys.stderr)
         return 130
+
+
+def _show_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as the CLI says its others, ``warning: ...``, not Python's "file:line:
+    UserWarning:" and the source line of warpdem that raised it."""
+    print(f"warning: {message}", file=sys.stderr if file is None else file)
 
 
 def _snapshot_files(args) -> dict:

@@ -211,7 +211,7 @@ def plot_difference_rates(pairs: list[DifferencePair], path, formats=("png",)) -
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plots import REPORT_DPI, REPORT_STYLE, REPORT_WIDTH_IN, save_figure
+    from .plots import REPORT_DPI, REPORT_STYLE, REPORT_WIDTH_IN, save_figure_formats
 
     # not tab10's C0, C1 ...: those are the worlds' colours in the report's other figures (the
     # world with breakage blue, the one without orange), so porosity would read as "with breakage"
@@ -243,7 +243,7 @@ def plot_difference_rates(pairs: list[DifferencePair], path, formats=("png",)) -
                 entries.setdefault(label, handle)
         fig.legend(entries.values(), entries.keys(), loc="outside right center")  # beside: inside, it covered the rates
         fig.suptitle("Difference rate caused by particle breakage")
-        return save_figure(fig, Path(path), dpi=REPORT_DPI, formats=formats)
+        return save_figure_formats(fig, Path(path), REPORT_DPI, formats)
 
 
 def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = None, formats=("png",)) -> list[Path]:
@@ -255,7 +255,7 @@ def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plots import REPORT_DPI, REPORT_STYLE, REPORT_WIDTH_IN, save_figure, world_colours
+    from .plots import REPORT_DPI, REPORT_STYLE, REPORT_WIDTH_IN, save_figure_formats, world_colours
 
     names = list(dict.fromkeys(n for p in pairs for n in rate_names(p.rates)))
     if colours is None:
@@ -290,4 +290,4 @@ def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = 
         else:
             fig.legend(handles, labels, loc="outside lower center", ncol=2)
         fig.suptitle("With and without particle breakage (paper Figs. 19-20)")
-        return save_figure(fig, Path(path), dpi=REPORT_DPI, formats=formats)
+        return save_figure_formats(fig, Path(path), REPORT_DPI, formats)

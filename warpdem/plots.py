@@ -114,30 +114,44 @@ def _psd_figure(plt, psd, names, curves):
 
 def psd_figure(plt, panels, width_in: float | None = None):
     """Mass % finer against equivalent diameter (log axis) at every recorded stress: a panel per
-    ``(title, psd.csv rows of one world, its curves.csv rows)``, a colour per stress, each
-    named by its nominal level (``level_names``). ``width_in``: the figure's width (a paper's
-    page: three panels a row), else 3.2 in a panel, five a row."""
+    ``(title, psd.csv rows of one world, its curves.csv rows)``, each curve named by its nominal
+    level (``level_names``) and coloured by the highest level it stands for, one colour per
+    level across all panels, so that one legend reads for every panel (a state where two
+    levels were passed in one check, "0.5, 1", takes the colour of 1). ``width_in``: the
+    figure's width (a paper's page: three panels a row), else 3.2 in a panel, five a row."""
     cols = (min(len(panels), 5) if width_in is None else min(len(panels), 3)) or 1
     rows = (len(panels) + cols - 1) // cols or 1
     # one panel gets the width its title needs
     size = (max(3.2 * cols, 5.6), 2.8 * rows + 0.4) if width_in is None else (width_in, (width_in / max(cols, 2)) * 0.9 * rows + 0.3)
     fig, axes = plt.subplots(rows, cols, figsize=size, squeeze=False, constrained_layout=True, sharey=True)
+    curves = []  # (panel, stress, name, highest level)
+    for k, (_, psd, curve_rows) in enumerate(panels):
+        stresses = np.unique(psd["stress_MPa"])
+        curves += [(k, stress, name, float(name.split(", ")[-1])) for stress, name in zip(stresses, level_names(stresses, curve_rows))]
+    reached = sorted({level for *_, level in curves})
     cmap = plt.get_cmap("viridis")
+    colour = {level: cmap(STRESS_COLOUR_RANGE * i / max(len(reached) - 1, 1)) for i, level in enumerate(reached)}
     for ax in axes.flat[len(panels):]:
         ax.set_visible(False)
-    for ax, (title, psd, curve_rows) in zip(axes.flat, panels):
-        stresses = np.unique(psd["stress_MPa"])
-        for i, (stress, level) in enumerate(zip(stresses, level_names(stresses, curve_rows))):
-            at = psd["stress_MPa"] == stress
-            # two levels passed in one check share a stress and a PSD: draw it once
-            diameter, first = np.unique(psd["diameter_mm"][at], return_index=True)
-            colour = cmap(STRESS_COLOUR_RANGE * i / max(len(stresses) - 1, 1))
-            ax.plot(diameter, psd["percent_finer"][at][first], color=colour, label=f"{level} MPa")
+    for k, stress, name, level in curves:
+        psd = panels[k][1]
+        at = psd["stress_MPa"] == stress
+        # two levels passed in one check share a stress and a PSD: draw it once
+        diameter, first = np.unique(psd["diameter_mm"][at], return_index=True)
+        axes.flat[k].plot(diameter, psd["percent_finer"][at][first], color=colour[level], label=f"{name} MPa")
+    for ax, (title, *_) in zip(axes.flat, panels):
         plain_log_axis(ax)
         ax.set_title(title, fontsize=9 if width_in is None else None)
         ax.set_xlabel("equivalent diameter (mm)")
         ax.set_ylabel("mass % finer")
-    axes.flat[0].legend(fontsize=6 if width_in is None else None)
+    fontsize = 6 if width_in is None else None
+    if len(panels) == 1:
+        axes.flat[0].legend(fontsize=fontsize)
+    else:  # one legend of every level, its colour the same in each panel
+        from matplotlib.lines import Line2D
+
+        fig.legend([Line2D([], [], color=colour[level]) for level in reached], [f"{level:g} MPa" for level in reached],
+                   loc="outside right center", fontsize=fontsize)
     fig.suptitle("Particle size distribution at each recorded stress")
     return fig
 
@@ -168,21 +182,26 @@ def _generation_figure(plt, generations, names, curves):
     return fig
 
 
-def save_figure(fig, path: Path, dpi: int = 150, formats=None) -> Path | list[Path]:
-    """Write a figure atomically: a failure leaves no half-written image behind. ``formats``
-    (e.g. ``("png", "pdf")``): the figure once in each, ``path`` with each suffix; returns
-    their paths (else ``path``)."""
-    paths = [Path(path)] if formats is None else [Path(path).with_suffix(f".{f}") for f in formats]
+def save_figure(fig, path: Path, dpi: int = 150) -> Path:
+    """Write a figure atomically (a failure leaves no half-written image behind) and close it;
+    its format is ``path``'s suffix."""
+    return save_figure_formats(fig, Path(path), dpi, (Path(path).suffix.lstrip(".") or "png",))[0]
+
+
+def save_figure_formats(fig, path: Path, dpi: int, formats) -> list[Path]:
+    """``save_figure`` once in each of ``formats`` (e.g. ``("png", "pdf")``), ``path`` with each
+    suffix; their paths."""
+    paths = [Path(path).with_suffix(f".{f}") for f in formats]
     try:
         for p in paths:
             with atomic_output(p) as tmp:
-                fig.savefig(tmp, dpi=dpi, format=p.suffix.lstrip(".") or "png")
+                fig.savefig(tmp, dpi=dpi, format=p.suffix.lstrip("."))
     finally:
         fig.clf()
         import matplotlib.pyplot as plt
 
         plt.close(fig)
-    return path if formats is None else paths
+    return paths
 
 
 def parse_formats(text: str) -> tuple[str, ...]:

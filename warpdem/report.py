@@ -33,7 +33,7 @@ import numpy as np
 from .difference import DifferenceError, DifferencePair, plot_with_without, run_pair, write_difference_rates
 from .measurements import MILLIDARCY_M2
 from .plots import (MAX_PSD_PANELS, REPORT_COLUMN_IN, REPORT_DPI, REPORT_FORMATS, REPORT_STYLE, REPORT_WIDTH_IN,
-                    STRESS_COLOUR_RANGE, level_names, parse_formats, plain_log_axis, psd_figure, save_figure, world_colours)
+                    STRESS_COLOUR_RANGE, level_names, parse_formats, plain_log_axis, psd_figure, save_figure_formats, world_colours)
 from .rundir import RunDir, find_world, load_run_dirs, parse_world_ref
 
 STRESS_LABEL = "vertical stress (MPa)"
@@ -91,7 +91,7 @@ def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None, format
         for name, draw in figures:
             fig = draw(plt, lines, notes)
             if fig is not None:
-                written += save_figure(fig, out_dir / f"{name}.png", dpi=REPORT_DPI, formats=formats)
+                written += save_figure_formats(fig, out_dir / f"{name}.png", REPORT_DPI, formats)
     if compared:
         colours = {line.label: line.colour for line in lines}
         written += plot_with_without(compared, out_dir / "breakage_comparison.png", colours, formats=formats)
