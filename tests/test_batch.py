@@ -137,36 +137,6 @@ def test_merge_renumbers_each_part_through_its_own_worlds():
     np.testing.assert_array_equal(joined["value"], [1.0, 2.0, 3.0])
 
 
-def test_a_world_failing_in_a_sweep_is_gathered_with_the_others_and_named(tmp_path):
-    """One world of a sweep fails (contacts too soft: the platen reaches the bottom plate) in
-    one batch, before its first level: the other batch is not cancelled, the sweep's tables hold
-    both good worlds to their target, run.json says which failed and why, and the error names
-    it and where the rows are."""
-    from warpdem.compaction import WorldsFailed
-
-    path = tmp_path / "one_bad.toml"
-    path.write_text(TINY_CUP + '\n[[world]]\nname = "good0"\nseed = 3\n'
-                    '\n[[world]]\nname = "bad"\nseed = 4\ncontact.particle_modulus_GPa = 0.0005\ncontact.wall_modulus_GPa = 0.0005\n'
-                    '\n[[world]]\nname = "good2"\nseed = 5\n')
-    scenario = load_scenario(path)
-    client = local_client(2)
-    try:
-        with pytest.raises(WorldsFailed) as raised:
-            run_on_workers(scenario, client, "cpu", tmp_path / "run")
-    finally:
-        close_client(client)
-    message = str(raised.value)
-    assert message.startswith("world 'bad': the platen reached the bottom plate")
-    assert f"The other worlds ran to their end: their rows are in {tmp_path / 'run'}" in message
-    curves = read_curves(tmp_path / "run" / "curves.csv")
-    assert sorted(set(curves["world"].tolist())) == [0, 2]  # bad failed before its first level
-    run = json.loads((tmp_path / "run" / "run.json").read_text())
-    status = [w["status"] for w in run["worlds"]]
-    assert status[0] == status[2] == "reached target" and status[1].startswith("failed: the platen reached the bottom plate")
-    for w in (0, 2):
-        assert curves["level_MPa"][curves["world"] == w].max() == scenario.worlds[w].loading.target_stress_MPa
-
-
 def test_a_failing_batch_names_its_worlds_and_lets_the_others_finish():
     """A batch that fails otherwise than by its worlds (its process raising) does not cancel
     the others (``client.gather`` would, discarding their runs): the error names the failed
@@ -265,11 +235,13 @@ def test_a_failed_variant_on_workers_is_an_error_as_in_one_state():
     assert str(spread.value) == str(alone.value) and "ran to their end" not in str(alone.value)
 
 
-def test_a_sweep_with_a_batch_whose_every_world_failed_is_gathered_again_on_resume(tmp_path):
+def test_a_world_failing_in_a_sweep_is_gathered_with_the_others_and_again_on_resume(tmp_path):
     """Three worlds to 0.5 MPa in two batches, the second holding only 'bad' (too soft: the
-    platen reaches the bottom plate before its first level). Resuming batch 0 to 1 MPa gathers
-    the sweep again: DIR/curves.csv holds w0's and w2's new level (batch_1 had no tables, as a
-    run whose every world failed, and the sweep had silently kept its old ones)."""
+    platen reaches the bottom plate before its first level). The other batch is not cancelled:
+    the sweep's tables hold both good worlds to their target, run.json says which failed and
+    why, and the error names it and where the rows are. Resuming batch 0 to 1 MPa gathers the
+    sweep again: DIR/curves.csv holds w0's and w2's new level (batch_1 had no tables, as a run
+    whose every world failed, and the sweep had silently kept its old ones)."""
     from warpdem.compaction import WorldsFailed
     from warpdem.snapshot import list_snapshots, resume_run
 
@@ -280,11 +252,16 @@ def test_a_sweep_with_a_batch_whose_every_world_failed_is_gathered_again_on_resu
     out = tmp_path / "sweep"
     client = local_client(2)
     try:
-        with pytest.raises(WorldsFailed):
+        with pytest.raises(WorldsFailed) as raised:
             run_on_workers(scenario, client, "cpu", out)
     finally:
         close_client(client)
-    assert json.loads((out / "batch_1" / "run.json").read_text())["worlds"][0]["status"].startswith("failed: ")
+    assert str(raised.value).startswith("world 'bad': the platen reached the bottom plate")
+    assert str(raised.value).endswith(f"The other worlds ran to their end: their rows are in {out}")
+    before = read_curves(out / "curves.csv")
+    assert sorted(set(before["world"].tolist())) == [0, 2] and before["level_MPa"].max() == 0.5  # bad: no level
+    assert [w["status"][:7] for w in json.loads((out / "run.json").read_text())["worlds"]] == ["reached", "failed:", "reached"]
+    assert json.loads((out / "batch_1" / "run.json").read_text())["worlds"][0]["status"].startswith("failed: the platen reached")
     resumed = resume_run(list_snapshots(out / "batch_0")[-1], out / "batch_0", "cpu", target_stress_MPa=1.0)
     assert resumed.info["sweep_regathered"] == str(out.resolve())
     after = read_curves(out / "curves.csv")

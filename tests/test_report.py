@@ -304,7 +304,7 @@ def test_a_pores_csv_of_before_the_coordination_number_gets_it_from_its_counts(p
     np.testing.assert_allclose(load_run_dir(older).pores["coordination_number"], newest["coordination_number"], rtol=1e-9)
 
 
-def _drawn_report(pair_run, tmp_path, monkeypatch, formats=("png",)):
+def _drawn_report(pair_run, tmp_path, monkeypatch):
     """report() of the real pair, keeping every figure (name -> Figure) before it is saved."""
     import matplotlib.text
 
@@ -323,7 +323,7 @@ def _drawn_report(pair_run, tmp_path, monkeypatch, formats=("png",)):
 
     monkeypatch.setattr(warpdem.report, "save_figure_formats", keep)
     monkeypatch.setattr(warpdem.plots, "save_figure_formats", keep)  # difference.py's figures import it when they draw
-    paths = report([pair_run], tmp_path / "report", **({} if formats == ("png",) else {"formats": formats}))
+    paths = report([pair_run], tmp_path / "report")
     return figures, paths
 
 
@@ -415,19 +415,20 @@ def test_report_figures_draw_the_csv_values(pair_run, tmp_path, monkeypatch):
     np.testing.assert_array_equal(drawn["pair/without (without)"], run.world_table(1)["pore_count"])
 
 
-def test_report_writes_vector_figures_for_a_paper(pair_run, tmp_path, monkeypatch, capsys):
-    """--format png,pdf,svg: each figure in each format, the PDF's fonts embedded TrueType (a
-    journal's checker refuses matplotlib's default Type 3), the SVG's text kept as text."""
-    _, paths = _drawn_report(pair_run, tmp_path, monkeypatch, formats=("png", "pdf", "svg"))
-    stems = {name[:-4] for name in ALL_FIGURES}
-    for suffix in (".png", ".pdf", ".svg"):
-        assert {p.stem for p in paths if p.suffix == suffix} == stems, suffix
-    pdf = (tmp_path / "report" / "pores.pdf").read_bytes()
-    assert pdf.startswith(b"%PDF") and b"/FontFile2" in pdf and b"/Type3" not in pdf
-    assert "<text" in (tmp_path / "report" / "pores.svg").read_text()
+def test_report_writes_vector_figures_for_a_paper(pair_run, tmp_path, capsys):
+    """--format pdf,svg: each figure in each format and no PNG, the PDF's fonts embedded
+    TrueType (a journal's checker refuses matplotlib's default Type 3), the SVG's text kept as
+    text; a format it cannot write is refused by name."""
     from warpdem.cli import main
 
-    assert main(["report", str(pair_run), "--out", str(tmp_path / "cli"), "--format", "pdf"]) == 0
-    assert (tmp_path / "cli" / "porosity.pdf").is_file() and not (tmp_path / "cli" / "porosity.png").exists()
+    out = tmp_path / "cli"
+    assert main(["report", str(pair_run), "--out", str(out), "--format", "pdf,svg"]) == 0
+    stems = {name[:-4] for name in ALL_FIGURES}
+    for suffix in (".pdf", ".svg"):
+        assert {p.stem for p in out.glob(f"*{suffix}")} == stems, suffix
+    assert not list(out.glob("*.png"))
+    pdf = (out / "pores.pdf").read_bytes()
+    assert pdf.startswith(b"%PDF") and b"/FontFile2" in pdf and b"/Type3" not in pdf
+    assert "<text" in (out / "pores.svg").read_text()
     assert main(["report", str(pair_run), "--out", str(tmp_path / "bad"), "--format", "jpg"]) == 2
     assert "--format: jpg: use one or more of png, pdf, svg" in capsys.readouterr().err
