@@ -265,8 +265,7 @@ def regather_sweep(batch_dir) -> Path | None:
     directory: the sweep's tables and run.json in DIR gathered again from every batch's, as
     ``run_spread`` gathered them, so that DIR holds the batches as they now stand and not the
     run they were resumed from. DIR, or None where ``batch_dir`` is no batch of a sweep."""
-    from .results import atomic_write_text, json_text, read_curves, table_csv
-    from .compaction import CURVE_COLUMNS, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS
+    from .results import atomic_write_text, json_text, read_curves, write_tables
     from .rundir import read_run_json
 
     batch_dir = Path(batch_dir).resolve()
@@ -292,10 +291,6 @@ def regather_sweep(batch_dir) -> Path | None:
         groups.append([names.index(n) for n in part["world_names"]])
         b.update(steps=part["steps"], resumed_from=part.get("resumed_from"))
     merged = merge_results(parts, groups)
-    atomic_write_text(sweep / "curves.csv", table_csv(merged.curves, CURVE_COLUMNS))
-    atomic_write_text(sweep / "psd.csv", table_csv(merged.psd, PSD_COLUMNS))
-    atomic_write_text(sweep / "generations.csv", table_csv(merged.generations, GENERATION_COLUMNS))
-    if merged.pores is not None:
-        atomic_write_text(sweep / "pores.csv", table_csv(merged.pores, PORE_COLUMNS))
+    write_tables(sweep, merged)
     atomic_write_text(sweep / "run.json", json_text({**run, **merged.info, "batches": facts}))
     return sweep

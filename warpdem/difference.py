@@ -211,7 +211,7 @@ def plot_difference_rates(pairs: list[DifferencePair], path, formats=("png",)) -
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plots import REPORT_DPI, REPORT_STYLE, REPORT_WIDTH_IN, save_figure_formats
+    from .plots import REPORT_DPI, REPORT_STYLE, REPORT_WIDTH_IN, panel_legend_entries, save_figure_formats
 
     # not tab10's C0, C1 ...: those are the worlds' colours in the report's other figures (the
     # world with breakage blue, the one without orange), so porosity would read as "with breakage"
@@ -237,10 +237,7 @@ def plot_difference_rates(pairs: list[DifferencePair], path, formats=("png",)) -
             ax.set_xlabel("vertical stress (MPa)")
             ax.set_ylabel("difference rate (%)\n(with - without) / with")
             ax.set_title(f"{pair.with_label} (with)\nvs {pair.without_label} (without)")
-        entries = {}
-        for ax in axes.flat[:len(pairs)]:
-            for handle, label in zip(*ax.get_legend_handles_labels()):
-                entries.setdefault(label, handle)
+        entries = panel_legend_entries(axes, len(pairs))
         fig.legend(entries.values(), entries.keys(), loc="outside right center")  # beside: inside, it covered the rates
         fig.suptitle("Difference rate caused by particle breakage")
         return save_figure_formats(fig, Path(path), REPORT_DPI, formats)
@@ -255,7 +252,7 @@ def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from .plots import REPORT_DPI, REPORT_STYLE, REPORT_WIDTH_IN, save_figure_formats, world_colours
+    from .plots import REPORT_DPI, REPORT_STYLE, REPORT_WIDTH_IN, legend_in_spare_panel, save_figure_formats, world_colours
 
     names = list(dict.fromkeys(n for p in pairs for n in rate_names(p.rates)))
     if colours is None:
@@ -282,12 +279,8 @@ def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = 
             ax.set_xlabel("vertical stress (MPa)")
             ax.set_ylabel(LABELS[name])
         handles, labels = axes.flat[0].get_legend_handles_labels()
-        spare = axes.flat[len(names):]
-        if len(spare):  # the grid's empty panel holds the legend, which inside the first covered its lines
-            spare[0].set_visible(True)
-            spare[0].axis("off")
-            spare[0].legend(handles, labels, loc="center")
-        else:
+        # the grid's empty panel holds the legend, which inside the first covered its lines
+        if not legend_in_spare_panel(axes, len(names), handles, labels, loc="center"):
             fig.legend(handles, labels, loc="outside lower center", ncol=2)
         fig.suptitle("With and without particle breakage (paper Figs. 19-20)")
         return save_figure_formats(fig, Path(path), REPORT_DPI, formats)

@@ -17,7 +17,7 @@ import numpy as np
 
 from .measurements import OBSERVABLES
 from .results import atomic_output
-from .rundir import REQUIRED_COLUMNS, REQUIRED_CURVE_COLUMNS, read_run_json, read_table, world_names
+from .rundir import REQUIRED_COLUMNS, REQUIRED_CURVE_COLUMNS, read_run_json, read_table, world_names, world_rows
 
 MAX_PSD_PANELS = 10
 # figures of ``warpdem report``, meant for a paper: drawn at the size they print, at most a
@@ -89,27 +89,33 @@ def _compaction_figure(plt, curves, names):
     return fig
 
 
-def _world_rows(table, w: int) -> dict:
-    return {k: v[table["world"] == w] for k, v in table.items()}
+def recorded_levels(stresses, curve_rows) -> list[np.ndarray]:
+    """The nominal levels (MPa) each of ``stresses`` (MPa, measured) was recorded for, read from
+    one world's curves.csv rows, where a row's stress_MPa is the psd.csv or generations.csv
+    row's: one level, or several passed in one check; none in a run of before level_MPa."""
+    if curve_rows is None or "level_MPa" not in curve_rows:
+        return [np.array([]) for _ in stresses]
+    return [np.unique(curve_rows["level_MPa"][np.isclose(curve_rows["stress_MPa"], stress, rtol=1e-9, atol=0.0)])
+            for stress in stresses]
 
 
 def level_names(stresses, curve_rows) -> list[str]:
-    """The nominal level (MPa) each of ``stresses`` was recorded for, as the paper labels its
-    curves ("5", not the 5.19 MPa measured there; two levels passed in one check, "2.5, 5"),
-    read from one world's curves.csv rows, where a row's stress_MPa is the psd.csv or
-    generations.csv row's; the measured stress to 3 digits where none is (a run of before
-    level_MPa)."""
-    names = []
-    for stress in stresses:
-        at = [] if curve_rows is None or "level_MPa" not in curve_rows else \
-            curve_rows["level_MPa"][np.isclose(curve_rows["stress_MPa"], stress, rtol=1e-9, atol=0.0)]
-        names.append(", ".join(f"{level:g}" for level in np.unique(at)) if len(at) else f"{stress:.3g}")
-    return names
+    """Each of ``stresses`` named as the paper labels its curves, by its ``recorded_levels`` ("5",
+    not the 5.19 MPa measured there; two levels passed in one check, "2.5, 5"); the measured
+    stress to 3 digits where it has none."""
+    return [", ".join(f"{level:g}" for level in at) if len(at) else f"{stress:.3g}"
+            for stress, at in zip(stresses, recorded_levels(stresses, curve_rows))]
+
+
+def _highest_level(stress: float, at: np.ndarray) -> float:
+    """The highest level a state stands for (MPa): of ``recorded_levels``, or its stress to the
+    3 digits ``level_names`` gives it."""
+    return float(at.max()) if len(at) else float(f"{stress:.3g}")
 
 
 def _psd_figure(plt, psd, names, curves):
     worlds = [w for w in range(len(names)) if np.any(psd["world"] == w)][:MAX_PSD_PANELS]
-    return psd_figure(plt, [(names[w], _world_rows(psd, w), _world_rows(curves, w)) for w in worlds])
+    return psd_figure(plt, [(names[w], world_rows(psd, w), world_rows(curves, w)) for w in worlds])
 
 
 def psd_figure(plt, panels, width_in: float | None = None):
@@ -127,7 +133,8 @@ def psd_figure(plt, panels, width_in: float | None = None):
     curves = []  # (panel, stress, name, highest level)
     for k, (_, psd, curve_rows) in enumerate(panels):
         stresses = np.unique(psd["stress_MPa"])
-        curves += [(k, stress, name, float(name.split(", ")[-1])) for stress, name in zip(stresses, level_names(stresses, curve_rows))]
+        curves += [(k, stress, name, _highest_level(stress, at))
+                   for stress, name, at in zip(stresses, level_names(stresses, curve_rows), recorded_levels(stresses, curve_rows))]
     reached = sorted({level for *_, level in curves})
     cmap = plt.get_cmap("viridis")
     colour = {level: cmap(STRESS_COLOUR_RANGE * i / max(len(reached) - 1, 1)) for i, level in enumerate(reached)}
@@ -167,7 +174,7 @@ def _generation_figure(plt, generations, names, curves):
         last = sel & (generations["stress_MPa"] == stress)
         counts = np.zeros(top + 1)
         counts[generations["generation"][last].astype(int)] = generations["count"][last]
-        level = level_names([stress], _world_rows(curves, w))[0].split(", ")[-1]  # the highest level of that check
+        level = f"{_highest_level(stress, recorded_levels([stress], world_rows(curves, w))[0]):g}"  # that check's highest
         bars = ax.bar(np.arange(top + 1) + (i - (len(worlds) - 1) / 2) * width, counts, width, label=f"{names[w]} ({level} MPa)")
         ax.bar_label(bars, labels=[f"{c:.0f}" if c else "" for c in counts], fontsize=7)
     ax.set_yscale("log")
@@ -364,17 +371,30 @@ def plot_comparison(model, comparison, path) -> Path:
 def _legend_of_all_panels(axes, count: int) -> None:
     """One legend of every entry of the panels (a red "|z| > 2" may be in one panel only): in the
     first spare panel where the grid has one, else in the first panel."""
+    entries = panel_legend_entries(axes, count)
+    if not legend_in_spare_panel(axes, count, entries.values(), entries.keys(), loc="upper left", fontsize=7):
+        axes.flat[0].legend(entries.values(), entries.keys(), fontsize=7)
+
+
+def panel_legend_entries(axes, count: int) -> dict:
+    """label -> handle of every legend entry of the first ``count`` panels, each label once."""
     entries = {}
     for ax in axes.flat[:count]:
         for handle, label in zip(*ax.get_legend_handles_labels()):
             entries.setdefault(label, handle)
+    return entries
+
+
+def legend_in_spare_panel(axes, count: int, handles, labels, **kwargs) -> bool:
+    """The legend in the grid's first panel after the ``count`` drawn ones, shown without its
+    axes, where there is one (inside a drawn panel it covers data); whether it was placed."""
     spare = axes.flat[count:]
-    if len(spare):
-        spare[0].set_visible(True)
-        spare[0].axis("off")
-        spare[0].legend(entries.values(), entries.keys(), loc="upper left", fontsize=7)
-    else:
-        axes.flat[0].legend(entries.values(), entries.keys(), fontsize=7)
+    if not len(spare):
+        return False
+    spare[0].set_visible(True)
+    spare[0].axis("off")
+    spare[0].legend(handles, labels, **kwargs)
+    return True
 
 
 def plot_diagnosis(diagnosis, path) -> Path:

@@ -213,12 +213,19 @@ def write_run(out_dir, result: CompactionResult, scenario, device: str, wall_tim
         "world_names": result.world_names,
         **result.info,
     }
+    write_tables(out_dir, result)
+    atomic_write_text(out_dir / "run.json", json_text(run))
+
+
+def write_tables(out_dir, result: CompactionResult) -> None:
+    """A result's ``curves.csv``, ``psd.csv``, ``generations.csv`` and, where it extracted pore
+    networks, ``pores.csv`` into ``out_dir``."""
+    out_dir = Path(out_dir)
     atomic_write_text(out_dir / "curves.csv", table_csv(result.curves, CURVE_COLUMNS))
     atomic_write_text(out_dir / "psd.csv", table_csv(result.psd, PSD_COLUMNS))
     atomic_write_text(out_dir / "generations.csv", table_csv(result.generations, GENERATION_COLUMNS))
     if result.pores is not None:
         atomic_write_text(out_dir / "pores.csv", table_csv(result.pores, PORE_COLUMNS))
-    atomic_write_text(out_dir / "run.json", json_text(run))
 
 
 def json_text(value) -> str:

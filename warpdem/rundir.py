@@ -55,11 +55,7 @@ class RunDir:
         return f"{self.label}/{self.world_names[w]}"
 
     def world_rows(self, table: dict[str, np.ndarray] | None, w: int) -> dict[str, np.ndarray] | None:
-        """The rows of one world of ``table`` (curves, psd, generations or pores), in recording order."""
-        if table is None:
-            return None
-        keep = table["world"] == w
-        return {k: v[keep] for k, v in table.items()}
+        return world_rows(table, w)
 
     def world_table(self, w: int) -> dict[str, np.ndarray]:
         """One world's curve columns, a row per recorded level, with ``level_MPa`` (the nominal
@@ -73,6 +69,14 @@ class RunDir:
                                   f" curves.csv {rows}: the two files are not of one run")
             table.update({k: v for k, v in pores.items() if k not in ("world", "stress_MPa")})
         return table
+
+
+def world_rows(table: dict[str, np.ndarray] | None, w: int) -> dict[str, np.ndarray] | None:
+    """The rows of one world of ``table`` (curves, psd, generations or pores), in recording order."""
+    if table is None:
+        return None
+    keep = table["world"] == w
+    return {k: v[keep] for k, v in table.items()}
 
 
 def load_run_dir(path) -> RunDir:

@@ -303,7 +303,7 @@ def _check_grain_scale(worlds: list[WorldConfig], where) -> None:
 
     for index, world in enumerate(worlds):
         container = container_of(world)
-        width_m = 2.0 * min(container.half_widths_m)
+        width_m = container.narrowest_width_m
         ratio = width_m / (world.grains.diameter_max_mm * MM)
         if ratio <= 1.0:  # a container in m, or a grain in um: neither fits (packing.py would say so after the shapes)
             field = "diameter_mm" if container.kind == "cylinder" else min(("size_x_mm", "size_y_mm"), key=lambda k: getattr(world.container, k))

@@ -95,7 +95,7 @@ class SceneBuilder:
         check_inside(label, container, pos, np.zeros(n), np.inf)
         # a grain ten times wider than its container: a scale in mm for m, 1000 times too large
         # (the positions may be right); a rod or a cube whose bounding sphere alone is wider fits
-        width_m = 2.0 * min(container.half_widths_m)
+        width_m = container.narrowest_width_m
         bounding_m = 2.0 * self._shapes[shape].bound_radius * scale
         if np.any(bounding_m > 10.0 * width_m):
             k = int(np.argmax(bounding_m > 10.0 * width_m))

@@ -130,6 +130,11 @@ class Container:
             return 0.5 * self.diameter_m, 0.5 * self.diameter_m
         return 0.5 * self.size_x_m, 0.5 * self.size_y_m
 
+    @property
+    def narrowest_width_m(self) -> float:
+        """The plan's width across its narrowest way (m): a cylinder's diameter, a box's smaller side."""
+        return 2.0 * min(self.half_widths_m)
+
     def contains_xy(self, xy: np.ndarray, margin: np.ndarray) -> np.ndarray:
         """Whether points (N, 2) lie inside the side walls by at least ``margin`` (N,)."""
         if self.kind == "cylinder":
