@@ -432,3 +432,17 @@ def test_report_writes_vector_figures_for_a_paper(pair_run, tmp_path, capsys):
     assert "<text" in (out / "pores.svg").read_text()
     assert main(["report", str(pair_run), "--out", str(tmp_path / "bad"), "--format", "jpg"]) == 2
     assert "--format: jpg: use one or more of png, pdf, svg" in capsys.readouterr().err
+
+
+def test_band_mode_of_a_run_without_replicas_draws_its_worlds(pair_run, tmp_path):
+    """--replicas band on the real pair: with and without breakage are no one's replicas, so each
+    is a group of one whose row in replica_curves.csv is its curves.csv row, s.d. nan."""
+    main_report([str(pair_run)], str(tmp_path / "band"), replicas="band")
+    with open(tmp_path / "band" / "replica_curves.csv", newline="") as f:
+        rows = list(csv.DictReader(f))
+    run = load_run_dir(pair_run)
+    for w, name in enumerate(run.world_names):
+        mine = [r for r in rows if r["group"] == f"pair/{name}"]
+        table = run.world_table(w)
+        np.testing.assert_allclose([float(r["porosity_percent"]) for r in mine], table["porosity_percent"], rtol=1e-9)
+        assert all(r["replicas"] == "1" and r["porosity_percent_sd"] == "nan" for r in mine)

@@ -247,7 +247,7 @@ def cmd_plot(args) -> int:
 def cmd_report(args) -> int:
     from .report import main_report
 
-    return main_report(args.run_dirs, args.out, args.with_breakage, args.without_breakage, args.format)
+    return main_report(args.run_dirs, args.out, args.with_breakage, args.without_breakage, args.format, args.replicas)
 
 
 def cmd_view(args) -> int:
@@ -545,6 +545,9 @@ def main(argv=None) -> int:
     rep.add_argument("--without", dest="without_breakage", action="append", default=[], metavar="RUN:WORLD")
     rep.add_argument("--format", default="png", metavar="png,pdf,svg",
                      help="figure formats, comma-separated (default png, 300 dpi; pdf or svg, vector, for a paper)")
+    rep.add_argument("--replicas", choices=("lines", "band"), default="lines",
+                     help="lines: a line per world (default); band: a line per group of replicas (worlds that differ only in name,"
+                          " seed and loading.perturbation_seed) at their mean with a band of +-1 s.d., numbers in replica_curves.csv")
     rep.set_defaults(func=cmd_report)
     view = sub.add_parser("view", help="open a run's rerun recording (DIR/run.rrd) in the rerun viewer")
     view.add_argument("run_dir", help="directory written by 'warpdem run' with [run] rerun = \"file\" or \"live\"")

@@ -27,6 +27,7 @@ import numpy as np
 from scipy import stats
 
 from .measurements import Measurements
+from .replicas import REPLICA_FIELDS, flat_fields
 
 DEFAULT_RANGES_MPA = (0.0, 8.0, 30.0)  # the paper's stages: rearrangement, weak, strong breakage
 FAIL_Z = 2.0
@@ -216,10 +217,6 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
     )
 
 
-# what replicas may differ in: their packing and the perturbation of their loading
-REPLICA_FIELDS = ("name", "seed", "loading.perturbation_seed")
-
-
 def replica_differences(model: ModelCurves, worlds) -> list[str]:
     """Fields, beyond REPLICA_FIELDS, in which ``worlds`` of a run differ ("breakage.enabled:
     true / false"), where their resolved scenarios are known: compared as replicas, their
@@ -228,21 +225,10 @@ def replica_differences(model: ModelCurves, worlds) -> list[str]:
     configs = [None if model.resolved is None else model.resolved[w] for w in worlds]
     if len(worlds) < 2 or any(c is None for c in configs):
         return []
-    flat = [_flat_fields(c) for c in configs]
+    flat = [flat_fields(c) for c in configs]
     keys = sorted(set().union(*flat) - set(REPLICA_FIELDS))
     differ = [k for k in keys if len({json.dumps(f.get(k), sort_keys=True) for f in flat}) > 1]
     return [f"{k}: {' / '.join(dict.fromkeys(json.dumps(f.get(k)) for f in flat))}" for k in differ]
-
-
-def _flat_fields(config: dict, prefix: str = "") -> dict:
-    """{"loading": {"target_stress_MPa": 3}} -> {"loading.target_stress_MPa": 3}."""
-    out = {}
-    for key, value in config.items():
-        if isinstance(value, dict):
-            out.update(_flat_fields(value, f"{prefix}{key}."))
-        else:
-            out[f"{prefix}{key}"] = value
-    return out
 
 
 def residual_sigma(sigma, model_sigma, replicas: int) -> np.ndarray:

@@ -123,7 +123,8 @@ def psd_figure(plt, panels, width_in: float | None = None):
     ``(title, psd.csv rows of one world, its curves.csv rows)``, each curve named by its nominal
     level (``level_names``) and coloured by the highest level it stands for, one colour per
     level across all panels, so that one legend reads for every panel (a state where two
-    levels were passed in one check, "0.5, 1", takes the colour of 1). ``width_in``: the
+    levels were passed in one check, "0.5, 1", takes the colour of 1); rows with a
+    ``percent_finer_sd`` (a group of replicas) get a band of +-1 s.d. ``width_in``: the
     figure's width (a paper's page: three panels a row), else 3.2 in a panel, five a row."""
     cols = (min(len(panels), 5) if width_in is None else min(len(panels), 3)) or 1
     rows = (len(panels) + cols - 1) // cols or 1
@@ -145,7 +146,11 @@ def psd_figure(plt, panels, width_in: float | None = None):
         at = psd["stress_MPa"] == stress
         # two levels passed in one check share a stress and a PSD: draw it once
         diameter, first = np.unique(psd["diameter_mm"][at], return_index=True)
-        axes.flat[k].plot(diameter, psd["percent_finer"][at][first], color=colour[level], label=f"{name} MPa")
+        finer = psd["percent_finer"][at][first]
+        axes.flat[k].plot(diameter, finer, color=colour[level], label=f"{name} MPa")
+        if "percent_finer_sd" in psd:  # replicas' mean (replicas.ReplicaGroup.psd): their +-1 s.d.
+            sd = psd["percent_finer_sd"][at][first]
+            axes.flat[k].fill_between(diameter, finer - sd, finer + sd, color=colour[level], alpha=0.2, lw=0)
     for ax, (title, *_) in zip(axes.flat, panels):
         plain_log_axis(ax)
         ax.set_title(title, fontsize=9 if width_in is None else None)
@@ -159,7 +164,8 @@ def psd_figure(plt, panels, width_in: float | None = None):
 
         fig.legend([Line2D([], [], color=colour[level]) for level in reached], [f"{level:g} MPa" for level in reached],
                    loc="outside right center", fontsize=fontsize)
-    fig.suptitle("Particle size distribution at each recorded stress")
+    fig.suptitle("Particle size distribution at each recorded stress"
+                 + ("; bands: mean ± 1 s.d. of the replicas" if any("percent_finer_sd" in psd for _, psd, _ in panels) else ""))
     return fig
 
 

@@ -1,7 +1,8 @@
 """Figures of one run or a set of runs, for a paper: ``warpdem report RUN... --out DIR``.
 
 Every world of every run is one line, labelled "run/world" and drawn in the same colour in every
-figure. The figures are drawn at the size they print (at most 180 mm wide, a journal's page; the
+figure; with ``replicas="band"`` (``--replicas band``) every group of replicas is one line, at
+their mean, with a band of +-1 s.d. (``replicas.py``), and ``replica_curves.csv`` is written. The figures are drawn at the size they print (at most 180 mm wide, a journal's page; the
 single panels 89 mm, a column), with 7-9 pt type. Written into DIR (PNG at 300 dpi, and PDF or SVG
 with ``formats``/``--format png,pdf,svg``; atomically):
 
@@ -34,6 +35,8 @@ from .difference import DifferenceError, DifferencePair, plot_with_without, run_
 from .measurements import MILLIDARCY_M2
 from .plots import (MAX_PSD_PANELS, REPORT_COLUMN_IN, REPORT_DPI, REPORT_FORMATS, REPORT_STYLE, REPORT_WIDTH_IN,
                     STRESS_COLOUR_RANGE, level_names, parse_formats, plain_log_axis, psd_figure, save_figure_formats, world_colours)
+from .replicas import ReplicaGroup, group_replicas, replica_table
+from .results import atomic_write_text, table_csv
 from .rundir import RunDir, find_world, load_run_dirs, parse_world_ref
 
 STRESS_LABEL = "vertical stress (MPa)"
@@ -41,7 +44,11 @@ MAX_GENERATION_PANELS = 10
 # every file a report may write, to tell the user about ones an earlier report left in DIR
 FIGURES = ("porosity", "particle_count", "generations", "psd", "relative_breakage", "pores", "permeability",
            "breakage_comparison", "difference_rates")
-REPORT_FILES = tuple(f"{name}.{fmt}" for name in FIGURES for fmt in REPORT_FORMATS) + ("difference_rates.csv", "difference_rates.md")
+REPORT_FILES = tuple(f"{name}.{fmt}" for name in FIGURES for fmt in REPORT_FORMATS) + ("difference_rates.csv", "difference_rates.md",
+                                                                                        "replica_curves.csv")
+REPLICA_MODES = ("lines", "band")
+BAND_ALPHA = 0.25
+BAND_TEXT = "bands: mean ± 1 s.d. of the replicas"
 MAX_LEGEND_INSIDE = 4  # more entries than this go beside the panels, where they cover no data
 
 
@@ -51,16 +58,18 @@ class ReportError(ValueError):
 
 @dataclass
 class _Line:
-    """One world of one run: a line in every figure."""
+    """One world of one run, or (``replicas="band"``) one group of replicas: a line in every figure."""
 
-    run: RunDir
-    world: int
-    label: str  # "run/world"
+    label: str  # "run/world", or the group's (replicas.ReplicaGroup.label)
     colour: tuple
-    table: dict[str, np.ndarray]  # RunDir.world_table
+    table: dict[str, np.ndarray]  # RunDir.world_table, or the group's means at each level
+    psd: dict[str, np.ndarray] | None  # its psd.csv rows
+    generations: dict[str, np.ndarray] | None  # its generations.csv rows
+    run_paths: tuple[Path, ...]  # the runs it is drawn from, for notes
+    sd: dict[str, np.ndarray] | None = None  # a group's: the replicas' standard deviation of each column, drawn as a band
 
 
-def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None, formats=("png",)) -> list[Path]:
+def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None, formats=("png",), replicas: str = "lines") -> list[Path]:
     """Write the figures of the runs in ``run_dirs`` into ``out_dir``; returns the paths written.
 
     ``pairs``: ``[((run_dir, world), (run_dir, world)), ...]``, each a world with breakage and
@@ -68,7 +77,10 @@ def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None, format
     read too). None: every world with breakage on is paired with every world with it off that
     is the same sample (run.json's resolved scenario equal but for name and ``[breakage]``).
     ``notes``: a list the reasons for skipped figures are appended to. ``formats``: each figure
-    in each of these (REPORT_FORMATS: "png", "pdf", "svg"; vector for a paper).
+    in each of these (REPORT_FORMATS: "png", "pdf", "svg"; vector for a paper). ``replicas``:
+    "lines", a line per world; "band", a line per group of replicas (``replicas.group_replicas``)
+    at the mean of its worlds with a band of +-1 standard deviation, and their numbers in
+    ``replica_curves.csv``. The with/without-breakage comparison stays world by world.
     """
     import matplotlib
 
@@ -78,7 +90,10 @@ def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None, format
     notes = [] if notes is None else notes
     formats = parse_formats(formats) if isinstance(formats, str) else parse_formats(",".join(formats))
     runs = load_run_dirs(list(run_dirs) + [ref[0] for pair in pairs or () for ref in pair])
-    lines = _lines(plt, runs, notes)
+    if replicas not in REPLICA_MODES:
+        raise ReportError(f"replicas: {replicas!r} is not one of {', '.join(REPLICA_MODES)}")
+    groups = group_replicas(runs, notes) if replicas == "band" else None
+    lines = _lines(plt, runs, notes) if groups is None else _group_lines(plt, groups)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     compared = _pairs(runs, pairs, notes)
@@ -92,8 +107,12 @@ def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None, format
             fig = draw(plt, lines, notes)
             if fig is not None:
                 written += save_figure_formats(fig, out_dir / f"{name}.png", REPORT_DPI, formats)
+    if groups is not None:
+        table, columns = replica_table(groups)
+        atomic_write_text(out_dir / "replica_curves.csv", table_csv(table, columns))
+        written.append(out_dir / "replica_curves.csv")
     if compared:
-        colours = {line.label: line.colour for line in lines}
+        colours = {line.label: line.colour for line in lines} if groups is None else None  # else the worlds' own
         written += plot_with_without(compared, out_dir / "breakage_comparison.png", colours, formats=formats)
         written += write_difference_rates(out_dir, compared, formats=formats)
     stale = [name for name in REPORT_FILES if (out_dir / name).exists() and out_dir / name not in written]
@@ -103,11 +122,11 @@ def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None, format
 
 
 def main_report(run_dirs: list[str], out: str | None, with_breakage: list[str] = (), without_breakage: list[str] = (),
-                formats: str = "png") -> int:
-    """``warpdem report RUN... [--out DIR] [--with RUN:WORLD --without RUN:WORLD]...``: the
-    report of the runs into DIR (default RUN/report for one run), with the n-th --with world
-    compared with the n-th --without world; prints the notes, the difference table and the
-    files written."""
+                formats: str = "png", replicas: str = "lines") -> int:
+    """``warpdem report RUN... [--out DIR] [--with RUN:WORLD --without RUN:WORLD]... [--replicas
+    band]``: the report of the runs into DIR (default RUN/report for one run), with the n-th
+    --with world compared with the n-th --without world; prints the notes, the difference table
+    and the files written."""
     if len(with_breakage) != len(without_breakage):
         raise ReportError(f"--with and --without go in pairs: got {len(with_breakage)} --with and {len(without_breakage)} --without")
     pairs = [(parse_world_ref(a), parse_world_ref(b)) for a, b in zip(with_breakage, without_breakage)] or None
@@ -116,7 +135,7 @@ def main_report(run_dirs: list[str], out: str | None, with_breakage: list[str] =
             raise ReportError("--out DIR is needed for a report of several runs")
         out = Path(run_dirs[0]) / "report"
     notes: list[str] = []
-    paths = report(run_dirs, out, pairs, notes, formats=parse_formats(formats))
+    paths = report(run_dirs, out, pairs, notes, formats=parse_formats(formats), replicas=replicas)
     for note in notes:
         print(f"note: {note}")
     table = Path(out) / "difference_rates.md"
@@ -132,8 +151,13 @@ def _lines(plt, runs: list[RunDir], notes: list[str]) -> list[_Line]:
         recorded = np.isin(np.arange(len(run.world_names)), run.curves["world"])
         worlds += [(run, int(w)) for w in np.flatnonzero(recorded)]
         notes += [f"{run.world_label(w)} recorded no level (see its status in run.json): not drawn" for w in np.flatnonzero(~recorded)]
-    return [_Line(run, w, run.world_label(w), colour, run.world_table(w))
-            for (run, w), colour in zip(worlds, world_colours(plt, len(worlds)))]
+    return [_Line(run.world_label(w), colour, run.world_table(w), run.world_rows(run.psd, w), run.world_rows(run.generations, w),
+                  (run.path,)) for (run, w), colour in zip(worlds, world_colours(plt, len(worlds)))]
+
+
+def _group_lines(plt, groups: list[ReplicaGroup]) -> list[_Line]:
+    return [_Line(g.label, colour, g.table, g.psd, g.generations, tuple(dict.fromkeys(run.path for run, _ in g.members)), g.sd)
+            for g, colour in zip(groups, world_colours(plt, len(groups)))]
 
 
 def _pairs(runs: list[RunDir], pairs, notes: list[str]) -> list[DifferencePair]:
@@ -175,20 +199,35 @@ def _pairs(runs: list[RunDir], pairs, notes: list[str]) -> list[DifferencePair]:
 def _against_stress(ax, lines: list[_Line], column: str, ylabel: str, xscale: str = "linear") -> None:
     for line in lines:
         ax.plot(line.table["stress_MPa"], line.table[column], "o-", ms=3.5, color=line.colour, label=line.label)
+        _band(ax, line, column)
     if xscale == "log":
         plain_log_axis(ax)
     ax.set_xlabel(STRESS_LABEL + (", log scale" if xscale == "log" else ""))
     ax.set_ylabel(ylabel)
 
 
-def _legend(ax, count: int) -> None:
+def _band(ax, line: _Line, column: str, **style) -> None:
+    """A group's +-1 s.d. of ``column`` about its mean, shaded in its colour (nothing for a world)."""
+    if line.sd is not None:
+        mean, sd = line.table[column], line.sd[column]
+        ax.fill_between(line.table["stress_MPa"], mean - sd, mean + sd, color=line.colour, alpha=BAND_ALPHA, lw=0, **style)
+
+
+def _band_note(lines: list[_Line]) -> str:
+    """What a figure's bands are, for its title; empty where no line is a group."""
+    return f"; {BAND_TEXT}" if any(line.sd is not None for line in lines) else ""
+
+
+def _legend(ax, lines: list[_Line]) -> None:
     """A few entries inside the panel, where they cover least; more beside the figure's panels
-    (two columns of 6 pt inside a panel covered its lines)."""
-    if count <= MAX_LEGEND_INSIDE:
-        ax.legend()
+    (two columns of 6 pt inside a panel covered its lines). Titled with what the bands are,
+    where a line is a group of replicas."""
+    title = BAND_TEXT if any(line.sd is not None for line in lines) else None
+    if len(lines) <= MAX_LEGEND_INSIDE:
+        ax.legend(title=title)
     else:
         handles, labels = ax.get_legend_handles_labels()
-        ax.figure.legend(handles, labels, loc="outside right center", ncol=1 if count <= 12 else 2)
+        ax.figure.legend(handles, labels, loc="outside right center", ncol=1 if len(lines) <= 12 else 2, title=title)
 
 
 def _porosity_figure(plt, lines: list[_Line], notes):
@@ -197,7 +236,7 @@ def _porosity_figure(plt, lines: list[_Line], notes):
     _against_stress(right, lines, "void_ratio", "void ratio e", xscale="log")
     left.set_title("Porosity")
     right.set_title("Compression curve")
-    _legend(left, len(lines))
+    _legend(left, lines)
     return fig
 
 
@@ -207,7 +246,7 @@ def _particle_figure(plt, lines: list[_Line], notes):
     _against_stress(right, lines, "broken_percent", "broken grains (% of the original grains)")
     left.set_title("Particle number")
     right.set_title("Grains cut at least once")
-    _legend(left, len(lines))
+    _legend(left, lines)
     return fig
 
 
@@ -216,13 +255,12 @@ def _breakage_figure(plt, lines: list[_Line], notes):
                            layout="constrained")
     _against_stress(ax, lines, "relative_breakage", "relative breakage Br (Hardin)")
     ax.set_title("Relative breakage")
-    _legend(ax, len(lines))
+    _legend(ax, lines)
     return fig
 
 
 def _psd_figure(plt, lines: list[_Line], notes):
-    panels = [(line.label, rows, line.table) for line in lines
-              if (rows := line.run.world_rows(line.run.psd, line.world)) is not None and len(rows["stress_MPa"])]
+    panels = [(line.label, line.psd, line.table) for line in lines if line.psd is not None and len(line.psd["stress_MPa"])]
     if not panels:
         notes.append("no run has psd.csv: psd.png skipped")
         return None
@@ -236,8 +274,8 @@ def _generation_figure(plt, lines: list[_Line], notes):
     grey), so a bar's height is the particle number."""
     from matplotlib.patches import Patch
 
-    tables = [(line.label, rows, line.table) for line in lines
-              if (rows := line.run.world_rows(line.run.generations, line.world)) is not None and len(rows["generation"])]
+    tables = [(line.label, line.generations, line.table, line.sd) for line in lines
+              if line.generations is not None and len(line.generations["generation"])]
     broke = [table for table in tables if table[1]["generation"].max() > 0]
     if not broke:
         notes.append("no grain broke in any run (or no generations.csv): generations.png skipped")
@@ -245,7 +283,7 @@ def _generation_figure(plt, lines: list[_Line], notes):
     if len(broke) > MAX_GENERATION_PANELS:
         notes.append(f"generations.png shows the first {MAX_GENERATION_PANELS} of {len(broke)} worlds with breakage")
         broke = broke[:MAX_GENERATION_PANELS]
-    top = max(int(rows["generation"].max()) for _, rows, _ in broke)
+    top = max(int(rows["generation"].max()) for _, rows, *_ in broke)
     colours = ["0.75"] + [plt.get_cmap("viridis")(STRESS_COLOUR_RANGE * (g - 1) / max(top - 1, 1)) for g in range(1, top + 1)]
     cols = min(len(broke), 2)
     rows_n = (len(broke) + cols - 1) // cols
@@ -253,7 +291,7 @@ def _generation_figure(plt, lines: list[_Line], notes):
                              layout="constrained")
     for ax in axes.flat[len(broke):]:
         ax.set_visible(False)
-    for ax, (label, rows, curve_rows) in zip(axes.flat, broke):
+    for ax, (label, rows, curve_rows, sd) in zip(axes.flat, broke):
         stresses = np.unique(rows["stress_MPa"])
         counts = np.zeros((len(stresses), top + 1))
         # two levels passed in one check repeat the same rows: assignment keeps them once
@@ -262,6 +300,9 @@ def _generation_figure(plt, lines: list[_Line], notes):
         bottom = np.cumsum(counts, axis=1) - counts
         for g in range(top + 1):
             ax.bar(x, counts[:, g], bottom=bottom[:, g], width=0.7, color=colours[g])
+        if sd is not None:  # a group's bars are its mean counts: the s.d. of its particle number on top
+            at = [int(np.flatnonzero(curve_rows["stress_MPa"] == stress)[0]) for stress in stresses]
+            ax.errorbar(x, counts.sum(axis=1), yerr=sd["particle_count"][at], fmt="none", ecolor="k", elinewidth=0.8, capsize=2)
         ax.set_xticks(x, level_names(stresses, curve_rows), rotation=45 if len(stresses) > 8 // cols else 0)
         ax.set_xlabel("recorded level, vertical stress (MPa)")
         ax.set_ylabel("particle number")
@@ -269,7 +310,8 @@ def _generation_figure(plt, lines: list[_Line], notes):
     handles = [Patch(color=c, label="unbroken" if g == 0 else f"generation {g}") for g, c in enumerate(colours)]
     # beside the panels (centred: at the top it covered the suptitle): inside the first one it covered its bars of the low stresses
     fig.legend(handles=handles[::-1], loc="outside right center", title="cuts since\nthe original grain")
-    fig.suptitle("Particles by breakage generation at each recorded stress")
+    fig.suptitle("Particles by breakage generation at each recorded stress"
+                 + ("\n(replicas: mean counts, ± 1 s.d. of the particle number)" if any(t[3] is not None for t in broke) else ""))
     return fig
 
 
@@ -284,7 +326,7 @@ def _pore_figure(plt, lines: list[_Line], notes):
     with_pores = _pore_lines(lines, notes, "pores.png and permeability.png")
     if not with_pores:
         return None
-    for run in dict.fromkeys(line.run.path for line in lines if line not in with_pores):
+    for run in dict.fromkeys(path for line in lines if line not in with_pores for path in line.run_paths):
         notes.append(f"{run}: no pores.csv: its worlds are not in pores.png and permeability.png")
     coordination = [line for line in with_pores if "coordination_number" in line.table]  # pores.csv of before it: none
     fig, axes = plt.subplots(1, 3 if coordination else 2, figsize=(REPORT_WIDTH_IN, 2.8), layout="constrained")
@@ -301,8 +343,12 @@ def _pore_figure(plt, lines: list[_Line], notes):
         right.plot(t["stress_MPa"], t["mean_pore_radius_mm"], "o-", ms=3.5, color=line.colour, label=f"{label}, pores")
         right.plot(t["stress_MPa"], t["mean_throat_radius_mm"], "s--", ms=3.5, mfc="none", color=line.colour,
                    label=f"{label}, throats")
+        for ax, column in ((left, "pore_count"), (left, "throat_count"), (right, "mean_pore_radius_mm"),
+                           (right, "mean_throat_radius_mm")):
+            _band(ax, line, column)
         if line in coordination:
             axes[2].plot(t["stress_MPa"], t["coordination_number"], "o-", ms=3.5, color=line.colour, label=label)
+            _band(axes[2], line, "coordination_number")
     left.set_ylabel("number of pores and throats")
     right.set_ylabel("mean radius (mm)")
     left.set_title("(a) Pore and throat numbers")
@@ -315,7 +361,7 @@ def _pore_figure(plt, lines: list[_Line], notes):
     # below the panels: four entries inside panel (a), a third of the page wide, covered its lines
     handles, labels = left.get_legend_handles_labels()
     fig.legend(handles, labels, loc="outside lower center", ncol=2 if len(with_pores) <= 2 else 4)
-    fig.suptitle(f"Pore network (voxel size {_voxel_sizes(with_pores)})")
+    fig.suptitle(f"Pore network (voxel size {_voxel_sizes(with_pores)}{_band_note(with_pores)})")
     return fig
 
 
@@ -346,10 +392,11 @@ def _permeability_figure(plt, lines: list[_Line], notes):
         if closed.any():
             notes.append(f"{line.label}: no connected pore path (K = 0) at {closed.sum()} levels, left off the log axis")
         ax.plot(line.table["stress_MPa"][k > 0], k[k > 0], "o-", ms=3.5, color=line.colour, label=line.label)
+        _band(ax, line, "permeability_m2")
     ax.set_yscale("log")
     ax.set_xlabel(STRESS_LABEL)
     ax.set_ylabel("permeability along the loading axis (m²)")
     ax.secondary_yaxis("right", functions=(lambda m2: m2 / MILLIDARCY_M2, lambda md: md * MILLIDARCY_M2)).set_ylabel("(mD)")
     ax.set_title(f"Absolute permeability (Stokes flow, voxel size {_voxel_sizes(drawn)})")
-    _legend(ax, len(drawn))
+    _legend(ax, drawn)
     return fig
