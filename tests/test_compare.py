@@ -1,5 +1,6 @@
 """Measurement files and the model-against-data comparison (no simulation: a synthetic run)."""
 import json
+import re
 
 import numpy as np
 import pytest
@@ -156,6 +157,22 @@ def test_bad_header_and_empty_file():
             parse_measurements(HEADER.replace(",", separator) + "porosity;1,0;;60,0;0,3;lab\n", "x.csv")
     with pytest.raises(MeasurementError, match="x.csv:1: an empty column name \\(column 7: a comma at the end of the line\\?\\)"):
         parse_measurements(HEADER.rstrip("\n") + ",\n", "x.csv")
+    # a unit or a case of its own in the header: the column that stands for the missing one is
+    # named, with what to write (it said only "missing column(s) stress_MPa")
+    for header, words in (("stress_kPa", "stress_kPa stands for stress_MPa? give it in MPa under the name stress_MPa"),
+                          ("Stress_MPa", "Stress_MPa is stress_MPa in other letters: column names are case-sensitive")):
+        with pytest.raises(MeasurementError, match=re.escape(f"x.csv:1: missing column(s) stress_MPa; unknown column(s) {header}; {words}")):
+            parse_measurements(HEADER.replace("stress_MPa", header) + "porosity,1,,30,0.3,lab\n", "x.csv")
+
+
+def test_a_point_given_twice_by_one_source_is_refused():
+    """A row pasted twice (or one sieve twice, 50 and 40 %) would weigh double in chi2 and read
+    as a PSD that falls with diameter; the same point from two sources is two measurements."""
+    with pytest.raises(MeasurementError, match="x.csv:3: repeats line 2: porosity at 5 MPa from source 'lab' \\(the same value\\)"):
+        parse_measurements(HEADER + "porosity,5,,40,0.3,lab\nporosity,5,,40,0.3,lab\n", "x.csv")
+    with pytest.raises(MeasurementError, match="x.csv:3: repeats line 2: psd_percent_finer at 5 MPa at 1 mm .* \\(50, here 40\\)"):
+        parse_measurements(HEADER + "psd_percent_finer,5,1,50,1,lab\npsd_percent_finer,5,1,40,1,lab\n", "x.csv")
+    assert len(parse_measurements(HEADER + "porosity,5,,40,0.3,lab-1\nporosity,5,,41,0.3,lab-2\n", "x.csv")) == 2
 
 
 def _run_dir(tmp_path, model: ModelCurves):
@@ -359,3 +376,33 @@ def test_a_world_without_rows_is_named_not_a_range_that_holds_the_points():
     with pytest.raises(CompareError, match=r"world 'w1' recorded no level .*; compare the others with --world w0 --world w2"):
         compare(model, data)
     assert compare(model, data, [0, 2]).n == 3
+
+
+def test_noise_band_with_replicas_holds_its_false_alarm_rate():
+    """A model that lacks nothing, its scatter s = 2 sigma independent from level to level and
+    estimated from 3 replicas, against 300 data sets (one more realisation plus the
+    measurement noise) of 20 points: the chi-square band called 48 % of them beyond the noise
+    (z is Student-like, s resting on 2 degrees of freedom); the simulated band calls about
+    4 % (stated 2.5 %; its own s is the replicas'), here at most 8 %. With one world there is
+    no s and the band is chi-square's."""
+    from scipy import stats
+
+    from warpdem.measurements import Measurements
+
+    rng = np.random.default_rng(5)
+    stress = np.linspace(0.5, 10.0, 20)
+    sigma, scatter = 0.3, 0.6
+    beyond = 0
+    for _ in range(300):
+        curves = {"world": np.repeat(np.arange(3), len(stress)), "stress_MPa": np.tile(stress, 3),
+                  "porosity_percent": np.tile(_porosity(stress), 3) + rng.normal(0.0, scatter, 3 * len(stress))}
+        measured = _porosity(stress) + rng.normal(0.0, scatter, len(stress)) + rng.normal(0.0, sigma, len(stress))
+        data = Measurements("<mc>", np.array(["porosity"] * 20), stress, np.full(20, np.nan), measured, np.full(20, sigma),
+                            np.array(["mc"] * 20), np.arange(2, 22))
+        c = compare(ModelCurves(curves, None, ["r0", "r1", "r2"]), data)
+        beyond += not c.at_noise_level()
+    assert beyond / 300 < 0.08, beyond
+    one = compare(synthetic_model(), parse_measurements(HEADER + _rows(LEVELS[1:], _porosity(LEVELS[1:]) + 0.1, 0.3)))
+    assert one.noise_band() == pytest.approx(tuple(stats.chi2.ppf([0.025, 0.975], 4) / 4))
+    one.fitted = 1  # after a one-parameter fit: n - 1 degrees of freedom
+    assert one.noise_band() == pytest.approx(tuple(stats.chi2.ppf([0.025, 0.975], 3) / 4))

@@ -462,3 +462,30 @@ def test_without_replicas_enough_for_the_null_check_no_effect_is_named():
         assert d.missing is None and d.null is None, d.verdict
         assert f"with {replicas} replica" in d.verdict and "run --replicas 3 or more" in d.verdict
         assert f"not checked: with {replicas} replica" in diagnosis_report(d)
+
+
+def test_a_fit_on_the_priors_bound_is_flagged_and_intervals_use_students_t():
+    """Wall friction 0.9 hidden, prior 0-0.6: the fit ends on the upper bound, the report says
+    so and does not hand out --set (it said "0.6 +- 0.066" and recommended it, the truth 4.6
+    sigma away). Inside the prior (0.35), the model's part of sigma rests on R - 1 = 2 degrees
+    of freedom: the intervals are Student's t's at the Welch-Satterthwaite degrees of freedom,
+    wider than 1 and 1.96 sigma."""
+    from scipy import stats
+
+    scenario = parse_scenario(NO_BREAKAGE)
+    truth = derive_world(scenario.worlds[0], "truth", 77, {"contact.wall_friction": 0.9})
+    data = synthetic_measurements(analytic_model(scenario, [truth]), 0, LEVELS[1:], {"porosity": 0.3}, seed=3)
+    fit = calibrate(scenario, data, "wall_friction", replicas=3, runner=analytic_model, points=5)
+    text = calibration_report(fit)
+    assert fit.at_bound == {"contact.wall_friction": "upper"}, fit.values
+    assert "**contact.wall_friction ended on the upper bound of its prior (0-0.6)**" in text and "To run the model with it" not in text
+    scenario, data = _measure(NO_BREAKAGE, {"contact.wall_friction": 0.35})
+    fit = calibrate(scenario, data, "wall_friction", replicas=3, runner=analytic_model, points=5)
+    name = "contact.wall_friction"
+    assert not fit.at_bound and fit.replicas == 3
+    total, measured = fit.sigma[name] ** 2, fit.sigma_measured[name] ** 2
+    nu = total**2 / ((total - measured) ** 2 / 2)
+    assert fit.degrees_of_freedom(name) == pytest.approx(nu) and 2.0 <= nu < 1e6
+    assert fit.interval(name, 0.68) == pytest.approx(fit.sigma[name] * stats.t.ppf(0.84, nu))
+    assert fit.interval(name, 0.95) > 1.96 * fit.sigma[name]
+    assert f"68 % {fit.values[name]:.4g} +- {fit.interval(name, 0.68):.2g}" in calibration_report(fit)

@@ -470,6 +470,9 @@ def cmd_calibrate(args) -> int:
     atomic_write_text(out / "calibration.json", json_text({
         "effect": c.effect, "values": c.values,
         "sigma": c.sigma, "sigma_measured": c.sigma_measured,  # an unconstrained parameter's (infinite) as null
+        "degrees_of_freedom": {k: c.degrees_of_freedom(k) for k in c.values},  # of sigma (Welch-Satterthwaite); inf as null
+        "interval_68": {k: c.interval(k, 0.68) for k in c.values}, "interval_95": {k: c.interval(k, 0.95) for k in c.values},
+        "at_prior_bound": c.at_bound, "replicas": c.replicas,
         "prior_values": c.prior_values,
         "chi2_per_point": {"before": c.before.chi2_per_point, "at_prior": c.at_prior.chi2_per_point, "after": c.after.chi2_per_point,
                            "emulated_at_fit": c.emulated_chi2_per_point},

@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 
 import numpy as np
@@ -31,6 +32,9 @@ from .replicas import REPLICA_FIELDS, flat_fields
 
 DEFAULT_RANGES_MPA = (0.0, 8.0, 30.0)  # the paper's stages: rearrangement, weak, strong breakage
 FAIL_Z = 2.0
+NOISE_DRAWS = 4000  # data sets simulated for the noise band with replicas: its 97.5 % quantile to about 1 %
+NOISE_SEED = 20261219
+NOISE_AND_SCATTER = "the measurement noise and the replicas' scatter"
 
 # observable -> its values from the curves.csv columns (which an older run may lack: CURVE_NEEDS)
 CURVE_OBSERVABLES = {
@@ -141,6 +145,8 @@ class Comparison:
     worlds: list[str] = field(default_factory=list)
     # fields in which the worlds compared as replicas differ beyond their seeds ("field: a / b")
     not_replicas: list[str] = field(default_factory=list)
+    replicas: int = 1  # the model worlds whose mean and scatter the points hold
+    fitted: int = 0  # parameters fitted to these points (calibrate's after): the band's degrees of freedom are n - fitted
 
     @property
     def chi2(self) -> float:
@@ -155,18 +161,55 @@ class Comparison:
         return self.chi2 / self.n if self.n else float("nan")
 
     def noise_band(self, level: float = 0.95) -> tuple[float, float]:
-        """Range of chi2/n expected from noise alone at ``level`` (chi-square with n dof).
+        """Range of chi2/n a model that lacks nothing gives at ``level`` (two-sided), the points
+        taken as independent.
 
-        It takes the points as independent with a known sigma. The model's scatter is neither:
-        s comes from few replicas, and a packing denser than another is denser at every stress,
-        so where s dominates, chi2/n of a correct model strays far outside this band (the
-        tiny cup with 3 replicas: 9 data sets made by the model itself, 7 above it). diagnose
-        therefore also asks its replicas what chi2 they give against each other (NullCheck)."""
-        lo, hi = stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], self.n)
+        With one world (or no scatter) that is chi-square with n - ``fitted`` degrees of
+        freedom. With R replicas, s at each point is estimated from them (R - 1 degrees of
+        freedom), so z is no normal deviate: where s dominates sigma it is Student's t with R -
+        1, whose square has no finite mean at R = 3, and chi-square's band would call a correct
+        model wrong half of the time or more (20 points, s = 2 sigma, R = 3: 48 %; s = 10
+        sigma: 82 %). The band is then simulated (``noise_chi2``). What it still leaves out is
+        the correlation of the model's scatter across stresses (a packing denser than another
+        is denser at every stress): diagnose asks its replicas for that (NullCheck)."""
+        if not self._simulated:
+            return self.chi_square_band(level)
+        lo, hi = np.quantile(self.noise_chi2, [(1 - level) / 2, (1 + level) / 2])
+        return lo / self.n, hi / self.n
+
+    def chi_square_band(self, level: float = 0.95) -> tuple[float, float]:
+        """Range of chi2/n that the measurements' noise alone gives at ``level`` (chi-square with
+        n - ``fitted`` degrees of freedom): the band of a model without scatter of its own.
+        diagnose's first test (a misfit within it needs no effect); beyond it, the null check
+        decides what the model's scatter explains."""
+        lo, hi = stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], max(self.n - self.fitted, 1))
         return lo / self.n, hi / self.n
 
     def at_noise_level(self, level: float = 0.95) -> bool:
+        """Whether chi2/n is at or below the band's upper end: the (1 + level) / 2 quantile, so a
+        model that lacks nothing is called beyond the noise at (1 - level) / 2 (2.5 %)."""
         return self.chi2_per_point <= self.noise_band(level)[1]
+
+    @property
+    def _simulated(self) -> bool:
+        """Whether the band is simulated: replicas with a scatter."""
+        return self.replicas > 1 and bool(np.any(self.points["model_sigma"] > 0))
+
+    @cached_property
+    def noise_chi2(self) -> np.ndarray:
+        """chi2 of NOISE_DRAWS data sets a model that lacks nothing gives here (a parametric
+        bootstrap): at each point the measurement one draw of N(0, sigma^2 + s^2) and the model
+        the mean of R draws of N(0, s^2), s this comparison's replica scatter, scored as
+        ``compare`` scores (s estimated from the R draws, ``residual_sigma``); times (n -
+        fitted) / n for fitted parameters. Drawn from NOISE_SEED: a comparison's band is
+        reproducible."""
+        rng = np.random.default_rng(NOISE_SEED)
+        sigma, scatter, r = self.points["sigma"], self.points["model_sigma"], self.replicas
+        draws = (NOISE_DRAWS, len(sigma))
+        measured = rng.normal(0.0, np.sqrt(sigma**2 + scatter**2), draws)
+        model = rng.normal(0.0, 1.0, (r, *draws)) * scatter
+        z = (model.mean(axis=0) - measured) / residual_sigma(sigma, model.std(axis=0, ddof=1), r)
+        return np.sum(z**2, axis=1) * (max(self.n - self.fitted, 1) / self.n)
 
 
 def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFAULT_RANGES_MPA) -> Comparison:
@@ -213,6 +256,7 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
         outside=[int(x) for x in data.line[~inside]],
         ranges_MPa=tuple(ranges_MPa),
         worlds=[model.world_names[w] for w in worlds],
+        replicas=len(worlds),
         not_replicas=replica_differences(model, worlds),
     )
 
@@ -323,8 +367,9 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
            " replicas, their spread is counted as the model's own scatter and their mean is compared; give the replicas"
            " alone with --world."] if c.not_replicas else []),
         f"Points compared: {c.n}; chi2 = {c.chi2:.4g}; chi2 per point = {c.chi2_per_point:.3g} "
-        f"(noise alone: {lo:.2f}-{hi:.2f} at 95 %) -> "
-        + ("consistent with the measurement noise." if c.at_noise_level() else "the model misses the data beyond its noise."),
+        f"({NOISE_AND_SCATTER if c._simulated else 'noise alone'}: {lo:.2f}-{hi:.2f} at 95 %,"
+        " the points taken as independent) -> "
+        + ("consistent with the noise." if c.at_noise_level() else "the model misses the data beyond its noise."),
         "",
         "| observable | stress range | n | chi2/n | mean z | max abs z |",
         "|---|---|---|---|---|---|",

@@ -84,6 +84,7 @@ SCATTER = {
                  "granular flow alone, for measurements made by the model on its own packing",
 }
 SMOOTHING = (0.0, 1e-4, 1e-3, 1e-2, 1e-1, 1.0)  # emulator smoothing tried by leave-one-out
+BOUND_TOLERANCE = 1e-3  # a fitted unit parameter this near 0 or 1 ended on the prior's bound
 
 
 @dataclass
@@ -199,6 +200,27 @@ class Calibration:
     unconstrained: list = field(default_factory=list)  # fields whose finite sigma is at or above the prior's width
     prior_range: dict = field(default_factory=dict)  # field -> (low, high)
     emulated_points: int = 0  # the points of emulated_chi2_per_point and history (the baseline's)
+    replicas: int = 0  # the model's replicas at the fit, whose scatter is in sigma
+    at_bound: dict = field(default_factory=dict)  # field -> "lower" or "upper": the fit ended on the prior's bound
+
+    def degrees_of_freedom(self, name: str) -> float:
+        """Welch-Satterthwaite degrees of freedom of ``sigma[name]``: its model part (sigma^2 -
+        sigma_measured^2, the replicas' scatter and the emulator's) rests on R - 1, the
+        measurements' part is known; inf where the model part is nil."""
+        total, measured = self.sigma[name] ** 2, self.sigma_measured.get(name, 0.0) ** 2
+        model = max(total - measured, 0.0)
+        if model == 0.0 or not np.isfinite(total):
+            return math.inf
+        return total**2 / (model**2 / max(self.replicas - 1, 1))
+
+    def interval(self, name: str, level: float) -> float:
+        """Half-width of the ``level`` (0.68, 0.95) interval of ``values[name]``: sigma times
+        Student's t quantile at ``degrees_of_freedom``. With 3 replicas sigma alone covered the
+        truth in 57 % of fits, not 68 % (wall friction hidden, 100 truths on the analytic
+        stand-in: a t of 2 degrees of freedom's 58 %)."""
+        nu = self.degrees_of_freedom(name)
+        factor = stats.norm.ppf(0.5 + level / 2) if math.isinf(nu) else stats.t.ppf(0.5 + level / 2, nu)
+        return float(self.sigma[name] * factor)
 
     def fit_failed(self) -> bool:
         """Whether the model run at the fit misfits the data, above the noise level, more than
@@ -387,8 +409,13 @@ def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Desig
     # the data do not pin the value inside it: the fitted value is the emulator's choice
     unconstrained = [p.field for p, s in zip(e.parameters, u_sigma) if np.isfinite(s) and s >= 1.0]
     prior_range = {p.field: (p.low, p.high) for p in e.parameters}
+    # a fit stopped by the prior's bound: the sigma of an unconstrained minimum says nothing of
+    # how far beyond it the data would go (truth 0.9 in a 0-0.6 prior: "0.6 +- 0.066")
+    at_bound = {p.field: "lower" if u <= BOUND_TOLERANCE else "upper" for p, u in zip(e.parameters, best.u)
+                if u <= BOUND_TOLERANCE or u >= 1.0 - BOUND_TOLERANCE}
+    after.fitted = len(e.parameters)
     return Calibration(effect, values, sigma, before, at_prior, after, prior, history, sigma_measured, best.chi2 / fit.n,
-                       len(data) - before.n, unconstrained, prior_range, fit.n)
+                       len(data) - before.n, unconstrained, prior_range, fit.n, replicas, at_bound)
 
 
 @dataclass
@@ -614,8 +641,9 @@ def _verdict(baseline: Comparison, scored: list[EffectScore], null: NullCheck | 
     baseline misfits beyond the noise band, (2) it improves BIC by CLEAR_MARGIN, (3) that is
     stronger evidence than the model's own replicas give against each other (NullCheck), and
     (4) it removes at least MOSTLY % of the misfit; otherwise the verdict says which of these
-    failed, with the numbers."""
-    lo, hi = baseline.noise_band()
+    failed, with the numbers. (1) is chi-square's band, the measurements' noise alone: beyond it,
+    what the model's own scatter explains is (3)'s to say, not a band's."""
+    lo, hi = baseline.chi_square_band()
     decide = ("more replicas (--replicas; with R of them this check can clear an effect only at odds of about"
               " 1 in R), larger samples (less scatter from packing to packing), or observables the packing"
               " moves less than the effect (e.g. the bottom-to-platen stress ratio for wall friction) would decide")
@@ -688,7 +716,7 @@ def _next_step(d: Diagnosis) -> list[str]:
 def diagnosis_report(d: Diagnosis) -> str:
     """The ranking as Markdown: verdict, then one row per effect."""
     b = d.baseline
-    lo, hi = b.noise_band()
+    lo, hi = b.chi_square_band()
     lines = [
         "# Diagnosis: which effect is missing", "",
         f"Baseline (effects as in the scenario, {len(d.design.replicas)} replicas): chi2/n = {b.chi2_per_point:.3g} "
@@ -720,9 +748,21 @@ def calibration_report(c: Calibration) -> str:
     lo, hi = c.after.noise_band()
     rows = [("before (effect off)", c.before), (f"effect at the prior centre ({prior})", c.at_prior), (f"after the fit ({fitted})", c.after)]
     alone = ", ".join(f"{k} +- {s:.2g}" for k, s in c.sigma_measured.items())
+    scatter = ("the model's own scatter at the fit included" if c.replicas > 1 else
+               "**the model's own scatter not included: one replica has none to measure** (run --replicas 3 or more)")
     lines = [f"# Calibration of {c.effect}", "",
-             f"Fitted: {fitted} (1 sigma, the model's own scatter at the fit included; the measurements' noise "
-             f"alone would give {alone}).", ""]
+             f"Fitted: {fitted} (1 sigma, {scatter}; the measurements' noise alone would give {alone}).", ""]
+    intervals = [f"{k}: 68 % {v:.4g} +- {c.interval(k, 0.68):.2g}, 95 % +- {c.interval(k, 0.95):.2g}"
+                 + (f" (Student's t, {c.degrees_of_freedom(k):.1f} degrees of freedom)" if np.isfinite(c.degrees_of_freedom(k)) else "")
+                 for k, v in c.values.items() if np.isfinite(c.sigma[k])]
+    if intervals:
+        lines += [f"Intervals: {'; '.join(intervals)}. The model's part of sigma rests on {c.replicas} replicas ({c.replicas - 1}"
+                  " degrees of freedom): where it dominates, sigma alone covers the truth less often than 68 % (in 57 % of"
+                  " fits at 3 replicas on the analytic stand-in).", ""]
+    for k, side in c.at_bound.items():
+        low, high = c.prior_range[k]
+        lines += [f"**{k} ended on the {side} bound of its prior ({low:g}-{high:g})**: the data may want a value beyond it,"
+                  " and its sigma says nothing of how far. Widen --prior and calibrate again before using it.", ""]
     unseen = [k for k, s in c.sigma.items() if not np.isfinite(s)]
     if unseen:
         lines += [f"The measurements do not constrain {', '.join(unseen)}: over its prior the effect changes nothing they"
@@ -753,9 +793,10 @@ def calibration_report(c: Calibration) -> str:
     if c.emulated_chi2_per_point >= c.before.chi2_per_point:
         lines += ["", f"The emulator's own best ({c.emulated_chi2_per_point:.3g}) is no better than the model with the effect"
                   f" off ({c.before.chi2_per_point:.3g}): it does not follow the runs closely enough to trust its fit."]
-    lines += ["", f"Noise alone gives chi2/n in {lo:.2f}-{hi:.2f} (95 %, the points taken as independent): the fitted model is "
+    lines += ["", f"The measurements' noise and the model's scatter at the fit give chi2/n in {lo:.2f}-{hi:.2f} (95 %, the points"
+              " taken as independent, the fitted parameters' degrees of freedom taken off): the fitted model is "
               + ("at the noise level." if c.after.at_noise_level() else "still above the noise level.")]
-    if not c.fit_failed():
+    if not c.fit_failed() and not c.at_bound:
         settings = " ".join(f"--set {k}={v:.4g}" for k, v in c.values.items())
         lines += ["", f"To run the model with it: `{settings}`. The value is this model's: its runs load one specimen"
                   " deposited with the scenario's contact law ([deposition] share = \"packing\"), so a sample prepared"

@@ -104,11 +104,12 @@ def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
     if twice:  # DictReader would keep the last copy's values without a word
         raise MeasurementError(f"{path}:1: column(s) {', '.join(twice)} appear more than once")
     missing = [c for c in COLUMNS if c not in header]
-    if missing:
-        raise MeasurementError(f"{path}:1: missing column(s) {', '.join(missing)} (need {','.join(COLUMNS)})")
     unknown = [c for c in header if c not in COLUMNS]
-    if unknown:
-        raise MeasurementError(f"{path}:1: unknown column(s) {', '.join(unknown)} (need {','.join(COLUMNS)})")
+    if missing or unknown:
+        hints = [hint for c in missing if (hint := _column_hint(c, unknown))]
+        raise MeasurementError(f"{path}:1: " + "; ".join(
+            ([f"missing column(s) {', '.join(missing)}"] if missing else []) + ([f"unknown column(s) {', '.join(unknown)}"] if unknown else [])
+            + hints) + f" (need {','.join(COLUMNS)})")
     rows = {f: [] for f in _ARRAYS}
     for raw in reader:
         line = reader.line_num  # csv skips blank lines: count the file's lines, not the rows
@@ -160,9 +161,40 @@ def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
         np.array(rows["source"]),
         np.array(rows["line"]),
     )
+    _check_repeated_points(m)
     _check_porosity_percent(m)
     _check_psd_monotonic(m)
     return m
+
+
+def _column_hint(column: str, unknown: list[str]) -> str | None:
+    """What an unknown header column that stands for ``column`` does wrong: its case
+    (``Stress_MPa``), or its unit (``stress_kPa``, ``stress (MPa)``)."""
+    for name in unknown:
+        if name.lower() == column.lower():
+            return f"{name} is {column} in other letters: column names are case-sensitive, write {column}"
+        stem = column.split("_")[0]
+        if name.lower().replace(" ", "_").replace("(", "").startswith(stem + "_") or name.lower().split(" ")[0] == stem:
+            unit = column[len(stem) + 1:]
+            return f"{name} stands for {column}? give it in {unit} under the name {column}" if unit else None
+    return None
+
+
+def _check_repeated_points(m: Measurements) -> None:
+    """A point (observable, stress, diameter) given twice by one source: a row copied, which the
+    misfit would weigh double, or two specimens, which need a source each (or their mean)."""
+    seen: dict = {}
+    for i in range(len(m)):
+        key = (m.observable[i], m.stress_MPa[i], -1.0 if math.isnan(m.diameter_mm[i]) else m.diameter_mm[i], m.source[i])
+        if key in seen:
+            first = seen[key]
+            same = "the same value" if m.value[i] == m.value[first] else f"{m.value[first]:g}, here {m.value[i]:g}"
+            at = f" at {m.diameter_mm[i]:g} mm" if not math.isnan(m.diameter_mm[i]) else ""
+            raise MeasurementError(
+                f"{m.path}:{m.line[i]}: repeats line {m.line[first]}: {m.observable[i]} at {m.stress_MPa[i]:g} MPa{at} from source"
+                f" {str(m.source[i])!r} ({same}); a point given twice weighs double in the misfit: give each specimen its own"
+                " source (e.g. lab-1, lab-2), or their mean with its sigma")
+        seen[key] = i
 
 
 def _check_porosity_percent(m: Measurements) -> None:
