@@ -239,3 +239,17 @@ def test_a_vertical_slice_is_drawn_against_the_height_above_the_plate(three_grai
     # a plane that misses the sample is told in plain numbers, not np.float64(...)
     with pytest.raises(ValueError, match=r"plane through \(10, 10, 10\) mm with normal \(0, 0, 1\) misses the sample$"):
         slice_image(three_grains, (0.01, 0.01, 0.01), np.array([0.0, 0.0, 2.0]), 2e-5)
+
+
+def test_a_slice_that_shows_none_of_the_sample_or_has_no_finite_origin_is_refused(three_grains, tmp_path):
+    """A window beside the sample wrote an all-white PNG ("slice porosity nan %"); an origin of
+    inf printed numpy's matmul warning and then "misses the sample"; a file where the PNG's
+    folder would be was found only after the slice was made."""
+    with pytest.raises(ValueError, match="shows none of the sample"):
+        save_slice_png(three_grains, tmp_path / "beside.png", (0.0, 0.0, 1.0), (0.0, 0.0, 1.0), 0.05, (100.0, 101.0, 100.0, 101.0))
+    with pytest.raises(ValueError, match="slice origin must be 3 finite numbers"):
+        save_slice_png(three_grains, tmp_path / "inf.png", (0.0, 0.0, np.inf), (0.0, 0.0, 1.0), 0.05)
+    (tmp_path / "afile").write_text("")
+    with pytest.raises(ValueError, match="afile is not a directory"):
+        save_slice_png(three_grains, tmp_path / "afile" / "s.png", (0.0, 0.0, 1.0), (0.0, 0.0, 1.0), 0.05)
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]

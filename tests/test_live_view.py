@@ -100,6 +100,13 @@ def test_recorded_levels_read_back(sim, tmp_path):
     rgba = GENERATION_COLOURS.astype(np.uint32) @ np.array([1 << 24, 1 << 16, 1 << 8]) + 255
     assert np.all(colours[broken] == rgba[2]) and np.all(colours[~broken] == rgba[0])
     assert np.array_equal(np.array(last["Mesh3D:class_ids"])[broken], np.full(broken.sum(), 2))
+    # lit: unit vertex normals pointing out of each grain (a mesh without them is drawn unlit,
+    # and touching grains of one colour merge into a blob), on every record
+    assert all(len(r["Mesh3D:vertex_normals"]) == n_vertices for r in grains)
+    normals = np.array(last["Mesh3D:vertex_normals"])
+    np.testing.assert_allclose(np.linalg.norm(normals, axis=1), 1.0, rtol=1e-6)
+    outward = np.einsum("ij,ij->i", normals, reference.vertices - packing.pos_m[expected.vertex_grain])
+    assert np.all(outward > 0)
 
     assert {f"/world/{ENTITY}/container", f"/world/{ENTITY}/platen"} <= static_entities(tmp_path / RRD_NAME)
     # the platen's outline is static at z = 0; its transform (float32) lifts it to the platen,
@@ -224,9 +231,12 @@ def test_a_world_without_grains_is_logged_with_an_empty_mesh(tmp_path):
     assert rows["/series/particle_count/empty"][0]["Scalars:scalars"] == [0.0] and "/world/empty/grains" in rows
 
 
-def test_a_resumed_runs_levels_keep_their_place_on_the_record_timeline(tmp_path):
-    """Resumed from a snapshot, a run logs its new levels at the record numbers they have in
-    the uninterrupted run's log (they began again at 0)."""
+def test_a_resumed_runs_log_holds_the_whole_run(tmp_path):
+    """Resumed from a snapshot into the run's own directory, run.rrd holds every level at the
+    record number it has in the uninterrupted run's log: the levels before the resume logged
+    again from curves.csv's rows, their grains from the snapshots there (a review: the new
+    run.rrd started at the resumed level, the earlier levels gone though their snapshots were
+    not), and the new levels after them."""
     import shutil
 
     import warpdem
@@ -238,10 +248,58 @@ def test_a_resumed_runs_levels_keep_their_place_on_the_record_timeline(tmp_path)
     shutil.copytree(full, resumed)
     resume_run(list_snapshots(resumed)[1], resumed, device="cpu")
 
-    def records(run):
-        rows = next(rows for path, rows in rows_by_entity(run / RRD_NAME).items() if path.startswith("/series/porosity_percent/"))
+    def records(run, entity):
+        rows = next(rows for path, rows in rows_by_entity(run / RRD_NAME).items() if path.startswith(entity))
+        return rows, sorted(row["record"] for row in rows if row.get("record") is not None)
+
+    def porosity(run):
+        rows, _ = records(run, "/series/porosity_percent/")
         return {round(row["Scalars:scalars"][0], 9): row["record"] for row in rows if row.get("record") is not None}
 
-    before, after = records(full), records(resumed)
-    assert len(after) >= 2 and all(before[porosity] == record for porosity, record in after.items())
-    assert min(after.values()) == 2
+    before, after = porosity(full), porosity(resumed)
+    assert len(before) >= 4 and after == before
+    grains = [path for path in rows_by_entity(full / RRD_NAME) if path.endswith("/grains")]
+    assert grains and records(resumed, grains[0])[1] == records(full, grains[0])[1]
+
+
+def test_live_spawns_the_viewer_of_its_own_recording(tmp_path, monkeypatch):
+    """rr.spawn without recording= looks for a global recording, finds none and spawns nothing
+    ("Rerun is disabled - spawn() call ignored"): a live run showed no viewer."""
+    import rerun as rr
+
+    import warpdem.live_view
+
+    spawned = []
+    monkeypatch.setattr(warpdem.live_view, "check_display", lambda: None)
+    monkeypatch.setattr(rr, "spawn", lambda **kwargs: spawned.append(kwargs))
+    monkeypatch.setattr(rr, "GrpcSink", lambda url: rr.FileSink(str(tmp_path / "viewer.rrd")))  # no viewer to stream to
+    with RerunLog([WORLD], spawn=True) as log:
+        assert len(spawned) == 1 and spawned[0]["recording"] is log.rec and spawned[0]["connect"] is False
+
+
+def test_worlds_of_different_widths_do_not_overlap_in_the_scene(tmp_path):
+    """Worlds side by side at one pitch, 1.5 times the widest container: a 3 mm box after a 5 mm
+    cup had sat at 1.5 times its own width, inside the cup."""
+    from warpdem.types import Container
+
+    containers = [Container("cylinder", 7e-3, diameter_m=3e-3), Container("cylinder", 7e-3, diameter_m=5e-3),
+                  Container("box", 7e-3, size_x_m=3e-3, size_y_m=3e-3)]
+    names = ["narrow", "wide", "box"]
+    with RerunLog(names, tmp_path / RRD_NAME) as log:
+        for w, container in enumerate(containers):
+            log._place_world(w, container, containers)
+    place = {}
+    for chunk in RrdReader(tmp_path / RRD_NAME).store().stream():
+        if chunk.is_static and chunk.entity_path.count("/") == 2 and chunk.entity_path.startswith("/world/"):
+            rows = chunk.to_record_batch().to_pylist()
+            if rows and rows[0].get("Transform3D:translation"):
+                place[chunk.entity_path.split("/")[2]] = rows[0]["Transform3D:translation"][0][0]
+    centres = [place[name] for name in names]
+    half_widths = [1.5e-3, 2.5e-3, 1.5e-3]
+    np.testing.assert_allclose(centres, [0.0, 7.5e-3, 15e-3], rtol=1e-6)
+    assert all(centres[k + 1] - half_widths[k + 1] > centres[k] + half_widths[k] for k in range(2))
+
+
+def test_view_names_a_directory_that_is_not_there(tmp_path):
+    with pytest.raises(FileNotFoundError, match="nope: no such run directory"):
+        view_run(tmp_path / "nope")

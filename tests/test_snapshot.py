@@ -729,3 +729,26 @@ def test_an_output_is_on_disk_before_it_takes_its_name(tmp_path, monkeypatch):
     assert [e[0] for e in events] == ["fsync", "replace"]
     assert events[0][1] == events[1][1] and events[0][2] == len(text)  # the temporary file, whole, then renamed
     assert (tmp_path / "curves.csv").read_text() == text
+
+
+def test_a_world_that_finished_first_is_exported_at_its_last_recorded_stress(tmp_path, capsys):
+    """Two worlds of the tiny cup, one to 1 MPa, the other on to 2 MPa: in the last snapshot the
+    first is frozen where it finished, and its packing (what export and slice label) stands at
+    its last recorded row's stress, not at the check's reading of its frozen walls (a review:
+    3.39 against its 3.00 MPa)."""
+    from helpers import TINY_CUP
+
+    from warpdem.cli import main
+    from warpdem.scenario import parse_scenario
+
+    text = TINY_CUP + '[[world]]\nname = "short"\n[[world]]\nname = "long"\nloading = { target_stress_MPa = 2.0 }\n'
+    out = tmp_path / "run"
+    result = warpdem.run_scenario(parse_scenario(text, "two.toml"), device="cpu", out_dir=out)
+    last = read_snapshot(list_snapshots(out)[-1])
+    short = result.curves["world"] == 0
+    assert result.curves["stress_MPa"][short].max() < result.curves["stress_MPa"][~short].max()
+    assert last.packing("short").stress_MPa == pytest.approx(result.curves["stress_MPa"][short][-1], rel=1e-12)
+    assert last.packing("long").stress_MPa == pytest.approx(result.curves["stress_MPa"][~short][-1], rel=0.2)
+    capsys.readouterr()
+    assert main(["export", str(out), str(tmp_path / "short.ply"), "--world", "short"]) == 0
+    assert f"at {result.curves['stress_MPa'][short][-1]:.3g} MPa" in capsys.readouterr().out

@@ -109,7 +109,7 @@ def run_with_outputs(compaction: Compaction, out_dir, device: str, progress, sta
     if out_dir is not None:
         earlier = _EarlierRun(out_dir, kept_step, resumed_from, rerun_log)
     if rerun_log is not None:
-        rerun_log.start_after(compaction.tables.curves)  # a resumed run logs only its new levels
+        rerun_log.start_after(compaction.tables.curves, resumed_from and Path(resumed_from).parent)  # the levels before the resume too
     try:
         # the earlier run goes just before this one's first snapshot (without snapshots, just
         # before its tables): the record hook is that moment only where a snapshot follows

@@ -106,6 +106,13 @@ def check_output(path) -> str:
     suffix = path.suffix.lower()
     if suffix not in FORMATS:
         raise ValueError(f"{path}: unknown mesh format {path.suffix!r}; use one of {', '.join(FORMATS)}")
+    check_file_place(path)
+    return suffix
+
+
+def check_file_place(path: Path) -> None:
+    """``ValueError`` if a file cannot be written at ``path``: it is a directory, or a file
+    stands where one of its directories would be made. Checked before the work that fills it."""
     folder = path.parent
     while not folder.exists() and folder != folder.parent:
         folder = folder.parent
@@ -113,7 +120,6 @@ def check_output(path) -> str:
         raise ValueError(f"{path}: {folder} is not a directory")
     if path.is_dir():
         raise ValueError(f"{path}: is a directory")
-    return suffix
 
 
 def _unit_scale(unit: str) -> float:

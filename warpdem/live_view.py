@@ -127,7 +127,7 @@ class RerunLog:
         if spawn:
             check_display()
             port = _free_port()
-            rr.spawn(port=port, connect=False)
+            rr.spawn(port=port, connect=False, recording=self.rec)  # without recording=, no global stream: ignored
             sinks.append(rr.GrpcSink(f"rerun+http://127.0.0.1:{port}/proxy"))
         self._writing = self._partial  # the file the sink writes: moved, never reopened
         if self._partial is not None:
@@ -147,27 +147,46 @@ class RerunLog:
     def record(self, sim, world: int, values: dict) -> None:
         """One recorded stress level of ``world``: ``values`` holds the curve columns
         (``compaction.CURVE_COLUMNS``; at least stress_MPa, time_s and step)."""
-        self.rec.reset_time()
-        self.rec.set_time("record", sequence=self._records[world])
-        self.rec.set_time("stress_kPa", sequence=int(round(values["stress_MPa"] * 1e3)))
-        self.rec.set_time("sim_time", duration=float(values["time_s"]))
-        self.rec.set_time("step", sequence=int(values["step"]))
-        self._records[world] += 1
+        self._set_record_time(world, values)
         packing = packing_of(sim, world, values["stress_MPa"])
-        self._place_world(world, packing.container)
+        self._place_world(world, packing.container, sim.model.containers)
         self._log_grains(world, packing)
         self.rec.log(self._platen_path(world), rr.Transform3D(translation=(0.0, 0.0, packing.platen_height_m)))
         for quantity in RECORD_SERIES:
             if quantity in values:
                 self.rec.log(self._series_path(quantity, world), rr.Scalars(float(values[quantity])))
 
-    def start_after(self, rows: list[tuple]) -> None:
-        """A resumed run's log: the ``compaction.tables.curves`` rows it starts with are not
-        logged again (their grains are gone), and its levels go on each world's ``record``
-        timeline after them, as in the uninterrupted run's log."""
-        worlds = np.array([int(row[CURVE_COLUMNS.index("world")]) for row in rows], dtype=np.int64)
-        self._records = np.bincount(worlds, minlength=len(self.world_names)).tolist()
+    def start_after(self, rows: list[tuple], snapshot_dir=None) -> None:
+        """A resumed run's log: the ``compaction.tables.curves`` rows it starts with are logged
+        again (the series and the platen from the rows; the grains where ``snapshot_dir``, the
+        resumed snapshot's folder, holds that level's snapshot), so that the new run.rrd holds
+        the whole run, and its levels go on each world's ``record`` timeline after them."""
+        from .snapshot import read_snapshot, snapshot_step
+
+        snapshots = {snapshot_step(f): f for f in Path(snapshot_dir).glob("step_*.h5")} if snapshot_dir else {}
+        for row in rows:
+            values = dict(zip(CURVE_COLUMNS, row))
+            world = int(values["world"])
+            self._set_record_time(world, values)
+            found = snapshots.get(int(values["step"]))
+            if found is not None:
+                snap = read_snapshot(found)
+                packing = snap.packing(world)
+                self._place_world(world, packing.container, [snap.scenario_container(w) for w in range(len(self.world_names))])
+                self._log_grains(world, packing)
+            self.rec.log(self._platen_path(world), rr.Transform3D(translation=(0.0, 0.0, float(values["platen_height_mm"]) * 1e-3)))
+            for quantity in RECORD_SERIES:
+                if quantity in values:
+                    self.rec.log(self._series_path(quantity, world), rr.Scalars(float(values[quantity])))
         self.rows_logged = len(rows)
+
+    def _set_record_time(self, world: int, values: dict) -> None:
+        self.rec.reset_time()
+        self.rec.set_time("record", sequence=self._records[world])
+        self.rec.set_time("stress_kPa", sequence=int(round(values["stress_MPa"] * 1e3)))
+        self.rec.set_time("sim_time", duration=float(values["time_s"]))
+        self.rec.set_time("step", sequence=int(values["step"]))
+        self._records[world] += 1
 
     def on_record(self, compaction) -> None:
         """The ``on_record(compaction)`` hook of ``run_compaction``: ``record`` every level
@@ -193,7 +212,7 @@ class RerunLog:
             if st.phase not in (DEPOSIT, LOAD):
                 continue
             container = sim.model.containers[w]
-            self._place_world(w, container)
+            self._place_world(w, container, sim.model.containers)
             values = {PLATEN_HEIGHT: rep.platen_height_m[w], "stress_MPa": rep.stress_Pa[w] / 1e6,
                       "kinetic_energy_J": rep.kinetic_energy_J[w]}
             if st.phase == LOAD:  # while depositing the platen is far above the grains
@@ -261,14 +280,16 @@ class RerunLog:
             for quantity in SERIES:
                 self.rec.log(self._series_path(quantity, w), rr.SeriesLines(names=name), static=True)
 
-    def _place_world(self, world: int, container: Container) -> None:
+    def _place_world(self, world: int, container: Container, containers=None) -> None:
         """Once per world (static): its place in the scene, the walls, and the platen's outline,
         which its transform then moves to the platen's height."""
         if self._placed[world]:
             return
         self._placed[world] = True
         path = f"world/{self._world_paths[world]}"
-        self.rec.log(path, rr.Transform3D(translation=(world * WORLD_SPACING * container_width_m(container), 0.0, 0.0)),
+        # one pitch for all worlds (the widest container's): a wider world must not overlap its neighbours
+        pitch = WORLD_SPACING * max(container_width_m(c) for c in (containers or [container]))
+        self.rec.log(path, rr.Transform3D(translation=(world * pitch, 0.0, 0.0)),
                      static=True)
         self.rec.log(f"{path}/container", rr.LineStrips3D(container_strips(container), colors=CONTAINER_COLOUR), static=True)
         self.rec.log(self._platen_path(world), rr.LineStrips3D([plan_outline(container, 0.0)], colors=PLATEN_COLOUR), static=True)
@@ -291,14 +312,25 @@ class RerunLog:
         mesh = grain_mesh(packing)
         path = f"world/{self._world_paths[world]}/grains"
         layout = self._mesh_layout[world]
+        normals = _vertex_normals(mesh)  # Mesh3D without normals is drawn unlit: touching grains merge
         if layout is not None and np.array_equal(layout[0], packing.shape_index) and np.array_equal(layout[1], packing.generation):
-            self.rec.log(path, rr.Mesh3D.from_fields(vertex_positions=mesh.vertices_m.astype(np.float32)))
+            self.rec.log(path, rr.Mesh3D.from_fields(vertex_positions=mesh.vertices_m.astype(np.float32), vertex_normals=normals))
             return
         self._mesh_layout[world] = (packing.shape_index.copy(), packing.generation.copy())
         vertex_class = generation_class(packing.generation)[mesh.vertex_grain]
         self.rec.log(path, rr.Mesh3D(vertex_positions=mesh.vertices_m.astype(np.float32),
-                                     triangle_indices=mesh.triangles.astype(np.uint32),
+                                     triangle_indices=mesh.triangles.astype(np.uint32), vertex_normals=normals,
                                      vertex_colors=GENERATION_COLOURS[vertex_class], class_ids=vertex_class))
+
+
+def _vertex_normals(mesh) -> np.ndarray:
+    """(V, 3) float32 unit normals, area-weighted over each vertex's faces (grains share no vertices)."""
+    v, t = mesh.vertices_m, mesh.triangles
+    face = np.cross(v[t[:, 1]] - v[t[:, 0]], v[t[:, 2]] - v[t[:, 0]])
+    n = np.zeros_like(v)
+    for k in range(3):
+        np.add.at(n, t[:, k], face)
+    return (n / np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)).astype(np.float32)
 
 
 def open_run_log(mode: str, run_dir, world_names: list[str], run_name: str = "warpdem",
@@ -319,6 +351,8 @@ def view_run(run_dir, web: bool = False) -> int:
     no display); returns the viewer's exit status."""
     run_dir = Path(run_dir)
     path = run_dir / RRD_NAME
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"{run_dir}: no such run directory")
     if not path.is_file():
         partial = path.with_name(path.name + PARTIAL_SUFFIX)
         left = [partial] if partial.is_file() else temporary_files(partial)[-1:]  # killed before its first output

@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .export import generation_colours
+from .export import check_file_place, generation_colours
 from .geometry import Packing
 from .results import atomic_write_bytes
 from .types import quat_to_matrix
@@ -121,6 +121,8 @@ def slice_image(packing: Packing, origin_m, normal, pixel_size_m: float, extent_
     if not pixel_size_m > 0:
         raise ValueError(f"pixel_size_m must be > 0, got {pixel_size_m}")
     origin = np.asarray(origin_m, dtype=np.float64)
+    if origin.shape != (3,) or not np.isfinite(origin).all():
+        raise ValueError(f"slice origin must be 3 finite numbers, got {_plain(np.ravel(origin) * 1e3)} mm")
     u, v, n = plane_axes(normal)
     if extent_m is None:
         extent_m = _sample_box_section(packing, origin, u, v, n)
@@ -141,6 +143,8 @@ def slice_image(packing: Packing, origin_m, normal, pixel_size_m: float, extent_
     in_sample = ((centres[:, 2] >= 0.0) & (centres[:, 2] <= packing.platen_height_m)
                  & packing.container.contains_xy(centres[:, :2], np.zeros(len(centres))))
     image.grain[~in_sample.reshape(rows, cols)] = OUTSIDE
+    if image.outside.all():
+        raise ValueError(f"the slice window {_plain(np.array(extent) * 1e3)} mm about {_plain(origin * 1e3)} mm shows none of the sample")
     return image
 
 
@@ -320,6 +324,7 @@ def _png_path(path) -> Path:
     path = Path(path)
     if path.suffix.lower() != ".png":
         raise ValueError(f"{path}: a slice image is written as PNG; give the path a .png suffix")
+    check_file_place(path)  # before the slice is computed
     return path
 
 

@@ -12,7 +12,7 @@ Layout (SI units throughout; datasets are numpy arrays):
   ``step``, ``scenario`` (JSON: every field of every world, as the run used them),
   ``scenario_path``, ``overrides``;
 - ``worlds/``: ``names`` (attribute), ``time_s``, ``platen_height_m``, ``stress_MPa`` (the
-  mean vertical stress over the last check);
+  mean vertical stress over the last check; a frozen world's, at its last recorded row);
 - ``shapes/``: the shape templates, ragged: ``vertices`` (sum V, 3) with ``vertex_start``,
   ``faces`` with ``face_start`` (indices within the shape), ``plane_normals``,
   ``plane_offsets`` with ``plane_start``, ``points`` with ``point_start``, ``volume``,
@@ -135,6 +135,16 @@ def write_snapshot(path, compaction: Compaction, device: str) -> Path:
     return path
 
 
+def _world_stresses_MPa(c: Compaction) -> np.ndarray:
+    """The stress each world's grains stand at: the last check's mean, or, for a world frozen
+    where it finished or failed, the stress of its last recorded row (its grains have not moved
+    since; the check's reading of the frozen walls is not theirs: 3.39 against its 3.00 MPa)."""
+    stress = c.sim.last_report.stress_Pa / 1e6
+    column = CURVE_COLUMNS.index("world"), CURVE_COLUMNS.index("stress_MPa")
+    last = {int(row[column[0]]): float(row[column[1]]) for row in c.tables.curves}  # rows in order: the last one stays
+    return np.array([last.get(w, s) if frozen else s for w, (s, frozen) in enumerate(zip(stress, c.sim._frozen))])
+
+
 def _write(f: h5py.File, c: Compaction, device: str) -> None:
     sim, scenario = c.sim, c.scenario
     m, d = sim.model, sim.data
@@ -153,7 +163,7 @@ def _write(f: h5py.File, c: Compaction, device: str) -> None:
     worlds.attrs["names"] = json.dumps([w.name for w in scenario.worlds])
     worlds["time_s"] = d.time.numpy()
     worlds["platen_height_m"] = sim.platen_height()
-    worlds["stress_MPa"] = sim.last_report.stress_Pa / 1e6
+    worlds["stress_MPa"] = _world_stresses_MPa(c)
 
     shapes = f.create_group("shapes")
     for name, start in (("vertices", "vertex_start"), ("faces", "face_start"), ("plane_normals", "plane_start"),
