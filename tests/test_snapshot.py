@@ -752,3 +752,23 @@ def test_a_world_that_finished_first_is_exported_at_its_last_recorded_stress(tmp
     capsys.readouterr()
     assert main(["export", str(out), str(tmp_path / "short.ply"), "--world", "short"]) == 0
     assert f"at {result.curves['stress_MPa'][short][-1]:.3g} MPa" in capsys.readouterr().out
+
+
+def test_a_snapshot_whose_bytes_changed_is_refused_by_its_checksums(uninterrupted, tmp_path):
+    """One byte of the grain positions flipped on disk: HDF5's Fletcher-32 checksum of the chunk
+    no longer matches, and the snapshot is refused as damaged instead of read with a grain
+    moved; the resume group's arrays carry checksums too."""
+    import shutil
+
+    out, _ = uninterrupted
+    path = tmp_path / "damaged.h5"
+    shutil.copy(list_snapshots(out)[-1], path)
+    with h5py.File(path, "r") as f:
+        for name in ("grains/pos_m", "resume/data/" + next(iter(f["resume/data"]))):
+            assert f[name].fletcher32, name
+        chunk = f["grains/pos_m"].id.get_chunk_info(0)
+    data = bytearray(path.read_bytes())
+    data[chunk.byte_offset + chunk.size // 2] ^= 0x10
+    path.write_bytes(bytes(data))
+    with pytest.raises(SnapshotError, match="damaged.h5: damaged: a dataset fails its checksum"):
+        read_snapshot(path)

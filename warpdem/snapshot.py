@@ -6,7 +6,8 @@ time limit stops it. Each file is
 written under a temporary name and renamed into place, so an interrupted run leaves every
 earlier snapshot whole and readable.
 
-Layout (SI units throughout; datasets are numpy arrays):
+Layout (SI units throughout; datasets are numpy arrays, each with HDF5's Fletcher-32 checksum
+where it has data: any HDF5 reader refuses a damaged one):
 
 - attributes: ``format``, ``software`` (JSON of versions), ``created_utc``, ``device``,
   ``step``, ``scenario`` (JSON: every field of every world, as the run used them),
@@ -161,19 +162,19 @@ def _write(f: h5py.File, c: Compaction, device: str) -> None:
 
     worlds = f.create_group("worlds")
     worlds.attrs["names"] = json.dumps([w.name for w in scenario.worlds])
-    worlds["time_s"] = d.time.numpy()
-    worlds["platen_height_m"] = sim.platen_height()
-    worlds["stress_MPa"] = _world_stresses_MPa(c)
+    _put(worlds, "time_s", d.time.numpy())
+    _put(worlds, "platen_height_m", sim.platen_height())
+    _put(worlds, "stress_MPa", _world_stresses_MPa(c))
 
     shapes = f.create_group("shapes")
     for name, start in (("vertices", "vertex_start"), ("faces", "face_start"), ("plane_normals", "plane_start"),
                         ("points", "point_start")):
         parts = [getattr(s, name) for s in m.shapes]
-        shapes[name] = np.concatenate(parts)
-        shapes[start] = np.cumsum([0] + [len(p) for p in parts])
-    shapes["plane_offsets"] = np.concatenate([s.plane_offsets for s in m.shapes])
-    shapes["volume"] = np.array([s.volume for s in m.shapes])
-    shapes["inertia"] = np.array([s.inertia for s in m.shapes])
+        _put(shapes, name, np.concatenate(parts))
+        _put(shapes, start, np.cumsum([0] + [len(p) for p in parts]))
+    _put(shapes, "plane_offsets", np.concatenate([s.plane_offsets for s in m.shapes]))
+    _put(shapes, "volume", np.array([s.volume for s in m.shapes]))
+    _put(shapes, "inertia", np.array([s.inertia for s in m.shapes]))
 
     grains = f.create_group("grains")
     for key, values in (("world", g.world), ("shape", g.shape), ("scale_m", g.scale), ("mass_kg", g.mass),
@@ -183,11 +184,11 @@ def _write(f: h5py.File, c: Compaction, device: str) -> None:
                         ("generation", g.generation), ("pos_m", sim.positions()), ("orientation", sim.orientations()),
                         ("vel_m_s", sim.velocities()), ("omega_rad_s", sim.angular_velocities()),
                         ("max_force_N", d.max_force.numpy()[:n])):
-        grains[key] = values
+        _put(grains, key, values)
 
     contacts = f.create_group("contacts")
     for key, values in sim.contacts().items():
-        contacts[key] = values
+        _put(contacts, key, values)
 
     result = c.result()
     for table, columns in _TABLE_COLUMNS.items():
@@ -196,7 +197,7 @@ def _write(f: h5py.File, c: Compaction, device: str) -> None:
             continue
         group = f.create_group(table)
         for col in columns:
-            group[col] = values[col]
+            _put(group, col, values[col])
 
     _write_resume(f.create_group("resume"), c)
 
@@ -211,34 +212,34 @@ def _write_resume(r: h5py.Group, c: Compaction) -> None:
     r.attrs["dt_safety"] = sim.dt_safety
     data = r.create_group("data")
     for name in _DATA_ARRAYS:
-        _compressed(data, name, getattr(d, name).numpy())
+        _put(data, name, getattr(d, name).numpy())
     for k, table in enumerate(d.contacts):
         group = r.create_group(f"contacts_{k}")
         for name in _CONTACT_ARRAYS:
-            _compressed(group, name, getattr(table, name).numpy())
+            _put(group, name, getattr(table, name).numpy())
     for label, table in (("world_table", m.world_table), ("wall_table", m.wall_table), ("platen_table", m.platen_table)):
         group = r.create_group(label)
         for name in table._cls.vars:
             if name != "material":  # a struct array, rebuilt from the materials
-                group[name] = getattr(table, name).numpy()
-    r["dt"] = sim.dt
-    r["frozen"] = sim._frozen
+                _put(group, name, getattr(table, name).numpy())
+    _put(r, "dt", sim.dt)
+    _put(r, "frozen", sim._frozen)
     report = r.create_group("last_report")
     for field in dataclasses.fields(IntervalReport):
-        report[field.name] = getattr(sim.last_report, field.name)
+        _put(report, field.name, getattr(sim.last_report, field.name))
 
     r.attrs["progress"] = json.dumps([dataclasses.asdict(dataclasses.replace(s, deposit=None)) for s in c.states])
     r.attrs["host_seconds"] = json.dumps(c.host_seconds)
-    r["solid_volume"] = c.solid_volume
-    r["original_counts"] = c.original_counts
-    r["largest_radius"] = c.largest_radius
+    _put(r, "solid_volume", c.solid_volume)
+    _put(r, "original_counts", c.original_counts)
+    _put(r, "largest_radius", c.largest_radius)
     tables = r.create_group("tables")
     for w, (sizes, potential) in enumerate(zip(c.tables.sizes, c.tables.initial_potential)):
-        tables[f"sizes_{w}"] = sizes
+        _put(tables, f"sizes_{w}", sizes)
         tables.attrs[f"initial_potential_{w}"] = potential
     for name in _TABLE_COLUMNS:
         rows = getattr(c.tables, name)
-        tables[name] = np.array(rows, dtype=np.float64).reshape(len(rows), len(_TABLE_COLUMNS[name]))
+        _put(tables, name, np.array(rows, dtype=np.float64).reshape(len(rows), len(_TABLE_COLUMNS[name])))
 
     b = c.breaker
     if b.prepared is not None:  # its cuts drew from the generator: the saved state would be past them
@@ -251,26 +252,31 @@ def _write_resume(r: h5py.Group, c: Compaction) -> None:
     if b.pending is not None:  # overlapped: chosen at this check, cut and placed at the next
         pending = breaker.create_group("pending")
         for name in PENDING_FIELDS:
-            pending[name] = getattr(b.pending, name)
-    breaker["uniform"] = b.uniform
-    breaker["damage"] = b.damage
+            _put(pending, name, getattr(b.pending, name))
+    _put(breaker, "uniform", b.uniform)
+    _put(breaker, "damage", b.damage)
     if b.last_time is not None:
-        breaker["last_time"] = b.last_time
-    breaker["event_row"] = np.array([e.row for e in b.events], dtype=np.int64)
-    breaker["event_world"] = np.array([e.world for e in b.events], dtype=np.int64)
-    breaker["event_stress_Pa"] = np.array([e.stress_Pa for e in b.events], dtype=np.float64)
-    breaker["event_threshold_Pa"] = np.array([e.threshold_Pa for e in b.events], dtype=np.float64)
-    breaker["event_new_rows"] = np.array([r for e in b.events for r in e.new_rows], dtype=np.int64)
-    breaker["event_new_start"] = np.cumsum([0] + [len(e.new_rows) for e in b.events])
+        _put(breaker, "last_time", b.last_time)
+    _put(breaker, "event_row", np.array([e.row for e in b.events], dtype=np.int64))
+    _put(breaker, "event_world", np.array([e.world for e in b.events], dtype=np.int64))
+    _put(breaker, "event_stress_Pa", np.array([e.stress_Pa for e in b.events], dtype=np.float64))
+    _put(breaker, "event_threshold_Pa", np.array([e.threshold_Pa for e in b.events], dtype=np.float64))
+    _put(breaker, "event_new_rows", np.array([r for e in b.events for r in e.new_rows], dtype=np.int64))
+    _put(breaker, "event_new_start", np.cumsum([0] + [len(e.new_rows) for e in b.events]))
 
 
-def _compressed(group: h5py.Group, name: str, values: np.ndarray) -> None:
-    """A dataset, gzip-compressed when large: the per-slot contact arrays are mostly empty
-    slots and spare rows, and shrink about tenfold (gzip: readable by any HDF5 tool)."""
-    if values.size > 4096:
-        group.create_dataset(name, data=values, compression="gzip", compression_opts=1, shuffle=True)
-    else:
+def _put(group: h5py.Group, name: str, values) -> None:
+    """A dataset with HDF5's Fletcher-32 checksum, so that any HDF5 reader (h5py, h5dump)
+    refuses a damaged chunk instead of reading wrong numbers; gzip-compressed when large (the
+    per-slot contact arrays are mostly empty slots and spare rows, and shrink about tenfold).
+    A scalar or an empty array has no chunk to check, and is stored as it is."""
+    values = np.asarray(values)
+    if values.ndim == 0 or values.size == 0:
         group[name] = values
+    elif values.size > 4096:
+        group.create_dataset(name, data=values, compression="gzip", compression_opts=1, shuffle=True, fletcher32=True)
+    else:
+        group.create_dataset(name, data=values, fletcher32=True)
 
 
 def _scenario_json(scenario: Scenario) -> dict:
@@ -338,6 +344,9 @@ def _complete(path: Path):
     except SnapshotError:
         raise
     except (KeyError, OSError, ValueError, TypeError, IndexError) as exc:
+        if "filter returned failure" in str(exc) or "checksum" in str(exc).lower():  # _put's Fletcher-32 (or gzip) failed
+            raise SnapshotError(f"{path}: damaged: a dataset fails its checksum, the file has changed since it was written"
+                                f" ({exc})") from None
         raise SnapshotError(f"{path}: not a complete warpdem snapshot ({type(exc).__name__}: {exc})") from None
 
 
