@@ -489,3 +489,40 @@ def test_a_fit_on_the_priors_bound_is_flagged_and_intervals_use_students_t():
     assert fit.interval(name, 0.68) == pytest.approx(fit.sigma[name] * stats.t.ppf(0.84, nu))
     assert fit.interval(name, 0.95) > 1.96 * fit.sigma[name]
     assert f"68 % {fit.values[name]:.4g} +- {fit.interval(name, 0.68):.2g}" in calibration_report(fit)
+
+
+def test_one_point_or_two_effects_the_data_cannot_tell_apart_name_no_effect():
+    """One porosity point 5 sigma high named wall friction ("cosine 1.00": with one point every
+    signature matches); wall friction hidden but measured only at 0.5-2.5 MPa, where rolling
+    resistance raises the porosity alike, named it at delta-BIC -76.0 against -70.6. Now the
+    first is too few points, the second names both and where they differ."""
+    from warpdem.diagnose import MIN_POINTS_PER_PARAMETER, TELL_APART
+
+    scenario = parse_scenario(STRONG)
+    design = run_design(scenario, PRIORS, replicas=4, points=7, runner=analytic_model)
+    base = analytic_model(scenario, [scenario.worlds[0]]).curves
+    one = f"porosity,5.0,,{np.interp(5.0, base['stress_MPa'], base['porosity_percent']) + 1.5:.3f},0.3,lab\n"
+    d = diagnose(scenario, parse_measurements("observable,stress_MPa,diameter_mm,value,sigma,source\n" + one, "lab.csv"), design)
+    assert d.missing is None and d.verdict.startswith("Too few measured points to name an effect: 1 compared"), d.verdict
+    assert f"needs {MIN_POINTS_PER_PARAMETER}" in d.verdict
+    truth = derive_world(scenario.worlds[0], "truth", 77, {"contact.wall_friction": 0.3})
+    data = synthetic_measurements(analytic_model(scenario, [truth]), 0, np.array([0.5, 1.0, 1.5, 2.0, 2.5]), {"porosity": 0.3}, seed=77)
+    d = diagnose(scenario, data, design)
+    first, second = d.scores[:2]
+    assert {first.effect, second.effect} == {"wall_friction", "rolling_resistance"}
+    assert second.delta_bic - first.delta_bic < TELL_APART and d.missing is None, d.verdict
+    assert "explain the misfit about equally" in d.verdict and "measure where they differ" in d.verdict
+
+
+def test_an_effect_is_credited_with_no_change_its_design_runs_did_not_show():
+    """Porosity 1.5 above the stand-in at 3, 5 and 9 MPa: breakage can only lower porosity
+    there, yet its thin-plate emulator, run on past the design, "raised" it and scored delta-BIC
+    -22.4. Bounded by its runs' values, it removes nothing."""
+    scenario = parse_scenario(NO_BREAKAGE)
+    design = run_design(scenario, PRIORS, replicas=4, points=5, runner=analytic_model)
+    base = analytic_model(scenario, [scenario.worlds[0]]).curves
+    rows = "".join(f"porosity,{s},,{np.interp(s, base['stress_MPa'], base['porosity_percent']) + 1.5:.3f},0.3,lab\n"
+                   for s in (3.0, 5.0, 9.0))
+    d = diagnose(scenario, parse_measurements("observable,stress_MPa,diameter_mm,value,sigma,source\n" + rows, "lab.csv"), design)
+    breakage = next(sc for sc in d.scores if sc.effect == "breakage")
+    assert breakage.removed_percent <= 1e-9 and breakage.delta_bic > 0, (breakage.removed_percent, breakage.delta_bic)

@@ -64,7 +64,8 @@ FINER = [[0.0, 10.0, 100.0]] * 3
 def read_replica_curves(path) -> dict[str, np.ndarray]:
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
-    return {k: np.array([r[k] for r in rows]) if k == "group" else np.array([float(r[k]) for r in rows]) for k in rows[0]}
+    labels = ("group", "pairs_compared")  # the text columns
+    return {k: np.array([r[k] for r in rows]) if k in labels else np.array([float(r[k]) for r in rows]) for k in rows[0]}
 
 
 @pytest.fixture
@@ -198,3 +199,27 @@ def test_band_mode_of_worlds_that_are_no_ones_replicas_draws_them_as_lines(repli
     assert set(table["group"]) == {"single/a"} and np.isnan(table["porosity_percent_sd"]).all()
     with pytest.raises(ReportError, match="replicas: 'bands' is not one of lines, band"):
         report([one], tmp_path / "report", replicas="bands")
+
+
+def test_band_mode_averages_the_difference_rates_of_replica_pairs(tmp_path):
+    """Three packings each run with breakage and without: the report pairs each with its own
+    (same seed) and, in band mode, gives the pairs' mean and s.d. of every difference rate at
+    each level, by hand; the table opens difference_rates.md."""
+    on = [[50.0, 45.0, 40.0], [52.0, 44.0, 41.0], [54.0, 46.0, 45.0]]
+    off = [[50.0, 46.0, 42.0], [52.0, 45.0, 42.0], [54.0, 47.0, 46.0]]
+    worlds = [(world_scenario(f"on{s}", s), p, 0.7, FINER) for s, p in zip((1, 2, 3), on)]
+    worlds += [(world_scenario(f"off{s}", s, breakage__enabled=False), p, 0.7, FINER) for s, p in zip((1, 2, 3), off)]
+    run = write_run(tmp_path / "pairs", worlds)
+    paths = report([run], tmp_path / "report", replicas="band")
+    assert tmp_path / "report" / "difference_rates_replicas.csv" in paths
+    table = read_replica_curves(tmp_path / "report" / "difference_rates_replicas.csv")
+    rates = 100.0 * (np.array(on) - np.array(off)) / np.array(on)  # a row per pair
+    np.testing.assert_array_equal(table["pairs"], 3)
+    np.testing.assert_allclose(table["stress_MPa"], LEVELS)
+    np.testing.assert_allclose(table["porosity_difference_rate_percent"], rates.mean(axis=0), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(table["porosity_difference_rate_percent_sd"], rates.std(axis=0, ddof=1), rtol=1e-9, atol=1e-12)
+    text = (tmp_path / "report" / "difference_rates.md").read_text()
+    assert text.startswith("### Difference rate over 3 pairs of replicas (mean ± 1 s.d.): pairs/on1 / pairs/off1")
+    assert f"| 2 | {rates.mean(axis=0)[2]:+.2f} ± {rates.std(axis=0, ddof=1)[2]:.2f} % |" in text
+    report([run], tmp_path / "lines")  # world by world: no replica table
+    assert not (tmp_path / "lines" / "difference_rates_replicas.csv").exists()

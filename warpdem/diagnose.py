@@ -25,8 +25,11 @@ Effects are ranked by delta-BIC. "No effect needed" when chi2_0 / n is inside th
 95 % band of pure noise. The best effect is named only when it improves BIC by at least
 ``CLEAR_MARGIN``, by more than the model's own replicas do against each other (``NullCheck``:
 where the model's scatter dominates the noise, chi2 is no chi-square, and delta-BICs of
-hundreds arise with nothing missing), and removes at least ``MOSTLY`` % of the misfit (else it
-"helps partly"); the verdict says which test failed, with its numbers.
+hundreds arise with nothing missing), removes at least ``MOSTLY`` % of the misfit (else it
+"helps partly"), beats the next effect by ``TELL_APART`` (else the data do not tell the two
+apart, and the verdict says where they act), and rests on ``MIN_POINTS_PER_PARAMETER`` points
+per parameter; the verdict says which test failed, with its numbers. The emulator is bounded
+at each point by its design runs' values: it is credited with no change a run did not show.
 
 calibrate: the same emulator fit for one effect, refined by running the model at the fit and
 adding that run to the design (``refine`` rounds); then the model is run at the fitted values
@@ -69,7 +72,7 @@ CLEAR_MARGIN = 10.0  # delta-BIC below -10: "very strong" evidence (Kass & Rafte
 # packing denser than another at every stress), so the margin alone is no guard: on the tiny
 # cup with nothing hidden it was passed on 7 of 9 data sets. The null check (NullCheck) asks the
 # model's own replicas what evidence they produce, and an effect is named only beyond it.
-NULL_LEVEL = 0.05  # the rank test's level, reached from 19 draws (replicas) on; below, it is about 1 / R
+NULL_LEVEL = 0.05  # the rank test's level, reached from 19 draws (replicas) on; below, it is 1 / (R + 1)
 NULL_SEED = 20261218  # the noise added to a left-out replica: fixed, so a diagnosis is reproducible
 # A replica left out is scored against the others' mean and scatter: against one other, s is 0
 # and every draw's delta-BIC runs to thousands (a test no data could pass), so 2 others at least
@@ -77,6 +80,15 @@ NULL_REPLICAS = 3
 # An effect that removes less than half of the misfit leaves most of it unexplained: it is not
 # "the missing effect", whatever its delta-BIC (a large chi2 makes a small share a large delta).
 MOSTLY = 50.0
+# The first effect is named only if it also beats the second by the clear margin: the evidence
+# asked of an effect against nothing is asked of it against the next effect. On the tiny cup's
+# data sets with wall friction hidden, rolling resistance was named at delta-BIC -51.1 against
+# wall friction's -42.5 (and wall friction rightly at -65.3 against -56.1): a gap under 10 does
+# not tell the two apart.
+TELL_APART = CLEAR_MARGIN
+# An effect of p parameters is named only from this many points per parameter: with one point
+# the signature's cosine is +-1 whatever the effect, and delta-BIC's penalty p ln n is 0
+MIN_POINTS_PER_PARAMETER = 5
 # How the model's replicas differ, i.e. which of its own scatter the misfit allows for:
 SCATTER = {
     "packing": "packing seeds: the scatter between samples, for measurements on another sample",
@@ -135,7 +147,7 @@ class NullCheck:
     either way), and on the analytic stand-in it was no weaker (median delta-BIC -10.8, -6.7,
     -12.7 with replica 0, 1, 2 left out). An effect is named where the data's evidence is
     stronger than every draw's (or, with many draws, see ``threshold``): a rank test, which
-    where the data are one more realisation of the model passes by chance about once in R. The
+    where the data are one more realisation of the model passes by chance once in R + 1. The
     check can clear an effect only as far as R allows, which is why the verdict names
     --replicas.
 
@@ -427,7 +439,7 @@ class _LeastSquares:
     jacobian: np.ndarray
     chi2: float
     history: list[float]
-    emulator: RBFInterpolator
+    emulator: object  # unit parameters (m, p) -> values (m, n): the RBF (in diagnose, bounded by the design runs' values)
     emulator_error: np.ndarray  # (n, n): covariance of the emulator's leave-one-out errors at the design runs
 
 
@@ -481,14 +493,23 @@ class _Fit:
         # a design run that stopped short has no value at a point: no change there
         return unit, self.model0 + np.where(np.isfinite(change), change, 0.0)
 
-    def _emulator(self, name: str):
+    def _emulator(self, name: str, bounded: bool):
+        """The effect's emulator; ``bounded``: at each point within what its design runs gave
+        there. diagnose scores bounded: a thin-plate spline runs on past its runs, and credited
+        an effect with a change no run showed (breakage, which only lowers porosity in the
+        stand-in, "raised" it to fit data above the model: delta-BIC -16 where a run at the fit
+        changed nothing). calibrate fits unbounded, since it runs the model at each fit and
+        adds the run to the design: the emulator's reach is checked by a run there."""
         unit, values = self._design_values(name)
         emulator, left_out_errors = _smooth_emulator(unit, values, self.scale)
+        if bounded:
+            low, high = np.min(values, axis=0), np.max(values, axis=0)
+            return (lambda u: np.clip(emulator(u), low, high)), unit, values, left_out_errors
         return emulator, unit, values, left_out_errors
 
-    def least_squares(self, name: str) -> _LeastSquares:
-        """The emulator's best fit to the data (see _LeastSquares)."""
-        emulator, unit, values, left_out_errors = self._emulator(name)
+    def least_squares(self, name: str, bounded: bool = False) -> _LeastSquares:
+        """The emulator's best fit to the data (see _LeastSquares; ``bounded``: see _emulator)."""
+        emulator, unit, values, left_out_errors = self._emulator(name, bounded)
         # how far off the emulator is between design runs; a run on the prior's bound, left
         # out, would be extrapolated to instead
         inside = np.all((unit > 0.0) & (unit < 1.0), axis=1)
@@ -521,7 +542,7 @@ class _Fit:
 
     def score(self, name: str) -> EffectScore:
         effect = self.design.effects[name]
-        best = self.least_squares(name)
+        best = self.least_squares(name, bounded=True)
         u, emulator = best.u, best.emulator
         model = emulator(np.atleast_2d(u))[0]
         # The emulator smooths between design runs, and may miss a run far more than the noise:
@@ -644,8 +665,8 @@ def _verdict(baseline: Comparison, scored: list[EffectScore], null: NullCheck | 
     failed, with the numbers. (1) is chi-square's band, the measurements' noise alone: beyond it,
     what the model's own scatter explains is (3)'s to say, not a band's."""
     lo, hi = baseline.chi_square_band()
-    decide = ("more replicas (--replicas; with R of them this check can clear an effect only at odds of about"
-              " 1 in R), larger samples (less scatter from packing to packing), or observables the packing"
+    decide = ("more replicas (--replicas; with R of them this check can clear an effect only at odds of"
+              " 1 in R + 1), larger samples (less scatter from packing to packing), or observables the packing"
               " moves less than the effect (e.g. the bottom-to-platen stress ratio for wall friction) would decide")
     if baseline.chi2_per_point <= hi:
         best = (f" The best candidate, {scored[0].effect}, would take it to {scored[0].chi2_per_point:.2f}"
@@ -656,6 +677,12 @@ def _verdict(baseline: Comparison, scored: list[EffectScore], null: NullCheck | 
     if not scored:
         return "No effect could be tried.", None
     top = scored[0]
+    parameters = len(top.best)
+    if baseline.n < MIN_POINTS_PER_PARAMETER * parameters:
+        return (f"Too few measured points to name an effect: {baseline.n} compared, and {top.effect} ({parameters}"
+                f" parameter{'s' if parameters > 1 else ''}) needs {MIN_POINTS_PER_PARAMETER * parameters}; with so few, any"
+                f" effect's signature matches the residual (the best, {top.effect}, gives delta-BIC {top.delta_bic:+.1f})."
+                " Measure more stresses or more observables."), None
     if top.delta_bic > -CLEAR_MARGIN:
         return (f"No effect in the catalogue improves the fit by a clear margin: the best, {top.effect} at"
                 f" {_values_text(top.best)}, gives delta-BIC {top.delta_bic:+.1f} (a clear margin is below {-CLEAR_MARGIN:+.0f})"
@@ -675,12 +702,18 @@ def _verdict(baseline: Comparison, scored: list[EffectScore], null: NullCheck | 
                 f" and {null.text()}. The data's evidence is not beyond what the model with nothing missing gives,"
                 f" so no effect is named; {decide}."), None
     unchecked = (f" Beyond the model's own scatter: {null.text()};"
-                 f" with {replicas} replicas that rules out chance at odds of about 1 in {min(replicas, round(1 / NULL_LEVEL))}, not more.")
+                 f" with {replicas} replicas that rules out chance at odds of 1 in {min(replicas + 1, round(1 / NULL_LEVEL))}, not more.")
     found = (f"(chi2/n {baseline.chi2_per_point:.2f} -> {top.chi2_per_point:.2f}, delta-BIC {top.delta_bic:+.1f},"
              f" signature cosine {top.signature_cosine:.2f}, strongest in {top.where})")
     if top.removed_percent < MOSTLY:
         return (f"{top.effect} at {_values_text(top.best)} helps partly: it removes {top.removed_percent:.0f} % of the"
                 f" misfit {found}; most of the misfit is unexplained, so it is not named as the missing effect.{unchecked}"), None
+    runner_up = next((sc for sc in scored[1:] if sc.delta_bic - top.delta_bic < TELL_APART), None)
+    if runner_up is not None:
+        return (f"{top.effect} and {runner_up.effect} explain the misfit about equally: delta-BIC {top.delta_bic:+.1f} against"
+                f" {runner_up.delta_bic:+.1f} (closer than {TELL_APART:g}, so the data do not tell them apart) {found}. No effect"
+                f" is named; measure where they differ: {top.effect} acts on {top.acts_on}; {runner_up.effect} on"
+                f" {runner_up.acts_on}.{unchecked}"), None
     rest = (f" The rest is above the noise band ({lo:.2f}-{hi:.2f})." if top.chi2_per_point > hi else
             f" That is within the noise band ({lo:.2f}-{hi:.2f}).")
     return (f"Missing effect: {top.effect} at {_values_text(top.best)}. It removes {top.removed_percent:.0f} % of the"

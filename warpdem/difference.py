@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .compare import stress_span
+from .replicas import replica_key
 from .results import atomic_write_text, table_csv
 from .rundir import RunDir, find_world
 
@@ -62,6 +63,23 @@ class DifferencePair:
     with_label: str  # "run/world"
     without_label: str
     rates: dict[str, np.ndarray]  # difference_rates()
+    samples: tuple[str | None, str | None] = (None, None)  # replicas.replica_key of each world: pairs of one pair of samples
+
+
+@dataclass
+class ReplicaRates:
+    """The difference rates of several pairs of replicas (each a world with breakage and its
+    replica without), at the levels every pair holds: their mean and sample s.d. (n - 1)."""
+
+    pairs: list[DifferencePair]
+    stress_MPa: np.ndarray  # the common levels (MPa)
+    mean: dict[str, np.ndarray]  # quantity name -> mean difference rate (%) at each level
+    sd: dict[str, np.ndarray]
+
+    @property
+    def label(self) -> str:
+        shown = [f"{p.with_label} / {p.without_label}" for p in self.pairs]
+        return ", ".join(shown) if len(shown) <= 3 else f"{shown[0]} ... {shown[-1]}"
 
 
 def difference_rates(with_breakage: dict[str, np.ndarray], without_breakage: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -135,8 +153,9 @@ def run_pair(runs: list[RunDir], with_ref: tuple[str, str], without_ref: tuple[s
     the run directories are looked up among ``runs`` (by resolved path)."""
     (with_run, w), (without_run, wo) = (find_world(runs, ref) for ref in (with_ref, without_ref))
     labels = with_run.world_label(w), without_run.world_label(wo)
+    samples = tuple(replica_key(run.resolved[k] if run.resolved else None) for run, k in ((with_run, w), (without_run, wo)))
     try:
-        return DifferencePair(*labels, difference_rates(with_run.world_table(w), without_run.world_table(wo)))
+        return DifferencePair(*labels, difference_rates(with_run.world_table(w), without_run.world_table(wo)), samples)
     except DifferenceError as exc:
         raise DifferenceError(f"{labels[0]} against {labels[1]}: {exc}") from None
 
@@ -180,16 +199,70 @@ def difference_table(pair: DifferencePair) -> str:
     return "\n".join(lines)
 
 
+def replica_rates(pairs: list[DifferencePair]) -> list[ReplicaRates]:
+    """The pairs grouped by the samples they compare (``DifferencePair.samples``, both known),
+    each group of two pairs or more summarised at the levels all its pairs hold."""
+    groups: dict[tuple, list[DifferencePair]] = {}
+    for pair in pairs:
+        if None not in pair.samples:
+            groups.setdefault(pair.samples, []).append(pair)
+    out = []
+    for group in groups.values():
+        levels = sorted(set.intersection(*(set(np.round(p.rates["stress_MPa"], LEVEL_DECIMALS)) for p in group)))
+        if len(group) < 2 or not levels:
+            continue
+        names = [n for n in rate_names(group[0].rates) if all(f"{n}_difference_rate_percent" in p.rates for p in group)]
+        stacked = {n: np.array([p.rates[f"{n}_difference_rate_percent"][np.searchsorted(np.round(p.rates["stress_MPa"], LEVEL_DECIMALS),
+                                                                                      levels)] for p in group]) for n in names}
+        out.append(ReplicaRates(group, np.array(levels), {n: v.mean(axis=0) for n, v in stacked.items()},
+                                {n: v.std(axis=0, ddof=1) for n, v in stacked.items()}))
+    return out
+
+
+def replica_rates_table(groups: list[ReplicaRates]) -> tuple[dict[str, np.ndarray], list[str]]:
+    """``difference_rates_replicas.csv``: a row per group and level, ``pairs`` the group's size,
+    each quantity's mean rate and ``_sd``."""
+    names = [n for n, *_ in QUANTITIES if any(n in g.mean for g in groups)]
+    columns = ["pairs_compared", "pairs", "stress_MPa"] + [c for n in names for c in (f"{n}_difference_rate_percent",
+                                                                                       f"{n}_difference_rate_percent_sd")]
+    table = {c: [] for c in columns}
+    for g in groups:
+        k = len(g.stress_MPa)
+        table["pairs_compared"] += [g.label] * k
+        table["pairs"] += [len(g.pairs)] * k
+        table["stress_MPa"] += list(g.stress_MPa)
+        for n in names:
+            table[f"{n}_difference_rate_percent"] += list(g.mean.get(n, np.full(k, np.nan)))
+            table[f"{n}_difference_rate_percent_sd"] += list(g.sd.get(n, np.full(k, np.nan)))
+    return {c: np.array(v) for c, v in table.items()}, columns
+
+
+def replica_rates_text(g: ReplicaRates) -> str:
+    """Markdown: mean +- s.d. over the pairs at every common level, then against the paper."""
+    names = [n for n, *_ in QUANTITIES if n in g.mean]
+    lines = [f"### Difference rate over {len(g.pairs)} pairs of replicas (mean ± 1 s.d.): {g.label}", "",
+             "| stress (MPa) | " + " | ".join(TITLES[n] for n in names) + " |", "|---:|" + "---:|" * len(names)]
+    cell = lambda n, k: "n/a" if not np.isfinite(g.mean[n][k]) else f"{g.mean[n][k]:+.2f} ± {g.sd[n][k]:.2f} %"  # noqa: E731
+    lines += [f"| {stress:g} | " + " | ".join(cell(n, k) for n in names) + " |" for k, stress in enumerate(g.stress_MPa)]
+    at = int(np.argmin(np.abs(g.stress_MPa - PAPER_STRESS_MPA)))
+    lines += ["", f"Against the paper at {g.stress_MPa[at]:g} MPa (the paper: {PAPER_STRESS_MPA:g} MPa, one sample):", "",
+              "| quantity | mean ± 1 s.d. | paper |", "|---|---:|---:|"]
+    lines += [f"| {LABELS[n]} | {cell(n, at)} | {_percent(PAPER_SIGNS[n] * PAPER_DIFFERENCE_RATES_PERCENT[n])} |"
+              for n in names if n in PAPER_DIFFERENCE_RATES_PERCENT]
+    return "\n".join(lines + [""])
+
+
 def _percent(value: float) -> str:
     return "n/a" if not np.isfinite(value) else f"{value:+.2f} %"
 
 
-def write_difference_rates(out_dir, pairs: list[DifferencePair], formats=("png",)) -> list[Path]:
+def write_difference_rates(out_dir, pairs: list[DifferencePair], formats=("png",), replicas: bool = False) -> list[Path]:
     """``difference_rates.csv`` (a row per pair and common level; ``with_world`` and
     ``without_world`` name the pair), ``difference_rates.md`` (difference_table of each pair)
     and ``difference_rates.png`` (rate against stress, a panel per pair, the paper's values at
     50 MPa as open markers; also ``.pdf``/``.svg`` with ``formats``), all written atomically into
-    ``out_dir``."""
+    ``out_dir``. ``replicas``: also ``difference_rates_replicas.csv``, the mean and s.d. over
+    the pairs of each pair of samples (``replica_rates``), whose tables open the .md."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     columns = list(dict.fromkeys(c for p in pairs for c in p.rates))
@@ -199,8 +272,14 @@ def write_difference_rates(out_dir, pairs: list[DifferencePair], formats=("png",
         table[c] = np.concatenate([p.rates.get(c, np.full(len(p.rates["stress_MPa"]), np.nan)) for p in pairs])
     csv_path, md_path = out_dir / "difference_rates.csv", out_dir / "difference_rates.md"
     atomic_write_text(csv_path, table_csv(table, ["with_world", "without_world"] + columns))
-    atomic_write_text(md_path, "\n".join(difference_table(p) for p in pairs))
-    return [csv_path, md_path, *plot_difference_rates(pairs, out_dir / "difference_rates.png", formats=formats)]
+    groups = replica_rates(pairs) if replicas else []
+    atomic_write_text(md_path, "\n".join([replica_rates_text(g) for g in groups] + [difference_table(p) for p in pairs]))
+    written = [csv_path, md_path]
+    if groups:
+        table, order = replica_rates_table(groups)
+        atomic_write_text(out_dir / "difference_rates_replicas.csv", table_csv(table, order))
+        written.append(out_dir / "difference_rates_replicas.csv")
+    return written + plot_difference_rates(pairs, out_dir / "difference_rates.png", formats=formats)
 
 
 def plot_difference_rates(pairs: list[DifferencePair], path, formats=("png",)) -> list[Path]:

@@ -45,7 +45,7 @@ MAX_GENERATION_PANELS = 10
 FIGURES = ("porosity", "particle_count", "generations", "psd", "relative_breakage", "pores", "permeability",
            "breakage_comparison", "difference_rates")
 REPORT_FILES = tuple(f"{name}.{fmt}" for name in FIGURES for fmt in REPORT_FORMATS) + ("difference_rates.csv", "difference_rates.md",
-                                                                                        "replica_curves.csv")
+                                                                                        "replica_curves.csv", "difference_rates_replicas.csv")
 REPLICA_MODES = ("lines", "band")
 BAND_ALPHA = 0.25
 BAND_TEXT = "bands: mean ± 1 s.d. of the replicas"
@@ -114,7 +114,7 @@ def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None, format
     if compared:
         colours = {line.label: line.colour for line in lines} if groups is None else None  # else the worlds' own
         written += plot_with_without(compared, out_dir / "breakage_comparison.png", colours, formats=formats)
-        written += write_difference_rates(out_dir, compared, formats=formats)
+        written += write_difference_rates(out_dir, compared, formats=formats, replicas=groups is not None)
     stale = [name for name in REPORT_FILES if (out_dir / name).exists() and out_dir / name not in written]
     if stale:
         notes.append(f"{out_dir} also holds {', '.join(stale)} from an earlier report, not of these runs")

@@ -30,7 +30,11 @@ def synthetic_measurements(model: ModelCurves, world: int, stresses_MPa, sigma: 
     """Values of ``model``'s ``world`` at ``stresses_MPa`` for every observable in ``sigma``
     (default ``DEFAULT_SIGMA``), plus the PSD at ``psd_sizes_mm`` and ``psd_stress_MPa`` (default:
     the last stress), each with noise of that sigma added. Noisy percentages are clipped to
-    0-100, fractions to 0-1, and a noisy PSD is made non-decreasing, as a real one is."""
+    0-100, fractions to 0-1, and a noisy PSD is made non-decreasing, as a real one is (and as
+    the measurement reader demands). That biases a point next to a bound, its sigma unchanged:
+    broken_fraction at 0 reads mean z -0.40 and chi2/n 0.5 against the true model, a PSD's
+    empty sieves down to z -1.0, all towards breakage's signature; a real laboratory's value at
+    a bound carries the same bias. diagnose's null check does not clip."""
     sigma = dict(DEFAULT_SIGMA if sigma is None else sigma)
     rng = np.random.default_rng(seed)
     stresses = np.asarray(stresses_MPa, dtype=float)
