@@ -1,4 +1,5 @@
-"""STL/PLY export and plane slices of small hand-made packings (no simulation)."""
+"""STL/PLY export and plane slices of small hand-made packings, and the snapshot of a recorded
+level (--level) on one tiny-cup run."""
 import os
 
 import numpy as np
@@ -97,7 +98,7 @@ def test_export_checks_both_files_before_writing_either(three_grains, tmp_path, 
     written either."""
     import warpdem.cli
 
-    monkeypatch.setattr(warpdem.cli, "_packing", lambda source, world: three_grains)
+    monkeypatch.setattr(warpdem.cli, "_packing", lambda source, world, level_MPa=None: (three_grains, {}))
     (tmp_path / "afile").write_text("")
     (tmp_path / "folder.stl").mkdir()
     for container, words in (("c.xyz", "c.xyz: unknown mesh format '.xyz'"), ("afile/c.stl", f"{tmp_path / 'afile'} is not a directory"),
@@ -253,3 +254,107 @@ def test_a_slice_that_shows_none_of_the_sample_or_has_no_finite_origin_is_refuse
     with pytest.raises(ValueError, match="afile is not a directory"):
         save_slice_png(three_grains, tmp_path / "afile" / "s.png", (0.0, 0.0, 1.0), (0.0, 0.0, 1.0), 0.05)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
+
+
+# ---- --level: the snapshot of a recorded level, on a real run ----------------------------------
+@pytest.fixture(scope="module")
+def tiny_cup_run(tmp_path_factory):
+    """The tiny cup run once with snapshots: 7 levels from 0.1 to 3 MPa, of which 1.5 and 2 MPa
+    (and 2.5 and 3) are recorded at one check each, so two levels share a snapshot."""
+    import warpdem
+    from warpdem.scenario import load_scenario
+
+    out = tmp_path_factory.mktemp("tiny_cup")
+    result = warpdem.run_scenario(load_scenario("examples/tiny_cup.toml"), device="cpu", out_dir=out)
+    return out, result
+
+
+def test_level_picks_the_snapshot_written_where_the_world_recorded_it(tiny_cup_run, capsys):
+    """For every row of curves: the packing ``--level`` picks is of the snapshot whose step is
+    the row's step (its grains that snapshot's), at the row's measured stress; export says
+    which snapshot it read."""
+    from warpdem.cli import _packing, main
+    from warpdem.snapshot import list_snapshots, read_snapshot, snapshot_step
+
+    out, result = tiny_cup_run
+    curves = result.curves
+    assert len(np.unique(curves["step"])) < len(curves["step"])  # a snapshot of two levels is among them
+    by_step = {snapshot_step(p): p for p in list_snapshots(out)}
+    for level, step, stress in zip(curves["level_MPa"], curves["step"], curves["stress_MPa"]):
+        packing, provenance = _packing(str(out), "0", float(level))
+        assert provenance["step"] == step and provenance["snapshot"] == str(by_step[step])
+        assert level in provenance["levels_MPa"]
+        assert packing.stress_MPa == pytest.approx(stress, rel=1e-12)
+        np.testing.assert_array_equal(packing.pos_m, read_snapshot(by_step[step]).packing(0).pos_m)
+    # by the world's name too, and through the command
+    _packing(str(out), "tiny_cup", 1.0)
+    capsys.readouterr()
+    level_2 = curves["level_MPa"] == 2.0
+    assert main(["export", str(out), str(out / "at_2.ply"), "--level", "2"]) == 0
+    printed = capsys.readouterr().out
+    step = int(curves["step"][level_2][0])
+    assert f"snapshot {by_step[step]} (step {step}): world 'tiny_cup' at levels 1.5, 2 MPa" in printed
+    assert f"at {curves['stress_MPa'][level_2][0]:.3g} MPa" in printed
+    # a snapshot file of that level is taken as it is
+    packing, provenance = _packing(str(by_step[step]), "0", 1.5)
+    assert provenance["step"] == step
+
+
+def test_level_errors_name_the_option_and_what_there_is(tiny_cup_run, tmp_path, capsys):
+    """A level never recorded lists the levels the world has; a level whose snapshot was deleted
+    names it and lists the levels that have one (none where the run wrote no snapshots, as with
+    [run] snapshots = false); a snapshot file of another level says which it is of and where the
+    level is. Each one line, exit 2, nothing written."""
+    import shutil
+
+    from warpdem.cli import main
+    from warpdem.snapshot import list_snapshots, snapshot_step
+
+    out, result = tiny_cup_run
+    curves = result.curves
+    run = tmp_path / "run"
+    shutil.copytree(out, run)
+    step_1 = int(curves["step"][curves["level_MPa"] == 1.0][0])
+    first = list_snapshots(run)[0]
+    (run / "snapshots" / f"step_{step_1:010d}.h5").unlink()
+
+    def error(argv):
+        assert main(argv) == 2
+        text = capsys.readouterr().err
+        assert text.count("\n") == 1, text
+        return text
+
+    png = str(tmp_path / "s.png")
+    assert ("--level 7: world 'tiny_cup' never recorded it"
+            f" ({run / 'curves.csv'}: levels 0.1, 0.5, 1, 1.5, 2, 2.5, 3 MPa)") in error(["slice", str(run), png, "--level", "7"])
+    assert (f"--level 1: world 'tiny_cup' recorded it at step {step_1}, but {run}/snapshots/step_{step_1:010d}.h5 is missing;"
+            f" {run} has snapshots of world 'tiny_cup' at levels 0.1, 0.5, 1.5, 2, 2.5, 3 MPa") \
+        in error(["export", str(run), str(tmp_path / "p.ply"), "--level", "1"])
+    text = error(["export", str(first), str(tmp_path / "p.ply"), "--level", "3"])
+    assert f"--level 3: {first} (step {snapshot_step(first)}) is not the snapshot of that level: it is of level 0.1 MPa;" in text
+    step_3 = int(curves["step"][curves["level_MPa"] == 3.0][0])
+    last = run / "snapshots" / f"step_{step_3:010d}.h5"
+    assert f"it is of levels 2.5, 3 MPa; it was recorded at step {step_1}" in error(["slice", str(last), png, "--level", "1"])
+    shutil.rmtree(run / "snapshots")
+    assert f"{run} has no snapshots (a run writes them with [run] snapshots = true)" \
+        in error(["export", str(run), str(tmp_path / "p.ply"), "--level", "0.5"])
+    assert "--level: must be a finite stress >= 0 in MPa, got nan" in error(["export", str(out), str(tmp_path / "p.ply"), "--level", "nan"])
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run"]
+
+
+def test_level_without_curves_csv_reads_the_last_snapshots_rows(tiny_cup_run, tmp_path):
+    """A run still going (or interrupted) has no curves.csv yet: the levels are its last
+    snapshot's rows, and the level's snapshot is found the same."""
+    import shutil
+
+    from warpdem.cli import _packing
+
+    out, result = tiny_cup_run
+    run = tmp_path / "run"
+    shutil.copytree(out / "snapshots", run / "snapshots")
+    row = int(np.flatnonzero(result.curves["level_MPa"] == 0.5)[0])
+    packing, provenance = _packing(str(run), "0", 0.5)
+    assert provenance["step"] == result.curves["step"][row]
+    assert packing.stress_MPa == pytest.approx(result.curves["stress_MPa"][row], rel=1e-12)
+    with pytest.raises(ValueError, match=r"--level 4: world 'tiny_cup' never recorded it \(.*step_\d+\.h5: levels 0\.1, .*, 3 MPa\)"):
+        _packing(str(run), "0", 4.0)
