@@ -11,7 +11,7 @@ import warpdem.results
 from warpdem.export import export_container, export_packing, generation_colours
 from warpdem.geometry import Packing
 from warpdem.shapes import box_shape, sphere_shape
-from warpdem.slices import OUTSIDE, PORE, save_slice_png, slice_image
+from warpdem.slices import LABEL_OUTSIDE, LABEL_PORE, LABEL_SOLID, OUTSIDE, PORE, save_slice_png, slice_image
 from warpdem.types import Container
 
 MM = 1e-3
@@ -255,6 +255,110 @@ def test_a_slice_that_shows_none_of_the_sample_or_has_no_finite_origin_is_refuse
         save_slice_png(three_grains, tmp_path / "afile" / "s.png", (0.0, 0.0, 1.0), (0.0, 0.0, 1.0), 0.05)
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile"]
 
+
+def _read_labels(path):
+    """The phase codes, grain ids and metadata of a labelled slice (.tif or .npy), and the
+    TIFF's pixel size from its resolution tags (m; None for .npy)."""
+    import json
+
+    import tifffile
+
+    grains_path = path.with_name(f"{path.stem}_grains{path.suffix}")
+    if path.suffix == ".npy":
+        return np.load(path), np.load(grains_path), json.loads(path.with_suffix(".json").read_text()), None
+    with tifffile.TiffFile(path) as tif:
+        page = tif.pages[0]
+        numerator, denominator = page.tags["XResolution"].value
+        assert page.tags["ResolutionUnit"].value == tifffile.RESUNIT.CENTIMETER
+        codes, metadata = page.asarray(), json.loads(page.description)
+    return codes, tifffile.imread(grains_path), metadata, 1e-2 * denominator / numerator
+
+
+@pytest.mark.parametrize("suffix", [".tif", ".npy"])
+def test_labels_hold_the_slices_pixels_by_code_with_the_pixel_size_and_plane(three_grains, tmp_path, suffix):
+    """An oblique slice at 0.02 mm pixels through the three grains, pore and the outside: the labels are
+    SliceImage's labels mapped to 0 pore, 1 solid, 255 outside (uint8), the grain ids grain + 1
+    where solid and 0 elsewhere (uint32), both of the slice's pixel grid; the metadata's pixel
+    size is the --pixel-mm in metres (a TIFF's resolution tags too), its plane the slice's, and
+    its first pixel centre the one SliceImage.centres_m gives."""
+    path = tmp_path / f"labels{suffix}"
+    image = save_slice_png(three_grains, tmp_path / "slice.png", (0, 0, 0.7), (0, 0.3, 1), 0.02, labels_path=path,
+                           source={"snapshot": "snap.h5", "step": 7})
+    codes, grain_ids, metadata, tiff_pixel_m = _read_labels(path)
+    expected = np.select([image.grain == PORE, image.grain == OUTSIDE], [LABEL_PORE, LABEL_OUTSIDE], LABEL_SOLID)
+    assert codes.dtype == np.uint8 and grain_ids.dtype == np.uint32
+    assert codes.shape == grain_ids.shape == image.grain.shape
+    np.testing.assert_array_equal(codes, expected)
+    assert set(np.unique(codes)) == {LABEL_PORE, LABEL_SOLID, LABEL_OUTSIDE}
+    np.testing.assert_array_equal(grain_ids, np.where(image.grain >= 0, image.grain + 1, 0))
+    assert set(np.unique(grain_ids)) == {0, 1, 2, 3}
+    assert metadata["pixel_size_m"] == pytest.approx(0.02e-3, rel=1e-12)
+    if tiff_pixel_m is not None:
+        assert tiff_pixel_m == pytest.approx(0.02e-3, rel=1e-6)
+    assert (metadata["rows"], metadata["cols"]) == image.grain.shape
+    for key in ("origin_m", "normal", "u_axis", "v_axis"):
+        np.testing.assert_allclose(metadata[key], getattr(image, key), rtol=0, atol=1e-15)
+    np.testing.assert_allclose(metadata["extent_m"], image.extent_m, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(metadata["first_pixel_centre_m"], image.centres_m()[0, 0], rtol=0, atol=1e-15)
+    assert metadata["codes"] == {"0": "pore", "1": "solid (a grain)",
+                                 "255": "outside the sample (past the wall, below the bottom plate or above the platen)"}
+    assert metadata["source"] == {"snapshot": "snap.h5", "step": 7}
+    written = ["labels.json", "labels.npy", "labels_grains.npy"] if suffix == ".npy" else ["labels.tif", "labels_grains.tif"]
+    assert sorted(os.listdir(tmp_path)) == sorted(written + ["slice.png"])
+
+
+def test_slice_labels_from_the_command_line(three_grains, tmp_path, monkeypatch, capsys):
+    """``warpdem slice SNAP s.png --labels FILE.tiff --pixel-mm 0.05``: the labels of the grid
+    of 0.05 mm pixels, the snapshot that was read in their metadata; the command names them."""
+    import warpdem.cli
+
+    monkeypatch.setattr(warpdem.cli, "_packing", lambda source, world, level_MPa=None: (three_grains, {"snapshot": source}))
+    path = tmp_path / "out" / "section.tiff"
+    assert warpdem.cli.main(["slice", "snap.h5", str(tmp_path / "s.png"), "--normal", "0", "0", "1", "--pixel-mm", "0.05",
+                             "--labels", str(path)]) == 0
+    codes, _, metadata, tiff_pixel_m = _read_labels(path)
+    image = slice_image(three_grains, (0, 0, 1 * MM), (0, 0, 1), 0.05 * MM)
+    assert codes.shape == image.grain.shape == (80, 80)
+    assert metadata["pixel_size_m"] == pytest.approx(0.05e-3, rel=1e-12) and tiff_pixel_m == pytest.approx(0.05e-3, rel=1e-6)
+    assert metadata["source"] == {"snapshot": "snap.h5"}
+    assert f"{path}, {tmp_path / 'out' / 'section_grains.tiff'}: slice porosity" in capsys.readouterr().out
+
+
+def test_a_failed_labels_write_leaves_no_file(three_grains, tmp_path, monkeypatch, capsys):
+    """A labels path of another suffix, under a file, or a TIFF without tifffile: refused before
+    the snapshot is read and the slice computed; a slice that fails (a window beside the
+    sample) or a rename that fails (the disk) leaves none of the PNG, the labels and the grain
+    ids, and no temporary file."""
+    import sys
+
+    import warpdem.cli
+    import warpdem.slices
+
+    read = []
+    monkeypatch.setattr(warpdem.cli, "_packing", lambda source, world, level_MPa=None: read.append(source) or (three_grains, {}))
+    (tmp_path / "afile").write_text("")
+    png = str(tmp_path / "s.png")
+    for labels, words in (("l.png", "l.png: a labelled slice is written as .tif, .tiff, .npy"),
+                          ("afile/l.tif", f"{tmp_path / 'afile'} is not a directory")):
+        assert warpdem.cli.main(["slice", "snap.h5", png, "--labels", str(tmp_path / labels)]) == 2
+        assert words in capsys.readouterr().err
+    monkeypatch.setitem(sys.modules, "tifffile", None)  # as if it were not installed
+    assert warpdem.cli.main(["slice", "snap.h5", png, "--labels", str(tmp_path / "l.tif")]) == 2
+    assert "l.tif: TIFF needs the tifffile package, which is not installed; give a .npy path" in capsys.readouterr().err
+    monkeypatch.undo()
+    assert read == []
+
+    with pytest.raises(ValueError, match="shows none of the sample"):
+        save_slice_png(three_grains, png, (0, 0, 1.0), (0, 0, 1), 0.05, (100.0, 101.0, 100.0, 101.0), labels_path=tmp_path / "l.npy")
+
+    def disk_full(*args):
+        raise OSError("disk full")
+
+    monkeypatch.setattr(warpdem.results.os, "replace", disk_full)
+    for suffix in (".tif", ".npy"):
+        with pytest.raises(OSError, match="disk full"):
+            save_slice_png(three_grains, png, (0, 0, 1.0), (0, 0, 1), 0.05, labels_path=tmp_path / f"l{suffix}")
+    assert sorted(os.listdir(tmp_path)) == ["afile"]
 
 # ---- --level: the snapshot of a recorded level, on a real run ----------------------------------
 @pytest.fixture(scope="module")

@@ -414,7 +414,7 @@ def cmd_export(args) -> int:
 
 
 def cmd_slice(args) -> int:
-    from .slices import save_slice_png
+    from .slices import label_paths, save_slice_png
 
     # checked here so that the errors speak of the options, in mm, not of slice_image's metres
     if not 0 < args.pixel_mm < math.inf:
@@ -423,10 +423,14 @@ def cmd_slice(args) -> int:
         u_min, u_max, v_min, v_max = args.extent_mm
         if not (u_max > u_min and v_max > v_min):
             raise ValueError(f"--extent-mm {' '.join(f'{x:g}' for x in args.extent_mm)}: needs UMAX > UMIN and VMAX > VMIN")
-    packing, _ = _packing(args.source, args.world, args.level)
+    # before the snapshot is read: a wrong suffix or place is said at once
+    labels = [] if args.labels is None else list(label_paths(args.labels).values())
+    packing, source = _packing(args.source, args.world, args.level)
     origin = args.origin_mm if args.origin_mm is not None else (0.0, 0.0, 0.5 * packing.platen_height_m * 1e3)
-    image = save_slice_png(packing, args.path, origin, args.normal, args.pixel_mm, args.extent_mm)
-    print(f"wrote {args.path}: slice porosity {100.0 * image.porosity:.1f} % at {packing.stress_MPa:.3g} MPa")
+    image = save_slice_png(packing, args.path, origin, args.normal, args.pixel_mm, args.extent_mm, args.labels, source)
+    rows, cols = image.grain.shape
+    print(f"wrote {', '.join(map(str, [args.path, *labels]))}: slice porosity {100.0 * image.porosity:.1f} % at"
+          f" {packing.stress_MPa:.3g} MPa" + (f"; labels {rows} x {cols} pixels of {args.pixel_mm:g} mm" if labels else ""))
     return 0
 
 
@@ -685,7 +689,7 @@ def main(argv=None) -> int:
     exp.add_argument("--unit", default="mm", choices=("mm", "m", "um"), help="length unit of the file (default mm)")
     exp.add_argument("--container", help="also write the sample boundary (wall, plate, platen) to this .stl/.ply")
     exp.set_defaults(func=cmd_export)
-    slc = sub.add_parser("slice", help="2-D slice of a packing at any position and angle, as a PNG")
+    slc = sub.add_parser("slice", help="2-D slice of a packing at any position and angle, as a PNG (and a labelled image)")
     slc.add_argument("source", help="a snapshot (.h5) or a run directory (its last snapshot, or with --level that level's)")
     slc.add_argument("path", help="output .png")
     slc.add_argument("--origin-mm", type=float, nargs=3, default=None, metavar=("X", "Y", "Z"),
@@ -698,6 +702,10 @@ def main(argv=None) -> int:
                           " section's figure shows V plus the origin's height as z")
     slc.add_argument("--world", default="0", help="world name or index (default 0)")
     slc.add_argument("--level", type=float, metavar="MPA", help=LEVEL_HELP)
+    slc.add_argument("--labels", metavar="FILE",
+                     help="also write the slice's pixels, one file pixel per slice pixel, to FILE (.tif, .tiff or .npy): uint8"
+                          " 0 pore, 1 solid, 255 outside the sample; grain ids (0 none, grain index + 1) in FILE_grains; the"
+                          " pixel size and the plane in the metadata (a TIFF's description and resolution, a .npy's FILE.json)")
     slc.set_defaults(func=cmd_slice)
     cmp = sub.add_parser("compare", help="compare a run with measurements: residuals, z-scores, misfit, where it fails")
     cmp.add_argument("run_dir", help="directory written by 'warpdem run'")

@@ -16,10 +16,23 @@ How: a grain's section is a convex polygon, so on each image row its pixels are 
 columns, bounded by its face planes. For every grain whose bounding sphere cuts the plane and
 every row that its bounding circle covers, the run's ends follow from the planes at once, so
 the cost grows with the grains' rows times their planes, not with the pixels times the grains.
+
+Labelled images (``write_slice_labels``, ``warpdem slice --labels``), one file pixel per slice
+pixel, for a pore-network or image tool (PoreSpy, Avizo, Fiji): ``FILE`` holds the phase of
+each pixel as uint8, ``LABEL_PORE`` 0, ``LABEL_SOLID`` 1, ``LABEL_OUTSIDE`` 255 (past the wall,
+below the bottom plate, above the platen), so that each phase is one threshold (PoreSpy's pore
+space is ``labels == 0``); ``FILE_grains`` (same suffix) holds uint32 grain ids, 0 where no
+grain and k + 1 in grain k's pixels (k: the grain's index in the Packing, the PLY export's
+``grain`` property). Row 0 is the top row, as in the PNG. The metadata (``labels_metadata``:
+the codes, ``pixel_size_m``, the plane's ``origin_m``, ``normal``, ``u_axis``, ``v_axis``, the
+window ``extent_m`` and the centre of pixel (0, 0), all in metres) is JSON: in a TIFF's
+ImageDescription, whose resolution tags also give the pixel size (pixels per centimetre, the
+finest unit TIFF has), and for .npy in the sidecar ``FILE.json``.
 """
 from __future__ import annotations
 
 import io
+from contextlib import ExitStack
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -27,7 +40,7 @@ import numpy as np
 
 from .export import check_file_place, generation_colours
 from .geometry import Packing
-from .results import atomic_write_bytes
+from .results import atomic_output, json_text
 from .types import quat_to_matrix
 
 MAX_PIXELS = 1e8  # the largest slice made: about 30 B a pixel (labels, the pixels' centres)
@@ -37,6 +50,12 @@ PORE_RGB = (60, 110, 200)  # blue epoxy, as in a thin section
 OUTSIDE_RGB = (255, 255, 255)
 OUTLINE_SHADE = 0.55  # grain pixels next to another label are darkened, so touching grains stay apart
 MM = 1e-3
+# codes of the labelled image (module docstring): a pore-network tool thresholds each phase at once
+LABEL_PORE = 0
+LABEL_SOLID = 1
+LABEL_OUTSIDE = 255
+LABEL_FORMATS = (".tif", ".tiff", ".npy")
+GRAIN_IDS_SUFFIX = "_grains"  # FILE_grains.tif (or .npy) beside FILE: the grain ids
 
 
 @dataclass
@@ -264,13 +283,19 @@ def slice_rgb(image: SliceImage, packing: Packing) -> np.ndarray:
 def write_slice_png(image: SliceImage, packing: Packing, path, dpi: int = 150) -> Path:
     """Write ``image`` as a PNG (atomically): coloured by ``slice_rgb``, with a scale bar in mm,
     a legend and the plane in the title. Returns the path."""
+    path = _png_path(path)
+    _write_files({path: slice_png_bytes(image, packing, dpi)})
+    return path
+
+
+def slice_png_bytes(image: SliceImage, packing: Packing, dpi: int = 150) -> bytes:
+    """The PNG figure of ``write_slice_png``, as the file's bytes."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Patch
 
-    path = _png_path(path)
     u_min, u_max, v_min, v_max = (e / MM for e in image.extent_m)
     # a vertical section (v straight up) is drawn against the height above the bottom plate,
     # as a geologist reads a core; other planes in their own coordinates about the origin
@@ -305,19 +330,140 @@ def write_slice_png(image: SliceImage, packing: Packing, path, dpi: int = 150) -
         fig.savefig(buffer, format="png", dpi=dpi)
     finally:
         plt.close(fig)
-    atomic_write_bytes(path, buffer.getvalue())
-    return path
+    return buffer.getvalue()
 
 
-def save_slice_png(packing: Packing, path, origin_mm, normal, pixel_mm: float, extent_mm=None) -> SliceImage:
+def save_slice_png(packing: Packing, path, origin_mm, normal, pixel_mm: float, extent_mm=None, labels_path=None,
+                   source: dict | None = None) -> SliceImage:
     """The CLI's entry: ``slice_image`` in mm (``origin_mm`` (3,), ``pixel_mm``, ``extent_mm``
     (u_min, u_max, v_min, v_max) or None for the whole sample) written by ``write_slice_png``
-    to ``path``; returns the slice."""
+    to ``path`` and, with ``labels_path``, as the labelled images of ``write_slice_labels``
+    (``source``: what the packing was read from, kept in their metadata). Every file is checked
+    before the slice is computed, and all are renamed into place together once all are made;
+    returns the slice."""
     path = _png_path(path)
+    if labels_path is not None:
+        label_paths(labels_path)
     extent_m = None if extent_mm is None else tuple(float(e) * MM for e in extent_mm)
     image = slice_image(packing, np.asarray(origin_mm, dtype=np.float64) * MM, normal, float(pixel_mm) * MM, extent_m)
-    write_slice_png(image, packing, path)
+    files = {path: slice_png_bytes(image, packing)}
+    if labels_path is not None:
+        files.update(slice_label_files(image, packing, labels_path, source))
+    _write_files(files)
     return image
+
+
+def label_codes(image: SliceImage) -> np.ndarray:
+    """(rows, cols) uint8 phase of each pixel: ``LABEL_PORE``, ``LABEL_SOLID`` or ``LABEL_OUTSIDE``."""
+    codes = np.full(image.grain.shape, LABEL_PORE, dtype=np.uint8)
+    codes[image.solid] = LABEL_SOLID
+    codes[image.outside] = LABEL_OUTSIDE
+    return codes
+
+
+def grain_ids(image: SliceImage) -> np.ndarray:
+    """(rows, cols) uint32 grain id of each pixel: the grain's index in the Packing + 1, 0 where
+    no grain shows (image tools take 0 for the background of a label image)."""
+    return np.where(image.solid, image.grain + 1, 0).astype(np.uint32)
+
+
+def label_paths(path) -> dict[str, Path]:
+    """The files ``write_slice_labels`` writes for ``path``: ``labels``, ``grain_ids`` and, for
+    .npy, ``metadata`` (the JSON sidecar). ``ValueError`` for another suffix, a TIFF without
+    the tifffile package, or a place where a file cannot be written (``check_file_place``)."""
+    path = Path(path)
+    suffix = path.suffix.lower()
+    if suffix not in LABEL_FORMATS:
+        raise ValueError(f"{path}: a labelled slice is written as {', '.join(LABEL_FORMATS)}; give the path one of those suffixes")
+    if suffix != ".npy":
+        try:
+            import tifffile  # noqa: F401
+        except ImportError:
+            raise ValueError(f"{path}: TIFF needs the tifffile package, which is not installed; give a .npy path"
+                             " (its metadata in a JSON file beside it)") from None
+    paths = {"labels": path, "grain_ids": path.with_name(f"{path.stem}{GRAIN_IDS_SUFFIX}{path.suffix}")}
+    if suffix == ".npy":
+        paths["metadata"] = path.with_suffix(".json")
+    for place in paths.values():
+        check_file_place(place)
+    return paths
+
+
+def labels_metadata(image: SliceImage, packing: Packing, files: dict[str, Path], source: dict | None = None) -> dict:
+    """What a labelled image's pixels mean and where they are (metres; module docstring), as a
+    JSON-able dict. ``source``: what the packing was read from (snapshot, step, world, levels)."""
+    u_min, _, _, v_max = image.extent_m
+    half = 0.5 * image.pixel_size_m
+    first_centre_m = image.origin_m + (u_min + half) * image.u_axis + (v_max - half) * image.v_axis
+    return {
+        "warpdem": "slice labels",
+        "codes": {str(LABEL_PORE): "pore", str(LABEL_SOLID): "solid (a grain)",
+                  str(LABEL_OUTSIDE): "outside the sample (past the wall, below the bottom plate or above the platen)"},
+        "grain_ids": {"file": files["grain_ids"].name,
+                      "codes": "0: no grain (pore or outside); k + 1: grain k of the packing (the PLY export's grain property)"},
+        "rows": image.grain.shape[0],
+        "cols": image.grain.shape[1],
+        "pixel_size_m": image.pixel_size_m,
+        "origin_m": image.origin_m,
+        "normal": image.normal,
+        "u_axis": image.u_axis,
+        "v_axis": image.v_axis,
+        "extent_m": list(image.extent_m),
+        "first_pixel_centre_m": first_centre_m,
+        "pixel_centre_m": "origin_m + (extent_m[0] + (col + 1/2) pixel_size_m) u_axis + (extent_m[3] - (row + 1/2) pixel_size_m)"
+                          " v_axis; row 0 is the top row, u along the columns, v up the rows",
+        "slice_porosity": image.porosity,
+        "stress_MPa": packing.stress_MPa,
+        "source": source,
+    }
+
+
+def write_slice_labels(image: SliceImage, packing: Packing, path, source: dict | None = None) -> list[Path]:
+    """Write ``image`` as labelled images (module docstring) at ``path`` (.tif, .tiff or .npy),
+    one file pixel per slice pixel, atomically and all together; returns the files written."""
+    files = slice_label_files(image, packing, path, source)
+    _write_files(files)
+    return list(files)
+
+
+def slice_label_files(image: SliceImage, packing: Packing, path, source: dict | None = None) -> dict[Path, bytes]:
+    """The files of ``write_slice_labels``, path -> bytes, made in memory."""
+    paths = label_paths(path)
+    metadata = labels_metadata(image, packing, paths, source)
+    arrays = {paths["labels"]: label_codes(image), paths["grain_ids"]: grain_ids(image)}
+    if "metadata" in paths:  # .npy: the arrays as they are, the metadata beside them
+        files = {place: _npy_bytes(array) for place, array in arrays.items()}
+        files[paths["metadata"]] = json_text(metadata).encode("utf-8")
+        return files
+    description = json_text(metadata)
+    return {place: _tiff_bytes(array, image.pixel_size_m, description) for place, array in arrays.items()}
+
+
+def _npy_bytes(array: np.ndarray) -> bytes:
+    buffer = io.BytesIO()
+    np.save(buffer, array, allow_pickle=False)
+    return buffer.getvalue()
+
+
+def _tiff_bytes(array: np.ndarray, pixel_size_m: float, description: str) -> bytes:
+    """A greyscale TIFF of ``array``, uncompressed (every reader takes it), with the pixel size in
+    its resolution tags (pixels per cm) and ``description`` as its ImageDescription."""
+    import tifffile
+
+    pixels_per_cm = 1e-2 / pixel_size_m
+    buffer = io.BytesIO()
+    # metadata=None: tifffile's own JSON would take the description's place
+    tifffile.imwrite(buffer, array, photometric="minisblack", resolution=(pixels_per_cm, pixels_per_cm),
+                     resolutionunit="CENTIMETER", description=description, metadata=None, software="warpdem")
+    return buffer.getvalue()
+
+
+def _write_files(files: dict[Path, bytes]) -> None:
+    """Write every file under a temporary name beside it, then rename them all into place: a
+    failure while any is written leaves none of them new (old ones as they were)."""
+    with ExitStack() as stack:
+        for path, data in files.items():
+            stack.enter_context(atomic_output(path)).write_bytes(data)
 
 
 def _png_path(path) -> Path:
