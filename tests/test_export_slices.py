@@ -325,12 +325,10 @@ def test_slice_labels_from_the_command_line(three_grains, tmp_path, monkeypatch,
 
 
 def test_a_failed_labels_write_leaves_no_file(three_grains, tmp_path, monkeypatch, capsys):
-    """A labels path of another suffix, under a file, or a TIFF without tifffile: refused before
+    """A labels path of another suffix, or under a file: refused before
     the snapshot is read and the slice computed; a slice that fails (a window beside the
     sample) or a rename that fails (the disk) leaves none of the PNG, the labels and the grain
     ids, and no temporary file."""
-    import sys
-
     import warpdem.cli
     import warpdem.slices
 
@@ -342,10 +340,6 @@ def test_a_failed_labels_write_leaves_no_file(three_grains, tmp_path, monkeypatc
                           ("afile/l.tif", f"{tmp_path / 'afile'} is not a directory")):
         assert warpdem.cli.main(["slice", "snap.h5", png, "--labels", str(tmp_path / labels)]) == 2
         assert words in capsys.readouterr().err
-    monkeypatch.setitem(sys.modules, "tifffile", None)  # as if it were not installed
-    assert warpdem.cli.main(["slice", "snap.h5", png, "--labels", str(tmp_path / "l.tif")]) == 2
-    assert "l.tif: TIFF needs the tifffile package, which is not installed; give a .npy path" in capsys.readouterr().err
-    monkeypatch.undo()
     assert read == []
 
     with pytest.raises(ValueError, match="shows none of the sample"):

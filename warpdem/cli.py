@@ -272,7 +272,6 @@ def cmd_pores(args) -> int:
 
 LEVEL_HELP = ("the snapshot of the check at which the world recorded this nominal stress level (curves.csv's level_MPa);"
               " a snapshot file given must be that one")
-LEVEL_TOLERANCE_MPA = 1e-6  # levels are multiples rounded to 1e-9 MPa (record_levels); curves.csv keeps 10 digits
 
 
 def _packing(source: str, world: str, level_MPa: float | None = None):
@@ -282,121 +281,21 @@ def _packing(source: str, world: str, level_MPa: float | None = None):
     at the check where the world recorded that nominal level (MPa). Prints which snapshot."""
     from pathlib import Path
 
-    from .snapshot import read_snapshot
+    from .snapshot import last_snapshot, levels_text, read_snapshot, snapshot_at_level
 
     path = Path(source)
     if level_MPa is not None:
         if not 0.0 <= level_MPa < math.inf:
             raise ValueError(f"--level: must be a finite stress >= 0 in MPa, got {level_MPa:g}")
-        snap = _snapshot_at_level(path, world, level_MPa)
+        snap = snapshot_at_level(path, world, level_MPa, option=f"--level {level_MPa:g}")
     else:
-        snap = read_snapshot(_last_snapshot(path) if path.is_dir() else path)
+        snap = read_snapshot(last_snapshot(path) if path.is_dir() else path)
     w = snap.world_index(world)
-    levels = _levels_at_snapshot(snap, w)
-    at = f"at {_levels_text(levels)}" if len(levels) else "at no recorded level (written where the run stopped)"
+    levels = snap.levels_recorded(w)
+    at = f"at {levels_text(levels)}" if len(levels) else "at no recorded level (written where the run stopped)"
     print(f"snapshot {snap.path} (step {snap.step}): world {snap.world_names[w]!r} {at}")
     provenance = {"snapshot": str(snap.path), "step": snap.step, "world": snap.world_names[w], "levels_MPa": levels.tolist()}
     return snap.packing(w), provenance
-
-
-def _last_snapshot(run_dir):
-    """The newest snapshot of a run directory; a SnapshotError saying where they are if none."""
-    from .results import sweep_note
-    from .snapshot import SnapshotError, list_snapshots
-
-    snapshots = list_snapshots(run_dir)
-    if not snapshots:
-        raise SnapshotError(f"{run_dir}: no snapshots in this directory (a run writes them with [run] snapshots = true)."
-                            f"{sweep_note(run_dir)}")
-    return snapshots[-1]
-
-
-def _numbers(values) -> str:
-    return ", ".join(f"{float(x):g}" for x in values)
-
-
-def _levels_text(levels_MPa) -> str:
-    """"level 1 MPa" or "levels 1.5, 2 MPa", for a message."""
-    return f"level{'s' if len(levels_MPa) > 1 else ''} {_numbers(levels_MPa)} MPa"
-
-
-def _levels_at_snapshot(snap, w: int):
-    """The levels (MPa) world ``w`` recorded at the check a snapshot was written at (none for
-    a snapshot where the run stopped between levels; two where one check passed two)."""
-    curves = snap.curves
-    return curves["level_MPa"][(curves["world"] == w) & (curves["step"] == snap.step)]
-
-
-def _snapshot_path(run_dir, step: int):
-    """Where a run directory's snapshot of ``step`` is (``SnapshotWriter``'s name), for a message."""
-    from pathlib import Path
-
-    from .snapshot import SNAPSHOT_DIR
-
-    return Path(run_dir) / SNAPSHOT_DIR / f"step_{step:010d}.h5"
-
-
-def _level_row(rows: dict, level_MPa: float) -> int | None:
-    """The index of the row of one world's curves at nominal level ``level_MPa``, or None."""
-    import numpy as np
-
-    found = np.flatnonzero(np.abs(rows["level_MPa"] - level_MPa) <= LEVEL_TOLERANCE_MPA)
-    return int(found[0]) if len(found) else None
-
-
-def _snapshot_at_level(path, world: str, level_MPa: float):
-    """The Snapshot of the check at which ``world`` recorded nominal level ``level_MPa``: in a
-    run directory, the one whose step is the step of that world's curves row at the level
-    (curves.csv, or the last snapshot's rows while a run has written no curves.csv yet); a
-    snapshot file must be that one. A ValueError naming --level and what there is otherwise."""
-    from .results import sweep_note
-    from .rundir import load_run_dir, world_rows
-    from .snapshot import list_snapshots, read_snapshot, run_dir_of, snapshot_step
-
-    option = f"--level {level_MPa:g}"
-    if not path.is_dir():
-        snap = read_snapshot(path)
-        w = snap.world_index(world)
-        rows = world_rows(snap.curves, w)
-        row = _level_row(rows, level_MPa)
-        if row is not None and int(rows["step"][row]) == snap.step:
-            return snap
-        here = _levels_at_snapshot(snap, w)
-        holds = f"it is of {_levels_text(here)}" if len(here) else "it is of no recorded level"
-        run_dir = run_dir_of(path)
-        if row is None:
-            where = f"world {snap.world_names[w]!r} had not recorded it by then ({_levels_text(rows['level_MPa'])})"
-            where += "" if run_dir is None else f"; give the run directory, {run_dir}, to find a later level's snapshot"
-        else:
-            step = int(rows["step"][row])
-            where = f"it was recorded at step {step}" + ("" if run_dir is None else f", {_snapshot_path(run_dir, step)}")
-        raise ValueError(f"{option}: {path} (step {snap.step}) is not the snapshot of that level: {holds}; {where}")
-
-    snapshots = {snapshot_step(p): p for p in list_snapshots(path)}
-    if (path / "curves.csv").is_file():
-        run = load_run_dir(path)
-        w, names, table, read_from = run.world_index(world), run.world_names, run.curves, path / "curves.csv"
-    else:  # a run still going, or interrupted, has its rows so far in its last snapshot
-        last = read_snapshot(_last_snapshot(path))
-        w, names, table, read_from = last.world_index(world), last.world_names, last.curves, last.path
-    rows = world_rows(table, w)
-    row = _level_row(rows, level_MPa)
-    if row is None:
-        raise ValueError(f"{option}: world {names[w]!r} never recorded it ({read_from}: {_levels_text(rows['level_MPa'])})")
-    step = int(rows["step"][row])
-    if step not in snapshots:
-        kept = [level for level, s in zip(rows["level_MPa"], rows["step"]) if int(s) in snapshots]
-        there = (f"snapshots of world {names[w]!r} at {_levels_text(kept)}" if kept
-                 else "no snapshots (a run writes them with [run] snapshots = true)")
-        raise ValueError(f"{option}: world {names[w]!r} recorded it at step {step}, but"
-                         f" {_snapshot_path(path, step)} is missing; {path} has {there}.{sweep_note(path)}")
-    snap = read_snapshot(snapshots[step])
-    own = world_rows(snap.curves, snap.world_index(world))
-    own_row = _level_row(own, level_MPa)
-    if own_row is None or int(own["step"][own_row]) != step:  # curves.csv of another run than the snapshots
-        raise ValueError(f"{option}: {read_from} has it at step {step}, but {snap.path} holds no row of it there:"
-                         " the two are not of one run")
-    return snap
 
 
 def cmd_export(args) -> int:

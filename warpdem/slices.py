@@ -369,18 +369,12 @@ def grain_ids(image: SliceImage) -> np.ndarray:
 
 def label_paths(path) -> dict[str, Path]:
     """The files ``write_slice_labels`` writes for ``path``: ``labels``, ``grain_ids`` and, for
-    .npy, ``metadata`` (the JSON sidecar). ``ValueError`` for another suffix, a TIFF without
-    the tifffile package, or a place where a file cannot be written (``check_file_place``)."""
+    .npy, ``metadata`` (the JSON sidecar). ``ValueError`` for another suffix or a place where
+    a file cannot be written (``check_file_place``)."""
     path = Path(path)
     suffix = path.suffix.lower()
     if suffix not in LABEL_FORMATS:
         raise ValueError(f"{path}: a labelled slice is written as {', '.join(LABEL_FORMATS)}; give the path one of those suffixes")
-    if suffix != ".npy":
-        try:
-            import tifffile  # noqa: F401
-        except ImportError:
-            raise ValueError(f"{path}: TIFF needs the tifffile package, which is not installed; give a .npy path"
-                             " (its metadata in a JSON file beside it)") from None
     paths = {"labels": path, "grain_ids": path.with_name(f"{path.stem}{GRAIN_IDS_SUFFIX}{path.suffix}")}
     if suffix == ".npy":
         paths["metadata"] = path.with_suffix(".json")

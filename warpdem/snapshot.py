@@ -69,6 +69,7 @@ PENDING_FIELDS = tuple(f.name for f in dataclasses.fields(CutChoice))  # the bre
 FORMAT = 2  # 2: curves have a level_MPa column
 READABLE_FORMATS = (1, 2)  # a format-1 snapshot reads (its levels rebuilt from its scenario) but does not resume
 SNAPSHOT_DIR = "snapshots"
+LEVEL_TOLERANCE_MPA = 1e-6  # levels are multiples rounded to 1e-9 MPa (record_levels); curves.csv keeps 10 digits
 # Data arrays that carry state from one step to the next, besides the contact tables: the
 # force and report sums are rebuilt every step, but the report means are taken over a check.
 _DATA_ARRAYS = GRAIN_ROW_FIELDS + ("wall_force", "wall_force_last", "world_kinetic", "kinetic_last", "platen_force_sum",
@@ -329,6 +330,11 @@ class Snapshot:
             platen_height_m=float(self.platen_height_m[w]), stress_MPa=float(self.stress_MPa[w]),
         )
 
+    def levels_recorded(self, world: int) -> np.ndarray:
+        """The levels (MPa) ``world`` recorded at the check this snapshot was written at (none
+        for a snapshot where the run stopped between levels; two where one check passed two)."""
+        return self.curves["level_MPa"][(self.curves["world"] == world) & (self.curves["step"] == self.step)]
+
     def scenario_container(self, world: int):
         from .sample import container_of
 
@@ -381,6 +387,92 @@ def read_snapshot(path) -> Snapshot:
             stress_MPa=f["worlds/stress_MPa"][()], shapes=shapes, grains=grains, contacts=contacts,
             curves=tables["curves"], psd=tables["psd"], generations=tables["generations"], pores=tables["pores"],
         )
+
+
+def last_snapshot(run_dir) -> Path:
+    """The newest snapshot of a run directory; a SnapshotError saying where they are if none."""
+    from .results import sweep_note
+
+    snapshots = list_snapshots(run_dir)
+    if not snapshots:
+        raise SnapshotError(f"{run_dir}: no snapshots in this directory (a run writes them with [run] snapshots = true)."
+                            f"{sweep_note(run_dir)}")
+    return snapshots[-1]
+
+
+def _numbers(values) -> str:
+    return ", ".join(f"{float(x):g}" for x in values)
+
+
+def levels_text(levels_MPa) -> str:
+    """"level 1 MPa" or "levels 1.5, 2 MPa", for a message."""
+    return f"level{'s' if len(levels_MPa) > 1 else ''} {_numbers(levels_MPa)} MPa"
+
+
+def snapshot_path(run_dir, step: int) -> Path:
+    """Where a run directory's snapshot of ``step`` is (``SnapshotWriter``'s name), for a message."""
+    return Path(run_dir) / SNAPSHOT_DIR / f"step_{step:010d}.h5"
+
+
+def _level_row(rows: dict, level_MPa: float) -> int | None:
+    """The index of the row of one world's curves at nominal level ``level_MPa``, or None."""
+    found = np.flatnonzero(np.abs(rows["level_MPa"] - level_MPa) <= LEVEL_TOLERANCE_MPA)
+    return int(found[0]) if len(found) else None
+
+
+def snapshot_at_level(path, world: int | str, level_MPa: float, option: str = "level_MPa") -> Snapshot:
+    """The Snapshot of the check at which ``world`` recorded nominal level ``level_MPa``: in a
+    run directory, the one whose step is the step of that world's curves row at the level
+    (curves.csv, or the last snapshot's rows while a run has written no curves.csv yet); a
+    snapshot file must be that one. A ValueError naming ``option`` (the CLI's "--level 10")
+    and what there is otherwise."""
+    from .results import sweep_note
+    from .rundir import load_run_dir, world_rows
+
+    path = Path(path)
+    if not path.is_dir():
+        snap = read_snapshot(path)
+        w = snap.world_index(world)
+        rows = world_rows(snap.curves, w)
+        row = _level_row(rows, level_MPa)
+        if row is not None and int(rows["step"][row]) == snap.step:
+            return snap
+        here = snap.levels_recorded(w)
+        holds = f"it is of {levels_text(here)}" if len(here) else "it is of no recorded level"
+        run_dir = run_dir_of(path)
+        if row is None:
+            where = f"world {snap.world_names[w]!r} had not recorded it by then ({levels_text(rows['level_MPa'])})"
+            where += "" if run_dir is None else f"; give the run directory, {run_dir}, to find a later level's snapshot"
+        else:
+            step = int(rows["step"][row])
+            where = f"it was recorded at step {step}" + ("" if run_dir is None else f", {snapshot_path(run_dir, step)}")
+        raise ValueError(f"{option}: {path} (step {snap.step}) is not the snapshot of that level: {holds}; {where}")
+
+    snapshots = {snapshot_step(p): p for p in list_snapshots(path)}
+    if (path / "curves.csv").is_file():
+        run = load_run_dir(path)
+        w, names, table, read_from = run.world_index(world), run.world_names, run.curves, path / "curves.csv"
+    else:  # a run still going, or interrupted, has its rows so far in its last snapshot
+        last = read_snapshot(last_snapshot(path))
+        w, names, table, read_from = last.world_index(world), last.world_names, last.curves, last.path
+    rows = world_rows(table, w)
+    row = _level_row(rows, level_MPa)
+    if row is None:
+        raise ValueError(f"{option}: world {names[w]!r} never recorded it ({read_from}: {levels_text(rows['level_MPa'])})")
+    step = int(rows["step"][row])
+    if step not in snapshots:
+        kept = [level for level, s in zip(rows["level_MPa"], rows["step"]) if int(s) in snapshots]
+        there = (f"snapshots of world {names[w]!r} at {levels_text(kept)}" if kept
+                 else "no snapshots (a run writes them with [run] snapshots = true)")
+        raise ValueError(f"{option}: world {names[w]!r} recorded it at step {step}, but"
+                         f" {snapshot_path(path, step)} is missing; {path} has {there}.{sweep_note(path)}")
+    snap = read_snapshot(snapshots[step])
+    own = world_rows(snap.curves, snap.world_index(world))
+    own_row = _level_row(own, level_MPa)
+    if own_row is None or int(own["step"][own_row]) != step:  # curves.csv of another run than the snapshots
+        raise ValueError(f"{option}: {read_from} has it at step {step}, but {snap.path} holds no row of it there:"
+                         " the two are not of one run")
+    return snap
 
 
 def _open(path: Path, formats=READABLE_FORMATS) -> h5py.File:
