@@ -511,7 +511,7 @@ def test_one_point_or_two_effects_the_data_cannot_tell_apart_name_no_effect():
     first, second = d.scores[:2]
     assert {first.effect, second.effect} == {"wall_friction", "rolling_resistance"}
     assert second.delta_bic - first.delta_bic < TELL_APART and d.missing is None, d.verdict
-    assert "explain the misfit about equally" in d.verdict and "measure where they differ" in d.verdict
+    assert "explain the misfit about equally" in d.verdict and "Measure where they differ" in d.verdict
 
 
 def test_an_effect_is_credited_with_no_change_its_design_runs_did_not_show():

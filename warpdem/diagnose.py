@@ -710,10 +710,12 @@ def _verdict(baseline: Comparison, scored: list[EffectScore], null: NullCheck | 
                 f" misfit {found}; most of the misfit is unexplained, so it is not named as the missing effect.{unchecked}"), None
     runner_up = next((sc for sc in scored[1:] if sc.delta_bic - top.delta_bic < TELL_APART), None)
     if runner_up is not None:
-        return (f"{top.effect} and {runner_up.effect} explain the misfit about equally: delta-BIC {top.delta_bic:+.1f} against"
-                f" {runner_up.delta_bic:+.1f} (closer than {TELL_APART:g}, so the data do not tell them apart) {found}. No effect"
-                f" is named; measure where they differ: {top.effect} acts on {top.acts_on}; {runner_up.effect} on"
-                f" {runner_up.acts_on}.{unchecked}"), None
+        return (f"{top.effect} at {_values_text(top.best)} and {runner_up.effect} at {_values_text(runner_up.best)} explain the"
+                f" misfit about equally: delta-BIC {top.delta_bic:+.1f} and {runner_up.delta_bic:+.1f}, closer than {TELL_APART:g},"
+                f" so the data do not tell them apart (chi2/n {baseline.chi2_per_point:.2f} -> {top.chi2_per_point:.2f} and"
+                f" {runner_up.chi2_per_point:.2f}). No effect is named. Measure where they differ ({top.effect} acts on"
+                f" {top.acts_on}; {runner_up.effect} on {runner_up.acts_on}), or calibrate each (--effect {top.effect}, --effect"
+                f" {runner_up.effect}) and compare their misfits after the fit.{unchecked}"), None
     rest = (f" The rest is above the noise band ({lo:.2f}-{hi:.2f})." if top.chi2_per_point > hi else
             f" That is within the noise band ({lo:.2f}-{hi:.2f}).")
     return (f"Missing effect: {top.effect} at {_values_text(top.best)}. It removes {top.removed_percent:.0f} % of the"
