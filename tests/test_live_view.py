@@ -303,3 +303,13 @@ def test_worlds_of_different_widths_do_not_overlap_in_the_scene(tmp_path):
 def test_view_names_a_directory_that_is_not_there(tmp_path):
     with pytest.raises(FileNotFoundError, match="nope: no such run directory"):
         view_run(tmp_path / "nope")
+
+
+def test_the_live_view_colours_generations_as_the_export_and_the_slices_do():
+    """Generations 3 and more had shared one colour in rerun while the PLY and the slices gave
+    each its own, so the pictures of one packing disagreed past 3 cuts."""
+    from warpdem.export import generation_colours
+    from warpdem.live_view import generation_class
+
+    generations = np.arange(12)
+    np.testing.assert_array_equal(GENERATION_COLOURS[generation_class(generations)], generation_colours(generations))

@@ -51,8 +51,10 @@ RERUN_MODES = ("off", "file", "live")
 
 # Breakage generation -> RGB, the palette of the exported meshes and slices, so that pictures
 # compare; the last class holds every generation from 3 on.
-GENERATION_COLOURS = GENERATION_PALETTE[:4]
-GENERATION_LABELS = ("unbroken", "1 cut", "2 cuts", "3+ cuts")
+# the export's and the slices' colours, so that the pictures of one packing agree generation by generation
+GENERATION_COLOURS = GENERATION_PALETTE
+GENERATION_LABELS = ("unbroken", "1 cut") + tuple(f"{k} cuts" for k in range(2, len(GENERATION_PALETTE) - 1)) + (
+    f"{len(GENERATION_PALETTE) - 1}+ cuts",)
 CONTAINER_COLOUR = (150, 150, 160)
 PLATEN_COLOUR = (40, 120, 220)
 OUTLINE_SEGMENTS = 64  # of a cylinder's circles
@@ -68,7 +70,7 @@ CHECK_SEND_INTERVAL_S = 1.0  # wall time between sends of the per-check rows
 
 
 def generation_class(generation: np.ndarray) -> np.ndarray:
-    """Index into GENERATION_COLOURS / GENERATION_LABELS (3 and more cuts share the last)."""
+    """Index into GENERATION_COLOURS / GENERATION_LABELS (the palette's last generation and more share its colour)."""
     return np.minimum(generation, len(GENERATION_COLOURS) - 1).astype(np.uint16)
 
 
