@@ -124,7 +124,7 @@ def test_a_tight_rocks_porosity_under_one_percent_is_taken():
         ("porosity,5,,30,-0.5,lab\n", "2: sigma: must be > 0, got -0.5"),
         ("porosity,5,,30,0.5,lab\nporosity,abc,,30,0.5,lab\n", "3: stress_MPa: must be a number, got 'abc'"),
         ("porosity,5,0.3,30,0.5,lab\n", "2: diameter_mm: only psd_percent_finer rows take a diameter"),
-        ("psd_percent_finer,5,,30,0.5,lab\n", "2: diameter_mm: must be a number"),
+        ("psd_percent_finer,5,,30,0.5,lab\n", "2: diameter_mm: a psd_percent_finer row needs the sieve size (mm)"),
         ("porosity,5,,130,0.5,lab\n", "2: value: porosity is a percentage"),
         ("porosity,5,,0.41,0.005,lab\nporosity,10,,0.38,0.005,lab\n", "2: value: porosity is in %, got 0.41: a fraction?"),
         ("porosity,5,,47,0.5,lab\nporosity,20,,0.42,0.5,lab\n", "3: value: porosity is in %, got 0.42 among rows up to 47"),
@@ -168,6 +168,8 @@ def test_bad_header_and_empty_file():
 def test_a_point_given_twice_by_one_source_is_refused():
     """A row pasted twice (or one sieve twice, 50 and 40 %) would weigh double in chi2 and read
     as a PSD that falls with diameter; the same point from two sources is two measurements."""
+    with pytest.raises(MeasurementError, match="x.csv:2: diameter_mm: a psd_percent_finer row needs the sieve size"):
+        parse_measurements(HEADER + "psd_percent_finer,5,,50,1,lab\n", "x.csv")
     with pytest.raises(MeasurementError, match="x.csv:3: repeats line 2: porosity at 5 MPa from source 'lab' \\(the same value\\)"):
         parse_measurements(HEADER + "porosity,5,,40,0.3,lab\nporosity,5,,40,0.3,lab\n", "x.csv")
     with pytest.raises(MeasurementError, match="x.csv:3: repeats line 2: psd_percent_finer at 5 MPa at 1 mm .* \\(50, here 40\\)"):
@@ -210,7 +212,7 @@ def test_a_failure_at_one_stress_is_named_by_that_stress(tmp_path):
     from warpdem.compare import report_text
 
     data = parse_measurements(HEADER + _rows([2.5], [_porosity(2.5) + 3.0], 0.3), "lab.csv")
-    assert "- porosity: 2.5 MPa: model too low (1 points" in report_text(compare(synthetic_model(), data))
+    assert "- porosity: 2.5 MPa: model too low (1 point," in report_text(compare(synthetic_model(), data))
 
 
 def test_derived_observables_broken_fraction_and_stress_ratio():

@@ -220,6 +220,10 @@ def test_band_mode_averages_the_difference_rates_of_replica_pairs(tmp_path):
     np.testing.assert_allclose(table["porosity_difference_rate_percent_sd"], rates.std(axis=0, ddof=1), rtol=1e-9, atol=1e-12)
     text = (tmp_path / "report" / "difference_rates.md").read_text()
     assert text.startswith("### Difference rate over 3 pairs of replicas (mean ± 1 s.d.): pairs/on1 / pairs/off1")
-    assert f"| 2 | {rates.mean(axis=0)[2]:+.2f} ± {rates.std(axis=0, ddof=1)[2]:.2f} % |" in text
+    # beside each level, the mean stress the pairs measured there with breakage and without (each
+    # world of write_run measures a little above the level: 1.02, 1.03, ... times it)
+    np.testing.assert_allclose(table["with_stress_MPa"], LEVELS * 1.03, rtol=1e-9)
+    np.testing.assert_allclose(table["without_stress_MPa"], LEVELS * 1.06, rtol=1e-9)
+    assert f"| 2 | 2.06 / 2.12 | {rates.mean(axis=0)[2]:+.2f} ± {rates.std(axis=0, ddof=1)[2]:.2f} % |" in text
     report([run], tmp_path / "lines")  # world by world: no replica table
     assert not (tmp_path / "lines" / "difference_rates_replicas.csv").exists()

@@ -446,3 +446,15 @@ def test_band_mode_of_a_run_without_replicas_draws_its_worlds(pair_run, tmp_path
         table = run.world_table(w)
         np.testing.assert_allclose([float(r["porosity_percent"]) for r in mine], table["porosity_percent"], rtol=1e-9)
         assert all(r["replicas"] == "1" and r["porosity_percent_sd"] == "nan" for r in mine)
+
+
+def test_every_level_recorded_apart_is_marked_in_the_difference_table():
+    """A pair that measured its 2 MPa level at 2.18 and 2.84 MPa (28 % apart) had its rate at 2
+    MPa printed bare: only the level nearest the paper's 50 MPa got the caveat."""
+    with_breakage = {"level_MPa": np.array([1.0, 2.0, 3.0]), "stress_MPa": np.array([1.01, 2.18, 3.02]),
+                     "porosity_percent": np.array([45.0, 44.0, 43.0])}
+    without = {"level_MPa": np.array([1.0, 2.0, 3.0]), "stress_MPa": np.array([1.02, 2.84, 3.03]),
+               "porosity_percent": np.array([45.0, 45.0, 44.5])}
+    text = difference_table(DifferencePair("a/with", "a/without", difference_rates(with_breakage, without)))
+    assert "| 2 * | -2.27 % |" in text and "| 1 | +0.00 % |" in text and "| 3 | -3.49 % |" in text
+    assert "more than 5 % of its stress apart (with breakage at 2.18 MPa, without at 2.84)" in text

@@ -258,3 +258,17 @@ def test_a_run_that_cannot_hold_its_grains_names_the_fields(tmp_path, capsys):
     # a voxel fine enough for the grains' solid volume, too fine for the sample they make
     assert main([*base, "run.pore_voxel_size_mm=0.0032"]) == 2
     assert "[run] pore_voxel_size_mm: a voxel of 0.0032 mm makes 6e+08 voxels" in capsys.readouterr().err
+
+
+def test_a_reference_state_well_above_its_level_is_noted(capsys):
+    """The tiny cup's third packing recorded its 0.1 MPa reference at 0.24 MPa (a check passed it
+    late), which sets H0 of the porosity and the zero of the strain, without a word."""
+    import numpy as np
+
+    from warpdem.cli import _note_a_late_reference
+
+    _note_a_late_reference("s3", {"level_MPa": np.array([0.1, 0.5]), "stress_MPa": np.array([0.2395, 0.51])}, 100)
+    out = capsys.readouterr().out
+    assert "note: s3: the reference state, the first row (0.1 MPa), is at 0.239 MPa" in out and "check_interval = 100" in out
+    _note_a_late_reference("s1", {"level_MPa": np.array([0.1]), "stress_MPa": np.array([0.113])}, 100)
+    assert capsys.readouterr().out == ""

@@ -751,7 +751,11 @@ def test_a_world_that_finished_first_is_exported_at_its_last_recorded_stress(tmp
     assert last.packing("long").stress_MPa == pytest.approx(result.curves["stress_MPa"][~short][-1], rel=0.2)
     capsys.readouterr()
     assert main(["export", str(out), str(tmp_path / "short.ply"), "--world", "short"]) == 0
-    assert f"at {result.curves['stress_MPa'][short][-1]:.3g} MPa" in capsys.readouterr().out
+    out_text = capsys.readouterr().out
+    assert f"at {result.curves['stress_MPa'][short][-1]:.3g} MPa" in out_text
+    # the state it is in is said as such (it read "at no recorded level (written where the run stopped)")
+    last_row = int(result.curves["step"][short][-1])
+    assert f"world 'short' frozen since level {result.curves['level_MPa'][short][-1]:g} MPa (step {last_row})" in out_text
 
 
 def test_a_snapshot_whose_bytes_changed_is_refused_by_its_checksums(uninterrupted, tmp_path):

@@ -172,6 +172,7 @@ def _summarise(scenario, result, out) -> None:
                   f" higher level ({examples}{', ...' if len(late) > 3 else ''}): the stress rose past several levels"
                   f" within one check ([run] check_interval = {scenario.run.check_interval} steps); a shorter check interval"
                   " or a slower platen records each apart (level_MPa says which level a row stands for)")
+        _note_a_late_reference(name, c, scenario.run.check_interval)
         _warn_of_disequilibrium(name, c, scenario.worlds[w].loading.platen_velocity_m_s)
         status = result.info["worlds"][w]["status"]
         if len(c["stress_MPa"]):
@@ -181,7 +182,8 @@ def _summarise(scenario, result, out) -> None:
             )
         else:
             print(f"{name}: {status}; no level recorded")
-    print(f"wrote {out}/curves.csv, psd.csv, generations.csv and run.json ({result.info['wall_time_s']:.1f} s)")
+    pores = ", pores.csv" if getattr(result, "pores", None) is not None else ""
+    print(f"wrote {out}/curves.csv, psd.csv, generations.csv{pores} and run.json ({result.info['wall_time_s']:.1f} s)")
     from .results import not_of_a_run
 
     others = not_of_a_run(out)
@@ -202,6 +204,22 @@ def _summarise(scenario, result, out) -> None:
 # sample is far from quasi-static equilibrium (wall friction alone takes some 10-30 % off the
 # bottom's; a platen that has lost its grains reads far less than the bottom).
 EQUILIBRIUM_RATIO = 2.0 / 3.0
+
+
+LATE_REFERENCE = 1.5  # a first row above 1.5 times its level gets a note
+
+
+def _note_a_late_reference(name: str, curves: dict, check_interval: int) -> None:
+    """A note where a world's first row, the reference state (H0 of the porosity, the zero of
+    the axial strain), stands well above its level: the first check past it came late (the
+    tiny cup's third packing at 0.24 MPa for its 0.1)."""
+    if not len(curves["stress_MPa"]):
+        return
+    level, stress = float(curves["level_MPa"][0]), float(curves["stress_MPa"][0])
+    if stress > LATE_REFERENCE * level:
+        print(f"note: {name}: the reference state, the first row ({level:g} MPa), is at {stress:.3g} MPa: the stress passed"
+              f" {level:g} MPa within one check ([run] check_interval = {check_interval} steps), so H0 of the porosity and the"
+              " zero of the axial strain are there; a shorter check interval or a slower platen takes them nearer the level")
 
 
 def _warn_of_disequilibrium(name: str, c: dict, platen_velocity_m_s: float) -> None:
@@ -281,7 +299,7 @@ def _packing(source: str, world: str, level_MPa: float | None = None):
     at the check where the world recorded that nominal level (MPa). Prints which snapshot."""
     from pathlib import Path
 
-    from .snapshot import last_snapshot, levels_text, read_snapshot, snapshot_at_level
+    from .snapshot import last_snapshot, read_snapshot, snapshot_at_level
 
     path = Path(source)
     if level_MPa is not None:
@@ -292,7 +310,7 @@ def _packing(source: str, world: str, level_MPa: float | None = None):
         snap = read_snapshot(last_snapshot(path) if path.is_dir() else path)
     w = snap.world_index(world)
     levels = snap.levels_recorded(w)
-    at = f"at {levels_text(levels)}" if len(levels) else "at no recorded level (written where the run stopped)"
+    at = snap.state_text(w)
     print(f"snapshot {snap.path} (step {snap.step}): world {snap.world_names[w]!r} {at}")
     provenance = {"snapshot": str(snap.path), "step": snap.step, "world": snap.world_names[w], "levels_MPa": levels.tolist()}
     return snap.packing(w), provenance
@@ -510,7 +528,7 @@ def _study_arguments(p) -> None:
                         "default packing")
     p.add_argument("--points", type=int, default=5, help="design points per effect (default 5)")
     p.add_argument("--prior", action="append", metavar="FIELD=LOW:HIGH", help="replace an effect's prior range (repeatable)")
-    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE", help="override a scenario field")
+    p.add_argument("--set", action="append", default=[], metavar="SECTION.FIELD=VALUE", help="override a scenario field (repeatable)")
     p.add_argument("--device", default="cpu", help="cpu or cuda (default cpu)")
     p.add_argument("--workers", type=int, default=0, help="Dask LocalCluster processes (default: CPU cores on cpu, 1 on cuda)")
     p.add_argument("--scheduler", help="address of an existing Dask scheduler to run on instead")
@@ -613,13 +631,15 @@ def main(argv=None) -> int:
     cmp.add_argument("--world", action="append", help="world(s) to use, by name or index (default: all, as replicas); repeatable")
     cmp.add_argument("--ranges", default="0,8,30", help="stress range edges in MPa for the summary (default: the paper's stages 0,8,30)")
     cmp.set_defaults(func=cmd_compare)
+    from .effects import EFFECTS
+
     diag = sub.add_parser("diagnose", help="rank the effects that are off by how much of the misfit each removes")
     _study_arguments(diag)
-    diag.add_argument("--effects", help="comma-separated effects to consider (default: the whole catalogue)")
+    diag.add_argument("--effects", help=f"comma-separated effects to consider, of {', '.join(EFFECTS)} (default: all that apply)")
     diag.set_defaults(func=cmd_diagnose)
     cal = sub.add_parser("calibrate", help="fit one effect's parameters to measurements")
     _study_arguments(cal)
-    cal.add_argument("--effect", required=True, help="effect to fit (see warpdem/effects.py)")
+    cal.add_argument("--effect", required=True, help=f"effect to fit: one of {', '.join(EFFECTS)}")
     cal.set_defaults(func=cmd_calibrate)
     args = parser.parse_args(argv)
 

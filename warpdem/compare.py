@@ -102,7 +102,8 @@ class ModelCurves:
                 raise CompareError(f"observable {observable}: the pores.csv of {self.source} has no such column"
                                    + (" (extracted with --no-permeability?)" if observable == "permeability_m2" else ""))
             else:
-                raise CompareError(f"observable {observable} needs the pore analysis (pores.csv), which {self.source} does not have")
+                how = f": `warpdem pores {self.source}` extracts it from the run's snapshots" if self.source != "this run" else ""
+                raise CompareError(f"observable {observable} needs the pore analysis (pores.csv), which {self.source} does not have{how}")
         return out
 
     def _psd(self, world: int, stress_MPa, diameter_mm) -> np.ndarray:
@@ -385,7 +386,7 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
         sizes = f", sizes {value_range(f['diameter_from_mm'], f['diameter_to_mm'], 'mm', '.3g')}" if "diameter_from_mm" in f else ""
         lines.append(
             f"- {f['observable']}: {value_range(f['stress_from_MPa'], f['stress_to_MPa'], 'MPa', '.3g')}{sizes}: model {f['model']} "
-            f"({f['points']} points, mean z {f['mean_z']:+.2f})"
+            f"({f['points']} point{'s' if f['points'] != 1 else ''}, mean z {f['mean_z']:+.2f})"
         )
     if c.outside:
         lines += ["", f"Outside the model's recorded stresses (not compared): CSV lines {', '.join(map(str, c.outside))}."]

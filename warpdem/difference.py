@@ -75,6 +75,8 @@ class ReplicaRates:
     stress_MPa: np.ndarray  # the common levels (MPa)
     mean: dict[str, np.ndarray]  # quantity name -> mean difference rate (%) at each level
     sd: dict[str, np.ndarray]
+    with_stress_MPa: np.ndarray  # the mean of the stresses the pairs' worlds with breakage measured at each level
+    without_stress_MPa: np.ndarray
 
     @property
     def label(self) -> str:
@@ -169,8 +171,15 @@ def difference_table(pair: DifferencePair) -> str:
              "(with - without) / with x 100 at each stress level both recorded", "",
              "| stress (MPa) | " + " | ".join(TITLES[n] for n in names) + " |",
              "|---:|" + "---:|" * len(names)]
+    apart_at = np.abs(r["with_stress_MPa"] - r["without_stress_MPa"]) / np.maximum(r["stress_MPa"], 1e-300)
     for k, stress in enumerate(r["stress_MPa"]):
-        lines.append(f"| {stress:g} | " + " | ".join(_percent(r[f'{n}_difference_rate_percent'][k]) for n in names) + " |")
+        mark = " *" if apart_at[k] > STRESS_MISMATCH else ""
+        lines.append(f"| {stress:g}{mark} | " + " | ".join(_percent(r[f'{n}_difference_rate_percent'][k]) for n in names) + " |")
+    if np.any(apart_at > STRESS_MISMATCH):
+        lines += ["", f"\\* the two runs recorded this level more than {100 * STRESS_MISMATCH:.0f} % of its stress apart (with"
+                  f" breakage at {', '.join(f'{a:.3g}' for a in r['with_stress_MPa'][apart_at > STRESS_MISMATCH])} MPa, without at"
+                  f" {', '.join(f'{b:.3g}' for b in r['without_stress_MPa'][apart_at > STRESS_MISMATCH])}): part of the rate is"
+                  " that stress's, not breakage's"]
     at = int(np.argmin(np.abs(r["stress_MPa"] - PAPER_STRESS_MPA)))
     stress = r["stress_MPa"][at]
     where = f"{stress:g} MPa" if stress == PAPER_STRESS_MPA else f"{stress:g} MPa (the paper: {PAPER_STRESS_MPA:g} MPa)"
@@ -212,10 +221,12 @@ def replica_rates(pairs: list[DifferencePair]) -> list[ReplicaRates]:
         if len(group) < 2 or not levels:
             continue
         names = [n for n in rate_names(group[0].rates) if all(f"{n}_difference_rate_percent" in p.rates for p in group)]
-        stacked = {n: np.array([p.rates[f"{n}_difference_rate_percent"][np.searchsorted(np.round(p.rates["stress_MPa"], LEVEL_DECIMALS),
-                                                                                      levels)] for p in group]) for n in names}
+        rows = [np.searchsorted(np.round(p.rates["stress_MPa"], LEVEL_DECIMALS), levels) for p in group]
+        at = lambda column: np.array([p.rates[column][k] for p, k in zip(group, rows)])  # noqa: E731
+        stacked = {n: at(f"{n}_difference_rate_percent") for n in names}
         out.append(ReplicaRates(group, np.array(levels), {n: v.mean(axis=0) for n, v in stacked.items()},
-                                {n: v.std(axis=0, ddof=1) for n, v in stacked.items()}))
+                                {n: v.std(axis=0, ddof=1) for n, v in stacked.items()},
+                                at("with_stress_MPa").mean(axis=0), at("without_stress_MPa").mean(axis=0)))
     return out
 
 
@@ -223,7 +234,7 @@ def replica_rates_table(groups: list[ReplicaRates]) -> tuple[dict[str, np.ndarra
     """``difference_rates_replicas.csv``: a row per group and level, ``pairs`` the group's size,
     each quantity's mean rate and ``_sd``."""
     names = [n for n, *_ in QUANTITIES if any(n in g.mean for g in groups)]
-    columns = ["pairs_compared", "pairs", "stress_MPa"] + [c for n in names for c in (f"{n}_difference_rate_percent",
+    columns = ["pairs_compared", "pairs", "stress_MPa", "with_stress_MPa", "without_stress_MPa"] + [c for n in names for c in (f"{n}_difference_rate_percent",
                                                                                        f"{n}_difference_rate_percent_sd")]
     table = {c: [] for c in columns}
     for g in groups:
@@ -231,6 +242,8 @@ def replica_rates_table(groups: list[ReplicaRates]) -> tuple[dict[str, np.ndarra
         table["pairs_compared"] += [g.label] * k
         table["pairs"] += [len(g.pairs)] * k
         table["stress_MPa"] += list(g.stress_MPa)
+        table["with_stress_MPa"] += list(g.with_stress_MPa)
+        table["without_stress_MPa"] += list(g.without_stress_MPa)
         for n in names:
             table[f"{n}_difference_rate_percent"] += list(g.mean.get(n, np.full(k, np.nan)))
             table[f"{n}_difference_rate_percent_sd"] += list(g.sd.get(n, np.full(k, np.nan)))
@@ -241,9 +254,11 @@ def replica_rates_text(g: ReplicaRates) -> str:
     """Markdown: mean +- s.d. over the pairs at every common level, then against the paper."""
     names = [n for n, *_ in QUANTITIES if n in g.mean]
     lines = [f"### Difference rate over {len(g.pairs)} pairs of replicas (mean ± 1 s.d.): {g.label}", "",
-             "| stress (MPa) | " + " | ".join(TITLES[n] for n in names) + " |", "|---:|" + "---:|" * len(names)]
+             "| level (MPa) | measured, with / without (MPa) | " + " | ".join(TITLES[n] for n in names) + " |",
+             "|---:|---:|" + "---:|" * len(names)]
     cell = lambda n, k: "n/a" if not np.isfinite(g.mean[n][k]) else f"{g.mean[n][k]:+.2f} ± {g.sd[n][k]:.2f} %"  # noqa: E731
-    lines += [f"| {stress:g} | " + " | ".join(cell(n, k) for n in names) + " |" for k, stress in enumerate(g.stress_MPa)]
+    lines += [f"| {stress:g} | {g.with_stress_MPa[k]:.3g} / {g.without_stress_MPa[k]:.3g} | " + " | ".join(cell(n, k) for n in names)
+              + " |" for k, stress in enumerate(g.stress_MPa)]
     at = int(np.argmin(np.abs(g.stress_MPa - PAPER_STRESS_MPA)))
     lines += ["", f"Against the paper at {g.stress_MPa[at]:g} MPa (the paper: {PAPER_STRESS_MPA:g} MPa, one sample):", "",
               "| quantity | mean ± 1 s.d. | paper |", "|---|---:|---:|"]

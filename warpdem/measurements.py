@@ -131,6 +131,8 @@ def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
         if not sigma > 0:
             raise MeasurementError(f"{where}: sigma: must be > 0, got {sigma:g}")
         if name == "psd_percent_finer":
+            if not row["diameter_mm"]:
+                raise MeasurementError(f"{where}: diameter_mm: a psd_percent_finer row needs the sieve size (mm)")
             diameter = _number(row, "diameter_mm", where)
             if not diameter > 0:
                 raise MeasurementError(f"{where}: diameter_mm: must be > 0 on a psd_percent_finer row, got {diameter:g}")

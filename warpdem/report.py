@@ -318,7 +318,7 @@ def _generation_figure(plt, lines: list[_Line], notes):
 def _pore_lines(lines: list[_Line], notes, figure: str) -> list[_Line]:
     with_pores = [line for line in lines if "pore_count" in line.table]
     if not with_pores:
-        notes.append(f"no run has pores.csv (run with [run] pore_voxel_size_mm > 0): {figure} skipped")
+        notes.append(f"no run has pores.csv (run with [run] pore_voxel_size_mm > 0, or `warpdem pores RUN` after it): {figure} skipped")
     return with_pores
 
 

@@ -38,7 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .export import check_file_place, generation_colours
+from .export import GENERATION_PALETTE, check_file_place, generation_colours
 from .geometry import Packing
 from .results import atomic_output, json_text
 from .types import quat_to_matrix
@@ -315,12 +315,17 @@ def slice_png_bytes(image: SliceImage, packing: Packing, dpi: int = 150) -> byte
         ax.plot([x0, x0 + bar], [y0, y0], color="black", linewidth=4, solid_capstyle="butt")
         ax.text(x0 + 0.5 * bar, y0 + 0.02 * height_mm, f"{bar:g} mm", ha="center", va="bottom",
                 bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.7, "pad": 1})
-        generations = np.unique(np.asarray(packing.generation)[image.grain[image.solid]])
-        handles = [Patch(color=np.asarray(c) / 255.0, label=f"generation {g}")
-                   for g, c in zip(generations, generation_colours(generations))]
+        # generations past the palette share its last colour: one entry for them ("generation 7+"),
+        # not one entry per generation in one colour
+        last = len(GENERATION_PALETTE) - 1
+        shown = np.unique(np.minimum(np.asarray(packing.generation)[image.grain[image.solid]], last))
+        handles = [Patch(color=np.asarray(c) / 255.0, label=f"generation {g}{'+' if g == last else ''}")
+                   for g, c in zip(shown, generation_colours(shown))]
         handles += [Patch(color=np.asarray(PORE_RGB) / 255.0, label="pore"),
                     Patch(facecolor="white", edgecolor="black", label="outside the sample")]
-        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=8, frameon=False)
+        # a figure legend beside the axes, which the layout makes room for: the axes' own, anchored
+        # outside, ran off the bottom of a short figure
+        fig.legend(handles=handles, loc="outside right upper", fontsize=8, frameon=False)
         origin_mm = image.origin_m / MM
         stress = f", {packing.stress_MPa:.3g} MPa" if np.isfinite(packing.stress_MPa) else ""
         ax.set_title(f"plane through {_vector(origin_mm, 3)} mm, normal {_vector(image.normal)}\n"

@@ -310,6 +310,7 @@ class Snapshot:
     psd: dict[str, np.ndarray]
     generations: dict[str, np.ndarray]
     pores: dict[str, np.ndarray] | None
+    frozen: np.ndarray | None = None  # per world: frozen where it finished or failed (None: a file without the resume group)
 
     def world_index(self, world: int | str) -> int:
         """A world by name, or by index (an int or a string of digits)."""
@@ -334,6 +335,19 @@ class Snapshot:
         """The levels (MPa) ``world`` recorded at the check this snapshot was written at (none
         for a snapshot where the run stopped between levels; two where one check passed two)."""
         return self.curves["level_MPa"][(self.curves["world"] == world) & (self.curves["step"] == self.step)]
+
+    def state_text(self, world: int) -> str:
+        """Which recorded state ``world``'s grains are in, for a message: "at level 3 MPa"; "frozen
+        since level 3 MPa (step 39200)" for a world that finished before this check; or "between
+        levels (written where the run stopped)"."""
+        levels = self.levels_recorded(world)
+        if len(levels):
+            return f"at {levels_text(levels)}"
+        rows = (self.curves["world"] == world) & (self.curves["step"] < self.step)
+        if self.frozen is not None and self.frozen[world] and rows.any():
+            last = int(self.curves["step"][rows].max())
+            return f"frozen since {levels_text(self.curves['level_MPa'][rows & (self.curves['step'] == last)])} (step {last})"
+        return "between levels (written where the run stopped)"
 
     def scenario_container(self, world: int):
         from .sample import container_of
@@ -386,6 +400,7 @@ def read_snapshot(path) -> Snapshot:
             time_s=f["worlds/time_s"][()], platen_height_m=f["worlds/platen_height_m"][()],
             stress_MPa=f["worlds/stress_MPa"][()], shapes=shapes, grains=grains, contacts=contacts,
             curves=tables["curves"], psd=tables["psd"], generations=tables["generations"], pores=tables["pores"],
+            frozen=f["resume/frozen"][()] if "resume/frozen" in f else None,
         )
 
 
