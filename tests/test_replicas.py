@@ -225,5 +225,12 @@ def test_band_mode_averages_the_difference_rates_of_replica_pairs(tmp_path):
     np.testing.assert_allclose(table["with_stress_MPa"], LEVELS * 1.03, rtol=1e-9)
     np.testing.assert_allclose(table["without_stress_MPa"], LEVELS * 1.06, rtol=1e-9)
     assert f"| 2 | 2.06 / 2.12 | {rates.mean(axis=0)[2]:+.2f} ± {rates.std(axis=0, ddof=1)[2]:.2f} % |" in text
+    # what breakage_comparison.png draws of them: the pairs' mean with and without, and their s.d.
+    from warpdem.difference import replica_rates, run_pair
+
+    runs = [load_run_dir(run)]
+    (group,) = replica_rates([run_pair(runs, (run, f"on{s}"), (run, f"off{s}")) for s in (1, 2, 3)])
+    np.testing.assert_allclose(group.values["with_porosity_percent"][0], np.mean(on, axis=0), rtol=1e-12)
+    np.testing.assert_allclose(group.values["without_porosity_percent"][1], np.std(off, axis=0, ddof=1), rtol=1e-12)
     report([run], tmp_path / "lines")  # world by world: no replica table
     assert not (tmp_path / "lines" / "difference_rates_replicas.csv").exists()

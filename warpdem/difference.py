@@ -77,6 +77,7 @@ class ReplicaRates:
     sd: dict[str, np.ndarray]
     with_stress_MPa: np.ndarray  # the mean of the stresses the pairs' worlds with breakage measured at each level
     without_stress_MPa: np.ndarray
+    values: dict[str, tuple[np.ndarray, np.ndarray]]  # "with_porosity_percent", ... -> (mean, s.d.) over the pairs at each level
 
     @property
     def label(self) -> str:
@@ -224,9 +225,11 @@ def replica_rates(pairs: list[DifferencePair]) -> list[ReplicaRates]:
         rows = [np.searchsorted(np.round(p.rates["stress_MPa"], LEVEL_DECIMALS), levels) for p in group]
         at = lambda column: np.array([p.rates[column][k] for p, k in zip(group, rows)])  # noqa: E731
         stacked = {n: at(f"{n}_difference_rate_percent") for n in names}
+        sides = [f"{side}_{COLUMNS[n]}" for n in names for side in ("with", "without")]
         out.append(ReplicaRates(group, np.array(levels), {n: v.mean(axis=0) for n, v in stacked.items()},
                                 {n: v.std(axis=0, ddof=1) for n, v in stacked.items()},
-                                at("with_stress_MPa").mean(axis=0), at("without_stress_MPa").mean(axis=0)))
+                                at("with_stress_MPa").mean(axis=0), at("without_stress_MPa").mean(axis=0),
+                                {c: (at(c).mean(axis=0), at(c).std(axis=0, ddof=1)) for c in sides}))
     return out
 
 
@@ -337,10 +340,12 @@ def plot_difference_rates(pairs: list[DifferencePair], path, formats=("png",)) -
         return save_figure_formats(fig, Path(path), REPORT_DPI, formats)
 
 
-def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = None, formats=("png",)) -> list[Path]:
+def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = None, formats=("png",),
+                      groups: list[ReplicaRates] = ()) -> list[Path]:
     """The paper's Figs. 19-20: each quantity against stress, with breakage (solid) and without
-    (dashed), a panel per quantity; ``colours``: "run/world" label -> colour. Returns the paths
-    written (``path`` in each of ``formats``)."""
+    (dashed), a panel per quantity; ``colours``: "run/world" label -> colour. ``groups``: pairs
+    of replicas drawn as their mean with a band of +-1 s.d. (a colour a group), in place of
+    their pairs. Returns the paths written (``path`` in each of ``formats``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -349,8 +354,11 @@ def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = 
     from .plots import REPORT_DPI, REPORT_STYLE, REPORT_WIDTH_IN, legend_in_spare_panel, save_figure_formats, world_colours
 
     names = list(dict.fromkeys(n for p in pairs for n in rate_names(p.rates)))
+    grouped = {id(p) for g in groups for p in g.pairs}
+    pairs = [p for p in pairs if id(p) not in grouped]
     if colours is None:
         labels = list(dict.fromkeys(label for p in pairs for label in (p.with_label, p.without_label)))
+        labels += [g.label for g in groups]
         colours = dict(zip(labels, world_colours(plt, len(labels))))
     cols = min(len(names), 3)
     rows = (len(names) + cols - 1) // cols
@@ -368,6 +376,14 @@ def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = 
                         label=f"{pair.with_label} (with breakage)")
                 ax.plot(r["without_stress_MPa"], r[f"without_{column}"], "s--", ms=4, mfc="none", color=colours[pair.without_label],
                         label=f"{pair.without_label} (without)")
+            for g in groups:
+                for side, stress, style in (("with", g.with_stress_MPa, "o-"), ("without", g.without_stress_MPa, "s--")):
+                    if f"{side}_{column}" not in g.values:
+                        continue
+                    mean, sd = g.values[f"{side}_{column}"]
+                    ax.plot(stress, mean, style, ms=4, color=colours[g.label], mfc=None if side == "with" else "none",
+                            label=f"{len(g.pairs)} pairs, {'with breakage' if side == 'with' else 'without'} (mean ± 1 s.d.)")
+                    ax.fill_between(stress, mean - sd, mean + sd, color=colours[g.label], alpha=0.2 if side == "with" else 0.1, lw=0)
             if name == "permeability":
                 ax.set_yscale("log")
             ax.set_xlabel("vertical stress (MPa)")

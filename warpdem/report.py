@@ -31,7 +31,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .difference import DifferenceError, DifferencePair, plot_with_without, run_pair, write_difference_rates
+from .difference import DifferenceError, DifferencePair, plot_with_without, replica_rates, run_pair, write_difference_rates
 from .measurements import MILLIDARCY_M2
 from .plots import (MAX_PSD_PANELS, REPORT_COLUMN_IN, REPORT_DPI, REPORT_FORMATS, REPORT_STYLE, REPORT_WIDTH_IN,
                     STRESS_COLOUR_RANGE, level_names, parse_formats, plain_log_axis, psd_figure, save_figure_formats, world_colours)
@@ -113,7 +113,8 @@ def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None, format
         written.append(out_dir / "replica_curves.csv")
     if compared:
         colours = {line.label: line.colour for line in lines} if groups is None else None  # else the worlds' own
-        written += plot_with_without(compared, out_dir / "breakage_comparison.png", colours, formats=formats)
+        written += plot_with_without(compared, out_dir / "breakage_comparison.png", colours, formats=formats,
+                                     groups=replica_rates(compared) if groups is not None else ())
         written += write_difference_rates(out_dir, compared, formats=formats, replicas=groups is not None)
     stale = [name for name in REPORT_FILES if (out_dir / name).exists() and out_dir / name not in written]
     if stale:
