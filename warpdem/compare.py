@@ -14,6 +14,12 @@ prediction interval of a normal sample); at R = 3 the mean's own part is a third
 scatter, which the misfit had left out. With one world there is no s: the model's own scatter
 is not counted at all, and the report says so.
 
+chi2 counts every point as independent, and measured points are not: a cumulative PSD carries
+one sieve's mass error into every larger size, and one sample's porosity is high or low at
+every stress together. So n overstates the independent points, and chi2/n of a good model
+strays beyond a band more often than its level says; the noise band (``Comparison.noise_band``,
+simulated where s rests on few replicas) takes the points as independent too, and says so.
+
 "Where it fails" lists the runs of consecutive points (in stress, and in size for the PSD)
 with |z| > 2, with the sign: the model too high or too low.
 """

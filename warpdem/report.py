@@ -48,6 +48,7 @@ REPORT_FILES = tuple(f"{name}.{fmt}" for name in FIGURES for fmt in REPORT_FORMA
                                                                                         "replica_curves.csv", "difference_rates_replicas.csv")
 REPLICA_MODES = ("lines", "band")
 BAND_ALPHA = 0.25
+LOG_AXIS_SPAN = 3.0  # permeabilities spanning less than this factor are drawn on a linear axis
 BAND_TEXT = "bands: mean ± 1 s.d. of the replicas"
 MAX_LEGEND_INSIDE = 4  # more entries than this go beside the panels, where they cover no data
 
@@ -391,13 +392,18 @@ def _permeability_figure(plt, lines: list[_Line], notes):
         k = line.table["permeability_m2"]
         closed = k == 0.0
         if closed.any():
-            notes.append(f"{line.label}: no connected pore path (K = 0) at {closed.sum()} levels, left off the log axis")
+            notes.append(f"{line.label}: no connected pore path (K = 0) at {closed.sum()} levels, not drawn")
         ax.plot(line.table["stress_MPa"][k > 0], k[k > 0], "o-", ms=3.5, color=line.colour, label=line.label)
         _band(ax, line, "permeability_m2")
-    ax.set_yscale("log")
+    drawn_k = np.concatenate([line.table["permeability_m2"][line.table["permeability_m2"] > 0] for line in drawn])
+    # a log axis over a few per cent reads 2.08e-9, 2.06e-9, ...: linear unless K spans a factor
+    logarithmic = drawn_k.max() / drawn_k.min() >= LOG_AXIS_SPAN
+    if logarithmic:
+        ax.set_yscale("log")
     ax.set_xlabel(STRESS_LABEL)
-    ax.set_ylabel("permeability along the loading axis (m²)")
-    ax.secondary_yaxis("right", functions=(lambda m2: m2 / MILLIDARCY_M2, lambda md: md * MILLIDARCY_M2)).set_ylabel("(mD)")
+    ax.set_ylabel("permeability along the loading axis (m²)" + ("" if logarithmic else ", linear"))
+    ax.secondary_yaxis("right", functions=(lambda m2: m2 / MILLIDARCY_M2, lambda md: md * MILLIDARCY_M2)).set_ylabel(
+        "permeability (mD)")
     ax.set_title(f"Absolute permeability (Stokes flow, voxel size {_voxel_sizes(drawn)})")
     _legend(ax, drawn)
     return fig
