@@ -526,3 +526,16 @@ def test_an_effect_is_credited_with_no_change_its_design_runs_did_not_show():
     d = diagnose(scenario, parse_measurements("observable,stress_MPa,diameter_mm,value,sigma,source\n" + rows, "lab.csv"), design)
     breakage = next(sc for sc in d.scores if sc.effect == "breakage")
     assert breakage.removed_percent <= 1e-9 and breakage.delta_bic > 0, (breakage.removed_percent, breakage.delta_bic)
+
+
+def test_calibrate_with_one_replica_makes_up_no_interval_nor_scatter():
+    """With one replica the model's part of sigma is the emulator's alone: no Student-t interval
+    is made up for it (it had given 2.4 degrees of freedom, as two replicas do), and the band
+    after the fit is the measurements' noise alone, said as such."""
+    import math
+
+    scenario, data = _measure(NO_BREAKAGE, {"contact.wall_friction": 0.35})
+    fit = calibrate(scenario, data, "wall_friction", replicas=1, runner=analytic_model, points=5)
+    text = calibration_report(fit)
+    assert math.isnan(fit.degrees_of_freedom("contact.wall_friction")) and "Intervals:" not in text
+    assert "the model's own scatter not included" in text and "The measurements' noise gives chi2/n in" in text

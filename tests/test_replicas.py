@@ -234,3 +234,19 @@ def test_band_mode_averages_the_difference_rates_of_replica_pairs(tmp_path):
     np.testing.assert_allclose(group.values["without_porosity_percent"][1], np.std(off, axis=0, ddof=1), rtol=1e-12)
     report([run], tmp_path / "lines")  # world by world: no replica table
     assert not (tmp_path / "lines" / "difference_rates_replicas.csv").exists()
+
+
+def test_worlds_of_runs_with_other_model_settings_are_not_replicas(tmp_path):
+    """Two runs of one scenario but for [run] check_interval (when the breaker cuts) or the pore
+    voxel size were averaged as replicas; a run's name, snapshots or rerun setting do not matter."""
+    def run_with(name, **settings):
+        path = write_run(tmp_path / name, [(world_scenario("a", len(name)), [50.0, 45.0, 40.0], 0.7, FINER)])
+        info = json.loads((path / "run.json").read_text())
+        info["resolved"]["run"] = {"name": name, "check_interval": 100, "pore_voxel_size_mm": 0.0, "snapshots": True, **settings}
+        atomic_write_text(path / "run.json", json.dumps(info))
+        return load_run_dir(path)
+
+    runs = [run_with("one"), run_with("two", snapshots=False), run_with("three", check_interval=50),
+            run_with("four", pore_voxel_size_mm=0.05)]
+    labels = [g.label for g in group_replicas(runs, [])]
+    assert labels == ["one/a, two/a (n = 2)", "three/a", "four/a"], labels

@@ -501,8 +501,9 @@ def test_a_snapshot_of_before_rows_named_their_level_reads_but_does_not_resume(u
     newest = list_snapshots(uninterrupted[0])[-1]
     older = tmp_path / "older.h5"
     shutil.copy(newest, older)
-    with h5py.File(older, "r+") as f:
+    with h5py.File(older, "r+") as f:  # as format 1 wrote it: no level_MPa, no checksum of the attributes
         del f["curves/level_MPa"]
+        del f[snapshot.ATTRIBUTE_CHECKSUM]
         f.attrs["format"] = 1
     np.testing.assert_array_equal(read_snapshot(older).curves["level_MPa"], read_snapshot(newest).curves["level_MPa"])
     with pytest.raises(SnapshotError, match="older.h5: a snapshot of format 1, from an earlier warpdem, which reads but does not"
@@ -515,11 +516,14 @@ def test_a_snapshot_of_before_rows_named_their_level_reads_but_does_not_resume(u
 
 
 def _damaged(source, target, damage):
+    """``source`` copied to ``target`` and damaged there, without its attributes' checksum (as a
+    file of before it, or one edited on purpose): what the checks below the checksum name."""
     import shutil
 
     shutil.copy(source, target)
     with h5py.File(target, "r+") as f:
         damage(f)
+        del f[snapshot.ATTRIBUTE_CHECKSUM]
     return target
 
 
@@ -776,3 +780,10 @@ def test_a_snapshot_whose_bytes_changed_is_refused_by_its_checksums(uninterrupte
     path.write_bytes(bytes(data))
     with pytest.raises(SnapshotError, match="damaged.h5: damaged: a dataset fails its checksum"):
         read_snapshot(path)
+    # an attribute (one digit of the scenario's particle modulus), which Fletcher-32 does not cover
+    edited = tmp_path / "edited.h5"
+    shutil.copy(list_snapshots(out)[-1], edited)
+    with h5py.File(edited, "r+") as f:
+        f.attrs["scenario"] = f.attrs["scenario"].replace('"particle_modulus_GPa": 1.0', '"particle_modulus_GPa": 7.0', 1)
+    with pytest.raises(SnapshotError, match="edited.h5: damaged: its attributes .* have changed since it was written"):
+        read_snapshot(edited)

@@ -622,7 +622,7 @@ def main(argv=None) -> int:
     slc.add_argument("--labels", metavar="FILE",
                      help="also write the slice's pixels, one file pixel per slice pixel, to FILE (.tif, .tiff or .npy): uint8"
                           " 0 pore, 1 solid, 255 outside the sample; grain ids (0 none, grain index + 1) in FILE_grains; the"
-                          " pixel size and the plane in the metadata (a TIFF's description and resolution, a .npy's FILE.json)")
+                          " pixel size and the plane in the metadata (a TIFF's description and resolution, NAME.json beside NAME.npy)")
     slc.set_defaults(func=cmd_slice)
     cmp = sub.add_parser("compare", help="compare a run with measurements: residuals, z-scores, misfit, where it fails")
     cmp.add_argument("run_dir", help="directory written by 'warpdem run'")

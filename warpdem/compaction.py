@@ -110,6 +110,7 @@ class CompactionError(RuntimeError):
 
 
 FAILED = "failed: "  # a world's status where it failed (``_fail``), before why
+REACHED_TARGET = "reached target"  # a world's status where its stress reached the target
 
 
 class WorldsFailed(CompactionError):
@@ -611,7 +612,7 @@ def _loading_check(sim, w, world, st, rep, levels, area, original_count, tables:
         )
         st.next_level += 1
     if st.next_level >= len(levels):
-        st.status = "reached target"
+        st.status = REACHED_TARGET
     elif rep.time_s[w] - st.load_start_time_s > world.loading.max_time_s:
         st.status = f"stopped at {stress / 1e6:.3g} MPa: loading time limit"
     else:

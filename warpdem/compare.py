@@ -179,9 +179,10 @@ class Comparison:
         sigma: 82 %). The band is then simulated (``noise_chi2``). What it still leaves out is
         the correlation of the model's scatter across stresses (a packing denser than another
         is denser at every stress): diagnose asks its replicas for that (NullCheck)."""
-        if not self._simulated:
+        if not self.simulated:
             return self.chi_square_band(level)
-        lo, hi = np.quantile(self.noise_chi2, [(1 - level) / 2, (1 + level) / 2])
+        # times (n - fitted) / n for parameters fitted to these points (set after the draws)
+        lo, hi = np.quantile(self.noise_chi2, [(1 - level) / 2, (1 + level) / 2]) * (max(self.n - self.fitted, 1) / self.n)
         return lo / self.n, hi / self.n
 
     def chi_square_band(self, level: float = 0.95) -> tuple[float, float]:
@@ -198,7 +199,7 @@ class Comparison:
         return self.chi2_per_point <= self.noise_band(level)[1]
 
     @property
-    def _simulated(self) -> bool:
+    def simulated(self) -> bool:
         """Whether the band is simulated: replicas with a scatter."""
         return self.replicas > 1 and bool(np.any(self.points["model_sigma"] > 0))
 
@@ -207,16 +208,15 @@ class Comparison:
         """chi2 of NOISE_DRAWS data sets a model that lacks nothing gives here (a parametric
         bootstrap): at each point the measurement one draw of N(0, sigma^2 + s^2) and the model
         the mean of R draws of N(0, s^2), s this comparison's replica scatter, scored as
-        ``compare`` scores (s estimated from the R draws, ``residual_sigma``); times (n -
-        fitted) / n for fitted parameters. Drawn from NOISE_SEED: a comparison's band is
-        reproducible."""
+        ``compare`` scores (s estimated from the R draws, ``residual_sigma``). Drawn from
+        NOISE_SEED: a comparison's band is reproducible."""
         rng = np.random.default_rng(NOISE_SEED)
         sigma, scatter, r = self.points["sigma"], self.points["model_sigma"], self.replicas
         draws = (NOISE_DRAWS, len(sigma))
         measured = rng.normal(0.0, np.sqrt(sigma**2 + scatter**2), draws)
         model = rng.normal(0.0, 1.0, (r, *draws)) * scatter
         z = (model.mean(axis=0) - measured) / residual_sigma(sigma, model.std(axis=0, ddof=1), r)
-        return np.sum(z**2, axis=1) * (max(self.n - self.fitted, 1) / self.n)
+        return np.sum(z**2, axis=1)
 
 
 def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFAULT_RANGES_MPA) -> Comparison:
@@ -374,7 +374,7 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
            " replicas, their spread is counted as the model's own scatter and their mean is compared; give the replicas"
            " alone with --world."] if c.not_replicas else []),
         f"Points compared: {c.n}; chi2 = {c.chi2:.4g}; chi2 per point = {c.chi2_per_point:.3g} "
-        f"({NOISE_AND_SCATTER if c._simulated else 'noise alone'}: {lo:.2f}-{hi:.2f} at 95 %,"
+        f"({NOISE_AND_SCATTER if c.simulated else 'noise alone'}: {lo:.2f}-{hi:.2f} at 95 %,"
         " the points taken as independent) -> "
         + ("consistent with the noise." if c.at_noise_level() else "the model misses the data beyond its noise."),
         "",

@@ -217,13 +217,16 @@ class Calibration:
 
     def degrees_of_freedom(self, name: str) -> float:
         """Welch-Satterthwaite degrees of freedom of ``sigma[name]``: its model part (sigma^2 -
-        sigma_measured^2, the replicas' scatter and the emulator's) rests on R - 1, the
-        measurements' part is known; inf where the model part is nil."""
+        sigma_measured^2, the replicas' scatter and the emulator's, the latter taken as resting
+        on the replicas too) rests on R - 1, the measurements' part is known; inf where the
+        model part is nil, nan with one replica (no degrees of freedom to rest on)."""
+        if self.replicas < 2:
+            return math.nan
         total, measured = self.sigma[name] ** 2, self.sigma_measured.get(name, 0.0) ** 2
         model = max(total - measured, 0.0)
         if model == 0.0 or not np.isfinite(total):
             return math.inf
-        return total**2 / (model**2 / max(self.replicas - 1, 1))
+        return total**2 / (model**2 / (self.replicas - 1))
 
     def interval(self, name: str, level: float) -> float:
         """Half-width of the ``level`` (0.68, 0.95) interval of ``values[name]``: sigma times
@@ -659,10 +662,11 @@ def _value_sigma(p, u: float, u_sigma: float) -> float:
 def _verdict(baseline: Comparison, scored: list[EffectScore], null: NullCheck | None = None,
              replicas: int = 0) -> tuple[str, str | None]:
     """The verdict and the effect it names (or None). An effect is named only where (1) the
-    baseline misfits beyond the noise band, (2) it improves BIC by CLEAR_MARGIN, (3) that is
-    stronger evidence than the model's own replicas give against each other (NullCheck), and
-    (4) it removes at least MOSTLY % of the misfit; otherwise the verdict says which of these
-    failed, with the numbers. (1) is chi-square's band, the measurements' noise alone: beyond it,
+    baseline misfits beyond the noise band, (2) there are MIN_POINTS_PER_PARAMETER points per
+    parameter of the first effect, (3) it improves BIC by CLEAR_MARGIN, (4) that is stronger
+    evidence than the model's own replicas give against each other (NullCheck), (5) it removes
+    at least MOSTLY % of the misfit, and (6) it beats the second effect by TELL_APART; otherwise
+    the verdict says which of these failed, with the numbers. (1) is chi-square's band, the measurements' noise alone: beyond it,
     what the model's own scatter explains is (3)'s to say, not a band's."""
     lo, hi = baseline.chi_square_band()
     decide = ("more replicas (--replicas; with R of them this check can clear an effect only at odds of"
@@ -787,9 +791,11 @@ def calibration_report(c: Calibration) -> str:
                "**the model's own scatter not included: one replica has none to measure** (run --replicas 3 or more)")
     lines = [f"# Calibration of {c.effect}", "",
              f"Fitted: {fitted} (1 sigma, {scatter}; the measurements' noise alone would give {alone}).", ""]
+    # with one replica the model's part of sigma is the emulator's alone, on no degrees of freedom
+    # a t could take: no interval is made up for it
     intervals = [f"{k}: 68 % {v:.4g} +- {c.interval(k, 0.68):.2g}, 95 % +- {c.interval(k, 0.95):.2g}"
                  + (f" (Student's t, {c.degrees_of_freedom(k):.1f} degrees of freedom)" if np.isfinite(c.degrees_of_freedom(k)) else "")
-                 for k, v in c.values.items() if np.isfinite(c.sigma[k])]
+                 for k, v in c.values.items() if np.isfinite(c.sigma[k])] if c.replicas > 1 else []
     if intervals:
         lines += [f"Intervals: {'; '.join(intervals)}. The model's part of sigma rests on {c.replicas} replicas ({c.replicas - 1}"
                   " degrees of freedom): where it dominates, sigma alone covers the truth less often than 68 % (in 57 % of"
@@ -828,7 +834,8 @@ def calibration_report(c: Calibration) -> str:
     if c.emulated_chi2_per_point >= c.before.chi2_per_point:
         lines += ["", f"The emulator's own best ({c.emulated_chi2_per_point:.3g}) is no better than the model with the effect"
                   f" off ({c.before.chi2_per_point:.3g}): it does not follow the runs closely enough to trust its fit."]
-    lines += ["", f"The measurements' noise and the model's scatter at the fit give chi2/n in {lo:.2f}-{hi:.2f} (95 %, the points"
+    noise = "The measurements' noise and the model's scatter at the fit give" if c.after.simulated else "The measurements' noise gives"
+    lines += ["", f"{noise} chi2/n in {lo:.2f}-{hi:.2f} (95 %, the points"
               " taken as independent, the fitted parameters' degrees of freedom taken off): the fitted model is "
               + ("at the noise level." if c.after.at_noise_level() else "still above the noise level.")]
     if not c.fit_failed() and not c.at_bound:

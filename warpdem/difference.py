@@ -156,7 +156,8 @@ def run_pair(runs: list[RunDir], with_ref: tuple[str, str], without_ref: tuple[s
     the run directories are looked up among ``runs`` (by resolved path)."""
     (with_run, w), (without_run, wo) = (find_world(runs, ref) for ref in (with_ref, without_ref))
     labels = with_run.world_label(w), without_run.world_label(wo)
-    samples = tuple(replica_key(run.resolved[k] if run.resolved else None) for run, k in ((with_run, w), (without_run, wo)))
+    samples = tuple(replica_key(run.resolved[k] if run.resolved else None, run.run_settings)
+                    for run, k in ((with_run, w), (without_run, wo)))
     try:
         return DifferencePair(*labels, difference_rates(with_run.world_table(w), without_run.world_table(wo)), samples)
     except DifferenceError as exc:
@@ -263,7 +264,8 @@ def replica_rates_text(g: ReplicaRates) -> str:
     lines += [f"| {stress:g} | {g.with_stress_MPa[k]:.3g} / {g.without_stress_MPa[k]:.3g} | " + " | ".join(cell(n, k) for n in names)
               + " |" for k, stress in enumerate(g.stress_MPa)]
     at = int(np.argmin(np.abs(g.stress_MPa - PAPER_STRESS_MPA)))
-    lines += ["", f"Against the paper at {g.stress_MPa[at]:g} MPa (the paper: {PAPER_STRESS_MPA:g} MPa, one sample):", "",
+    where = "" if g.stress_MPa[at] == PAPER_STRESS_MPA else f" (the paper: {PAPER_STRESS_MPA:g} MPa)"
+    lines += ["", f"Against the paper, one sample, at {g.stress_MPa[at]:g} MPa{where}:", "",
               "| quantity | mean ± 1 s.d. | paper |", "|---|---:|---:|"]
     lines += [f"| {LABELS[n]} | {cell(n, at)} | {_percent(PAPER_SIGNS[n] * PAPER_DIFFERENCE_RATES_PERCENT[n])} |"
               for n in names if n in PAPER_DIFFERENCE_RATES_PERCENT]
@@ -274,13 +276,13 @@ def _percent(value: float) -> str:
     return "n/a" if not np.isfinite(value) else f"{value:+.2f} %"
 
 
-def write_difference_rates(out_dir, pairs: list[DifferencePair], formats=("png",), replicas: bool = False) -> list[Path]:
+def write_difference_rates(out_dir, pairs: list[DifferencePair], formats=("png",), replicas: list[ReplicaRates] = ()) -> list[Path]:
     """``difference_rates.csv`` (a row per pair and common level; ``with_world`` and
     ``without_world`` name the pair), ``difference_rates.md`` (difference_table of each pair)
     and ``difference_rates.png`` (rate against stress, a panel per pair, the paper's values at
     50 MPa as open markers; also ``.pdf``/``.svg`` with ``formats``), all written atomically into
-    ``out_dir``. ``replicas``: also ``difference_rates_replicas.csv``, the mean and s.d. over
-    the pairs of each pair of samples (``replica_rates``), whose tables open the .md."""
+    ``out_dir``. ``replicas`` (``replica_rates`` of the pairs): also
+    ``difference_rates_replicas.csv``, their mean and s.d., whose tables open the .md."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     columns = list(dict.fromkeys(c for p in pairs for c in p.rates))
@@ -290,7 +292,7 @@ def write_difference_rates(out_dir, pairs: list[DifferencePair], formats=("png",
         table[c] = np.concatenate([p.rates.get(c, np.full(len(p.rates["stress_MPa"]), np.nan)) for p in pairs])
     csv_path, md_path = out_dir / "difference_rates.csv", out_dir / "difference_rates.md"
     atomic_write_text(csv_path, table_csv(table, ["with_world", "without_world"] + columns))
-    groups = replica_rates(pairs) if replicas else []
+    groups = list(replicas)
     atomic_write_text(md_path, "\n".join([replica_rates_text(g) for g in groups] + [difference_table(p) for p in pairs]))
     written = [csv_path, md_path]
     if groups:
@@ -382,7 +384,7 @@ def plot_with_without(pairs: list[DifferencePair], path, colours: dict | None = 
                         continue
                     mean, sd = g.values[f"{side}_{column}"]
                     ax.plot(stress, mean, style, ms=4, color=colours[g.label], mfc=None if side == "with" else "none",
-                            label=f"{len(g.pairs)} pairs, {'with breakage' if side == 'with' else 'without'} (mean ± 1 s.d.)")
+                            label=f"{g.label}: {'with breakage' if side == 'with' else 'without'} (mean ± 1 s.d.)")
                     ax.fill_between(stress, mean - sd, mean + sd, color=colours[g.label], alpha=0.2 if side == "with" else 0.1, lw=0)
             if name == "permeability":
                 ax.set_yscale("log")

@@ -166,13 +166,23 @@ class RerunLog:
         from .snapshot import read_snapshot, snapshot_step
 
         snapshots = {snapshot_step(f): f for f in Path(snapshot_dir).glob("step_*.h5")} if snapshot_dir else {}
+        read: dict[int, object] = {}  # step -> its snapshot, read once for every world of that check
+
+        def snapshot_at(step: int):
+            if step not in read:
+                snap = read_snapshot(snapshots[step]) if step in snapshots else None
+                # a folder of another run's snapshots (a copy resumed elsewhere) shows no grains here
+                read[step] = snap if snap is not None and list(snap.world_names) == self.world_names else None
+            return read[step]
+
         for row in rows:
             values = dict(zip(CURVE_COLUMNS, row))
             world = int(values["world"])
             self._set_record_time(world, values)
-            found = snapshots.get(int(values["step"]))
-            if found is not None:
-                snap = read_snapshot(found)
+            snap = snapshot_at(int(values["step"]))
+            c = None if snap is None else snap.curves
+            # this run's row is in it: the snapshot is of this run, not one of another with that step
+            if c is not None and np.any((c["world"] == world) & (c["step"] == values["step"]) & (c["stress_MPa"] == values["stress_MPa"])):
                 packing = snap.packing(world)
                 self._place_world(world, packing.container, [snap.scenario_container(w) for w in range(len(self.world_names))])
                 self._log_grains(world, packing)

@@ -91,6 +91,10 @@ def load_measurements(path) -> Measurements:
     return parse_measurements(text, str(path))
 
 
+# units a header may carry after a column's stem (stress_kPa, stress (MPa), diameter_um)
+UNIT_WORDS = ("pa", "kpa", "mpa", "gpa", "psi", "bar", "m", "mm", "um", "µm", "micron", "microns", "cm")
+
+
 def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
     reader = csv.DictReader(text.splitlines())
     header = [h.strip() for h in (reader.fieldnames or [])]
@@ -171,14 +175,16 @@ def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
 
 def _column_hint(column: str, unknown: list[str]) -> str | None:
     """What an unknown header column that stands for ``column`` does wrong: its case
-    (``Stress_MPa``), or its unit (``stress_kPa``, ``stress (MPa)``)."""
+    (``Stress_MPa``), else its unit (``stress_kPa``, ``stress (MPa)``; a column whose rest is no
+    unit, ``stress_ratio``, stands for nothing here)."""
     for name in unknown:
         if name.lower() == column.lower():
             return f"{name} is {column} in other letters: column names are case-sensitive, write {column}"
-        stem = column.split("_")[0]
-        if name.lower().replace(" ", "_").replace("(", "").startswith(stem + "_") or name.lower().split(" ")[0] == stem:
-            unit = column[len(stem) + 1:]
-            return f"{name} stands for {column}? give it in {unit} under the name {column}" if unit else None
+    stem, _, unit = column.partition("_")
+    for name in unknown:
+        rest = name.lower().replace("(", " ").replace(")", " ").replace("_", " ").split()
+        if unit and len(rest) == 2 and rest[0] == stem and rest[1] in UNIT_WORDS:
+            return f"{name} stands for {column}? give it in {unit} under the name {column}"
     return None
 
 

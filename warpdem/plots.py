@@ -510,7 +510,8 @@ def plot_calibration(calibration, path) -> Path:
                                      (after, "after the fit (model run)", "C2")):
             ax.axhline(value, color=colour, ls="--", label=f"{label}: {value:.3g}")
         lo, hi = c.after.noise_band()
-        ax.axhspan(lo, hi, color="0.85", label="noise and the replicas' scatter (95 %, points independent)")
+        ax.axhspan(lo, hi, color="0.85", label=("noise and the replicas' scatter" if c.after.simulated else "noise alone")
+                   + " (95 %, points independent)")
         plain_log_axis(ax, "y")  # 0.5, 1, 2, 5: chi2/n spans a decade or two
         ax.set_xlabel("evaluation of the fit")
         ax.set_ylabel("chi2 per point")

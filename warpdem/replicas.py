@@ -5,7 +5,9 @@ and sample standard deviation of every recorded quantity at each nominal stress 
 Replicas are worlds whose resolved scenarios (run.json) agree but for ``REPLICA_FIELDS``: their
 name, packing seed and loading perturbation. What differs between them is the packing alone,
 so their spread is the model's own scatter, which a PFC or Yade study reports as mean +- 1 s.d.
-of repeated samples. Worlds of different runs are replicas too when their scenarios agree.
+of repeated samples. Worlds of different runs are replicas too when their scenarios agree and
+their runs' ``[run]`` settings do but for what is written (``RUN_FIELDS_NOT_OF_THE_MODEL``): a
+check interval changes when the breaker cuts, a voxel size the pore numbers.
 
 A group is summarised at the levels every member recorded (a level is the k-th row of each
 world, see ``rundir``), so a member that failed or stopped early shortens its group rather
@@ -26,6 +28,9 @@ from .rundir import RunDir
 
 # what replicas may differ in: their packing and the perturbation of their loading
 REPLICA_FIELDS = ("name", "seed", "loading.perturbation_seed")
+# [run] settings that do not change a world's model (what is written, and when a run gives up);
+# every other one does (check_interval: when the breaker cuts; pore_voxel_size_mm: the pores)
+RUN_FIELDS_NOT_OF_THE_MODEL = ("name", "seed", "rerun", "snapshots", "graphs", "max_wall_time_s")
 # columns that are not a quantity to average
 NOT_AVERAGED = ("world", "level_MPa")
 MAX_NAMES_IN_LABEL = 3
@@ -65,12 +70,15 @@ def flat_fields(config: dict, prefix: str = "") -> dict:
     return out
 
 
-def replica_key(resolved: dict | None) -> str | None:
-    """What a world's replicas share: its resolved scenario without ``REPLICA_FIELDS``, as JSON;
-    None where run.json lacks the scenario (the world is then a replica of none)."""
+def replica_key(resolved: dict | None, run_settings: dict | None = None) -> str | None:
+    """What a world's replicas share: its resolved scenario without ``REPLICA_FIELDS``, and its
+    run's ``[run]`` settings that change the model (all but ``RUN_FIELDS_NOT_OF_THE_MODEL``), as
+    JSON; None where run.json lacks the scenario (the world is then a replica of none)."""
     if resolved is None:
         return None
-    return json.dumps({k: v for k, v in flat_fields(resolved).items() if k not in REPLICA_FIELDS}, sort_keys=True)
+    run = {f"run.{k}": v for k, v in (run_settings or {}).items() if k not in RUN_FIELDS_NOT_OF_THE_MODEL}
+    world = {k: v for k, v in flat_fields(resolved).items() if k not in REPLICA_FIELDS}
+    return json.dumps({**world, **run}, sort_keys=True)
 
 
 def group_replicas(runs: list[RunDir], notes: list[str]) -> list[ReplicaGroup]:
@@ -79,7 +87,7 @@ def group_replicas(runs: list[RunDir], notes: list[str]) -> list[ReplicaGroup]:
     keyed: dict[object, list[tuple[RunDir, int]]] = {}
     for run in runs:
         for w in map(int, np.unique(run.curves["world"])):
-            key = replica_key(run.resolved[w] if run.resolved else None)
+            key = replica_key(run.resolved[w] if run.resolved else None, run.run_settings)
             if key is None:
                 notes.append(f"{run.world_label(w)}: run.json does not give its scenario, so it is nobody's replica: drawn alone")
                 key = (str(run.path), w)
@@ -177,8 +185,7 @@ def _mean_generations(members, member_stress: np.ndarray, group_stress: np.ndarr
 def replica_table(groups: list[ReplicaGroup]) -> tuple[dict[str, np.ndarray], list[str]]:
     """``replica_curves.csv``: a row per group and level (``group`` its label, ``replicas`` its
     size), each quantity's mean and, beside it, ``<quantity>_sd`` (nan for one world)."""
-    quantities = [c for c in groups[0].table if c != "level_MPa"]
-    quantities = [c for c in quantities if all(c in g.table for g in groups)]
+    quantities = [c for c in groups[0].table if c not in NOT_AVERAGED and all(c in g.table for g in groups)]
     columns = ["group", "replicas", "level_MPa"] + [name for c in quantities for name in (c, f"{c}_sd")]
     out: dict[str, list] = {c: [] for c in columns}
     for g in groups:

@@ -114,9 +114,9 @@ def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None, format
         written.append(out_dir / "replica_curves.csv")
     if compared:
         colours = {line.label: line.colour for line in lines} if groups is None else None  # else the worlds' own
-        written += plot_with_without(compared, out_dir / "breakage_comparison.png", colours, formats=formats,
-                                     groups=replica_rates(compared) if groups is not None else ())
-        written += write_difference_rates(out_dir, compared, formats=formats, replicas=groups is not None)
+        pairs_of_replicas = replica_rates(compared) if groups is not None else []
+        written += plot_with_without(compared, out_dir / "breakage_comparison.png", colours, formats=formats, groups=pairs_of_replicas)
+        written += write_difference_rates(out_dir, compared, formats=formats, replicas=pairs_of_replicas)
     stale = [name for name in REPORT_FILES if (out_dir / name).exists() and out_dir / name not in written]
     if stale:
         notes.append(f"{out_dir} also holds {', '.join(stale)} from an earlier report, not of these runs")

@@ -43,6 +43,7 @@ class RunDir:
     breakage_enabled: list[bool | None]  # per world, from run.json; None where it does not say
     samples: list[str | None]  # per world: the resolved scenario without name and breakage (JSON), for pairing
     resolved: list[dict | None] = field(default_factory=list)  # per world: its resolved scenario, None where run.json lacks it
+    run_settings: dict | None = None  # run.json's resolved [run] section, None where it lacks it
 
     def world_index(self, world: str | int) -> int:
         """A world by name, or by index (an int or a string of digits)."""
@@ -111,6 +112,7 @@ def load_run_dir(path) -> RunDir:
         samples=[None if r is None else json.dumps({k: v for k, v in r.items() if k not in ("name", "breakage")}, sort_keys=True)
                  for r in resolved],
         resolved=resolved,
+        run_settings=(run or {}).get("resolved", {}).get("run"),
     )
 
 

@@ -27,7 +27,7 @@ grain and k + 1 in grain k's pixels (k: the grain's index in the Packing, the PL
 the codes, ``pixel_size_m``, the plane's ``origin_m``, ``normal``, ``u_axis``, ``v_axis``, the
 window ``extent_m`` and the centre of pixel (0, 0), all in metres) is JSON: in a TIFF's
 ImageDescription, whose resolution tags also give the pixel size (pixels per centimetre, the
-finest unit TIFF has), and for .npy in the sidecar ``FILE.json``.
+finest unit TIFF has), and for ``NAME.npy`` in the sidecar ``NAME.json``.
 """
 from __future__ import annotations
 

@@ -7,7 +7,8 @@ written under a temporary name and renamed into place, so an interrupted run lea
 earlier snapshot whole and readable.
 
 Layout (SI units throughout; datasets are numpy arrays, each with HDF5's Fletcher-32 checksum
-where it has data: any HDF5 reader refuses a damaged one):
+where it has data: any HDF5 reader refuses a damaged one; ``attribute_sha256`` holds the
+SHA-256 of every attribute, which the reader checks):
 
 - attributes: ``format``, ``software`` (JSON of versions), ``created_utc``, ``device``,
   ``step``, ``scenario`` (JSON: every field of every world, as the run used them),
@@ -37,6 +38,7 @@ stood; ``resume_run(path, out_dir)`` continues the run (bit for bit on the devic
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import math
 import time
@@ -54,8 +56,8 @@ import warp as wp
 from warpdem.kernels.tables import Material
 
 from .breakage import BreakageEvent, CutChoice
-from .compaction import (CURVE_COLUMNS, FAILED, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, Compaction, CompactionResult,
-                         WorldProgress, breaker_of, levels_of_rows, raise_for_failed, record_levels)
+from .compaction import (CURVE_COLUMNS, FAILED, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, REACHED_TARGET, Compaction,
+                         CompactionResult, WorldProgress, breaker_of, levels_of_rows, raise_for_failed, record_levels)
 from .geometry import Packing
 from .results import atomic_write_bytes, resolved_scenario, software_versions, world_index
 from .scenario import SCHEMA, WORLD_SECTIONS, Scenario, WorldConfig
@@ -69,6 +71,7 @@ PENDING_FIELDS = tuple(f.name for f in dataclasses.fields(CutChoice))  # the bre
 FORMAT = 2  # 2: curves have a level_MPa column
 READABLE_FORMATS = (1, 2)  # a format-1 snapshot reads (its levels rebuilt from its scenario) but does not resume
 SNAPSHOT_DIR = "snapshots"
+ATTRIBUTE_CHECKSUM = "attribute_sha256"  # dataset of the attributes' digest (_attribute_digest)
 LEVEL_TOLERANCE_MPA = 1e-6  # levels are multiples rounded to 1e-9 MPa (record_levels); curves.csv keeps 10 digits
 # Data arrays that carry state from one step to the next, besides the contact tables: the
 # force and report sums are rebuilt every step, but the report means are taken over a check.
@@ -139,12 +142,14 @@ def write_snapshot(path, compaction: Compaction, device: str) -> Path:
 
 def _world_stresses_MPa(c: Compaction) -> np.ndarray:
     """The stress each world's grains stand at: the last check's mean, or, for a world frozen
-    where it finished or failed, the stress of its last recorded row (its grains have not moved
-    since; the check's reading of the frozen walls is not theirs: 3.39 against its 3.00 MPa)."""
+    where it reached its target, the stress of its last recorded row (the state of that row:
+    the check's reading of the frozen walls is not its, 3.39 against its 3.00 MPa). A world
+    stopped or failed between levels was frozen at a check after its last row: its own."""
     stress = c.sim.last_report.stress_Pa / 1e6
     column = CURVE_COLUMNS.index("world"), CURVE_COLUMNS.index("stress_MPa")
     last = {int(row[column[0]]): float(row[column[1]]) for row in c.tables.curves}  # rows in order: the last one stays
-    return np.array([last.get(w, s) if frozen else s for w, (s, frozen) in enumerate(zip(stress, c.sim._frozen))])
+    finished = [st.status == REACHED_TARGET for st in c.states]
+    return np.array([last.get(w, s) if done else s for w, (s, done) in enumerate(zip(stress, finished))])
 
 
 def _write(f: h5py.File, c: Compaction, device: str) -> None:
@@ -201,6 +206,8 @@ def _write(f: h5py.File, c: Compaction, device: str) -> None:
             _put(group, col, values[col])
 
     _write_resume(f.create_group("resume"), c)
+    # last: over every attribute written above, which Fletcher-32 (datasets only) does not cover
+    _put(f, ATTRIBUTE_CHECKSUM, np.frombuffer(_attribute_digest(f), dtype=np.uint8))
 
 
 def _write_resume(r: h5py.Group, c: Compaction) -> None:
@@ -266,6 +273,20 @@ def _write_resume(r: h5py.Group, c: Compaction) -> None:
     _put(breaker, "event_new_start", np.cumsum([0] + [len(e.new_rows) for e in b.events]))
 
 
+def _attribute_digest(f: h5py.File) -> bytes:
+    """SHA-256 of every attribute of the file (the scenario, the materials, the random states,
+    the step), in a fixed order: HDF5 checks the datasets' bytes, not the attributes'."""
+    digest = hashlib.sha256()
+    objects = [("/", f)]
+    f.visititems(lambda name, item: objects.append((name, item)))
+    for name, item in sorted(objects, key=lambda pair: pair[0]):
+        for key in sorted(item.attrs):
+            value = np.asarray(item.attrs[key])
+            digest.update(f"{name}\0{key}\0{value.dtype.str}\0".encode())
+            digest.update(value.tobytes() if value.dtype.kind != "O" else repr(value.tolist()).encode())
+    return digest.digest()
+
+
 def _put(group: h5py.Group, name: str, values) -> None:
     """A dataset with HDF5's Fletcher-32 checksum, so that any HDF5 reader (h5py, h5dump)
     refuses a damaged chunk instead of reading wrong numbers; gzip-compressed when large (the
@@ -311,6 +332,7 @@ class Snapshot:
     generations: dict[str, np.ndarray]
     pores: dict[str, np.ndarray] | None
     frozen: np.ndarray | None = None  # per world: frozen where it finished or failed (None: a file without the resume group)
+    statuses: list[str] | None = None  # per world: its status at this snapshot ("reached target", "running", ...)
 
     def world_index(self, world: int | str) -> int:
         """A world by name, or by index (an int or a string of digits)."""
@@ -344,9 +366,13 @@ class Snapshot:
         if len(levels):
             return f"at {levels_text(levels)}"
         rows = (self.curves["world"] == world) & (self.curves["step"] < self.step)
-        if self.frozen is not None and self.frozen[world] and rows.any():
+        status = None if self.statuses is None else self.statuses[world]
+        if status == REACHED_TARGET and rows.any():
             last = int(self.curves["step"][rows].max())
-            return f"frozen since {levels_text(self.curves['level_MPa'][rows & (self.curves['step'] == last)])} (step {last})"
+            return (f"frozen since {levels_text(self.curves['level_MPa'][rows & (self.curves['step'] == last)])} (step {last}),"
+                    " where it reached its target")
+        if self.frozen is not None and self.frozen[world]:
+            return f"frozen between levels ({status})"
         return "between levels (written where the run stopped)"
 
     def scenario_container(self, world: int):
@@ -381,6 +407,9 @@ def read_snapshot(path) -> Snapshot:
     """Read a snapshot file; a clear SnapshotError names the file when it is not one."""
     path = Path(path)
     with _open(path) as f, _complete(path):
+        if ATTRIBUTE_CHECKSUM in f and bytes(f[ATTRIBUTE_CHECKSUM][()]) != _attribute_digest(f):  # a file of before it has none
+            raise SnapshotError(f"{path}: damaged: its attributes (the scenario, the step, the random states) have changed since"
+                                " it was written (their checksum does not match)")
         shapes = _read_shapes(f["shapes"])
         tables = {}
         for table, columns in _TABLE_COLUMNS.items():
@@ -401,6 +430,7 @@ def read_snapshot(path) -> Snapshot:
             stress_MPa=f["worlds/stress_MPa"][()], shapes=shapes, grains=grains, contacts=contacts,
             curves=tables["curves"], psd=tables["psd"], generations=tables["generations"], pores=tables["pores"],
             frozen=f["resume/frozen"][()] if "resume/frozen" in f else None,
+            statuses=[s["status"] for s in json.loads(f["resume"].attrs["progress"])] if "resume" in f else None,
         )
 
 
@@ -615,7 +645,7 @@ def _load_on(c: Compaction) -> None:
     level, world_of, step_of = (CURVE_COLUMNS.index(name) for name in ("level_MPa", "world", "step"))
     c.recheck_levels = []
     for w, (world, st) in enumerate(zip(c.scenario.worlds, c.states)):
-        if st.phase != DONE or st.status != "reached target":
+        if st.phase != DONE or st.status != REACHED_TARGET:
             continue
         rows = [row for row in curves if row[world_of] == w]
         st.next_level = int(np.searchsorted(record_levels(world) / 1e6, max(row[level] for row in rows), side="right"))
