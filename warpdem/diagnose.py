@@ -666,8 +666,9 @@ def _verdict(baseline: Comparison, scored: list[EffectScore], null: NullCheck | 
     parameter of the first effect, (3) it improves BIC by CLEAR_MARGIN, (4) that is stronger
     evidence than the model's own replicas give against each other (NullCheck), (5) it removes
     at least MOSTLY % of the misfit, and (6) it beats the second effect by TELL_APART; otherwise
-    the verdict says which of these failed, with the numbers. (1) is chi-square's band, the measurements' noise alone: beyond it,
-    what the model's own scatter explains is (3)'s to say, not a band's."""
+    the verdict says which of these failed, with the numbers. (1) is chi-square's band, the
+    measurements' noise alone: beyond it, what the model's own scatter explains is (4)'s to
+    say, not a band's."""
     lo, hi = baseline.chi_square_band()
     decide = ("more replicas (--replicas; with R of them this check can clear an effect only at odds of"
               " 1 in R + 1), larger samples (less scatter from packing to packing), or observables the packing"

@@ -238,8 +238,8 @@ def replica_rates_table(groups: list[ReplicaRates]) -> tuple[dict[str, np.ndarra
     """``difference_rates_replicas.csv``: a row per group and level, ``pairs`` the group's size,
     each quantity's mean rate and ``_sd``."""
     names = [n for n, *_ in QUANTITIES if any(n in g.mean for g in groups)]
-    columns = ["pairs_compared", "pairs", "stress_MPa", "with_stress_MPa", "without_stress_MPa"] + [c for n in names for c in (f"{n}_difference_rate_percent",
-                                                                                       f"{n}_difference_rate_percent_sd")]
+    rates = [c for n in names for c in (f"{n}_difference_rate_percent", f"{n}_difference_rate_percent_sd")]
+    columns = ["pairs_compared", "pairs", "stress_MPa", "with_stress_MPa", "without_stress_MPa"] + rates
     table = {c: [] for c in columns}
     for g in groups:
         k = len(g.stress_MPa)

@@ -2,7 +2,8 @@
 
 Every world of every run is one line, labelled "run/world" and drawn in the same colour in every
 figure; with ``replicas="band"`` (``--replicas band``) every group of replicas is one line, at
-their mean, with a band of +-1 s.d. (``replicas.py``), and ``replica_curves.csv`` is written. The figures are drawn at the size they print (at most 180 mm wide, a journal's page; the
+their mean, with a band of +-1 s.d. (``replicas.py``), and ``replica_curves.csv`` is written.
+The figures are drawn at the size they print (at most 180 mm wide, a journal's page; the
 single panels 89 mm, a column), with 7-9 pt type. Written into DIR (PNG at 300 dpi, and PDF or SVG
 with ``formats``/``--format png,pdf,svg``; atomically):
 
@@ -81,7 +82,8 @@ def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None, format
     in each of these (REPORT_FORMATS: "png", "pdf", "svg"; vector for a paper). ``replicas``:
     "lines", a line per world; "band", a line per group of replicas (``replicas.group_replicas``)
     at the mean of its worlds with a band of +-1 standard deviation, and their numbers in
-    ``replica_curves.csv``. The with/without-breakage comparison stays world by world.
+    ``replica_curves.csv``; the with/without-breakage pairs of replicas as their mean too, in
+    ``breakage_comparison.png`` and ``difference_rates_replicas.csv`` (``difference.replica_rates``).
     """
     import matplotlib
 
@@ -208,11 +210,11 @@ def _against_stress(ax, lines: list[_Line], column: str, ylabel: str, xscale: st
     ax.set_ylabel(ylabel)
 
 
-def _band(ax, line: _Line, column: str, **style) -> None:
+def _band(ax, line: _Line, column: str) -> None:
     """A group's +-1 s.d. of ``column`` about its mean, shaded in its colour (nothing for a world)."""
     if line.sd is not None:
         mean, sd = line.table[column], line.sd[column]
-        ax.fill_between(line.table["stress_MPa"], mean - sd, mean + sd, color=line.colour, alpha=BAND_ALPHA, lw=0, **style)
+        ax.fill_between(line.table["stress_MPa"], mean - sd, mean + sd, color=line.colour, alpha=BAND_ALPHA, lw=0)
 
 
 def _band_note(lines: list[_Line]) -> str:

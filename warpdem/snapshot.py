@@ -14,7 +14,8 @@ SHA-256 of every attribute, which the reader checks):
   ``step``, ``scenario`` (JSON: every field of every world, as the run used them),
   ``scenario_path``, ``overrides``;
 - ``worlds/``: ``names`` (attribute), ``time_s``, ``platen_height_m``, ``stress_MPa`` (the
-  mean vertical stress over the last check; a frozen world's, at its last recorded row);
+  mean vertical stress over the last check; a world frozen where it reached its target, its
+  last recorded row's);
 - ``shapes/``: the shape templates, ragged: ``vertices`` (sum V, 3) with ``vertex_start``,
   ``faces`` with ``face_start`` (indices within the shape), ``plane_normals``,
   ``plane_offsets`` with ``plane_start``, ``points`` with ``point_start``, ``volume``,
@@ -89,12 +90,12 @@ class SnapshotWriter:
     """``on_record`` hook of ``run_compaction``: a snapshot into ``out_dir/snapshots`` each time."""
 
     def __init__(self, out_dir, device: str):
-        self.directory = Path(out_dir) / SNAPSHOT_DIR
+        self.out_dir = Path(out_dir)
         self.device = device
         self.written: list[Path] = []
 
     def __call__(self, compaction: Compaction) -> None:
-        path = self.directory / f"step_{compaction.sim.data.step:010d}.h5"
+        path = snapshot_path(self.out_dir, compaction.sim.data.step)
         write_snapshot(path, compaction, self.device)
         self.written.append(path)
 
@@ -455,7 +456,7 @@ def levels_text(levels_MPa) -> str:
 
 
 def snapshot_path(run_dir, step: int) -> Path:
-    """Where a run directory's snapshot of ``step`` is (``SnapshotWriter``'s name), for a message."""
+    """Where a run directory's snapshot of ``step`` is (``SnapshotWriter`` writes it there)."""
     return Path(run_dir) / SNAPSHOT_DIR / f"step_{step:010d}.h5"
 
 
