@@ -456,3 +456,16 @@ def test_level_without_curves_csv_reads_the_last_snapshots_rows(tiny_cup_run, tm
     assert packing.stress_MPa == pytest.approx(result.curves["stress_MPa"][row], rel=1e-12)
     with pytest.raises(ValueError, match=r"--level 4: world 'tiny_cup' never recorded it \(.*step_\d+\.h5: levels 0\.1, .*, 3 MPa\)"):
         _packing(str(run), "0", 4.0)
+
+
+def test_the_python_api_writes_the_same_labels_as_the_command(three_grains, tmp_path):
+    """README's ``write_slice_labels(image, packing, path)`` on a slice_image in metres writes
+    the files the command writes for the same plane."""
+    from warpdem.slices import write_slice_labels
+
+    save_slice_png(three_grains, tmp_path / "cli.png", (0, 0, 0.7), (0, 0.3, 1), 0.02, labels_path=tmp_path / "cli.npy")
+    image = slice_image(three_grains, np.array([0, 0, 0.7]) * MM, (0, 0.3, 1), 0.02 * MM)
+    written = write_slice_labels(image, three_grains, tmp_path / "api.npy")
+    assert sorted(p.name for p in written) == ["api.json", "api.npy", "api_grains.npy"]
+    for ours, theirs in zip(_read_labels(tmp_path / "api.npy")[:2], _read_labels(tmp_path / "cli.npy")[:2]):
+        np.testing.assert_array_equal(ours, theirs)
