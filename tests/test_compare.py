@@ -408,3 +408,32 @@ def test_noise_band_with_replicas_holds_its_false_alarm_rate():
     assert one.noise_band() == pytest.approx(tuple(stats.chi2.ppf([0.025, 0.975], 4) / 4))
     one.fitted = 1  # after a one-parameter fit: n - 1 degrees of freedom
     assert one.noise_band() == pytest.approx(tuple(stats.chi2.ppf([0.025, 0.975], 3) / 4))
+
+
+def test_simulated_band_draws_the_replicas_mean_and_sd_as_r_draws_give_them():
+    """noise_chi2 draws the R replicas' mean and s.d. directly (normal and chi, Cochran) rather
+    than R draws each: its chi2's 2.5, 50 and 97.5 % quantiles are those of R = 4 explicit draws
+    at the same points (20 points, s from 0.5 to 3 sigma), to within 4 % (the quantiles' Monte
+    Carlo error at NOISE_DRAWS is about 1 %), and a two-sample KS test does not tell them apart."""
+    from scipy import stats
+
+    from warpdem.compare import NOISE_DRAWS, residual_sigma
+    from warpdem.measurements import Measurements
+
+    stress = np.linspace(0.5, 10.0, 20)
+    sigma, r = 0.3, 4
+    scatter = np.linspace(0.15, 0.9, 20)
+    rng = np.random.default_rng(11)
+    curves = {"world": np.repeat(np.arange(r), len(stress)), "stress_MPa": np.tile(stress, r),
+              "porosity_percent": np.tile(_porosity(stress), r) + rng.normal(0.0, 1.0, (r, 20)).ravel() * np.tile(scatter, r)}
+    data = Measurements("<mc>", np.array(["porosity"] * 20), stress, np.full(20, np.nan), _porosity(stress), np.full(20, sigma),
+                        np.array(["mc"] * 20), np.arange(2, 22))
+    c = compare(ModelCurves(curves, None, [f"r{k}" for k in range(r)]), data)
+    assert c.simulated
+    s, noise = c.points["model_sigma"], c.points["sigma"]
+    measured = rng.normal(0.0, np.sqrt(noise**2 + s**2), (NOISE_DRAWS, 20))
+    model = rng.normal(0.0, 1.0, (r, NOISE_DRAWS, 20)) * s
+    explicit = np.sum(((model.mean(axis=0) - measured) / residual_sigma(noise, model.std(axis=0, ddof=1), r)) ** 2, axis=1)
+    q = [0.025, 0.5, 0.975]
+    np.testing.assert_allclose(np.quantile(c.noise_chi2, q), np.quantile(explicit, q), rtol=0.04)
+    assert stats.ks_2samp(c.noise_chi2, explicit).pvalue > 0.01

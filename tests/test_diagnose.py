@@ -368,6 +368,25 @@ def test_an_effect_that_removes_little_of_the_misfit_is_not_named():
     assert missing is None and "another cause" not in verdict and "+0.5" in verdict and "removes 2 %" in verdict, verdict
 
 
+def test_the_null_checks_odds_count_the_replicas_scored_not_those_run():
+    """Of 3 replicas, one the others could not score (they reach none of its points): the
+    check rests on 2 draws, so the verdict's odds are 1 in 3, not 1 in 4, and the text names
+    the replica left unscored."""
+    from warpdem.diagnose import EffectScore, NullCheck, _verdict
+
+    scenario, data = _measure(NO_BREAKAGE, {"contact.wall_friction": 0.35})
+    baseline = diagnose(scenario, data, run_design(scenario, PRIORS, replicas=3, points=5, runner=analytic_model)).baseline
+    strong = EffectScore("wall_friction", "scored", best={"contact.wall_friction": 0.35}, chi2=0.05 * baseline.chi2,
+                         chi2_per_point=0.05 * baseline.chi2_per_point, removed_percent=95.0, delta_bic=-80.0,
+                         signature_cosine=0.95, where="porosity, 0-8 MPa")
+    null = NullCheck([-1.0, +2.0], ["wall_friction"] * 2, [1.0, 1.1], ["a", "b"], not_scored=["c"])
+    assert null.odds == 3 and NullCheck([-1.0] * 30, [""] * 30, [1.0] * 30, [""] * 30).odds == 20
+    verdict, missing = _verdict(baseline, [strong], null, 3)
+    assert missing == "wall_friction", verdict
+    assert "with 2 replicas scored that rules out chance at odds of 1 in 3, not more" in verdict, verdict
+    assert "(c could not be scored: the other replicas reach none of its points)" in verdict, verdict
+
+
 def test_calibrate_scores_before_and_after_on_the_same_points_and_flags_an_unconstrained_value():
     """The runs at the prior and the fit reach further than the baseline (a stand-in whose
     runs with the effect on record to 12 MPa): before, at the prior and after are all over the

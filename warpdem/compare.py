@@ -38,7 +38,10 @@ from .replicas import REPLICA_FIELDS, flat_fields
 
 DEFAULT_RANGES_MPA = (0.0, 8.0, 30.0)  # the paper's stages: rearrangement, weak, strong breakage
 FAIL_Z = 2.0
-NOISE_DRAWS = 4000  # data sets simulated for the noise band with replicas: its 97.5 % quantile to about 1 %
+# data sets simulated for the noise band with replicas: its 97.5 % quantile to 2 % from seed to
+# seed at 3 replicas (3.6 % at 4,000: z's tails are Student's at 2 degrees of freedom), 1 % at 10
+NOISE_DRAWS = 16000
+NOISE_CHUNK = 500  # data sets drawn at a time: noise_chi2's memory is a few arrays of NOISE_CHUNK x n
 NOISE_SEED = 20261219
 NOISE_AND_SCATTER = "the measurement noise and the replicas' scatter"
 
@@ -209,14 +212,23 @@ class Comparison:
         bootstrap): at each point the measurement one draw of N(0, sigma^2 + s^2) and the model
         the mean of R draws of N(0, s^2), s this comparison's replica scatter, scored as
         ``compare`` scores (s estimated from the R draws, ``residual_sigma``). Drawn from
-        NOISE_SEED: a comparison's band is reproducible."""
+        NOISE_SEED: a comparison's band is reproducible.
+
+        The R draws' mean and s.d. are drawn as what they are, independent N(0, s^2 / R) and s
+        sqrt(chi2(R - 1) / (R - 1)) (Cochran), and NOISE_CHUNK data sets at a time: the memory is
+        a few arrays of NOISE_CHUNK x n, not R x NOISE_DRAWS x n (several hundred MB for a dense
+        PSD at 10 replicas)."""
         rng = np.random.default_rng(NOISE_SEED)
         sigma, scatter, r = self.points["sigma"], self.points["model_sigma"], self.replicas
-        draws = (NOISE_DRAWS, len(sigma))
-        measured = rng.normal(0.0, np.sqrt(sigma**2 + scatter**2), draws)
-        model = rng.normal(0.0, 1.0, (r, *draws)) * scatter
-        z = (model.mean(axis=0) - measured) / residual_sigma(sigma, model.std(axis=0, ddof=1), r)
-        return np.sum(z**2, axis=1)
+        chi2 = np.empty(NOISE_DRAWS)
+        for start in range(0, NOISE_DRAWS, NOISE_CHUNK):
+            draws = (min(NOISE_CHUNK, NOISE_DRAWS - start), len(sigma))
+            measured = rng.normal(0.0, np.sqrt(sigma**2 + scatter**2), draws)
+            model_mean = rng.normal(0.0, 1.0, draws) * scatter / np.sqrt(r)
+            model_sd = scatter * np.sqrt(rng.chisquare(r - 1, draws) / (r - 1))
+            z = (model_mean - measured) / residual_sigma(sigma, model_sd, r)
+            chi2[start:start + draws[0]] = np.sum(z**2, axis=1)
+        return chi2
 
 
 def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFAULT_RANGES_MPA) -> Comparison:

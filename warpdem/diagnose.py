@@ -163,6 +163,14 @@ class NullCheck:
     effect: list[str]  # ... that effect
     chi2_per_point: list[float]  # ... and the baseline's chi2/n against the other replicas
     replicas: list[str]  # the left-out replicas' world names
+    not_scored: list[str] = field(default_factory=list)  # replicas left out but not scored: the others reach none of their points
+
+    @property
+    def odds(self) -> int:
+        """The rank test's odds against chance, 1 in ``odds``: one more than the draws scored,
+        up to 1 / NULL_LEVEL (the level reached from 19 draws on). A replica that could not be
+        scored is no draw."""
+        return min(len(self.delta_bic) + 1, round(1 / NULL_LEVEL))
 
     @property
     def most(self) -> float:
@@ -182,8 +190,10 @@ class NullCheck:
 
     def text(self) -> str:
         cases = ", ".join(f"{b:+.1f} ({e}; chi2/n {c:.3g})" for b, e, c in zip(self.delta_bic, self.effect, self.chi2_per_point))
+        skipped = (f" ({', '.join(self.not_scored)} could not be scored: the other replicas reach none of"
+                   f" {'its' if len(self.not_scored) == 1 else 'their'} points)") if self.not_scored else ""
         return (f"each of the {len(self.delta_bic)} baseline replicas, left out in turn and scored as if it were the data"
-                f" against the others' mean, gives a best delta-BIC of {cases}")
+                f" against the others' mean, gives a best delta-BIC of {cases}{skipped}")
 
 
 @dataclass
@@ -345,13 +355,15 @@ def null_check(design: Design, baseline: Comparison) -> NullCheck | None:
         noise = np.random.default_rng([NULL_SEED, k]).normal(0.0, p["sigma"])
         keep = np.isfinite(truth)
         if not keep.any():
+            out.not_scored.append(design.model.world_names[left_out])
             continue
         pseudo = Measurements(f"<replica {design.model.world_names[left_out]}>", p["observable"][keep], p["stress_MPa"][keep],
                               p["diameter_mm"][keep], (truth + noise)[keep], p["sigma"][keep], p["source"][keep], p["line"][keep])
         try:
             b = compare(design.model, pseudo, others, baseline.ranges_MPa)
-        except CompareError:
-            continue  # the other replicas reach none of its points
+        except CompareError:  # the other replicas reach none of its points
+            out.not_scored.append(design.model.world_names[left_out])
+            continue
         f = _Fit(design, pseudo, b)
         scores = [f.score(name) for name in design.points]
         best = min(scores, key=lambda sc: sc.delta_bic)
@@ -707,7 +719,7 @@ def _verdict(baseline: Comparison, scored: list[EffectScore], null: NullCheck | 
                 f" and {null.text()}. The data's evidence is not beyond what the model with nothing missing gives,"
                 f" so no effect is named; {decide}."), None
     unchecked = (f" Beyond the model's own scatter: {null.text()};"
-                 f" with {replicas} replicas that rules out chance at odds of 1 in {min(replicas + 1, round(1 / NULL_LEVEL))}, not more.")
+                 f" with {len(null.delta_bic)} replicas scored that rules out chance at odds of 1 in {null.odds}, not more.")
     found = (f"(chi2/n {baseline.chi2_per_point:.2f} -> {top.chi2_per_point:.2f}, delta-BIC {top.delta_bic:+.1f},"
              f" signature cosine {top.signature_cosine:.2f}, strongest in {top.where})")
     if top.removed_percent < MOSTLY:
