@@ -96,7 +96,8 @@ def test_compare_png_draws_no_legend_entry_for_points_that_are_not_there(tmp_pat
     data = "observable,stress_MPa,diameter_mm,value,sigma,source\nporosity,5,,43.5,0.5,lab\nporosity,10,,41.5,0.5,lab\n"
     model, comparison = _comparison(tmp_path, data)
     plots.plot_comparison(model, comparison, tmp_path / "compare.png")
-    labels = [t.get_text() for ax in captured["fig"].axes if ax.get_legend() for t in ax.get_legend().get_texts()]
+    legends = [ax.get_legend() for ax in captured["fig"].axes if ax.get_legend()] + captured["fig"].legends
+    labels = [t.get_text() for legend in legends for t in legend.get_texts()]
     assert "measured" in labels and not any("|z|" in label for label in labels), labels
     assert "porosity (%)" in [ax.get_ylabel() for ax in captured["fig"].axes]
 
@@ -211,4 +212,27 @@ def test_psd_panels_share_one_colour_per_level():
     assert list(colours[1]) == ["0.1 MPa", "0.5, 1 MPa"]
     assert colours[0]["1 MPa"] == colours[1]["0.5, 1 MPa"] and colours[0]["0.1 MPa"] == colours[1]["0.1 MPa"]
     assert [t.get_text() for t in fig.legends[0].get_texts()] == ["0.1 MPa", "0.5 MPa", "1 MPa"]
+    plt.close(fig)
+
+
+@pytest.mark.parametrize("panels", [3, 4])
+def test_the_legend_of_a_panel_grid_covers_no_panel(panels):
+    """compare.png and calibration_fit.png: the one legend sits in the grid's spare panel (4
+    panels of a 3-column grid) or, with none spare (3), below the grid. calibration_fit.png
+    had put it inside the first panel, over the before-fit band; compare.png did so with no
+    spare panel."""
+    from warpdem.plots import _legend_of_all_panels, _panel_grid
+
+    fig, axes = _panel_grid(plt, panels, (3.0, 2.5))
+    for ax in axes.flat[:panels]:
+        ax.fill_between([0.0, 1.0], [0.0, 0.0], [1.0, 1.0], label="band")
+        ax.plot([0.0, 1.0], [0.0, 1.0], label="model")
+    _legend_of_all_panels(axes, panels)
+    fig.canvas.draw()
+    legends = [ax.get_legend() for ax in fig.axes if ax.get_legend()] + fig.legends
+    assert len(legends) == 1
+    box = legends[0].get_window_extent()
+    drawn = [ax.get_window_extent() for ax in axes.flat[:panels]]
+    assert not any(box.overlaps(panel) for panel in drawn), (box, drawn)
+    assert [t.get_text() for t in legends[0].get_texts()] == ["band", "model"]
     plt.close(fig)

@@ -121,6 +121,18 @@ def test_a_level_not_every_replica_reached_is_left_off_and_named(tmp_path):
     assert any("levels 2 MPa" in n and "left off" in n for n in notes), notes
 
 
+def test_levels_equal_to_within_a_millionth_of_a_mpa_are_one_level(tmp_path):
+    """A level written by another rounding (1.00000001) is the level 1:
+    the group keeps all three levels, as the difference tables and snapshots match it
+    (compaction.level_key), where exact matching had left 1 MPa off."""
+    worlds = [(world_scenario(n, s), [50.0, 45.0, 40.0], 0.7, FINER) for n, s in (("a", 1), ("b", 2))]
+    path = write_run(tmp_path / "rounded", worlds, levels_per_world=[LEVELS, LEVELS + np.array([0.0, 1e-8, 0.0])])
+    notes = []
+    groups = group_replicas([load_run_dir(path)], notes)
+    assert len(groups) == 1 and not notes, notes
+    np.testing.assert_array_equal(groups[0].table["level_MPa"], LEVELS)
+
+
 def test_replicas_of_two_runs_are_one_group_and_worlds_of_unknown_scenario_stand_alone(tmp_path):
     one = write_run(tmp_path / "one", [(world_scenario("a", 1), [50.0, 45.0, 40.0], 0.7, FINER)])
     two = write_run(tmp_path / "two", [(world_scenario("a", 2), [52.0, 47.0, 42.0], 0.7, FINER)])
@@ -234,6 +246,43 @@ def test_band_mode_averages_the_difference_rates_of_replica_pairs(tmp_path):
     np.testing.assert_allclose(group.values["without_porosity_percent"][1], np.std(off, axis=0, ddof=1), rtol=1e-12)
     report([run], tmp_path / "lines")  # world by world: no replica table
     assert not (tmp_path / "lines" / "difference_rates_replicas.csv").exists()
+
+
+def test_band_mode_draws_a_panel_of_mean_rates_with_bands_for_pairs_of_replicas(tmp_path, monkeypatch):
+    """difference_rates.png in band mode: the three pairs of replicas are one panel (they had
+    been three), its porosity line the pairs' mean rate at each level and its band mean +- s.d.;
+    a pair of no group keeps its own panel. World by world, a panel per pair."""
+    import matplotlib.collections
+
+    import warpdem.plots
+
+    on = [[50.0, 45.0, 40.0], [52.0, 44.0, 41.0], [54.0, 46.0, 45.0]]
+    off = [[50.0, 46.0, 42.0], [52.0, 45.0, 42.0], [54.0, 47.0, 46.0]]
+    worlds = [(world_scenario(f"on{s}", s), p, 0.7, FINER) for s, p in zip((1, 2, 3), on)]
+    worlds += [(world_scenario(f"off{s}", s, breakage__enabled=False), p, 0.7, FINER) for s, p in zip((1, 2, 3), off)]
+    run = write_run(tmp_path / "pairs", worlds)
+    drawn = {}
+    save = warpdem.plots.save_figure_formats
+
+    def keep(fig, path, dpi, formats):
+        if path.stem == "difference_rates":
+            panels = [a for a in fig.axes if a.get_visible() and a.get_title()]
+            drawn[path.parent.name] = [(a.get_title(), {line.get_label(): line.get_ydata() for line in a.get_lines()},
+                                        [c.get_paths()[0].vertices[:, 1] for c in a.collections
+                                         if isinstance(c, matplotlib.collections.PolyCollection)]) for a in panels]
+        return save(fig, path, dpi, formats)
+
+    monkeypatch.setattr(warpdem.plots, "save_figure_formats", keep)
+    report([run], tmp_path / "band", replicas="band")
+    report([run], tmp_path / "lines")
+    (title, lines, bands), = drawn["band"]
+    assert title.startswith("3 pairs of replicas (mean ± 1 s.d.)"), title
+    rates = 100.0 * (np.array(on) - np.array(off)) / np.array(on)
+    np.testing.assert_allclose(lines["porosity"], rates.mean(axis=0), rtol=1e-9)
+    spread = rates.std(axis=0, ddof=1)
+    assert len(bands) == 1  # porosity alone: write_run's tables have no pore columns
+    np.testing.assert_allclose([bands[0].min(), bands[0].max()], [(rates.mean(0) - spread).min(), (rates.mean(0) + spread).max()])
+    assert len(drawn["lines"]) == 3 and not any(b for _, _, b in drawn["lines"])
 
 
 def test_worlds_of_runs_with_other_model_settings_are_not_replicas(tmp_path):

@@ -172,6 +172,16 @@ def _finite_report(sim, states):
     return rep
 
 
+LEVEL_DECIMALS = 6  # levels (MPa) within 1e-6 MPa are one level: record_levels rounds to 1e-9, curves.csv keeps 10 digits
+
+
+def level_key(level_MPa) -> np.ndarray:
+    """Nominal levels (MPa) as two tables are matched at: rounded to LEVEL_DECIMALS, so that a
+    level read back from curves.csv is the level recorded, and 0.30000000001 is 0.3. Replica
+    groups, difference tables and snapshots all match levels through this."""
+    return np.round(np.asarray(level_MPa, dtype=float), LEVEL_DECIMALS)
+
+
 def record_levels(world) -> np.ndarray:
     """Stresses (Pa) to record: the initial stress, multiples of the interval, the target."""
     ld = world.loading

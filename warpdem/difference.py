@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .compaction import level_key
 from .compare import stress_span
 from .replicas import replica_key
 from .results import atomic_write_text, table_csv
@@ -48,7 +49,6 @@ PAPER_DIFFERENCE_RATES_PERCENT = {"porosity": 4.63, "pore_count": 4.95, "throat_
 # and radii down), small pores and microfractures add pores and throats
 PAPER_SIGNS = {"porosity": -1, "pore_count": +1, "throat_count": +1, "mean_pore_radius": -1, "mean_throat_radius": -1}
 STRESS_MISMATCH = 0.05  # warn when two runs record one level further apart than this fraction of it
-LEVEL_DECIMALS = 6  # levels equal to 1e-6 MPa are one level
 MIN_STRESS_FOR_PAPER_POINTS_MPA = 25.0  # the paper's 50 MPa points are drawn only next to a run that gets near them
 
 
@@ -102,8 +102,8 @@ def difference_rates(with_breakage: dict[str, np.ndarray], without_breakage: dic
     for side, table in (("with breakage", with_breakage), ("without breakage", without_breakage)):
         if key not in table:
             raise DifferenceError(f"the {side} table has no stress_MPa column")
-    with_levels, with_rows = np.unique(np.round(with_breakage[key], LEVEL_DECIMALS), return_index=True)
-    without_levels, without_rows = np.unique(np.round(without_breakage[key], LEVEL_DECIMALS), return_index=True)
+    with_levels, with_rows = np.unique(level_key(with_breakage[key]), return_index=True)
+    without_levels, without_rows = np.unique(level_key(without_breakage[key]), return_index=True)
     levels, in_with, in_without = np.intersect1d(with_levels, without_levels, assume_unique=True, return_indices=True)
     if not len(levels):
         raise DifferenceError(
@@ -219,11 +219,11 @@ def replica_rates(pairs: list[DifferencePair]) -> list[ReplicaRates]:
             groups.setdefault(pair.samples, []).append(pair)
     out = []
     for group in groups.values():
-        levels = sorted(set.intersection(*(set(np.round(p.rates["stress_MPa"], LEVEL_DECIMALS)) for p in group)))
+        levels = sorted(set.intersection(*(set(level_key(p.rates["stress_MPa"])) for p in group)))
         if len(group) < 2 or not levels:
             continue
         names = [n for n in rate_names(group[0].rates) if all(f"{n}_difference_rate_percent" in p.rates for p in group)]
-        rows = [np.searchsorted(np.round(p.rates["stress_MPa"], LEVEL_DECIMALS), levels) for p in group]
+        rows = [np.searchsorted(level_key(p.rates["stress_MPa"]), levels) for p in group]
         at = lambda column: np.array([p.rates[column][k] for p, k in zip(group, rows)])  # noqa: E731
         stacked = {n: at(f"{n}_difference_rate_percent") for n in names}
         sides = [f"{side}_{COLUMNS[n]}" for n in names for side in ("with", "without")]
@@ -282,7 +282,8 @@ def write_difference_rates(out_dir, pairs: list[DifferencePair], formats=("png",
     and ``difference_rates.png`` (rate against stress, a panel per pair, the paper's values at
     50 MPa as open markers; also ``.pdf``/``.svg`` with ``formats``), all written atomically into
     ``out_dir``. ``replicas`` (``replica_rates`` of the pairs): also
-    ``difference_rates_replicas.csv``, their mean and s.d., whose tables open the .md."""
+    ``difference_rates_replicas.csv``, their mean and s.d., whose tables open the .md, and in
+    the figure a panel per group in place of its pairs'."""
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     columns = list(dict.fromkeys(c for p in pairs for c in p.rates))
@@ -299,12 +300,14 @@ def write_difference_rates(out_dir, pairs: list[DifferencePair], formats=("png",
         table, order = replica_rates_table(groups)
         atomic_write_text(out_dir / "difference_rates_replicas.csv", table_csv(table, order))
         written.append(out_dir / "difference_rates_replicas.csv")
-    return written + plot_difference_rates(pairs, out_dir / "difference_rates.png", formats=formats)
+    return written + plot_difference_rates(pairs, out_dir / "difference_rates.png", formats=formats, groups=groups)
 
 
-def plot_difference_rates(pairs: list[DifferencePair], path, formats=("png",)) -> list[Path]:
-    """Difference rate (%) against stress, a line per quantity and a panel per pair; the paths
-    written (``path`` in each of ``formats``)."""
+def plot_difference_rates(pairs: list[DifferencePair], path, formats=("png",), groups: list[ReplicaRates] = ()) -> list[Path]:
+    """Difference rate (%) against stress, a line per quantity and a panel per pair; ``groups``
+    (``replica_rates``): a panel per group of pairs of replicas in place of its pairs, each
+    rate's mean with a band of +-1 s.d. over the pairs. The paths written (``path`` in each of
+    ``formats``)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -315,19 +318,26 @@ def plot_difference_rates(pairs: list[DifferencePair], path, formats=("png",)) -
     # not tab10's C0, C1 ...: those are the worlds' colours in the report's other figures (the
     # world with breakage blue, the one without orange), so porosity would read as "with breakage"
     colours = {name: plt.get_cmap("Dark2")(i) for i, (name, *_) in enumerate(QUANTITIES)}
-    cols = min(len(pairs), 2)
-    rows = (len(pairs) + cols - 1) // cols
+    grouped = {id(p) for g in groups for p in g.pairs}
+    # a panel's (title, levels MPa, {name: rate %}, {name: s.d. %} or None): groups first, as in the .md
+    panels = [(f"{len(g.pairs)} pairs of replicas (mean ± 1 s.d.)\n{g.pairs[0].with_label} / {g.pairs[0].without_label} ...",
+               g.stress_MPa, g.mean, g.sd) for g in groups]
+    panels += [(f"{p.with_label} (with)\nvs {p.without_label} (without)", p.rates["stress_MPa"],
+                {n: p.rates[f"{n}_difference_rate_percent"] for n in rate_names(p.rates)}, None) for p in pairs if id(p) not in grouped]
+    cols = min(len(panels), 2)
+    rows = (len(panels) + cols - 1) // cols
     with plt.rc_context(REPORT_STYLE):
         fig, axes = plt.subplots(rows, cols, figsize=(min(3.0 * cols + 1.6, REPORT_WIDTH_IN), 2.9 * rows + 0.3), squeeze=False,
                                  layout="constrained")
-        for ax in axes.flat[len(pairs):]:
+        for ax in axes.flat[len(panels):]:
             ax.set_visible(False)
-        for ax, pair in zip(axes.flat, pairs):
-            r = pair.rates
-            for name in rate_names(r):
-                ax.plot(r["stress_MPa"], r[f"{name}_difference_rate_percent"], "o-", ms=4, color=colours[name], label=TITLES[name])
-            if r["stress_MPa"].max() >= MIN_STRESS_FOR_PAPER_POINTS_MPA:
-                for name in rate_names(r):
+        for ax, (title, stress, rates, sd) in zip(axes.flat, panels):
+            for name, rate in rates.items():
+                ax.plot(stress, rate, "o-", ms=4, color=colours[name], label=TITLES[name])
+                if sd is not None:
+                    ax.fill_between(stress, rate - sd[name], rate + sd[name], color=colours[name], alpha=0.2, lw=0)
+            if stress.max() >= MIN_STRESS_FOR_PAPER_POINTS_MPA:
+                for name in rates:
                     if name in PAPER_DIFFERENCE_RATES_PERCENT:
                         ax.plot(PAPER_STRESS_MPA, PAPER_SIGNS[name] * PAPER_DIFFERENCE_RATES_PERCENT[name], "D", ms=7, mfc="none",
                                 color=colours[name])
@@ -335,8 +345,8 @@ def plot_difference_rates(pairs: list[DifferencePair], path, formats=("png",)) -
             ax.axhline(0.0, color="k", lw=0.8)
             ax.set_xlabel("vertical stress (MPa)")
             ax.set_ylabel("difference rate (%)\n(with - without) / with")
-            ax.set_title(f"{pair.with_label} (with)\nvs {pair.without_label} (without)")
-        entries = panel_legend_entries(axes, len(pairs))
+            ax.set_title(title)
+        entries = panel_legend_entries(axes, len(panels))
         fig.legend(entries.values(), entries.keys(), loc="outside right center")  # beside: inside, it covered the rates
         fig.suptitle("Difference rate caused by particle breakage")
         return save_figure_formats(fig, Path(path), REPORT_DPI, formats)

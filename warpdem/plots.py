@@ -376,10 +376,11 @@ def plot_comparison(model, comparison, path) -> Path:
 
 def _legend_of_all_panels(axes, count: int) -> None:
     """One legend of every entry of the panels (a red "|z| > 2" may be in one panel only): in the
-    first spare panel where the grid has one, else in the first panel."""
+    first spare panel where the grid has one, else below the grid (inside the first panel it
+    covered that panel's points and bands)."""
     entries = panel_legend_entries(axes, count)
     if not legend_in_spare_panel(axes, count, entries.values(), entries.keys(), loc="upper left", fontsize=7):
-        axes.flat[0].legend(entries.values(), entries.keys(), fontsize=7)
+        axes.flat[0].figure.legend(entries.values(), entries.keys(), fontsize=7, loc="outside lower center", ncol=min(len(entries), 4))
 
 
 def panel_legend_entries(axes, count: int) -> dict:
@@ -480,7 +481,7 @@ def plot_calibration_fit(calibration, path) -> Path:
             ax.set_xlabel("vertical stress (MPa)" if stress is None else "equivalent diameter (mm)")
             ax.set_ylabel(observable_label(name))
             ax.set_title(observable_title(name) if stress is None else f"PSD at {stress:g} MPa", fontsize=9)
-        axes.flat[0].legend(fontsize=7)
+        _legend_of_all_panels(axes, len(panels))
         fig.suptitle(f"Calibration of {c.effect}: chi2/n {c.before.chi2_per_point:.3g} before, {c.after.chi2_per_point:.3g}"
                      f" after, over {c.after.n} points (bands: the replicas' spread)")
         return save_figure(fig, Path(path))

@@ -24,6 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .compaction import level_key
 from .rundir import RunDir
 
 # what replicas may differ in: their packing and the perturbation of their loading
@@ -106,10 +107,10 @@ def _summarise(members: list[tuple[RunDir, int]]) -> ReplicaGroup:
         return ReplicaGroup(run.world_label(w), members, run.world_table(w), None, run.world_rows(run.psd, w),
                             run.world_rows(run.generations, w), [])
     tables = [run.world_table(w) for run, w in members]
-    levels = [t["level_MPa"] for t in tables]
+    levels = [level_key(t["level_MPa"]) for t in tables]
     common = sorted(set.intersection(*(set(map(float, v)) for v in levels)))
     left_off = sorted(set().union(*(set(map(float, v)) for v in levels)) - set(common))
-    rows = [np.array([int(np.flatnonzero(t["level_MPa"] == level)[0]) for level in common], dtype=int) for t in tables]
+    rows = [np.array([int(np.flatnonzero(v == level)[0]) for level in common], dtype=int) for v in levels]
     columns = [c for c in tables[0] if c not in NOT_AVERAGED and all(c in t for t in tables)]
     stacked = {c: np.array([t[c][r].astype(float) for t, r in zip(tables, rows)]) for c in columns}
     table = {"level_MPa": np.array(common, dtype=float), **{c: v.mean(axis=0) for c, v in stacked.items()}}  # "world" left out

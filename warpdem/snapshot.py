@@ -58,7 +58,7 @@ from warpdem.kernels.tables import Material
 
 from .breakage import BreakageEvent, CutChoice
 from .compaction import (CURVE_COLUMNS, FAILED, GENERATION_COLUMNS, PORE_COLUMNS, PSD_COLUMNS, REACHED_TARGET, Compaction,
-                         CompactionResult, WorldProgress, breaker_of, levels_of_rows, raise_for_failed, record_levels)
+                         CompactionResult, WorldProgress, breaker_of, level_key, levels_of_rows, raise_for_failed, record_levels)
 from .geometry import Packing
 from .results import atomic_write_bytes, resolved_scenario, software_versions, world_index
 from .scenario import SCHEMA, WORLD_SECTIONS, Scenario, WorldConfig
@@ -73,7 +73,6 @@ FORMAT = 2  # 2: curves have a level_MPa column
 READABLE_FORMATS = (1, 2)  # a format-1 snapshot reads (its levels rebuilt from its scenario) but does not resume
 SNAPSHOT_DIR = "snapshots"
 ATTRIBUTE_CHECKSUM = "attribute_sha256"  # dataset of the attributes' digest (_attribute_digest)
-LEVEL_TOLERANCE_MPA = 1e-6  # levels are multiples rounded to 1e-9 MPa (record_levels); curves.csv keeps 10 digits
 # Data arrays that carry state from one step to the next, besides the contact tables: the
 # force and report sums are rebuilt every step, but the report means are taken over a check.
 _DATA_ARRAYS = GRAIN_ROW_FIELDS + ("wall_force", "wall_force_last", "world_kinetic", "kinetic_last", "platen_force_sum",
@@ -462,7 +461,7 @@ def snapshot_path(run_dir, step: int) -> Path:
 
 def _level_row(rows: dict, level_MPa: float) -> int | None:
     """The index of the row of one world's curves at nominal level ``level_MPa``, or None."""
-    found = np.flatnonzero(np.abs(rows["level_MPa"] - level_MPa) <= LEVEL_TOLERANCE_MPA)
+    found = np.flatnonzero(level_key(rows["level_MPa"]) == level_key(level_MPa))
     return int(found[0]) if len(found) else None
 
 
