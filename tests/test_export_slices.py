@@ -242,6 +242,42 @@ def test_a_vertical_slice_is_drawn_against_the_height_above_the_plate(three_grai
         slice_image(three_grains, (0.01, 0.01, 0.01), np.array([0.0, 0.0, 2.0]), 2e-5)
 
 
+def test_a_slice_figure_shows_what_is_there_and_keeps_its_labels_in_the_png(three_grains):
+    """The legend lists only what the slice shows: a window inside the sample has no "outside
+    the sample" entry (it had one always); the scale bar is framed (it lay bare over grains);
+    and the PNG holds every label: it is cropped to what is drawn (a horizontal section's axis
+    label had run off the figure's left edge, the layout's room given to the legend)."""
+    import io
+
+    import matplotlib.image
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
+
+    from warpdem.slices import slice_figure, slice_png_bytes
+
+    def entries(fig):
+        return [t.get_text() for t in fig.legends[0].get_texts()]
+
+    whole = slice_image(three_grains, (0, 0, 0.5 * MM), (0, 0, 1), 20e-6)
+    inside = slice_image(three_grains, (0, 0, 0.5 * MM), (0, 0, 1), 20e-6, (-1.2 * MM, 1.2 * MM, -1.2 * MM, 1.2 * MM))
+    assert whole.outside.any() and not inside.outside.any()
+    fig = slice_figure(whole, three_grains)
+    assert entries(fig)[-2:] == ["pore", "outside the sample"]
+    (bar,) = [a for a in fig.axes[0].artists if isinstance(a, AnchoredSizeBar)]
+    assert bar.patch.get_visible() and bar.patch.get_facecolor()[:3] == (1.0, 1.0, 1.0)
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    drawn = fig.get_tightbbox(renderer).padded(0.05)  # inches, as savefig crops
+    label = fig.axes[0].yaxis.label.get_window_extent(renderer).transformed(fig.dpi_scale_trans.inverted())
+    assert drawn.x0 <= label.x0 and label.x1 <= drawn.x1
+    png = matplotlib.image.imread(io.BytesIO(slice_png_bytes(whole, three_grains, dpi=100)))
+    assert png.shape[1] == pytest.approx(100 * drawn.width, abs=2) and png.shape[0] == pytest.approx(100 * drawn.height, abs=2)
+    plt.close(fig)
+    fig = slice_figure(inside, three_grains)
+    assert "outside the sample" not in entries(fig) and "pore" in entries(fig)
+    plt.close(fig)
+
+
 def test_a_slice_that_shows_none_of_the_sample_or_has_no_finite_origin_is_refused(three_grains, tmp_path):
     """A window beside the sample wrote an all-white PNG ("slice porosity nan %"); an origin of
     inf printed numpy's matmul warning and then "misses the sample"; a file where the PNG's

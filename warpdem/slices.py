@@ -289,12 +289,31 @@ def write_slice_png(image: SliceImage, packing: Packing, path, dpi: int = 150) -
 
 
 def slice_png_bytes(image: SliceImage, packing: Packing, dpi: int = 150) -> bytes:
-    """The PNG figure of ``write_slice_png``, as the file's bytes."""
+    """The PNG figure of ``write_slice_png``, as the file's bytes: cropped to what is drawn
+    (``bbox_inches="tight"``), since an equal-aspect image beside a figure legend left the
+    layout's room for the axis label to the legend, and a horizontal section's label ran off
+    the left edge."""
+    import matplotlib.pyplot as plt
+
+    fig = slice_figure(image, packing)
+    try:
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format="png", dpi=dpi, bbox_inches="tight", pad_inches=0.05)
+    finally:
+        plt.close(fig)
+    return buffer.getvalue()
+
+
+def slice_figure(image: SliceImage, packing: Packing):
+    """The matplotlib figure of a slice: coloured by ``slice_rgb`` against plane coordinates in
+    mm (a vertical section against the height above the bottom plate), a framed scale bar, a
+    legend of what the slice shows, the plane and the slice porosity in the title."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
     from matplotlib.patches import Patch
+    from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
     u_min, u_max, v_min, v_max = (e / MM for e in image.extent_m)
     # a vertical section (v straight up) is drawn against the height above the bottom plate,
@@ -306,36 +325,35 @@ def slice_png_bytes(image: SliceImage, packing: Packing, dpi: int = 150) -> byte
     fig_width = 7.0
     fig, ax = plt.subplots(figsize=(fig_width, min(max(fig_width * 0.8 * height_mm / width_mm, 2.5), 12.0)),
                            constrained_layout=True)
-    try:
-        ax.imshow(slice_rgb(image, packing), extent=(u_min, u_max, v_min, v_max), interpolation="nearest")
-        ax.set_xlabel(f"u = {_vector(image.u_axis)} (mm)")
-        ax.set_ylabel("height z (mm)" if upright else f"v = {_vector(image.v_axis)} (mm)")
-        bar = _scale_bar_length_mm(width_mm)
-        x0, y0 = u_min + 0.05 * width_mm, v_min + 0.05 * height_mm
-        ax.plot([x0, x0 + bar], [y0, y0], color="black", linewidth=4, solid_capstyle="butt")
-        ax.text(x0 + 0.5 * bar, y0 + 0.02 * height_mm, f"{bar:g} mm", ha="center", va="bottom",
-                bbox={"facecolor": "white", "edgecolor": "none", "alpha": 0.7, "pad": 1})
-        # generations past the palette share its last colour: one entry for them ("generation 7+"),
-        # not one entry per generation in one colour
-        last = len(GENERATION_PALETTE) - 1
-        shown = np.unique(np.minimum(np.asarray(packing.generation)[image.grain[image.solid]], last))
-        handles = [Patch(color=np.asarray(c) / 255.0, label=f"generation {g}{'+' if g == last else ''}")
-                   for g, c in zip(shown, generation_colours(shown))]
-        handles += [Patch(color=np.asarray(PORE_RGB) / 255.0, label="pore"),
-                    Patch(facecolor="white", edgecolor="black", label="outside the sample")]
-        # a figure legend beside the axes, which the layout makes room for: the axes' own, anchored
-        # outside, ran off the bottom of a short figure
-        fig.legend(handles=handles, loc="outside right upper", fontsize=8, frameon=False)
-        origin_mm = image.origin_m / MM
-        stress = f", {packing.stress_MPa:.3g} MPa" if np.isfinite(packing.stress_MPa) else ""
-        ax.set_title(f"plane through {_vector(origin_mm, 3)} mm, normal {_vector(image.normal)}\n"
-                     f"slice porosity {100 * image.porosity:.1f} %, pixel {image.pixel_size_m / MM:.3g} mm{stress}",
-                     fontsize=9)
-        buffer = io.BytesIO()
-        fig.savefig(buffer, format="png", dpi=dpi)
-    finally:
-        plt.close(fig)
-    return buffer.getvalue()
+    ax.imshow(slice_rgb(image, packing), extent=(u_min, u_max, v_min, v_max), interpolation="nearest")
+    ax.set_xlabel(f"u = {_vector(image.u_axis)} (mm)")
+    ax.set_ylabel("height z (mm)" if upright else f"v = {_vector(image.v_axis)} (mm)")
+    bar = _scale_bar_length_mm(width_mm)
+    # on a white frame: the bare bar and label lay over grains, black on dark generations
+    scale = AnchoredSizeBar(ax.transData, bar, f"{bar:g} mm", "lower left", pad=0.3, borderpad=0.6, sep=3,
+                            size_vertical=0.012 * height_mm, frameon=True)
+    scale.patch.set(facecolor="white", edgecolor="none", alpha=0.85)
+    ax.add_artist(scale)
+    # generations past the palette share its last colour: one entry for them ("generation 7+"),
+    # not one entry per generation in one colour
+    last = len(GENERATION_PALETTE) - 1
+    shown = np.unique(np.minimum(np.asarray(packing.generation)[image.grain[image.solid]], last))
+    handles = [Patch(color=np.asarray(c) / 255.0, label=f"generation {g}{'+' if g == last else ''}")
+               for g, c in zip(shown, generation_colours(shown))]
+    # only what the slice shows: a window inside the sample has no pixel outside it
+    if image.pore.any():
+        handles.append(Patch(color=np.asarray(PORE_RGB) / 255.0, label="pore"))
+    if image.outside.any():
+        handles.append(Patch(facecolor="white", edgecolor="black", label="outside the sample"))
+    # a figure legend beside the axes, which the layout makes room for: the axes' own, anchored
+    # outside, ran off the bottom of a short figure
+    fig.legend(handles=handles, loc="outside right upper", fontsize=8, frameon=False)
+    origin_mm = image.origin_m / MM
+    stress = f", {packing.stress_MPa:.3g} MPa" if np.isfinite(packing.stress_MPa) else ""
+    ax.set_title(f"plane through {_vector(origin_mm, 3)} mm, normal {_vector(image.normal)}\n"
+                 f"slice porosity {100 * image.porosity:.1f} %, pixel {image.pixel_size_m / MM:.3g} mm{stress}",
+                 fontsize=9)
+    return fig
 
 
 def save_slice_png(packing: Packing, path, origin_mm, normal, pixel_mm: float, extent_mm=None, labels_path=None,
