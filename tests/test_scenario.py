@@ -67,6 +67,26 @@ def test_errors_name_the_line_and_field(tmp_path, text, line, words):
     assert words in str(err.value)
 
 
+@pytest.mark.parametrize(
+    "text, words",
+    [
+        # found by a review: TOML's own errors put the line at the end, "(at line 8, column 12)",
+        # and a value or a section given twice named neither the field nor its first line
+        (GOOD + "\n[loading]\ntarget_stress_MPa = 2.0\ntarget_stress_MPa = 3.0\n", "bad.toml:9: [loading] target_stress_MPa: given twice (first on line 8)"),
+        (GOOD + "\n[grains]\nfriction = 0.3\n", "bad.toml:7: [grains]: declared twice (first on line 4)"),
+        (GOOD + "\n[[world]]\ncontact.friction = 0.2\ncontact.friction = 0.3\n", "bad.toml:9: [[world]] contact.friction: given twice (first on line 8)"),
+        (GOOD + "\n[loading\n", "bad.toml:7: not valid TOML: Expected ']' at the end of a table declaration (column 9)"),
+        (GOOD + "\n[loading]\ntarget_stress_MPa = [2.0,\n", "bad.toml:8: not valid TOML: Invalid value at the end of the file"),
+    ],
+)
+def test_toml_syntax_errors_name_the_line_first_and_a_field_given_twice(tmp_path, text, words):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError) as err:
+        load_scenario(path)
+    assert words in str(err.value)
+
+
 def test_fine_grains_enough_for_a_layer_are_taken():
     """Silt-sized grains (4-8 um) in a 0.2 mm cup, and a single 1 mm grain in a 3 mm box (a
     crushing test): the unit-slip check refuses only grains too few and small to cover a

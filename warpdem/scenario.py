@@ -254,11 +254,45 @@ def parse_override(text: str) -> tuple[str, str, object]:
     return section, name, _value(value, SCHEMA[section][name], f"{label}: [{section}] {name}")
 
 
+def _toml_error(message: str, text: str, path: str) -> ScenarioError:
+    """tomllib's message as the scenario's other errors read, "file:line:" first (tomllib puts
+    "(at line N, column M)" at its end), and for a key or a table given twice (TOML's "Cannot
+    overwrite a value", "Cannot declare ... twice") the field or section and the line that gave
+    it first: a value set twice is the slip of an edit, and the message alone named neither."""
+    lines = text.splitlines()
+    at = re.search(r" \(at line (\d+), column (\d+)\)$", message)
+    if at is None:  # "(at end of document)": an unclosed bracket, brace or quote
+        end = re.sub(r" \(at end of document\)$", "", message)
+        return ScenarioError(f"{path}:{max(len(lines), 1)}: not valid TOML: {end} at the end of the file (a bracket, brace or"
+                             " quote left open?)")
+    number, column, what = int(at.group(1)), int(at.group(2)), message[: at.start()]
+    source = lines[number - 1] if number <= len(lines) else ""
+    def header(line: str) -> str | None:  # "[name]" or "[[name]]" as the scenario's errors write them
+        m = re.match(r"^\s*(\[\[?)\s*([^\]]+?)\s*\]", line)
+        return None if m is None else f"{m.group(1)}{m.group(2)}{']' * len(m.group(1))}"
+
+    headers = [(k, h) for k, h in ((k, header(l)) for k, l in enumerate(lines[: number - 1], start=1)) if h]
+    if what.startswith("Cannot declare") and header(source):
+        first = [k for k, h in headers if h.strip("[]") == header(source).strip("[]")]  # [[world]] then [world] too
+        return ScenarioError(f"{path}:{number}: {header(source)}: declared twice" + (f" (first on line {first[0]})" if first else "")
+                             + ": give each section once, its fields together (not valid TOML)")
+    key = re.match(r"^\s*([^=\s\[][^=]*?)\s*=", source)
+    if what.startswith("Cannot overwrite a value") and key:
+        name = key.group(1)
+        start, section = headers[-1] if headers else (0, None)  # the table the key is in
+        first = [k for k, l in enumerate(lines[start: number - 1], start=start + 1)
+                 if re.match(rf"^\s*{re.escape(name)}\s*=", l)]
+        field = f"{section} {name}" if section else name
+        return ScenarioError(f"{path}:{number}: {field}: given twice" + (f" (first on line {first[0]})" if first else "")
+                             + ": keep one (not valid TOML)")
+    return ScenarioError(f"{path}:{number}: not valid TOML: {what} (column {column})")
+
+
 def parse_scenario(text: str, path: str = "<scenario>", overrides: list[str] = ()) -> Scenario:
     try:
         raw = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+        raise _toml_error(str(exc), text, path) from None
     set_by = {}
     for text_of_set, (section, name, value) in zip(overrides, map(parse_override, overrides)):
         table = raw.setdefault(section, {})
