@@ -56,6 +56,11 @@ def test_defaults_are_the_papers_table_1():
         (GOOD + '\n[container]\nkind = "box"\nsize_x_mm = 5\nsize_y_mm = 0.005\n', 10, "[container] size_y_mm: 0.005 mm is no wider"),
         (GOOD.replace('name = "t"', 'name = "t"\nseed = 2147483647') + "\n[[world]]\nname = 'a'\n[[world]]\nname = 'b'\n", 3,
          "[run] seed: world 2's seed, 2147483647 + 1, would pass 2147483647"),
+        # found by a review: sizes no device can hold ended in a MemoryError or Warp's "Failed to
+        # allocate" traceback, or hung building the lattice
+        (GOOD.replace("count = 10", "count = 100000000000000000000"), 5, "[grains] count: must be <= 100000000"),
+        (GOOD.replace('name = "t"', 'name = "t"\ncontact_slots = 1000000000'), 3, "[run] contact_slots: must be <= 1024"),
+        (GOOD.replace('name = "t"', 'name = "t"\ncheck_interval = 1000000000000'), 3, "[run] check_interval: must be <= 1000000"),
     ],
 )
 def test_errors_name_the_line_and_field(tmp_path, text, line, words):

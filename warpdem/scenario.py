@@ -47,15 +47,27 @@ MAX_SEED = 2**31 - 1  # Warp's seeds are 32-bit signed; a world's is the run's p
 # takes: the tiny cup held 5.8 ms after loading to 3 MPa relaxed to 1.37 and 1.44 MPa at 0.2
 # and 0.4, to 0.39 at 0.5 and 0.002 at 0.6, with no NaN to show it (benchmarks/RESULTS.md)
 MAX_DT_SAFETY = 0.4
+# Sizes beyond which a state is impossible rather than large (found by a review: above them a
+# run ended in a MemoryError or Warp's "Failed to allocate" traceback, or hung building the
+# lattice): at 6.9 kB of device memory a grain (README), 1e8 grains need 690 GB, beyond any one
+# device, and a state runs on one
+MAX_GRAINS = 10**8
+# the contact table doubles itself at a check when a row fills, so a start beyond this only
+# takes memory (1e9 slots asked 160 GB for 40 grains)
+MAX_CONTACT_SLOTS = 1024
+# a run looks at its state only at checks (the deposit's rest, the levels, breakage, the wall
+# time limit): a million steps is 0.65 s of sample time at the CI cup's 0.65 us, longer than a
+# deposition's whole time limit (0.5 s)
+MAX_CHECK_INTERVAL = 10**6
 
 SCHEMA: dict[str, dict[str, Field]] = {
     "run": {
         "name": Field(str, "sample", doc="run name"),
         "seed": Field(int, 1, low=0, high=MAX_SEED, doc="random seed of the packing (world k's: this + k)"),
-        "check_interval": Field(int, 100, low=1, doc="steps between host checks (records, breakage)"),
+        "check_interval": Field(int, 100, low=1, high=MAX_CHECK_INTERVAL, doc="steps between host checks (records, breakage)"),
         "dt_safety": Field(float, 0.2, positive=True, high=MAX_DT_SAFETY,
                            doc="time step as a fraction of the least over the grains of sqrt(m/k) and sqrt(I/(k r^2)), k the stiffest contact a grain can have"),
-        "contact_slots": Field(int, 32, low=4, doc="candidate neighbours kept per grain (doubled at a check when a row is over 3/4 full)"),
+        "contact_slots": Field(int, 32, low=4, high=MAX_CONTACT_SLOTS, doc="candidate neighbours kept per grain (doubled at a check when a row is over 3/4 full)"),
         "max_wall_time_s": Field(float, 0.0, low=0.0, doc="stop every world after this wall time, keeping its records (0 = no limit)"),
         "pore_voxel_size_mm": Field(float, 0.0, low=0.0, doc="pore network (pores.csv) at every recorded level, voxelised at this size (0 = none)"),
         "pore_permeability": Field(bool, True, doc="with the pore network, its Stokes permeability along z (the slow part)"),
@@ -84,7 +96,7 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "height_mm": Field(float, 7.0, positive=True, doc="container height (platen start if no grain is higher)"),
     },
     "grains": {
-        "count": Field(int, None, low=1),
+        "count": Field(int, None, low=1, high=MAX_GRAINS),
         "diameter_min_mm": Field(float, 0.6, positive=True),
         "diameter_max_mm": Field(float, 0.71, positive=True),
         "distribution": Field(str, "uniform", choices=("uniform", "gaussian")),
