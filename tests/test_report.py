@@ -2,6 +2,7 @@
 rates (section 5.1): one real run of two worlds of one packing, breakage on and off, with pore
 extraction (about 30 s on one core); everything else on synthetic tables."""
 import csv
+import re
 import struct
 
 import numpy as np
@@ -251,6 +252,17 @@ def test_bad_input_names_the_file(tmp_path, monkeypatch):
         broken = synthetic_run(tmp_path / f"broken{len(line)}")
         (broken / "curves.csv").write_text("\n".join([curves[0], curves[1], line, *curves[2:]]) + "\n")
         with pytest.raises(RunDirError, match=r"curves\.csv: unreadable: line 3: (not the \d+ fields of the header|level_MPa 'abc' is not a number)"):
+            load_run_dir(broken)
+
+    # found by a review: a world of -1 or 1.5 was cast to an int and read as no world (a report
+    # drew empty axes, compare said the world had recorded no level) or as another world
+    header = curves[0].split(",")
+    for bad in ("-1", "1.5", "nan"):
+        fields = curves[1].split(",")
+        fields[header.index("world")] = bad
+        broken = synthetic_run(tmp_path / f"world{bad}")
+        (broken / "curves.csv").write_text("\n".join([curves[0], ",".join(fields), *curves[2:]]) + "\n")
+        with pytest.raises(RunDirError, match=rf"curves\.csv: unreadable: line 2: world '{re.escape(bad)}' is not a whole number >= 0"):
             load_run_dir(broken)
 
     # a figure failing while it is written leaves no file, finished or not, behind
