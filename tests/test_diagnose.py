@@ -245,11 +245,19 @@ def test_measurements_outside_the_loading_fail_before_the_design_runs():
     (5, ["--points", "0"], "--points: must be >= 3 for an effect of 2 parameter(s)"),
     (5, ["--effects", "wall_friction", "--points", "1"], "--points: must be >= 2 for an effect of 1 parameter(s)"),
     (5, ["--effects", "wall_friction,friction"], "--effects wall_friction,friction: unknown friction"),
+    # found by a review: "," ran the baseline alone and reported an empty ranking, "" every effect
+    (5, ["--effects", ","], "--effects ',': names no effect"),
+    (5, ["--effects", ""], "--effects '': names no effect"),
     (50, [], "no measured point lies within the stresses the model records, 0.1-40 MPa"),
 ])
-def test_diagnose_checks_its_options_before_making_the_report_directory(tmp_path, capsys, stress, argv, words):
+def test_diagnose_checks_its_options_before_making_the_report_directory(tmp_path, capsys, monkeypatch, stress, argv, words):
+    import warpdem.diagnose
     from warpdem.cli import main
 
+    def no_design(*args, **kwargs):  # the options are checked before any run: a design here is the bug
+        raise ValueError("the design ran")
+
+    monkeypatch.setattr(warpdem.diagnose, "run_design", no_design)
     (tmp_path / "cup.toml").write_text(NO_BREAKAGE)
     (tmp_path / "lab.csv").write_text(f"observable,stress_MPa,diameter_mm,value,sigma,source\nporosity,{stress},,40,0.3,lab\n")
     out = tmp_path / "report"

@@ -466,7 +466,12 @@ def cmd_diagnose(args) -> int:
     from .plots import plot_diagnosis
     from .results import atomic_write_text, json_text
 
-    names = [n.strip() for n in args.effects.split(",") if n.strip()] if args.effects else None
+    names = [n.strip() for n in args.effects.split(",") if n.strip()] if args.effects is not None else None
+    if names == []:  # "" or ",": had run the baseline alone (",") or every effect ("") and reported that
+        from .effects import EFFECTS
+
+        raise ValueError(f"--effects {args.effects!r}: names no effect; give one or more of {', '.join(EFFECTS)}, comma-separated"
+                         " (or leave --effects out for every effect that applies)")
     scenario, data, effects, out = _study_inputs(args, names, f"--effects {args.effects}")
     if names is not None:
         effects = {n: effects[n] for n in names}
