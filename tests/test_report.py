@@ -262,7 +262,7 @@ def test_bad_input_names_the_file(tmp_path, monkeypatch):
         fields[header.index("world")] = bad
         broken = synthetic_run(tmp_path / f"world{bad}")
         (broken / "curves.csv").write_text("\n".join([curves[0], ",".join(fields), *curves[2:]]) + "\n")
-        with pytest.raises(RunDirError, match=rf"curves\.csv: unreadable: line 2: world '{re.escape(bad)}' is not a whole number >= 0"):
+        with pytest.raises(RunDirError, match=rf"curves\.csv: unreadable: line 2: world '{re.escape(bad)}' is not a world's index"):
             load_run_dir(broken)
 
     # a figure failing while it is written leaves no file, finished or not, behind

@@ -166,13 +166,14 @@ def read_curves(path) -> dict[str, np.ndarray]:
             except ValueError:
                 raise ValueError(f"line {line}: {k} {row[k]!r} is not a number") from None
     out = {k: values[:, i].copy() for i, k in enumerate(header)}
+    if "world" in out:
+        # a world of -1 or 1.5 had been cast to an int and read as no world or another one (a
+        # report drew nothing, compare said the world had recorded no level)
+        bad = np.flatnonzero(~(np.isfinite(out["world"]) & (out["world"] >= 0) & (out["world"] == np.round(out["world"]))))
+        if len(bad):
+            raise ValueError(f"line {bad[0] + 2}: world {rows[bad[0]]['world']!r} is not a world's index (a whole number >= 0)")
     for k in ("world", "particle_count", "step", "generation", "count"):
         if k in out:
-            # a world of -1 or 1.5 had been cast to an int and read as no world or another one
-            # (a report drew nothing, compare said the world had recorded no level)
-            bad = np.flatnonzero(~(np.isfinite(out[k]) & (out[k] >= 0) & (out[k] == np.round(out[k]))))
-            if len(bad):
-                raise ValueError(f"line {bad[0] + 2}: {k} {rows[bad[0]][k]!r} is not a whole number >= 0")
             out[k] = out[k].astype(int)
     return out
 
