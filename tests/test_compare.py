@@ -301,7 +301,11 @@ def test_cli_names_the_option_and_the_path_it_cannot_write(tmp_path, capsys):
     assert "--ranges a,b: expected stress edges in MPa" in capsys.readouterr().err
     (tmp_path / "afile").write_text("")
     assert main(["compare", run, str(tmp_path / "lab.csv"), "--out", str(tmp_path / "afile" / "out")]) == 2
-    assert f"Not a directory: '{tmp_path / 'afile' / 'out'}'" in capsys.readouterr().err
+    assert f"{tmp_path / 'afile' / 'out'}: {tmp_path / 'afile'} is a file, not a directory" in capsys.readouterr().err
+    # found by a review: an --out that is a file read "[Errno 17] File exists: 'afile'"
+    assert main(["compare", run, str(tmp_path / "lab.csv"), "--out", str(tmp_path / "afile")]) == 2
+    assert f"{tmp_path / 'afile'}: a file, not a directory (the comparison is written there)" in capsys.readouterr().err
+    assert (tmp_path / "afile").read_text() == ""
 
 
 def test_a_written_data_set_reads_back_with_a_comma_in_its_source():

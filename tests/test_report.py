@@ -240,6 +240,9 @@ def test_bad_input_names_the_file(tmp_path, monkeypatch):
     with pytest.raises(RunDirError, match=r"empty/curves\.csv: missing"):
         main_report([str(tmp_path / "empty")], None)
     run = synthetic_run(tmp_path / "run")
+    (tmp_path / "afile").write_text("")  # found by a review: it read "[Errno 17] File exists: 'afile'"
+    with pytest.raises(FileExistsError, match="afile: a file, not a directory \\(the report is written there\\)"):
+        report([run], tmp_path / "afile")
     with pytest.raises(ReportError, match="--out DIR is needed"):
         main_report([str(run), str(synthetic_run(tmp_path / "run2"))], None)
     with pytest.raises(ReportError, match="go in pairs"):

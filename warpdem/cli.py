@@ -426,11 +426,10 @@ def _study_inputs(args, names, label: str, calibrating: bool = False):
     diagnose reports one that cannot as not tried). Every input is checked before the directory
     is made, and the design runs for minutes to hours after: bad input fails at once and
     leaves nothing behind."""
-    from pathlib import Path
-
     from .diagnose import applicable, check_inputs, check_prerequisites
     from .effects import EFFECTS, with_priors
     from .measurements import load_measurements
+    from .results import make_output_dir
     from .scenario import load_scenario
 
     scenario = load_scenario(args.scenario, args.set)
@@ -450,8 +449,7 @@ def _study_inputs(args, names, label: str, calibrating: bool = False):
     if args.points < need:
         raise ValueError(f"--points: must be >= {need} for an effect of {need - 1} parameter(s) (the emulator's linear part"
                          f" needs a run more), got {args.points}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = make_output_dir(args.out, "the report")
     return scenario, data, effects, out
 
 

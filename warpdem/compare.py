@@ -414,10 +414,9 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
 def write_report(out_dir, c: Comparison, model: ModelCurves) -> list[Path]:
     """``comparison.csv`` (every point), ``summary.csv``, ``report.md`` and ``compare.png``."""
     from .plots import plot_comparison
-    from .results import atomic_write_text, table_csv
+    from .results import atomic_write_text, make_output_dir, table_csv
 
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = make_output_dir(out_dir, "the comparison")
     summary = {k: np.array([r[k] for r in c.summary]) for k in SUMMARY_COLUMNS}
     paths = [out_dir / "comparison.csv", out_dir / "summary.csv", out_dir / "report.md"]
     atomic_write_text(paths[0], table_csv(c.points, POINT_COLUMNS))

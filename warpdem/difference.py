@@ -26,7 +26,7 @@ import numpy as np
 from .compaction import level_key
 from .compare import stress_span
 from .replicas import replica_key
-from .results import atomic_write_text, table_csv
+from .results import atomic_write_text, make_output_dir, table_csv
 from .rundir import RunDir, find_world
 
 # (name, column of a world table, what it is, axis label with unit)
@@ -284,8 +284,7 @@ def write_difference_rates(out_dir, pairs: list[DifferencePair], formats=("png",
     ``out_dir``. ``replicas`` (``replica_rates`` of the pairs): also
     ``difference_rates_replicas.csv``, their mean and s.d., whose tables open the .md, and in
     the figure a panel per group in place of its pairs'."""
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = make_output_dir(out_dir, "the difference rates")
     columns = list(dict.fromkeys(c for p in pairs for c in p.rates))
     table = {"with_world": np.concatenate([np.full(len(p.rates["stress_MPa"]), p.with_label, dtype=object) for p in pairs]),
              "without_world": np.concatenate([np.full(len(p.rates["stress_MPa"]), p.without_label, dtype=object) for p in pairs])}

@@ -37,7 +37,7 @@ from .measurements import MILLIDARCY_M2
 from .plots import (MAX_PSD_PANELS, REPORT_COLUMN_IN, REPORT_DPI, REPORT_FORMATS, REPORT_STYLE, REPORT_WIDTH_IN,
                     STRESS_COLOUR_RANGE, level_names, parse_formats, plain_log_axis, psd_figure, save_figure_formats, world_colours)
 from .replicas import ReplicaGroup, group_replicas, replica_table
-from .results import atomic_write_text, table_csv
+from .results import atomic_write_text, make_output_dir, table_csv
 from .rundir import RunDir, find_world, load_run_dirs, parse_world_ref
 
 STRESS_LABEL = "vertical stress (MPa)"
@@ -97,8 +97,7 @@ def report(run_dirs, out_dir, pairs=None, notes: list[str] | None = None, format
         raise ReportError(f"replicas: {replicas!r} is not one of {', '.join(REPLICA_MODES)}")
     groups = group_replicas(runs, notes) if replicas == "band" else None
     lines = _lines(plt, runs, notes) if groups is None else _group_lines(plt, groups)
-    out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    out_dir = make_output_dir(out_dir, "the report")
     compared = _pairs(runs, pairs, notes)
     written = []
     with plt.rc_context(REPORT_STYLE):

@@ -68,6 +68,19 @@ def world_index(world_names: list[str], world: str | int) -> int | None:
     return index if 0 <= index < len(world_names) else None
 
 
+def make_output_dir(path, what: str) -> Path:
+    """``path`` made a directory (its parents too) for ``what`` ("a report"): a file in the way
+    is named as such, not by mkdir's "[Errno 17] File exists: 'out'"."""
+    path = Path(path)
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        blocking = next((p for p in (path, *path.parents) if p.exists() and not p.is_dir()), path)
+        raise FileExistsError(f"{path}: {'a file' if blocking == path else f'{blocking} is a file'}, not a directory ({what} is"
+                              " written there)") from None
+    return path
+
+
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode("utf-8"))
 
