@@ -61,6 +61,9 @@ def test_defaults_are_the_papers_table_1():
         (GOOD.replace("count = 10", "count = 100000000000000000000"), 5, "[grains] count: must be <= 100000000"),
         (GOOD.replace('name = "t"', 'name = "t"\ncontact_slots = 1000000000'), 3, "[run] contact_slots: must be <= 1024"),
         (GOOD.replace('name = "t"', 'name = "t"\ncheck_interval = 1000000000000'), 3, "[run] check_interval: must be <= 1000000"),
+        # and a modulus typed in Pa, or so large that it overflowed in SI, named MaterialParams' pp_modulus_Pa
+        (GOOD + "\n[contact]\nparticle_modulus_GPa = 1e300\n", 8, "[contact] particle_modulus_GPa: must be <= 10000.0"),
+        (GOOD + "\n[contact]\nwall_modulus_GPa = 70e9\n", 8, "[contact] wall_modulus_GPa: must be <= 10000.0"),
     ],
 )
 def test_errors_name_the_line_and_field(tmp_path, text, line, words):

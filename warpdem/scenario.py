@@ -59,6 +59,9 @@ MAX_CONTACT_SLOTS = 1024
 # time limit): a million steps is 0.65 s of sample time at the CI cup's 0.65 us, longer than a
 # deposition's whole time limit (0.5 s)
 MAX_CHECK_INTERVAL = 10**6
+# 10 TPa, above any grain's or wall's (diamond's is 1.2 TPa): above, a modulus typed in Pa (1e300
+# GPa had passed here and stopped the run as "MaterialParams pp_modulus_Pa: ... got inf")
+MAX_MODULUS_GPA = 1e4
 
 SCHEMA: dict[str, dict[str, Field]] = {
     "run": {
@@ -125,8 +128,8 @@ SCHEMA: dict[str, dict[str, Field]] = {
         "lattice_gap": Field(float, 0.15, low=0.0, high=2.0, doc="initial gap between grains, fraction of their size"),
     },
     "contact": {
-        "particle_modulus_GPa": Field(float, 1.0, positive=True),
-        "wall_modulus_GPa": Field(float, 1.1, positive=True),
+        "particle_modulus_GPa": Field(float, 1.0, positive=True, high=MAX_MODULUS_GPA),
+        "wall_modulus_GPa": Field(float, 1.1, positive=True, high=MAX_MODULUS_GPA),
         "stiffness_ratio": Field(float, 2.0, positive=True, doc="kn / ks"),
         "friction": Field(float, 0.5, low=0.0),
         "wall_friction": Field(float, 0.0, low=0.0),
