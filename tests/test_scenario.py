@@ -206,6 +206,24 @@ def test_cli_reports_error_without_traceback_and_writes_nothing(tmp_path, capsys
     assert not out.exists()
 
 
+@pytest.mark.parametrize("error", [RuntimeError("Failed to allocate 160000000000 bytes on device 'cpu'"), MemoryError()])
+def test_a_state_too_large_for_memory_is_said_so_without_traceback(tmp_path, capsys, monkeypatch, error):
+    """Found by a review: a state within the fields' ranges but too large for the device ended
+    in Warp's "Failed to allocate" (or numpy's MemoryError) traceback."""
+    import warpdem.api
+
+    def out_of_memory(*args, **kwargs):
+        raise error
+
+    monkeypatch.setattr(warpdem.api, "run_scenario", out_of_memory)
+    path = tmp_path / "cup.toml"
+    path.write_text(GOOD)
+    assert main(["run", str(path), "--out", str(tmp_path / "run"), "--device", "cpu", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "warpdem: error: out of memory" in err and "does not fit the device's memory (cpu)" in err and "[grains] count" in err
+    assert "Traceback" not in err
+
+
 def test_every_shipped_scenario_parses():
     from pathlib import Path
 

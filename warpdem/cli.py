@@ -664,6 +664,18 @@ def main(argv=None) -> int:
     except (ScenarioError, CompactionError, MeasurementError, CompareError, ValueError, OSError) as exc:
         print(f"warpdem: error: {exc}", file=sys.stderr)
         return 2
+    except (MemoryError, RuntimeError) as exc:
+        # the host's (numpy's) or the device's memory (Warp's "Failed to allocate N bytes on
+        # device 'cuda:0'", a RuntimeError), for a state in range but too large for the device:
+        # said as such, not as a traceback from deep inside; any other RuntimeError is a bug and
+        # stands as one
+        if isinstance(exc, RuntimeError) and "Failed to allocate" not in str(exc):
+            raise
+        print(f"warpdem: error: out of memory{f' ({exc})' if str(exc) else ''}: the state does not fit"
+              + (f" the device's memory ({args.device})" if getattr(args, "device", None) else " in memory")
+              + ": fewer grains ([grains] count) or worlds, or a device with more memory; what was written before is whole",
+              file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print("warpdem: interrupted; no partial output was written" + (
             f"; {_where_to_continue(args, found_before)}" if args.command in ("run", "resume") else ""), file=sys.stderr)
