@@ -286,6 +286,10 @@ def test_a_slice_that_shows_none_of_the_sample_or_has_no_finite_origin_is_refuse
         save_slice_png(three_grains, tmp_path / "beside.png", (0.0, 0.0, 1.0), (0.0, 0.0, 1.0), 0.05, (100.0, 101.0, 100.0, 101.0))
     with pytest.raises(ValueError, match="slice origin must be 3 finite numbers"):
         save_slice_png(three_grains, tmp_path / "inf.png", (0.0, 0.0, np.inf), (0.0, 0.0, 1.0), 0.05)
+    # found by a review: a normal of inf printed numpy's divide warning, then "with normal (nan, 0, 0) misses the sample"
+    for normal in ((np.inf, 0.0, 0.0), (0.0, 0.0, 0.0)):
+        with pytest.raises(ValueError, match=r"slice normal must be 3 finite numbers, not all zero, got \((inf|0), 0, 0\)$"):
+            save_slice_png(three_grains, tmp_path / "inf.png", (0.0, 0.0, 1.0), normal, 0.05)
     (tmp_path / "afile").write_text("")
     with pytest.raises(ValueError, match="afile is not a directory"):
         save_slice_png(three_grains, tmp_path / "afile" / "s.png", (0.0, 0.0, 1.0), (0.0, 0.0, 1.0), 0.05)

@@ -113,8 +113,9 @@ def plane_axes(normal) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(u, v, n): the unit normal and the in-plane axes of the images (module docstring)."""
     n = np.asarray(normal, dtype=np.float64)
     length = np.linalg.norm(n)
-    if not length > 0:
-        raise ValueError(f"slice normal must be a non-zero vector, got {_plain(normal)}")
+    # finite first: an inf component divided to nan, and the plane was said to miss the sample
+    if n.shape != (3,) or not np.isfinite(n).all() or not length > 0:
+        raise ValueError(f"slice normal must be 3 finite numbers, not all zero, got {_plain(np.ravel(n))}")
     n = n / length
     up = np.array([0.0, 0.0, 1.0])
     if abs(n[2]) > 1.0 - 1e-9:  # a horizontal plane: z has no direction in it
