@@ -267,6 +267,14 @@ def test_bad_input_names_the_file(tmp_path, monkeypatch):
         (broken / "curves.csv").write_text("\n".join([curves[0], ",".join(fields), *curves[2:]]) + "\n")
         with pytest.raises(RunDirError, match=rf"curves\.csv: unreadable: line 2: world '{re.escape(bad)}' is not a world's index"):
             load_run_dir(broken)
+    # ... and a nan stress or level, read as a row of no level and drawn as nothing
+    for column in ("stress_MPa", "level_MPa"):
+        fields = curves[1].split(",")
+        fields[header.index(column)] = "nan"
+        broken = synthetic_run(tmp_path / f"nan_{column}")
+        (broken / "curves.csv").write_text("\n".join([curves[0], ",".join(fields), *curves[2:]]) + "\n")
+        with pytest.raises(RunDirError, match=rf"curves\.csv: unreadable: line 2: {column} 'nan' is not a finite stress"):
+            load_run_dir(broken)
 
     # a figure failing while it is written leaves no file, finished or not, behind
     import matplotlib.figure

@@ -185,6 +185,12 @@ def read_curves(path) -> dict[str, np.ndarray]:
         bad = np.flatnonzero(~(np.isfinite(out["world"]) & (out["world"] >= 0) & (out["world"] == np.round(out["world"]))))
         if len(bad):
             raise ValueError(f"line {bad[0] + 2}: world {rows[bad[0]]['world']!r} is not a world's index (a whole number >= 0)")
+    for k in ("stress_MPa", "level_MPa"):
+        # a row is recorded where the stress passed its level, so both are finite: a nan had been
+        # read as a row of no level (dropped from every match) and drawn as nothing
+        bad = np.flatnonzero(~np.isfinite(out[k])) if k in out else []
+        if len(bad):
+            raise ValueError(f"line {bad[0] + 2}: {k} {rows[bad[0]][k]!r} is not a finite stress (a row is recorded at one)")
     for k in ("world", "particle_count", "step", "generation", "count"):
         if k in out:
             out[k] = out[k].astype(int)
