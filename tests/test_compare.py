@@ -116,6 +116,12 @@ def test_a_tight_rocks_porosity_under_one_percent_is_taken():
     assert data.value.tolist() == [8.0, 0.9]
 
 
+def test_a_fines_only_psd_under_one_percent_is_taken():
+    """Percent finer at the fine sieves only, a fraction of a percent each: percent, not fractions."""
+    data = parse_measurements(HEADER + "psd_percent_finer,20,0.063,0.1,0.05,lab\npsd_percent_finer,20,0.125,0.4,0.05,lab\n")
+    assert data.value.tolist() == [0.1, 0.4]
+
+
 @pytest.mark.parametrize(
     "body, words",
     [
@@ -130,6 +136,9 @@ def test_a_tight_rocks_porosity_under_one_percent_is_taken():
         ("porosity,5,,47,0.5,lab\nporosity,20,,0.42,0.5,lab\n", "3: value: porosity is in %, got 0.42 among rows up to 47"),
         ("permeability_m2,5,,500,50,lab\n", "2: value: permeability_m2 is in m^2, got 500 (5.07e+17 mD): millidarcies?"),
         ("psd_percent_finer,5,0.2,30,1,lab\npsd_percent_finer,5,0.4,20,1,lab\n", "3: value: psd_percent_finer must not fall with diameter"),
+        # a PSD given as fractions: read as %, every point had failed with z in the thousands
+        ("psd_percent_finer,5,0.2,0.05,0.01,lab\npsd_percent_finer,5,0.6,0.98,0.01,lab\n",
+         "3: value: psd_percent_finer is in % by mass, got 0.98 and no row above 1: fractions?"),
         # a decimal comma: a field too many, read before as value 35 with sigma 2
         ("porosity,1,,35,2,0.3,lab\n", "2: 7 fields, the header has 6"),
         ("particle_count,5,,-3,1,lab\n", "2: value: particle_count cannot be negative, got -3"),

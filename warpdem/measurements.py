@@ -169,6 +169,7 @@ def parse_measurements(text: str, path: str = "<measurements>") -> Measurements:
     )
     _check_repeated_points(m)
     _check_porosity_percent(m)
+    _check_psd_percent(m)
     _check_psd_monotonic(m)
     return m
 
@@ -218,6 +219,25 @@ def _check_porosity_percent(m: Measurements) -> None:
         raise MeasurementError(f"{m.path}:{m.line[low[0]]}: value: porosity is in %, got {m.value[low[0]]:g}"
                                f"{'' if values.max() <= 1.0 else f' among rows up to {values.max():g}'}: a fraction?"
                                " (write 35.2 for 0.352)")
+
+
+# a cumulative PSD given as fractions climbs to 1 at its coarsest sieve: every value at most 1
+# with one at least this high reads as fractions (a fines-only curve in % rarely tops out at 0.5-1 %)
+PSD_FRACTION_TOP = 0.5
+
+
+def _check_psd_percent(m: Measurements) -> None:
+    """psd_percent_finer rows that read as fractions (0-1): all at most 1, the largest at least
+    PSD_FRACTION_TOP. Read as percent they would sit at the bottom of the model's curve, and
+    every point would be a failure of z in the thousands."""
+    rows = np.flatnonzero(m.observable == "psd_percent_finer")
+    if not len(rows):
+        return
+    values = m.value[rows]
+    if values.max() <= 1.0 and values.max() >= PSD_FRACTION_TOP:
+        top = rows[int(np.argmax(values))]
+        raise MeasurementError(f"{m.path}:{m.line[top]}: value: psd_percent_finer is in % by mass, got {m.value[top]:g}"
+                               f" and no row above 1: fractions? (write 45.2 for 0.452, and sigma in % too)")
 
 
 def _number(row: dict, column: str, where: str) -> float:
