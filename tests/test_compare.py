@@ -110,6 +110,24 @@ def test_points_outside_the_recorded_stresses_are_listed_not_compared():
     assert c.n == 1 and c.outside == [3]
 
 
+def test_psd_points_beyond_the_models_sieve_sizes_are_listed_not_compared():
+    """A sieve finer than the model's finest fragment (its 0 % there is its resolution: a sand's
+    silt read "model too low" at z -5, breakage's mark) and ones coarser than its largest grain
+    (100 % whatever the model): not scored, named in the report with why; a coarse sieve the
+    sample does not pass whole says the grading differs."""
+    from warpdem.compare import report_text
+
+    rows = [(0.075, 0.5, 0.1), (0.3, 0.6, 1.0), (2.0, 95.0, 1.0), (4.0, 100.0, 1.0)]
+    data = parse_measurements(HEADER + _rows([10.0], [_porosity(10.0)], 0.3)
+                              + "".join(f"psd_percent_finer,10,{d},{v},{e},lab\n" for d, v, e in rows))
+    c = compare(synthetic_model(), data)
+    assert c.n == 2 and c.finer == [3] and c.coarser == [5, 6] and c.coarser_below_100 == [5] and not c.failures
+    assert c.psd_sizes_mm == pytest.approx((0.15, 0.7))
+    text = report_text(c)
+    assert "Finer than the model's finest fragment, 0.15 mm" in text and "CSV lines 3." in text
+    assert "Coarser than the model's largest grain, 0.7 mm" in text and "1 of them read below 100 %" in text
+
+
 def test_a_tight_rocks_porosity_under_one_percent_is_taken():
     """A tight rock compacted from 8 % to 0.9 % porosity: percent throughout, not fractions."""
     data = parse_measurements(HEADER + "porosity,0.1,,8.0,0.2,lab\nporosity,20,,0.9,0.1,lab\n")

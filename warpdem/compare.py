@@ -38,6 +38,7 @@ from .replicas import REPLICA_FIELDS, flat_fields
 
 DEFAULT_RANGES_MPA = (0.0, 8.0, 30.0)  # the paper's stages: rearrangement, weak, strong breakage
 FAIL_Z = 2.0
+SIZE_RTOL = 1e-6  # a sieve this near the model's smallest or largest is inside its range (psd.csv's digits)
 # data sets simulated for the noise band with replicas: its 97.5 % quantile to 2 % from seed to
 # seed at 3 replicas (3.6 % at 4,000: z's tails are Student's at 2 degrees of freedom), 1 % at 10
 NOISE_DRAWS = 16000
@@ -115,6 +116,20 @@ class ModelCurves:
                 raise CompareError(f"observable {observable} needs the pore analysis (pores.csv), which {self.source} does not have{how}")
         return out
 
+    def psd_sizes_mm(self, worlds) -> tuple[float, float] | None:
+        """The sieve sizes (mm) every one of ``worlds`` recorded its PSD between: from the
+        cut-off, [breakage] min_fragment_diameter_mm (no fragment is finer), to its largest grain
+        (``measure.sieve_sizes``); None where the run has no PSD. Outside, the model's 0 % and
+        100 % are so by construction, whatever its parameters."""
+        if self.psd is None or not len(self.psd.get("diameter_mm", ())):
+            return None
+        sel = np.isin(self.psd["world"], list(worlds))
+        if not sel.any():
+            return None
+        d, w = self.psd["diameter_mm"][sel], self.psd["world"][sel]
+        lows, highs = zip(*((d[w == k].min(), d[w == k].max()) for k in np.unique(w)))
+        return float(max(lows)), float(min(highs))
+
     def _psd(self, world: int, stress_MPa, diameter_mm) -> np.ndarray:
         sel = self.psd["world"] == world
         levels = np.unique(self.psd["stress_MPa"][sel])
@@ -151,6 +166,12 @@ class Comparison:
     summary: list[dict]  # per observable and stress range
     failures: list[dict]  # runs of |z| > 2
     outside: list[int] = field(default_factory=list)  # CSV lines outside the model's stress range
+    # CSV lines of PSD points at sieve sizes beyond the model's (ModelCurves.psd_sizes_mm), not
+    # compared: finer than its finest fragment, coarser than its largest grain
+    finer: list[int] = field(default_factory=list)
+    coarser: list[int] = field(default_factory=list)
+    coarser_below_100: list[int] = field(default_factory=list)  # ... of those, measured below 100 % by over FAIL_Z sigma
+    psd_sizes_mm: tuple | None = None  # the model's sieve range (mm), where a PSD is compared
     ranges_MPa: tuple = DEFAULT_RANGES_MPA
     worlds: list[str] = field(default_factory=list)
     # fields in which the worlds compared as replicas differ beyond their seeds ("field: a / b")
@@ -251,7 +272,21 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
         values = model.values(name, data.stress_MPa[rows], data.diameter_mm[rows], worlds)
         mean[rows] = values.mean(axis=0)
         spread[rows] = values.std(axis=0, ddof=1) if len(worlds) > 1 else 0.0
-    inside = np.isfinite(mean)
+    # PSD points beyond the model's sieve range: below its cut-off no fragment can be (its 0 %
+    # there is its resolution: a sand's silt would be scored as breakage missing, whatever the
+    # model does), above its largest grain every world reads 100 % (a point no parameter moves,
+    # which only dilutes chi2/n). Neither is scored; the report lists them.
+    sizes = model.psd_sizes_mm(worlds) if np.any(data.observable == "psd_percent_finer") else None
+    psd = data.observable == "psd_percent_finer"
+    finer = coarser = np.zeros(len(data), dtype=bool)
+    if sizes is not None:
+        finer = psd & (data.diameter_mm < sizes[0] * (1.0 - SIZE_RTOL))
+        coarser = psd & (data.diameter_mm > sizes[1] * (1.0 + SIZE_RTOL))
+    beyond_stress = ~np.isfinite(mean)
+    inside = ~beyond_stress & ~finer & ~coarser
+    if not inside.any() and (finer | coarser).any():
+        raise CompareError(f"{data.path}: every measured point within the model's stresses is a PSD point beyond its sieve sizes"
+                           f" ({sizes[0]:.3g}-{sizes[1]:.3g} mm, in {model.source}): nothing to compare")
     if not inside.any():
         recorded = np.isin(model.curves["world"], worlds)
         held = stress_span(model.curves["stress_MPa"][recorded]) if recorded.any() else "no level"
@@ -272,7 +307,11 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
         points=points,
         summary=_summary(points, ranges_MPa),
         failures=_failures(points),
-        outside=[int(x) for x in data.line[~inside]],
+        outside=[int(x) for x in data.line[beyond_stress]],
+        finer=[int(x) for x in data.line[finer & ~beyond_stress]],
+        coarser=[int(x) for x in data.line[coarser & ~beyond_stress]],
+        coarser_below_100=[int(x) for x in data.line[coarser & ~beyond_stress & (data.value < 100.0 - FAIL_Z * data.sigma)]],
+        psd_sizes_mm=sizes,
         ranges_MPa=tuple(ranges_MPa),
         worlds=[model.world_names[w] for w in worlds],
         replicas=len(worlds),
@@ -408,7 +447,24 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
         )
     if c.outside:
         lines += ["", f"Outside the model's recorded stresses (not compared): CSV lines {', '.join(map(str, c.outside))}."]
+    lines += psd_range_text(c)
     return "\n".join(lines) + "\n"
+
+
+def psd_range_text(c: Comparison) -> list[str]:
+    """Lines for the PSD points beyond the model's sieve range (not compared), with why."""
+    out = []
+    if c.finer:
+        out += ["", f"Finer than the model's finest fragment, {c.psd_sizes_mm[0]:.3g} mm ([breakage] min_fragment_diameter_mm:"
+                f" its 0 % finer there is its resolution, not a prediction), not compared: {len(c.finer)} PSD point(s), CSV lines"
+                f" {', '.join(map(str, c.finer))}."]
+    if c.coarser:
+        below = (f" {len(c.coarser_below_100)} of them read below 100 % by more than {FAIL_Z:g} sigma (CSV lines"
+                 f" {', '.join(map(str, c.coarser_below_100))}): the sample has grains coarser than the model's, its grading"
+                 " is not the model's.") if c.coarser_below_100 else ""
+        out += ["", f"Coarser than the model's largest grain, {c.psd_sizes_mm[1]:.3g} mm (100 % finer there whatever its"
+                f" parameters), not compared: {len(c.coarser)} PSD point(s), CSV lines {', '.join(map(str, c.coarser))}.{below}"]
+    return out
 
 
 def write_report(out_dir, c: Comparison, model: ModelCurves) -> list[Path]:

@@ -61,7 +61,8 @@ from scipy.interpolate import RBFInterpolator
 
 from .batch import merge, run_variants
 from .compaction import PORE_COLUMNS, DepositCache, record_levels
-from .compare import Comparison, CompareError, ModelCurves, compare, residual_sigma, stress_ranges, stress_span
+from .compare import (Comparison, CompareError, ModelCurves, compare, psd_range_text, residual_sigma, stress_ranges,
+                      stress_span)
 from .effects import EFFECTS, Effect
 from .measurements import Measurements
 from .scenario import Scenario, derive_world
@@ -757,6 +758,8 @@ def _next_step(d: Diagnosis) -> list[str]:
     if d.baseline.outside:
         lines += [f"{len(d.baseline.outside)} measured point(s) lie outside the model's recorded stresses and are not scored"
                   f" (CSV lines {', '.join(map(str, d.baseline.outside))}).", ""]
+    for line in psd_range_text(d.baseline):  # PSD points beyond the model's sieve sizes: not scored either
+        lines += [line, ""] if line else []
     if d.missing is not None:
         fields = ", ".join(p.field for p in d.design.effects[d.missing].parameters)
         lines += [f"Next: `warpdem calibrate SCENARIO MEASUREMENTS --out DIR --effect {d.missing}`, with this diagnosis's"
