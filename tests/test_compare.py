@@ -128,6 +128,22 @@ def test_psd_points_beyond_the_models_sieve_sizes_are_listed_not_compared():
     assert "Coarser than the model's largest grain, 0.7 mm" in text and "1 of them read below 100 %" in text
 
 
+def test_an_observable_carrying_most_of_chi2_is_named():
+    """A PSD of 16 points, each 1.5 sigma off, beside porosity at two stresses, 3 sigma off:
+    porosity's chi2/n is the larger (9 against 2.25), yet the PSD carries two thirds of chi2;
+    the report says so, and summary.csv holds the shares."""
+    from warpdem.compare import report_text
+
+    porosity = _rows((5.0, 15.0), [_porosity(s) + 0.9 for s in (5.0, 15.0)], 0.3)
+    psd = "".join(f"psd_percent_finer,{s},{float(d)!r},{float(_psd(s, d)) + 1.5!r},1.0,lab\n" for s in LEVELS[1:] for d in SIZES[1:-1])
+    c = compare(synthetic_model(), parse_measurements(HEADER + porosity + psd))
+    share = {r["observable"]: r["chi2_share_percent"] for r in c.summary if r["stress_range"] == "all"}
+    assert share["psd_percent_finer"] == pytest.approx(200.0 / 3.0, abs=0.1) and sum(share.values()) == pytest.approx(100.0)
+    assert "**psd_percent_finer carries 67 % of chi2** with 16 of the 18 points" in report_text(c)
+    one = compare(synthetic_model(), parse_measurements(HEADER + porosity))
+    assert "carries" not in report_text(one)  # one observable: nothing to outweigh
+
+
 def test_a_tight_rocks_porosity_under_one_percent_is_taken():
     """A tight rock compacted from 8 % to 0.9 % porosity: percent throughout, not fractions."""
     data = parse_measurements(HEADER + "porosity,0.1,,8.0,0.2,lab\nporosity,20,,0.9,0.1,lab\n")

@@ -362,6 +362,7 @@ def stress_ranges(stress_MPa: np.ndarray, ranges_MPa) -> tuple[np.ndarray, list[
 
 def _summary(points, ranges_MPa) -> list[dict]:
     index, labels = stress_ranges(points["stress_MPa"], ranges_MPa)
+    total = float(np.sum(points["z"] ** 2))
     rows = []
     for name in np.unique(points["observable"]):
         of_name = points["observable"] == name
@@ -372,6 +373,7 @@ def _summary(points, ranges_MPa) -> list[dict]:
             rows.append({
                 "observable": str(name), "stress_range": label, "n": int(sel.sum()),
                 "chi2": float(np.sum(z**2)), "chi2_per_point": float(np.mean(z**2)),
+                "chi2_share_percent": float(100.0 * np.sum(z**2) / total) if total > 0 else 0.0,
                 "mean_z": float(np.mean(z)), "max_abs_z": float(np.max(np.abs(z))),
             })
     return rows
@@ -407,7 +409,9 @@ def _failure(points, name, run) -> dict:
 
 
 POINT_COLUMNS = ("observable", "stress_MPa", "diameter_mm", "measured", "sigma", "model", "model_sigma", "residual", "z", "line", "source")
-SUMMARY_COLUMNS = ("observable", "stress_range", "n", "chi2", "chi2_per_point", "mean_z", "max_abs_z")
+SUMMARY_COLUMNS = ("observable", "stress_range", "n", "chi2", "chi2_per_point", "chi2_share_percent", "mean_z", "max_abs_z")
+# an observable carrying more of chi2 than this (%) is named in the reports: the verdict rests on it
+DOMINANT_SHARE = 50.0
 
 
 def report_text(c: Comparison, title: str = "Model against measurements") -> str:
@@ -429,11 +433,13 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
         " the points taken as independent) -> "
         + ("consistent with the noise." if c.at_noise_level() else "the model misses the data beyond its noise."),
         "",
-        "| observable | stress range | n | chi2/n | mean z | max abs z |",
-        "|---|---|---|---|---|---|",
+        *([dominant, ""] if (dominant := dominant_text(c)) else []),
+        "| observable | stress range | n | chi2/n | share of chi2 | mean z | max abs z |",
+        "|---|---|---|---|---|---|---|",
     ]
     lines += [
-        f"| {r['observable']} | {r['stress_range']} | {r['n']} | {r['chi2_per_point']:.3g} | {r['mean_z']:+.2f} | {r['max_abs_z']:.2f} |"
+        f"| {r['observable']} | {r['stress_range']} | {r['n']} | {r['chi2_per_point']:.3g} | {r['chi2_share_percent']:.0f} % |"
+        f" {r['mean_z']:+.2f} | {r['max_abs_z']:.2f} |"
         for r in c.summary
     ]
     lines += ["", "## Where the model fails (|z| > 2)", ""]
@@ -449,6 +455,24 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
         lines += ["", f"Outside the model's recorded stresses (not compared): CSV lines {', '.join(map(str, c.outside))}."]
     lines += psd_range_text(c)
     return "\n".join(lines) + "\n"
+
+
+def dominant_text(c: Comparison) -> str:
+    """A sentence naming the observable that carries over DOMINANT_SHARE % of chi2 (with its
+    share of the points), where there are others: chi2/n per observable does not show it (a
+    dense PSD of 300 points at chi2/n 104 outweighs porosity's 2 at 231), and a cumulative PSD's
+    points are not independent (see the module doc), so the total weighs it beyond what it
+    tells."""
+    whole = [r for r in c.summary if r["stress_range"] == "all"]
+    if len(whole) < 2:
+        return ""
+    top = max(whole, key=lambda r: r["chi2_share_percent"])
+    if top["chi2_share_percent"] <= DOMINANT_SHARE:
+        return ""
+    why = (" A cumulative PSD's points are not independent (one sieve's mass error is in every coarser size, and one sample's"
+           " grading at every stress), so chi2 counts it as more evidence than it is." if top["observable"] == "psd_percent_finer" else "")
+    return (f"**{top['observable']} carries {top['chi2_share_percent']:.0f} % of chi2** with {top['n']} of the {c.n} points: the"
+            f" total, and a verdict on it, rests mostly on that observable; read the others' rows below.{why}")
 
 
 def psd_range_text(c: Comparison) -> list[str]:

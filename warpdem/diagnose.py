@@ -61,7 +61,7 @@ from scipy.interpolate import RBFInterpolator
 
 from .batch import merge, run_variants
 from .compaction import PORE_COLUMNS, DepositCache, record_levels
-from .compare import (Comparison, CompareError, ModelCurves, compare, psd_range_text, residual_sigma, stress_ranges,
+from .compare import (Comparison, CompareError, ModelCurves, compare, dominant_text, psd_range_text, residual_sigma, stress_ranges,
                       stress_span)
 from .effects import EFFECTS, Effect
 from .measurements import Measurements
@@ -776,6 +776,7 @@ def diagnosis_report(d: Diagnosis) -> str:
         "# Diagnosis: which effect is missing", "",
         f"Baseline (effects as in the scenario, {len(d.design.replicas)} replicas): chi2/n = {b.chi2_per_point:.3g} "
         f"over {b.n} points (noise alone: {lo:.2f}-{hi:.2f}, taking the points as independent).", "",
+        *([dominant, ""] if (dominant := dominant_text(b)) else []),
         ("The model's own scatter (null check): " + d.null.text() + "; the data must give stronger evidence than"
          " all of them for an effect to be named." if d.null is not None else
          f"The model's own scatter is not checked: {unchecked_why(len(d.design.replicas))}." if any(
