@@ -144,6 +144,26 @@ def test_an_observable_carrying_most_of_chi2_is_named():
     assert "carries" not in report_text(one)  # one observable: nothing to outweigh
 
 
+def test_the_psd_between_the_models_sieves_is_uncertain_by_the_step_they_bracket(tmp_path):
+    """Grains of 0.69-0.70 mm, sieves at 0.3, 0.6 and 0.7 mm (0, 0, 100 % finer): at 0.65 mm the
+    interpolation reads 52 % where the truth is 0, z 52 at a sieving's 1 %; with the step's
+    uncertainty, 100 / sqrt(12) % (uniform in the step), z is 1.8. On a sieve nothing is added,
+    and comparison.csv carries it (model_resolution)."""
+    from warpdem.compare import POINT_COLUMNS
+
+    curves = {"world": np.zeros(2), "stress_MPa": np.array([1.0, 10.0]), "porosity_percent": np.array([40.0, 38.0])}
+    sieves = np.array([0.3, 0.6, 0.7])
+    psd = {"world": np.zeros(6), "stress_MPa": np.repeat([1.0, 10.0], 3), "diameter_mm": np.tile(sieves, 2),
+           "percent_finer": np.tile([0.0, 0.0, 100.0], 2)}
+    model = ModelCurves(curves, psd, ["w0"])
+    data = parse_measurements(HEADER + "psd_percent_finer,5,0.6,0,1,lab\npsd_percent_finer,5,0.65,0,1,lab\n")
+    c = compare(model, data)
+    assert c.points["model"][1] == pytest.approx(100.0 * np.log(0.65 / 0.6) / np.log(0.7 / 0.6))
+    assert c.points["model_resolution"].tolist() == pytest.approx([0.0, 100.0 / np.sqrt(12.0)])
+    assert c.points["z"][1] == pytest.approx(c.points["model"][1] / np.sqrt(1.0 + 100.0**2 / 12.0)) and not c.failures
+    assert "model_resolution" in POINT_COLUMNS
+
+
 def test_a_tight_rocks_porosity_under_one_percent_is_taken():
     """A tight rock compacted from 8 % to 0.9 % porosity: percent throughout, not fractions."""
     data = parse_measurements(HEADER + "porosity,0.1,,8.0,0.2,lab\nporosity,20,,0.9,0.1,lab\n")

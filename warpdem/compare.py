@@ -130,20 +130,42 @@ class ModelCurves:
         lows, highs = zip(*((d[w == k].min(), d[w == k].max()) for k in np.unique(w)))
         return float(max(lows)), float(min(highs))
 
-    def _psd(self, world: int, stress_MPa, diameter_mm) -> np.ndarray:
+    def _psd(self, world: int, stress_MPa, diameter_mm, bracket: bool = False) -> np.ndarray:
+        """% finer of ``world`` at the measured sizes and stresses (linear in log size between its
+        sieves, then linear in stress); ``bracket``: instead, the width (% by mass) of the step
+        between the two recorded sieves around each size, which the true % finer lies within."""
         sel = self.psd["world"] == world
         levels = np.unique(self.psd["stress_MPa"][sel])
         if len(levels) == 0:
             return np.full(len(stress_MPa), np.nan)
-        # % finer of every recorded level at each measured size, then across stress
-        at_size = np.array([
-            np.interp(np.log(diameter_mm), np.log(self.psd["diameter_mm"][sel & (self.psd["stress_MPa"] == s)]),
-                      self.psd["percent_finer"][sel & (self.psd["stress_MPa"] == s)], left=0.0, right=100.0)
-            for s in levels
-        ])
+        log_d = np.log(diameter_mm)
+        at_size = []
+        for s in levels:  # % finer of every recorded level at each measured size, then across stress
+            at = sel & (self.psd["stress_MPa"] == s)
+            # levels passed in one check share a stress and write its sieves twice: once each
+            sieves, first = np.unique(self.psd["diameter_mm"][at], return_index=True)
+            finer = self.psd["percent_finer"][at][first]
+            if not bracket:
+                at_size.append(np.interp(log_d, np.log(sieves), finer, left=0.0, right=100.0))
+                continue
+            above = np.clip(np.searchsorted(sieves, diameter_mm, side="left"), 0, len(sieves) - 1)
+            below = np.clip(np.searchsorted(sieves, diameter_mm, side="right") - 1, 0, len(sieves) - 1)
+            on_sieve = np.isclose(diameter_mm, sieves[below], rtol=SIZE_RTOL, atol=0.0) | np.isclose(
+                diameter_mm, sieves[above], rtol=SIZE_RTOL, atol=0.0)
+            at_size.append(np.where(on_sieve, 0.0, finer[above] - finer[below]))
+        at_size = np.array(at_size)
         out = np.array([np.interp(s, levels, at_size[:, j]) for j, s in enumerate(stress_MPa)])
         out[(stress_MPa < levels[0]) | (stress_MPa > levels[-1])] = np.nan
         return out
+
+    def psd_resolution(self, stress_MPa, diameter_mm, worlds) -> np.ndarray:
+        """The 1-sigma (% by mass) of the model's % finer at sizes between its recorded sieves,
+        (len(worlds), n): psd.csv holds PSD_SIZES sieves a level, and between two of them the
+        true % finer is anywhere in the step they bracket; taken as uniform there, its sd is the
+        step / sqrt(12) (0 on a sieve). Without it, a 40-grain cup of 0.60-0.71 mm grains read
+        11.9 % finer at 0.6 mm where no grain is (its sieves 0.575 and 0.638 mm read 0 and 34 %):
+        12 sigmas of a sieving's 1 %, all of it the interpolation's."""
+        return np.array([self._psd(w, stress_MPa, diameter_mm, bracket=True) for w in worlds]) / np.sqrt(12.0)
 
 
 def _interp_stress(table, world: int, column: str, stress_MPa) -> np.ndarray:
@@ -162,7 +184,7 @@ def _interp_stress(table, world: int, column: str, stress_MPa) -> np.ndarray:
 class Comparison:
     """Every measured point with the model beside it, and the misfit summaries."""
 
-    points: dict[str, np.ndarray]  # observable, stress_MPa, diameter_mm, measured, sigma, model, model_sigma, residual, z, line, source
+    points: dict[str, np.ndarray]  # POINT_COLUMNS and scale (z's denominator)
     summary: list[dict]  # per observable and stress range
     failures: list[dict]  # runs of |z| > 2
     outside: list[int] = field(default_factory=list)  # CSV lines outside the model's stress range
@@ -241,6 +263,8 @@ class Comparison:
         PSD at 10 replicas)."""
         rng = np.random.default_rng(NOISE_SEED)
         sigma, scatter, r = self.points["sigma"], self.points["model_sigma"], self.replicas
+        # the PSD's interpolation error, drawn as part of the measurement's: a fixed error of sd r
+        sigma = np.sqrt(sigma**2 + self.points.get("model_resolution", np.zeros_like(sigma)) ** 2)
         chi2 = np.empty(NOISE_DRAWS)
         for start in range(0, NOISE_DRAWS, NOISE_CHUNK):
             draws = (min(NOISE_CHUNK, NOISE_DRAWS - start), len(sigma))
@@ -267,11 +291,14 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
                            " in run.json says why)" + (f"; compare the others with --world {' --world '.join(others)}" if others else ""))
     mean = np.full(len(data), np.nan)
     spread = np.zeros(len(data))
+    resolution = np.zeros(len(data))  # the model's PSD between its sieves (ModelCurves.psd_resolution)
     for name in np.unique(data.observable):
         rows = np.flatnonzero(data.observable == name)
         values = model.values(name, data.stress_MPa[rows], data.diameter_mm[rows], worlds)
         mean[rows] = values.mean(axis=0)
         spread[rows] = values.std(axis=0, ddof=1) if len(worlds) > 1 else 0.0
+        if name == "psd_percent_finer":
+            resolution[rows] = np.nan_to_num(model.psd_resolution(data.stress_MPa[rows], data.diameter_mm[rows], worlds).mean(axis=0))
     # PSD points beyond the model's sieve range: below its cut-off no fragment can be (its 0 %
     # there is its resolution: a sand's silt would be scored as breakage missing, whatever the
     # model does), above its largest grain every world reads 100 % (a point no parameter moves,
@@ -293,15 +320,16 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
         raise CompareError(f"{data.path}: no measured point lies within the stresses the model recorded ({held}, in {model.source});"
                            f" the measurements are at {stress_span(data.stress_MPa)}")
     kept = data.select(inside)
-    mean, spread = mean[inside], spread[inside]
+    mean, spread, resolution = mean[inside], spread[inside], resolution[inside]
     residual = mean - kept.value
-    scale = residual_sigma(kept.sigma, spread, len(worlds))
+    scale = residual_sigma(kept.sigma, spread, len(worlds), resolution)
     z = residual / scale
     points = {
         "observable": kept.observable, "stress_MPa": kept.stress_MPa, "diameter_mm": kept.diameter_mm,
         "measured": kept.value, "sigma": kept.sigma, "model": mean, "model_sigma": spread,
-        "residual": residual, "z": z, "line": kept.line, "source": kept.source,
-        "scale": scale,  # z's denominator (residual_sigma); not a comparison.csv column (model_sigma and sigma are)
+        "model_resolution": resolution, "residual": residual, "z": z, "line": kept.line, "source": kept.source,
+        # z's denominator (residual_sigma); not a comparison.csv column (sigma, model_sigma and model_resolution are)
+        "scale": scale,
     }
     return Comparison(
         points=points,
@@ -333,12 +361,14 @@ def replica_differences(model: ModelCurves, worlds) -> list[str]:
     return [f"{k}: {' / '.join(dict.fromkeys(json.dumps(f.get(k)) for f in flat))}" for k in differ]
 
 
-def residual_sigma(sigma, model_sigma, replicas: int) -> np.ndarray:
+def residual_sigma(sigma, model_sigma, replicas: int, resolution=0.0) -> np.ndarray:
     """The 1-sigma of (mean of ``replicas`` model worlds - measured): sqrt(sigma^2 + s^2 (1 +
-    1/R)), s the replicas' standard deviation (see the module doc). Used by compare and by every
-    misfit diagnose and calibrate compute, so that theirs and compare's agree."""
+    1/R) + r^2), s the replicas' standard deviation (see the module doc), r the model's own PSD
+    resolution between its sieves (``ModelCurves.psd_resolution``; 0 elsewhere). Used by compare
+    and by every misfit diagnose and calibrate compute, so that theirs and compare's agree."""
     sigma, model_sigma = np.asarray(sigma, dtype=float), np.asarray(model_sigma, dtype=float)
-    return np.sqrt(sigma**2 + model_sigma**2 * (1.0 + 1.0 / max(int(replicas), 1)))
+    resolution = np.asarray(resolution, dtype=float)
+    return np.sqrt(sigma**2 + model_sigma**2 * (1.0 + 1.0 / max(int(replicas), 1)) + resolution**2)
 
 
 def stress_span(stress_MPa: np.ndarray) -> str:
@@ -408,7 +438,8 @@ def _failure(points, name, run) -> dict:
     return item
 
 
-POINT_COLUMNS = ("observable", "stress_MPa", "diameter_mm", "measured", "sigma", "model", "model_sigma", "residual", "z", "line", "source")
+POINT_COLUMNS = ("observable", "stress_MPa", "diameter_mm", "measured", "sigma", "model", "model_sigma", "model_resolution",
+                 "residual", "z", "line", "source")
 SUMMARY_COLUMNS = ("observable", "stress_range", "n", "chi2", "chi2_per_point", "chi2_share_percent", "mean_z", "max_abs_z")
 # an observable carrying more of chi2 than this (%) is named in the reports: the verdict rests on it
 DOMINANT_SHARE = 50.0
@@ -454,6 +485,13 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
     if c.outside:
         lines += ["", f"Outside the model's recorded stresses (not compared): CSV lines {', '.join(map(str, c.outside))}."]
     lines += psd_range_text(c)
+    resolution = c.points.get("model_resolution", np.zeros(c.n))
+    if np.any(resolution > 0):
+        worst = int(np.argmax(resolution))
+        lines += ["", f"Between the sieves of its psd.csv the model's % finer is known only to the step they bracket: counted in"
+                  f" z as a 1-sigma of step / sqrt(12) (comparison.csv's model_resolution), up to {resolution[worst]:.3g} % at"
+                  f" {c.points['diameter_mm'][worst]:.3g} mm and {c.points['stress_MPa'][worst]:g} MPa; at {np.sum(resolution > c.points['sigma'])}"
+                  f" of the {np.sum(c.points['observable'] == 'psd_percent_finer')} PSD points it exceeds the measurement's sigma."]
     return "\n".join(lines) + "\n"
 
 

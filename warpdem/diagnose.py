@@ -429,7 +429,9 @@ def calibrate(scenario: Scenario, data: Measurements, effect: str, design: Desig
     at_fit = fit.values(runs, range(replicas, 2 * replicas))
     # the data are one realisation (S) and the emulator rests on the mean of R replicas (S / R)
     model_covariance = _covariance(at_fit) * (1.0 + 1.0 / replicas)
-    u_sigma = fit.sigma(best, np.diag(baseline.points["sigma"] ** 2) + model_covariance + best.emulator_error)
+    # the model's PSD between its sieves (compare.residual_sigma's r) is uncertain as a measurement is
+    resolution = baseline.points.get("model_resolution", np.zeros(fit.n))
+    u_sigma = fit.sigma(best, np.diag(baseline.points["sigma"] ** 2 + resolution**2) + model_covariance + best.emulator_error)
     u_sigma_measured = fit.sigma(best, np.diag(baseline.points["sigma"] ** 2))
     sigma = {p.field: _value_sigma(p, u, s) for p, u, s in zip(e.parameters, best.u, u_sigma)}
     sigma_measured = {p.field: _value_sigma(p, u, s) for p, u, s in zip(e.parameters, best.u, u_sigma_measured)}
@@ -477,7 +479,7 @@ class _Fit:
         self.design, self.baseline = design, baseline
         p = baseline.points
         self.measured = p["measured"]
-        # compare's z scale, sqrt(sigma^2 + s^2 (1 + 1/R)) (compare.residual_sigma), so that the
+        # compare's z scale, sqrt(sigma^2 + s^2 (1 + 1/R) + r^2) (compare.residual_sigma), so that the
         # scores' chi2 is the baseline's. The design runs' own scatter (each is one realisation)
         # is not in it: the emulator's smoothing takes some out, and the null check
         # (NullCheck), which scores the same design runs, counts whatever is left.
