@@ -429,12 +429,26 @@ def plot_diagnosis(diagnosis, path) -> Path:
             # above the panel, not over its bars (upper right covered the largest of them)
             ax.legend(fontsize=7, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=2, frameon=False, borderaxespad=0.1)
         ax = axes[-1, 0]
-        names = b["observable"][order]
-        starts = [i for i in range(len(names)) if i == 0 or names[i] != names[i - 1]]
-        ax.set_xticks(starts, [names[i] for i in starts], rotation=20, ha="right")
+        groups = diagnosis_groups(b, order)
+        for axis in axes[:, 0]:  # where one group ends and the next begins: a PSD's stresses apart too
+            for start, _ in groups[1:]:
+                axis.axvline(start - 0.5, color="0.4", lw=0.5, ls=":")
+        ends = [start for start, _ in groups[1:]] + [len(order)]
+        ax.set_xticks([0.5 * (start + end - 1) for (start, _), end in zip(groups, ends)], [label for _, label in groups],
+                      rotation=30, ha="right")
         ax.set_xlabel("compared points, by observable, then stress and size")
         fig.suptitle(verdict_headline(diagnosis.verdict), fontsize=8)
         return save_figure(fig, Path(path))
+
+
+def diagnosis_groups(points: dict, order: np.ndarray) -> list[tuple[int, str]]:
+    """(first position in ``order``, label) of each run of one observable, a PSD's split by
+    stress ("PSD at 3 MPa"): labelled at its first point only, the labels of observables of
+    two points each overlapped, and a dense PSD's stresses could not be told apart."""
+    names, stress = points["observable"][order], points["stress_MPa"][order]
+    keys = [(n, s if n == "psd_percent_finer" else None) for n, s in zip(names, stress)]
+    return [(i, observable_title(k[0]) if k[1] is None else f"PSD at {k[1]:g} MPa")
+            for i, k in enumerate(keys) if i == 0 or k != keys[i - 1]]
 
 
 def verdict_headline(verdict: str, sentences: int = 2, width: int = 130) -> str:
