@@ -6,7 +6,14 @@
 runs the scenario's first world with the overrides and packing seed ``--seed`` and writes the
 tidy CSV of porosity, axial strain, particle count and the bottom-plate to platen stress ratio
 at every recorded stress but the first,
-with the noise of ``warpdem.synthetic.DEFAULT_SIGMA``.
+with the noise of ``warpdem.synthetic.DEFAULT_SIGMA``. ``--observables`` picks others (pore
+observables need ``--set run.pore_voxel_size_mm=...`` and a ``--sigma`` each, having no
+default), ``--psd-sizes`` adds % finer at those sieve sizes (mm) and ``--psd-stresses`` (MPa;
+default the last recorded stress), ``--sigma NAME=VALUE`` sets a noise:
+
+    python examples/make_measurements.py examples/tiny_cup.toml --set breakage.enabled=true \
+        --set breakage.sigma_lim0_MPa=5 --observables porosity,relative_breakage \
+        --psd-sizes 0.2,0.3,0.45,0.6,0.65,0.7 --psd-stresses 1,2,3 --out hidden_breakage.csv
 """
 from __future__ import annotations
 
@@ -21,6 +28,8 @@ from warpdem.results import atomic_write_text
 from warpdem.scenario import derive_world, load_scenario, parse_override
 from warpdem.synthetic import DEFAULT_SIGMA, measurements_csv, synthetic_measurements
 
+MEASURED = ("porosity", "axial_strain", "particle_count", "bottom_to_platen_stress_ratio")  # the default data set
+
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -29,6 +38,10 @@ def main() -> None:
     p.add_argument("--seed", type=int, default=77, help="packing seed of the 'sample' (and of the noise)")
     p.add_argument("--out", required=True)
     p.add_argument("--device", default="cpu")
+    p.add_argument("--observables", default=",".join(MEASURED), help=f"comma-separated (default {','.join(MEASURED)})")
+    p.add_argument("--psd-sizes", default="", help="sieve sizes (mm), comma-separated: psd_percent_finer rows at each")
+    p.add_argument("--psd-stresses", default="", help="stresses (MPa) of the PSD rows, comma-separated (default: the last recorded)")
+    p.add_argument("--sigma", action="append", default=[], help="noise of an observable: NAME=VALUE, in its unit (repeatable)")
     args = p.parse_args()
     try:
         scenario = load_scenario(args.scenario)
@@ -39,10 +52,24 @@ def main() -> None:
     result = run_scenario(dataclasses.replace(scenario, worlds=[world]), device=args.device)
     model = ModelCurves.from_result(result)
     stresses = np.unique(result.world(0)["stress_MPa"][1:])  # two levels passed in one check share a stress: one row
-    sigma = {k: DEFAULT_SIGMA[k] for k in ("porosity", "axial_strain", "particle_count", "bottom_to_platen_stress_ratio")}
-    data = synthetic_measurements(model, 0, stresses, sigma, seed=args.seed, source=f"model with {', '.join(args.set) or 'nothing'} hidden")
+    sigma = {**DEFAULT_SIGMA, **dict(_pair(text) for text in args.sigma)}
+    names = [n for n in args.observables.split(",") if n]
+    sizes = [float(x) for x in args.psd_sizes.split(",") if x]
+    if sizes:
+        names.append("psd_percent_finer")
+    unknown = [n for n in names if n not in sigma]
+    if unknown:
+        p.error(f"no noise for {', '.join(unknown)}: give --sigma {unknown[0]}=VALUE")
+    psd_stresses = [float(x) for x in args.psd_stresses.split(",") if x] or None
+    data = synthetic_measurements(model, 0, stresses, {k: sigma[k] for k in names}, sizes, psd_stresses, seed=args.seed,
+                                  source=f"model with {', '.join(args.set) or 'nothing'} hidden")
     atomic_write_text(args.out, measurements_csv(data))
     print(f"wrote {args.out}: {len(data)} values")
+
+
+def _pair(text: str) -> tuple[str, float]:
+    name, _, value = text.partition("=")
+    return name.strip(), float(value)
 
 
 if __name__ == "__main__":

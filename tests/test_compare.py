@@ -504,3 +504,17 @@ def test_simulated_band_draws_the_replicas_mean_and_sd_as_r_draws_give_them():
     q = [0.025, 0.5, 0.975]
     np.testing.assert_allclose(np.quantile(c.noise_chi2, q), np.quantile(explicit, q), rtol=0.04)
     assert stats.ks_2samp(c.noise_chi2, explicit).pvalue > 0.01
+
+
+def test_synthetic_measurements_take_a_psd_at_several_stresses():
+    """A PSD at each of several stresses (a data set like a laboratory's, sieved after each
+    load step): every stress its sizes, each curve non-decreasing, at the model's values; a
+    stress the world did not record is refused with its number."""
+    from warpdem.synthetic import synthetic_measurements
+
+    sizes = SIZES[1:-1]
+    m = synthetic_measurements(synthetic_model(), 0, [5.0], {"psd_percent_finer": 1e-9}, sizes, [5.0, 10.0, 15.0])
+    assert m.stress_MPa.tolist() == [s for s in (5.0, 10.0, 15.0) for _ in sizes]
+    assert m.value == pytest.approx(np.concatenate([_psd(s, sizes) for s in (5.0, 10.0, 15.0)]), abs=1e-6)
+    with pytest.raises(ValueError, match="psd_percent_finer of world 'w0' has no value at 25 MPa"):
+        synthetic_measurements(synthetic_model(), 0, [5.0], {"psd_percent_finer": 1.0}, sizes, [10.0, 25.0])

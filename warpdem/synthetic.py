@@ -28,8 +28,8 @@ def synthetic_measurements(model: ModelCurves, world: int, stresses_MPa, sigma: 
                            psd_sizes_mm=(), psd_stress_MPa: float | None = None, seed: int = 0,
                            source: str = "synthetic") -> Measurements:
     """Values of ``model``'s ``world`` at ``stresses_MPa`` for every observable in ``sigma``
-    (default ``DEFAULT_SIGMA``), plus the PSD at ``psd_sizes_mm`` and ``psd_stress_MPa`` (default:
-    the last stress), each with noise of that sigma added. Noisy percentages are clipped to
+    (default ``DEFAULT_SIGMA``), plus the PSD at ``psd_sizes_mm`` (mm) and ``psd_stress_MPa`` (MPa, one
+    stress or several; default: the last stress), each with noise of that sigma added. Noisy percentages are clipped to
     0-100, fractions to 0-1, and a noisy PSD is made non-decreasing, as a real one is (and as
     the measurement reader demands). That biases a point next to a bound, its sigma unchanged:
     broken_fraction at 0 reads mean z -0.40 and chi2/n 0.5 against the true model, a PSD's
@@ -56,15 +56,18 @@ def synthetic_measurements(model: ModelCurves, world: int, stresses_MPa, sigma: 
         value += list(v)
         err += [s] * len(v)
     if len(psd_sizes_mm) and "psd_percent_finer" in sigma:
-        at = stresses[-1] if psd_stress_MPa is None else psd_stress_MPa
         d = np.sort(np.asarray(psd_sizes_mm, dtype=float))
-        v = model.values("psd_percent_finer", np.full(len(d), at), d, [world])[0]
-        v = np.maximum.accumulate(np.clip(v + rng.normal(0.0, sigma["psd_percent_finer"], len(d)), 0.0, 100.0))
-        names += ["psd_percent_finer"] * len(d)
-        stress += [at] * len(d)
-        diameter += list(d)
-        value += list(v)
-        err += [sigma["psd_percent_finer"]] * len(d)
+        for at in np.atleast_1d(stresses[-1] if psd_stress_MPa is None else psd_stress_MPa).astype(float):
+            v = model.values("psd_percent_finer", np.full(len(d), at), d, [world])[0]
+            if not np.isfinite(v).all():
+                raise ValueError(f"synthetic measurements: psd_percent_finer of world {model.world_names[world]!r} has no value at"
+                                 f" {at:g} MPa (outside the stresses it recorded)")
+            v = np.maximum.accumulate(np.clip(v + rng.normal(0.0, sigma["psd_percent_finer"], len(d)), 0.0, 100.0))
+            names += ["psd_percent_finer"] * len(d)
+            stress += [at] * len(d)
+            diameter += list(d)
+            value += list(v)
+            err += [sigma["psd_percent_finer"]] * len(d)
     n = len(value)
     return Measurements(
         "<synthetic>", np.array(names), np.array(stress), np.array(diameter), np.array(value), np.array(err),
