@@ -147,34 +147,46 @@ def test_diagnosis_png_keeps_the_verdicts_numbers_and_its_legends_off_the_bars(t
     plt.close("all")
 
 
-def test_diagnosis_png_labels_each_observable_and_each_psd_stress_apart(tmp_path, monkeypatch):
-    """Two points each of porosity and relative breakage, then a PSD of 8 sizes at 3 stresses:
-    the ticks had named each observable at its first point (two-point groups' labels overlapped)
-    and the PSD as one group; now a label a group, at its middle, each PSD stress its own."""
+def _diagnosis_axes(monkeypatch, tmp_path, obs, stress, diameter):
+    """The bottom panel of diagnosis.png for points of these observables, stresses and sizes, drawn."""
+    from types import SimpleNamespace
+
     import warpdem.plots as plots
 
     captured = {}
     monkeypatch.setattr(plots, "save_figure", lambda fig, path, dpi=150: captured.setdefault("fig", fig) and path)
-    obs = np.array(["porosity"] * 2 + ["relative_breakage"] * 2 + ["psd_percent_finer"] * 24)
-    stress = np.r_[1.0, 2.0, 1.0, 2.0, np.repeat([0.868, 1.838, 3.0], 8)]
-    diameter = np.r_[np.full(4, np.nan), np.tile(np.geomspace(0.2, 0.7, 8), 3)]
     n = len(obs)
     need = np.linspace(-3.0, 3.0, n)
     points = {"measured": need, "model": np.zeros(n), "scale": np.ones(n), "observable": obs, "stress_MPa": stress,
               "diameter_mm": diameter}
-    from types import SimpleNamespace
-
     scores = [SimpleNamespace(status="scored", effect="breakage", signature=need, signature_cosine=1.0, delta_bic=-60.0)]
     plots.plot_diagnosis(SimpleNamespace(baseline=SimpleNamespace(points=points), scores=scores, verdict="Missing effect: breakage."),
                          tmp_path / "diagnosis.png")
-    fig = captured["fig"]
-    fig.canvas.draw()
-    ax = fig.axes[-1]
+    captured["fig"].canvas.draw()
+    return captured["fig"].axes[-1]
+
+
+def test_diagnosis_png_labels_each_observable_and_each_psd_stress_apart(tmp_path, monkeypatch):
+    """Two points each of porosity and relative breakage, then a PSD of 8 sizes at 3 stresses:
+    the ticks had named each observable at its first point (two-point groups' labels overlapped)
+    and the PSD as one group; now a label a group, at its middle, each PSD stress its own. Beside
+    a PSD of 30 sizes at 10 stresses (the tiny cup's dense data set), four observables of two
+    points each get slots their labels fit under."""
+    obs = np.array(["porosity"] * 2 + ["relative_breakage"] * 2 + ["psd_percent_finer"] * 24)
+    stress = np.r_[1.0, 2.0, 1.0, 2.0, np.repeat([0.868, 1.838, 3.0], 8)]
+    diameter = np.r_[np.full(4, np.nan), np.tile(np.geomspace(0.2, 0.7, 8), 3)]
+    ax = _diagnosis_axes(monkeypatch, tmp_path, obs, stress, diameter)
     labels = [t.get_text() for t in ax.get_xticklabels()]
-    assert labels == ["porosity", "PSD at 0.868 MPa", "PSD at 1.838 MPa", "PSD at 3 MPa", "relative breakage"], labels
-    assert ax.get_xticks().tolist() == pytest.approx([0.5, 5.5, 13.5, 21.5, 26.5])
+    assert labels == ["porosity", "PSD at 0.868 MPa", "PSD at 1.84 MPa", "PSD at 3 MPa", "relative breakage"], labels
+    assert ax.get_xticks().tolist() == pytest.approx([0.9, 6.3, 14.3, 22.3, 27.7])  # two-point groups in slots of 28 / 10
+    plt.close("all")
+    small = ["axial_strain", "bottom_to_platen_stress_ratio", "particle_count", "porosity"]
+    obs = np.array([o for o in small for _ in range(2)] + ["psd_percent_finer"] * 300)
+    stress = np.r_[np.tile([0.87, 1.84], 4), np.repeat(np.linspace(0.5, 3.0, 10), 30)]
+    diameter = np.r_[np.full(8, np.nan), np.tile(np.geomspace(0.16, 0.7, 30), 10)]
+    ax = _diagnosis_axes(monkeypatch, tmp_path, obs, stress, diameter)
     boxes = [t.get_window_extent() for t in ax.get_xticklabels()]
-    assert not any(a.overlaps(b) for a, b in zip(boxes, boxes[1:]))
+    assert len(boxes) == 14 and not any(a.overlaps(b) for a, b in zip(boxes, boxes[1:]))
     plt.close("all")
 
 

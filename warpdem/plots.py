@@ -416,12 +416,15 @@ def plot_diagnosis(diagnosis, path) -> Path:
     need = (b["measured"] - b["model"]) / b["scale"]  # compare's z scale, as the scores' (residual_sigma)
     order = np.lexsort((b["diameter_mm"], b["stress_MPa"], b["observable"]))
     scored = [s for s in diagnosis.scores if s.status == "scored"]
+    groups = diagnosis_groups(b, order)
+    x, slots = diagnosis_positions(groups, len(order))
     with plt.rc_context({"font.size": 8}):
-        fig, axes = plt.subplots(max(len(scored), 1), 1, figsize=(9, 1.9 * max(len(scored), 1) + 0.6), squeeze=False,
+        # room under the panels for the upright group labels
+        fig, axes = plt.subplots(max(len(scored), 1), 1, figsize=(9, 1.9 * max(len(scored), 1) + 2.0), squeeze=False,
                                  sharex=True, constrained_layout=True)
         for ax, score in zip(axes[:, 0], scored):
-            ax.bar(np.arange(len(order)), need[order], color="0.7", label="needed: (data - model) / sigma")
-            ax.plot(np.arange(len(order)), score.signature[order], "o-", ms=2, color="C3", label=f"{score.effect} at best fit")
+            ax.bar(x, need[order], color="0.7", label="needed: (data - model) / sigma")
+            ax.plot(x, score.signature[order], "o-", ms=2, color="C3", label=f"{score.effect} at best fit")
             ax.set_title(f"{score.effect}: cosine {score.signature_cosine:+.2f}, delta-BIC {score.delta_bic:+.1f}", fontsize=8,
                          loc="left")  # the legend is above the panel's right half
             ax.axhline(0.0, color="k", lw=0.5)
@@ -429,13 +432,12 @@ def plot_diagnosis(diagnosis, path) -> Path:
             # above the panel, not over its bars (upper right covered the largest of them)
             ax.legend(fontsize=7, loc="lower right", bbox_to_anchor=(1.0, 1.0), ncol=2, frameon=False, borderaxespad=0.1)
         ax = axes[-1, 0]
-        groups = diagnosis_groups(b, order)
         for axis in axes[:, 0]:  # where one group ends and the next begins: a PSD's stresses apart too
-            for start, _ in groups[1:]:
-                axis.axvline(start - 0.5, color="0.4", lw=0.5, ls=":")
-        ends = [start for start, _ in groups[1:]] + [len(order)]
-        ax.set_xticks([0.5 * (start + end - 1) for (start, _), end in zip(groups, ends)], [label for _, label in groups],
-                      rotation=30, ha="right")
+            for low, _ in slots[1:]:
+                axis.axvline(low, color="0.4", lw=0.5, ls=":")
+        # upright: a slanted label reaches under its neighbours (the slots of two-point groups are narrow)
+        ax.set_xticks([0.5 * (low + high) for low, high in slots], [label for _, label in groups], rotation=90)
+        ax.set_xlim(slots[0][0], slots[-1][1])
         ax.set_xlabel("compared points, by observable, then stress and size")
         fig.suptitle(verdict_headline(diagnosis.verdict), fontsize=8)
         return save_figure(fig, Path(path))
@@ -447,8 +449,23 @@ def diagnosis_groups(points: dict, order: np.ndarray) -> list[tuple[int, str]]:
     two points each overlapped, and a dense PSD's stresses could not be told apart."""
     names, stress = points["observable"][order], points["stress_MPa"][order]
     keys = [(n, s if n == "psd_percent_finer" else None) for n, s in zip(names, stress)]
-    return [(i, observable_title(k[0]) if k[1] is None else f"PSD at {k[1]:g} MPa")
+    return [(i, observable_title(k[0]) if k[1] is None else f"PSD at {k[1]:.3g} MPa")
             for i, k in enumerate(keys) if i == 0 or k != keys[i - 1]]
+
+
+def diagnosis_positions(groups: list[tuple[int, str]], count: int) -> tuple[np.ndarray, list[tuple[float, float]]]:
+    """x of each of ``count`` points and the (low, high) slot of each group: a slot as wide as
+    its points, but no narrower than a share of the axis a label can sit under (beside a PSD
+    of 300 points, four observables of two points each had their labels on top of each other)."""
+    ends = [start for start, _ in groups[1:]] + [count]
+    least = count / (2.0 * len(groups))
+    x, slots, low = np.empty(count), [], -0.5
+    for (start, _), end in zip(groups, ends):
+        width = max(end - start, least)
+        x[start:end] = low + 0.5 * (width - (end - start)) + 0.5 + np.arange(end - start)
+        slots.append((low, low + width))
+        low += width
+    return x, slots
 
 
 def verdict_headline(verdict: str, sentences: int = 2, width: int = 130) -> str:
