@@ -518,3 +518,24 @@ def test_synthetic_measurements_take_a_psd_at_several_stresses():
     assert m.value == pytest.approx(np.concatenate([_psd(s, sizes) for s in (5.0, 10.0, 15.0)]), abs=1e-6)
     with pytest.raises(ValueError, match="psd_percent_finer of world 'w0' has no value at 25 MPa"):
         synthetic_measurements(synthetic_model(), 0, [5.0], {"psd_percent_finer": 1.0}, sizes, [10.0, 25.0])
+
+
+def test_relative_breakage_names_the_models_cut_off_and_hardins():
+    """The model's Br counts its potential from its finest fragment (0.15 mm here), Hardin's from
+    0.074 mm: for grains of 0.6 mm the same breakage reads a third lower at 0.074 mm (Bp 0.602 ->
+    0.909 decades). The report says which cut-off and by what factor (the exact one for a single
+    size, 0.662, to 1 % from psd.csv's sieves); without relative_breakage points, nothing."""
+    from warpdem.compare import report_text
+
+    curves = {"world": np.zeros(2), "stress_MPa": np.array([1.0, 10.0]), "relative_breakage": np.array([0.0, 0.1])}
+    sieves = np.array([0.15, 0.3, 0.59, 0.6])
+    psd = {"world": np.zeros(8), "stress_MPa": np.repeat([1.0, 10.0], 4), "diameter_mm": np.tile(sieves, 2),
+           "percent_finer": np.tile([0.0, 0.0, 0.0, 100.0], 2)}
+    model = ModelCurves(curves, psd, ["w0"])
+    c = compare(model, parse_measurements(HEADER + "relative_breakage,5,,0.05,0.005,lab\n"))
+    exact = np.log10(0.6 / 0.15) / np.log10(0.6 / 0.074)
+    assert c.br_cutoff_mm == 0.15 and c.br_to_hardin == pytest.approx(exact, rel=0.01)
+    text = report_text(c)
+    assert "counted from its finest fragment, 0.15 mm" in text and "Hardin's Br is 0.661 times the model's" in text
+    other = compare(model, parse_measurements(HEADER + "psd_percent_finer,5,0.3,0,1,lab\n"))
+    assert other.br_cutoff_mm is None and "Hardin" not in report_text(other)

@@ -38,6 +38,9 @@ from .replicas import REPLICA_FIELDS, flat_fields
 
 DEFAULT_RANGES_MPA = (0.0, 8.0, 30.0)  # the paper's stages: rearrangement, weak, strong breakage
 FAIL_Z = 2.0
+# Hardin's (1985) breakage potential counts from the No. 200 sieve, 0.074 mm; the model's from
+# its finest fragment ([breakage] min_fragment_diameter_mm), so their Br differ for one PSD
+HARDIN_CUTOFF_MM = 0.074
 SIZE_RTOL = 1e-6  # a sieve this near the model's smallest or largest is inside its range (psd.csv's digits)
 # data sets simulated for the noise band with replicas: its 97.5 % quantile to 2 % from seed to
 # seed at 3 replicas (3.6 % at 4,000: z's tails are Student's at 2 degrees of freedom), 1 % at 10
@@ -130,6 +133,31 @@ class ModelCurves:
         lows, highs = zip(*((d[w == k].min(), d[w == k].max()) for k in np.unique(w)))
         return float(max(lows)), float(min(highs))
 
+    def breakage_cutoff(self, worlds) -> tuple[float, float] | tuple[None, None]:
+        """(cut-off, ratio): the lower size (mm) the model's relative_breakage counts from,
+        [breakage] min_fragment_diameter_mm (run.json, else psd.csv's finest sieve), and the
+        factor that makes its Br Hardin's, counted from HARDIN_CUTOFF_MM, for the first world's
+        initial grading: Bp(c) / (Bp(c) + log10(c / 0.074)). Exact where no mass is finer than c,
+        as no fragment is: the lost area Bt is the same from either cut-off, and the potential
+        gains the decades from 0.074 mm to c whole. Bp(c) is integrated over psd.csv's sieves at
+        the first level. (None, None) without a PSD."""
+        sizes = self.psd_sizes_mm(worlds)
+        if sizes is None:
+            return None, None
+        resolved = None if self.resolved is None else self.resolved[list(worlds)[0]]
+        cutoff = float(resolved["breakage"]["min_fragment_diameter_mm"]) if resolved and "breakage" in resolved else sizes[0]
+        w = list(worlds)[0]
+        sel = self.psd["world"] == w
+        first = sel & (self.psd["stress_MPa"] == self.psd["stress_MPa"][sel].min())
+        sieves, index = np.unique(self.psd["diameter_mm"][first], return_index=True)
+        coarser = 1.0 - 0.01 * self.psd["percent_finer"][first][index]
+        keep = sieves >= cutoff * (1.0 - SIZE_RTOL)
+        log_d = np.log10(sieves[keep])
+        potential = float(np.sum(0.5 * (coarser[keep][1:] + coarser[keep][:-1]) * np.diff(log_d))) + float(
+            coarser[keep][0] * np.log10(sieves[keep][0] / cutoff)) if keep.sum() > 1 else 0.0
+        extra = np.log10(cutoff / HARDIN_CUTOFF_MM)
+        return cutoff, (potential / (potential + extra) if potential + extra > 0 else None)
+
     def _psd(self, world: int, stress_MPa, diameter_mm, bracket: bool = False) -> np.ndarray:
         """% finer of ``world`` at the measured sizes and stresses (linear in log size between its
         sieves, then linear in stress); ``bracket``: instead, the width (% by mass) of the step
@@ -194,6 +222,10 @@ class Comparison:
     coarser: list[int] = field(default_factory=list)
     coarser_below_100: list[int] = field(default_factory=list)  # ... of those, measured below 100 % by over FAIL_Z sigma
     psd_sizes_mm: tuple | None = None  # the model's sieve range (mm), where a PSD is compared
+    # where relative_breakage is compared: the model's Br cut-off (mm) and, for its initial
+    # grading, its Br times this is Hardin's at HARDIN_CUTOFF_MM (see breakage_cutoff_text)
+    br_cutoff_mm: float | None = None
+    br_to_hardin: float | None = None
     ranges_MPa: tuple = DEFAULT_RANGES_MPA
     worlds: list[str] = field(default_factory=list)
     # fields in which the worlds compared as replicas differ beyond their seeds ("field: a / b")
@@ -340,6 +372,8 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
         coarser=[int(x) for x in data.line[coarser & ~beyond_stress]],
         coarser_below_100=[int(x) for x in data.line[coarser & ~beyond_stress & (data.value < 100.0 - FAIL_Z * data.sigma)]],
         psd_sizes_mm=sizes,
+        **(dict(zip(("br_cutoff_mm", "br_to_hardin"), model.breakage_cutoff(worlds))) if np.any(kept.observable == "relative_breakage")
+           else {}),
         ranges_MPa=tuple(ranges_MPa),
         worlds=[model.world_names[w] for w in worlds],
         replicas=len(worlds),
@@ -485,6 +519,7 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
     if c.outside:
         lines += ["", f"Outside the model's recorded stresses (not compared): CSV lines {', '.join(map(str, c.outside))}."]
     lines += psd_range_text(c)
+    lines += breakage_cutoff_text(c)
     resolution = c.points.get("model_resolution", np.zeros(c.n))
     if np.any(resolution > 0):
         worst = int(np.argmax(resolution))
@@ -511,6 +546,19 @@ def dominant_text(c: Comparison) -> str:
            " grading at every stress), so chi2 counts it as more evidence than it is." if top["observable"] == "psd_percent_finer" else "")
     return (f"**{top['observable']} carries {top['chi2_share_percent']:.0f} % of chi2** with {top['n']} of the {c.n} points: the"
             f" total, and a verdict on it, rests mostly on that observable; read the others' rows below.{why}")
+
+
+def breakage_cutoff_text(c: Comparison) -> list[str]:
+    """Where relative_breakage is compared and the model's cut-off is not Hardin's 0.074 mm:
+    which it is, and what that does to a laboratory's Br (Hardin's own reads lower)."""
+    if c.br_cutoff_mm is None or abs(c.br_cutoff_mm - HARDIN_CUTOFF_MM) <= SIZE_RTOL * HARDIN_CUTOFF_MM:
+        return []
+    factor = (f" For this model's initial grading Hardin's Br is {c.br_to_hardin:.3g} times the model's (the potential"
+              f" gains log10({c.br_cutoff_mm:g} / {HARDIN_CUTOFF_MM:g}) decades, the loss is the same), so a Br at 0.074 mm"
+              f" reads {100 * (1 - c.br_to_hardin):.0f} % below the model's for the same breakage.") if c.br_to_hardin else ""
+    return ["", f"relative_breakage is the model's Hardin Br counted from its finest fragment, {c.br_cutoff_mm:g} mm ([breakage]"
+            f" min_fragment_diameter_mm), not from Hardin's {HARDIN_CUTOFF_MM:g} mm: give a Br computed from the PSD with"
+            f" {c.br_cutoff_mm:g} mm as its lower limit.{factor}"]
 
 
 def psd_range_text(c: Comparison) -> list[str]:
