@@ -566,3 +566,16 @@ def test_calibrate_with_one_replica_makes_up_no_interval_nor_scatter():
     text = calibration_report(fit)
     assert math.isnan(fit.degrees_of_freedom("contact.wall_friction")) and "Intervals:" not in text
     assert "the model's own scatter not included" in text and "The measurements' noise gives chi2/n in" in text
+
+
+def test_diagnosis_names_the_observable_its_misfit_rests_on():
+    """Breakage hidden, measured as porosity, particle count and broken fraction: the baseline's
+    chi2 rests mostly on one of them, and diagnosis.md says which, with its share, before the
+    verdict (chi2/n per observable does not show it where their numbers of points differ)."""
+    scenario, data = _measure(NO_BREAKAGE, dict(CASES[3][2]))
+    d = diagnose(scenario, data, run_design(scenario, PRIORS, replicas=3, points=5, runner=analytic_model))
+    whole = {r["observable"]: r["chi2_share_percent"] for r in d.baseline.summary if r["stress_range"] == "all"}
+    top = max(whole, key=whole.get)
+    text = diagnosis_report(d)
+    assert whole[top] > 50.0 and f"**{top} carries {whole[top]:.0f} % of chi2**" in text
+    assert text.index("carries") < text.index(d.verdict)
