@@ -44,8 +44,10 @@ def main() -> None:
     p.add_argument("--sigma", action="append", default=[], help="noise of an observable: NAME=VALUE, in its unit (repeatable)")
     args = p.parse_args()
     try:
-        scenario = load_scenario(args.scenario)
-        hidden = {f"{s}.{f}": v for s, f, v in map(parse_override, args.set)}
+        # [run] settings (run.pore_voxel_size_mm) are the scenario's, not the sample's: not hidden
+        runs = [text for text in args.set if parse_override(text)[0] == "run"]
+        scenario = load_scenario(args.scenario, runs)
+        hidden = {f"{s}.{f}": v for s, f, v in map(parse_override, args.set) if s != "run"}
     except ValueError as exc:  # ScenarioError: the file, field or --set named
         p.error(str(exc))
     world = derive_world(scenario.worlds[0], "measured", args.seed, hidden)
@@ -61,8 +63,11 @@ def main() -> None:
     if unknown:
         p.error(f"no noise for {', '.join(unknown)}: give --sigma {unknown[0]}=VALUE")
     psd_stresses = [float(x) for x in args.psd_stresses.split(",") if x] or None
-    data = synthetic_measurements(model, 0, stresses, {k: sigma[k] for k in names}, sizes, psd_stresses, seed=args.seed,
-                                  source=f"model with {', '.join(args.set) or 'nothing'} hidden")
+    try:  # a PSD stress or an observable the run did not record: said, not a traceback
+        data = synthetic_measurements(model, 0, stresses, {k: sigma[k] for k in names}, sizes, psd_stresses, seed=args.seed,
+                                      source=f"model with {', '.join(t for t in args.set if t not in runs) or 'nothing'} hidden")
+    except ValueError as exc:  # CompareError too (pores.csv missing, say)
+        p.error(str(exc))
     atomic_write_text(args.out, measurements_csv(data))
     print(f"wrote {args.out}: {len(data)} values")
 
