@@ -174,6 +174,9 @@ def test_a_fines_only_psd_under_one_percent_is_taken():
     """Percent finer at the fine sieves only, a fraction of a percent each: percent, not fractions."""
     data = parse_measurements(HEADER + "psd_percent_finer,20,0.063,0.1,0.05,lab\npsd_percent_finer,20,0.125,0.4,0.05,lab\n")
     assert data.value.tolist() == [0.1, 0.4]
+    # up to 0.8 % finer at the fine sieves is percent too: fractions climb to about 1
+    data = parse_measurements(HEADER + "psd_percent_finer,20,0.063,0.2,0.05,lab\npsd_percent_finer,20,0.125,0.8,0.05,lab\n")
+    assert data.value.tolist() == [0.2, 0.8]
 
 
 @pytest.mark.parametrize(

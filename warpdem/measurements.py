@@ -221,9 +221,10 @@ def _check_porosity_percent(m: Measurements) -> None:
                                " (write 35.2 for 0.352)")
 
 
-# a cumulative PSD given as fractions climbs to 1 at its coarsest sieve: every value at most 1
-# with one at least this high reads as fractions (a fines-only curve in % rarely tops out at 0.5-1 %)
-PSD_FRACTION_TOP = 0.5
+# a cumulative PSD given as fractions climbs to about 1 at its coarsest sieve: every value at
+# most 1 with one at least this high reads as fractions. Not lower: a fines-only curve in %
+# (0.2, 0.6, 0.8 % finer at the fine sieves of a lightly crushed sand) is taken as it is
+PSD_FRACTION_TOP = 0.9
 
 
 def _check_psd_percent(m: Measurements) -> None:
