@@ -542,3 +542,26 @@ def test_relative_breakage_names_the_models_cut_off_and_hardins():
     assert "counted from its finest fragment, 0.15 mm" in text and "Hardin's Br is 0.661 times the model's" in text
     other = compare(model, parse_measurements(HEADER + "psd_percent_finer,5,0.3,0,1,lab\n"))
     assert other.br_cutoff_mm is None and "Hardin" not in report_text(other)
+
+
+def test_a_comparison_whose_figure_fails_leaves_the_earlier_report_whole(tmp_path, monkeypatch):
+    """compare wrote its tables, then its figure: a figure that failed left new tables beside
+    the earlier report's figure. Now all four are new or none, and no temporary file stays."""
+    import warpdem.plots
+
+    model = synthetic_model((0.0, 0.2))
+    run = _run_dir(tmp_path, model)
+    stress = np.array([1.0, 6.0, 11.0])
+    (tmp_path / "lab.csv").write_text(HEADER + _rows(stress, _porosity(stress), 0.3))
+    out = tmp_path / "report"
+    assert main(["compare", str(run), str(tmp_path / "lab.csv"), "--out", str(out)]) == 0
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert set(before) == {"comparison.csv", "summary.csv", "report.md", "compare.png"}
+    (tmp_path / "lab.csv").write_text(HEADER + _rows(stress, _porosity(stress) + 1.0, 0.3))
+
+    def fails(*args, **kwargs):
+        raise OSError(28, "No space left on device", str(out / "compare.png"))
+
+    monkeypatch.setattr(warpdem.plots, "plot_comparison", fails)
+    assert main(["compare", str(run), str(tmp_path / "lab.csv"), "--out", str(out)]) == 2
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before

@@ -578,15 +578,20 @@ def psd_range_text(c: Comparison) -> list[str]:
 
 
 def write_report(out_dir, c: Comparison, model: ModelCurves) -> list[Path]:
-    """``comparison.csv`` (every point), ``summary.csv``, ``report.md`` and ``compare.png``."""
+    """``comparison.csv`` (every point), ``summary.csv``, ``report.md`` and ``compare.png``, all
+    new or none: the tables wait under temporary names until the figure is written, so a figure
+    that fails leaves an earlier report whole (its tables had been replaced beside its old figure)."""
+    from contextlib import ExitStack
+
     from .plots import plot_comparison
-    from .results import atomic_write_text, make_output_dir, table_csv
+    from .results import atomic_output, make_output_dir, table_csv
 
     out_dir = make_output_dir(out_dir, "the comparison")
     summary = {k: np.array([r[k] for r in c.summary]) for k in SUMMARY_COLUMNS}
-    paths = [out_dir / "comparison.csv", out_dir / "summary.csv", out_dir / "report.md"]
-    atomic_write_text(paths[0], table_csv(c.points, POINT_COLUMNS))
-    atomic_write_text(paths[1], table_csv(summary, SUMMARY_COLUMNS))
-    atomic_write_text(paths[2], report_text(c))
-    paths.append(plot_comparison(model, c, out_dir / "compare.png"))
-    return paths
+    texts = {out_dir / "comparison.csv": table_csv(c.points, POINT_COLUMNS), out_dir / "summary.csv": table_csv(summary, SUMMARY_COLUMNS),
+             out_dir / "report.md": report_text(c)}
+    with ExitStack() as stack:  # renamed into place as it closes, after the figure
+        for path, text in texts.items():
+            stack.enter_context(atomic_output(path)).write_text(text, encoding="utf-8")
+        figure = plot_comparison(model, c, out_dir / "compare.png")
+    return [*texts, figure]
