@@ -565,3 +565,18 @@ def test_a_comparison_whose_figure_fails_leaves_the_earlier_report_whole(tmp_pat
     monkeypatch.setattr(warpdem.plots, "plot_comparison", fails)
     assert main(["compare", str(run), str(tmp_path / "lab.csv"), "--out", str(out)]) == 2
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_a_misfit_below_the_noise_band_is_said_to_overstate_the_sigmas():
+    """chi2/n below the band's lower end had read "consistent with the noise" (a reviewer's
+    calibrate fit at 0.286 against 0.83-7.07 read "at the noise level"): it says the sigmas are
+    overstated; one sigma off per point reads consistent (calibrate's fit: test_diagnose)."""
+    from warpdem.compare import report_text
+
+    model = synthetic_model()
+    stress = LEVELS[1:]
+    close = compare(model, parse_measurements(HEADER + _rows(stress, _porosity(stress), 0.3)))
+    fair = compare(model, parse_measurements(HEADER + _rows(stress, _porosity(stress) + 0.3, 0.3)))
+    assert close.below_noise_level() and close.at_noise_level() and not fair.below_noise_level()
+    assert "below the band: closer than the stated noise allows" in report_text(close)
+    assert "consistent with the noise." in report_text(fair) and "below the band" not in report_text(fair)

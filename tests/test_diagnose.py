@@ -579,3 +579,19 @@ def test_diagnosis_names_the_observable_its_misfit_rests_on():
     text = diagnosis_report(d)
     assert whole[top] > 50.0 and f"**{top} carries {whole[top]:.0f} % of chi2**" in text
     assert text.index("carries") < text.index(d.verdict)
+
+
+def test_a_fit_below_the_noise_band_is_said_to_overstate_the_sigmas():
+    """A fit whose chi2/n is below its band's lower end had read "at the noise level" (a
+    reviewer's breakage fit: 0.286 against 0.83-7.07): it says the sigmas, and so the fit's
+    intervals, are overstated."""
+    import dataclasses
+
+    scenario, data = _measure(NO_BREAKAGE, {"contact.wall_friction": 0.35})
+    fit = calibrate(scenario, data, "wall_friction", replicas=3, runner=analytic_model, points=5)
+    lo, hi = fit.after.noise_band()
+    close = dataclasses.replace(fit.after, points={**fit.after.points, "z": 0.01 * fit.after.points["z"]})
+    assert close.below_noise_level() and not fit.after.below_noise_level(), (fit.after.chi2_per_point, lo, hi)
+    assert "below the noise level: closer to the data than the stated noise allows" in calibration_report(
+        dataclasses.replace(fit, after=close))
+    assert "below the noise level" not in calibration_report(fit)

@@ -271,6 +271,12 @@ class Comparison:
         lo, hi = stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], max(self.n - self.fitted, 1))
         return lo / self.n, hi / self.n
 
+    def below_noise_level(self, level: float = 0.95) -> bool:
+        """Whether chi2/n is below the band's lower end: closer than the noise the sigmas state
+        lets a model be, so they (or the model's scatter, or its PSD resolution) are overstated,
+        or the points are fewer independent ones than they look."""
+        return self.chi2_per_point < self.noise_band(level)[0]
+
     def at_noise_level(self, level: float = 0.95) -> bool:
         """Whether chi2/n is at or below the band's upper end: the (1 + level) / 2 quantile, so a
         model that lacks nothing is called beyond the noise at (1 - level) / 2 (2.5 %)."""
@@ -496,7 +502,7 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
         f"Points compared: {c.n}; chi2 = {c.chi2:.4g}; chi2 per point = {c.chi2_per_point:.3g} "
         f"({NOISE_AND_SCATTER if c.simulated else 'noise alone'}: {lo:.2f}-{hi:.2f} at 95 %,"
         " the points taken as independent) -> "
-        + ("consistent with the noise." if c.at_noise_level() else "the model misses the data beyond its noise."),
+        + _noise_verdict(c),
         "",
         *([dominant, ""] if (dominant := dominant_text(c)) else []),
         "| observable | stress range | n | chi2/n | share of chi2 | mean z | max abs z |",
@@ -528,6 +534,16 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
                   f" {c.points['diameter_mm'][worst]:.3g} mm and {c.points['stress_MPa'][worst]:g} MPa; at {np.sum(resolution > c.points['sigma'])}"
                   f" of the {np.sum(c.points['observable'] == 'psd_percent_finer')} PSD points it exceeds the measurement's sigma."]
     return "\n".join(lines) + "\n"
+
+
+def _noise_verdict(c: Comparison) -> str:
+    """chi2/n against the band, in words: above it, within it, or below its lower end."""
+    if not c.at_noise_level():
+        return "the model misses the data beyond its noise."
+    if c.below_noise_level():
+        return ("below the band: closer than the stated noise allows, so the sigmas (the measurements', or the replicas'"
+                " scatter) are overstated or the points are not independent.")
+    return "consistent with the noise."
 
 
 def dominant_text(c: Comparison) -> str:
