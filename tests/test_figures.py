@@ -177,7 +177,7 @@ def test_diagnosis_png_labels_each_observable_and_each_psd_stress_apart(tmp_path
     diameter = np.r_[np.full(4, np.nan), np.tile(np.geomspace(0.2, 0.7, 8), 3)]
     ax = _diagnosis_axes(monkeypatch, tmp_path, obs, stress, diameter)
     labels = [t.get_text() for t in ax.get_xticklabels()]
-    assert labels == ["porosity", "PSD at 0.868 MPa", "PSD at 1.84 MPa", "PSD at 3 MPa", "relative breakage"], labels
+    assert labels == ["porosity", "PSD at 0.868 MPa", "PSD at 1.838 MPa", "PSD at 3 MPa", "relative breakage"], labels
     assert ax.get_xticks().tolist() == pytest.approx([0.9, 6.3, 14.3, 22.3, 27.7])  # two-point groups in slots of 28 / 10
     plt.close("all")
     small = ["axial_strain", "bottom_to_platen_stress_ratio", "particle_count", "porosity"]

@@ -367,7 +367,7 @@ def plot_comparison(model, comparison, path) -> Path:
                 ax.set_xlim(x[0] / 1.5, x[0] * 1.5)
             ax.set_xlabel(xlabel)
             ax.set_ylabel(observable_label(name))
-            ax.set_title(observable_title(name) if stress is None else f"PSD at {stress:g} MPa", fontsize=9)
+            ax.set_title(observable_title(name) if stress is None else f"PSD at {stress:.4g} MPa", fontsize=9)
         _legend_of_all_panels(axes, len(panels))
         fig.suptitle(f"Model ({', '.join(comparison.worlds)}) against measurements: chi2/n = {comparison.chi2_per_point:.3g}"
                      f" over {comparison.n} points")
@@ -449,7 +449,7 @@ def diagnosis_groups(points: dict, order: np.ndarray) -> list[tuple[int, str]]:
     two points each overlapped, and a dense PSD's stresses could not be told apart."""
     names, stress = points["observable"][order], points["stress_MPa"][order]
     keys = [(n, s if n == "psd_percent_finer" else None) for n, s in zip(names, stress)]
-    return [(i, observable_title(k[0]) if k[1] is None else f"PSD at {k[1]:.3g} MPa")
+    return [(i, observable_title(k[0]) if k[1] is None else f"PSD at {k[1]:.4g} MPa")
             for i, k in enumerate(keys) if i == 0 or k != keys[i - 1]]
 
 
@@ -511,7 +511,7 @@ def plot_calibration_fit(calibration, path) -> Path:
                 plain_log_axis(ax)
             ax.set_xlabel("vertical stress (MPa)" if stress is None else "equivalent diameter (mm)")
             ax.set_ylabel(observable_label(name))
-            ax.set_title(observable_title(name) if stress is None else f"PSD at {stress:g} MPa", fontsize=9)
+            ax.set_title(observable_title(name) if stress is None else f"PSD at {stress:.4g} MPa", fontsize=9)
         _legend_of_all_panels(axes, len(panels))
         fig.suptitle(f"Calibration of {c.effect}: chi2/n {c.before.chi2_per_point:.3g} before, {c.after.chi2_per_point:.3g}"
                      f" after, over {c.after.n} points (bands: the replicas' spread)")
