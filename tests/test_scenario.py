@@ -44,10 +44,12 @@ def test_defaults_are_the_papers_table_1():
         (GOOD.replace('name = "t"', 'name = "t"\npore_voxel_size_mm = 0.0001').replace("count = 10", "count = 1000"), 3,
          "[run] pore_voxel_size_mm: 0.0001 mm images world 't' in at least"),
         (GOOD.replace('name = "t"', 'name = "t"\nseed = 9223372036854775807'), 3, "[run] seed: must be <= 2147483647"),
+        # a count given nowhere: the [grains] header's line (it had named the file alone)
+        (GOOD.replace("count = 10\n", "diameter_min_mm = 0.6\n"), 4, "[grains] count: required"),
         # a new user's unit slips: diameters in metres, a stress in Pa
         (GOOD + "diameter_min_mm = 0.0006\ndiameter_max_mm = 0.00071\n", 7,
-         "[grains] diameter_max_mm: 10 grains of at most 0.00071 mm would cover 5e-06 % of the container's floor (10 mm wide),"
-         " far from one layer: the diameters are in mm"),
+         "[grains] diameter_max_mm: 10 grains of at most 0.00071 mm would cover 5e-06 % of the container's floor (10 mm wide:"
+         " [container] diameter_mm its default), far from one layer: the sizes are in mm"),
         (GOOD + "\n[[world]]\nname = 'a'\ngrains.diameter_max_mm = 0.001\ngrains.diameter_min_mm = 0.0006\n", 9,
          "10 grains of at most 0.001 mm would cover"),
         (GOOD + "\n[loading]\ntarget_stress_MPa = 20e6\n", 8, "[loading] target_stress_MPa: must be <= 1000.0, got 20000000.0"),
@@ -144,6 +146,9 @@ def test_a_value_a_set_gave_is_named_by_its_set_not_the_files_line(tmp_path):
         load_scenario(path, ["loading.initial_stress_MPa=5"])
     assert str(err.value).startswith(f"{path}:8: [loading] target_stress_MPa: must exceed initial_stress_MPa (3 against 5,"
                                      " from --set loading.initial_stress_MPa=5)")
+    # a container set a million times too wide: the error on the grains names the --set (found by a review)
+    with pytest.raises(ScenarioError, match=r"\(1e\+09 mm wide: \[container\] diameter_mm from --set container\.diameter_mm=1e9\)"):
+        load_scenario(path, ["container.diameter_mm=1e9"])
     path.write_text(GOOD + "\n[[world]]\nloading.target_stress_MPa = 0.05\n")
     with pytest.raises(ScenarioError, match=r"sand\.toml:8: \[loading\] target_stress_MPa: must exceed"):
         load_scenario(path, ["loading.target_stress_MPa=3"])

@@ -354,8 +354,8 @@ def _check_grain_scale(worlds: list[WorldConfig], where) -> None:
         container = container_of(world)
         width_m = container.narrowest_width_m
         ratio = width_m / (world.grains.diameter_max_mm * MM)
+        field = "diameter_mm" if container.kind == "cylinder" else min(("size_x_mm", "size_y_mm"), key=lambda k: getattr(world.container, k))
         if ratio <= 1.0:  # a container in m, or a grain in um: neither fits (packing.py would say so after the shapes)
-            field = "diameter_mm" if container.kind == "cylinder" else min(("size_x_mm", "size_y_mm"), key=lambda k: getattr(world.container, k))
             raise ScenarioError(f"{where(field, 'container', index)}: [container] {field}: {width_m / MM:g} mm is no wider than"
                                 f" the grains ([grains] diameter_max_mm {world.grains.diameter_max_mm:g}): sizes are in mm")
         g = world.grains
@@ -363,7 +363,8 @@ def _check_grain_scale(worlds: list[WorldConfig], where) -> None:
         if cover < MIN_FLOOR_COVER:
             raise ScenarioError(f"{where('diameter_max_mm', 'grains', index)}: [grains] diameter_max_mm: {g.count} grains of at"
                                 f" most {g.diameter_max_mm:g} mm would cover {100 * cover:.2g} % of the container's floor"
-                                f" ({width_m / MM:g} mm wide), far from one layer: the diameters are in mm (or more grains)")
+                                f" ({width_m / MM:g} mm wide: [container] {field} {where.source(field, 'container', index)}), far from"
+                                " one layer: the sizes are in mm (or more grains)")
 
 
 def _check_pore_image(run: dict, worlds: list[WorldConfig], where) -> None:
@@ -470,7 +471,8 @@ def _check_section(values: dict, section: str, where, world: int | None) -> None
     """Checks across fields of one sample."""
     if section == "grains":
         if values["count"] is None:
-            raise ScenarioError(f"{where('count', 'grains', world)}: [grains] count: required")
+            # given nowhere, so no line of its own: the [grains] header's, where it goes
+            raise ScenarioError(f"{where('grains')}: [grains] count: required")
         if values["diameter_max_mm"] < values["diameter_min_mm"]:
             raise ScenarioError(
                 f"{where('diameter_max_mm', 'grains', world)}: [grains] diameter_max_mm: must be >= diameter_min_mm"
