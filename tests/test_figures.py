@@ -176,7 +176,7 @@ def test_diagnosis_png_labels_each_observable_and_each_psd_stress_apart(tmp_path
     stress = np.r_[1.0, 2.0, 1.0, 2.0, np.repeat([0.868, 1.838, 3.0], 8)]
     diameter = np.r_[np.full(4, np.nan), np.tile(np.geomspace(0.2, 0.7, 8), 3)]
     ax = _diagnosis_axes(monkeypatch, tmp_path, obs, stress, diameter)
-    labels = [t.get_text() for t in ax.get_xticklabels()]
+    labels = [t.get_text().replace("\n", " ") for t in ax.get_xticklabels()]  # wrapped to their slots
     assert labels == ["porosity", "PSD at 0.868 MPa", "PSD at 1.838 MPa", "PSD at 3 MPa", "relative breakage"], labels
     assert ax.get_xticks().tolist() == pytest.approx([0.9, 6.3, 14.3, 22.3, 27.7])  # two-point groups in slots of 28 / 10
     plt.close("all")
@@ -187,6 +187,16 @@ def test_diagnosis_png_labels_each_observable_and_each_psd_stress_apart(tmp_path
     ax = _diagnosis_axes(monkeypatch, tmp_path, obs, stress, diameter)
     boxes = [t.get_window_extent() for t in ax.get_xticklabels()]
     assert len(boxes) == 14 and not any(a.overlaps(b) for a, b in zip(boxes, boxes[1:]))
+    assert ax.get_xticklabels()[0].get_rotation() == 90  # too narrow to wrap: upright
+    plt.close("all")
+    # four observables of five points: their labels wrapped under their slots, not upright (which
+    # had taken half the figure's height)
+    obs = np.repeat(small, 5)
+    ax = _diagnosis_axes(monkeypatch, tmp_path, obs, np.tile(np.linspace(1.0, 5.0, 5), 4), np.full(20, np.nan))
+    ticks = ax.get_xticklabels()
+    assert [t.get_rotation() for t in ticks] == [0] * 4 and ticks[1].get_text() == "bottom-plate to platen stress\nratio"
+    boxes = [t.get_window_extent() for t in ticks]
+    assert not any(a.overlaps(b) for a, b in zip(boxes, boxes[1:]))
     plt.close("all")
 
 

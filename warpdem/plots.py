@@ -418,10 +418,11 @@ def plot_diagnosis(diagnosis, path) -> Path:
     scored = [s for s in diagnosis.scores if s.status == "scored"]
     groups = diagnosis_groups(b, order)
     x, slots = diagnosis_positions(groups, len(order))
+    labels, upright = diagnosis_tick_labels(groups, slots)
     with plt.rc_context({"font.size": 8}):
-        # room under the panels for the upright group labels
-        fig, axes = plt.subplots(max(len(scored), 1), 1, figsize=(9, 1.9 * max(len(scored), 1) + 2.0), squeeze=False,
-                                 sharex=True, constrained_layout=True)
+        # room under the panels for upright group labels
+        fig, axes = plt.subplots(max(len(scored), 1), 1, figsize=(9, 1.9 * max(len(scored), 1) + (2.0 if upright else 0.9)),
+                                 squeeze=False, sharex=True, constrained_layout=True)
         for ax, score in zip(axes[:, 0], scored):
             ax.bar(x, need[order], color="0.7", label="needed: (data - model) / sigma")
             ax.plot(x, score.signature[order], "o-", ms=2, color="C3", label=f"{score.effect} at best fit")
@@ -435,8 +436,7 @@ def plot_diagnosis(diagnosis, path) -> Path:
         for axis in axes[:, 0]:  # where one group ends and the next begins: a PSD's stresses apart too
             for low, _ in slots[1:]:
                 axis.axvline(low, color="0.4", lw=0.5, ls=":")
-        # upright: a slanted label reaches under its neighbours (the slots of two-point groups are narrow)
-        ax.set_xticks([0.5 * (low + high) for low, high in slots], [label for _, label in groups], rotation=90)
+        ax.set_xticks([0.5 * (low + high) for low, high in slots], labels, rotation=90 if upright else 0)
         ax.set_xlim(slots[0][0], slots[-1][1])
         ax.set_xlabel("compared points, by observable, then stress and size")
         fig.suptitle(verdict_headline(diagnosis.verdict), fontsize=8)
@@ -466,6 +466,27 @@ def diagnosis_positions(groups: list[tuple[int, str]], count: int) -> tuple[np.n
         slots.append((low, low + width))
         low += width
     return x, slots
+
+
+TICK_CHARACTERS_ACROSS = 120  # characters of 8 pt a 9-inch diagnosis.png holds across its axis
+TICK_LINES = 3  # a group's label wrapped to at most this many lines under its slot
+
+
+def diagnosis_tick_labels(groups: list[tuple[int, str]], slots: list[tuple[float, float]]) -> tuple[list[str], bool]:
+    """The group labels, each wrapped to its slot's width, and False; or, where one does not
+    fit in TICK_LINES lines, the labels whole and True (drawn upright: a slanted label reaches
+    under its neighbours). Upright labels had taken half the figure beside four wide slots."""
+    import textwrap
+
+    span = slots[-1][1] - slots[0][0]
+    wrapped = []
+    for (low, high), (_, label) in zip(slots, groups):
+        width = int(TICK_CHARACTERS_ACROSS * (high - low) / span)
+        lines = textwrap.wrap(label, max(width, 1), break_long_words=False)
+        if width < 1 or len(lines) > TICK_LINES or max(map(len, lines)) > width:
+            return [label for _, label in groups], True
+        wrapped.append("\n".join(lines))
+    return wrapped, False
 
 
 def verdict_headline(verdict: str, sentences: int = 2, width: int = 130) -> str:
