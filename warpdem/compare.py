@@ -152,39 +152,56 @@ class ModelCurves:
         sieves, index = np.unique(self.psd["diameter_mm"][first], return_index=True)
         coarser = 1.0 - 0.01 * self.psd["percent_finer"][first][index]
         keep = sieves >= cutoff * (1.0 - SIZE_RTOL)
-        log_d = np.log10(sieves[keep])
-        potential = float(np.sum(0.5 * (coarser[keep][1:] + coarser[keep][:-1]) * np.diff(log_d))) + float(
-            coarser[keep][0] * np.log10(sieves[keep][0] / cutoff)) if keep.sum() > 1 else 0.0
+        potential = 0.0
+        if keep.sum() > 1:  # the area above the curve, trapezoids in log10 d, from the cut-off to the first sieve kept
+            sieves, coarser = sieves[keep], coarser[keep]
+            potential = float(np.sum(0.5 * (coarser[1:] + coarser[:-1]) * np.diff(np.log10(sieves)))
+                              + coarser[0] * np.log10(sieves[0] / cutoff))
         extra = np.log10(cutoff / HARDIN_CUTOFF_MM)
         return cutoff, (potential / (potential + extra) if potential + extra > 0 else None)
 
-    def _psd(self, world: int, stress_MPa, diameter_mm, bracket: bool = False) -> np.ndarray:
-        """% finer of ``world`` at the measured sizes and stresses (linear in log size between its
-        sieves, then linear in stress); ``bracket``: instead, the width (% by mass) of the step
-        between the two recorded sieves around each size, which the true % finer lies within."""
+    def _psd_levels(self, world: int) -> tuple[np.ndarray, list[tuple[np.ndarray, np.ndarray]]]:
+        """``world``'s recorded stresses (MPa) and at each its (sieves mm, % finer), the sieves
+        ascending: levels passed in one check share a stress and write its sieves twice, read once."""
         sel = self.psd["world"] == world
         levels = np.unique(self.psd["stress_MPa"][sel])
+        curves = []
+        for s in levels:
+            at = sel & (self.psd["stress_MPa"] == s)
+            sieves, first = np.unique(self.psd["diameter_mm"][at], return_index=True)
+            curves.append((sieves, self.psd["percent_finer"][at][first]))
+        return levels, curves
+
+    @staticmethod
+    def _across_stress(levels: np.ndarray, at_size: np.ndarray, stress_MPa) -> np.ndarray:
+        """``at_size`` (a row per recorded level, a column per point) at each point's stress,
+        linear between levels; nan outside them."""
         if len(levels) == 0:
             return np.full(len(stress_MPa), np.nan)
+        out = np.array([np.interp(s, levels, at_size[:, j]) for j, s in enumerate(stress_MPa)])
+        out[(stress_MPa < levels[0]) | (stress_MPa > levels[-1])] = np.nan
+        return out
+
+    def _psd(self, world: int, stress_MPa, diameter_mm) -> np.ndarray:
+        """% finer of ``world`` at the measured sizes and stresses: linear in log size between
+        its sieves, then linear in stress."""
+        levels, curves = self._psd_levels(world)
         log_d = np.log(diameter_mm)
+        at_size = np.array([np.interp(log_d, np.log(sieves), finer, left=0.0, right=100.0) for sieves, finer in curves])
+        return self._across_stress(levels, at_size, stress_MPa)
+
+    def _psd_step(self, world: int, stress_MPa, diameter_mm) -> np.ndarray:
+        """The width (% by mass) of the step between ``world``'s two recorded sieves around each
+        measured size, which its true % finer lies within (0 on a sieve), linear in stress."""
+        levels, curves = self._psd_levels(world)
         at_size = []
-        for s in levels:  # % finer of every recorded level at each measured size, then across stress
-            at = sel & (self.psd["stress_MPa"] == s)
-            # levels passed in one check share a stress and write its sieves twice: once each
-            sieves, first = np.unique(self.psd["diameter_mm"][at], return_index=True)
-            finer = self.psd["percent_finer"][at][first]
-            if not bracket:
-                at_size.append(np.interp(log_d, np.log(sieves), finer, left=0.0, right=100.0))
-                continue
+        for sieves, finer in curves:
             above = np.clip(np.searchsorted(sieves, diameter_mm, side="left"), 0, len(sieves) - 1)
             below = np.clip(np.searchsorted(sieves, diameter_mm, side="right") - 1, 0, len(sieves) - 1)
             on_sieve = np.isclose(diameter_mm, sieves[below], rtol=SIZE_RTOL, atol=0.0) | np.isclose(
                 diameter_mm, sieves[above], rtol=SIZE_RTOL, atol=0.0)
             at_size.append(np.where(on_sieve, 0.0, finer[above] - finer[below]))
-        at_size = np.array(at_size)
-        out = np.array([np.interp(s, levels, at_size[:, j]) for j, s in enumerate(stress_MPa)])
-        out[(stress_MPa < levels[0]) | (stress_MPa > levels[-1])] = np.nan
-        return out
+        return self._across_stress(levels, np.array(at_size), stress_MPa)
 
     def psd_resolution(self, stress_MPa, diameter_mm, worlds) -> np.ndarray:
         """The 1-sigma (% by mass) of the model's % finer at sizes between its recorded sieves,
@@ -193,7 +210,7 @@ class ModelCurves:
         step / sqrt(12) (0 on a sieve). Without it, a 40-grain cup of 0.60-0.71 mm grains read
         11.9 % finer at 0.6 mm where no grain is (its sieves 0.575 and 0.638 mm read 0 and 34 %):
         12 sigmas of a sieving's 1 %, all of it the interpolation's."""
-        return np.array([self._psd(w, stress_MPa, diameter_mm, bracket=True) for w in worlds]) / np.sqrt(12.0)
+        return np.array([self._psd_step(w, stress_MPa, diameter_mm) for w in worlds]) / np.sqrt(12.0)
 
 
 def _interp_stress(table, world: int, column: str, stress_MPa) -> np.ndarray:
@@ -271,6 +288,11 @@ class Comparison:
         lo, hi = stats.chi2.ppf([(1 - level) / 2, (1 + level) / 2], max(self.n - self.fitted, 1))
         return lo / self.n, hi / self.n
 
+    def noise_place(self, level: float = 0.95) -> str:
+        """Where chi2/n lies against the band: "above" its upper end, "below" its lower end
+        (``below_noise_level``), or "within"."""
+        return "above" if not self.at_noise_level(level) else "below" if self.below_noise_level(level) else "within"
+
     def below_noise_level(self, level: float = 0.95) -> bool:
         """Whether chi2/n is below the band's lower end: closer than the noise the sigmas state
         lets a model be, so they (or the model's scatter, or its PSD resolution) are overstated,
@@ -341,8 +363,8 @@ def compare(model: ModelCurves, data: Measurements, worlds=None, ranges_MPa=DEFA
     # there is its resolution: a sand's silt would be scored as breakage missing, whatever the
     # model does), above its largest grain every world reads 100 % (a point no parameter moves,
     # which only dilutes chi2/n). Neither is scored; the report lists them.
-    sizes = model.psd_sizes_mm(worlds) if np.any(data.observable == "psd_percent_finer") else None
     psd = data.observable == "psd_percent_finer"
+    sizes = model.psd_sizes_mm(worlds) if psd.any() else None
     finer = coarser = np.zeros(len(data), dtype=bool)
     if sizes is not None:
         finer = psd & (data.diameter_mm < sizes[0] * (1.0 - SIZE_RTOL))
@@ -502,7 +524,7 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
         f"Points compared: {c.n}; chi2 = {c.chi2:.4g}; chi2 per point = {c.chi2_per_point:.3g} "
         f"({NOISE_AND_SCATTER if c.simulated else 'noise alone'}: {lo:.2f}-{hi:.2f} at 95 %,"
         " the points taken as independent) -> "
-        + _noise_verdict(c),
+        + NOISE_VERDICTS[c.noise_place()],
         "",
         *([dominant, ""] if (dominant := dominant_text(c)) else []),
         "| observable | stress range | n | chi2/n | share of chi2 | mean z | max abs z |",
@@ -536,14 +558,13 @@ def report_text(c: Comparison, title: str = "Model against measurements") -> str
     return "\n".join(lines) + "\n"
 
 
-def _noise_verdict(c: Comparison) -> str:
-    """chi2/n against the band, in words: above it, within it, or below its lower end."""
-    if not c.at_noise_level():
-        return "the model misses the data beyond its noise."
-    if c.below_noise_level():
-        return ("below the band: closer than the stated noise allows, so the sigmas (the measurements', or the replicas'"
-                " scatter) are overstated or the points are not independent.")
-    return "consistent with the noise."
+# report_text's words for Comparison.noise_place
+NOISE_VERDICTS = {
+    "above": "the model misses the data beyond its noise.",
+    "below": ("below the band: closer than the stated noise allows, so the sigmas (the measurements', or the replicas'"
+              " scatter) are overstated or the points are not independent."),
+    "within": "consistent with the noise.",
+}
 
 
 def dominant_text(c: Comparison) -> str:

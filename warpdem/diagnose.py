@@ -800,6 +800,15 @@ def diagnosis_report(d: Diagnosis) -> str:
     return "\n".join(lines) + "\n"
 
 
+# calibration_report's words for the fit's Comparison.noise_place
+FIT_NOISE_VERDICTS = {
+    "above": "still above the noise level.",
+    "below": ("below the noise level: closer to the data than the stated noise allows, so the sigmas (the measurements',"
+              " the model's scatter or its PSD resolution) are overstated, and so are the fit's intervals."),
+    "within": "at the noise level.",
+}
+
+
 def calibration_report(c: Calibration) -> str:
     fitted = ", ".join(f"{k} = {v:.4g} +- {c.sigma[k]:.2g}" for k, v in c.values.items())
     prior = ", ".join(f"{k} = {v:.4g}" for k, v in c.prior_values.items())
@@ -856,10 +865,7 @@ def calibration_report(c: Calibration) -> str:
     noise = "The measurements' noise and the model's scatter at the fit give" if c.after.simulated else "The measurements' noise gives"
     lines += ["", f"{noise} chi2/n in {lo:.2f}-{hi:.2f} (95 %, the points"
               " taken as independent, the fitted parameters' degrees of freedom taken off): the fitted model is "
-              + ("still above the noise level." if not c.after.at_noise_level() else
-                 "below the noise level: closer to the data than the stated noise allows, so the sigmas (the measurements',"
-                 " the model's scatter or its PSD resolution) are overstated, and so are the fit's intervals." if
-                 c.after.below_noise_level() else "at the noise level.")]
+              + FIT_NOISE_VERDICTS[c.after.noise_place()]]
     if not c.fit_failed() and not c.at_bound:
         settings = " ".join(f"--set {k}={v:.4g}" for k, v in c.values.items())
         lines += ["", f"To run the model with it: `{settings}`. The value is this model's: its runs load one specimen"
