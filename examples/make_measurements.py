@@ -44,25 +44,27 @@ def main() -> None:
     p.add_argument("--sigma", action="append", default=[], help="noise of an observable: NAME=VALUE, in its unit (repeatable)")
     args = p.parse_args()
     try:
+        overrides = {text: parse_override(text) for text in args.set}
         # [run] settings (run.pore_voxel_size_mm) are the scenario's, not the sample's: not hidden
-        runs = [text for text in args.set if parse_override(text)[0] == "run"]
+        runs = [text for text, (section, _, _) in overrides.items() if section == "run"]
         scenario = load_scenario(args.scenario, runs)
-        hidden = {f"{s}.{f}": v for s, f, v in map(parse_override, args.set) if s != "run"}
-    except ValueError as exc:  # ScenarioError: the file, field or --set named
+        hidden = {f"{s}.{f}": v for s, f, v in overrides.values() if s != "run"}
+        given_sigma = dict(_pair(text) for text in args.sigma)
+        sizes = _numbers(args.psd_sizes, "--psd-sizes")
+        psd_stresses = _numbers(args.psd_stresses, "--psd-stresses") or None
+    except ValueError as exc:  # ScenarioError: the file, field or --set named; a --sigma that is no NAME=NUMBER
         p.error(str(exc))
+    sigma = {**DEFAULT_SIGMA, **given_sigma}
+    names = [n for n in args.observables.split(",") if n]
+    if sizes:
+        names.append("psd_percent_finer")
+    unknown = [n for n in names if n not in sigma]
+    if unknown:  # before the run, which takes minutes
+        p.error(f"no noise for {', '.join(unknown)}: give --sigma {unknown[0]}=VALUE")
     world = derive_world(scenario.worlds[0], "measured", args.seed, hidden)
     result = run_scenario(dataclasses.replace(scenario, worlds=[world]), device=args.device)
     model = ModelCurves.from_result(result)
     stresses = np.unique(result.world(0)["stress_MPa"][1:])  # two levels passed in one check share a stress: one row
-    sigma = {**DEFAULT_SIGMA, **dict(_pair(text) for text in args.sigma)}
-    names = [n for n in args.observables.split(",") if n]
-    sizes = [float(x) for x in args.psd_sizes.split(",") if x]
-    if sizes:
-        names.append("psd_percent_finer")
-    unknown = [n for n in names if n not in sigma]
-    if unknown:
-        p.error(f"no noise for {', '.join(unknown)}: give --sigma {unknown[0]}=VALUE")
-    psd_stresses = [float(x) for x in args.psd_stresses.split(",") if x] or None
     try:  # a PSD stress or an observable the run did not record: said, not a traceback
         data = synthetic_measurements(model, 0, stresses, {k: sigma[k] for k in names}, sizes, psd_stresses, seed=args.seed,
                                       source=f"model with {', '.join(t for t in args.set if t not in runs) or 'nothing'} hidden")
@@ -72,9 +74,21 @@ def main() -> None:
     print(f"wrote {args.out}: {len(data)} values")
 
 
+def _numbers(text: str, option: str) -> list[float]:
+    """A comma-separated list of numbers; a ValueError naming ``option`` otherwise."""
+    try:
+        return [float(x) for x in text.split(",") if x.strip()]
+    except ValueError:
+        raise ValueError(f"{option} {text}: expected numbers separated by commas") from None
+
+
 def _pair(text: str) -> tuple[str, float]:
+    """``--sigma NAME=VALUE`` as (name, value); a ValueError naming the option otherwise."""
     name, _, value = text.partition("=")
-    return name.strip(), float(value)
+    try:
+        return name.strip(), float(value)
+    except ValueError:
+        raise ValueError(f"--sigma {text}: expected NAME=VALUE, VALUE a number in the observable's unit") from None
 
 
 if __name__ == "__main__":
